@@ -8,7 +8,9 @@ centred on an annotated object, search the patches of that object's rendered vie
 often a neighbour lies within 10 mm of the same surface point (object coordinates) and was seen
 from within 30 degrees of the same viewpoint (direction from the model origin to the camera, in the
 model frame). Prints the rates for PCA, AE and CAE at F = 32 .. 256 over the 8 LM-O meshes, and
-the rate of a random neighbour (chance).
+the rate of a random neighbour (chance), twice: with the raw features (the paper's L2 matching)
+and with features centred on the object's codebook mean and scaled to unit length (a
+normalisation the codebook may adopt; it changes the ranking, so both are shown).
 """
 from __future__ import annotations
 
@@ -78,6 +80,18 @@ def scene_side(scene: Path, step: int) -> dict:
     return {k: {kk: np.concatenate(vv) for kk, vv in v.items()} for k, v in out.items()}
 
 
+NORMS = {"raw": "raw (L2 distance of the encoder's output, as the paper matches)",
+         "unit": "centred on the codebook mean and scaled to unit length (L2 = cosine distance)"}
+
+
+def normalise(f: np.ndarray, book: np.ndarray, norm: str) -> np.ndarray:
+    """(N, F) float32 features as the search sees them; "unit" centres on the codebook's mean."""
+    if norm == "raw":
+        return np.ascontiguousarray(f, np.float32)
+    g = f - book.mean(0)
+    return np.ascontiguousarray(g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12), np.float32)
+
+
 def hits(qX, qD, cX, cD, idx) -> np.ndarray:
     """(Nq, k) bool: neighbour within DIST_MM of the surface point and ANGLE_DEG of the viewpoint."""
     near = np.linalg.norm(cX[idx] - qX[:, None], axis=2) < DIST_MM
@@ -106,7 +120,7 @@ def main():
             for k in q:
                 o[k].append(q[k])
     queries = {k: {kk: np.concatenate(vv) for kk, vv in v.items()} for k, v in queries.items()}
-    counts = {key: np.zeros(2) for key in models}
+    counts = {(key, norm): np.zeros(2) for key in models for norm in NORMS}
     chance, total, books = 0.0, 0, 0
     rng = np.random.default_rng(0)
     for oid, q in sorted(queries.items()):
@@ -115,11 +129,13 @@ def main():
         total += len(q["P"])
         chance += hits(q["X"], q["D"], cX, cD, rng.integers(0, len(cP), (len(q["P"]), 1))).any(1).sum()
         for key, model in models.items():
-            index = faiss.IndexFlatL2(key[1])
-            index.add(model.encode(cP))
-            _, idx = index.search(model.encode(q["P"]), 3)
-            h = hits(q["X"], q["D"], cX, cD, idx)
-            counts[key] += [h[:, :1].any(1).sum(), h.any(1).sum()]
+            fc, fq = model.encode(cP), model.encode(q["P"])
+            for norm in NORMS:
+                index = faiss.IndexFlatL2(key[1])
+                index.add(normalise(fc, fc, norm))
+                _, idx = index.search(normalise(fq, fc, norm), 3)
+                h = hits(q["X"], q["D"], cX, cD, idx)
+                counts[(key, norm)] += [h[:, :1].any(1).sum(), h.any(1).sum()]
         del cP
     print(f"machine: {describe()}")
     print(f"queries: {total} scene patches on 8 LM-O objects (scenes {[s.name for s in sorted((data / 'test' / 'test').iterdir())]}, "
@@ -127,13 +143,15 @@ def main():
           f"{a.view_step}); {time.time() - t0:.0f} s")
     print(f"success = a neighbour within {DIST_MM:g} mm of the same surface point, seen from within {ANGLE_DEG:g} deg; "
           f"chance (random neighbour) {100 * chance / total:.2f} %")
-    print(f"{'k=1 / k=3':10s}" + "".join(f"{'F=' + str(f):>16s}" for f in DIMS))
-    for arch in ARCHS:
-        row = f"{arch.upper():10s}"
-        for f in DIMS:
-            c = counts.get((arch, f))
-            row += f"{'-':>16s}" if c is None else f"{100 * c[0] / total:>8.1f} /{100 * c[1] / total:5.1f}%"
-        print(row)
+    for norm in NORMS:
+        print(f"\nfeatures: {NORMS[norm]}")
+        print(f"{'k=1 / k=3':10s}" + "".join(f"{'F=' + str(f):>16s}" for f in DIMS))
+        for arch in ARCHS:
+            row = f"{arch.upper():10s}"
+            for f in DIMS:
+                c = counts.get(((arch, f), norm))
+                row += f"{'-':>16s}" if c is None else f"{100 * c[0] / total:>8.1f} /{100 * c[1] / total:5.1f}%"
+            print(row)
 
 
 if __name__ == "__main__":

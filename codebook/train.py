@@ -6,6 +6,10 @@ Adam on an MSE reconstruction loss (or fits PCA) and writes
 (N, 4, 32, 32) float32 in [-1, 1], as cut by :func:`codebook.patches.extract_patches`;
 they are memory-mapped, so they may be larger than memory.
 
+Adam with a linear warm-up and a cosine decay of the learning rate (``lr_schedule``) and
+gradient-norm clipping: a constant rate high enough to learn in few steps made long runs spike
+or diverge (measured: README, "Descriptor figures").
+
 Each step draws a batch uniformly at random (with replacement) from all inputs and
 augments it as the paper does: random horizontal / vertical flips and a random
 permutation of the three colour channels, per patch.
@@ -20,6 +24,7 @@ FileExistsError unless ``overwrite``. Progress and loss are printed to ``log``.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -33,7 +38,11 @@ from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor,
 
 DEFAULTS = {
     "architecture": "cae", "feature_dim": 128, "widths": None, "hidden": None, "decoder_widths": None,
+    "feature_activation": None,
     "iterations": 100_000, "batch_size": 500, "lr": 1e-4, "seed": 0,
+    # learning rate: linear warm-up over `warmup` steps, then "cosine" decay to 0 at `iterations`
+    # (or "constant"); gradients clipped to this global norm (0 = off) against rare spikes
+    "lr_schedule": "cosine", "warmup": 200, "clip_grad_norm": 1.0,
     "augment": True, "checkpoint_every": 1000, "log_every": 100, "pca_patches": 200_000,
     # sensor-style noise on the network's input (denoising: the loss compares with the clean patch);
     # sigmas in normalised units (depth: 0.02 = 1 mm at m = 50 mm), holes: share of pixels set to +1 (far)
@@ -52,7 +61,23 @@ def full_conf(conf: dict) -> dict:
     for k in ("iterations", "batch_size", "checkpoint_every", "log_every", "pca_patches"):
         if int(c[k]) < 1:
             raise ValueError(f"conf: {k} must be >= 1, got {c[k]}")
+    if c["lr_schedule"] not in ("cosine", "constant"):
+        raise ValueError(f"conf: lr_schedule must be 'cosine' or 'constant', got {c['lr_schedule']!r}")
+    if int(c["warmup"]) < 0 or float(c["clip_grad_norm"]) < 0 or float(c["lr"]) <= 0:
+        raise ValueError(f"conf: need warmup >= 0, clip_grad_norm >= 0, lr > 0; got "
+                         f"{c['warmup']}, {c['clip_grad_norm']}, {c['lr']}")
     return c
+
+
+def learning_rate(c: dict, step: int) -> float:
+    """Learning rate of step ``step`` (0-based) under conf ``c``: warm-up, then the schedule."""
+    lr, n, w = float(c["lr"]), int(c["iterations"]), int(c["warmup"])
+    if step < w:
+        return lr * (step + 1) / w
+    if c["lr_schedule"] == "constant":
+        return lr
+    t = (step - w) / max(n - w, 1)
+    return lr * 0.5 * (1.0 + math.cos(math.pi * min(t, 1.0)))
 
 
 def open_inputs(inputs) -> list[np.ndarray]:
@@ -75,7 +100,7 @@ def _describe(inputs, arrays) -> list:
 
 
 def _model(c: dict):
-    kw = {k: c[k] for k in ("widths", "hidden", "decoder_widths") if c[k] is not None}
+    kw = {k: c[k] for k in ("widths", "hidden", "decoder_widths", "feature_activation") if c[k] is not None}
     return make_descriptor(c["architecture"], c["feature_dim"], **kw)
 
 
@@ -196,6 +221,10 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
         loss = torch.nn.functional.mse_loss(model(x), target)
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        if c["clip_grad_norm"]:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), float(c["clip_grad_norm"]))
+        for g in opt.param_groups:
+            g["lr"] = learning_rate(c, step)
         opt.step()
         step += 1
         run_loss, run_n = run_loss + float(loss.detach()), run_n + 1
