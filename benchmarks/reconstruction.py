@@ -23,14 +23,8 @@ from benchmarks._descriptors import ARCHS, DATA, DIMS, WEIGHTS, available  # noq
 from benchmarks._machine import describe  # noqa: E402
 from codebook import pool  # noqa: E402
 from codebook.descriptors import load_descriptor  # noqa: E402
+from codebook.picture import reconstruction_sheet  # noqa: E402
 from gen.preview import save_png  # noqa: E402
-
-
-def tile(p: np.ndarray) -> np.ndarray:
-    """(4, 32, 32) patch -> (32, 64, 3) uint8: colour | depth (grey)."""
-    c = np.clip((p[:3].transpose(1, 2, 0) + 1) / 2, 0, 1)
-    d = np.repeat(np.clip((1 - p[3]) / 2, 0, 1)[..., None], 3, 2)
-    return (np.concatenate([c, d], 1) * 255).astype(np.uint8)
 
 
 def main():
@@ -61,12 +55,8 @@ def main():
             row += f"{e.mean():>10.4f} {e[:, :3].mean():.4f} {e[:, 3].mean():.4f}"
         print(row)
     pick = np.random.default_rng(0).choice(len(x), 8, replace=False)
-    rows = [np.concatenate([tile(x[i]) for i in pick], 1)]
-    for arch in ARCHS:
-        if (arch, 128) in recon:
-            rows.append(np.concatenate([tile(recon[(arch, 128)][i]) for i in pick], 1))
-    img = np.concatenate(rows, 0)
-    save_png(out / "reconstruction.png", np.kron(img, np.ones((3, 3, 1), np.uint8)))
+    rows = [recon[(arch, 128)][pick] for arch in ARCHS if (arch, 128) in recon]
+    save_png(out / "reconstruction.png", reconstruction_sheet(x[pick], rows))
     print(f"picture: {out / 'reconstruction.png'} (rows: input, " + ", ".join(
         a.upper() + "-128" for a in ARCHS if (a, 128) in recon) + "; colour | depth)")
 

@@ -19,7 +19,10 @@ random generator state go to ``output/checkpoint.safetensors`` (atomically); a
 later call with the same conf and inputs continues from there and ends with
 weights bit-identical to an uninterrupted run (same thread count). A call whose
 conf or inputs differ from what ``output/train.json`` records raises
-FileExistsError unless ``overwrite``. Progress and loss are printed to ``log``.
+FileExistsError unless ``overwrite``. Progress and loss are printed to ``log``. At the end,
+``output/reconstruction.png`` shows 8 patches of the inputs (top row; colour | depth) and the
+model's reconstructions of them (bottom row); ``benchmarks/reconstruction.py`` draws PCA, AE and
+CAE side by side on held-out patches.
 """
 from __future__ import annotations
 
@@ -35,6 +38,8 @@ import torch
 
 from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, save_descriptor,
                                   save_safetensors_atomic)
+from codebook.picture import reconstruction_sheet
+from gen.preview import save_png
 
 DEFAULTS = {
     "architecture": "cae", "feature_dim": 128, "widths": None, "hidden": None, "decoder_widths": None,
@@ -50,6 +55,7 @@ DEFAULTS = {
     "device": "cpu", "threads": 0,
 }
 WEIGHTS, CHECKPOINT, RECORD = "descriptor.safetensors", "checkpoint.safetensors", "train.json"
+PICTURE = "reconstruction.png"  # 8 pool patches (top) and the model's reconstructions (bottom)
 
 
 def full_conf(conf: dict) -> dict:
@@ -197,7 +203,7 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     if c["architecture"] == "pca":
         x = draw_batch(arrays, rng, min(c["pca_patches"], sum(len(a) for a in arrays)), c["augment"])
         model.fit(x)
-        return _finish(model, weights, rec_path, record, training, log)
+        return _finish(model, weights, rec_path, record, training, log, arrays)
     dev = torch.device(c["device"])
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise RuntimeError("conf device='cuda' but torch sees no CUDA device; use device='cpu'")
@@ -237,12 +243,14 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     model.cpu()
     if step < c["iterations"]:
         return weights
-    return _finish(model.eval(), weights, rec_path, record, dict(training, steps=step), log)
+    return _finish(model.eval(), weights, rec_path, record, dict(training, steps=step), log, arrays)
 
 
-def _finish(model, weights: Path, rec_path: Path, record: dict, training: dict, log) -> Path:
+def _finish(model, weights: Path, rec_path: Path, record: dict, training: dict, log, arrays) -> Path:
     save_descriptor(model, weights, training=training)
     load_descriptor(weights)  # fail here, not later, if the file is unreadable
+    x = draw_batch(arrays, np.random.default_rng(12345), 8, augment=False)
+    save_png(weights.parent / PICTURE, reconstruction_sheet(x, [model.reconstruct(x)]))
     rec_path.write_text(json.dumps(dict(record, complete=True), indent=1))
     print(f"train: wrote {weights}", file=log)
     return weights

@@ -89,6 +89,18 @@ def test_ae_uses_tanh_layers():
     assert np.all(np.abs(z) <= 1)
 
 
+def test_cae_tanh_features_round_trip_and_bad_activation_is_refused(tmp_path, one_thread):
+    torch.manual_seed(0)
+    m = make_descriptor("cae", 32, feature_activation="tanh")
+    x = random_patches(20)
+    z = m.encode(x)
+    assert np.all(np.abs(z) < 1) and z.std() > 0.05
+    back = load_descriptor(save_descriptor(m, tmp_path / "t.safetensors"))
+    assert back.feature_activation == "tanh" and np.array_equal(back.encode(x), z)
+    with pytest.raises(ValueError, match="feature_activation"):
+        make_descriptor("cae", 32, feature_activation="relu")
+
+
 def test_pca_recovers_a_low_dimensional_set():
     rng = np.random.default_rng(3)
     basis = rng.normal(size=(20, 4096))
@@ -250,6 +262,19 @@ def test_training_resumes_bit_identically_and_refuses_other_conf(tmp_path, one_t
         main(dict(conf, learning_rate=1), inputs, tmp_path / "x")
 
 
+def test_reconstruction_sheet_lays_out_colour_and_depth():
+    from codebook.picture import reconstruction_sheet
+    x = np.zeros((2, 4, 32, 32), np.float32)
+    x[:, 0] = 1.0          # red
+    x[:, 3] = -1.0         # nearest depth: white
+    img = reconstruction_sheet(x, [np.full_like(x, -1.0)], scale=1)
+    assert img.shape == (64, 128, 3)
+    assert (img[:32, :32] == [255, 127, 127]).all() and (img[:32, 32:64] == 255).all()
+    assert (img[32:, :32] == 0).all() and (img[32:, 32:64] == 255).all()   # -1 depth: near, white
+    with pytest.raises(ValueError, match=r"rows\[0\].*\(2, 4, 32, 32\)"):
+        reconstruction_sheet(x, [x[:1]])
+
+
 def test_learning_rate_warms_up_then_decays():
     from codebook.train import full_conf, learning_rate
     c = full_conf({"lr": 1e-3, "iterations": 1000, "warmup": 100})
@@ -275,6 +300,9 @@ def test_training_lowers_the_loss_and_fits_pca(tmp_path):
           "lr": 3e-3, "warmup": 5, "lr_schedule": "constant", "log_every": 10, "checkpoint_every": 40}, inputs, tmp_path / "ae", log=log)
     losses = [float(v) for v in re.findall(r"loss ([0-9.]+)", log.getvalue())]
     assert len(losses) == 4 and losses[-1] < 0.7 * losses[0]
+    from gen.pngfile import read_png
+    sheet = read_png(tmp_path / "ae" / "reconstruction.png")   # inputs over reconstructions
+    assert sheet.shape == (2 * 32 * 3, 8 * 64 * 3, 3) and sheet.dtype == np.uint8
     w = main({"architecture": "pca", "feature_dim": 32, "pca_patches": 400}, inputs, tmp_path / "pca",
              log=io.StringIO())
     m = load_descriptor(w, architecture="pca")
