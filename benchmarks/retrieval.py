@@ -9,8 +9,9 @@ often a neighbour lies within 10 mm of the same surface point (object coordinate
 from within 30 degrees of the same viewpoint (direction from the model origin to the camera, in the
 model frame). Prints the rates for PCA, AE and CAE at F = 32 .. 256 over the 8 LM-O meshes, and
 the rate of a random neighbour (chance), twice: with the raw features (the paper's L2 matching)
-and with features centred on the object's codebook mean and scaled to unit length (a
-normalisation the codebook may adopt; it changes the ranking, so both are shown).
+and with ``encode(..., unit=True)`` features: centred on the mean feature of the model's
+training pool (stored in its weights) and scaled to unit length, a normalisation the codebook may
+adopt; it changes the ranking, so both are shown.
 """
 from __future__ import annotations
 
@@ -81,15 +82,8 @@ def scene_side(scene: Path, step: int) -> dict:
 
 
 NORMS = {"raw": "raw (L2 distance of the encoder's output, as the paper matches)",
-         "unit": "centred on the codebook mean and scaled to unit length (L2 = cosine distance)"}
-
-
-def normalise(f: np.ndarray, book: np.ndarray, norm: str) -> np.ndarray:
-    """(N, F) float32 features as the search sees them; "unit" centres on the codebook's mean."""
-    if norm == "raw":
-        return np.ascontiguousarray(f, np.float32)
-    g = f - book.mean(0)
-    return np.ascontiguousarray(g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12), np.float32)
+         "unit": "encode(..., unit=True): centred on the training pool's mean feature, unit length "
+                 "(L2 = cosine distance)"}
 
 
 def hits(qX, qD, cX, cD, idx) -> np.ndarray:
@@ -132,8 +126,8 @@ def main():
             fc, fq = model.encode(cP), model.encode(q["P"])
             for norm in NORMS:
                 index = faiss.IndexFlatL2(key[1])
-                index.add(normalise(fc, fc, norm))
-                _, idx = index.search(normalise(fq, fc, norm), 3)
+                index.add(fc if norm == "raw" else model.normalise(fc))
+                _, idx = index.search(fq if norm == "raw" else model.normalise(fq), 3)
                 h = hits(q["X"], q["D"], cX, cD, idx)
                 counts[(key, norm)] += [h[:, :1].any(1).sum(), h.any(1).sum()]
         del cP

@@ -14,7 +14,8 @@ Weights files are safetensors (never pickles). The safetensors metadata holds
 ``architecture``, ``feature_dim``, ``config`` (JSON constructor arguments, e.g.
 layer widths), ``patch`` (JSON patch parameters: metric size, 32, channels,
 normalisation), ``training`` (free text or JSON describing the training data),
-``torch_version``.
+``torch_version``, and optionally ``feature_mean`` (JSON list of F floats: the mean feature
+over the training pool, used by ``encode(..., unit=True)``).
 """
 from __future__ import annotations
 
@@ -52,6 +53,8 @@ class Descriptor(nn.Module):
             raise ValueError(f"feature_dim must be >= 1, got {feature_dim}")
         self.feature_dim = int(feature_dim)
         self.patch = dict(patch) if patch is not None else patch_params()
+        # (F,) float32 mean of the features over the training pool (set by codebook.train), or None
+        self.feature_mean: np.ndarray | None = None
         if int(self.patch.get("size", -1)) != PATCH_SIZE:
             raise ValueError(f"patch size must be {PATCH_SIZE}, got {self.patch.get('size')}")
 
@@ -77,14 +80,25 @@ class Descriptor(nn.Module):
         return count_macs(self.features, PATCH_SHAPE)
 
     # -- numpy path -----------------------------------------------------------------
-    def encode(self, patches, batch_size: int = 256) -> np.ndarray:
+    def encode(self, patches, batch_size: int = 256, unit: bool = False) -> np.ndarray:
         """patches: (N, 4, 32, 32) float32 (numpy or torch), values in [-1, 1].
 
-        Returns (N, F) float32 numpy. Deterministic for a given batch_size and
-        thread count.
+        Returns (N, F) float32 numpy: the raw features (the paper's), or with ``unit`` those
+        passed through :meth:`normalise`. Deterministic for a given batch_size and thread count.
         """
         x = _as_patches("patches", patches)
-        return self._batched(self.features, x, (self.feature_dim,), batch_size)
+        z = self._batched(self.features, x, (self.feature_dim,), batch_size)
+        return self.normalise(z) if unit else z
+
+    def normalise(self, features) -> np.ndarray:
+        """features: (N, F) float32 raw features. Returns (N, F) float32: centred on
+        ``feature_mean`` (the training pool's mean feature; zero when the weights carry none) and
+        scaled to unit length, so that L2 distances are cosine distances in [0, 2]."""
+        z = check_shape("features", features, (None, self.feature_dim), np.float32)
+        if self.feature_mean is not None:
+            z = z - self.feature_mean
+        n = np.linalg.norm(z, axis=1, keepdims=True)
+        return (z / np.maximum(n, 1e-12)).astype(np.float32)
 
     def decode(self, features, batch_size: int = 512) -> np.ndarray:
         """features: (N, F) float32. Returns (N, 4, 32, 32) float32 numpy."""
@@ -176,6 +190,9 @@ def save_descriptor(model: Descriptor, path, training="") -> Path:
         "training": training if isinstance(training, str) else json.dumps(training, sort_keys=True),
         "torch_version": torch.__version__,
     }
+    if model.feature_mean is not None:
+        mean = check_shape("feature_mean", model.feature_mean, (model.feature_dim,), np.float32)
+        meta["feature_mean"] = json.dumps([float(v) for v in mean])
     path.parent.mkdir(parents=True, exist_ok=True)
     save_safetensors_atomic(tensors, path, meta)
     return path
@@ -295,4 +312,13 @@ def load_descriptor(path=None, architecture: str | None = None, feature_dim: int
             raise ValueError(f"{path}: tensor {k!r} is {tuple(tensors[k].shape)} {tensors[k].dtype}, "
                              f"{arch} expects {tuple(v.shape)} {v.dtype}")
     model.load_state_dict(tensors, strict=True)
+    if "feature_mean" in meta:
+        try:
+            mean = np.asarray(json.loads(meta["feature_mean"]), np.float32)
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"{path}: metadata feature_mean is not a JSON list of numbers: {e}") from e
+        if mean.shape != (fdim,) or not np.isfinite(mean).all():
+            raise ValueError(f"{path}: metadata feature_mean must hold {fdim} finite numbers, "
+                             f"got shape {mean.shape}")
+        model.feature_mean = mean
     return model.eval()

@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, save_descriptor,
-                                  save_safetensors_atomic)
+from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, read_descriptor_metadata,
+                                  save_descriptor, save_safetensors_atomic)
 from codebook.picture import reconstruction_sheet
 from gen.preview import save_png
 
@@ -190,6 +190,11 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
             for p in (weights, ckpt, rec_path):
                 p.unlink(missing_ok=True)
         elif weights.exists() and old.get("complete"):
+            if load_descriptor(weights).feature_mean is None:  # written before feature_mean existed
+                model = load_descriptor(weights)
+                training = json.loads(read_descriptor_metadata(weights)["training"])
+                print(f"train: {weights} is complete; adding its feature mean", file=log)
+                return _finish(model, weights, rec_path, record, training, log, arrays)
             print(f"train: {weights} is complete", file=log)
             return weights
     out.mkdir(parents=True, exist_ok=True)
@@ -246,10 +251,22 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     return _finish(model.eval(), weights, rec_path, record, dict(training, steps=step), log, arrays)
 
 
+STATS_PATCHES, STATS_SEED, PICTURE_SEED = 20_000, 54321, 12345
+
+
+def feature_mean(model, arrays) -> np.ndarray:
+    """(F,) float32: the model's mean raw feature over STATS_PATCHES patches drawn (seeded, not
+    augmented) from the inputs; stored in the weights for ``encode(..., unit=True)``."""
+    n = min(STATS_PATCHES, sum(len(a) for a in arrays))
+    x = draw_batch(arrays, np.random.default_rng(STATS_SEED), n, augment=False)
+    return model.encode(x, batch_size=1000).astype(np.float64).mean(0).astype(np.float32)
+
+
 def _finish(model, weights: Path, rec_path: Path, record: dict, training: dict, log, arrays) -> Path:
+    model.feature_mean = feature_mean(model, arrays)
     save_descriptor(model, weights, training=training)
     load_descriptor(weights)  # fail here, not later, if the file is unreadable
-    x = draw_batch(arrays, np.random.default_rng(12345), 8, augment=False)
+    x = draw_batch(arrays, np.random.default_rng(PICTURE_SEED), 8, augment=False)
     save_png(weights.parent / PICTURE, reconstruction_sheet(x, [model.reconstruct(x)]))
     rec_path.write_text(json.dumps(dict(record, complete=True), indent=1))
     print(f"train: wrote {weights}", file=log)

@@ -101,6 +101,32 @@ def test_cae_tanh_features_round_trip_and_bad_activation_is_refused(tmp_path, on
         make_descriptor("cae", 32, feature_activation="relu")
 
 
+@pytest.mark.parametrize("arch", ["cae", "pca"])
+def test_feature_mean_round_trips_and_unit_features_have_length_one(arch, tmp_path, one_thread):
+    m = small(arch, 32)
+    x = random_patches(30)
+    z = m.encode(x)
+    u0 = m.encode(x, unit=True)          # no stored mean: plain unit length
+    assert np.allclose(np.linalg.norm(u0, axis=1), 1, atol=1e-5)
+    assert np.allclose(u0, z / np.linalg.norm(z, axis=1, keepdims=True), atol=1e-6)
+    m.feature_mean = z.mean(0)
+    back = load_descriptor(save_descriptor(m, tmp_path / "m.safetensors"))
+    assert np.array_equal(back.feature_mean, m.feature_mean)
+    u = back.encode(x, unit=True)
+    assert np.array_equal(u, m.normalise(z)) and np.allclose(np.linalg.norm(u, axis=1), 1, atol=1e-5)
+    assert np.allclose(u, (z - z.mean(0)) / np.linalg.norm(z - z.mean(0), axis=1, keepdims=True), atol=1e-5)
+    with pytest.raises(ValueError, match="features"):
+        m.normalise(z[:, :5])
+    # a feature_mean of the wrong length in the metadata is refused, naming the key
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+    with safe_open(str(tmp_path / "m.safetensors"), framework="pt") as f:
+        meta, t = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+    save_file(t, str(tmp_path / "bad.safetensors"), metadata=dict(meta, feature_mean="[1.0, 2.0]"))
+    with pytest.raises(ValueError, match="feature_mean must hold 32"):
+        load_descriptor(tmp_path / "bad.safetensors")
+
+
 def test_pca_recovers_a_low_dimensional_set():
     rng = np.random.default_rng(3)
     basis = rng.normal(size=(20, 4096))
@@ -300,6 +326,8 @@ def test_training_lowers_the_loss_and_fits_pca(tmp_path):
           "lr": 3e-3, "warmup": 5, "lr_schedule": "constant", "log_every": 10, "checkpoint_every": 40}, inputs, tmp_path / "ae", log=log)
     losses = [float(v) for v in re.findall(r"loss ([0-9.]+)", log.getvalue())]
     assert len(losses) == 4 and losses[-1] < 0.7 * losses[0]
+    ae = load_descriptor(tmp_path / "ae" / "descriptor.safetensors")
+    assert ae.feature_mean.shape == (32,) and np.isfinite(ae.feature_mean).all()
     from gen.pngfile import read_png
     sheet = read_png(tmp_path / "ae" / "reconstruction.png")   # inputs over reconstructions
     assert sheet.shape == (2 * 32 * 3, 8 * 64 * 3, 3) and sheet.dtype == np.uint8
