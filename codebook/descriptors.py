@@ -30,6 +30,7 @@ from torch import nn
 
 from codebook.patches import PATCH_SIZE, patch_params
 from gen.conventions import check_shape
+from gen.exrfile import new_file_mode
 
 FORMAT = "patchvote-descriptor"
 FORMAT_VERSION = 1
@@ -205,6 +206,7 @@ def save_safetensors_atomic(tensors: dict, path: Path, meta: dict) -> None:
     os.close(fd)
     try:
         save_file(tensors, tmp, metadata=meta)
+        os.chmod(tmp, new_file_mode())  # mkstemp's (and safetensors') 0o600 would hide the file
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

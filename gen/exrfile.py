@@ -316,12 +316,23 @@ def ensure_writable_dir(path):
     return path
 
 
+def new_file_mode() -> int:
+    """The permission bits a plain ``open(path, "w")`` would give a new file: 0o666 less the
+    umask (temp files from :func:`tempfile.mkstemp` are 0o600, which would hide outputs from
+    other users after the rename)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same folder and an atomic rename."""
+    """Write ``data`` to ``path`` via a temp file in the same folder and an atomic rename; the
+    file gets the usual permissions (:func:`new_file_mode`)."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
     try:
+        os.fchmod(fd, new_file_mode())
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.replace(tmp, path)

@@ -4,8 +4,9 @@
 # Run scripts/make_training_data.sh first. Everything is seeded (seed 0).
 # Every network gets the same schedule: ITERS Adam steps of 128 patches, lr 1e-3 with a 200-step
 # warm-up and cosine decay (codebook/train.py defaults), gradients clipped to norm 1.
-# ARCHS picks the families (default "pca ae cae"); THREADS the torch threads per run. On 2 cores,
-# two runs side by side (THREADS=1 ARCHS=cae & THREADS=1 ARCHS="pca ae") took about 75 minutes.
+# ARCHS picks the families (default "pca ae cae"); THREADS the torch threads per run. On 2 cores
+# one CAE run takes ~20 minutes with 1 thread beside another run (~12 with 2 threads alone), an AE
+# run ~11; the script runs them one after the other.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -21,9 +22,11 @@ for ARCH in $ARCHS; do
       $PY -m codebook.train --inputs out/data/train_patches.npy --out $OUT/pca$F \
           --set architecture='"pca"' feature_dim=$F pca_patches=100000 seed=0
     else
+      EXTRA=""  # the CAE's features go through tanh, like the AE's (README, "Descriptor figures")
+      [ "$ARCH" = cae ] && EXTRA="feature_activation=\"tanh\""
       $PY -m codebook.train --inputs out/data/train_patches.npy --out $OUT/$ARCH$F \
           --set architecture="\"$ARCH\"" feature_dim=$F iterations=$ITERS batch_size=128 lr=0.001 seed=0 \
-                threads=$THREADS log_every=500 checkpoint_every=500
+                threads=$THREADS log_every=500 checkpoint_every=500 $EXTRA
     fi
     if [ "$ARCH$F" = cae128 ]; then
       mkdir -p codebook/weights
