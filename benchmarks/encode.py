@@ -23,7 +23,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from codebook.descriptors import make_descriptor  # noqa: E402
+from codebook.descriptors import load_descriptor, make_descriptor  # noqa: E402
 from codebook.patches import extract_patches, grid_centres  # noqa: E402
 
 
@@ -110,10 +110,11 @@ def main(argv=None) -> None:
     print(f"extract : {n} patches (of {len(centres)} centres) in {t * 1e3:.1f} ms "
           f"({n / t:,.0f} patches/s)")
 
-    print(f"\n-- CAE-128 encoder, {args.patches} random patches --")
-    cae = make_descriptor("cae", 128).eval()
+    print(f"\n-- CAE-128 encoder (the shipped weights), {args.patches} random patches --")
+    cae = load_descriptor().eval()
     macs = cae.encoder_macs()
-    print(f"widths {list(cae.widths)}: {macs / 1e6:.3f} M MAC = {2 * macs / 1e6:.3f} MFLOP per patch")
+    print(f"widths {list(cae.widths)}, features {cae.feature_activation}: {macs / 1e6:.3f} M MAC = "
+          f"{2 * macs / 1e6:.3f} MFLOP per patch")
     print(f"{'variant':<28}{'batch':>7}{'patches/s':>12}{'GFLOP/s':>9}{'% matmul':>10}")
     rows = []
     for layout in ("eager NCHW", "channels-last"):
@@ -140,7 +141,7 @@ def main(argv=None) -> None:
 
     print("\n-- wider CAE-128 variants (channels-last, batch 256 / 512) --")
     for widths in ((8, 16, 16), (8, 16, 32), (16, 32, 32), (16, 32, 64), (32, 64, 64)):
-        m = make_descriptor("cae", 128, widths=widths).eval()
+        m = make_descriptor("cae", 128, widths=widths, feature_activation="tanh").eval()
         mm = m.encoder_macs()
         r = max(encode_rate(m, x, b, args.repeats) for b in (256, 512))
         print(f"widths {str(list(widths)):<14}{mm / 1e6:>7.3f} M MAC{r:>12,.0f} patches/s"

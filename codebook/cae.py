@@ -1,8 +1,9 @@
 """Convolutional autoencoder descriptor (paper, section 3.2 and Fig. 3).
 
 Encoder: 5x5 convolutions with (channel-wise) PReLU, one 2x2 max-pool after the
-first convolution, a fully connected bottleneck of F values (linear, no
-activation: the feature). Convolutions are unpadded ("valid"), so the map
+first convolution, a fully connected bottleneck of F values: the feature, linear
+(``feature_activation="none"``, the default of the class) or through tanh
+(``"tanh"``, as the paper's AE does; the shipped weights use it). Convolutions are unpadded ("valid"), so the map
 shrinks 32 -> 28 -> (pool) 14 -> 10 -> 6 and the bottleneck reads
 ``widths[-1] * 6 * 6`` values.
 
@@ -13,7 +14,7 @@ convolutions (padding 4) 6 -> 10 -> 14 with PReLU, a learned 2x2 up-convolution
 independent of the encoder's: the decoder only runs in training and in the reconstruction
 benchmark, so it can be wide without slowing the features down (None = the default).
 
-Default widths: encoder (8, 16, 32), about 1.55 M multiply-accumulates per patch, chosen so
+Default widths: encoder (8, 16, 32), about 1.56 M multiply-accumulates per patch, chosen so
 that it encodes well over 20,000 patches/s on two CPU cores (benchmarks/encode.py); decoder
 (64, 64, 32). The paper's exact widths are not given in its text. Measured on our training
 patches (README, "Descriptor figures"): with a narrow decoder (mirroring the encoder) or a
@@ -42,6 +43,8 @@ FEATURE_ACTIVATIONS = ("none", "tanh")
 
 class CAE(Descriptor):
     """CAE-F. feature_dim: F. widths: (c1, c2, c3) channels of the three encoder convolutions.
+    decoder_widths: (d1, d2, d3) channels of the decoder (None = DEFAULT_DECODER_WIDTHS).
+    feature_activation: "none" (linear features) or "tanh" (features in (-1, 1)).
 
     ``channels_last`` (runtime switch, not stored): run the convolutions in NHWC,
     which is faster on CPUs with oneDNN; features agree with NCHW to float rounding.

@@ -193,6 +193,8 @@ def save_descriptor(model: Descriptor, path, training="") -> Path:
     }
     if model.feature_mean is not None:
         mean = check_shape("feature_mean", model.feature_mean, (model.feature_dim,), np.float32)
+        if not np.isfinite(mean).all():
+            raise ValueError(f"{path}: model.feature_mean holds non-finite values; not writing it")
         meta["feature_mean"] = json.dumps([float(v) for v in mean])
     path.parent.mkdir(parents=True, exist_ok=True)
     save_safetensors_atomic(tensors, path, meta)
@@ -301,7 +303,7 @@ def load_descriptor(path=None, architecture: str | None = None, feature_dim: int
     config["feature_dim"] = fdim
     try:
         model = make_descriptor(arch, patch=patch, **config)
-    except TypeError as e:
+    except (TypeError, ValueError) as e:
         raise ValueError(f"{path}: config {config} does not fit architecture {arch!r}: {e}") from e
     want = model.state_dict()
     missing = sorted(set(want) - set(tensors))
@@ -321,6 +323,6 @@ def load_descriptor(path=None, architecture: str | None = None, feature_dim: int
             raise ValueError(f"{path}: metadata feature_mean is not a JSON list of numbers: {e}") from e
         if mean.shape != (fdim,) or not np.isfinite(mean).all():
             raise ValueError(f"{path}: metadata feature_mean must hold {fdim} finite numbers, "
-                             f"got shape {mean.shape}")
+                             f"got shape {mean.shape}" + ("" if np.isfinite(mean).all() else " with non-finite values"))
         model.feature_mean = mean
     return model.eval()

@@ -56,6 +56,7 @@ DEFAULTS = {
 }
 WEIGHTS, CHECKPOINT, RECORD = "descriptor.safetensors", "checkpoint.safetensors", "train.json"
 PICTURE = "reconstruction.png"  # 8 pool patches (top) and the model's reconstructions (bottom)
+STATS_PATCHES, STATS_SEED, PICTURE_SEED = 20_000, 54321, 12345  # feature mean and picture samples
 
 
 def full_conf(conf: dict) -> dict:
@@ -69,9 +70,16 @@ def full_conf(conf: dict) -> dict:
             raise ValueError(f"conf: {k} must be >= 1, got {c[k]}")
     if c["lr_schedule"] not in ("cosine", "constant"):
         raise ValueError(f"conf: lr_schedule must be 'cosine' or 'constant', got {c['lr_schedule']!r}")
-    if int(c["warmup"]) < 0 or float(c["clip_grad_norm"]) < 0 or float(c["lr"]) <= 0:
-        raise ValueError(f"conf: need warmup >= 0, clip_grad_norm >= 0, lr > 0; got "
-                         f"{c['warmup']}, {c['clip_grad_norm']}, {c['lr']}")
+    if not 0 <= int(c["warmup"]) < int(c["iterations"]):
+        raise ValueError(f"conf: warmup must be >= 0 and below iterations ({c['iterations']}), got {c['warmup']}")
+    if float(c["clip_grad_norm"]) < 0:
+        raise ValueError(f"conf: clip_grad_norm must be >= 0 (0 = off), got {c['clip_grad_norm']}")
+    if float(c["lr"]) <= 0:
+        raise ValueError(f"conf: lr must be > 0, got {c['lr']}")
+    fa = c["feature_activation"]
+    if fa is not None and (c["architecture"] != "cae" or fa not in ("none", "tanh")):
+        raise ValueError(f"conf: feature_activation is a CAE option, 'none' or 'tanh' (None = 'none'); "
+                         f"got {fa!r} for architecture {c['architecture']!r}")
     return c
 
 
@@ -185,25 +193,34 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
         old = json.loads(rec_path.read_text())
         if {k: old.get(k) for k in record} != record:
             if not overwrite:
-                raise FileExistsError(f"{out} holds a training run with another conf or other inputs; "
-                                      f"pass overwrite=True or choose another output")
-            for p in (weights, ckpt, rec_path):
+                oc, nc = old.get("conf") or {}, record["conf"]
+                diff = sorted(k for k in set(oc) | set(nc) if oc.get(k) != nc.get(k))
+                what = f"conf keys {diff}" if diff else "inputs"
+                raise FileExistsError(f"{out} holds a training run with other {what}; "
+                                      f"pass overwrite=True (--overwrite) or choose another output")
+            for p in (weights, ckpt, rec_path, out / PICTURE):
                 p.unlink(missing_ok=True)
         elif weights.exists() and old.get("complete"):
-            if load_descriptor(weights).feature_mean is None:  # written before feature_mean existed
-                model = load_descriptor(weights)
-                training = json.loads(read_descriptor_metadata(weights)["training"])
+            done = load_descriptor(weights)
+            if done.feature_mean is None:  # written before weights carried their feature mean
+                if c["threads"]:
+                    torch.set_num_threads(int(c["threads"]))
+                training = read_descriptor_metadata(weights)["training"]
+                try:
+                    training = json.loads(training)
+                except ValueError:
+                    pass
                 print(f"train: {weights} is complete; adding its feature mean", file=log)
-                return _finish(model, weights, rec_path, record, training, log, arrays)
+                return _finish(done, weights, rec_path, record, training, log, arrays)
             print(f"train: {weights} is complete", file=log)
             return weights
-    out.mkdir(parents=True, exist_ok=True)
-    rec_path.write_text(json.dumps(dict(record, complete=False), indent=1))
     torch.manual_seed(c["seed"])
     if c["threads"]:
         torch.set_num_threads(int(c["threads"]))
     rng = np.random.default_rng(c["seed"])
-    model = _model(c)
+    model = _model(c)  # before the record: a conf the model refuses leaves nothing behind
+    out.mkdir(parents=True, exist_ok=True)
+    rec_path.write_text(json.dumps(dict(record, complete=False), indent=1))
     training = {"inputs": record["inputs"], "conf": c}
     if c["architecture"] == "pca":
         x = draw_batch(arrays, rng, min(c["pca_patches"], sum(len(a) for a in arrays)), c["augment"])
@@ -249,9 +266,6 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     if step < c["iterations"]:
         return weights
     return _finish(model.eval(), weights, rec_path, record, dict(training, steps=step), log, arrays)
-
-
-STATS_PATCHES, STATS_SEED, PICTURE_SEED = 20_000, 54321, 12345
 
 
 def feature_mean(model, arrays) -> np.ndarray:

@@ -320,8 +320,12 @@ def new_file_mode() -> int:
     """The permission bits a plain ``open(path, "w")`` would give a new file: 0o666 less the
     umask (temp files from :func:`tempfile.mkstemp` are 0o600, which would hide outputs from
     other users after the rename)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
+    try:  # Linux: read the umask without changing it
+        with open("/proc/self/status") as fh:
+            mask = next(int(line.split()[1], 8) for line in fh if line.startswith("Umask:"))
+    except (OSError, StopIteration, ValueError):
+        mask = os.umask(0o022)  # elsewhere: set and restore (not thread-safe for that instant)
+        os.umask(mask)
     return 0o666 & ~mask
 
 

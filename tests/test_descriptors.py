@@ -58,6 +58,13 @@ def test_cae_is_the_papers_architecture_and_fits_the_budget():
     ups = [c for c in m.decoder if isinstance(c, nn.ConvTranspose2d)]
     assert len(ups) == 1 and ups[0].kernel_size == (2, 2) and ups[0].stride == (2, 2)
     assert m.encoder_macs() < 2.0e6  # sized for >= 20k patches/s on 2 CPU cores (1.56 M MAC)
+    m.channels_last = False
+    x = torch.from_numpy(random_patches(8))
+    with torch.no_grad():
+        a = m.features(x)
+        m.channels_last = True
+        b = m.features(x)
+    torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
 def test_cae_initialisation_keeps_the_signal_scale():
@@ -72,13 +79,6 @@ def test_cae_initialisation_keeps_the_signal_scale():
         for name, v in (("features", z), ("reconstruction", y)):
             ratio = float(v.std() / x.std())
             assert 0.2 < ratio < 5, (name, ratio)
-    m.channels_last = False
-    x = torch.from_numpy(random_patches(8))
-    with torch.no_grad():
-        a = m.features(x)
-        m.channels_last = True
-        b = m.features(x)
-    torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
 def test_ae_uses_tanh_layers():
@@ -279,11 +279,21 @@ def test_training_resumes_bit_identically_and_refuses_other_conf(tmp_path, one_t
     a, b = load_descriptor(w_full, architecture="cae", feature_dim=32), load_descriptor(w_split)
     for k, v in a.state_dict().items():
         assert torch.equal(v, b.state_dict()[k]), k
+    assert np.array_equal(a.feature_mean, b.feature_mean)
     assert json.loads(read_descriptor_metadata(w_full)["training"])["steps"] == 6
     assert main(conf, inputs, tmp_path / "full", log=io.StringIO()) == w_full   # complete: no-op
-    with pytest.raises(FileExistsError, match="overwrite"):
+    with pytest.raises(FileExistsError, match=r"conf keys \['lr'\].*overwrite"):
         main(dict(conf, lr=1e-2), inputs, tmp_path / "full", log=io.StringIO())
-    main(dict(conf, iterations=2), inputs, tmp_path / "full", overwrite=True, log=io.StringIO())
+    # a complete run whose weights predate the stored feature mean gets it added, nothing else changes
+    b.feature_mean = None
+    save_descriptor(b, w_split, training=read_descriptor_metadata(w_split)["training"])
+    log = io.StringIO()
+    assert main(conf, inputs, tmp_path / "split", log=log) == w_split
+    assert "adding its feature mean" in log.getvalue()
+    c = load_descriptor(w_split)
+    assert np.array_equal(c.feature_mean, a.feature_mean)
+    assert all(torch.equal(v, c.state_dict()[k]) for k, v in a.state_dict().items())
+    main(dict(conf, iterations=2, warmup=1), inputs, tmp_path / "full", overwrite=True, log=io.StringIO())
     with pytest.raises(ValueError, match="unknown keys"):
         main(dict(conf, learning_rate=1), inputs, tmp_path / "x")
 
@@ -314,6 +324,12 @@ def test_learning_rate_warms_up_then_decays():
         full_conf({"lr_schedule": "step"})
     with pytest.raises(ValueError, match="warmup"):
         full_conf({"warmup": -1})
+    with pytest.raises(ValueError, match="below iterations"):
+        full_conf({"warmup": 200, "iterations": 100})
+    with pytest.raises(ValueError, match="feature_activation"):
+        full_conf({"architecture": "ae", "feature_activation": "tanh"})
+    with pytest.raises(ValueError, match="feature_activation"):
+        full_conf({"feature_activation": "relu"})
 
 
 def test_training_lowers_the_loss_and_fits_pca(tmp_path):
