@@ -9,5 +9,6 @@
   (safetensors; ``load_descriptor()`` gives the shipped CAE-128); models in
   :mod:`codebook.cae`, :mod:`codebook.ae`, :mod:`codebook.pca`.
 * :mod:`codebook.pool`: random training patches cut from BOP scenes and rendered views.
+* :mod:`codebook.picture`: patch pictures (inputs over reconstructions).
 * :mod:`codebook.train`: the training stage (Adam, augmentations, resumable checkpoints).
 """
