@@ -28,10 +28,14 @@ for ARCH in $ARCHS; do
           --set architecture="\"$ARCH\"" feature_dim=$F iterations=$ITERS batch_size=128 lr=0.001 seed=0 \
                 threads=$THREADS log_every=500 checkpoint_every=500 $EXTRA
     fi
-    if [ "$ARCH$F" = cae128 ]; then
-      mkdir -p codebook/weights
-      cp $OUT/cae128/descriptor.safetensors codebook/weights/cae128.safetensors
-      echo "installed codebook/weights/cae128.safetensors"
-    fi
   done
 done
+# The shipped default: the same CAE-128 trained 3x longer (18,000 steps, 2 threads: ~37 minutes).
+if [[ " $ARCHS " == *" cae "* ]]; then
+  $PY -m codebook.train --inputs out/data/train_patches.npy --out ${OUT}_default/cae128 \
+      --set architecture='"cae"' feature_dim=128 feature_activation='"tanh"' iterations=18000 \
+            batch_size=128 lr=0.001 seed=0 threads=2 log_every=1000 checkpoint_every=1000
+  mkdir -p codebook/weights
+  cp ${OUT}_default/cae128/descriptor.safetensors codebook/weights/cae128.safetensors
+  echo "installed codebook/weights/cae128.safetensors"
+fi
