@@ -3,8 +3,8 @@
 Encoder: 5x5 convolutions with (channel-wise) PReLU, one 2x2 max-pool after the
 first convolution, a fully connected bottleneck of F values: the feature, linear
 (``feature_activation="none"``, the default of the class) or through tanh
-(``"tanh"``, as the paper's AE does; the shipped weights use it). Convolutions are unpadded ("valid"), so the map
-shrinks 32 -> 28 -> (pool) 14 -> 10 -> 6 and the bottleneck reads
+(``"tanh"``, as the paper's AE does; the shipped weights use it). Convolutions are
+unpadded ("valid"), so the map shrinks 32 -> 28 -> (pool) 14 -> 10 -> 6 and the bottleneck reads
 ``widths[-1] * 6 * 6`` values.
 
 Decoder: fully connected F -> d1 * 6 * 6 with PReLU, "full" 5x5

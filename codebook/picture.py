@@ -21,10 +21,7 @@ def reconstruction_sheet(inputs: np.ndarray, rows: list, scale: int = 3) -> np.n
     """inputs: (n, 4, 32, 32) float32; rows: list of (n, 4, 32, 32) float32 reconstructions.
     Returns (32 * scale * (1 + len(rows)), 64 * scale * n, 3) uint8: the inputs on top, one row
     per reconstruction below, each pixel repeated ``scale`` times."""
-    inputs = np.asarray(inputs)
-    n = check_shape("inputs", inputs, (None, 4, 32, 32)).shape[0]
-    sheet = []
-    for i, r in enumerate([inputs] + list(rows)):
-        check_shape(f"rows[{i - 1}]" if i else "inputs", np.asarray(r), (n, 4, 32, 32))
-        sheet.append(np.concatenate([patch_tile(p) for p in np.asarray(r)], 1))
+    inputs = check_shape("inputs", inputs, (None, 4, 32, 32))
+    arrays = [inputs] + [check_shape(f"rows[{i}]", r, inputs.shape) for i, r in enumerate(rows)]
+    sheet = [np.concatenate([patch_tile(p) for p in a], 1) for a in arrays]
     return np.kron(np.concatenate(sheet, 0), np.ones((scale, scale, 1), np.uint8))

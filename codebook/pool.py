@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gen.exrfile import atomic_write_bytes
+
 from .patches import extract_patches
 
 DEFAULTS = {"patches_per_frame": 1000, "object_share": 0.5, "max_frames": None, "seed": 0,
@@ -148,7 +150,7 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) ->
         for t in (tmp, tmp.with_name(tmp.name + ".2")):
             if t.exists():
                 t.unlink()
-    rec_path.write_text(json.dumps(dict(record, patches=pos, per_frame=counts), indent=1))
+    atomic_write_bytes(rec_path, json.dumps(dict(record, patches=pos, per_frame=counts), indent=1).encode())
     return output
 
 

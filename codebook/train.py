@@ -39,6 +39,7 @@ import torch
 from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, read_descriptor_metadata,
                                   save_descriptor, save_safetensors_atomic)
 from codebook.picture import reconstruction_sheet
+from gen.exrfile import atomic_write_bytes
 from gen.preview import save_png
 
 DEFAULTS = {
@@ -189,6 +190,7 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     arrays = open_inputs(inputs)
     record = json.loads(json.dumps({"conf": c, "inputs": _describe(inputs, arrays)}))
     rec_path, weights, ckpt = out / RECORD, out / WEIGHTS, out / CHECKPOINT
+    refinish = None  # the stored training description of a complete run that lacks its feature mean
     if rec_path.exists():
         old = json.loads(rec_path.read_text())
         if {k: old.get(k) for k in record} != record:
@@ -201,26 +203,21 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
             for p in (weights, ckpt, rec_path, out / PICTURE):
                 p.unlink(missing_ok=True)
         elif weights.exists() and old.get("complete"):
-            done = load_descriptor(weights)
-            if done.feature_mean is None:  # written before weights carried their feature mean
-                if c["threads"]:
-                    torch.set_num_threads(int(c["threads"]))
-                training = read_descriptor_metadata(weights)["training"]
-                try:
-                    training = json.loads(training)
-                except ValueError:
-                    pass
-                print(f"train: {weights} is complete; adding its feature mean", file=log)
-                return _finish(done, weights, rec_path, record, training, log, arrays)
-            print(f"train: {weights} is complete", file=log)
-            return weights
-    torch.manual_seed(c["seed"])
+            meta = read_descriptor_metadata(weights)  # the header only
+            if "feature_mean" in meta:
+                print(f"train: {weights} is complete", file=log)
+                return weights
+            refinish = meta["training"]  # written before weights carried their feature mean
     if c["threads"]:
         torch.set_num_threads(int(c["threads"]))
+    if refinish is not None:
+        print(f"train: {weights} is complete; adding its feature mean", file=log)
+        return _finish(load_descriptor(weights), weights, rec_path, record, refinish, log, arrays)
+    torch.manual_seed(c["seed"])
     rng = np.random.default_rng(c["seed"])
     model = _model(c)  # before the record: a conf the model refuses leaves nothing behind
     out.mkdir(parents=True, exist_ok=True)
-    rec_path.write_text(json.dumps(dict(record, complete=False), indent=1))
+    atomic_write_bytes(rec_path, json.dumps(dict(record, complete=False), indent=1).encode())
     training = {"inputs": record["inputs"], "conf": c}
     if c["architecture"] == "pca":
         x = draw_batch(arrays, rng, min(c["pca_patches"], sum(len(a) for a in arrays)), c["augment"])
@@ -276,13 +273,15 @@ def feature_mean(model, arrays) -> np.ndarray:
     return model.encode(x, batch_size=1000).astype(np.float64).mean(0).astype(np.float32)
 
 
-def _finish(model, weights: Path, rec_path: Path, record: dict, training: dict, log, arrays) -> Path:
+def _finish(model, weights: Path, rec_path: Path, record: dict, training, log, arrays) -> Path:
+    """Store the feature mean, write the weights (``training``: dict, or the stored JSON text)
+    and the picture, and mark the record complete."""
     model.feature_mean = feature_mean(model, arrays)
     save_descriptor(model, weights, training=training)
     load_descriptor(weights)  # fail here, not later, if the file is unreadable
     x = draw_batch(arrays, np.random.default_rng(PICTURE_SEED), 8, augment=False)
     save_png(weights.parent / PICTURE, reconstruction_sheet(x, [model.reconstruct(x)]))
-    rec_path.write_text(json.dumps(dict(record, complete=True), indent=1))
+    atomic_write_bytes(rec_path, json.dumps(dict(record, complete=True), indent=1).encode())
     print(f"train: wrote {weights}", file=log)
     return weights
 

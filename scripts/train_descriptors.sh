@@ -2,7 +2,7 @@
 # Train the descriptors (PCA, AE, CAE at F = 32, 64, 128, 256) on random patches of the synthetic
 # training scenes, and install CAE-128 as the shipped default (codebook/weights/cae128.safetensors).
 # Run scripts/make_training_data.sh first. Everything is seeded (seed 0).
-# Every network gets the same schedule: ITERS Adam steps of 128 patches, lr 1e-3 with a 200-step
+# Every comparison network gets the same schedule: ITERS Adam steps of 128 patches, lr 1e-3 with a 200-step
 # warm-up and cosine decay (codebook/train.py defaults), gradients clipped to norm 1.
 # ARCHS picks the families (default "pca ae cae"); THREADS the torch threads per run. On 2 cores
 # one CAE run takes ~20 minutes with 1 thread beside another run (~12 with 2 threads alone), an AE
