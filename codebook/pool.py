@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.exrfile import atomic_write_bytes
+from gen.fileio import atomic_write_bytes
 
 from .patches import extract_patches
 

@@ -26,6 +26,7 @@ CAE side by side on held-out patches.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -39,7 +40,7 @@ import torch
 from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, read_descriptor_metadata,
                                   save_descriptor, save_safetensors_atomic)
 from codebook.picture import reconstruction_sheet
-from gen.exrfile import atomic_write_bytes
+from gen.fileio import atomic_write_bytes
 from gen.preview import save_png
 
 DEFAULTS = {
@@ -54,6 +55,9 @@ DEFAULTS = {
     # sigmas in normalised units (depth: 0.02 = 1 mm at m = 50 mm), holes: share of pixels set to +1 (far)
     "noise": {"color_sigma": 0.02, "depth_sigma": 0.02, "holes": 0.005},
     "device": "cpu", "threads": 0,
+    # start from these weights (a descriptor file of the same architecture and config) instead of
+    # a fresh initialisation: fine-tuning, or continuing a finished run with a new schedule
+    "init_weights": None,
 }
 WEIGHTS, CHECKPOINT, RECORD = "descriptor.safetensors", "checkpoint.safetensors", "train.json"
 PICTURE = "reconstruction.png"  # 8 pool patches (top) and the model's reconstructions (bottom)
@@ -81,6 +85,8 @@ def full_conf(conf: dict) -> dict:
     if fa is not None and (c["architecture"] != "cae" or fa not in ("none", "tanh")):
         raise ValueError(f"conf: feature_activation is a CAE option, 'none' or 'tanh' (None = 'none'); "
                          f"got {fa!r} for architecture {c['architecture']!r}")
+    if c["init_weights"] is not None and c["architecture"] == "pca":
+        raise ValueError("conf: init_weights is for the CAE and AE (PCA is fitted, not trained)")
     return c
 
 
@@ -117,6 +123,24 @@ def _describe(inputs, arrays) -> list:
 def _model(c: dict):
     kw = {k: c[k] for k in ("widths", "hidden", "decoder_widths", "feature_activation") if c[k] is not None}
     return make_descriptor(c["architecture"], c["feature_dim"], **kw)
+
+
+def _init_from(model, path) -> None:
+    """Copy the weights of descriptor file ``path`` into ``model`` (same architecture and config,
+    else ValueError naming both)."""
+    p = Path(path)
+    src = load_descriptor(p)
+    if (src.architecture, src.config()) != (model.architecture, model.config()):
+        raise ValueError(f"conf init_weights: {p} holds {src.architecture} {src.config()}, but this run "
+                         f"trains {model.architecture} {model.config()}; give weights of the same model")
+    model.load_state_dict(src.state_dict())
+
+
+def _file_id(path) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"conf init_weights: {p} is not a file; give a descriptor .safetensors")
+    return {"path": str(p.resolve()), "sha256": hashlib.sha256(p.read_bytes()).hexdigest()}
 
 
 def add_noise(x: np.ndarray, rng: np.random.Generator, noise: dict | None) -> np.ndarray:
@@ -188,14 +212,19 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     c = full_conf(conf)
     out = Path(output)
     arrays = open_inputs(inputs)
-    record = json.loads(json.dumps({"conf": c, "inputs": _describe(inputs, arrays)}))
+    record = {"conf": c, "inputs": _describe(inputs, arrays)}
+    if c["init_weights"] is not None:  # the starting weights' hash: a changed file is another run
+        record["init"] = _file_id(c["init_weights"])
+    record = json.loads(json.dumps(record))
     rec_path, weights, ckpt = out / RECORD, out / WEIGHTS, out / CHECKPOINT
     refinish = None  # the stored training description of a complete run that lacks its feature mean
     if rec_path.exists():
         old = json.loads(rec_path.read_text())
+        # conf keys added since the record was written take their default (what the run used)
+        old["conf"] = {k: (old.get("conf") or {}).get(k, DEFAULTS[k]) for k in DEFAULTS} | (old.get("conf") or {})
         if {k: old.get(k) for k in record} != record:
             if not overwrite:
-                oc, nc = old.get("conf") or {}, record["conf"]
+                oc, nc = old["conf"], record["conf"]
                 diff = sorted(k for k in set(oc) | set(nc) if oc.get(k) != nc.get(k))
                 what = f"conf keys {diff}" if diff else "inputs"
                 raise FileExistsError(f"{out} holds a training run with other {what}; "
@@ -216,9 +245,11 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     torch.manual_seed(c["seed"])
     rng = np.random.default_rng(c["seed"])
     model = _model(c)  # before the record: a conf the model refuses leaves nothing behind
+    if c["init_weights"] is not None:
+        _init_from(model, c["init_weights"])  # a checkpoint, if any, replaces these below
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(rec_path, json.dumps(dict(record, complete=False), indent=1).encode())
-    training = {"inputs": record["inputs"], "conf": c}
+    training = {k: record[k] for k in ("inputs", "conf", "init") if k in record}
     if c["architecture"] == "pca":
         x = draw_batch(arrays, rng, min(c["pca_patches"], sum(len(a) for a in arrays)), c["augment"])
         model.fit(x)

@@ -6,5 +6,5 @@ Python; ``blender_scene`` and ``blender_tabletop`` need ``bpy`` and run only the
 else is host-side (trimesh, pymeshlab, OpenEXR, Pillow, scipy).
 """
 
-BLENDER_SAFE = ("conventions", "viewsampling", "exrfile", "presets", "plyfile", "viewfile", "bop", "pngfile",
+BLENDER_SAFE = ("conventions", "viewsampling", "fileio", "exrfile", "presets", "plyfile", "viewfile", "bop", "pngfile",
                 "sensor", "bopwrite", "scene_layout")

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .conventions import check_intrinsics
-from .exrfile import atomic_write_bytes
+from .fileio import atomic_write_bytes
 
 
 class BopError(ValueError):

@@ -41,7 +41,8 @@ import numpy as np
 
 from .bop import mask_bbox, write_json, write_models_info
 from .conventions import check_intrinsics, check_shape
-from .exrfile import atomic_write_bytes, read_exr, write_exr
+from .exrfile import read_exr, write_exr
+from .fileio import atomic_write_bytes
 from .pngfile import write_png
 
 SCENE_JSON = ("scene_gt_info.json", "scene_gt.json", "scene_camera.json")   # in writing order

@@ -14,12 +14,12 @@ naming the file and the feature.
 """
 from __future__ import annotations
 
-import os
 import struct
-import tempfile
 import zlib
 
 import numpy as np
+
+from .fileio import atomic_write_bytes
 
 MAGIC = 20000630
 PIXEL_TYPES = {0: ("UINT", np.dtype("<u4")), 1: ("HALF", np.dtype("<f2")), 2: ("FLOAT", np.dtype("<f4"))}
@@ -299,48 +299,3 @@ def write_exr(path, channels: dict, display_size: tuple[int, int], origin: tuple
     payload = head + struct.pack(f"<{nblocks}Q", *offsets) + b"".join(blocks)
     atomic_write_bytes(path, payload)
     return len(payload)
-
-
-def ensure_writable_dir(path):
-    """Create folder ``path`` if needed and check that files can be written in it; returns ``path``.
-    Raises PermissionError naming the folder otherwise."""
-    try:
-        os.makedirs(path, exist_ok=True)
-        probe = os.path.join(path, ".write-test")
-        with open(probe, "wb"):
-            pass
-        os.unlink(probe)
-    except OSError as exc:
-        raise PermissionError(f"output folder {path} cannot be created or written ({exc}); "
-                              f"choose another --out") from exc
-    return path
-
-
-def new_file_mode() -> int:
-    """The permission bits a plain ``open(path, "w")`` would give a new file: 0o666 less the
-    umask (temp files from :func:`tempfile.mkstemp` are 0o600, which would hide outputs from
-    other users after the rename)."""
-    try:  # Linux: read the umask without changing it
-        with open("/proc/self/status") as fh:
-            mask = next(int(line.split()[1], 8) for line in fh if line.startswith("Umask:"))
-    except (OSError, StopIteration, ValueError):
-        mask = os.umask(0o022)  # elsewhere: set and restore (not thread-safe for that instant)
-        os.umask(mask)
-    return 0o666 & ~mask
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same folder and an atomic rename; the
-    file gets the usual permissions (:func:`new_file_mode`)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
-    try:
-        os.fchmod(fd, new_file_mode())
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

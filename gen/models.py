@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .conventions import detect_units, unit_scale
-from .exrfile import atomic_write_bytes
+from .fileio import atomic_write_bytes
 
 FORMATS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
 

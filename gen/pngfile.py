@@ -1,6 +1,6 @@
 """A small, dependency-free PNG reader and writer (zlib + struct + numpy).
 
-Blender-safe: imports only numpy and the standard library (and :mod:`gen.exrfile` for the
+Blender-safe: imports only numpy and the standard library (and :mod:`gen.fileio` for the
 atomic write), so the scene renderer can write BOP ``rgb/``, ``depth/`` and ``mask/`` images
 from inside Blender's own Python, which has no PIL.
 
@@ -18,7 +18,7 @@ import zlib
 
 import numpy as np
 
-from .exrfile import atomic_write_bytes
+from .fileio import atomic_write_bytes
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}          # PNG colour type -> samples per pixel

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .exrfile import atomic_write_bytes
+from .fileio import atomic_write_bytes
 
 
 def depth_to_grey(depth: np.ndarray) -> np.ndarray:

@@ -36,7 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from gen import conventions, presets, viewsampling  # noqa: E402
-from gen.exrfile import atomic_write_bytes, ensure_writable_dir, read_exr  # noqa: E402
+from gen.exrfile import read_exr  # noqa: E402
+from gen.fileio import atomic_write_bytes, ensure_writable_dir  # noqa: E402
 
 VIEWS_FORMAT = "patchvote-views/1"
 

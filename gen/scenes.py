@@ -14,7 +14,7 @@ from pathlib import Path
 from . import presets
 from .blender import run_script
 from .bop import write_models_info
-from .exrfile import ensure_writable_dir
+from .fileio import ensure_writable_dir
 from .models import Model, load_model, model_info, save_ply, save_prepared
 
 

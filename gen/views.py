@@ -16,7 +16,7 @@ import numpy as np
 
 from .blender import run_script
 from .conventions import backproject
-from .exrfile import atomic_write_bytes, ensure_writable_dir
+from .fileio import atomic_write_bytes, ensure_writable_dir
 from .models import Model, load_model, model_info, repair, save_prepared
 from .viewfile import read_view
 

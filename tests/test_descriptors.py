@@ -354,3 +354,57 @@ def test_training_lowers_the_loss_and_fits_pca(tmp_path):
     np.save(tmp_path / "bad.npy", np.zeros((3, 4, 32, 32)))
     with pytest.raises(ValueError, match="float32"):
         main({"architecture": "pca"}, [tmp_path / "bad.npy"], tmp_path / "bad")
+
+
+def test_fine_tuning_starts_from_the_given_weights_and_refuses_another_model(tmp_path, one_thread):
+    import io
+    import re
+    from codebook.train import main
+
+    def run(conf, out):
+        log = io.StringIO()
+        w = main(conf, inputs, tmp_path / out, log=log)
+        return w, float(re.findall(r"loss ([0-9.]+)", log.getvalue())[-1])
+
+    inputs = _write_inputs(tmp_path)
+    conf = {"architecture": "ae", "hidden": 64, "feature_dim": 32, "iterations": 60, "batch_size": 32,
+            "lr": 3e-3, "warmup": 5, "lr_schedule": "constant", "log_every": 10, "checkpoint_every": 60,
+            "seed": 1}
+    first, _ = run(conf, "first")
+    # one step at a negligible rate: from the given weights it stays on them, from scratch it does not
+    tune = dict(conf, iterations=1, warmup=0, lr=1e-9, seed=2, init_weights=str(first))
+    tuned, tuned_loss = run(tune, "tuned")
+    fresh, fresh_loss = run(dict(tune, init_weights=None), "fresh")
+    a, b, c = (load_descriptor(w).state_dict() for w in (first, tuned, fresh))
+    assert max(float((v - b[k]).abs().max()) for k, v in a.items()) < 1e-6
+    assert max(float((v - c[k]).abs().max()) for k, v in a.items()) > 1e-3
+    assert tuned_loss < 0.8 * fresh_loss
+    # the training record names the starting weights and their hash
+    training = json.loads(read_descriptor_metadata(tuned)["training"])
+    assert len(training["init"]["sha256"]) == 64 and training["conf"]["init_weights"] == str(first)
+    assert main(tune, inputs, tmp_path / "tuned", log=io.StringIO()) == tuned   # complete: no-op
+    # the starting file changed: another run, refused without overwrite
+    save_descriptor(load_descriptor(fresh), first, training="")
+    with pytest.raises(FileExistsError, match="overwrite"):
+        main(tune, inputs, tmp_path / "tuned", log=io.StringIO())
+    with pytest.raises(ValueError, match=r"init_weights.*same model"):
+        main(dict(tune, hidden=32), inputs, tmp_path / "other", log=io.StringIO())
+    assert not (tmp_path / "other").exists()
+    with pytest.raises(FileNotFoundError, match="init_weights"):
+        main(dict(tune, init_weights=str(tmp_path / "missing.safetensors")), inputs, tmp_path / "m")
+    with pytest.raises(ValueError, match="init_weights.*PCA"):
+        main({"architecture": "pca", "init_weights": str(first)}, inputs, tmp_path / "p")
+
+
+def test_a_record_written_before_a_conf_key_existed_still_matches(tmp_path, one_thread):
+    import io
+    from codebook.train import RECORD, main
+    inputs = _write_inputs(tmp_path)
+    conf = {"architecture": "ae", "hidden": 16, "feature_dim": 8, "iterations": 2, "batch_size": 8,
+            "warmup": 1, "log_every": 1, "checkpoint_every": 1}
+    w = main(conf, inputs, tmp_path / "run", log=io.StringIO())
+    rec = json.loads((tmp_path / "run" / RECORD).read_text())
+    del rec["conf"]["init_weights"]                     # as records of older versions are
+    (tmp_path / "run" / RECORD).write_text(json.dumps(rec))
+    log = io.StringIO()
+    assert main(conf, inputs, tmp_path / "run", log=log) == w and "is complete" in log.getvalue()

@@ -100,7 +100,7 @@ def test_atomic_writes_get_the_usual_permissions_not_mkstemps_0600(tmp_path):
     import stat
 
     from codebook.descriptors import make_descriptor, save_descriptor
-    from gen.exrfile import atomic_write_bytes
+    from gen.fileio import atomic_write_bytes
     old = os.umask(0o022)
     try:
         atomic_write_bytes(tmp_path / "a.json", b"{}")
