@@ -4,8 +4,10 @@
 
 Prints the machine, the GFLOP/s of a large float32 matmul (the ceiling), the CAE-128
 encoder throughput (patches/s) and achieved GFLOP/s for eager NCHW, channels-last
-and torch.compile at several batch sizes, wider CAE variants, the AE and PCA
-baselines, and the time to cut the patches of a 640x480 frame at step 8.
+and torch.compile at several batch sizes, ONNX Runtime in float32 and int8 (dynamic and static
+quantisation; only when ``onnxruntime`` and ``onnx`` are installed, they are not dependencies),
+wider CAE variants, the AE and PCA baselines, and the time to cut the patches of a 640x480 frame
+at step 8.
 Inputs are random (throughput does not depend on the values). Times are the best
 of ``--repeats`` runs; the load average is printed because other processes skew them.
 """
@@ -72,6 +74,52 @@ def compiled_rate(model, x: np.ndarray, batch: int, repeats: int) -> tuple[float
     return len(xt) / best_time(run, repeats), diff
 
 
+def onnx_rates(model, x: np.ndarray, batch: int, repeats: int, threads: int, folder: Path) -> list:
+    """[(variant, patches/s, max |feature - eager feature|)] for ONNX Runtime float32, dynamic int8
+    and static int8 (QDQ, calibrated on 512 of the patches). Raises ImportError without
+    onnxruntime / onnx."""
+    import onnxruntime as ort
+    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType, quantize_dynamic,
+                                          quantize_static)
+
+    class Encoder(torch.nn.Module):
+        def __init__(self, m):
+            super().__init__()
+            self.m = m
+
+        def forward(self, t):
+            return self.m.features(t)
+
+    class Calibration(CalibrationDataReader):
+        def __init__(self):
+            self.batches = iter([{"x": x[i:i + 128]} for i in range(0, 512, 128)])
+
+        def get_next(self):
+            return next(self.batches, None)
+
+    folder.mkdir(parents=True, exist_ok=True)
+    fp32, dyn, sta = folder / "cae.onnx", folder / "cae_int8_dynamic.onnx", folder / "cae_int8_static.onnx"
+    model.channels_last = False
+    torch.onnx.export(Encoder(model), (torch.from_numpy(x[:2]),), str(fp32), dynamo=False, opset_version=17,
+                      input_names=["x"], output_names=["f"], dynamic_axes={"x": {0: "n"}, "f": {0: "n"}})
+    quantize_dynamic(str(fp32), str(dyn), weight_type=QuantType.QInt8)
+    quantize_static(str(fp32), str(sta), Calibration(), quant_format=QuantFormat.QDQ,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+    ref = model.encode(x, batch_size=batch)
+    rows = []
+    for name, path in (("onnxruntime float32", fp32), ("onnxruntime int8 dynamic", dyn),
+                       ("onnxruntime int8 static", sta)):
+        so = ort.SessionOptions()
+        so.intra_op_num_threads, so.inter_op_num_threads = threads, 1
+        sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+        def run():
+            return np.concatenate([sess.run(None, {"x": x[i:i + batch]})[0] for i in range(0, len(x), batch)])
+
+        rows.append((name, len(x) / best_time(run, repeats), float(np.abs(run() - ref).max())))
+    return rows
+
+
 def synthetic_frame(h: int = 480, w: int = 640):
     """A tilted textured plane at ~600 mm with 5% depth holes: rgb uint8, depth mm, K."""
     K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
@@ -135,6 +183,14 @@ def main(argv=None) -> None:
                       f"   (compile+bench {time.perf_counter() - t0:.0f} s, max |diff| {diff:.1e})")
             except Exception as e:  # inductor needs a C++ toolchain; report, do not fail
                 print(f"{layout:<28} torch.compile failed: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
+    try:
+        for name, r, diff in onnx_rates(cae, x, 256, args.repeats, args.threads,
+                                        Path(__file__).resolve().parent / "out" / "onnx"):
+            g = r * 2 * macs / 1e9
+            print(f"{name:<28}{256:>7}{r:>12,.0f}{g:>9.1f}{100 * g / peak:>9.1f}%   (max |diff| {diff:.1e})")
+    except ImportError as e:
+        print(f"onnxruntime: skipped ({e}; pip install onnxruntime onnx to time it)")
+    cae.channels_last = True
     best = max(rows, key=lambda r: r[2])
     print(f"best eager: {best[0]}, batch {best[1]}: {best[2]:,.0f} patches/s "
           f"({'meets' if best[2] >= 20000 else 'MISSES'} the 20,000 patches/s target)")

@@ -30,12 +30,18 @@ for ARCH in $ARCHS; do
     fi
   done
 done
-# The shipped default: the same CAE-128 trained 3x longer (18,000 steps, 2 threads: ~37 minutes).
+# The shipped default: the same CAE-128 trained 3x longer (18,000 steps, 2 threads: ~37 minutes),
+# then fine-tuned from there with a fresh schedule (30,000 steps at lr 5e-4 with warm-up and cosine
+# decay, seed 1 so it draws other batches: ~62 minutes), 48,000 steps in all.
 if [[ " $ARCHS " == *" cae "* ]]; then
   $PY -m codebook.train --inputs out/data/train_patches.npy --out ${OUT}_default/cae128 \
       --set architecture='"cae"' feature_dim=128 feature_activation='"tanh"' iterations=18000 \
             batch_size=128 lr=0.001 seed=0 threads=2 log_every=1000 checkpoint_every=1000
+  $PY -m codebook.train --inputs out/data/train_patches.npy --out ${OUT}_default/cae128_ft \
+      --set architecture='"cae"' feature_dim=128 feature_activation='"tanh"' iterations=30000 \
+            batch_size=128 lr=0.0005 seed=1 threads=2 log_every=500 checkpoint_every=1000 \
+            init_weights="\"${OUT}_default/cae128/descriptor.safetensors\""
   mkdir -p codebook/weights
-  cp ${OUT}_default/cae128/descriptor.safetensors codebook/weights/cae128.safetensors
+  cp ${OUT}_default/cae128_ft/descriptor.safetensors codebook/weights/cae128.safetensors
   echo "installed codebook/weights/cae128.safetensors"
 fi
