@@ -10,7 +10,8 @@ scenes 90-91 (sensor model on, never seen in training) centred on an annotated o
 for 4,500 queries (about one 640x480 frame at step 8), k = 3, and how often a neighbour (k = 1 /
 k = 3) is of the right object, and of the right object within 10 mm of the same surface point and
 30 degrees of the same viewpoint; for approximate indices also the share of queries whose first
-neighbour is the exact one (recall@1). With unit features, L2 order = inner-product order.
+neighbour is the exact one (recall@1). With unit features, L2 order = inner-product order. Exact
+search is timed twice: faiss's flat index and one torch matmul + topk per block of queries.
 """
 from __future__ import annotations
 
@@ -52,8 +53,26 @@ def indices(dim: int, n: int) -> list:
         return make
 
     return [("exact (IndexFlatIP)", lambda: faiss.IndexFlatIP(dim)),
+            ("exact (torch mm + topk)", TorchExact),
             ("HNSW32, efSearch 32", hnsw(32)), ("HNSW32, efSearch 128", hnsw(128)),
             (f"IVF{nlist}, nprobe 8", ivf(8)), (f"IVF{nlist}, nprobe 32", ivf(32))]
+
+
+class TorchExact:
+    """Exact inner-product search as one float32 matmul and topk per block of queries: the
+    baseline to beat for faiss's flat index (same results up to ties)."""
+    is_trained = True
+
+    def __init__(self, block: int = 1024):
+        self.block, self.base = block, None
+
+    def add(self, x):
+        self.base = torch.from_numpy(np.ascontiguousarray(x, np.float32))
+
+    def search(self, q, k):
+        out = [torch.topk(torch.from_numpy(q[i:i + self.block]) @ self.base.T, k, dim=1)
+               for i in range(0, len(q), self.block)]
+        return (torch.cat([o.values for o in out]).numpy(), torch.cat([o.indices for o in out]).numpy())
 
 
 def main():
