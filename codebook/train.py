@@ -19,7 +19,9 @@ random generator state go to ``output/checkpoint.safetensors`` (atomically); a
 later call with the same conf and inputs continues from there and ends with
 weights bit-identical to an uninterrupted run (same thread count). A call whose
 conf or inputs differ from what ``output/train.json`` records raises
-FileExistsError unless ``overwrite``. Progress and loss are printed to ``log``. At the end,
+FileExistsError unless ``overwrite``. ``init_weights`` starts a run from the weights of an
+existing descriptor file of the same model (fine-tuning, or continuing a finished run under a new
+schedule); the record holds that file's sha256, so a changed file is another run. Progress and loss are printed to ``log``. At the end,
 ``output/reconstruction.png`` shows 8 patches of the inputs (top row; colour | depth) and the
 model's reconstructions of them (bottom row); ``benchmarks/reconstruction.py`` draws PCA, AE and
 CAE side by side on held-out patches.
@@ -59,6 +61,9 @@ DEFAULTS = {
     # a fresh initialisation: fine-tuning, or continuing a finished run with a new schedule
     "init_weights": None,
 }
+# conf keys added after records were first written, with the default that reproduces what runs
+# before them did: a record without such a key still matches (other new keys changed behaviour)
+ADDED_KEYS = {"init_weights": None}
 WEIGHTS, CHECKPOINT, RECORD = "descriptor.safetensors", "checkpoint.safetensors", "train.json"
 PICTURE = "reconstruction.png"  # 8 pool patches (top) and the model's reconstructions (bottom)
 STATS_PATCHES, STATS_SEED, PICTURE_SEED = 20_000, 54321, 12345  # feature mean and picture samples
@@ -130,9 +135,10 @@ def _init_from(model, path) -> None:
     else ValueError naming both)."""
     p = Path(path)
     src = load_descriptor(p)
-    if (src.architecture, src.config()) != (model.architecture, model.config()):
-        raise ValueError(f"conf init_weights: {p} holds {src.architecture} {src.config()}, but this run "
-                         f"trains {model.architecture} {model.config()}; give weights of the same model")
+    if (src.architecture, src.config(), src.patch) != (model.architecture, model.config(), model.patch):
+        raise ValueError(f"conf init_weights: {p} holds {src.architecture} {src.config()} for patches "
+                         f"{src.patch}, but this run trains {model.architecture} {model.config()} for "
+                         f"{model.patch}; give weights of the same model")
     model.load_state_dict(src.state_dict())
 
 
@@ -220,8 +226,7 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     refinish = None  # the stored training description of a complete run that lacks its feature mean
     if rec_path.exists():
         old = json.loads(rec_path.read_text())
-        # conf keys added since the record was written take their default (what the run used)
-        old["conf"] = {k: (old.get("conf") or {}).get(k, DEFAULTS[k]) for k in DEFAULTS} | (old.get("conf") or {})
+        old["conf"] = dict(ADDED_KEYS, **(old.get("conf") or {}))
         if {k: old.get(k) for k in record} != record:
             if not overwrite:
                 oc, nc = old["conf"], record["conf"]

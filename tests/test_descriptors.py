@@ -396,7 +396,7 @@ def test_fine_tuning_starts_from_the_given_weights_and_refuses_another_model(tmp
         main({"architecture": "pca", "init_weights": str(first)}, inputs, tmp_path / "p")
 
 
-def test_a_record_written_before_a_conf_key_existed_still_matches(tmp_path, one_thread):
+def test_a_record_from_before_init_weights_still_matches_but_not_one_before_lr_schedule(tmp_path, one_thread):
     import io
     from codebook.train import RECORD, main
     inputs = _write_inputs(tmp_path)
@@ -408,3 +408,9 @@ def test_a_record_written_before_a_conf_key_existed_still_matches(tmp_path, one_
     (tmp_path / "run" / RECORD).write_text(json.dumps(rec))
     log = io.StringIO()
     assert main(conf, inputs, tmp_path / "run", log=log) == w and "is complete" in log.getvalue()
+    # a key whose arrival changed what training does (runs before it had a constant rate) must not
+    # be filled in: such a record is another run
+    del rec["conf"]["lr_schedule"]
+    (tmp_path / "run" / RECORD).write_text(json.dumps(rec))
+    with pytest.raises(FileExistsError, match=r"conf keys \['lr_schedule'\]"):
+        main(conf, inputs, tmp_path / "run", log=io.StringIO())
