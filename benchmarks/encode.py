@@ -76,7 +76,8 @@ def compiled_rate(model, x: np.ndarray, batch: int, repeats: int) -> tuple[float
 
 def onnx_rates(model, x: np.ndarray, batch: int, repeats: int, threads: int, folder: Path) -> list:
     """[(variant, patches/s, max |feature - eager feature|)] for ONNX Runtime float32, dynamic int8
-    and static int8 (QDQ, calibrated on 512 of the patches). Raises ImportError without
+    and static int8 (QDQ, calibrated on 512 of the patches; with the benchmark's random patches the
+    int8 errors are errors on noise, a rough guide only). Raises ImportError without
     onnxruntime / onnx."""
     import onnxruntime as ort
     from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType, quantize_dynamic,
@@ -190,6 +191,8 @@ def main(argv=None) -> None:
             print(f"{name:<28}{256:>7}{r:>12,.0f}{g:>9.1f}{100 * g / peak:>9.1f}%   (max |diff| {diff:.1e})")
     except ImportError as e:
         print(f"onnxruntime: skipped ({e}; pip install onnxruntime onnx to time it)")
+    except Exception as e:  # export or quantisation failed: report, do not lose the other figures
+        print(f"onnxruntime: failed: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
     cae.channels_last = True
     best = max(rows, key=lambda r: r[2])
     print(f"best eager: {best[0]}, batch {best[1]}: {best[2]:,.0f} patches/s "

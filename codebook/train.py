@@ -142,11 +142,36 @@ def _init_from(model, path) -> None:
     model.load_state_dict(src.state_dict())
 
 
-def _file_id(path) -> dict:
+def _file_id(path, out: Path) -> dict:
+    """{"path", "sha256", "training"} of the starting weights file, for the record; the file must
+    exist and lie outside the output folder (which --overwrite clears)."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"conf init_weights: {p} is not a file; give a descriptor .safetensors")
-    return {"path": str(p.resolve()), "sha256": hashlib.sha256(p.read_bytes()).hexdigest()}
+    if p.resolve().is_relative_to(out.resolve()):
+        raise ValueError(f"conf init_weights: {p} lies in the output folder {out}, which this run writes "
+                         f"(and --overwrite clears); copy it elsewhere or choose another output")
+    training = read_descriptor_metadata(p).get("training", "")
+    try:  # how the starting weights were made, so that the final file tells the whole story
+        training = json.loads(training)
+    except (TypeError, ValueError):
+        pass
+    return {"path": str(p.resolve()), "sha256": hashlib.sha256(p.read_bytes()).hexdigest(), "training": training}
+
+
+def _differences(old: dict, new: dict) -> list[str]:
+    """What differs between a stored record and this call's: conf keys, inputs, starting weights
+    (compared by content: the same file named another way is the same run). [] = the same run."""
+    skip = {"init_weights"}
+    oc, nc = old.get("conf") or {}, new["conf"]
+    keys = sorted(k for k in (set(oc) | set(nc)) - skip if oc.get(k) != nc.get(k))
+    out = [f"conf keys {keys}"] if keys else []
+    if old.get("inputs") != new["inputs"]:
+        out.append("inputs")
+    osha, nsha = ((r.get("init") or {}).get("sha256") for r in (old, new))
+    if osha != nsha:
+        out.append(f"init_weights (sha256 {str(osha)[:12]}... before, {str(nsha)[:12]}... now)")
+    return out
 
 
 def add_noise(x: np.ndarray, rng: np.random.Generator, noise: dict | None) -> np.ndarray:
@@ -220,19 +245,17 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     arrays = open_inputs(inputs)
     record = {"conf": c, "inputs": _describe(inputs, arrays)}
     if c["init_weights"] is not None:  # the starting weights' hash: a changed file is another run
-        record["init"] = _file_id(c["init_weights"])
+        record["init"] = _file_id(c["init_weights"], out)
     record = json.loads(json.dumps(record))
     rec_path, weights, ckpt = out / RECORD, out / WEIGHTS, out / CHECKPOINT
     refinish = None  # the stored training description of a complete run that lacks its feature mean
     if rec_path.exists():
         old = json.loads(rec_path.read_text())
         old["conf"] = dict(ADDED_KEYS, **(old.get("conf") or {}))
-        if {k: old.get(k) for k in record} != record:
+        diff = _differences(old, record)
+        if diff:
             if not overwrite:
-                oc, nc = old["conf"], record["conf"]
-                diff = sorted(k for k in set(oc) | set(nc) if oc.get(k) != nc.get(k))
-                what = f"conf keys {diff}" if diff else "inputs"
-                raise FileExistsError(f"{out} holds a training run with other {what}; "
+                raise FileExistsError(f"{out} holds a training run with other {'; '.join(diff)}; "
                                       f"pass overwrite=True (--overwrite) or choose another output")
             for p in (weights, ckpt, rec_path, out / PICTURE):
                 p.unlink(missing_ok=True)

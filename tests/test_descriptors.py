@@ -1,5 +1,6 @@
 """Descriptor models (codebook/cae.py, ae.py, pca.py) and their safetensors weights files."""
 import json
+import os
 
 import numpy as np
 import pytest
@@ -382,10 +383,19 @@ def test_fine_tuning_starts_from_the_given_weights_and_refuses_another_model(tmp
     # the training record names the starting weights and their hash
     training = json.loads(read_descriptor_metadata(tuned)["training"])
     assert len(training["init"]["sha256"]) == 64 and training["conf"]["init_weights"] == str(first)
-    assert main(tune, inputs, tmp_path / "tuned", log=io.StringIO()) == tuned   # complete: no-op
-    # the starting file changed: another run, refused without overwrite
+    assert training["init"]["training"]["conf"]["iterations"] == 60   # how the start was made
+    # complete: a no-op, also when the same starting file is named another way
+    for name in (str(first), os.path.relpath(first)):
+        log = io.StringIO()
+        assert main(dict(tune, init_weights=name), inputs, tmp_path / "tuned", log=log) == tuned
+        assert "is complete" in log.getvalue()
+    # weights inside the output folder would be cleared by --overwrite before being read: refused
+    with pytest.raises(ValueError, match="init_weights.*output folder"):
+        main(dict(tune, init_weights=str(tuned)), inputs, tmp_path / "tuned", overwrite=True)
+    assert tuned.exists()
+    # the starting file changed: another run, refused without overwrite, naming the cause
     save_descriptor(load_descriptor(fresh), first, training="")
-    with pytest.raises(FileExistsError, match="overwrite"):
+    with pytest.raises(FileExistsError, match=r"other init_weights \(sha256 .*overwrite"):
         main(tune, inputs, tmp_path / "tuned", log=io.StringIO())
     with pytest.raises(ValueError, match=r"init_weights.*same model"):
         main(dict(tune, hidden=32), inputs, tmp_path / "other", log=io.StringIO())

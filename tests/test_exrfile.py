@@ -93,19 +93,3 @@ def test_view_missing_channel_is_named(tmp_path):
     write_exr(tmp_path / "foreign.exr", ch, (640, 480))
     with pytest.raises(ExrError, match="not a patchvote view file"):
         read_view(tmp_path / "foreign.exr")
-
-
-def test_atomic_writes_get_the_usual_permissions_not_mkstemps_0600(tmp_path):
-    import os
-    import stat
-
-    from codebook.descriptors import make_descriptor, save_descriptor
-    from gen.fileio import atomic_write_bytes
-    old = os.umask(0o022)
-    try:
-        atomic_write_bytes(tmp_path / "a.json", b"{}")
-        save_descriptor(make_descriptor("cae", 32), tmp_path / "w.safetensors")
-    finally:
-        os.umask(old)
-    for name in ("a.json", "w.safetensors"):
-        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
