@@ -63,8 +63,8 @@ def cmd_demo(a):
 
 def cmd_scenes(a):
     from . import scenes
-    conf = scenes.resolve(preset=a.preset, frames=a.frames, scene_id=a.scene_id, seed=a.seed, samples=a.samples,
-                          width=a.width, height=a.height, sensor=False if a.no_sensor else None)
+    overrides, mode = presets.scene_overrides(a)
+    conf = scenes.resolve(**overrides)
     if a.models:
         ids = a.ids or list(range(1, len(a.models) + 1))
         if len(ids) != len(a.models):
@@ -72,7 +72,6 @@ def cmd_scenes(a):
         models = dict(zip(ids, a.models))
     else:
         models = scenes.builtin_models()
-    mode = "overwrite" if a.overwrite else "append" if a.append else "resume" if a.resume else "new"
     d = scenes.main(conf, models, a.out, mode=mode, blender=a.blender)
     print(f"scene written to {d}")
 
@@ -98,22 +97,9 @@ def main(argv=None) -> int:
     _add_render_flags(p)
     p.set_defaults(func=cmd_render)
     p = sub.add_parser("render-scenes", help="render a synthetic BOP test scene")
-    p.add_argument("--out", required=True, help="BOP dataset root")
     p.add_argument("--models", nargs="+", help="mesh files (default: the built-in objects, ids 1-3)")
-    p.add_argument("--ids", type=int, nargs="+", help="BOP object ids of --models (default 1, 2, ...)")
-    p.add_argument("--preset", choices=["lm", "tejani", "occlusion"])
-    p.add_argument("--frames", type=int)
-    p.add_argument("--scene-id", type=int)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--samples", type=int, help="Cycles samples of the colour pass")
-    p.add_argument("--width", type=int)
-    p.add_argument("--height", type=int)
-    p.add_argument("--no-sensor", action="store_true", help="write clean depth and colour")
+    presets.add_scene_flags(p)
     p.add_argument("--blender")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--overwrite", action="store_true")
-    g.add_argument("--append", action="store_true", help="add --frames frames after the existing ones")
-    g.add_argument("--resume", action="store_true", help="finish an interrupted run of the same settings")
     p.set_defaults(func=cmd_scenes)
     p = sub.add_parser("check-views", help="check a views folder's geometry")
     p.add_argument("dir")

@@ -88,6 +88,38 @@ def add_view_flags(ap):
     ap.add_argument("--overwrite", action="store_true")
 
 
+def add_scene_flags(ap):
+    """The scene-rendering flags shared by ``gen render-scenes`` and ``gen/render_scenes.py``
+    (argparse parser); :func:`scene_overrides` maps them onto :func:`resolve_scenes`."""
+    from .scene_layout import PRESETS as LAYOUTS
+
+    ap.add_argument("--ids", type=int, nargs="+", help="BOP object ids of --models (default 1, 2, ...)")
+    ap.add_argument("--out", required=True, help="BOP dataset root")
+    ap.add_argument("--preset", choices=sorted(LAYOUTS), help="layout preset (default occlusion)")
+    ap.add_argument("--frames", type=int)
+    ap.add_argument("--scene-id", type=int)
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--samples", type=int, help="Cycles samples of the colour pass")
+    ap.add_argument("--width", type=int)
+    ap.add_argument("--height", type=int)
+    ap.add_argument("--K", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"))
+    ap.add_argument("--no-sensor", action="store_true", help="write clean depth and colour")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--overwrite", action="store_true")
+    g.add_argument("--append", action="store_true", help="add --frames frames after the existing ones")
+    g.add_argument("--resume", action="store_true", help="finish an interrupted run of the same settings")
+
+
+def scene_overrides(a) -> tuple[dict, str]:
+    """(overrides for :func:`resolve_scenes`, mode) from flags parsed with :func:`add_scene_flags`;
+    flags left out are left out (None)."""
+    given = {"preset": a.preset, "frames": a.frames, "scene_id": a.scene_id, "seed": a.seed,
+             "samples": a.samples, "width": a.width, "height": a.height, "K": K_from_flags(a.K),
+             "sensor": False if a.no_sensor else None}
+    mode = "overwrite" if a.overwrite else "append" if a.append else "resume" if a.resume else "new"
+    return {k: v for k, v in given.items() if v is not None}, mode
+
+
 RENDER_SCENES = {
     "preset": "occlusion",    # layout preset of gen/scene_layout.py: lm, tejani or occlusion
     "frames": 10,             # frames per scene

@@ -359,39 +359,23 @@ def cli(argv=None) -> int:
         argv = blender_argv()
     ap = argparse.ArgumentParser(prog="render_scenes.py", description=__doc__.split("\n")[1])
     ap.add_argument("--models", nargs="+", required=True, help="PLY or prepared .npz files")
-    ap.add_argument("--ids", type=int, nargs="+", help="BOP object ids (default: 1, 2, ...)")
-    ap.add_argument("--out", required=True, help="BOP dataset root")
-    ap.add_argument("--preset", choices=sorted(scene_layout.PRESETS))
-    ap.add_argument("--frames", type=int)
-    ap.add_argument("--scene-id", type=int)
-    ap.add_argument("--seed", type=int)
-    ap.add_argument("--samples", type=int)
-    ap.add_argument("--width", type=int)
-    ap.add_argument("--height", type=int)
-    ap.add_argument("--K", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"))
-    ap.add_argument("--no-sensor", action="store_true")
+    presets.add_scene_flags(ap)
     ap.add_argument("--config-json", help="a fully resolved configuration (as the 'gen' launcher passes it)")
-    g = ap.add_mutually_exclusive_group()
-    g.add_argument("--overwrite", action="store_true")
-    g.add_argument("--append", action="store_true")
-    g.add_argument("--resume", action="store_true")
     ap.add_argument("--mode", choices=["new", "overwrite", "append", "resume"])
     a = ap.parse_args(argv)
     ids = a.ids or list(range(1, len(a.models) + 1))
     if len(ids) != len(a.models):
         print(f"render_scenes: error: {len(a.models)} models but {len(ids)} ids", file=sys.stderr)
         return 2
+    flags, flag_mode = presets.scene_overrides(a)
     given = json.loads(a.config_json) if a.config_json else {}
-    given.update({k: v for k, v in (("preset", a.preset), ("frames", a.frames), ("scene_id", a.scene_id),
-                                    ("seed", a.seed), ("samples", a.samples), ("width", a.width),
-                                    ("height", a.height), ("K", presets.K_from_flags(a.K)),
-                                    ("sensor", False if a.no_sensor else None)) if v is not None})
+    given.update(flags)
     try:
         conf = presets.resolve_scenes(**given)
     except ValueError as exc:
         print(f"render_scenes: error: {exc}", file=sys.stderr)
         return 2
-    mode = a.mode or ("overwrite" if a.overwrite else "append" if a.append else "resume" if a.resume else "new")
+    mode = a.mode or flag_mode
     return run_reporting_errors("render_scenes", main, conf, dict(zip(ids, a.models)), a.out, mode)
 
 

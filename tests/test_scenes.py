@@ -146,3 +146,26 @@ def test_invalid_settings():
         scenes.resolve(preset="nope")
     with pytest.raises(ValueError, match="unknown scene setting"):
         scenes.resolve(colour=1)
+
+
+def test_scene_flags_are_shared_by_gen_and_render_scenes():
+    import argparse
+
+    from gen import presets
+    ap = argparse.ArgumentParser()
+    presets.add_scene_flags(ap)
+    a = ap.parse_args(["--out", "x", "--K", "500", "501", "160", "120", "--width", "320", "--height", "240",
+                       "--append", "--no-sensor", "--preset", "lm"])
+    given, mode = presets.scene_overrides(a)
+    assert mode == "append"
+    assert given == {"preset": "lm", "width": 320, "height": 240, "sensor": False,
+                     "K": [[500.0, 0.0, 160.0], [0.0, 501.0, 120.0], [0.0, 0.0, 1.0]]}
+    conf = presets.resolve_scenes(**given)
+    assert conf["K"] == given["K"] and conf["frames"] == presets.RENDER_SCENES["frames"]
+    assert presets.scene_overrides(ap.parse_args(["--out", "x"])) == ({}, "new")
+    with pytest.raises(SystemExit):   # one mode only
+        ap.parse_args(["--out", "x", "--append", "--resume"])
+    # gen's launcher offers the same flags, --K included
+    from gen.cli import main
+    with pytest.raises(SystemExit):
+        main(["render-scenes", "--out", "x", "--preset", "nosuch"])
