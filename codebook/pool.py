@@ -154,20 +154,18 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) ->
     return output
 
 
-def cli(argv=None) -> int:
-    """``python3 -m codebook.pool --inputs DIR [DIR ...] --out pool.npy [--set key=value ...]``"""
+def cli(argv=None, prog: str = "python3 -m codebook.pool") -> int:
+    """``codebook pool --inputs DIR [DIR ...] --out pool.npy [--set key=value ...] [--overwrite]``"""
     import argparse
-    ap = argparse.ArgumentParser(prog="python3 -m codebook.pool", description=__doc__.splitlines()[0])
-    ap.add_argument("--inputs", nargs="+", required=True)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+
+    from codebook.cli import parse_sets
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap.add_argument("--inputs", nargs="+", required=True, help="BOP datasets, scene folders or view folders")
+    ap.add_argument("--out", required=True, help="the pool's .npy file")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="conf keys (JSON values)")
     ap.add_argument("--overwrite", action="store_true")
     a = ap.parse_args(argv)
-    conf = {}
-    for kv in a.set:
-        k, _, v = kv.partition("=")
-        conf[k] = json.loads(v)
-    main(conf, a.inputs, a.out, overwrite=a.overwrite)
+    main(parse_sets(a.set), a.inputs, a.out, overwrite=a.overwrite)
     return 0
 
 

@@ -345,10 +345,12 @@ def _finish(model, weights: Path, rec_path: Path, record: dict, training, log, a
     return weights
 
 
-def cli(argv=None) -> int:
-    """``python3 -m codebook.train --inputs a.npy [b.npy ...] --out DIR [--conf conf.json] [--set k=v ...]``."""
+def cli(argv=None, prog: str = "python3 -m codebook.train") -> int:
+    """``codebook train --inputs a.npy [b.npy ...] --out DIR [--conf conf.json] [--set k=v ...]``."""
     import argparse
-    ap = argparse.ArgumentParser(prog="python3 -m codebook.train", description=__doc__.splitlines()[0])
+
+    from codebook.cli import parse_sets
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     ap.add_argument("--inputs", nargs="+", required=True, help=".npy files of (N, 4, 32, 32) float32 patches")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--conf", help="JSON file with conf keys (see DEFAULTS)")
@@ -357,12 +359,7 @@ def cli(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, help="stop after this many steps (resume later)")
     a = ap.parse_args(argv)
     conf = json.loads(Path(a.conf).read_text()) if a.conf else {}
-    for kv in a.set:
-        k, _, v = kv.partition("=")
-        try:
-            conf[k] = json.loads(v)
-        except json.JSONDecodeError:
-            conf[k] = v
+    conf.update(parse_sets(a.set))
     main(conf, a.inputs, a.out, overwrite=a.overwrite, max_steps=a.max_steps)
     return 0
 

@@ -424,3 +424,20 @@ def test_a_record_from_before_init_weights_still_matches_but_not_one_before_lr_s
     (tmp_path / "run" / RECORD).write_text(json.dumps(rec))
     with pytest.raises(FileExistsError, match=r"conf keys \['lr_schedule'\]"):
         main(conf, inputs, tmp_path / "run", log=io.StringIO())
+
+
+def test_codebook_cli_maps_flags_onto_the_stages_and_reports_bad_input(tmp_path, capsys, one_thread):
+    from codebook.cli import main, parse_sets
+    assert parse_sets(["lr=0.001", "widths=[8,16,32]", 'device="cuda"', "init_weights=a/b.safetensors"]) == {
+        "lr": 0.001, "widths": [8, 16, 32], "device": "cuda", "init_weights": "a/b.safetensors"}
+    with pytest.raises(SystemExit, match="KEY=VALUE"):
+        parse_sets(["lr"])
+    inputs = _write_inputs(tmp_path)
+    rc = main(["train", "--inputs", *map(str, inputs), "--out", str(tmp_path / "pca"),
+               "--set", 'architecture="pca"', "feature_dim=8", "pca_patches=100"])
+    assert rc == 0 and load_descriptor(tmp_path / "pca" / "descriptor.safetensors").feature_dim == 8
+    np.save(tmp_path / "bad.npy", np.zeros((3, 4, 32, 32)))
+    assert main(["train", "--inputs", str(tmp_path / "bad.npy"), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "codebook train: error:" in err and "bad.npy" in err and "float32" in err
+    assert main(["nosuch"]) == 2

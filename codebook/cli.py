@@ -1,0 +1,55 @@
+"""``codebook``: the command line of the codebook stages.
+
+    codebook pool  --inputs DIR [DIR ...] --out pool.npy [--set KEY=VALUE ...] [--overwrite]
+    codebook train --inputs pool.npy [...] --out DIR [--conf conf.json] [--set KEY=VALUE ...]
+                   [--overwrite] [--max-steps N]
+
+Each subcommand only maps its flags onto the stage's ``main(conf, inputs, output, overwrite)``
+(:mod:`codebook.pool`, :mod:`codebook.train`); ``python3 -m codebook.pool`` and ``python3 -m
+codebook.train`` are the same commands. ``--set`` values are JSON (``lr=0.001``,
+``widths=[8,16,32]``, ``device='"cuda"'``); a value that is not JSON is taken as a string
+(``init_weights=out/w/descriptor.safetensors``).
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+
+def parse_sets(items) -> dict:
+    """``["key=value", ...]`` -> {key: value}; values are JSON, else the string itself.
+    Raises SystemExit naming an item without ``=`` or with an empty key."""
+    conf = {}
+    for kv in items or []:
+        k, sep, v = kv.partition("=")
+        if not sep or not k:
+            raise SystemExit(f"--set {kv!r}: expected KEY=VALUE (e.g. lr=0.001)")
+        try:
+            conf[k] = json.loads(v)
+        except json.JSONDecodeError:
+            conf[k] = v
+    return conf
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    stages = {"pool": "cut random training patches from RGB-D frames",
+              "train": "train (or fit) a descriptor"}
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in stages:
+        print(__doc__.split("\n\n")[1], file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
+        print("\n".join(f"  {k:6s} {v}" for k, v in stages.items()))
+        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    if argv[0] == "pool":
+        from codebook.pool import cli
+    else:
+        from codebook.train import cli
+    try:
+        return cli(argv[1:], prog=f"codebook {argv[0]}")
+    except (ValueError, FileExistsError, FileNotFoundError, PermissionError) as exc:
+        # bad input: the stages' messages name the file or value and what to do; no traceback
+        print(f"codebook {argv[0]}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
