@@ -242,7 +242,13 @@ def configure(scene, conf: dict, K, width: int, height: int):
         r.threads = int(conf["threads"])
     from .conventions import srgb_to_linear
     for name in ("patchvote_color", "patchvote_grey"):
-        nt = bpy.data.materials[name].node_tree
+        mat = bpy.data.materials[name]
+        if hasattr(mat.cycles, "emission_sampling"):  # Blender >= 3.5
+            # The emission shader is the surface colour, not a light: with 'AUTO' every triangle
+            # becomes a light and Cycles rebuilds its light tree over them on every render
+            # (~80 ms per view at 640x480 on 2 cores). Camera rays see emission either way.
+            mat.cycles.emission_sampling = "NONE"
+        nt = mat.node_tree
         nt.nodes["shading"].inputs[1].default_value = float(conf["diffuse"])
         nt.nodes["shading"].inputs[2].default_value = float(conf["ambient"])
         if name == "patchvote_grey":

@@ -35,6 +35,12 @@ def geometry_material():
     if "patchvote_geometry" in bpy.data.materials:
         return bpy.data.materials["patchvote_geometry"]
     mat, nt = empty_material("patchvote_geometry")
+    # the faint emission only keeps the shader alive; as a light it would make every triangle of the
+    # scene a light source (Blender >= 3.5 rebuilds its light tree over them per render)
+    if hasattr(mat.cycles, "emission_sampling"):
+        mat.cycles.emission_sampling = "NONE"
+    elif hasattr(mat.cycles, "sample_as_light"):
+        mat.cycles.sample_as_light = False
     out = nt.nodes.new("ShaderNodeOutputMaterial")
     emit = nt.nodes.new("ShaderNodeEmission")
     emit.inputs["Strength"].default_value = 1.0e-6  # not 0: Cycles would fold the shader away, AOVs too
