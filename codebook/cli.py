@@ -35,10 +35,14 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     stages = {"pool": "cut random training patches from RGB-D frames",
               "train": "train (or fit) a descriptor"}
-    if not argv or argv[0] in ("-h", "--help") or argv[0] not in stages:
-        print(__doc__.split("\n\n")[1], file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
-        print("\n".join(f"  {k:6s} {v}" for k, v in stages.items()))
-        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    usage = __doc__.split("\n\n")[1] + "\n" + "\n".join(f"  {k:6s} {v}" for k, v in stages.items())
+    if argv[:1] in (["-h"], ["--help"]):
+        print(usage)
+        return 0
+    if not argv or argv[0] not in stages:
+        what = f"unknown stage {argv[0]!r}" if argv else "no stage given"
+        print(f"{usage}\ncodebook: error: {what}; expected one of {sorted(stages)}", file=sys.stderr)
+        return 2
     if argv[0] == "pool":
         from codebook.pool import cli
     else:

@@ -440,4 +440,4 @@ def test_codebook_cli_maps_flags_onto_the_stages_and_reports_bad_input(tmp_path,
     assert main(["train", "--inputs", str(tmp_path / "bad.npy"), "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "codebook train: error:" in err and "bad.npy" in err and "float32" in err
-    assert main(["nosuch"]) == 2
+    assert main(["nosuch"]) == 2 and "unknown stage 'nosuch'" in capsys.readouterr().err
