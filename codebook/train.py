@@ -90,6 +90,8 @@ def full_conf(conf: dict) -> dict:
     if fa is not None and (c["architecture"] != "cae" or fa not in ("none", "tanh")):
         raise ValueError(f"conf: feature_activation is a CAE option, 'none' or 'tanh' (None = 'none'); "
                          f"got {fa!r} for architecture {c['architecture']!r}")
+    if c["architecture"] == "cae" and fa is None:
+        c["feature_activation"] = "none"  # one spelling per model in the records
     if c["init_weights"] is not None and c["architecture"] == "pca":
         raise ValueError("conf: init_weights is for the CAE and AE (PCA is fitted, not trained)")
     return c
@@ -163,7 +165,9 @@ def _differences(old: dict, new: dict) -> list[str]:
     """What differs between a stored record and this call's: conf keys, inputs, starting weights
     (compared by content: the same file named another way is the same run). [] = the same run."""
     skip = {"init_weights"}
-    oc, nc = old.get("conf") or {}, new["conf"]
+    oc, nc = dict(old.get("conf") or {}), new["conf"]
+    if oc.get("architecture") == "cae" and oc.get("feature_activation") is None:
+        oc["feature_activation"] = "none"  # records written before None was spelled "none"
     keys = sorted(k for k in (set(oc) | set(nc)) - skip if oc.get(k) != nc.get(k))
     out = [f"conf keys {keys}"] if keys else []
     if old.get("inputs") != new["inputs"]:

@@ -418,6 +418,15 @@ def test_a_record_from_before_init_weights_still_matches_but_not_one_before_lr_s
     (tmp_path / "run" / RECORD).write_text(json.dumps(rec))
     log = io.StringIO()
     assert main(conf, inputs, tmp_path / "run", log=log) == w and "is complete" in log.getvalue()
+    # a CAE record that spelled the linear bottleneck None (before it was "none") is the same run
+    cae = dict(conf, architecture="cae", hidden=None, feature_dim=8, batch_size=4)
+    w = main(cae, inputs, tmp_path / "cae", log=io.StringIO())
+    rec_c = json.loads((tmp_path / "cae" / RECORD).read_text())
+    assert rec_c["conf"]["feature_activation"] == "none"
+    rec_c["conf"]["feature_activation"] = None
+    (tmp_path / "cae" / RECORD).write_text(json.dumps(rec_c))
+    log = io.StringIO()
+    assert main(cae, inputs, tmp_path / "cae", log=log) == w and "is complete" in log.getvalue()
     # a key whose arrival changed what training does (runs before it had a constant rate) must not
     # be filled in: such a record is another run
     del rec["conf"]["lr_schedule"]
