@@ -172,7 +172,7 @@ def setup_render(scene, tpl: dict):
     world.color = (0.0, 0.0, 0.0)
     scene.world = world
     vl = scene.view_layers[0]
-    vl.use_pass_z = False  # depth comes from the 'planarz' AOV (the Z pass is slow in Blender 5)
+    vl.use_pass_z = False  # depth comes from the 'planarz' AOV, bit-identical to the Z pass (one pass fewer)
     vl.use_pass_combined = True
     for name, typ in tpl["aovs"].items():
         aov = vl.aovs.add()
