@@ -21,7 +21,8 @@ weights bit-identical to an uninterrupted run (same thread count). A call whose
 conf or inputs differ from what ``output/train.json`` records raises
 FileExistsError unless ``overwrite``. ``init_weights`` starts a run from the weights of an
 existing descriptor file of the same model (fine-tuning, or continuing a finished run under a new
-schedule); the record holds that file's sha256, so a changed file is another run. Progress and loss are printed to ``log``. At the end,
+schedule); the record holds that file's sha256, so a changed file is another run. Progress and
+loss are printed to ``log``. At the end,
 ``output/reconstruction.png`` shows 8 patches of the inputs (top row; colour | depth) and the
 model's reconstructions of them (bottom row); ``benchmarks/reconstruction.py`` draws PCA, AE and
 CAE side by side on held-out patches.
@@ -61,9 +62,6 @@ DEFAULTS = {
     # a fresh initialisation: fine-tuning, or continuing a finished run with a new schedule
     "init_weights": None,
 }
-# conf keys added after records were first written, with the default that reproduces what runs
-# before them did: a record without such a key still matches (other new keys changed behaviour)
-ADDED_KEYS = {"init_weights": None}
 WEIGHTS, CHECKPOINT, RECORD = "descriptor.safetensors", "checkpoint.safetensors", "train.json"
 PICTURE = "reconstruction.png"  # 8 pool patches (top) and the model's reconstructions (bottom)
 STATS_PATCHES, STATS_SEED, PICTURE_SEED = 20_000, 54321, 12345  # feature mean and picture samples
@@ -163,7 +161,9 @@ def _file_id(path, out: Path) -> dict:
 
 def _differences(old: dict, new: dict) -> list[str]:
     """What differs between a stored record and this call's: conf keys, inputs, starting weights
-    (compared by content: the same file named another way is the same run). [] = the same run."""
+    (compared by content: the same file named another way is the same run, and a record from
+    before ``init_weights`` existed matches a run without it). [] = the same run. Other keys
+    added since records were first written changed what training does, so their absence differs."""
     skip = {"init_weights"}
     oc, nc = dict(old.get("conf") or {}), new["conf"]
     if oc.get("architecture") == "cae" and oc.get("feature_activation") is None:
@@ -255,7 +255,6 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     refinish = None  # the stored training description of a complete run that lacks its feature mean
     if rec_path.exists():
         old = json.loads(rec_path.read_text())
-        old["conf"] = dict(ADDED_KEYS, **(old.get("conf") or {}))
         diff = _differences(old, record)
         if diff:
             if not overwrite:
