@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._machine import describe  # noqa: E402
 from gen.preview import overlay, save_png  # noqa: E402
 from gen.silhouettes import render_scene_gt  # noqa: E402
-from gen.viewfile import read_view  # noqa: E402
+from gen.formats.viewfile import read_view  # noqa: E402
 
 LMO = Path(__file__).resolve().parents[2] / "shared" / "data" / "lmo"
 COLORS = [(0, 255, 0), (255, 80, 80), (80, 160, 255), (255, 220, 0), (0, 255, 255), (255, 0, 255), (255, 140, 0),

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._machine import describe  # noqa: E402
 from gen import presets, views  # noqa: E402
-from gen.blender import blender_version  # noqa: E402
+from gen.launcher import blender_version  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "lmo" / "models"
 

@@ -30,10 +30,10 @@ from benchmarks._descriptors import ARCHS, DATA, DIMS, WEIGHTS, available  # noq
 from benchmarks._machine import describe  # noqa: E402
 from codebook.descriptors import load_descriptor  # noqa: E402
 from codebook.patches import extract_patches, foreground_centres, grid_centres  # noqa: E402
-from gen import bop  # noqa: E402
-from gen.bopwrite import read_xyz  # noqa: E402
-from gen.pngfile import read_png  # noqa: E402
-from gen.viewfile import read_view  # noqa: E402
+from gen.formats import bop  # noqa: E402
+from gen.formats.bopwrite import read_xyz  # noqa: E402
+from gen.formats.png import read_png  # noqa: E402
+from gen.formats.viewfile import read_view  # noqa: E402
 
 DIST_MM, ANGLE_DEG = 10.0, 30.0
 

@@ -21,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._machine import describe  # noqa: E402
 from gen import scenes  # noqa: E402
-from gen.blender import blender_version  # noqa: E402
-from gen.pngfile import read_png  # noqa: E402
+from gen.launcher import blender_version  # noqa: E402
+from gen.formats.png import read_png  # noqa: E402
 from gen.preview import depth_to_grey, save_png  # noqa: E402
 
 LMO = Path(__file__).resolve().parents[2] / "shared" / "data" / "lmo" / "models"

@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 def make(path=None) -> Path:
     import bpy
 
-    from gen import blender_scene as bs
+    from gen.blender import scene as bs
 
     tpl = json.loads((ROOT / "blend_templates" / "views_scene.json").read_text())
     v = bs.version()

@@ -12,23 +12,10 @@ codebook.train`` are the same commands. ``--set`` values are JSON (``lr=0.001``,
 """
 from __future__ import annotations
 
-import json
 import sys
 
-
-def parse_sets(items) -> dict:
-    """``["key=value", ...]`` -> {key: value}; values are JSON, else the string itself.
-    Raises SystemExit naming an item without ``=`` or with an empty key."""
-    conf = {}
-    for kv in items or []:
-        k, sep, v = kv.partition("=")
-        if not sep or not k:
-            raise SystemExit(f"--set {kv!r}: expected KEY=VALUE (e.g. lr=0.001)")
-        try:
-            conf[k] = json.loads(v)
-        except json.JSONDecodeError:
-            conf[k] = v
-    return conf
+from gen.command import run
+from gen.conf import parse_sets  # noqa: F401  (the --set parser, re-exported for the stages' users)
 
 
 def main(argv=None) -> int:
@@ -47,12 +34,7 @@ def main(argv=None) -> int:
         from codebook.pool import cli
     else:
         from codebook.train import cli
-    try:
-        return cli(argv[1:], prog=f"codebook {argv[0]}")
-    except (ValueError, FileExistsError, FileNotFoundError, PermissionError) as exc:
-        # bad input: the stages' messages name the file or value and what to do; no traceback
-        print(f"codebook {argv[0]}: error: {exc}", file=sys.stderr)
-        return 2
+    return run(f"codebook {argv[0]}", cli, argv[1:], prog=f"codebook {argv[0]}")
 
 
 if __name__ == "__main__":

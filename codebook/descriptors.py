@@ -30,7 +30,7 @@ from torch import nn
 
 from codebook.patches import PATCH_SIZE, patch_params
 from gen.conventions import check_shape
-from gen.fileio import new_file_mode
+from gen.formats.fileio import new_file_mode
 
 FORMAT = "patchvote-descriptor"
 FORMAT_VERSION = 1

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.fileio import atomic_write_bytes
+from gen.conf import merge
+from gen.formats.fileio import atomic_write_bytes
 
 from .patches import extract_patches
 
@@ -57,7 +58,7 @@ def find_frames(inputs) -> list[tuple[str, Path, int]]:
 
 def load_frame(kind: str, folder: Path, im: int, rng: np.random.Generator, conf: dict):
     """(rgb (H, W, 3) uint8, depth (H, W) float32 mm, K (3, 3), object mask (H, W) bool or None)."""
-    from gen.pngfile import read_png
+    from gen.formats.png import read_png
     if kind == "bop":
         cam = json.loads((folder / "scene_camera.json").read_text())[str(im)]
         K = np.asarray(cam["cam_K"], np.float64).reshape(3, 3)
@@ -71,7 +72,7 @@ def load_frame(kind: str, folder: Path, im: int, rng: np.random.Generator, conf:
                 obj |= read_png(m) > 0
         return rgb, depth, K, obj
     from gen import sensor
-    from gen.viewfile import read_view
+    from gen.formats.viewfile import read_view
     index = json.loads((folder / "views.json").read_text())
     v = read_view(folder / f"{im:06d}.exr")
     K = np.asarray(index["K"], np.float64)
@@ -101,10 +102,7 @@ def sample_centres(depth, obj, n: int, share: float, rng: np.random.Generator) -
 
 def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) -> Path:
     """Cut the pool; returns the .npy path. Skips the work if ``output`` exists with the same record."""
-    unknown = set(conf) - set(DEFAULTS)
-    if unknown:
-        raise ValueError(f"pool conf: unknown keys {sorted(unknown)}; known: {sorted(DEFAULTS)}")
-    c = dict(DEFAULTS, **conf)
+    c = merge(DEFAULTS, conf, "pool")
     output = Path(output)
     frames = find_frames(inputs)
     if c["max_frames"]:
@@ -158,7 +156,7 @@ def cli(argv=None, prog: str = "python3 -m codebook.pool") -> int:
     """``codebook pool --inputs DIR [DIR ...] --out pool.npy [--set key=value ...] [--overwrite]``"""
     import argparse
 
-    from codebook.cli import parse_sets
+    from gen.conf import parse_sets
     ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     ap.add_argument("--inputs", nargs="+", required=True, help="BOP datasets, scene folders or view folders")
     ap.add_argument("--out", required=True, help="the pool's .npy file")

@@ -43,7 +43,8 @@ import torch
 from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, read_descriptor_metadata,
                                   save_descriptor, save_safetensors_atomic)
 from codebook.picture import reconstruction_sheet
-from gen.fileio import atomic_write_bytes
+from gen.conf import merge
+from gen.formats.fileio import atomic_write_bytes
 from gen.preview import save_png
 
 DEFAULTS = {
@@ -69,10 +70,7 @@ STATS_PATCHES, STATS_SEED, PICTURE_SEED = 20_000, 54321, 12345  # feature mean a
 
 def full_conf(conf: dict) -> dict:
     """conf with defaults filled in; unknown keys raise ValueError."""
-    unknown = set(conf) - set(DEFAULTS)
-    if unknown:
-        raise ValueError(f"conf: unknown keys {sorted(unknown)}; known: {sorted(DEFAULTS)}")
-    c = dict(DEFAULTS, **conf)
+    c = merge(DEFAULTS, conf, "train")
     for k in ("iterations", "batch_size", "checkpoint_every", "log_every", "pca_patches"):
         if int(c[k]) < 1:
             raise ValueError(f"conf: {k} must be >= 1, got {c[k]}")
@@ -352,7 +350,7 @@ def cli(argv=None, prog: str = "python3 -m codebook.train") -> int:
     """``codebook train --inputs a.npy [b.npy ...] --out DIR [--conf conf.json] [--set k=v ...]``."""
     import argparse
 
-    from codebook.cli import parse_sets
+    from gen.conf import parse_sets
     ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     ap.add_argument("--inputs", nargs="+", required=True, help=".npy files of (N, 4, 32, 32) float32 patches")
     ap.add_argument("--out", required=True, help="output folder")

@@ -1,10 +1,14 @@
 """patchvote.gen: model preparation, view sampling, Blender rendering of views and scenes.
 
-The modules in ``BLENDER_SAFE`` import only numpy, the standard library and each other, so
-the bpy scripts (``render_views.py``, ``render_scenes.py``) can use them inside Blender's own
-Python; ``blender_scene`` and ``blender_tabletop`` need ``bpy`` and run only there. Everything
-else is host-side (trimesh, pymeshlab, OpenEXR, Pillow, scipy).
+Layout: ``gen/formats/`` reads and writes every file format (Blender-safe); ``gen/blender/`` is
+the only package that imports ``bpy`` (it runs only inside Blender); the entry scripts
+``render_views.py`` and ``render_scenes.py`` run in Blender and keep bpy behind ``gen.blender``;
+``launcher.py`` starts Blender from the host. The modules in ``BLENDER_SAFE`` (and every module
+of ``gen.formats``) import only numpy, the standard library and each other, so the bpy scripts
+can use them inside Blender's own Python. Everything else is host-side (trimesh, pymeshlab,
+OpenEXR, Pillow, scipy). This file stays import-free.
 """
 
-BLENDER_SAFE = ("conventions", "viewsampling", "fileio", "exrfile", "presets", "plyfile", "viewfile", "bop", "pngfile",
-                "sensor", "bopwrite", "scene_layout")
+BLENDER_SAFE = ("conventions", "viewsampling", "presets", "sensor", "scene_layout", "viewplan", "errors", "conf",
+                "command", "formats")
+"""Modules and packages (walked) that the bpy scripts may import inside Blender's Python."""

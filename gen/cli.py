@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 
 from . import presets
+from .command import run
+from .errors import ConfError, RenderError
 
 
 def _add_render_flags(ap):
@@ -45,7 +47,7 @@ def cmd_check(a):
     r = check(a.dir)
     print(json.dumps(r, indent=1))
     if not (r["mask_is_depth"] and r["median_mm"] < 0.5 and r["p99_mm"] < 2.0):
-        raise SystemExit(f"check-views: {a.dir} fails (median {r['median_mm']:.4f} mm, p99 {r['p99_mm']:.4f} mm)")
+        raise RenderError(f"{a.dir} fails the back-projection check (median {r['median_mm']:.4f} mm, p99 {r['p99_mm']:.4f} mm)")
 
 
 def cmd_demo(a):
@@ -68,7 +70,7 @@ def cmd_scenes(a):
     if a.models:
         ids = a.ids or list(range(1, len(a.models) + 1))
         if len(ids) != len(a.models):
-            raise SystemExit(f"render-scenes: {len(a.models)} models but {len(ids)} ids")
+            raise ConfError(f"--ids: {len(a.models)} models but {len(ids)} ids; give one id per model")
         models = dict(zip(ids, a.models))
     else:
         models = scenes.builtin_models()
@@ -105,17 +107,7 @@ def main(argv=None) -> int:
     p.add_argument("dir")
     p.set_defaults(func=cmd_check)
     a = ap.parse_args(argv)
-    from .bop import BopError
-    from .blender import BlenderError
-    from .exrfile import ExrError
-    from .models import ModelError
-    try:
-        a.func(a)
-    except (ModelError, BlenderError, ExrError, BopError, FileExistsError, FileNotFoundError, PermissionError,
-            ValueError) as exc:
-        print(f"gen: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return run(f"gen {a.cmd}", a.func, a)
 
 
 if __name__ == "__main__":

@@ -18,13 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from .conventions import detect_units, unit_scale
-from .fileio import atomic_write_bytes
+from .errors import ModelError
+from .formats.fileio import atomic_write_bytes
 
 FORMATS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
-
-
-class ModelError(ValueError):
-    """A model file that cannot be rendered; the message names the file and the problem."""
 
 
 @dataclass

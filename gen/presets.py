@@ -1,11 +1,13 @@
 """Defaults and named presets for the rendering stages, one documented dict each.
 
-Blender-safe: standard library only. The resolved configuration is written
-beside every output (``views.json`` -> ``"config"``).
+Blender-safe: standard library only. ``--preset NAME`` means the same in every command: the
+stage's defaults updated by ``PRESETS[NAME]``, a named partial configuration, then by the flags
+(:func:`gen.conf.resolve`). The resolved configuration is written beside every output
+(``views.json`` -> ``"config"``, ``scene_meta.json`` -> ``"config"``).
 """
 from __future__ import annotations
 
-import copy
+from .conf import resolve as resolve_conf
 
 # LineMOD / LM-O Kinect intrinsics (BOP ``camera.json`` of lm and lmo).
 LINEMOD_K = [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]]
@@ -22,7 +24,7 @@ RENDER_VIEWS = {
     "K": LINEMOD_K,           # 3x3, pixels, OpenCV convention
     "width": 640,
     "height": 480,
-    # shading (see gen/blender_scene.py): emission = albedo * (ambient + diffuse * max(0, n.v))
+    # shading (see gen/blender/scene.py): emission = albedo * (ambient + diffuse * max(0, n.v))
     "ambient": 0.35,
     "diffuse": 0.65,
     "grey": 0.6,              # albedo (sRGB) for models without colour
@@ -46,24 +48,10 @@ PRESETS = {
 }
 
 
-def _override(conf: dict, overrides: dict, what: str) -> dict:
-    """Set the non-None ``overrides`` in ``conf``; a key ``conf`` lacks raises ValueError naming it."""
-    for k, v in overrides.items():
-        if v is None:
-            continue
-        if k not in conf:
-            raise ValueError(f"unknown {what} setting {k!r}; expected one of {sorted(conf)}")
-        conf[k] = v
-    return conf
-
-
 def resolve(preset: str = "default", **overrides) -> dict:
-    """Defaults, updated by the named preset, then by explicit overrides (None values ignored)."""
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
-    conf = copy.deepcopy(RENDER_VIEWS)
-    conf.update(copy.deepcopy(PRESETS[preset]))
-    return _override(conf, overrides, "render")
+    """:data:`RENDER_VIEWS`, updated by :data:`PRESETS` ``[preset]``, then by the explicit
+    overrides (None values are "not given")."""
+    return resolve_conf(RENDER_VIEWS, PRESETS, preset, overrides, "render")
 
 
 def K_from_flags(fx_fy_cx_cy):
@@ -91,11 +79,9 @@ def add_view_flags(ap):
 def add_scene_flags(ap):
     """The scene-rendering flags shared by ``gen render-scenes`` and ``gen/render_scenes.py``
     (argparse parser); :func:`scene_overrides` maps them onto :func:`resolve_scenes`."""
-    from .scene_layout import PRESETS as LAYOUTS
-
     ap.add_argument("--ids", type=int, nargs="+", help="BOP object ids of --models (default 1, 2, ...)")
     ap.add_argument("--out", required=True, help="BOP dataset root")
-    ap.add_argument("--preset", choices=sorted(LAYOUTS), help="layout preset (default occlusion)")
+    ap.add_argument("--preset", choices=sorted(SCENE_PRESETS), help="scene preset (default occlusion)")
     ap.add_argument("--frames", type=int)
     ap.add_argument("--scene-id", type=int)
     ap.add_argument("--seed", type=int)
@@ -120,8 +106,22 @@ def scene_overrides(a) -> tuple[dict, str]:
     return {k: v for k, v in given.items() if v is not None}, mode
 
 
+# The layout of a frame (gen/scene_layout.py:frame_spec): what stands on the table and where the
+# camera is. Counts are per frame; distances mm, elevations degrees above the table.
+LAYOUT_OCCLUSION = {
+    "targets": 8,             # annotated objects (cycling through the given models)
+    "instances": 1,           # annotated instances of each target object
+    "distractors": 0,         # unannotated meshes of the other models
+    "clutter": 4,             # unannotated primitives (box, cylinder, sphere)
+    "min_visib": 0.1,         # every target instance at least this visible fraction
+    "distance": [750.0, 1200.0],
+    "elevation": [10.0, 35.0],
+    "area": 320.0,            # side of the square the objects are placed in, mm
+}
+
 RENDER_SCENES = {
-    "preset": "occlusion",    # layout preset of gen/scene_layout.py: lm, tejani or occlusion
+    "preset": "occlusion",    # the name of the preset these values came from (recorded, not read)
+    "layout": LAYOUT_OCCLUSION,
     "frames": 10,             # frames per scene
     "scene_id": 0,
     "seed": 0,                # frame i uses numpy.random.default_rng([seed, scene_id, i])
@@ -135,28 +135,32 @@ RENDER_SCENES = {
     "sensor": True,           # apply gen/sensor.py to depth and colour
     "sensor_params": {"depth": {}, "color": {}},  # partial overrides of gen.sensor's defaults
     "depth_scale": 1.0,       # depth PNG value * depth_scale = mm
-    "targets": None,          # override the preset's counts (None = preset value)
-    "instances": None,
-    "distractors": None,
-    "clutter": None,
-    "min_visib": None,
     "retries": 30,            # layouts tried per frame before giving up
     "threads": 0,
 }
 
+SCENE_PRESETS = {
+    # LineMOD protocol: one annotated target per frame, low occlusion, clutter from other meshes.
+    "lm": {"preset": "lm", "layout": {"targets": 1, "instances": 1, "distractors": 4, "clutter": 6, "min_visib": 0.7,
+                                      "distance": [600.0, 1100.0], "elevation": [25.0, 65.0], "area": 260.0}},
+    # Tejani et al.: several instances of one object, with occlusion.
+    "tejani": {"preset": "tejani", "layout": {"targets": 1, "instances": 4, "distractors": 1, "clutter": 4,
+                                              "min_visib": 0.3, "distance": [600.0, 1000.0],
+                                              "elevation": [15.0, 45.0], "area": 280.0}},
+    # LM-O style: many objects together, heavy occlusion (the defaults).
+    "occlusion": {"preset": "occlusion"},
+}
 
-def resolve_scenes(**overrides) -> dict:
-    """Defaults of :data:`RENDER_SCENES` updated by non-None overrides. A new width or height
-    without a K scales the default intrinsics with the image (the same camera, fewer pixels)."""
-    from .scene_layout import PRESETS as LAYOUTS
 
-    conf = _override(copy.deepcopy(RENDER_SCENES), overrides, "scene")
+def resolve_scenes(preset: str | None = None, **overrides) -> dict:
+    """:data:`RENDER_SCENES` updated by :data:`SCENE_PRESETS` ``[preset]``, then by non-None
+    overrides (``layout`` may be a partial dict). A new width or height without a K scales the
+    default intrinsics with the image (the same camera, fewer pixels)."""
+    conf = resolve_conf(RENDER_SCENES, SCENE_PRESETS, preset or "occlusion", overrides, "scene")
     if overrides.get("K") is None and (overrides.get("width") or overrides.get("height")):
         sx, sy = conf["width"] / RENDER_SCENES["width"], conf["height"] / RENDER_SCENES["height"]
         K = [row[:] for row in LINEMOD_K]
         K[0][0], K[0][2] = K[0][0] * sx, (K[0][2] + 0.5) * sx - 0.5
         K[1][1], K[1][2] = K[1][1] * sy, (K[1][2] + 0.5) * sy - 0.5
         conf["K"] = K
-    if conf["preset"] not in LAYOUTS:
-        raise ValueError(f"unknown scene preset {conf['preset']!r}; expected one of {sorted(LAYOUTS)}")
     return conf

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .fileio import atomic_write_bytes
+from .formats.fileio import atomic_write_bytes
 
 
 def depth_to_grey(depth: np.ndarray) -> np.ndarray:
@@ -35,7 +35,7 @@ def contact_sheet(views_dir, path, n: int = 12, cell: int = 160) -> Path:
     """RGB above depth for ``n`` evenly spaced views of a views folder, cropped around the object."""
     from PIL import Image
 
-    from .viewfile import read_view
+    from .formats.viewfile import read_view
 
     views_dir = Path(views_dir)
     p = json.loads((views_dir / "views.json").read_text())

@@ -29,98 +29,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from gen import conventions, presets, scene_layout  # noqa: E402
-from gen.exrfile import read_exr  # noqa: E402
-from gen.render_views import (blender_argv, load_model, open_template, quiet_stdout,  # noqa: E402
-                              run_reporting_errors)
-
-CLUTTER_KINDS = ("box", "cylinder", "sphere")
-
-
-def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0) -> dict:
-    """Choose and place the objects, the camera and the lights of frame ``i`` (no bpy).
-
-    models: {obj_id: {'vertices': (N, 3) mm, ...}}. Returns a dict with 'targets' (list of
-    {obj_id, R_m2w, t_m2w}), 'distractors' (same, not annotated), 'clutter' (list of {kind,
-    size (3,), color, R_m2w, t_m2w}), 'R_w2c', 't_w2c', 'lights', 'table_seed', 'tries'.
-    """
-    lay = dict(scene_layout.PRESETS[conf["preset"]])
-    for k in ("targets", "instances", "distractors", "clutter", "min_visib"):
-        if conf.get(k) is not None:
-            lay[k] = conf[k]
-    rng = np.random.default_rng([int(conf["seed"]), int(conf["scene_id"]), int(i), int(attempt)])
-    ids = sorted(models)
-    K = np.asarray(conf["K"], np.float64)
-    n_t = min(int(lay["targets"]), len(ids))
-    start = (i * n_t) % len(ids)
-    target_ids = [ids[(start + k) % len(ids)] for k in range(n_t)]
-    target_list = [oid for oid in target_ids for _ in range(int(lay["instances"]))]
-    others = [oid for oid in ids if oid not in target_ids]
-    n_d = min(int(lay["distractors"]), len(others))
-    distract = list(rng.choice(others, n_d, replace=False)) if n_d else []
-    clutter = []
-    for _ in range(int(lay["clutter"])):
-        kind = CLUTTER_KINDS[int(rng.integers(len(CLUTTER_KINDS)))]
-        size = rng.uniform(20, 90, 3)
-        if kind == "sphere":
-            size[:] = size[0]
-        clutter.append({"kind": kind, "size": size.tolist(), "color": rng.uniform(0.05, 0.9, 3).tolist()})
-    feet = [scene_layout.upright_footprint(models[o]["vertices"]) for o in target_list + distract]
-    for c in clutter:
-        v, _ = scene_layout.clutter_mesh(c["kind"], np.asarray(c["size"]))
-        feet.append(scene_layout.upright_footprint(v))
-    why = ""
-    vis = np.zeros(len(target_list))
-    for tries in range(1, int(conf["retries"]) + 1):
-        try:
-            poses = scene_layout.place(feet, float(lay["area"]), rng)
-        except scene_layout.LayoutError as exc:
-            why = str(exc)
-            continue
-        tpos = np.array([p[1] for p in poses[:len(target_list)]])
-        centre = tpos.mean(0) * [1, 1, 0] + [0, 0, 40.0] + rng.normal(0, 20, 3) * [1, 1, 0]
-        R_w2c, t_w2c = scene_layout.sample_camera(centre, rng, lay["distance"], lay["elevation"])
-        sph = []
-        for (R, t), o in zip(poses, target_list + distract + [None] * len(clutter)):
-            v = models[o]["vertices"] if o is not None else None
-            if v is not None:
-                c = (v.min(0) + v.max(0)) / 2
-                r = float(np.linalg.norm(np.ptp(v, axis=0)) / 2)
-            else:
-                c, r = np.zeros(3), 40.0
-            cw = R @ c + t
-            sph.append(np.r_[R_w2c @ cw + t_w2c, r])
-        sph = np.array(sph)
-        vis = scene_layout.visibility_estimate(sph, K, conf["width"], conf["height"])[:len(target_list)]
-        uv = sph[:len(target_list), :2] / sph[:len(target_list), 2:3] * [K[0, 0], K[1, 1]] + K[:2, 2]
-        inside = ((uv > 0) & (uv < [conf["width"], conf["height"]])).all(1)
-        if (vis >= lay["min_visib"]).all() and inside.all():
-            break
-    else:
-        if why and not vis.any():
-            raise scene_layout.LayoutError(f"frame {i}: {why}")
-        raise scene_layout.LayoutError(
-            f"frame {i}: after {conf['retries']} layouts some of the {len(target_list)} target instances stay "
-            f"below the visible fraction {lay['min_visib']} (estimated {np.round(vis, 2).tolist()}); "
-            f"use fewer instances, a lower min_visib or a larger area")
-    n1 = len(target_list)
-    out = {"targets": [{"obj_id": int(o), "R_m2w": p[0], "t_m2w": p[1]} for o, p in zip(target_list, poses[:n1])],
-           "distractors": [{"obj_id": int(o), "R_m2w": p[0], "t_m2w": p[1]}
-                           for o, p in zip(distract, poses[n1:n1 + n_d])],
-           "clutter": [dict(c, R_m2w=p[0], t_m2w=p[1]) for c, p in zip(clutter, poses[n1 + n_d:])],
-           "R_w2c": R_w2c, "t_w2c": t_w2c, "lights": scene_layout.sample_lights(rng, centre),
-           "table_seed": int(rng.integers(2**31)), "sensor_seed": int(rng.integers(2**31)), "tries": tries,
-           "min_visib": float(lay["min_visib"])}
-    return out
-
-
-def m2c(spec, R_m2w, t_m2w):
-    R = spec["R_w2c"] @ R_m2w
-    return R, spec["R_w2c"] @ t_m2w + spec["t_w2c"]
-
+from gen.formats.exr import read_exr  # noqa: E402
+from gen.command import run  # noqa: E402
+from gen.scene_layout import frame_spec, m2c  # noqa: E402
+from gen.viewplan import crop_box, load_model  # noqa: E402
 
 def _render_raw(bs, scene, path: str, box=None, size=None) -> dict:
     W, H = size
     bs.set_crop(scene, box, W, H)
+    from gen.blender.runtime import quiet_stdout
     with quiet_stdout():
         bs.render_to(scene, path)
     _, ch = read_exr(path)
@@ -145,7 +62,6 @@ def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path) -> dict:
     tt.clear_frame(keep)
     space = bs.set_intrinsics(scene, K, W, H)
     rng = np.random.default_rng(spec["table_seed"])
-    import bpy
     targets = []
     for j, t in enumerate(spec["targets"]):
         R, tt_ = m2c(spec, t["R_m2w"], t["t_m2w"])
@@ -187,8 +103,7 @@ def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path) -> dict:
     Kb[1, 2] += H
     bs.set_intrinsics(scene, Kb, 3 * W, 3 * H)
     full = []
-    others = [o for o in bpy.data.objects if o.type in ("MESH",)]
-    from gen.render_views import crop_box
+    others = tt.mesh_objects()
     for j, (obj, t) in enumerate(zip(targets, spec["targets"])):
         for o in others:
             o.hide_render = o is not obj
@@ -256,9 +171,11 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stder
     'overwrite', 'append' (add frames after the existing ones) or 'resume' (finish an interrupted
     run of the same configuration). Returns the scene folder.
     """
-    from gen import blender_scene as bs
-    from gen import blender_tabletop as tt
-    from gen import bopwrite, sensor
+    from gen.blender import scene as bs
+    from gen.blender import tabletop as tt
+    from gen import sensor
+    from gen.blender.runtime import open_template
+    from gen.formats import bopwrite
 
     output = Path(output)
     if not model_paths:
@@ -356,6 +273,7 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stder
 
 def cli(argv=None) -> int:
     if argv is None:
+        from gen.blender.runtime import blender_argv
         argv = blender_argv()
     ap = argparse.ArgumentParser(prog="render_scenes.py", description=__doc__.split("\n")[1])
     ap.add_argument("--models", nargs="+", required=True, help="PLY or prepared .npz files")
@@ -376,7 +294,7 @@ def cli(argv=None) -> int:
         print(f"render_scenes: error: {exc}", file=sys.stderr)
         return 2
     mode = a.mode or flag_mode
-    return run_reporting_errors("render_scenes", main, conf, dict(zip(ids, a.models)), a.out, mode)
+    return run("render_scenes", main, conf, dict(zip(ids, a.models)), a.out, mode)
 
 
 if __name__ == "__main__":

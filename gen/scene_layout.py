@@ -12,22 +12,10 @@ import math
 
 import numpy as np
 
+from .errors import PatchvoteError
 from .viewsampling import look_at
 
-PRESETS = {
-    # LineMOD protocol: one annotated target per frame, low occlusion, clutter from other meshes.
-    "lm": {"targets": 1, "instances": 1, "distractors": 4, "clutter": 6, "min_visib": 0.7,
-           "distance": (600.0, 1100.0), "elevation": (25.0, 65.0), "area": 260.0},
-    # Tejani et al.: several instances of one object, with occlusion.
-    "tejani": {"targets": 1, "instances": 4, "distractors": 1, "clutter": 4, "min_visib": 0.3,
-               "distance": (600.0, 1000.0), "elevation": (15.0, 45.0), "area": 280.0},
-    # LM-O style: many objects together, heavy occlusion.
-    "occlusion": {"targets": 8, "instances": 1, "distractors": 0, "clutter": 4, "min_visib": 0.1,
-                  "distance": (750.0, 1200.0), "elevation": (10.0, 35.0), "area": 320.0},
-}
-
-
-class LayoutError(ValueError):
+class LayoutError(PatchvoteError, ValueError):
     """A layout that cannot be made (objects do not fit, or would be fully hidden)."""
 
 
@@ -167,3 +155,85 @@ def clutter_mesh(kind: str, size: np.ndarray, sections: int = 24) -> tuple[np.nd
         f += [np.stack([np.full(sections, bot), j, i], 1), np.stack([np.full(sections, top), last + i, last + j], 1)]
         return v, np.concatenate(f).astype(np.int64)
     raise ValueError(f"unknown clutter kind {kind!r}; expected box, cylinder or sphere")
+
+
+CLUTTER_KINDS = ("box", "cylinder", "sphere")
+
+
+def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0) -> dict:
+    """Choose and place the objects, the camera and the lights of frame ``i`` (no bpy).
+
+    models: {obj_id: {'vertices': (N, 3) mm, ...}}. Returns a dict with 'targets' (list of
+    {obj_id, R_m2w, t_m2w}), 'distractors' (same, not annotated), 'clutter' (list of {kind,
+    size (3,), color, R_m2w, t_m2w}), 'R_w2c', 't_w2c', 'lights', 'table_seed', 'tries'.
+    """
+    lay = conf["layout"]
+    rng = np.random.default_rng([int(conf["seed"]), int(conf["scene_id"]), int(i), int(attempt)])
+    ids = sorted(models)
+    K = np.asarray(conf["K"], np.float64)
+    n_t = min(int(lay["targets"]), len(ids))
+    start = (i * n_t) % len(ids)
+    target_ids = [ids[(start + k) % len(ids)] for k in range(n_t)]
+    target_list = [oid for oid in target_ids for _ in range(int(lay["instances"]))]
+    others = [oid for oid in ids if oid not in target_ids]
+    n_d = min(int(lay["distractors"]), len(others))
+    distract = list(rng.choice(others, n_d, replace=False)) if n_d else []
+    clutter = []
+    for _ in range(int(lay["clutter"])):
+        kind = CLUTTER_KINDS[int(rng.integers(len(CLUTTER_KINDS)))]
+        size = rng.uniform(20, 90, 3)
+        if kind == "sphere":
+            size[:] = size[0]
+        clutter.append({"kind": kind, "size": size.tolist(), "color": rng.uniform(0.05, 0.9, 3).tolist()})
+    feet = [upright_footprint(models[o]["vertices"]) for o in target_list + distract]
+    for c in clutter:
+        v, _ = clutter_mesh(c["kind"], np.asarray(c["size"]))
+        feet.append(upright_footprint(v))
+    why = ""
+    vis = np.zeros(len(target_list))
+    for tries in range(1, int(conf["retries"]) + 1):
+        try:
+            poses = place(feet, float(lay["area"]), rng)
+        except LayoutError as exc:
+            why = str(exc)
+            continue
+        tpos = np.array([p[1] for p in poses[:len(target_list)]])
+        centre = tpos.mean(0) * [1, 1, 0] + [0, 0, 40.0] + rng.normal(0, 20, 3) * [1, 1, 0]
+        R_w2c, t_w2c = sample_camera(centre, rng, lay["distance"], lay["elevation"])
+        sph = []
+        for (R, t), o in zip(poses, target_list + distract + [None] * len(clutter)):
+            v = models[o]["vertices"] if o is not None else None
+            if v is not None:
+                c = (v.min(0) + v.max(0)) / 2
+                r = float(np.linalg.norm(np.ptp(v, axis=0)) / 2)
+            else:
+                c, r = np.zeros(3), 40.0
+            cw = R @ c + t
+            sph.append(np.r_[R_w2c @ cw + t_w2c, r])
+        sph = np.array(sph)
+        vis = visibility_estimate(sph, K, conf["width"], conf["height"])[:len(target_list)]
+        uv = sph[:len(target_list), :2] / sph[:len(target_list), 2:3] * [K[0, 0], K[1, 1]] + K[:2, 2]
+        inside = ((uv > 0) & (uv < [conf["width"], conf["height"]])).all(1)
+        if (vis >= lay["min_visib"]).all() and inside.all():
+            break
+    else:
+        if why and not vis.any():
+            raise LayoutError(f"frame {i}: {why}")
+        raise LayoutError(
+            f"frame {i}: after {conf['retries']} layouts some of the {len(target_list)} target instances stay "
+            f"below the visible fraction {lay['min_visib']} (estimated {np.round(vis, 2).tolist()}); "
+            f"use fewer instances, a lower min_visib or a larger area")
+    n1 = len(target_list)
+    out = {"targets": [{"obj_id": int(o), "R_m2w": p[0], "t_m2w": p[1]} for o, p in zip(target_list, poses[:n1])],
+           "distractors": [{"obj_id": int(o), "R_m2w": p[0], "t_m2w": p[1]}
+                           for o, p in zip(distract, poses[n1:n1 + n_d])],
+           "clutter": [dict(c, R_m2w=p[0], t_m2w=p[1]) for c, p in zip(clutter, poses[n1 + n_d:])],
+           "R_w2c": R_w2c, "t_w2c": t_w2c, "lights": sample_lights(rng, centre),
+           "table_seed": int(rng.integers(2**31)), "sensor_seed": int(rng.integers(2**31)), "tries": tries,
+           "min_visib": float(lay["min_visib"])}
+    return out
+
+
+def m2c(spec, R_m2w, t_m2w):
+    R = spec["R_w2c"] @ R_m2w
+    return R, spec["R_w2c"] @ t_m2w + spec["t_w2c"]

@@ -12,9 +12,9 @@ import sys
 from pathlib import Path
 
 from . import presets
-from .blender import run_script
-from .bop import write_models_info
-from .fileio import ensure_writable_dir
+from .launcher import run_script
+from .formats.bop import write_models_info
+from .formats.fileio import ensure_writable_dir
 from .models import Model, load_model, model_info, save_ply, save_prepared
 
 

@@ -11,9 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bop, presets, views
-from .bop import mask_bbox
-from .viewfile import read_view
+from . import presets, views
+from .formats import bop
+from .formats.bop import mask_bbox
+from .formats.viewfile import read_view
 
 
 def box_iou(a, b) -> float:

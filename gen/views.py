@@ -4,7 +4,7 @@
 already on disk: finished views are kept and the prepared model is reused.
 Layout of ``output`` (one folder per object): ``model.npz`` (prepared mesh, mm),
 ``models_info.json`` entry in ``model_info.json``, ``views.json`` and
-``<id:06d>.exr`` (see :mod:`gen.viewfile`).
+``<id:06d>.exr`` (see :mod:`gen.formats.viewfile`).
 """
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .blender import run_script
+from .launcher import run_script
 from .conventions import backproject
-from .fileio import atomic_write_bytes, ensure_writable_dir
+from .formats.fileio import atomic_write_bytes, ensure_writable_dir
 from .models import Model, load_model, model_info, repair, save_prepared
-from .viewfile import read_view
+from .formats.viewfile import read_view
 
 
 def prepare(model, output: Path, units: str = "auto", do_repair: bool = False, log=sys.stderr) -> Path:

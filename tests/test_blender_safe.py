@@ -1,24 +1,54 @@
-"""The modules the bpy scripts import must not need anything Blender's Python lacks."""
+"""The modules the bpy scripts import must not need anything Blender's Python lacks, and only
+``gen.blender`` may import bpy."""
+import pkgutil
+import re
 import subprocess
 import sys
+from pathlib import Path
 
+import gen
 from gen import BLENDER_SAFE
 
-BLOCK = ("scipy", "PIL", "OpenEXR", "torch", "trimesh", "pymeshlab", "faiss", "safetensors", "cv2")
+BLOCK = ("scipy", "PIL", "OpenEXR", "torch", "trimesh", "pymeshlab", "faiss", "safetensors", "cv2", "bpy", "mathutils")
+ROOT = Path(gen.__file__).parent
+
+
+def _safe_modules() -> list[str]:
+    names = []
+    for m in BLENDER_SAFE:
+        if (ROOT / m).is_dir():
+            names += [f"gen.{m}.{i.name}" for i in pkgutil.walk_packages([str(ROOT / m)])]
+        else:
+            names.append(f"gen.{m}")
+    return names
 
 
 def test_blender_safe_modules_import_with_host_packages_blocked():
+    mods = _safe_modules()
+    assert "gen.formats.exr" in mods and "gen.formats.bopwrite" in mods
     code = (
-        "import sys, importlib.abc\n"
+        "import sys, importlib, importlib.abc\n"
         f"BLOCK = {BLOCK!r}\n"
         "class Block(importlib.abc.MetaPathFinder):\n"
         "    def find_spec(self, name, path=None, target=None):\n"
         "        if name.split('.')[0] in BLOCK:\n"
         "            raise ImportError(f'{name} is not available inside Blender')\n"
         "sys.meta_path.insert(0, Block())\n"
-        f"for m in {BLENDER_SAFE!r}:\n"
-        "    importlib.import_module('gen.' + m)\n"
-        "import gen.render_views, gen.render_scenes  # the bpy scripts' own imports (bpy is imported lazily)\n"
+        f"for m in {mods!r}:\n"
+        "    importlib.import_module(m)\n"
+        "import gen.render_views, gen.render_scenes  # the bpy scripts (bpy comes in through gen.blender, lazily)\n"
         "print('ok')\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+def test_only_gen_blender_imports_bpy_and_init_files_are_import_free():
+    pat = re.compile(r"^\s*(import bpy|from bpy|import mathutils|from mathutils)", re.M)
+    for f in ROOT.parent.glob("*/**/*.py"):
+        rel = f.relative_to(ROOT.parent).as_posix()
+        if rel.startswith((".venv", "gen/blender/", "blend_templates/")):
+            continue
+        assert not pat.search(f.read_text()), f"{rel} imports bpy; only gen/blender/ may"
+    for pkg in ("gen", "gen/formats", "gen/blender", "codebook", "detect"):
+        text = (ROOT.parent / pkg / "__init__.py").read_text()
+        assert not re.search(r"^\s*(import|from) ", text, re.M), f"{pkg}/__init__.py imports something"

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from gen import bop
+from gen.formats import bop
 from gen.silhouettes import box_iou
 
 

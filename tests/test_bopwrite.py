@@ -8,10 +8,10 @@ import OpenEXR
 import pytest
 from PIL import Image
 
-from gen import bop
-from gen.bopwrite import SceneWriter, encode_depth, read_xyz, write_dataset_info
-from gen.plyfile import read_ply
-from gen.pngfile import read_png
+from gen.formats import bop
+from gen.formats.bopwrite import SceneWriter, encode_depth, read_xyz, write_dataset_info
+from gen.formats.ply import read_ply
+from gen.formats.png import read_png
 
 H, W = 48, 64
 K = np.array([[80.25, 0.0, 31.7], [0.0, 81.5, 23.2], [0.0, 0.0, 1.0]])
@@ -211,7 +211,7 @@ def test_writer_modules_are_blender_safe():
         "blocked = ('scipy', 'PIL', 'OpenEXR', 'torch', 'cv2', 'trimesh', 'imageio')\n"
         "for m in blocked: sys.modules[m] = None\n"
         "before = set(sys.modules)\n"
-        "import gen.sensor, gen.pngfile, gen.bopwrite\n"
+        "import gen.sensor, gen.formats.png, gen.formats.bopwrite\n"
         "new = {n.split('.')[0] for n in set(sys.modules) - before}\n"
         "bad = sorted(n for n in new - set(sys.stdlib_module_names) - {'numpy', 'gen'} if not n.startswith('_'))\n"
         "assert not bad, bad\n")

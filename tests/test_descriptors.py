@@ -295,7 +295,7 @@ def test_training_resumes_bit_identically_and_refuses_other_conf(tmp_path, one_t
     assert np.array_equal(c.feature_mean, a.feature_mean)
     assert all(torch.equal(v, c.state_dict()[k]) for k, v in a.state_dict().items())
     main(dict(conf, iterations=2, warmup=1), inputs, tmp_path / "full", overwrite=True, log=io.StringIO())
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match="unknown train setting .learning_rate."):
         main(dict(conf, learning_rate=1), inputs, tmp_path / "x")
 
 
@@ -345,7 +345,7 @@ def test_training_lowers_the_loss_and_fits_pca(tmp_path):
     assert len(losses) == 4 and losses[-1] < 0.7 * losses[0]
     ae = load_descriptor(tmp_path / "ae" / "descriptor.safetensors")
     assert ae.feature_mean.shape == (32,) and np.isfinite(ae.feature_mean).all()
-    from gen.pngfile import read_png
+    from gen.formats.png import read_png
     sheet = read_png(tmp_path / "ae" / "reconstruction.png")   # inputs over reconstructions
     assert sheet.shape == (2 * 32 * 3, 8 * 64 * 3, 3) and sheet.dtype == np.uint8
     w = main({"architecture": "pca", "feature_dim": 32, "pca_patches": 400}, inputs, tmp_path / "pca",
@@ -439,7 +439,7 @@ def test_codebook_cli_maps_flags_onto_the_stages_and_reports_bad_input(tmp_path,
     from codebook.cli import main, parse_sets
     assert parse_sets(["lr=0.001", "widths=[8,16,32]", 'device="cuda"', "init_weights=a/b.safetensors"]) == {
         "lr": 0.001, "widths": [8, 16, 32], "device": "cuda", "init_weights": "a/b.safetensors"}
-    with pytest.raises(SystemExit, match="KEY=VALUE"):
+    with pytest.raises(ValueError, match="KEY=VALUE"):
         parse_sets(["lr"])
     inputs = _write_inputs(tmp_path)
     rc = main(["train", "--inputs", *map(str, inputs), "--out", str(tmp_path / "pca"),

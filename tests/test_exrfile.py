@@ -2,8 +2,8 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from gen.exrfile import ExrError, read_exr, write_exr
-from gen.viewfile import read_view, write_view
+from gen.formats.exr import ExrError, read_exr, write_exr
+from gen.formats.viewfile import read_view, write_view
 
 
 def _channels(rng, h=37, w=53):

@@ -3,12 +3,12 @@ import stat
 
 import pytest
 
-from gen.fileio import atomic_write_bytes, ensure_writable_dir
+from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir
 
 
 def test_atomic_writes_get_the_usual_permissions_not_mkstemps_0600(tmp_path):
     from codebook.descriptors import make_descriptor, save_descriptor
-    from gen.fileio import atomic_write_bytes
+    from gen.formats.fileio import atomic_write_bytes
     old = os.umask(0o022)
     try:
         atomic_write_bytes(tmp_path / "a.json", b"{}")

@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from gen.models import ModelError, load_model, model_info, repair, save_ply, save_prepared
-from gen.plyfile import read_ply
+from gen.formats.ply import read_ply
 from gen.procedural import BUILTIN, make
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from gen.pngfile import FILTERS, PngError, read_png, write_png
+from gen.formats.png import FILTERS, PngError, read_png, write_png
 
 
 def _images(rng, h=23, w=37):
@@ -57,7 +57,7 @@ def test_each_row_may_use_another_filter(tmp_path):
     # hand-made file: rows cycle through filter types 0..4 (what encoders with adaptive filtering do)
     rng = np.random.default_rng(2)
     img = rng.integers(0, 256, (10, 7, 3)).astype(np.uint8)
-    from gen.pngfile import _chunk, _encode, SIGNATURE
+    from gen.formats.png import _chunk, _encode, SIGNATURE
     raw = img.reshape(10, -1)
     rows = [_encode(raw, 3, t)[r] for r, t in zip(range(10), [0, 1, 2, 3, 4, 4, 3, 2, 1, 0])]
     data = (SIGNATURE + _chunk(b"IHDR", struct.pack(">IIBBBBB", 7, 10, 8, 2, 0, 0, 0))
@@ -78,7 +78,7 @@ def test_refusals_name_the_file(tmp_path):
     Image.fromarray(np.zeros((8, 8), np.uint8)).convert("P").save(tmp_path / "p.png")
     with pytest.raises(PngError, match=r"p\.png: palette"):
         read_png(tmp_path / "p.png")
-    from gen.pngfile import _chunk, SIGNATURE
+    from gen.formats.png import _chunk, SIGNATURE
     ihdr = struct.pack(">IIBBBBB", 8, 8, 8, 0, 0, 0, 1)  # Adam7
     (tmp_path / "i.png").write_bytes(SIGNATURE + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(b"\0" * 80))
                                      + _chunk(b"IEND", b""))

@@ -7,7 +7,7 @@ import pytest
 from codebook import pool
 from codebook.descriptors import DEFAULT_WEIGHTS, load_descriptor
 from codebook.train import add_noise
-from gen.bopwrite import SceneWriter
+from gen.formats.bopwrite import SceneWriter
 
 K = np.array([[500.0, 0, 79.5], [0, 500.0, 59.5], [0, 0, 1]])
 
@@ -59,7 +59,7 @@ def test_pool_refuses_folders_without_frames(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no usable RGB-D frames"):
         pool.main({}, [tmp_path / "empty"], tmp_path / "p.npy")
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match="unknown pool setting"):
         pool.main({"patches": 3}, [tmp_path / "empty"], tmp_path / "p.npy")
 
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from gen import presets, procedural, views
-from gen.blender import BlenderError, find_blender
+from gen.launcher import BlenderError, find_blender
 from gen.silhouettes import render_scene_gt
-from gen.viewfile import read_view
+from gen.formats.viewfile import read_view
 
 pytestmark = pytest.mark.blender
 

@@ -5,10 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from gen import bop, presets, scenes, views
-from gen.blender import BlenderError
-from gen.bopwrite import read_xyz
-from gen.pngfile import read_png
+from gen import presets, scenes, views
+from gen.formats import bop
+from gen.launcher import BlenderError
+from gen.formats.bopwrite import read_xyz
+from gen.formats.png import read_png
 from gen.sensor import depth_noise_bound, resolve_depth
 
 pytestmark = pytest.mark.blender
@@ -72,7 +73,7 @@ def test_depth_agrees_with_gt_pose_rendered_alone(scene, tmp_path):
                              poses=[{"R": e["R"].ravel().tolist(), "t": e["t"].tolist()} for _, _, e in items])
         out = views.main(vc, root / "models" / f"obj_{oid:06d}.ply", tmp_path / str(oid), blender=backend,
                          log=io.StringIO())
-        from gen.viewfile import read_view
+        from gen.formats.viewfile import read_view
         for k, (im, j, e) in enumerate(items):
             alone = read_view(out / f"{k:06d}.exr")
             full = read_png(d / "mask" / f"{im:06d}_{j:06d}.png") > 0
@@ -136,7 +137,7 @@ def test_existing_scene_refused_then_appended(scene, tmp_path, blender_backend):
 
 def test_impossible_layouts_are_refused(tmp_path, blender_backend):
     models = scenes.builtin_models()
-    conf = scenes.resolve(preset="tejani", instances=40, width=160, height=120, samples=1, frames=1, retries=5)
+    conf = scenes.resolve(preset="tejani", layout={"instances": 40}, width=160, height=120, samples=1, frames=1, retries=5)
     with pytest.raises(BlenderError, match="cannot place|full occlusion|visible fraction"):
         scenes.main(conf, models, tmp_path, blender=blender_backend, log=io.StringIO())
 

@@ -19,14 +19,12 @@ import sys
 from collections import deque
 from pathlib import Path
 
+from .errors import BlenderError
+
 REPO = Path(__file__).resolve().parents[1]
 INSTALL_HINT = ("install one with 'apt-get install -y blender python3-numpy' (Blender 3.4), or make a venv with "
                 "the bpy wheel ('python3.11 -m venv .venv-bpy && .venv-bpy/bin/pip install \"bpy==5.*\" \"numpy<2\"'), "
                 "or point BLENDER= at a Blender executable or at a Python that can import bpy")
-
-
-class BlenderError(RuntimeError):
-    """Blender was not found, or a script failed in it; carries Blender's output."""
 
 
 def _is_python(path: str) -> bool:
@@ -92,5 +90,11 @@ def run_script(script, args: list[str], blender: str | None = None, echo=sys.std
             echo.flush()
     code = proc.wait(timeout=timeout)
     if code != 0:
-        raise BlenderError(f"{script} failed in {cmd[0]} (exit code {code}). Blender's output:\n" + "".join(tail))
+        output = "".join(tail)
+        # the scripts report bad input as one line 'prog: error: ...' (gen.command.run): pass it on
+        said = [ln.split(": error: ", 1)[1].strip() for ln in lines if ": error: " in ln and not ln.startswith(" ")]
+        if said:
+            raise BlenderError(said[-1], output)
+        raise BlenderError(f"{script} failed in {cmd[0]} (exit code {code}); Blender's last lines: "
+                           + " | ".join(ln.strip() for ln in list(tail)[-6:] if ln.strip()), output)
     return "".join(lines)

@@ -1,6 +1,6 @@
 """The rendered-view file: one EXR per view. Owner of the view-file contract.
 
-Writing is Blender-safe (numpy + :mod:`gen.exrfile`); reading uses the OpenEXR
+Writing is Blender-safe (numpy + :mod:`gen.formats.exr`); reading uses the OpenEXR
 library (imported lazily) and validates every channel.
 
 Channels of ``<out>/<view id:06d>.exr`` (all lossless, ZIP compressed):
@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .conventions import linear_to_srgb
-from .exrfile import ExrError, write_exr
+from ..conventions import linear_to_srgb
+from .exr import ExrError, write_exr
 
 FORMAT = "views-exr/1"
 CHANNELS = {"R": "HALF", "G": "HALF", "B": "HALF", "depth.Z": "FLOAT", "xyz.X": "FLOAT",

@@ -1,6 +1,6 @@
 """A small, dependency-free PNG reader and writer (zlib + struct + numpy).
 
-Blender-safe: imports only numpy and the standard library (and :mod:`gen.fileio` for the
+Blender-safe: imports only numpy and the standard library (and :mod:`gen.formats.fileio` for the
 atomic write), so the scene renderer can write BOP ``rgb/``, ``depth/`` and ``mask/`` images
 from inside Blender's own Python, which has no PIL.
 
@@ -18,6 +18,8 @@ import zlib
 
 import numpy as np
 
+from ..errors import FormatError
+
 from .fileio import atomic_write_bytes
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -26,7 +28,7 @@ COLOR_TYPES = {1: 0, 2: 4, 3: 2, 4: 6}        # samples per pixel -> PNG colour 
 FILTERS = {"none": 0, "sub": 1, "up": 2, "average": 3, "paeth": 4}
 
 
-class PngError(ValueError):
+class PngError(FormatError):
     """A file that is not a PNG this module reads, or an array it cannot write; names the file."""
 
 

@@ -19,6 +19,8 @@ import zlib
 
 import numpy as np
 
+from ..errors import FormatError
+
 from .fileio import atomic_write_bytes
 
 MAGIC = 20000630
@@ -29,7 +31,7 @@ COMPRESSIONS = {0: "NONE", 1: "RLE", 2: "ZIPS", 3: "ZIP", 4: "PIZ", 5: "PXR24", 
 LINES_PER_BLOCK = {"NONE": 1, "RLE": 1, "ZIPS": 1, "ZIP": 16}
 
 
-class ExrError(ValueError):
+class ExrError(FormatError):
     """A file that is not an EXR this module can read, or a bad request to write one."""
 
 

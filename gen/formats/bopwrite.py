@@ -1,8 +1,8 @@
-"""Writing BOP scenes and dataset files: the writer side of :mod:`gen.bop`.
+"""Writing BOP scenes and dataset files: the writer side of :mod:`gen.formats.bop`.
 
 Blender-safe: imports only numpy, the standard library and the project's Blender-safe modules
-(:mod:`gen.bop`, which itself imports only json/pathlib/numpy, :mod:`gen.conventions`,
-:mod:`gen.exrfile`, :mod:`gen.pngfile`), so the scene renderer can write a scene from inside
+(:mod:`gen.formats.bop`, which itself imports only json/pathlib/numpy, :mod:`gen.conventions`,
+:mod:`gen.formats.exr`, :mod:`gen.formats.png`), so the scene renderer can write a scene from inside
 Blender's own Python.
 
 A scene folder (bop_toolkit conventions; ids zero-padded to 6 digits in file names):
@@ -15,7 +15,7 @@ A scene folder (bop_toolkit conventions; ids zero-padded to 6 digits in file nam
   may reach outside the image), ``bbox_visib``, ``px_count_all`` (full silhouette, outside the image
   included), ``px_count_valid`` (silhouette pixels inside the image with non-zero depth, as
   bop_toolkit's ``calc_gt_info``), ``px_count_visib``, ``visib_fract`` = visib / all (0 if all = 0).
-  Boxes are [x, y, w, h] with w = x_max - x_min (:func:`gen.bop.mask_bbox`); both boxes are
+  Boxes are [x, y, w, h] with w = x_max - x_min (:func:`gen.formats.bop.mask_bbox`); both boxes are
   [-1, -1, -1, -1] when nothing is visible (as bop_toolkit writes them).
 * ``rgb/%06d.png`` uint8 RGB; ``depth/%06d.png`` uint16 = round(depth_mm / depth_scale), 0 = missing;
   ``mask/%06d_%06d.png`` (full silhouette clipped to the image) and ``mask_visib/%06d_%06d.png``
@@ -40,10 +40,10 @@ from pathlib import Path
 import numpy as np
 
 from .bop import mask_bbox, write_json, write_models_info
-from .conventions import check_intrinsics, check_shape
-from .exrfile import read_exr, write_exr
+from ..conventions import check_intrinsics, check_shape
+from .exr import read_exr, write_exr
 from .fileio import atomic_write_bytes
-from .pngfile import write_png
+from .png import write_png
 
 SCENE_JSON = ("scene_gt_info.json", "scene_gt.json", "scene_camera.json")   # in writing order
 SCENE_DIRS = ("rgb", "depth", "mask", "mask_visib", "xyz")
@@ -283,7 +283,7 @@ def _write_ply(path, model: dict):
         c = np.clip(np.rint(c * 255) if np.issubdtype(c.dtype, np.floating) else c, 0, 255).astype(np.uint8)
         props += "property uchar red\nproperty uchar green\nproperty uchar blue\n"
         vdt.append(("c", "u1", 3))
-    head = (f"ply\nformat binary_little_endian 1.0\ncomment patchvote gen.bopwrite, mm\nelement vertex {len(v)}\n"
+    head = (f"ply\nformat binary_little_endian 1.0\ncomment patchvote gen.formats.bopwrite, mm\nelement vertex {len(v)}\n"
             f"{props}element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n")
     va = np.empty(len(v), vdt)
     va["p"] = v

@@ -1,6 +1,6 @@
 """bpy side of the synthetic test scenes: table, lit materials, lights, geometry pass.
 
-Runs only inside Blender. Builds on :mod:`gen.blender_scene` (the fixed camera at the
+Runs only inside Blender. Builds on :mod:`gen.blender.scene` (the fixed camera at the
 origin, the 'camera_space' empty, mm units, the AOVs). Everything placed in a scene hangs
 from 'camera_space' and is positioned by its model-to-camera pose.
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from .blender_scene import _link, _set_aov_name, add_geometry_aovs, attach, empty_material, set_model_pose
+from .scene import _link, _set_aov_name, add_geometry_aovs, attach, empty_material, set_model_pose
 
 INST_AOV = "inst"
 
@@ -130,6 +130,11 @@ def add_light(spec: dict, space, R_w2c, t_w2c, power_scale: float):
     R = np.asarray(R_w2c)
     set_model_pose(obj, R, R @ loc_w + np.asarray(t_w2c))
     return obj
+
+
+def mesh_objects() -> list:
+    """Every mesh object of the current file."""
+    return [o for o in bpy.data.objects if o.type == "MESH"]
 
 
 def clear_frame(keep: set[str]):

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import FormatError
+
 _TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
           "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
           "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
 
 
-class PlyError(ValueError):
+class PlyError(FormatError):
     """A PLY file this reader cannot use; the message names the file."""
 
 

@@ -13,11 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .conventions import check_intrinsics
+from ..errors import FormatError
+
+from ..conventions import check_intrinsics
 from .fileio import atomic_write_bytes
 
 
-class BopError(ValueError):
+class BopError(FormatError):
     """A BOP file with missing or malformed content; the message names the file and the field."""
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from .conventions import blender_intrinsics, blender_object_matrix
+from ..conventions import blender_intrinsics, blender_object_matrix
 
 AOV_NAME = "objcoord"
 DEPTH_AOV = "planarz"
@@ -146,7 +146,7 @@ def add_mesh(vertices_mm: np.ndarray, faces: np.ndarray, colors_linear, material
 
 def setup_render(scene, tpl: dict):
     """Cycles on the CPU, one sample, no bounces, planar-depth and object-coordinate AOVs,
-    uncompressed float32 multilayer EXR output (read back by :mod:`gen.exrfile`); from the
+    uncompressed float32 multilayer EXR output (read back by :mod:`gen.formats.exr`); from the
     template description ``tpl`` (``blend_templates/views_scene.json``)."""
     scene.unit_settings.system = "METRIC"
     scene.unit_settings.scale_length = float(tpl["unit_scale_length"])
@@ -240,7 +240,7 @@ def configure(scene, conf: dict, K, width: int, height: int):
     r.threads_mode = "FIXED" if conf.get("threads") else "AUTO"
     if conf.get("threads"):
         r.threads = int(conf["threads"])
-    from .conventions import srgb_to_linear
+    from ..conventions import srgb_to_linear
     for name in ("patchvote_color", "patchvote_grey"):
         mat = bpy.data.materials[name]
         if hasattr(mat.cycles, "emission_sampling"):  # Blender >= 3.5

@@ -1,0 +1,31 @@
+"""The one command-line wrapper every patchvote command runs through.
+
+Blender-safe: standard library only. :func:`run` calls a command's function; a
+:class:`gen.errors.PatchvoteError` or an ``OSError`` (bad input, a refused or failed write)
+becomes one line ``prog: error: ...`` on stderr and exit code 2; an interruption exits 130.
+Anything else is a bug and keeps its traceback.
+"""
+from __future__ import annotations
+
+import sys
+
+from .errors import PatchvoteError
+
+
+def one_line(exc: BaseException) -> str:
+    """The first line of an exception's message (Blender's output and the like stay on the object)."""
+    text = str(exc).strip() or type(exc).__name__
+    return text.splitlines()[0]
+
+
+def run(prog: str, fn, /, *args, **kwargs) -> int:
+    """Call ``fn(*args, **kwargs)``; return its result if an int (else 0), 2 on bad input, 130 on Ctrl-C."""
+    try:
+        code = fn(*args, **kwargs)
+    except (PatchvoteError, OSError) as exc:
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    return code if isinstance(code, int) and not isinstance(code, bool) else 0

@@ -1,0 +1,72 @@
+"""One way to resolve a stage's configuration: defaults, then a named preset, then overrides.
+
+Blender-safe: standard library only. Each stage owns one documented ``DEFAULTS`` dict and a
+``PRESETS`` dict of named partial configurations (``--preset NAME`` means exactly that in every
+command). :func:`merge` updates nested dicts key by key and names any unknown key with its full
+dotted path; the resolved configuration is written beside every output.
+"""
+from __future__ import annotations
+
+import copy
+import json
+
+from .errors import ConfError
+
+
+def merge(base: dict, overrides: dict | None, what: str = "configuration", _path: str = "") -> dict:
+    """A deep copy of ``base`` updated by ``overrides``.
+
+    A key absent from ``base`` raises ConfError naming it (``sensor.depth.sigma``) and the known
+    keys. Where ``base`` holds a non-empty dict and the override is a dict, the two are merged key
+    by key; otherwise the override replaces the value. ``None`` in ``overrides`` means "not
+    given" and leaves the default.
+    """
+    out = copy.deepcopy(base)
+    if overrides is None:
+        return out
+    if not isinstance(overrides, dict):
+        raise ConfError(f"{what}{' ' + _path if _path else ''}: expected a JSON object of settings, "
+                        f"got {type(overrides).__name__} {overrides!r}")
+    for k, v in overrides.items():
+        name = f"{_path}.{k}" if _path else str(k)
+        if k not in out:
+            raise ConfError(f"unknown {what} setting {name!r}; expected one of {sorted(out)}")
+        if v is None:
+            continue
+        if isinstance(out[k], dict) and out[k] and isinstance(v, dict):
+            out[k] = merge(out[k], v, what, name)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def resolve(defaults: dict, presets: dict, preset: str | None, overrides: dict | None,
+            what: str = "configuration") -> dict:
+    """``defaults`` updated by ``presets[preset]`` (None: no preset), then by ``overrides``.
+    An unknown preset raises ConfError listing the known ones."""
+    if preset is not None and preset not in presets:
+        raise ConfError(f"unknown {what} preset {preset!r}; expected one of {sorted(presets)}")
+    conf = merge(defaults, presets.get(preset) if preset is not None else None, what)
+    return merge(conf, overrides, what)
+
+
+def parse_sets(items) -> dict:
+    """``["key=value", ...]`` (the ``--set`` flag) -> {key: value}. Values are JSON, else the
+    string itself; ``a.b=1`` sets a nested key. Raises ConfError naming an item without ``=``."""
+    conf: dict = {}
+    for kv in items or []:
+        k, sep, v = kv.partition("=")
+        if not sep or not k:
+            raise ConfError(f"--set {kv!r}: expected KEY=VALUE (e.g. lr=0.001)")
+        try:
+            value = json.loads(v)
+        except json.JSONDecodeError:
+            value = v
+        node = conf
+        parts = k.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfError(f"--set {kv!r}: {p!r} is set both as a value and as a group")
+        node[parts[-1]] = value
+    return conf

@@ -1,0 +1,101 @@
+"""What a view render will produce, decided without Blender: the model as the renderer loads
+it, the views to render (poses, camera) and each view's crop box.
+
+Blender-safe: numpy and the standard library only. Conventions (``gen/conventions.py``):
+millimetres, OpenCV camera, ``x_cam = R @ x_model + t``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import conventions, viewsampling
+
+VIEWS_FORMAT = "patchvote-views/1"
+
+
+def load_model(path, units: str = "auto") -> dict:
+    """Load a PLY or prepared NPZ. Returns vertices (N, 3) float64 mm, faces (M, 3) int64,
+    colors (N, 3) float32 sRGB or None, units (what was decided) and a warning list."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model file not found: {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        from gen.formats.ply import read_ply
+        m = read_ply(path)
+    elif suffix == ".npz":
+        with np.load(path, allow_pickle=False) as z:
+            m = {"vertices": z["vertices"].astype(np.float64), "faces": z["faces"].astype(np.int64),
+                 "colors": z["colors"].astype(np.float32) if "colors" in z.files else None}
+            if units == "auto":
+                units = str(z["units"]) if "units" in z.files else "mm"
+    else:
+        raise ValueError(f"{path}: unknown model format {suffix!r} for the Blender renderer; "
+                         f"expected .ply or a .npz from 'gen prepare' (which also reads .obj and .stl)")
+    v, f = m["vertices"], m["faces"]
+    if len(f) == 0:
+        raise ValueError(f"{path}: the mesh has no faces; nothing to render")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{path}: {int((~np.isfinite(v)).any(1).sum())} vertices are NaN or infinite")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"{path}: face indices out of range 0..{len(v) - 1}")
+    decided = conventions.detect_units(v, str(path)) if units == "auto" else units
+    m["vertices"] = v * conventions.unit_scale(decided)
+    m["units"] = decided
+    m["warnings"] = [] if m["colors"] is not None else [f"{path}: no vertex colour; rendering grey"]
+    return m
+
+
+def plan(conf: dict, model: dict) -> dict:
+    """The views to render: poses and everything that determines the pixels (no bpy)."""
+    K = conventions.check_intrinsics(conf["K"], conf["width"], conf["height"])
+    v = model["vertices"]
+    if conf["centre"] == "bbox":
+        centre = (v.min(0) + v.max(0)) / 2.0
+    elif conf["centre"] == "origin":
+        centre = np.zeros(3)
+    else:
+        centre = np.asarray(conf["centre"], np.float64)
+    if conf.get("poses"):
+        views = []
+        for i, ps in enumerate(conf["poses"]):
+            R = conventions.check_shape(f"poses[{i}].R", np.reshape(ps["R"], (3, 3)), (3, 3), np.float64)
+            if not np.allclose(R @ R.T, np.eye(3), atol=1e-2) or np.linalg.det(R) < 0:
+                raise ValueError(f"poses[{i}].R is not a rotation matrix: {R.tolist()}")
+            # annotations store rotations to a few digits: render the nearest rotation (SVD)
+            u, _, vt = np.linalg.svd(R)
+            R = u @ vt
+            t = conventions.check_shape(f"poses[{i}].t", np.reshape(ps["t"], -1), (3,), np.float64)
+            views.append({"id": i, "file": f"{i:06d}.exr", "R": R.reshape(-1).tolist(), "t": t.tolist(),
+                          "vertex": -1, "radius": float(np.linalg.norm(t)), "inplane": 0.0})
+        return {"format": VIEWS_FORMAT, "K": K.tolist(), "width": int(conf["width"]), "height": int(conf["height"]),
+                "level": None, "centre": centre.tolist(), "config": conf, "views": views}
+    s = viewsampling.sample_views(conf["level"], conf["radii"], conf["hemisphere"], conf["inplane"], centre)
+    views = [{"id": i, "file": f"{i:06d}.exr", "R": s["R"][i].reshape(-1).tolist(), "t": s["t"][i].tolist(),
+              "vertex": int(s["vertex"][i]), "radius": float(s["radius"][i]), "inplane": float(s["inplane"][i])}
+             for i in range(len(s["R"]))]
+    return {"format": VIEWS_FORMAT, "K": K.tolist(), "width": int(conf["width"]), "height": int(conf["height"]),
+            "level": int(conf["level"]), "centre": centre.tolist(), "config": conf, "views": views}
+
+
+def crop_box(vertices, K, R, t, width, height, margin):
+    """Pixel box (x0, y0, x1, y1) inclusive holding the projected model, or None if it is off-image."""
+    P = vertices @ np.asarray(R).T + np.asarray(t)
+    P = P[P[:, 2] > 1.0]
+    if len(P) == 0:
+        return None
+    uv = conventions.project(P, K)
+    x0 = max(0, int(np.floor(uv[:, 0].min())) - margin)
+    y0 = max(0, int(np.floor(uv[:, 1].min())) - margin)
+    x1 = min(width - 1, int(np.ceil(uv[:, 0].max())) + margin)
+    y1 = min(height - 1, int(np.ceil(uv[:, 1].max())) + margin)
+    if x1 < x0 or y1 < y0:
+        return None
+    return x0, y0, x1, y1
+
+
+def same_plan(a: dict, b: dict) -> bool:
+    keys = ("format", "K", "width", "height", "level", "centre", "config", "views", "model")
+    return all(a.get(k) == b.get(k) for k in keys)
