@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from codebook.descriptors import PATCH_SHAPE, Descriptor
+from gen.errors import DescriptorError
 
 PATCH_VALUES = PATCH_SHAPE[0] * PATCH_SHAPE[1] * PATCH_SHAPE[2]  # 4096
 
@@ -23,7 +24,7 @@ class AE(Descriptor):
         super().__init__(feature_dim, patch)
         self.hidden = int(hidden)
         if self.hidden < 1:
-            raise ValueError(f"hidden must be >= 1, got {hidden}")
+            raise DescriptorError(f"hidden must be >= 1, got {hidden}")
         self.encoder = nn.Sequential(nn.Linear(PATCH_VALUES, self.hidden), nn.Tanh(),
                                      nn.Linear(self.hidden, self.feature_dim), nn.Tanh())
         self.decoder = nn.Sequential(nn.Linear(self.feature_dim, self.hidden), nn.Tanh(),

@@ -35,6 +35,7 @@ import torch
 from torch import nn
 
 from codebook.descriptors import Descriptor
+from gen.errors import DescriptorError
 
 DEFAULT_WIDTHS = (8, 16, 32)
 DEFAULT_DECODER_WIDTHS = (64, 64, 32)
@@ -56,14 +57,14 @@ class CAE(Descriptor):
                  decoder_widths=None, feature_activation: str = "none"):
         super().__init__(feature_dim, patch)
         if feature_activation not in FEATURE_ACTIVATIONS:
-            raise ValueError(f"feature_activation must be one of {FEATURE_ACTIVATIONS}, got {feature_activation!r}")
+            raise DescriptorError(f"feature_activation must be one of {FEATURE_ACTIVATIONS}, got {feature_activation!r}")
         self.feature_activation = feature_activation
         widths = tuple(int(w) for w in widths)
         if len(widths) != 3 or min(widths) < 1:
-            raise ValueError(f"widths must be three positive channel counts, got {widths}")
+            raise DescriptorError(f"widths must be three positive channel counts, got {widths}")
         dec = tuple(int(w) for w in (decoder_widths or DEFAULT_DECODER_WIDTHS))
         if len(dec) != 3 or min(dec) < 1:
-            raise ValueError(f"decoder_widths must be three positive channel counts, got {dec}")
+            raise DescriptorError(f"decoder_widths must be three positive channel counts, got {dec}")
         self.widths, self.decoder_widths = widths, dec
         c1, c2, c3 = widths
         d1, d2, d3 = dec

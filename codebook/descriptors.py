@@ -31,6 +31,7 @@ from torch import nn
 from codebook.patches import PATCH_SIZE, patch_params
 from gen.conventions import check_shape
 from gen.formats.fileio import new_file_mode
+from gen.errors import DescriptorError
 
 FORMAT = "patchvote-descriptor"
 FORMAT_VERSION = 1
@@ -51,13 +52,13 @@ class Descriptor(nn.Module):
     def __init__(self, feature_dim: int, patch: dict | None = None):
         super().__init__()
         if int(feature_dim) < 1:
-            raise ValueError(f"feature_dim must be >= 1, got {feature_dim}")
+            raise DescriptorError(f"feature_dim must be >= 1, got {feature_dim}")
         self.feature_dim = int(feature_dim)
         self.patch = dict(patch) if patch is not None else patch_params()
         # (F,) float32 mean of the features over the training pool (set by codebook.train), or None
         self.feature_mean: np.ndarray | None = None
         if int(self.patch.get("size", -1)) != PATCH_SIZE:
-            raise ValueError(f"patch size must be {PATCH_SIZE}, got {self.patch.get('size')}")
+            raise DescriptorError(f"patch size must be {PATCH_SIZE}, got {self.patch.get('size')}")
 
     # -- torch path -----------------------------------------------------------------
     def features(self, x: torch.Tensor) -> torch.Tensor:
@@ -115,7 +116,7 @@ class Descriptor(nn.Module):
 
     def _batched(self, fn, x: np.ndarray, out_shape: tuple, batch_size: int) -> np.ndarray:
         if int(batch_size) < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+            raise DescriptorError(f"batch_size must be >= 1, got {batch_size}")
         out = np.empty((len(x),) + tuple(out_shape), np.float32)
         with torch.inference_mode():
             for i in range(0, len(x), int(batch_size)):
@@ -169,7 +170,7 @@ def make_descriptor(architecture: str, feature_dim: int = 128, **config) -> Desc
     """A fresh (randomly initialised / unfitted) descriptor, e.g. make_descriptor('cae', 128)."""
     archs = architectures()
     if architecture not in archs:
-        raise ValueError(f"unknown architecture {architecture!r}; known: {sorted(archs)}")
+        raise DescriptorError(f"unknown architecture {architecture!r}; known: {sorted(archs)}")
     return archs[architecture](feature_dim=feature_dim, **config)
 
 
@@ -194,7 +195,7 @@ def save_descriptor(model: Descriptor, path, training="") -> Path:
     if model.feature_mean is not None:
         mean = check_shape("feature_mean", model.feature_mean, (model.feature_dim,), np.float32)
         if not np.isfinite(mean).all():
-            raise ValueError(f"{path}: model.feature_mean holds non-finite values; not writing it")
+            raise DescriptorError(f"{path}: model.feature_mean holds non-finite values; not writing it")
         meta["feature_mean"] = json.dumps([float(v) for v in mean])
     path.parent.mkdir(parents=True, exist_ok=True)
     save_safetensors_atomic(tensors, path, meta)
@@ -235,20 +236,20 @@ def _open(path: Path, read_tensors: bool):
     n = int.from_bytes(head[:8], "little") if len(head) >= 8 else -1
     if not (len(head) == 9 and head[8:9] == b"{" and 8 + n <= size):
         if len(head) == 9 and head[8:9] == b"{":
-            raise ValueError(f"{path}: truncated safetensors file (header of {n} bytes, file of "
+            raise DescriptorError(f"{path}: truncated safetensors file (header of {n} bytes, file of "
                              f"{size} bytes)")
         if head[:2] == b"PK" or head[:1] == b"\x80":
-            raise ValueError(f"{path}: looks like a torch pickle / zip checkpoint; patchvote loads "
+            raise DescriptorError(f"{path}: looks like a torch pickle / zip checkpoint; patchvote loads "
                              f"safetensors only (never pickles)")
-        raise ValueError(f"{path}: not a safetensors file (no safetensors header, {size} bytes)")
+        raise DescriptorError(f"{path}: not a safetensors file (no safetensors header, {size} bytes)")
     try:
         with safe_open(str(path), framework="pt") as f:
             raw = f.metadata() or {}
             tensors = {k: f.get_tensor(k) for k in f.keys()} if read_tensors else None
     except Exception as e:  # SafetensorError and friends: bad header, truncated data
-        raise ValueError(f"{path}: not a readable safetensors file (truncated or corrupt?): {e}") from e
+        raise DescriptorError(f"{path}: not a readable safetensors file (truncated or corrupt?): {e}") from e
     if raw.get("format") != FORMAT:
-        raise ValueError(f"{path}: not a patchvote descriptor file (metadata 'format' is "
+        raise DescriptorError(f"{path}: not a patchvote descriptor file (metadata 'format' is "
                          f"{raw.get('format')!r}, expected {FORMAT!r})")
     try:
         version = int(raw["format_version"])
@@ -256,9 +257,9 @@ def _open(path: Path, read_tensors: bool):
                     config=json.loads(raw["config"]), patch=json.loads(raw["patch"]))
         meta["architecture"] = raw["architecture"]
     except (KeyError, ValueError) as e:
-        raise ValueError(f"{path}: descriptor metadata is incomplete or malformed: {e!r}") from e
+        raise DescriptorError(f"{path}: descriptor metadata is incomplete or malformed: {e!r}") from e
     if version > FORMAT_VERSION:
-        raise ValueError(f"{path}: format_version {version} is newer than this patchvote "
+        raise DescriptorError(f"{path}: format_version {version} is newer than this patchvote "
                          f"understands ({FORMAT_VERSION}); upgrade patchvote")
     return meta, tensors
 
@@ -288,41 +289,41 @@ def load_descriptor(path=None, architecture: str | None = None, feature_dim: int
     meta, tensors = _open(path, read_tensors=True)
     arch, fdim, patch = meta["architecture"], meta["feature_dim"], meta["patch"]
     if architecture is not None and arch != architecture:
-        raise ValueError(f"{path}: holds architecture {arch!r}, expected {architecture!r}")
+        raise DescriptorError(f"{path}: holds architecture {arch!r}, expected {architecture!r}")
     if feature_dim is not None and fdim != int(feature_dim):
-        raise ValueError(f"{path}: holds feature dimension F={fdim}, expected F={feature_dim}")
+        raise DescriptorError(f"{path}: holds feature dimension F={fdim}, expected F={feature_dim}")
     if int(patch.get("size", -1)) != int(patch_size):
-        raise ValueError(f"{path}: trained on {patch.get('size')}x{patch.get('size')} patches, "
+        raise DescriptorError(f"{path}: trained on {patch.get('size')}x{patch.get('size')} patches, "
                          f"expected {patch_size}x{patch_size}")
     if metric_size_mm is not None and float(patch.get("metric_size_mm", -1)) != float(metric_size_mm):
-        raise ValueError(f"{path}: trained on {patch.get('metric_size_mm')} mm patches, "
+        raise DescriptorError(f"{path}: trained on {patch.get('metric_size_mm')} mm patches, "
                          f"expected {metric_size_mm} mm")
     config = dict(meta["config"])
     if int(config.get("feature_dim", fdim)) != fdim:
-        raise ValueError(f"{path}: metadata feature_dim {fdim} disagrees with config {config}")
+        raise DescriptorError(f"{path}: metadata feature_dim {fdim} disagrees with config {config}")
     config["feature_dim"] = fdim
     try:
         model = make_descriptor(arch, patch=patch, **config)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: config {config} does not fit architecture {arch!r}: {e}") from e
+        raise DescriptorError(f"{path}: config {config} does not fit architecture {arch!r}: {e}") from e
     want = model.state_dict()
     missing = sorted(set(want) - set(tensors))
     unexpected = sorted(set(tensors) - set(want))
     if missing or unexpected:
-        raise ValueError(f"{path}: weights do not match {arch} (F={fdim}, config {config}): "
+        raise DescriptorError(f"{path}: weights do not match {arch} (F={fdim}, config {config}): "
                          f"missing {missing}, unexpected {unexpected}")
     for k, v in want.items():
         if tuple(tensors[k].shape) != tuple(v.shape) or tensors[k].dtype != v.dtype:
-            raise ValueError(f"{path}: tensor {k!r} is {tuple(tensors[k].shape)} {tensors[k].dtype}, "
+            raise DescriptorError(f"{path}: tensor {k!r} is {tuple(tensors[k].shape)} {tensors[k].dtype}, "
                              f"{arch} expects {tuple(v.shape)} {v.dtype}")
     model.load_state_dict(tensors, strict=True)
     if "feature_mean" in meta:
         try:
             mean = np.asarray(json.loads(meta["feature_mean"]), np.float32)
         except (ValueError, TypeError) as e:
-            raise ValueError(f"{path}: metadata feature_mean is not a JSON list of numbers: {e}") from e
+            raise DescriptorError(f"{path}: metadata feature_mean is not a JSON list of numbers: {e}") from e
         if mean.shape != (fdim,) or not np.isfinite(mean).all():
-            raise ValueError(f"{path}: metadata feature_mean must hold {fdim} finite numbers, "
+            raise DescriptorError(f"{path}: metadata feature_mean must hold {fdim} finite numbers, "
                              f"got shape {mean.shape}" + ("" if np.isfinite(mean).all() else " with non-finite values"))
         model.feature_mean = mean
     return model.eval()

@@ -39,6 +39,7 @@ import torch
 import torch.nn.functional as F
 
 from gen.conventions import check_intrinsics, check_shape
+from gen.errors import InputError
 
 PATCH_SIZE = 32
 METRIC_SIZE_MM = 50.0
@@ -70,7 +71,7 @@ def check_depth_mm(depth, name: str = "depth") -> np.ndarray:
     if valid.size:
         med = float(np.median(valid))
         if med < METRES_SUSPECT_MM:
-            raise ValueError(
+            raise InputError(
                 f"{name}: median valid depth is {med:.4g}, which looks like metres; "
                 f"depth must be planar z in millimetres (multiply by 1000)")
     return d
@@ -80,17 +81,17 @@ def _colour01(rgb, shape) -> np.ndarray:
     """(H, W, 3) uint8 / uint16 / float in [0, 1] -> (H, W, 3) float32 in [0, 1]."""
     arr = np.asarray(rgb)
     if arr.ndim != 3 or arr.shape[:2] != tuple(shape) or arr.shape[2] != 3:
-        raise ValueError(f"rgb: expected shape ({shape[0]}, {shape[1]}, 3) to match depth, got {tuple(arr.shape)}")
+        raise InputError(f"rgb: expected shape ({shape[0]}, {shape[1]}, 3) to match depth, got {tuple(arr.shape)}")
     if arr.dtype == np.uint8:
         return arr.astype(np.float32) / np.float32(255)
     if arr.dtype == np.uint16:
         return arr.astype(np.float32) / np.float32(65535)
     if not np.issubdtype(arr.dtype, np.floating):
-        raise ValueError(f"rgb: expected uint8 or float in [0, 1], got dtype {arr.dtype}")
+        raise InputError(f"rgb: expected uint8 or float in [0, 1], got dtype {arr.dtype}")
     arr = arr.astype(np.float32, copy=False)
     hi, lo = float(np.nanmax(arr, initial=0.0)), float(np.nanmin(arr, initial=0.0))
     if hi > 1.0 + 1e-3 or lo < -1e-3:
-        raise ValueError(f"rgb: float colour must lie in [0, 1], got range [{lo:.4g}, {hi:.4g}] "
+        raise InputError(f"rgb: float colour must lie in [0, 1], got range [{lo:.4g}, {hi:.4g}] "
                          f"(0-255 values? pass uint8 or divide by 255)")
     return np.nan_to_num(arr, nan=0.0)
 
@@ -143,9 +144,9 @@ def extract_patches(rgb, depth, K, centres, metric_size_mm: float = METRIC_SIZE_
     K = check_intrinsics(K, w, h)
     c = check_shape("centres", centres, (None, 2), np.float64)
     if not metric_size_mm > 0:
-        raise ValueError(f"metric_size_mm must be positive, got {metric_size_mm}")
+        raise InputError(f"metric_size_mm must be positive, got {metric_size_mm}")
     if int(size) < 1:
-        raise ValueError(f"size must be >= 1, got {size}")
+        raise InputError(f"size must be >= 1, got {size}")
     size = int(size)
     pts, kept = _centre_points(d, K, c)
     n = len(kept)
@@ -218,7 +219,7 @@ def foreground_centres(mask, step: int = 4) -> np.ndarray:
 def _grid_in(keep: np.ndarray, step: int) -> np.ndarray:
     step = int(step)
     if step < 1:
-        raise ValueError(f"step must be >= 1 pixel, got {step}")
+        raise InputError(f"step must be >= 1 pixel, got {step}")
     o = step // 2
     sub = keep[o::step, o::step]
     iv, iu = np.nonzero(sub)

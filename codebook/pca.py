@@ -14,6 +14,7 @@ import torch
 
 from codebook.ae import PATCH_VALUES
 from codebook.descriptors import PATCH_SHAPE, Descriptor, _as_patches
+from gen.errors import DescriptorError
 
 
 class PCA(Descriptor):
@@ -24,7 +25,7 @@ class PCA(Descriptor):
     def __init__(self, feature_dim: int = 128, patch: dict | None = None):
         super().__init__(feature_dim, patch)
         if self.feature_dim > PATCH_VALUES:
-            raise ValueError(f"feature_dim must be <= {PATCH_VALUES} for PCA, got {feature_dim}")
+            raise DescriptorError(f"feature_dim must be <= {PATCH_VALUES} for PCA, got {feature_dim}")
         self.register_buffer("mean", torch.zeros(PATCH_VALUES))
         self.register_buffer("components", torch.zeros(self.feature_dim, PATCH_VALUES))
         self.register_buffer("explained_variance", torch.zeros(self.feature_dim))
@@ -41,10 +42,10 @@ class PCA(Descriptor):
         x = _as_patches("patches", patches)
         n = len(x)
         if n <= self.feature_dim:
-            raise ValueError(f"patches: PCA-{self.feature_dim} needs more than {self.feature_dim} "
+            raise DescriptorError(f"patches: PCA-{self.feature_dim} needs more than {self.feature_dim} "
                              f"patches, got {n}")
         if method not in ("auto", "gram", "covariance"):
-            raise ValueError(f"method must be 'auto', 'gram' or 'covariance', got {method!r}")
+            raise DescriptorError(f"method must be 'auto', 'gram' or 'covariance', got {method!r}")
         if method == "gram" or (method == "auto" and n < PATCH_VALUES):
             # Few patches: eigenvectors of the n x n Gram matrix of the centred data.
             b = x.reshape(n, PATCH_VALUES).astype(np.float64)

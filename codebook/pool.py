@@ -27,6 +27,7 @@ from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
 
 from .patches import extract_patches
+from gen.errors import InputError
 
 DEFAULTS = {"patches_per_frame": 1000, "object_share": 0.5, "max_frames": None, "seed": 0,
             "metric_size_mm": 50.0, "view_sensor": True}
@@ -50,7 +51,7 @@ def find_frames(inputs) -> list[tuple[str, Path, int]]:
                 found += [("bop", s, int(k)) for k in sorted(cams, key=int)
                           if (s / "depth" / f"{int(k):06d}.png").exists() and (s / "rgb" / f"{int(k):06d}.png").exists()]
         if not found:
-            raise ValueError(f"{p}: no usable RGB-D frames (expected a BOP scene with rgb/ and depth/, a BOP "
+            raise InputError(f"{p}: no usable RGB-D frames (expected a BOP scene with rgb/ and depth/, a BOP "
                              f"dataset root, or a rendered-views folder with views.json)")
         frames += found
     return frames

@@ -46,6 +46,7 @@ from codebook.picture import reconstruction_sheet
 from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
 from gen.preview import save_png
+from gen.errors import InputError
 
 DEFAULTS = {
     "architecture": "cae", "feature_dim": 128, "widths": None, "hidden": None, "decoder_widths": None,
@@ -73,23 +74,23 @@ def full_conf(conf: dict) -> dict:
     c = merge(DEFAULTS, conf, "train")
     for k in ("iterations", "batch_size", "checkpoint_every", "log_every", "pca_patches"):
         if int(c[k]) < 1:
-            raise ValueError(f"conf: {k} must be >= 1, got {c[k]}")
+            raise InputError(f"conf: {k} must be >= 1, got {c[k]}")
     if c["lr_schedule"] not in ("cosine", "constant"):
-        raise ValueError(f"conf: lr_schedule must be 'cosine' or 'constant', got {c['lr_schedule']!r}")
+        raise InputError(f"conf: lr_schedule must be 'cosine' or 'constant', got {c['lr_schedule']!r}")
     if not 0 <= int(c["warmup"]) < int(c["iterations"]):
-        raise ValueError(f"conf: warmup must be >= 0 and below iterations ({c['iterations']}), got {c['warmup']}")
+        raise InputError(f"conf: warmup must be >= 0 and below iterations ({c['iterations']}), got {c['warmup']}")
     if float(c["clip_grad_norm"]) < 0:
-        raise ValueError(f"conf: clip_grad_norm must be >= 0 (0 = off), got {c['clip_grad_norm']}")
+        raise InputError(f"conf: clip_grad_norm must be >= 0 (0 = off), got {c['clip_grad_norm']}")
     if float(c["lr"]) <= 0:
-        raise ValueError(f"conf: lr must be > 0, got {c['lr']}")
+        raise InputError(f"conf: lr must be > 0, got {c['lr']}")
     fa = c["feature_activation"]
     if fa is not None and (c["architecture"] != "cae" or fa not in ("none", "tanh")):
-        raise ValueError(f"conf: feature_activation is a CAE option, 'none' or 'tanh' (None = 'none'); "
+        raise InputError(f"conf: feature_activation is a CAE option, 'none' or 'tanh' (None = 'none'); "
                          f"got {fa!r} for architecture {c['architecture']!r}")
     if c["architecture"] == "cae" and fa is None:
         c["feature_activation"] = "none"  # one spelling per model in the records
     if c["init_weights"] is not None and c["architecture"] == "pca":
-        raise ValueError("conf: init_weights is for the CAE and AE (PCA is fitted, not trained)")
+        raise InputError("conf: init_weights is for the CAE and AE (PCA is fitted, not trained)")
     return c
 
 
@@ -110,10 +111,10 @@ def open_inputs(inputs) -> list[np.ndarray]:
     for p in [inputs] if isinstance(inputs, (str, Path)) else list(inputs):
         a = np.load(p, mmap_mode="r")
         if a.ndim != 4 or a.shape[1:] != PATCH_SHAPE or a.dtype != np.float32:
-            raise ValueError(f"{p}: expected (N, 4, 32, 32) float32 patches, got {a.shape} {a.dtype}")
+            raise InputError(f"{p}: expected (N, 4, 32, 32) float32 patches, got {a.shape} {a.dtype}")
         arrays.append(a)
     if not arrays or sum(len(a) for a in arrays) == 0:
-        raise ValueError("inputs: no patches")
+        raise InputError("inputs: no patches")
     return arrays
 
 
@@ -134,7 +135,7 @@ def _init_from(model, path) -> None:
     p = Path(path)
     src = load_descriptor(p)
     if (src.architecture, src.config(), src.patch) != (model.architecture, model.config(), model.patch):
-        raise ValueError(f"conf init_weights: {p} holds {src.architecture} {src.config()} for patches "
+        raise InputError(f"conf init_weights: {p} holds {src.architecture} {src.config()} for patches "
                          f"{src.patch}, but this run trains {model.architecture} {model.config()} for "
                          f"{model.patch}; give weights of the same model")
     model.load_state_dict(src.state_dict())
@@ -147,7 +148,7 @@ def _file_id(path, out: Path) -> dict:
     if not p.is_file():
         raise FileNotFoundError(f"conf init_weights: {p} is not a file; give a descriptor .safetensors")
     if p.resolve().is_relative_to(out.resolve()):
-        raise ValueError(f"conf init_weights: {p} lies in the output folder {out}, which this run writes "
+        raise InputError(f"conf init_weights: {p} lies in the output folder {out}, which this run writes "
                          f"(and --overwrite clears); copy it elsewhere or choose another output")
     training = read_descriptor_metadata(p).get("training", "")
     try:  # how the starting weights were made, so that the final file tells the whole story
@@ -285,7 +286,7 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
         return _finish(model, weights, rec_path, record, training, log, arrays)
     dev = torch.device(c["device"])
     if dev.type == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("conf device='cuda' but torch sees no CUDA device; use device='cpu'")
+        raise InputError("conf device='cuda' but torch sees no CUDA device; use device='cpu'")
     opt = torch.optim.Adam(model.parameters(), lr=c["lr"])
     step = _load_checkpoint(ckpt, model, opt, rng) if ckpt.exists() else 0
     model.to(dev)

@@ -29,6 +29,7 @@ import numpy as np
 
 from gen.conventions import check_shape
 from codebook.patches import centre_points
+from gen.errors import InputError
 
 
 class ViewVotes(NamedTuple):
@@ -49,7 +50,7 @@ def quat_from_matrix(R) -> np.ndarray:
     """Rotation matrices -> unit quaternions. R: (..., 3, 3). Returns (..., 4) float64 (w, x, y, z), w >= 0."""
     R = np.asarray(R, np.float64)
     if R.shape[-2:] != (3, 3):
-        raise ValueError(f"R: expected shape (..., 3, 3), got {R.shape}")
+        raise InputError(f"R: expected shape (..., 3, 3), got {R.shape}")
     m = R.reshape(-1, 3, 3)
     tr = np.trace(m, axis1=1, axis2=2)
     # Four candidate forms (Shepperd); take the best conditioned one per matrix.
@@ -80,7 +81,7 @@ def matrix_from_quat(q) -> np.ndarray:
     """Unit quaternions (..., 4) (w, x, y, z) -> rotation matrices (..., 3, 3) float64."""
     q = np.asarray(q, np.float64)
     if q.shape[-1] != 4:
-        raise ValueError(f"q: expected shape (..., 4), got {q.shape}")
+        raise InputError(f"q: expected shape (..., 4), got {q.shape}")
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = np.moveaxis(q, -1, 0)
     R = np.stack([
@@ -106,7 +107,7 @@ def view_votes(depth, K, R, t, centres, obj_coords=None, model_centre=None,
     R = check_shape("R", R, (3, 3), np.float64)
     t = check_shape("t", np.reshape(np.asarray(t, np.float64), -1), (3,), np.float64)
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
-        raise ValueError("R: not a rotation matrix (R^T R != I or det < 0)")
+        raise InputError("R: not a rotation matrix (R^T R != I or det < 0)")
     points, kept = centre_points(depth, K, centres)
     if obj_coords is not None:
         d = np.asarray(depth)
@@ -118,7 +119,7 @@ def view_votes(depth, K, R, t, centres, obj_coords=None, model_centre=None,
         if len(kept):
             err = float(np.median(np.linalg.norm(Xc @ R.T + t - points, axis=1)))
             if err > tol_mm:
-                raise ValueError(
+                raise InputError(
                     f"obj_coords disagree with depth and pose by {err:.3g} mm (median); expected "
                     f"x_cam = R @ x_model + t with depth, t and coordinates in mm")
     centre = t if model_centre is None else R @ check_shape(

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from .errors import InputError
 
 # Blender's camera axes expressed in the OpenCV camera frame: x_b = x_cv, y_b = -y_cv, z_b = -z_cv.
 _FLIP_YZ = np.diag([1.0, -1.0, -1.0])
@@ -39,12 +40,12 @@ def check_shape(name: str, array, shape: tuple, dtype=None) -> np.ndarray:
     ok = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape))
     if not ok:
         want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name}: expected shape {want}, got {tuple(arr.shape)}")
+        raise InputError(f"{name}: expected shape {want}, got {tuple(arr.shape)}")
     if dtype is not None:
         if np.issubdtype(np.dtype(dtype), np.floating) and not (
             np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
         ):
-            raise ValueError(f"{name}: expected a numeric array, got dtype {arr.dtype}")
+            raise InputError(f"{name}: expected a numeric array, got dtype {arr.dtype}")
         arr = arr.astype(dtype, copy=False)
     return arr
 
@@ -56,16 +57,16 @@ def check_intrinsics(K, width: int, height: int) -> np.ndarray:
     """
     K = check_shape("K", K, (3, 3), np.float64)
     if not np.all(np.isfinite(K)):
-        raise ValueError(f"K: all entries must be finite, got {K.tolist()}")
+        raise InputError(f"K: all entries must be finite, got {K.tolist()}")
     if int(width) <= 0 or int(height) <= 0:
-        raise ValueError(f"image size must be positive, got width={width} height={height}")
+        raise InputError(f"image size must be positive, got width={width} height={height}")
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     if fx <= 0 or fy <= 0:
-        raise ValueError(f"K: focal lengths must be positive, got fx={fx} fy={fy}")
+        raise InputError(f"K: focal lengths must be positive, got fx={fx} fy={fy}")
     if abs(K[0, 1]) > 1e-9 or abs(K[1, 0]) > 1e-9 or abs(K[2, 0]) > 1e-9 or abs(K[2, 1]) > 1e-9 or abs(K[2, 2] - 1) > 1e-9:
-        raise ValueError(f"K: expected [[fx,0,cx],[0,fy,cy],[0,0,1]] (no skew), got {K.tolist()}")
+        raise InputError(f"K: expected [[fx,0,cx],[0,fy,cy],[0,0,1]] (no skew), got {K.tolist()}")
     if not (-width <= cx <= 2 * width and -height <= cy <= 2 * height):
-        raise ValueError(f"K: principal point ({cx}, {cy}) is far outside the {width}x{height} image")
+        raise InputError(f"K: principal point ({cx}, {cy}) is far outside the {width}x{height} image")
     return K
 
 
@@ -180,7 +181,7 @@ def detect_units(vertices, name: str = "model") -> str:
     for unit, (lo, hi) in UNIT_RANGES.items():
         if lo <= diag <= hi:
             return unit
-    raise ValueError(
+    raise InputError(
         f"{name}: bounding-box diagonal {diag:g} fits neither millimetres "
         f"({UNIT_RANGES['mm'][0]:g}-{UNIT_RANGES['mm'][1]:g}) nor metres "
         f"({UNIT_RANGES['m'][0]:g}-{UNIT_RANGES['m'][1]:g}); pass --units mm or --units m")
@@ -190,7 +191,7 @@ def unit_scale(units: str) -> float:
     """Factor that converts ``units`` ('mm', 'm', 'cm') to millimetres."""
     scales = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
     if units not in scales:
-        raise ValueError(f"units must be one of {sorted(scales)}, got {units!r}")
+        raise InputError(f"units must be one of {sorted(scales)}, got {units!r}")
     return scales[units]
 
 

@@ -20,6 +20,10 @@ class ConfError(PatchvoteError, ValueError):
     """A configuration value, preset, flag or ``--set`` item that is unknown or out of range."""
 
 
+class InputError(PatchvoteError, ValueError):
+    """A value or array given to a function that is out of range or of the wrong shape or dtype."""
+
+
 class FormatError(PatchvoteError, ValueError):
     """A file that does not read as its format (truncated, corrupt, wrong types or shapes)."""
 

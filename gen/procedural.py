@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .models import Model, _subdivide_with_attrs
+from .errors import InputError
 
 BUILTIN = ("block", "can", "lamp")
 
@@ -95,6 +96,6 @@ def make(name: str = "block") -> Model:
         sv = v[offs[2]:]
         c[offs[2]:] = _hsv(0.12 + 0.05 * np.sin(np.arctan2(sv[:, 1], sv[:, 0]) * 6), 0.6, 0.95)
     else:
-        raise ValueError(f"unknown built-in object {name!r}; expected one of {BUILTIN}")
+        raise InputError(f"unknown built-in object {name!r}; expected one of {BUILTIN}")
     return Model(v, f, np.clip(c, 0, 1).astype(np.float32), source=f"builtin:{name}", units_in_file="mm",
                  report=[f"built-in procedural object '{name}'"])

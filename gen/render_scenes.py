@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 from gen import conventions, presets, scene_layout  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
 from gen.command import run  # noqa: E402
+from gen.errors import InputError, RenderError  # noqa: E402
 from gen.scene_layout import frame_spec, m2c  # noqa: E402
 from gen.viewplan import crop_box, load_model  # noqa: E402
 
@@ -47,7 +48,7 @@ def _render_raw(bs, scene, path: str, box=None, size=None) -> dict:
 def _find(ch, suffix):
     hits = [k for k in ch if k.endswith(suffix)]
     if len(hits) != 1:
-        raise RuntimeError(f"render: expected one channel ending in {suffix!r}, got {sorted(ch)}")
+        raise RenderError(f"render: expected one channel ending in {suffix!r}, got {sorted(ch)}")
     return np.asarray(ch[hits[0]], np.float32)
 
 
@@ -179,7 +180,7 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stder
 
     output = Path(output)
     if not model_paths:
-        raise ValueError("no models given")
+        raise InputError("no models given")
     models = {int(k): load_model(p) for k, p in model_paths.items()}
     K = conventions.check_intrinsics(conf["K"], conf["width"], conf["height"])
     W, H = int(conf["width"]), int(conf["height"])

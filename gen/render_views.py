@@ -36,6 +36,7 @@ import numpy as np  # noqa: E402
 
 from gen import conventions, presets  # noqa: E402
 from gen.command import run  # noqa: E402
+from gen.errors import InputError, RenderError  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
 from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir  # noqa: E402
 from gen.viewplan import crop_box, load_model, plan, same_plan  # noqa: E402
@@ -97,7 +98,7 @@ def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "
                 layers = blender_layers(chans, raw)
                 exp = (box[3] - box[1] + 1, box[2] - box[0] + 1)
                 if layers["z"].shape != exp:
-                    raise RuntimeError(f"Blender rendered a {layers['z'].shape} region, expected {exp}")
+                    raise RenderError(f"Blender rendered a {layers['z'].shape} region, expected {exp}")
                 write_view(output / v["file"], layers, box[:2], (W, H), v["id"], conf["exr_level"])
                 if n == len(todo) or n % 10 == 0:
                     rate = n / (time.time() - t0)

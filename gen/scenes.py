@@ -16,6 +16,7 @@ from .launcher import run_script
 from .formats.bop import write_models_info
 from .formats.fileio import ensure_writable_dir
 from .models import Model, load_model, model_info, save_ply, save_prepared
+from .errors import InputError
 
 
 def resolve(**overrides) -> dict:
@@ -50,9 +51,9 @@ def main(conf: dict, models: dict, output, mode: str = "new", blender: str | Non
     """Render one scene of ``conf['frames']`` frames. mode: 'new' (refuse an existing scene),
     'overwrite', 'append' (add frames) or 'resume' (finish an interrupted run). Returns the scene folder."""
     if mode not in ("new", "overwrite", "append", "resume"):
-        raise ValueError(f"mode must be 'new', 'overwrite', 'append' or 'resume', got {mode!r}")
+        raise InputError(f"mode must be 'new', 'overwrite', 'append' or 'resume', got {mode!r}")
     if not models:
-        raise ValueError("no models given: pass at least one object")
+        raise InputError("no models given: pass at least one object")
     root = ensure_writable_dir(Path(output))
     npz = prepare_models(models, root, log)
     args = ["--out", root, "--config-json", json.dumps(conf), "--mode", mode, "--models"]

@@ -51,6 +51,7 @@ import math
 import numpy as np
 
 from .conventions import check_intrinsics, check_shape
+from .errors import ConfError
 
 DEPTH_DEFAULTS = {
     "enabled": True,              # master switch: False returns the clean depth (float32)
@@ -88,10 +89,10 @@ def _merge(defaults: dict, params, where: str) -> dict:
     out = copy.deepcopy(defaults)
     for k, v in (params or {}).items():
         if k not in defaults:
-            raise ValueError(f"{where}: unknown parameter {k!r} (known: {', '.join(sorted(defaults))})")
+            raise ConfError(f"{where}: unknown parameter {k!r} (known: {', '.join(sorted(defaults))})")
         if isinstance(defaults[k], dict):
             if not isinstance(v, dict):
-                raise ValueError(f"{where}.{k}: expected a dict of parameters, got {v!r}")
+                raise ConfError(f"{where}.{k}: expected a dict of parameters, got {v!r}")
             out[k] = _merge(defaults[k], v, f"{where}.{k}")
         else:
             out[k] = v.tolist() if isinstance(v, np.ndarray) else v
@@ -205,7 +206,7 @@ def projector_shadow(depth, fx: float, baseline_mm: float = 75.0, projector_side
     """
     z = check_shape("depth", depth, (None, None), np.float32)
     if projector_side not in (1, -1):
-        raise ValueError(f"projector_side must be +1 or -1, got {projector_side!r}")
+        raise ConfError(f"projector_side must be +1 or -1, got {projector_side!r}")
     if projector_side < 0:
         z = z[:, ::-1]
     h, w = z.shape
@@ -348,7 +349,7 @@ def apply_color(rgb, rng: np.random.Generator, params=None) -> np.ndarray:
     elif np.issubdtype(a.dtype, np.floating):
         x = np.clip(a.astype(np.float32), 0.0, 1.0) * np.float32(255.0)
     else:
-        raise ValueError(f"rgb: expected uint8 (0..255) or float (0..1), got dtype {a.dtype}")
+        raise ConfError(f"rgb: expected uint8 (0..255) or float (0..1), got dtype {a.dtype}")
     h, w = x.shape[:2]
     if _on(p, "vignetting"):
         du = (np.arange(w, dtype=np.float32) - (w - 1) / 2)[None, :]

@@ -15,6 +15,7 @@ from . import presets, views
 from .formats import bop
 from .formats.bop import mask_bbox
 from .formats.viewfile import read_view
+from .errors import InputError
 
 
 def box_iou(a, b) -> float:
@@ -39,7 +40,7 @@ def render_scene_gt(scene_dir, models_dir, output, blender=None, overwrite=False
     cams = bop.read_scene_camera(scene_dir / "scene_camera.json")
     Ks = {tuple(np.round(c["K"], 6).ravel()) for c in cams.values()}
     if len(Ks) != 1:
-        raise ValueError(f"{scene_dir}: frames use {len(Ks)} different cam_K; expected one")
+        raise InputError(f"{scene_dir}: frames use {len(Ks)} different cam_K; expected one")
     K = next(iter(cams.values()))["K"]
     rgb0 = next(iter(sorted((scene_dir / "rgb").glob("*.png"))), None)
     if rgb0 is not None:

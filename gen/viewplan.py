@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from . import conventions, viewsampling
+from .errors import InputError
 
 VIEWS_FORMAT = "patchvote-views/1"
 
@@ -32,15 +33,15 @@ def load_model(path, units: str = "auto") -> dict:
             if units == "auto":
                 units = str(z["units"]) if "units" in z.files else "mm"
     else:
-        raise ValueError(f"{path}: unknown model format {suffix!r} for the Blender renderer; "
+        raise InputError(f"{path}: unknown model format {suffix!r} for the Blender renderer; "
                          f"expected .ply or a .npz from 'gen prepare' (which also reads .obj and .stl)")
     v, f = m["vertices"], m["faces"]
     if len(f) == 0:
-        raise ValueError(f"{path}: the mesh has no faces; nothing to render")
+        raise InputError(f"{path}: the mesh has no faces; nothing to render")
     if not np.all(np.isfinite(v)):
-        raise ValueError(f"{path}: {int((~np.isfinite(v)).any(1).sum())} vertices are NaN or infinite")
+        raise InputError(f"{path}: {int((~np.isfinite(v)).any(1).sum())} vertices are NaN or infinite")
     if f.min() < 0 or f.max() >= len(v):
-        raise ValueError(f"{path}: face indices out of range 0..{len(v) - 1}")
+        raise InputError(f"{path}: face indices out of range 0..{len(v) - 1}")
     decided = conventions.detect_units(v, str(path)) if units == "auto" else units
     m["vertices"] = v * conventions.unit_scale(decided)
     m["units"] = decided
@@ -63,7 +64,7 @@ def plan(conf: dict, model: dict) -> dict:
         for i, ps in enumerate(conf["poses"]):
             R = conventions.check_shape(f"poses[{i}].R", np.reshape(ps["R"], (3, 3)), (3, 3), np.float64)
             if not np.allclose(R @ R.T, np.eye(3), atol=1e-2) or np.linalg.det(R) < 0:
-                raise ValueError(f"poses[{i}].R is not a rotation matrix: {R.tolist()}")
+                raise InputError(f"poses[{i}].R is not a rotation matrix: {R.tolist()}")
             # annotations store rotations to a few digits: render the nearest rotation (SVD)
             u, _, vt = np.linalg.svd(R)
             R = u @ vt

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .conventions import check_shape
+from .errors import InputError
 
 
 def icosahedron(level: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -23,7 +24,7 @@ def icosahedron(level: int = 0) -> tuple[np.ndarray, np.ndarray]:
     the vertices of level L are the first vertices of level L + 1.
     """
     if not isinstance(level, (int, np.integer)) or level < 0 or level > 7:
-        raise ValueError(f"icosahedron level must be an integer in 0..7, got {level!r}")
+        raise InputError(f"icosahedron level must be an integer in 0..7, got {level!r}")
     p = (1.0 + 5.0 ** 0.5) / 2.0
     v = [(-1, p, 0), (1, p, 0), (-1, -p, 0), (1, -p, 0),
          (0, -1, p), (0, 1, p), (0, -1, -p), (0, 1, -p),
@@ -66,7 +67,7 @@ def look_at(eye, centre=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray
     z = centre - eye
     n = np.linalg.norm(z)
     if n <= 0:
-        raise ValueError("look_at: eye and centre coincide")
+        raise InputError("look_at: eye and centre coincide")
     z = z / n
     u = up / np.linalg.norm(up)
     if abs(float(z @ u)) > np.cos(np.radians(0.1)):
@@ -101,7 +102,7 @@ def sample_views(level: int = 2, radii=(800.0,), hemisphere: bool = False,
     """
     radii = [float(r) for r in np.atleast_1d(radii)]
     if not radii or min(radii) <= 0:
-        raise ValueError(f"radii must be positive millimetres, got {radii}")
+        raise InputError(f"radii must be positive millimetres, got {radii}")
     angles = [float(a) for a in np.atleast_1d(inplane_deg)]
     centre = check_shape("centre", centre, (3,), np.float64)
     verts, _ = icosahedron(level)

@@ -44,6 +44,7 @@ from ..conventions import check_intrinsics, check_shape
 from .exr import read_exr, write_exr
 from .fileio import atomic_write_bytes
 from .png import write_png
+from ..errors import InputError
 
 SCENE_JSON = ("scene_gt_info.json", "scene_gt.json", "scene_camera.json")   # in writing order
 SCENE_DIRS = ("rgb", "depth", "mask", "mask_visib", "xyz")
@@ -58,12 +59,12 @@ def encode_depth(depth, depth_scale: float = 1.0) -> np.ndarray:
     non-finite values, or when the largest depth overflows uint16 (naming the scale to use)."""
     d = check_shape("depth", depth, (None, None), np.float64)
     if not np.all(np.isfinite(d)) or (d < 0).any():
-        raise ValueError("depth: values must be finite and >= 0 mm (0 = missing)")
+        raise InputError("depth: values must be finite and >= 0 mm (0 = missing)")
     q = np.rint(d / float(depth_scale))
     if q.size and q.max() > 65535:
         need = float(d.max()) / 65535.0
         nice = next(s for s in (0.01, 0.02, 0.05, 0.1, 0.2, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 100.0, 1e9) if s >= need)
-        raise ValueError(f"depth: {float(d.max()):.1f} mm overflows a uint16 PNG at depth_scale {depth_scale:g} "
+        raise InputError(f"depth: {float(d.max()):.1f} mm overflows a uint16 PNG at depth_scale {depth_scale:g} "
                          f"(at most {65535 * depth_scale:.1f} mm); use depth_scale >= {need:.4g}, e.g. {nice:g}")
     return np.where(d > 0, np.maximum(q, 1), 0).astype(np.uint16)
 
@@ -92,13 +93,13 @@ class SceneWriter:
     def __init__(self, scene_dir, K, width: int, height: int, depth_scale: float = 1.0, mode: str = "new",
                  flush_every: int = 1, png_level: int = 2, meta: dict | None = None):
         if mode not in ("new", "overwrite", "append"):
-            raise ValueError(f"mode must be 'new', 'overwrite' or 'append', got {mode!r}")
+            raise InputError(f"mode must be 'new', 'overwrite' or 'append', got {mode!r}")
         self.dir = Path(scene_dir)
         self.K = check_intrinsics(K, width, height)
         self.width, self.height = int(width), int(height)
         self.depth_scale = float(depth_scale)
         if not self.depth_scale > 0:
-            raise ValueError(f"depth_scale must be positive, got {depth_scale!r}")
+            raise InputError(f"depth_scale must be positive, got {depth_scale!r}")
         self.flush_every, self.png_level, self.meta = max(1, int(flush_every)), int(png_level), meta
         self.camera, self.gt, self.gt_info = {}, {}, {}
         self._pending = 0
@@ -127,28 +128,28 @@ class SceneWriter:
         try:
             loaded = [json.loads((self.dir / n).read_text()) if (self.dir / n).is_file() else {} for n in SCENE_JSON]
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{self.dir}: cannot append, a scene JSON file is not valid JSON ({exc})") from exc
+            raise InputError(f"{self.dir}: cannot append, a scene JSON file is not valid JSON ({exc})") from exc
         info, gt, cam = ({int(k): v for k, v in d.items()} for d in loaded)
         # scene_camera.json is written last: its ids are the complete frames
         self.camera = dict(sorted(cam.items()))
         missing = [i for i in self.camera if i not in gt or i not in info]
         if missing:
-            raise ValueError(f"{self.dir}: cannot append, images {missing[:5]} are in scene_camera.json but not "
+            raise InputError(f"{self.dir}: cannot append, images {missing[:5]} are in scene_camera.json but not "
                              f"in scene_gt.json / scene_gt_info.json")
         self.gt = {i: gt[i] for i in self.camera}
         self.gt_info = {i: info[i] for i in self.camera}
         for i, e in self.camera.items():
             K = np.asarray(e.get("cam_K", []), np.float64).reshape(-1)
             if K.size != 9 or not np.allclose(K.reshape(3, 3), self.K, rtol=1e-9, atol=1e-9):
-                raise ValueError(f"{self.dir}: cannot append, image {i} has cam_K {K.tolist()} but the new frames "
+                raise InputError(f"{self.dir}: cannot append, image {i} has cam_K {K.tolist()} but the new frames "
                                  f"have {self.K.reshape(-1).tolist()}")
             if float(e.get("depth_scale", 1.0)) != self.depth_scale:
-                raise ValueError(f"{self.dir}: cannot append, image {i} has depth_scale {e.get('depth_scale')} "
+                raise InputError(f"{self.dir}: cannot append, image {i} has depth_scale {e.get('depth_scale')} "
                                  f"but the new frames have {self.depth_scale}")
         if self.camera:
             size = _png_size(self.dir / "rgb" / f"{min(self.camera):06d}.png")
             if size is not None and tuple(size) != (self.width, self.height):
-                raise ValueError(f"{self.dir}: cannot append, existing images are {size[0]}x{size[1]} but the new "
+                raise InputError(f"{self.dir}: cannot append, existing images are {size[0]}x{size[1]} but the new "
                                  f"frames are {self.width}x{self.height}")
         for d in SCENE_DIRS:          # files of frames the JSON does not list (an interrupted frame)
             for p in (self.dir / d).glob("*") if (self.dir / d).is_dir() else ():
@@ -178,13 +179,13 @@ class SceneWriter:
         H, W = self.height, self.width
         rgb = check_shape("rgb", rgb, (H, W, 3))
         if rgb.dtype != np.uint8:
-            raise ValueError(f"rgb: expected uint8, got {rgb.dtype}")
+            raise InputError(f"rgb: expected uint8, got {rgb.dtype}")
         depth_png = encode_depth(check_shape("depth", depth, (H, W)), self.depth_scale)
         inst = check_shape("inst", inst, (H, W))
         if not np.issubdtype(inst.dtype, np.integer):
-            raise ValueError(f"inst: expected an integer array (gt index + 1), got {inst.dtype}")
+            raise InputError(f"inst: expected an integer array (gt index + 1), got {inst.dtype}")
         if inst.size and (inst.min() < 0 or inst.max() > len(objects)):
-            raise ValueError(f"inst: values must lie in 0..{len(objects)} (gt index + 1), got {inst.min()}..{inst.max()}")
+            raise InputError(f"inst: values must lie in 0..{len(objects)} (gt index + 1), got {inst.min()}..{inst.max()}")
         im = self.next_id
         gts, infos, masks = [], [], []
         for j, o in enumerate(objects):
@@ -192,7 +193,7 @@ class SceneWriter:
             t = check_shape(f"objects[{j}].t", np.reshape(o["t"], -1), (3,), np.float64)
             full = np.asarray(o["mask"]).astype(bool)
             if full.ndim != 2:
-                raise ValueError(f"objects[{j}].mask: expected (h, w), got shape {full.shape}")
+                raise InputError(f"objects[{j}].mask: expected (h, w), got shape {full.shape}")
             ox, oy = (int(v) for v in o.get("mask_offset", (0, 0)))
             clip = np.zeros((H, W), bool)
             x0, y0, x1, y1 = max(ox, 0), max(oy, 0), min(ox + full.shape[1], W), min(oy + full.shape[0], H)
@@ -201,7 +202,7 @@ class SceneWriter:
             visib = inst == j + 1
             outside = int((visib & ~clip).sum())
             if outside:
-                raise ValueError(f"objects[{j}] (obj_id {o['obj_id']}): {outside} pixels with inst = {j + 1} lie "
+                raise InputError(f"objects[{j}] (obj_id {o['obj_id']}): {outside} pixels with inst = {j + 1} lie "
                                  f"outside its silhouette mask")
             n_all, n_vis = int(full.sum()), int(visib.sum())
             infos.append({"bbox_obj": mask_bbox(full, (ox, oy)) if n_vis else list(_NO_BOX),
