@@ -30,9 +30,8 @@ from benchmarks._descriptors import ARCHS, DATA, DIMS, WEIGHTS, available  # noq
 from benchmarks._machine import describe  # noqa: E402
 from codebook.descriptors import load_descriptor  # noqa: E402
 from codebook.patches import extract_patches, foreground_centres, grid_centres  # noqa: E402
-from gen.formats import bop  # noqa: E402
+from gen.formats.bopscene import BopScene  # noqa: E402
 from gen.formats.bopwrite import read_xyz  # noqa: E402
-from gen.formats.png import read_png  # noqa: E402
 from gen.formats.viewfile import read_view  # noqa: E402
 
 DIST_MM, ANGLE_DEG = 10.0, 30.0
@@ -58,15 +57,14 @@ def view_side(folder: Path, step: int):
 
 def scene_side(scene: Path, step: int) -> dict:
     """Queries per object id: patches, xyz (GT surface point, mm), directions (model frame)."""
-    gt = bop.read_scene_gt(scene / "scene_gt.json")
-    cams = bop.read_scene_camera(scene / "scene_camera.json")
+    sc = BopScene(scene)
     out: dict = {}
-    for im, lst in gt.items():
-        rgb = read_png(scene / "rgb" / f"{im:06d}.png")
-        depth = read_png(scene / "depth" / f"{im:06d}.png").astype(np.float32) * cams[im]["depth_scale"]
+    for im, lst in sc.gt.items():
+        f = sc.frame(im)
+        rgb, depth = f["rgb"], f["depth"]
         xyz, inst = read_xyz(scene / "xyz" / f"{im:06d}.exr")
         c = grid_centres(depth, step)
-        p, kept = extract_patches(rgb, depth, cams[im]["K"], c)
+        p, kept = extract_patches(rgb, depth, f["K"], c)
         c = c[kept]
         lab = inst[c[:, 1], c[:, 0]].astype(int)
         for j, e in enumerate(lst):

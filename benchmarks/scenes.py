@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._machine import describe  # noqa: E402
 from gen import scenes  # noqa: E402
 from gen.launcher import blender_version  # noqa: E402
+from gen.formats.bopscene import BopScene  # noqa: E402
 from gen.formats.png import read_png  # noqa: E402
 from gen.preview import depth_to_grey, save_png  # noqa: E402
 
@@ -31,14 +32,14 @@ PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200],
 
 
 def picture(d: Path, im: int) -> np.ndarray:
-    rgb = read_png(d / "rgb" / f"{im:06d}.png")
-    dep = read_png(d / "depth" / f"{im:06d}.png")
-    g = np.repeat(depth_to_grey(dep.astype(np.float32))[..., None], 3, 2)
+    f = BopScene(d).frame(im, masks=True)
+    rgb, dep = f["rgb"], f["depth"]
+    g = np.repeat(depth_to_grey(dep)[..., None], 3, 2)
     g[dep == 0] = (255, 0, 0)  # holes in red
     vis = np.zeros_like(rgb)
-    n = len(json.loads((d / "scene_gt.json").read_text())[str(im)])
-    for j in range(n):
-        vis[read_png(d / "mask_visib" / f"{im:06d}_{j:06d}.png") > 0] = PALETTE[j % len(PALETTE)]
+    for j, m in enumerate(f["mask_visib"]):
+        if m is not None:
+            vis[m] = PALETTE[j % len(PALETTE)]
     return np.concatenate([rgb, g, vis], 1)
 
 

@@ -20,8 +20,6 @@ over the training pool, used by ``encode(..., unit=True)``).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +28,7 @@ from torch import nn
 
 from codebook.patches import PATCH_SIZE, patch_params
 from gen.conventions import check_shape
-from gen.formats.fileio import new_file_mode
+from gen.formats.fileio import atomic_path
 from gen.errors import DescriptorError
 
 FORMAT = "patchvote-descriptor"
@@ -88,7 +86,7 @@ class Descriptor(nn.Module):
         Returns (N, F) float32 numpy: the raw features (the paper's), or with ``unit`` those
         passed through :meth:`normalise`. Deterministic for a given batch_size and thread count.
         """
-        x = _as_patches("patches", patches)
+        x = as_patches("patches", patches)
         z = self._batched(self.features, x, (self.feature_dim,), batch_size)
         return self.normalise(z) if unit else z
 
@@ -111,7 +109,7 @@ class Descriptor(nn.Module):
 
     def reconstruct(self, patches, batch_size: int = 512) -> np.ndarray:
         """patches: (N, 4, 32, 32) float32. Returns their reconstructions, same shape, float32 numpy."""
-        x = _as_patches("patches", patches)
+        x = as_patches("patches", patches)
         return self._batched(self.forward, x, PATCH_SHAPE, batch_size)
 
     def _batched(self, fn, x: np.ndarray, out_shape: tuple, batch_size: int) -> np.ndarray:
@@ -125,7 +123,7 @@ class Descriptor(nn.Module):
         return out
 
 
-def _as_patches(name: str, patches) -> np.ndarray:
+def as_patches(name: str, patches) -> np.ndarray:
     if isinstance(patches, torch.Tensor):
         patches = patches.detach().cpu().numpy()
     return check_shape(name, patches, (None,) + PATCH_SHAPE, np.float32)
@@ -203,17 +201,10 @@ def save_descriptor(model: Descriptor, path, training="") -> Path:
 
 
 def save_safetensors_atomic(tensors: dict, path: Path, meta: dict) -> None:
-    """Write ``tensors`` with string ``meta`` to ``path`` via a temp file in the same folder and a rename."""
+    """Write ``tensors`` with string ``meta`` to ``path`` atomically (:func:`gen.formats.fileio.atomic_path`)."""
     from safetensors.torch import save_file
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         save_file(tensors, tmp, metadata=meta)
-        os.chmod(tmp, new_file_mode())  # mkstemp's (and safetensors') 0o600 would hide the file
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def read_descriptor_metadata(path) -> dict:

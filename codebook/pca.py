@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from codebook.ae import PATCH_VALUES
-from codebook.descriptors import PATCH_SHAPE, Descriptor, _as_patches
+from codebook.descriptors import PATCH_SHAPE, Descriptor, as_patches
 from gen.errors import DescriptorError
 
 
@@ -39,7 +39,7 @@ class PCA(Descriptor):
         method: 'gram' (n x n Gram matrix, for N < 4096), 'covariance' (4096 x 4096,
         for any N) or 'auto'. Returns self, fitted.
         """
-        x = _as_patches("patches", patches)
+        x = as_patches("patches", patches)
         n = len(x)
         if n <= self.feature_dim:
             raise DescriptorError(f"patches: PCA-{self.feature_dim} needs more than {self.feature_dim} "

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.conf import merge
+from gen.formats.bopscene import BopScene, find_scenes
 from gen.formats.fileio import atomic_write_bytes
 
 from .patches import extract_patches
@@ -44,12 +45,8 @@ def find_frames(inputs) -> list[tuple[str, Path, int]]:
             views = json.loads((p / "views.json").read_text())["views"]
             found = [("view", p, int(v["id"])) for v in views if (p / v["file"]).exists()]
         else:
-            scenes = [p] if (p / "scene_camera.json").is_file() else sorted(
-                s.parent for s in p.glob("**/scene_camera.json"))
-            for s in scenes:
-                cams = json.loads((s / "scene_camera.json").read_text())
-                found += [("bop", s, int(k)) for k in sorted(cams, key=int)
-                          if (s / "depth" / f"{int(k):06d}.png").exists() and (s / "rgb" / f"{int(k):06d}.png").exists()]
+            for folder in find_scenes(p):
+                found += [("bop", folder, im) for im in BopScene(folder).image_ids()]
         if not found:
             raise InputError(f"{p}: no usable RGB-D frames (expected a BOP scene with rgb/ and depth/, a BOP "
                              f"dataset root, or a rendered-views folder with views.json)")
@@ -57,21 +54,18 @@ def find_frames(inputs) -> list[tuple[str, Path, int]]:
     return frames
 
 
-def load_frame(kind: str, folder: Path, im: int, rng: np.random.Generator, conf: dict):
+def load_frame(kind: str, folder: Path, im: int, rng: np.random.Generator, conf: dict, scenes: dict | None = None):
     """(rgb (H, W, 3) uint8, depth (H, W) float32 mm, K (3, 3), object mask (H, W) bool or None)."""
-    from gen.formats.png import read_png
     if kind == "bop":
-        cam = json.loads((folder / "scene_camera.json").read_text())[str(im)]
-        K = np.asarray(cam["cam_K"], np.float64).reshape(3, 3)
-        rgb = read_png(folder / "rgb" / f"{im:06d}.png")[..., :3]
-        depth = read_png(folder / "depth" / f"{im:06d}.png").astype(np.float32) * float(cam.get("depth_scale", 1.0))
-        masks = sorted((folder / "mask_visib").glob(f"{im:06d}_*.png")) if (folder / "mask_visib").is_dir() else []
-        obj = None
-        if masks:
-            obj = np.zeros(depth.shape, bool)
-            for m in masks:
-                obj |= read_png(m) > 0
-        return rgb, depth, K, obj
+        scene = scenes.get(folder) if scenes is not None else None
+        if scene is None:
+            scene = BopScene(folder)
+            if scenes is not None:   # the caller's cache: a scene's JSON files are read once
+                scenes[folder] = scene
+        f = scene.frame(im, masks=True)
+        found = [m for m in f["mask_visib"] if m is not None]
+        obj = np.logical_or.reduce(found) if found else None
+        return f["rgb"], f["depth"], f["K"], obj
     from gen import sensor
     from gen.formats.viewfile import read_view
     index = json.loads((folder / "views.json").read_text())
@@ -123,10 +117,11 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) ->
     tmp = output.with_name(f".tmp-{output.name}")
     arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(len(frames) * n, 4, 32, 32))
     counts, pos = [], 0
+    scenes: dict = {}
     try:
         for f, (kind, folder, im) in enumerate(frames):
             rng = np.random.default_rng([int(c["seed"]), f])
-            rgb, depth, K, obj = load_frame(kind, folder, im, rng, c)
+            rgb, depth, K, obj = load_frame(kind, folder, im, rng, c, scenes)
             centres = sample_centres(depth, obj, n, float(c["object_share"]), rng)
             patches, _ = extract_patches(rgb, depth, K, centres, c["metric_size_mm"])
             arr[pos:pos + len(patches)] = patches

@@ -160,10 +160,11 @@ def backproject(depth, K, offset=(0, 0)) -> np.ndarray:
     return np.stack([x, y, z], axis=-1)
 
 
-def rotation_angle_deg(Ra, Rb) -> float:
-    """Angle in degrees of the relative rotation Ra^T Rb."""
-    c = (np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1.0) / 2.0
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+def rot_z(angle_rad: float) -> np.ndarray:
+    """(3, 3) float64 rotation by ``angle_rad`` about +z (counter-clockwise seen from +z): the
+    one rotation about an axis the layouts and view sampling use."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 # Plausible bounding-box diagonals of a rigid object, per unit.

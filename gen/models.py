@@ -20,6 +20,8 @@ import numpy as np
 from .conventions import detect_units, unit_scale
 from .errors import ModelError
 from .formats.fileio import atomic_write_bytes
+from .formats.bop import models_info_entry
+from .formats.ply import write_ply
 
 FORMATS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
 
@@ -105,14 +107,14 @@ def _bake_texture(mesh, scale: float, max_edge_mm):
         edges = np.linalg.norm(attrs[f[:, [1, 2, 0]], :3] - attrs[f, :3], axis=2).max()
         if edges <= max_edge or len(f) * 4 > 2_000_000:
             break
-        attrs, f = _subdivide_with_attrs(attrs, f)
+        attrs, f = subdivide_with_attrs(attrs, f)
     tm = trimesh.Trimesh(attrs[:, :3], f, process=False,
                          visual=trimesh.visual.TextureVisuals(uv=attrs[:, 3:], material=mesh.visual.material))
     cols = np.asarray(tm.visual.to_color().vertex_colors, np.float32)[:, :3] / 255.0
     return tm, cols, f"colour: texture baked to vertex colours ({n0} -> {len(f)} faces)"
 
 
-def _subdivide_with_attrs(attrs: np.ndarray, faces: np.ndarray):
+def subdivide_with_attrs(attrs: np.ndarray, faces: np.ndarray):
     """4-way midpoint subdivision that interpolates every vertex attribute column."""
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     uniq, inv = np.unique(e, axis=0, return_inverse=True)
@@ -166,23 +168,9 @@ def repair(model: Model, merge_mm: float = 1e-3) -> Model:
 
 
 def model_info(model: Model) -> dict:
-    """BOP ``models_info.json`` entry: diameter (max vertex distance), min_x/y/z, size_x/y/z, mm."""
-    from scipy.spatial import ConvexHull
-
-    v = model.vertices
-    try:
-        hv = v[ConvexHull(v).vertices]
-    except Exception:  # flat or tiny meshes: fall back to all vertices
-        hv = v
-    if len(hv) > 4000:
-        hv = hv[np.linspace(0, len(hv) - 1, 4000).astype(int)]
-    d = 0.0
-    for i in range(0, len(hv), 512):
-        blk = hv[i:i + 512]
-        d = max(d, float(np.sqrt(((blk[:, None] - hv[None]) ** 2).sum(-1)).max()))
-    lo, hi = v.min(0), v.max(0)
-    return {"diameter": d, "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
-            "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2])}
+    """BOP ``models_info.json`` entry: diameter (exact max vertex distance), min_x/y/z, size_x/y/z, mm
+    (:func:`gen.formats.bop.models_info_entry`, the one place it is computed)."""
+    return models_info_entry(model.vertices)
 
 
 def save_prepared(model: Model, path) -> Path:
@@ -203,23 +191,5 @@ def save_prepared(model: Model, path) -> Path:
 
 def save_ply(model: Model, path) -> Path:
     """Write a binary little-endian PLY in mm with vertex colours (uchar), atomically."""
-    path = Path(path)
-    n, m = len(model.vertices), len(model.faces)
-    col = model.colors is not None
-    head = ["ply", "format binary_little_endian 1.0", "comment patchvote, units mm", f"element vertex {n}",
-            "property float x", "property float y", "property float z"]
-    if col:
-        head += ["property uchar red", "property uchar green", "property uchar blue"]
-    head += [f"element face {m}", "property list uchar int vertex_indices", "end_header"]
-    vdt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")] + ([("r", "u1"), ("g", "u1"), ("b", "u1")] if col else [])
-    va = np.zeros(n, vdt)
-    for i, k in enumerate("xyz"):
-        va[k] = model.vertices[:, i]
-    if col:
-        c = np.clip(np.round(model.colors * 255), 0, 255).astype(np.uint8)
-        va["r"], va["g"], va["b"] = c[:, 0], c[:, 1], c[:, 2]
-    fa = np.zeros(m, [("n", "u1"), ("i", "<i4", (3,))])
-    fa["n"] = 3
-    fa["i"] = model.faces
-    atomic_write_bytes(path, ("\n".join(head) + "\n").encode() + va.tobytes() + fa.tobytes())
-    return path
+    write_ply(path, model.vertices, model.faces, model.colors)
+    return Path(path)

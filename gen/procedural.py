@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .models import Model, _subdivide_with_attrs
+from .models import Model, subdivide_with_attrs
 from .errors import InputError
 
 BUILTIN = ("block", "can", "lamp")
@@ -17,7 +17,7 @@ BUILTIN = ("block", "can", "lamp")
 def _dense(mesh, max_edge: float):
     v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
     while np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=2).max() > max_edge:
-        v, f = _subdivide_with_attrs(v, f)
+        v, f = subdivide_with_attrs(v, f)
     return v, f
 
 

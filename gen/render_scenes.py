@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from gen import conventions, presets, scene_layout  # noqa: E402
+from gen.formats.bop import models_info_entry  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
 from gen.command import run  # noqa: E402
 from gen.errors import InputError, RenderError  # noqa: E402
@@ -145,26 +146,6 @@ def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path) -> dict:
             "inst": inst, "full_masks": full}
 
 
-def diameter(vertices) -> float:
-    """Largest distance between two vertices (mm), exact: one end of the diameter lies at least
-    r/2 from the centroid (r = the largest such distance), so only those rows are searched."""
-    v = np.asarray(vertices, np.float64)
-    d_c = np.linalg.norm(v - v.mean(0), axis=1)
-    cand = v[d_c >= d_c.max() / 2]
-    best = 0.0
-    for k in range(0, len(cand), 256):
-        blk = cand[k:k + 256]
-        best = max(best, float(np.sqrt(((blk[:, None, :] - v[None]) ** 2).sum(-1)).max()))
-    return best
-
-
-def _models_info(m: dict) -> dict:
-    v = m["vertices"]
-    lo, hi = v.min(0), v.max(0)
-    return {"diameter": diameter(v), "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
-            "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2])}
-
-
 def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stderr) -> Path:
     """Render ``conf['frames']`` frames of scene ``conf['scene_id']`` into the BOP dataset ``output``.
 
@@ -203,7 +184,7 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stder
     missing = {k: m for k, m in models.items() if not (mdir / f"obj_{k:06d}.ply").exists()}
     info = None
     if missing or not (mdir / "models_info.json").exists():
-        info = {k: _models_info(m) for k, m in models.items()}
+        info = {k: models_info_entry(m["vertices"]) for k, m in models.items()}
     bopwrite.write_dataset_info(output, cam, {k: {"vertices": m["vertices"], "faces": m["faces"],
                                                   "colors": m["colors"]} for k, m in missing.items()}, info)
     writer = bopwrite.SceneWriter(scene_dir, K, W, H, conf["depth_scale"], mode=wmode, meta=meta)

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from .conventions import rot_z
 from .errors import PatchvoteError
 from .viewsampling import look_at
 
@@ -26,11 +27,6 @@ def upright_footprint(vertices: np.ndarray) -> tuple[float, float, np.ndarray]:
     c = (v[:, :2].min(0) + v[:, :2].max(0)) / 2.0
     r = float(np.linalg.norm(v[:, :2] - c, axis=1).max())
     return r, float(v[:, 2].min()), c
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def place(footprints: list[tuple[float, float, np.ndarray]], area: float, rng: np.random.Generator,
@@ -80,8 +76,7 @@ def sample_camera(centre: np.ndarray, rng: np.random.Generator, distance=(500.0,
     eye = np.asarray(centre) + d * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
     R, t = look_at(eye, np.asarray(centre, np.float64), up=(0.0, 0.0, 1.0))
     a = math.radians(rng.uniform(-roll_deg, roll_deg))
-    Rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1.0]])
-    R = Rz @ R
+    R = rot_z(a) @ R
     return R, -R @ eye
 
 

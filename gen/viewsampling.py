@@ -10,9 +10,11 @@ upper hemisphere is ``z >= 0`` in the model frame (relative to ``centre``).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from .conventions import check_shape
+from .conventions import check_shape, rot_z
 from .errors import InputError
 
 
@@ -81,10 +83,7 @@ def look_at(eye, centre=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray
 
 def inplane(R, angle_deg: float) -> np.ndarray:
     """Rotate a camera about its optical axis by ``angle_deg`` (positive turns the image clockwise)."""
-    a = np.radians(angle_deg)
-    c, s = np.cos(a), np.sin(a)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return Rz @ np.asarray(R, np.float64)
+    return rot_z(math.radians(angle_deg)) @ np.asarray(R, np.float64)
 
 
 def sample_views(level: int = 2, radii=(800.0,), hemisphere: bool = False,

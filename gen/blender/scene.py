@@ -1,4 +1,4 @@
-"""Everything that touches ``bpy``: building the view-rendering scene.
+"""Building the view-rendering scene in ``bpy`` (and the pieces the scene renderer shares).
 
 Runs only inside Blender (``blender -b -P``) or where the ``bpy`` wheel is
 importable. Supported: Blender 3.4 (Debian) and the PyPI ``bpy`` 4.2 to 5.x. The
@@ -7,8 +7,9 @@ here and nowhere else. Geometry (poses, intrinsics, crops) is computed in plain
 numpy by :mod:`gen.conventions` and :mod:`gen.viewsampling`.
 
 Units: the scene is modelled in millimetres (one Blender unit = 1 mm,
-``unit_settings.scale_length = 0.001``), so the Z pass and the object-space
-AOV come out in millimetres with no conversion.
+``unit_settings.scale_length = 0.001``), so the depth AOV (camera-space z, which
+equals the view layer's Z pass bit for bit; the Z pass itself is off) and the
+object-space AOV come out in millimetres with no conversion.
 
 Lighting (``shading`` preset): an emission shader computes
 ``albedo * (ambient + diffuse * max(0, n . v))`` where v points to the camera,
@@ -37,11 +38,13 @@ def reset_scene():
     return bpy.context.scene
 
 
-def _link(nt, a, b):
+def link(nt, a, b):
+    """Connect socket ``a`` to socket ``b`` in node tree ``nt``."""
     nt.links.new(a, b)
 
 
-def _set_aov_name(node, name: str):
+def set_aov_name(node, name: str):
+    """Point an AOV Output node at the view layer's AOV ``name``."""
     # Blender 4+ calls the AOV output's target 'aov_name'; 3.x uses the node's 'name'.
     if hasattr(node, "aov_name"):
         node.aov_name = name
@@ -65,13 +68,13 @@ def add_geometry_aovs(nt):
     camera, in mm since the scene is modelled in mm; it equals the view layer's Z pass)."""
     tex = nt.nodes.new("ShaderNodeTexCoord")
     aov = nt.nodes.new("ShaderNodeOutputAOV")
-    _set_aov_name(aov, AOV_NAME)
-    _link(nt, tex.outputs["Object"], aov.inputs["Color"])
+    set_aov_name(aov, AOV_NAME)
+    link(nt, tex.outputs["Object"], aov.inputs["Color"])
     sep = nt.nodes.new("ShaderNodeSeparateXYZ")
     zaov = nt.nodes.new("ShaderNodeOutputAOV")
-    _set_aov_name(zaov, DEPTH_AOV)
-    _link(nt, tex.outputs["Camera"], sep.inputs[0])
-    _link(nt, sep.outputs["Z"], zaov.inputs["Value"])
+    set_aov_name(zaov, DEPTH_AOV)
+    link(nt, tex.outputs["Camera"], sep.inputs[0])
+    link(nt, sep.outputs["Z"], zaov.inputs["Value"])
 
 
 def build_material(name: str, has_colors: bool, ambient: float = 0.35, diffuse: float = 0.65, grey: float = 0.32):
@@ -93,18 +96,18 @@ def build_material(name: str, has_colors: bool, ambient: float = 0.35, diffuse: 
     mad.operation = "MULTIPLY_ADD"
     mad.inputs[1].default_value = float(diffuse)
     mad.inputs[2].default_value = float(ambient)
-    _link(nt, geo.outputs["Normal"], dot.inputs[0])
-    _link(nt, geo.outputs["Incoming"], dot.inputs[1])
-    _link(nt, dot.outputs["Value"], clamp.inputs[0])
-    _link(nt, clamp.outputs[0], mad.inputs[0])
-    _link(nt, mad.outputs[0], emit.inputs["Strength"])
+    link(nt, geo.outputs["Normal"], dot.inputs[0])
+    link(nt, geo.outputs["Incoming"], dot.inputs[1])
+    link(nt, dot.outputs["Value"], clamp.inputs[0])
+    link(nt, clamp.outputs[0], mad.inputs[0])
+    link(nt, mad.outputs[0], emit.inputs["Strength"])
     if has_colors:
         col = nt.nodes.new("ShaderNodeVertexColor")
         col.layer_name = "Col"
-        _link(nt, col.outputs["Color"], emit.inputs["Color"])
+        link(nt, col.outputs["Color"], emit.inputs["Color"])
     else:
         emit.inputs["Color"].default_value = (grey, grey, grey, 1.0)
-    _link(nt, emit.outputs["Emission"], out.inputs["Surface"])
+    link(nt, emit.outputs["Emission"], out.inputs["Surface"])
     add_geometry_aovs(nt)
     return mat
 

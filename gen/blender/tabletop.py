@@ -17,7 +17,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from .scene import _link, _set_aov_name, add_geometry_aovs, attach, empty_material, set_model_pose
+from .scene import link, set_aov_name, add_geometry_aovs, attach, empty_material, set_model_pose
 
 INST_AOV = "inst"
 
@@ -44,12 +44,12 @@ def geometry_material():
     out = nt.nodes.new("ShaderNodeOutputMaterial")
     emit = nt.nodes.new("ShaderNodeEmission")
     emit.inputs["Strength"].default_value = 1.0e-6  # not 0: Cycles would fold the shader away, AOVs too
-    _link(nt, emit.outputs["Emission"], out.inputs["Surface"])
+    link(nt, emit.outputs["Emission"], out.inputs["Surface"])
     add_geometry_aovs(nt)
     info = nt.nodes.new("ShaderNodeObjectInfo")
     a3 = nt.nodes.new("ShaderNodeOutputAOV")
-    _set_aov_name(a3, INST_AOV)
-    _link(nt, info.outputs["Object Index"], a3.inputs["Value"])
+    set_aov_name(a3, INST_AOV)
+    link(nt, info.outputs["Object Index"], a3.inputs["Value"])
     return mat
 
 
@@ -63,7 +63,7 @@ def lit_material(name: str, color=None, roughness: float = 0.6):
     if color is None:
         col = nt.nodes.new("ShaderNodeVertexColor")
         col.layer_name = "Col"
-        _link(nt, col.outputs["Color"], bsdf.inputs["Base Color"])
+        link(nt, col.outputs["Color"], bsdf.inputs["Base Color"])
     else:
         bsdf.inputs["Base Color"].default_value = (*[float(c) for c in color], 1.0)
     return mat
@@ -89,12 +89,12 @@ def table_material(rng: np.random.Generator):
     ramp.color_ramp.elements[1].color = (*np.clip(c2 * 1.6, 0, 1), 1.0)
     mult = nt.nodes.new("ShaderNodeVectorMath")
     mult.operation = "MULTIPLY"
-    _link(nt, coord.outputs["Object"], noise.inputs["Vector"])
-    _link(nt, coord.outputs["Object"], chk.inputs["Vector"])
-    _link(nt, noise.outputs["Fac"], ramp.inputs["Fac"])
-    _link(nt, ramp.outputs["Color"], mult.inputs[0])
-    _link(nt, chk.outputs["Color"], mult.inputs[1])
-    _link(nt, mult.outputs[0], bsdf.inputs["Base Color"])
+    link(nt, coord.outputs["Object"], noise.inputs["Vector"])
+    link(nt, coord.outputs["Object"], chk.inputs["Vector"])
+    link(nt, noise.outputs["Fac"], ramp.inputs["Fac"])
+    link(nt, ramp.outputs["Color"], mult.inputs[0])
+    link(nt, chk.outputs["Color"], mult.inputs[1])
+    link(nt, mult.outputs[0], bsdf.inputs["Base Color"])
     return mat
 
 

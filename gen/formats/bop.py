@@ -144,6 +144,47 @@ def write_json(path, data) -> Path:
     return path
 
 
+def diameter(vertices) -> float:
+    """Largest distance between two vertices, exactly (bop_toolkit's ``models_info`` diameter),
+    in the vertices' units. vertices: (N, 3) float.
+
+    No point p is farther than ``|p - c| + r`` from any other (c any centre, r the largest
+    ``|q - c|``). Farthest-point hops give a long pair, whose length d is a lower bound; only
+    points whose bound (the least over a few centres, tightened on the survivors) reaches d can
+    end the diameter, and the exact search runs over those alone (2 to ~2,000 of the LineMOD
+    meshes' 6,000-23,000 vertices), in blocks.
+    """
+    v = np.asarray(vertices, np.float64).reshape(-1, 3)
+    if len(v) < 2:
+        return 0.0
+    a = v[int(np.argmax(np.linalg.norm(v - v.mean(0), axis=1)))]
+    for _ in range(4):
+        da = np.linalg.norm(v - a, axis=1)
+        b = v[int(np.argmax(da))]
+        best = float(da.max())
+        a, b = b, a
+    cand = v
+    for _ in range(4):
+        ub = np.full(len(cand), np.inf)
+        for c in (cand.mean(0), (cand.min(0) + cand.max(0)) / 2, (a + b) / 2):
+            dc = np.linalg.norm(cand - c, axis=1)
+            ub = np.minimum(ub, dc + dc.max())
+        cand = cand[ub >= best * (1 - 1e-12)]
+    for k in range(0, len(cand), 256):
+        blk = cand[k:k + 256]
+        best = max(best, float(np.sqrt(((blk[:, None, :] - cand[None]) ** 2).sum(-1)).max()))
+    return best
+
+
+def models_info_entry(vertices) -> dict:
+    """BOP ``models_info.json`` entry of a model: ``diameter`` (exact, :func:`diameter`),
+    ``min_x/y/z`` and ``size_x/y/z``, all in mm. vertices: (N, 3) float, mm."""
+    v = np.asarray(vertices, np.float64).reshape(-1, 3)
+    lo, hi = v.min(0), v.max(0)
+    return {"diameter": diameter(v), "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
+            "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2])}
+
+
 def write_models_info(path, infos: dict) -> Path:
     """``models_info.json`` from {obj_id: entry} (entries from :func:`gen.models.model_info`)."""
     return write_json(path, {int(k): {kk: _fmt(vv) for kk, vv in v.items()} for k, v in sorted(infos.items())})

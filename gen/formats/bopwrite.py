@@ -31,7 +31,6 @@ complete frames; reopening with ``mode='append'`` deletes image files the JSON d
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import struct
@@ -42,7 +41,8 @@ import numpy as np
 from .bop import mask_bbox, write_json, write_models_info
 from ..conventions import check_intrinsics, check_shape
 from .exr import read_exr, write_exr
-from .fileio import atomic_write_bytes
+from .fileio import atomic_path, atomic_write_bytes
+from .ply import write_ply
 from .png import write_png
 from ..errors import InputError
 
@@ -273,28 +273,6 @@ def read_xyz(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --------------------------------------------------------------------------- dataset files
-def _write_ply(path, model: dict):
-    v = np.ascontiguousarray(model["vertices"], np.float32).reshape(-1, 3)
-    f = np.ascontiguousarray(model["faces"], np.int32).reshape(-1, 3)
-    cols = model.get("colors")
-    props = "property float x\nproperty float y\nproperty float z\n"
-    vdt = [("p", "<f4", 3)]
-    if cols is not None:
-        c = np.asarray(cols)
-        c = np.clip(np.rint(c * 255) if np.issubdtype(c.dtype, np.floating) else c, 0, 255).astype(np.uint8)
-        props += "property uchar red\nproperty uchar green\nproperty uchar blue\n"
-        vdt.append(("c", "u1", 3))
-    head = (f"ply\nformat binary_little_endian 1.0\ncomment patchvote gen.formats.bopwrite, mm\nelement vertex {len(v)}\n"
-            f"{props}element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n")
-    va = np.empty(len(v), vdt)
-    va["p"] = v
-    if cols is not None:
-        va["c"] = c.reshape(-1, 3)
-    fa = np.empty(len(f), [("n", "u1"), ("i", "<i4", 3)])
-    fa["n"], fa["i"] = 3, f
-    atomic_write_bytes(path, head.encode() + va.tobytes() + fa.tobytes())
-
-
 def write_dataset_info(root, camera: dict, models: dict | None = None, models_info: dict | None = None) -> Path:
     """Write a BOP dataset's ``camera.json`` and ``models/`` beside its scene folders.
 
@@ -316,11 +294,10 @@ def write_dataset_info(root, camera: dict, models: dict | None = None, models_in
     for oid, m in sorted((models or {}).items()):
         dst = root / "models" / f"obj_{int(oid):06d}.ply"
         if isinstance(m, dict):
-            _write_ply(dst, m)
+            write_ply(dst, m["vertices"], m["faces"], m.get("colors"))
         else:
-            tmp = dst.with_name(f".tmp-{dst.name}")
-            shutil.copyfile(m, tmp)
-            os.replace(tmp, dst)
+            with atomic_path(dst) as tmp:
+                shutil.copyfile(m, tmp)
     if models_info:
         write_models_info(root / "models" / "models_info.json", models_info)
     return root

@@ -2,15 +2,15 @@
 
 Blender-safe: imports only numpy and the standard library, so the renderer can
 write the project's view files from inside Blender's own Python (which has no
-OpenEXR module). Host code reads view files with :mod:`gen.views_io`, which uses
-the OpenEXR library and validates them against the contract; tests check that
-the two agree bit for bit.
+OpenEXR module). The host reads view files through :mod:`gen.formats.viewfile`,
+which uses this reader and validates the files against the view-file contract;
+tests check this reader and writer against the OpenEXR library bit for bit.
 
 Supported: single-part and multi-part scanline images (Blender 5 writes
 multilayer EXR as one part per pass; the parts' channels are merged), pixel types UINT, HALF and FLOAT, and the
 lossless compressions NONE, RLE, ZIPS and ZIP (read) / NONE and ZIP (write).
-Anything else (tiles, deep data, multi-part, lossy codecs) raises ExrError
-naming the file and the feature.
+Anything else (tiled or deep images, lossy codecs) raises ExrError naming the
+file and the feature. The writer writes single-part files only.
 """
 from __future__ import annotations
 

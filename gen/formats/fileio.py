@@ -2,6 +2,7 @@
 rename, with the permissions a plain ``open`` would give. Standard library only (Blender-safe)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 
@@ -34,18 +35,29 @@ def new_file_mode() -> int:
     return 0o666 & ~mask
 
 
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same folder and an atomic rename; the
-    file gets the usual permissions (:func:`new_file_mode`)."""
+@contextlib.contextmanager
+def atomic_path(path):
+    """Context manager for writers that need a file name (``np.save``, safetensors, Blender):
+    yields a temp path in the same folder; on a clean exit the file gets the usual permissions
+    (:func:`new_file_mode`) and is renamed onto ``path`` atomically; on any error it is removed,
+    so ``path`` is never half-written."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
+    os.close(fd)
     try:
-        os.fchmod(fd, new_file_mode())
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+        yield tmp
+        os.chmod(tmp, new_file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write_bytes(path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temp file in the same folder and an atomic rename; the
+    file gets the usual permissions (:func:`new_file_mode`)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data)

@@ -1,4 +1,4 @@
-"""Minimal PLY reader (ascii and binary) for triangle meshes with vertex colours.
+"""Minimal PLY reader (ascii and binary) and writer for triangle meshes with vertex colours.
 
 Blender-safe: imports only numpy, so ``gen/render_views.py`` can read a PLY
 inside Blender without trimesh. Host code uses :mod:`gen.models` (trimesh),
@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import FormatError
+from .fileio import atomic_write_bytes
 
 _TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
           "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
@@ -124,3 +125,29 @@ def read_ply(path) -> dict:
             colors = (c / scale).astype(np.float32)
             break
     return {"vertices": verts, "faces": faces, "colors": colors}
+
+
+def write_ply(path, vertices, faces, colors=None, comment: str = "patchvote, units mm") -> None:
+    """Write a binary little-endian PLY atomically: the one PLY writer of the project.
+
+    vertices: (N, 3) float, written as float32 (mm by convention); faces: (M, 3) int, written as
+    ``list uchar int``; colors: None, (N, 3) uint8, or (N, 3) float in [0, 1] (rounded to uchar).
+    """
+    v = np.ascontiguousarray(vertices, np.float32).reshape(-1, 3)
+    f = np.ascontiguousarray(faces, np.int32).reshape(-1, 3)
+    props = "property float x\nproperty float y\nproperty float z\n"
+    vdt = [("p", "<f4", 3)]
+    if colors is not None:
+        c = np.asarray(colors)
+        c = np.clip(np.rint(c * 255) if np.issubdtype(c.dtype, np.floating) else c, 0, 255).astype(np.uint8)
+        props += "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+        vdt.append(("c", "u1", 3))
+    head = (f"ply\nformat binary_little_endian 1.0\ncomment {comment}\nelement vertex {len(v)}\n"
+            f"{props}element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n")
+    va = np.empty(len(v), vdt)
+    va["p"] = v
+    if colors is not None:
+        va["c"] = c.reshape(-1, 3)
+    fa = np.empty(len(f), [("n", "u1"), ("i", "<i4", 3)])
+    fa["n"], fa["i"] = 3, f
+    atomic_write_bytes(path, head.encode() + va.tobytes() + fa.tobytes())
