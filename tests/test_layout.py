@@ -52,3 +52,4 @@ def test_only_gen_blender_imports_bpy_and_init_files_are_import_free():
     for pkg in ("gen", "gen/formats", "gen/blender", "codebook", "detect"):
         text = (ROOT.parent / pkg / "__init__.py").read_text()
         assert not re.search(r"^\s*(import|from) ", text, re.M), f"{pkg}/__init__.py imports something"
+
