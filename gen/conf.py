@@ -18,8 +18,9 @@ def merge(base: dict, overrides: dict | None, what: str = "configuration", _path
 
     A key absent from ``base`` raises ConfError naming it (``sensor.depth.sigma``) and the known
     keys. Where ``base`` holds a non-empty dict and the override is a dict, the two are merged key
-    by key; otherwise the override replaces the value. ``None`` in ``overrides`` means "not
-    given" and leaves the default.
+    by key (a non-dict override there raises ConfError); otherwise the override replaces the
+    value (numpy arrays become lists, so the result is plain JSON). ``None`` in ``overrides``
+    means "not given" and leaves the default.
     """
     out = copy.deepcopy(base)
     if overrides is None:
@@ -33,10 +34,13 @@ def merge(base: dict, overrides: dict | None, what: str = "configuration", _path
             raise ConfError(f"unknown {what} setting {name!r}; expected one of {sorted(out)}")
         if v is None:
             continue
-        if isinstance(out[k], dict) and out[k] and isinstance(v, dict):
+        if isinstance(out[k], dict) and out[k]:
+            if not isinstance(v, dict):
+                raise ConfError(f"{what} setting {name!r}: expected an object of settings "
+                                f"(keys {sorted(out[k])}), got {v!r}")
             out[k] = merge(out[k], v, what, name)
         else:
-            out[k] = copy.deepcopy(v)
+            out[k] = v.tolist() if hasattr(v, "tolist") else copy.deepcopy(v)   # numpy arrays -> lists
     return out
 
 

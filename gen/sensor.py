@@ -45,12 +45,12 @@ per frame), then rounding to uint8. Everything is deterministic given the numpy 
 """
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
 
 from .conventions import check_intrinsics, check_shape
+from .conf import merge
 from .errors import ConfError
 
 DEPTH_DEFAULTS = {
@@ -85,29 +85,15 @@ SOURCES = {
 
 
 # --------------------------------------------------------------------------- parameters
-def _merge(defaults: dict, params, where: str) -> dict:
-    out = copy.deepcopy(defaults)
-    for k, v in (params or {}).items():
-        if k not in defaults:
-            raise ConfError(f"{where}: unknown parameter {k!r} (known: {', '.join(sorted(defaults))})")
-        if isinstance(defaults[k], dict):
-            if not isinstance(v, dict):
-                raise ConfError(f"{where}.{k}: expected a dict of parameters, got {v!r}")
-            out[k] = _merge(defaults[k], v, f"{where}.{k}")
-        else:
-            out[k] = v.tolist() if isinstance(v, np.ndarray) else v
-    return out
-
-
 def resolve_depth(params=None) -> dict:
     """Full depth parameters: :data:`DEPTH_DEFAULTS` updated with ``params`` (nested dicts, partial).
-    Raises ValueError naming an unknown key."""
-    return _merge(DEPTH_DEFAULTS, params, "depth")
+    Raises ConfError naming an unknown key (:func:`gen.conf.merge`)."""
+    return merge(DEPTH_DEFAULTS, params, "depth sensor")
 
 
 def resolve_color(params=None) -> dict:
     """Full colour parameters: :data:`COLOR_DEFAULTS` updated with ``params`` (nested, partial)."""
-    return _merge(COLOR_DEFAULTS, params, "color")
+    return merge(COLOR_DEFAULTS, params, "colour sensor")
 
 
 def resolved(depth=None, color=None) -> dict:

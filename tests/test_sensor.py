@@ -167,7 +167,7 @@ def test_parameters_resolve_and_serialise():
     assert r["color"]["blur"]["enabled"] is False and r["color"]["noise"] == sensor.COLOR_DEFAULTS["noise"]
     assert json.loads(json.dumps(r)) == r
     assert sensor.resolve_depth(r["depth"]) == r["depth"]
-    with pytest.raises(ValueError, match="depth.axial: unknown parameter 'sigma'"):
+    with pytest.raises(ValueError, match="unknown depth sensor setting 'axial.sigma'"):
         sensor.resolve_depth({"axial": {"sigma": 1}})
     assert sensor.DEPTH_DEFAULTS["axial"]["scale"] == 1.0  # defaults untouched
 
