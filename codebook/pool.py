@@ -164,4 +164,5 @@ def cli(argv=None, prog: str = "python3 -m codebook.pool") -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    from gen.command import run
+    sys.exit(run("codebook pool", cli))

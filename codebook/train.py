@@ -367,4 +367,5 @@ def cli(argv=None, prog: str = "python3 -m codebook.train") -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    from gen.command import run
+    sys.exit(run("codebook train", cli))

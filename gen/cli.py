@@ -15,7 +15,7 @@ from pathlib import Path
 
 from . import presets
 from .command import run
-from .errors import ConfError, RenderError
+from .errors import RenderError
 
 
 def _add_render_flags(ap):
@@ -68,10 +68,7 @@ def cmd_scenes(a):
     overrides, mode = presets.scene_overrides(a)
     conf = scenes.resolve(**overrides)
     if a.models:
-        ids = a.ids or list(range(1, len(a.models) + 1))
-        if len(ids) != len(a.models):
-            raise ConfError(f"--ids: {len(a.models)} models but {len(ids)} ids; give one id per model")
-        models = dict(zip(ids, a.models))
+        models = presets.scene_models(a.models, a.ids)
     else:
         models = scenes.builtin_models()
     d = scenes.main(conf, models, a.out, mode=mode, blender=a.blender)

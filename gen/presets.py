@@ -8,6 +8,7 @@ stage's defaults updated by ``PRESETS[NAME]``, a named partial configuration, th
 from __future__ import annotations
 
 from .conf import resolve as resolve_conf
+from .errors import ConfError
 
 # LineMOD / LM-O Kinect intrinsics (BOP ``camera.json`` of lm and lmo).
 LINEMOD_K = [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]]
@@ -94,6 +95,17 @@ def add_scene_flags(ap):
     g.add_argument("--overwrite", action="store_true")
     g.add_argument("--append", action="store_true", help="add --frames frames after the existing ones")
     g.add_argument("--resume", action="store_true", help="finish an interrupted run of the same settings")
+
+
+def scene_models(models: list, ids: list | None) -> dict:
+    """{BOP object id: model file} from ``--models`` and ``--ids`` (default 1, 2, ...); raises
+    ConfError when the counts differ or an id repeats."""
+    ids = list(ids) if ids else list(range(1, len(models) + 1))
+    if len(ids) != len(models):
+        raise ConfError(f"--ids: {len(models)} models but {len(ids)} ids; give one id per model")
+    if len(set(ids)) != len(ids):
+        raise ConfError(f"--ids {ids}: an id is given twice; each model needs its own BOP object id")
+    return dict(zip(ids, models))
 
 
 def scene_overrides(a) -> tuple[dict, str]:

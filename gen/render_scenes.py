@@ -254,29 +254,26 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stder
 
 
 def cli(argv=None) -> int:
+    """The script's command line (the arguments after ``--``); bad input: one line, exit 2."""
     if argv is None:
         from gen.blender.runtime import blender_argv
         argv = blender_argv()
+    return run("render_scenes", _cli, argv)
+
+
+def _cli(argv) -> None:
     ap = argparse.ArgumentParser(prog="render_scenes.py", description=__doc__.split("\n")[1])
     ap.add_argument("--models", nargs="+", required=True, help="PLY or prepared .npz files")
     presets.add_scene_flags(ap)
     ap.add_argument("--config-json", help="a fully resolved configuration (as the 'gen' launcher passes it)")
     ap.add_argument("--mode", choices=["new", "overwrite", "append", "resume"])
     a = ap.parse_args(argv)
-    ids = a.ids or list(range(1, len(a.models) + 1))
-    if len(ids) != len(a.models):
-        print(f"render_scenes: error: {len(a.models)} models but {len(ids)} ids", file=sys.stderr)
-        return 2
+    models = presets.scene_models(a.models, a.ids)
     flags, flag_mode = presets.scene_overrides(a)
     given = json.loads(a.config_json) if a.config_json else {}
     given.update(flags)
-    try:
-        conf = presets.resolve_scenes(**given)
-    except ValueError as exc:
-        print(f"render_scenes: error: {exc}", file=sys.stderr)
-        return 2
-    mode = a.mode or flag_mode
-    return run("render_scenes", main, conf, dict(zip(ids, a.models)), a.out, mode)
+    conf = presets.resolve_scenes(**given)
+    main(conf, models, a.out, a.mode or flag_mode)
 
 
 if __name__ == "__main__":

@@ -125,8 +125,13 @@ def parse_args(argv):
 
 
 def cli(argv=None) -> int:
+    """The script's command line (the arguments after ``--``); bad input: one line, exit 2."""
     from gen.blender.runtime import blender_argv
-    a = parse_args(blender_argv() if argv is None else argv)
+    return run("render_views", _cli, blender_argv() if argv is None else argv)
+
+
+def _cli(argv) -> None:
+    a = parse_args(argv)
     poses = None
     if a.poses:
         with open(a.poses) as fh:
@@ -138,7 +143,7 @@ def cli(argv=None) -> int:
         conf = presets.resolve(a.preset, level=a.level, radii=a.radii, inplane=a.inplane, hemisphere=a.hemisphere,
                                width=a.width, height=a.height, K=K, threads=a.threads,
                                crop=False if a.no_crop else None, poses=poses)
-    return run("render_views", main, conf, a.model, a.out, overwrite=a.overwrite, units=a.units)
+    main(conf, a.model, a.out, overwrite=a.overwrite, units=a.units)
 
 
 if __name__ == "__main__":
