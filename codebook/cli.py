@@ -1,40 +1,141 @@
 """``codebook``: the command line of the codebook stages.
 
-    codebook pool  --inputs DIR [DIR ...] --out pool.npy [--set KEY=VALUE ...] [--overwrite]
-    codebook train --inputs pool.npy [...] --out DIR [--conf conf.json] [--set KEY=VALUE ...]
-                   [--overwrite] [--max-steps N]
+    codebook pool   --inputs DIR [DIR ...] --out pool.npy [--set KEY=VALUE ...] [--overwrite]
+    codebook train  --inputs pool.npy [...] --out DIR [--conf conf.json] [--set KEY=VALUE ...]
+                    [--overwrite] [--max-steps N]
+    codebook build  (--views DIR ... | --models FILE ...) [--ids ID ...] --out CB [--descriptor W]
+                    [--step PX] [--index flat|ivf|hnsw|ivfpq] [--executor local|ray] [--address A]
+                    [--workers N] [--threads N] [--set KEY=VALUE ...] [--replace] [--overwrite]
+    codebook info   CB
+    codebook verify CB
+    codebook merge  CB1 CB2 [...] --out CB
+    codebook remove CB --objects ID [...]
 
-Each subcommand only maps its flags onto the stage's ``main(conf, inputs, output, overwrite)``
-(:mod:`codebook.pool`, :mod:`codebook.train`); ``python3 -m codebook.pool`` and ``python3 -m
-codebook.train`` are the same commands. ``--set`` values are JSON (``lr=0.001``,
+Each subcommand only maps its flags onto a stage function (:mod:`codebook.pool`,
+:mod:`codebook.train`, :mod:`codebook.build`, :mod:`codebook.maintain`); ``python3 -m
+codebook.pool`` and ``python3 -m codebook.train`` are the same commands. ``--set`` values are JSON (``lr=0.001``,
 ``widths=[8,16,32]``, ``device='"cuda"'``); a value that is not JSON is taken as a string
 (``init_weights=out/w/descriptor.safetensors``).
 """
 from __future__ import annotations
 
+import argparse
+import re
 import sys
+from pathlib import Path
 
 from gen.command import run
-from gen.conf import parse_sets  # noqa: F401  (the --set parser, re-exported for the stages' users)
+from gen.conf import parse_sets
+from gen.errors import ConfError
+
+STAGES = {"pool": "cut random training patches from RGB-D frames", "train": "train (or fit) a descriptor",
+          "build": "build or extend a codebook from views or models", "info": "describe a codebook",
+          "verify": "check a codebook's files (exit 1 naming what is wrong)",
+          "merge": "join codebooks of one descriptor", "remove": "remove objects from a codebook"}
+
+
+def object_ids(paths: list, ids: list | None) -> dict:
+    """{obj_id: path}: ``--ids`` in order, else the number in each name (``obj_000005`` -> 5),
+    else 1, 2, ...; ConfError for counts that differ or an id given twice."""
+    if ids:
+        if len(ids) != len(paths):
+            raise ConfError(f"--ids: {len(paths)} inputs but {len(ids)} ids; give one id per input")
+    else:
+        found = [re.search(r"(\d+)", Path(p).stem) for p in paths]
+        ids = [int(f.group(1)) for f in found] if all(found) else list(range(1, len(paths) + 1))
+    if len(set(ids)) != len(ids):
+        raise ConfError(f"object ids {ids}: an id is given twice; pass --ids with one id per input")
+    return dict(zip((int(i) for i in ids), paths))
+
+
+def _build(argv, prog):
+    from codebook import build
+    ap = argparse.ArgumentParser(prog=prog, description=STAGES["build"])
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument("--views", nargs="+", help="views folders (gen render-views), one per object")
+    g.add_argument("--models", nargs="+", help="mesh files: their views are rendered first")
+    ap.add_argument("--ids", type=int, nargs="+", help="object ids (default: the number in each name)")
+    ap.add_argument("--out", required=True, help="codebook folder")
+    ap.add_argument("--descriptor", help="weights file (default: the shipped CAE-128)")
+    ap.add_argument("--step", type=int, help=f"pixels between patch centres (default {build.DEFAULTS['step']})")
+    ap.add_argument("--index", choices=["flat", "ivf", "hnsw", "ivfpq"], help="faiss index type (default flat)")
+    ap.add_argument("--executor", choices=["local", "ray"])
+    ap.add_argument("--address", help="Ray cluster address (default: a local Ray instance)")
+    ap.add_argument("--workers", type=int)
+    ap.add_argument("--threads", type=int)
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="build conf keys (JSON values; index.nprobe=16, render.level=1, feature_dtype=float16)")
+    ap.add_argument("--replace", action="store_true", help="rebuild objects already in the codebook")
+    ap.add_argument("--overwrite", action="store_true", help="start the codebook afresh")
+    a = ap.parse_args(argv)
+    conf = parse_sets(a.set)
+    for k in ("step", "executor", "address", "workers", "threads"):
+        if getattr(a, k) is not None:
+            conf[k] = getattr(a, k)
+    if a.index:
+        conf.setdefault("index", {})["type"] = a.index
+    conf["inputs"] = "models" if a.models else "views"
+    inputs = object_ids(a.models or a.views, a.ids)
+    build.main(conf, inputs, a.out, overwrite=a.overwrite, replace=a.replace, descriptor=a.descriptor)
+
+
+def _info(argv, prog):
+    from codebook import build
+    ap = argparse.ArgumentParser(prog=prog, description=STAGES["info"])
+    ap.add_argument("codebook")
+    print(build.dumps(build.info(ap.parse_args(argv).codebook)))
+
+
+def _verify(argv, prog) -> int:
+    from codebook import maintain
+    ap = argparse.ArgumentParser(prog=prog, description=STAGES["verify"])
+    ap.add_argument("codebook")
+    a = ap.parse_args(argv)
+    problems = maintain.verify(a.codebook)
+    for line in problems:
+        print(f"{prog}: {line}", file=sys.stderr)
+    if not problems:
+        print(f"{prog}: {a.codebook} is sound")
+    return 1 if problems else 0
+
+
+def _merge(argv, prog):
+    from codebook import maintain
+    ap = argparse.ArgumentParser(prog=prog, description=STAGES["merge"])
+    ap.add_argument("codebooks", nargs="+")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    maintain.merge(a.codebooks, a.out)
+
+
+def _remove(argv, prog):
+    from codebook import maintain
+    ap = argparse.ArgumentParser(prog=prog, description=STAGES["remove"])
+    ap.add_argument("codebook")
+    ap.add_argument("--objects", type=int, nargs="+", required=True)
+    a = ap.parse_args(argv)
+    maintain.remove(a.codebook, a.objects)
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    stages = {"pool": "cut random training patches from RGB-D frames",
-              "train": "train (or fit) a descriptor"}
-    usage = __doc__.split("\n\n")[1] + "\n" + "\n".join(f"  {k:6s} {v}" for k, v in stages.items())
+    usage = __doc__.split("\n\n")[1] + "\n" + "\n".join(f"  {k:6s} {v}" for k, v in STAGES.items())
     if argv[:1] in (["-h"], ["--help"]):
         print(usage)
         return 0
-    if not argv or argv[0] not in stages:
+    if not argv or argv[0] not in STAGES:
         what = f"unknown stage {argv[0]!r}" if argv else "no stage given"
-        print(f"{usage}\ncodebook: error: {what}; expected one of {sorted(stages)}", file=sys.stderr)
+        print(f"{usage}\ncodebook: error: {what}; expected one of {sorted(STAGES)}", file=sys.stderr)
         return 2
+    prog = f"codebook {argv[0]}"
     if argv[0] == "pool":
         from codebook.pool import cli
-    else:
+        return run(prog, cli, argv[1:], prog=prog)
+    if argv[0] == "train":
         from codebook.train import cli
-    return run(f"codebook {argv[0]}", cli, argv[1:], prog=f"codebook {argv[0]}")
+        return run(prog, cli, argv[1:], prog=prog)
+    fn = {"build": _build, "info": _info, "verify": _verify, "merge": _merge, "remove": _remove}[argv[0]]
+    return run(prog, fn, argv[1:], prog)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,210 @@
+"""The codebook build stage: ``main(conf, inputs, output, overwrite=False) -> Path``.
+
+inputs: {obj_id: views folder} (rendered by ``gen render-views``) or {obj_id: mesh file} with
+``conf['inputs'] = 'models'`` (views rendered first, through the launcher, into
+``output/views/obj_<id>/``, resumable; on Ray each worker renders in a folder of its own).
+
+For each object: patch centres on a grid of ``step`` pixels over every view's foreground,
+scale-invariant patches, local votes and unit features (:mod:`codebook.entries`), written as
+one shard (:mod:`codebook.shard`); then one faiss index over all shards (:mod:`codebook.index`).
+Building into an existing codebook adds the new objects and leaves the others untouched; an
+object already built from the same views is skipped (so a killed build resumes where it
+stopped), one built from other views is refused unless ``replace``. The manifest is rewritten
+after every shard; the resolved configuration lives in it.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from gen.conf import merge
+from gen.errors import ConfError, FormatError, OutputError
+
+from . import executors
+from . import index as cbindex
+from . import manifest as mf
+from .entries import check_step
+from .shard import bytes_per_entry, sha256_file, write_shard
+
+DEFAULTS = {
+    "inputs": "views",          # 'views': inputs are views folders; 'models': mesh files rendered first
+    "step": 8,                  # pixels between patch centres on each view's foreground
+    "feature_dtype": "float32",  # or 'float16' (half the feature bytes)
+    "executor": "local",        # 'local' (process pool) or 'ray'
+    "address": None,            # Ray cluster address (None: a local Ray instance)
+    "workers": 1,               # local worker processes
+    "threads": 0,               # torch threads per worker (0: the machine's cores / workers)
+    "index": dict(cbindex.DEFAULTS),
+    "render": {},               # view-render overrides for 'models' (gen.presets.RENDER_VIEWS keys)
+    "render_preset": "default",
+    "blender": None,            # Blender for 'models' (default: the launcher's search)
+}
+# Keys that change the entries of a shard: an object built with other values is another object.
+ENTRY_KEYS = ("step", "feature_dtype")
+
+
+def descriptor_record(weights) -> dict:
+    """The manifest's descriptor record of a weights file (None: the shipped CAE-128)."""
+    from .descriptors import DEFAULT_WEIGHTS, load_descriptor
+
+    path = Path(weights) if weights else DEFAULT_WEIGHTS
+    model = load_descriptor(path)
+    if model.feature_mean is None:
+        raise FormatError(f"{path}: the weights carry no feature mean, so their unit features are undefined; "
+                          f"re-finish the training run (codebook train) to add it")
+    return {"architecture": model.architecture, "feature_dim": int(model.feature_dim), "patch": model.patch,
+            "features": "unit", "sha256": sha256_file(path), "weights": str(path.resolve())}
+
+
+def resolve(conf: dict | None) -> dict:
+    """DEFAULTS updated by conf (one conf merge), with the values checked."""
+    c = merge(DEFAULTS, conf or {}, "build")
+    if c["inputs"] not in ("views", "models"):
+        raise ConfError(f"inputs={c['inputs']!r}: expected 'views' or 'models'")
+    if c["feature_dtype"] not in ("float32", "float16"):
+        raise ConfError(f"feature_dtype={c['feature_dtype']!r}: expected 'float32' or 'float16'")
+    check_step(c["step"])
+    executors.check(c["executor"], c["workers"], c["threads"])
+    c["index"] = cbindex.check_conf(merge(cbindex.DEFAULTS, c["index"], "index"), 1)
+    return c
+
+
+def _source(kind: str, path: Path) -> dict:
+    """What an object is built from: its views folder (or mesh) and that input's checksum."""
+    p = path / "views.json" if kind == "views" else path
+    if not p.is_file():
+        raise FormatError(f"{p}: missing; expected " + ("a views folder rendered by 'gen render-views'"
+                                                        if kind == "views" else "a mesh file"))
+    return {"kind": kind, "path": str(path), "sha256": sha256_file(p)}
+
+
+def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, replace: bool = False,
+         descriptor=None, log=sys.stderr) -> Path:
+    """Build (or extend) the codebook in folder ``output``; returns it. See the module docstring."""
+    c = resolve(conf)
+    output = Path(output).resolve()
+    if not inputs:
+        raise ConfError("no objects given: pass --views folders or --models files")
+    inputs = {int(k): Path(v).resolve() for k, v in inputs.items()}
+    desc = descriptor_record(descriptor)
+    if overwrite and (output / mf.NAME).exists():
+        shutil.rmtree(output / "shards", ignore_errors=True)
+        (output / mf.NAME).unlink()
+    (output / "shards").mkdir(parents=True, exist_ok=True)
+    if (output / mf.NAME).exists():
+        m = mf.read(output)
+        diff = mf.differences(m["descriptor"], dict(desc, feature_dtype=c["feature_dtype"]))
+        diff += [f"{k}: {m['config'].get(k)!r} vs {c[k]!r}" for k in ENTRY_KEYS if m["config"].get(k) != c[k]]
+        if diff:
+            raise OutputError(f"{output} holds a codebook of another descriptor or patch settings ({'; '.join(diff)}); "
+                              f"build into another folder, or pass --overwrite to replace it")
+        m["config"] = c
+    else:
+        m = mf.empty(dict(desc, feature_dtype=c["feature_dtype"]), c)
+    tasks = []
+    for oid, path in sorted(inputs.items()):
+        src = _source(c["inputs"], path)
+        have = m["objects"].get(str(oid))
+        if have is not None:
+            if have["source"] == src:
+                print(f"build: object {oid} is already in {output}; skipping", file=log)
+                continue
+            if not replace:
+                raise OutputError(f"object {oid} is already in {output}, built from {have['source']['path']}; "
+                                  f"pass --replace to rebuild it from {path}")
+        tasks.append(_task(oid, path, src, c, output, desc))
+    workers, threads = executors.check(c["executor"], c["workers"], c["threads"])
+    t0 = time.time()
+    done = [0]
+
+    def on_result(r: dict) -> None:
+        _write_object(output, m, r, tasks)
+        done[0] += 1
+        s = r["seconds"]
+        print(f"build: [{done[0]}/{len(tasks)}] object {r['obj_id']}: {r['views_used']} views, "
+              f"{len(r['arrays']['features'])} entries, {s['total']:.1f} s (render {s['render']:.1f}, cut "
+              f"{s['read_cut']:.1f}, encode {s['encode']:.1f})", file=log, flush=True)
+
+    for t in tasks:
+        t["threads"] = threads
+    if tasks:
+        print(f"build: {len(tasks)} objects on {c['executor']}"
+              + (f" ({workers} workers x {threads} threads)" if c["executor"] == "local" else ""), file=log)
+    if c["executor"] == "ray":
+        executors.run_ray(tasks, c["address"], threads, on_result, log)
+    else:
+        executors.run_local(tasks, workers, on_result, log)
+    write_index(output, m, log)
+    n = sum(int(s["entries"]) for s in m["shards"])
+    print(f"build: {output}: {len(m['objects'])} objects, {n} entries, "
+          f"{bytes_per_entry(desc['feature_dim'], c['feature_dtype'])} bytes/entry, index "
+          f"{c['index']['type']}; {time.time() - t0:.1f} s", file=log)
+    return output
+
+
+def _task(oid: int, path: Path, src: dict, c: dict, output: Path, desc: dict) -> dict:
+    t = {"obj_id": oid, "source": src, "step": c["step"], "metric_size_mm": float(desc["patch"]["metric_size_mm"]),
+         "feature_dtype": c["feature_dtype"], "threads": c["threads"], "blender": c["blender"]}
+    ray = c["executor"] == "ray"
+    t["descriptor"] = {"data": Path(desc["weights"]).read_bytes()} if ray else {"path": desc["weights"]}
+    if c["inputs"] == "views":
+        t["views"] = str(path)
+    else:
+        from gen import presets
+        t["render"] = presets.resolve(c["render_preset"], **c["render"])
+        t["model"] = {"name": path.name, "data": path.read_bytes()} if ray else {"path": str(path)}
+        if not ray:
+            t["views_out"] = str(output / "views" / f"obj_{oid:06d}")
+    return t
+
+
+def _write_object(output: Path, m: dict, r: dict, tasks: list[dict]) -> None:
+    """Write one object's shard and record it in the manifest (atomically, in that order)."""
+    oid = int(r["obj_id"])
+    task = next(t for t in tasks if t["obj_id"] == oid)
+    name = f"obj_{oid:06d}.safetensors"
+    rec = write_shard(output / "shards" / name, r["arrays"], oid, {"views": r["views"], "source": task["source"]})
+    m["shards"] = [s for s in m["shards"] if int(s["obj_id"]) != oid] + [rec]
+    m["objects"][str(oid)] = {"source": task["source"], "views": r["views"], "centre": r["centre"],
+                              "views_used": r["views_used"], "entries": rec["entries"], "shards": [name]}
+    m["index"] = None
+    mf.write(output, m)
+
+
+def write_index(output: Path, m: dict, log=sys.stderr) -> None:
+    """(Re)build the index over the manifest's shards unless the stored one matches them."""
+    from .search import Codebook
+
+    digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
+    rec = m.get("index")
+    if rec and rec.get("shards") == digest and rec.get("params") == m["config"]["index"] \
+            and (output / rec["file"]).is_file():
+        return
+    mf.write(output, m)   # shards sorted, index cleared: the codebook opens without an index
+    cb = Codebook.open(output, log=None)
+    t0 = time.time()
+    idx = cbindex.build(cb.arrays["features"], m["config"]["index"])
+    nbytes, sha = cbindex.save(idx, output / "index.faiss")
+    m["index"] = {"type": m["config"]["index"]["type"], "params": m["config"]["index"], "file": "index.faiss",
+                  "bytes": nbytes, "sha256": sha, "shards": digest, "entries": int(idx.ntotal)}
+    mf.write(output, m)
+    print(f"build: index {m['index']['type']} over {idx.ntotal} entries in {time.time() - t0:.1f} s", file=log)
+
+
+def info(folder) -> dict:
+    """What ``codebook info`` prints: objects, entries, bytes, index, descriptor."""
+    m = mf.read(folder)
+    return {"folder": str(Path(folder).resolve()), "descriptor": {k: m["descriptor"][k] for k in
+            ("architecture", "feature_dim", "features", "feature_dtype", "sha256")} | {"patch": m["descriptor"]["patch"]},
+            "objects": {k: {"entries": v["entries"], "views": v["views"]} for k, v in sorted(m["objects"].items(),
+                                                                                         key=lambda kv: int(kv[0]))},
+            "entries": sum(int(s["entries"]) for s in m["shards"]), "shard_bytes": sum(int(s["bytes"]) for s in m["shards"]),
+            "bytes_per_entry": bytes_per_entry(m["descriptor"]["feature_dim"], m["descriptor"]["feature_dtype"]),
+            "index": m.get("index"), "config": {k: m["config"][k] for k in ("step", "feature_dtype")}}
+
+
+def dumps(d: dict) -> str:
+    return json.dumps(d, indent=1)

@@ -1,0 +1,109 @@
+"""Cutting one object's codebook entries from its rendered views: patches, local votes, features.
+
+This is the work of one build task (:mod:`codebook.build`); it runs the same way in the
+driver, in a local worker process or on a Ray worker, and returns plain arrays (the shard
+arrays of :mod:`codebook.shard`). Deterministic: the same views, descriptor and thread count
+give bit-identical features (fixed chunking and batch size).
+
+Conventions (``gen/conventions.py``): mm; the view's OpenCV camera; ``x_cam = R @ x_model + t``.
+Votes point at the object's ``centre`` (model frame, mm): the look-at point of its views
+(``views.json`` ``centre``, the bounding-box centre by default).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gen.errors import FormatError, InputError
+
+from .patches import extract_patches, foreground_centres
+from .votes import quat_from_matrix, view_votes
+
+ENCODE_CHUNK = 4096     # patches per encode call: fixed, so features do not depend on the view count
+ENCODE_BATCH = 256
+
+
+def read_views(folder) -> dict:
+    """A complete views folder's index (``views.json``); FormatError naming the folder otherwise."""
+    import json
+
+    folder = Path(folder)
+    path = folder / "views.json"
+    if not path.is_file():
+        raise FormatError(f"{folder}: no views.json; expected a folder rendered by 'gen render-views'")
+    try:
+        index = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{path}: not valid JSON ({exc}); re-render the views") from exc
+    if not isinstance(index, dict) or not {"K", "views", "centre"} <= set(index):
+        raise FormatError(f"{path}: not a views index (needs K, centre and views); re-render the views")
+    if not index.get("complete"):
+        raise FormatError(f"{path}: the render is incomplete (complete = false); finish it with the same "
+                          f"'gen render-views' command first")
+    return index
+
+
+def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_dtype: str = "float32",
+               log=None) -> dict:
+    """Entries of one object from its views folder.
+
+    descriptor: a loaded :class:`codebook.descriptors.Descriptor` (unit features are stored).
+    step: grid spacing (pixels) of the patch centres on each view's foreground.
+    Returns {'arrays': shard arrays (see :mod:`codebook.shard`), 'centre': (3,) list mm,
+    'views_used': int, 'seconds': {'read_cut': s, 'encode': s}}. Raises InputError when no view
+    has a foreground patch, FormatError naming an unreadable view file.
+    """
+    from gen.formats.viewfile import read_view
+
+    views_dir = Path(views_dir)
+    index = read_views(views_dir)
+    K = np.asarray(index["K"], np.float64)
+    centre = np.asarray(index["centre"], np.float64)
+    t0 = time.time()
+    patches, cols = [], {k: [] for k in ("offsets", "quaternions", "points", "view_ids", "pixels", "patch_px")}
+    used = 0
+    for v in index["views"]:
+        f = views_dir / v["file"]
+        try:
+            r = read_view(f)
+        except (OSError, ValueError) as exc:
+            raise FormatError(f"{f}: {exc}; re-render the views (gen render-views resumes)") from exc
+        R, t = np.asarray(v["R"], np.float64).reshape(3, 3), np.asarray(v["t"], np.float64)
+        c = foreground_centres(r["mask"], step)
+        if not len(c):
+            continue
+        vv = view_votes(r["depth"], K, R, t, c, obj_coords=r["xyz"], model_centre=centre)
+        if not len(vv.kept):
+            continue
+        cc = c[vv.kept]
+        p, kept = extract_patches(r["rgb"], r["depth"], K, cc, metric_size_mm)
+        patches.append(p)
+        cols["offsets"].append(vv.offsets[kept].astype(np.float32))
+        cols["quaternions"].append(np.repeat(quat_from_matrix(R)[None].astype(np.float32), len(kept), 0))
+        cols["points"].append(vv.points[kept].astype(np.float32))
+        cols["view_ids"].append(np.full(len(kept), int(v["id"]), np.int32))
+        cols["pixels"].append(cc[kept].astype(np.int32))
+        cols["patch_px"].append((metric_size_mm * K[0, 0] / vv.points[kept, 2]).astype(np.float32))
+        used += 1
+    if not patches:
+        raise InputError(f"{views_dir}: no view has a foreground patch at step {step}; check that the views show "
+                         f"the object (gen check-views) or use a smaller step")
+    t1 = time.time()
+    allp = np.concatenate(patches)
+    feats = np.concatenate([descriptor.encode(allp[i:i + ENCODE_CHUNK], batch_size=ENCODE_BATCH, unit=True)
+                            for i in range(0, len(allp), ENCODE_CHUNK)])
+    arrays = {k: np.concatenate(v) for k, v in cols.items()}
+    arrays["features"] = feats.astype(feature_dtype)
+    if log is not None:
+        print(f"  {views_dir.name}: {used} views, {len(feats)} entries", file=log, flush=True)
+    return {"arrays": arrays, "centre": centre.tolist(), "views_used": used,
+            "seconds": {"read_cut": round(t1 - t0, 3), "encode": round(time.time() - t1, 3)}}
+
+
+def check_step(step) -> int:
+    """The grid step as a positive int (InputError otherwise)."""
+    if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 1:
+        raise InputError(f"step={step!r}: expected a positive number of pixels between patch centres")
+    return int(step)

@@ -1,0 +1,124 @@
+"""Where the build's per-object tasks run: in this process, in a local process pool, or on Ray.
+
+A task is a plain dict (see :func:`run_task`); its result holds the shard arrays, which come
+back to the driver (the only writer of the codebook folder). The same task gives the same
+result everywhere: features are bit-identical at the same torch thread count.
+
+* ``local``: ``workers`` processes (1 = this process), each with ``threads`` torch threads.
+* ``ray``: one Ray task per object on a local Ray instance, or on an existing cluster given
+  its ``address``; a model travels in the task (its bytes), the worker renders its views in a
+  temporary folder of its own (no shared file system), and only the arrays come back.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from gen.errors import ConfError, InputError
+
+
+def run_task(task: dict) -> dict:
+    """Do one object's work: render its views if the task carries a model, then cut, vote and
+    encode (:func:`codebook.entries.cut_object`). Task keys: obj_id, views (folder) or model
+    ({'name', 'data': bytes} or {'path'}), render (view conf), blender, descriptor ({'path'} or
+    {'data': bytes}), step, metric_size_mm, feature_dtype, threads."""
+    import torch
+
+    from .descriptors import load_descriptor
+    from .entries import cut_object
+
+    if task.get("threads"):
+        torch.set_num_threads(int(task["threads"]))
+    t0 = time.time()
+    with tempfile.TemporaryDirectory(prefix="patchvote-build-") as tmp:
+        desc = task["descriptor"]
+        if "data" in desc:
+            wpath = Path(tmp) / "descriptor.safetensors"
+            wpath.write_bytes(desc["data"])
+        else:
+            wpath = desc["path"]
+        model = load_descriptor(wpath)
+        views = task.get("views")
+        render_s = 0.0
+        if views is None:
+            views = render_model(task, Path(tmp))
+            render_s = time.time() - t0
+        out = cut_object(views, model, task["step"], task["metric_size_mm"], task["feature_dtype"])
+    out["obj_id"] = int(task["obj_id"])
+    out["views"] = str(task.get("views") or task.get("views_out") or "")
+    out["seconds"]["render"] = round(render_s, 3)
+    out["seconds"]["total"] = round(time.time() - t0, 3)
+    out["worker"] = f"{os.uname().nodename}:{os.getpid()}"
+    return out
+
+
+def render_model(task: dict, tmp: Path) -> Path:
+    """Render a task's model into ``task['views_out']`` (resumable) or, without one, into ``tmp``."""
+    from gen import views as gviews
+
+    m = task["model"]
+    if "data" in m:
+        src = tmp / m["name"]
+        src.write_bytes(m["data"])
+    else:
+        src = Path(m["path"])
+    out = Path(task.get("views_out") or tmp / "views")
+    gviews.main(task["render"], src, out, blender=task.get("blender"), log=open(os.devnull, "w"))
+    return out
+
+
+def check(executor: str, workers: int, threads: int) -> tuple[int, int]:
+    """(workers, threads per worker) checked; threads 0 = the machine's cores shared out."""
+    if executor not in ("local", "ray"):
+        raise ConfError(f"executor {executor!r}: expected 'local' or 'ray'")
+    for name, v in (("workers", workers), ("threads", threads)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "workers" else 0):
+            raise ConfError(f"{name}={v!r}: expected a {'positive' if name == 'workers' else 'non-negative'} integer")
+    cores = os.cpu_count() or 1
+    return workers, threads or max(1, cores // workers)
+
+
+def run_local(tasks: list[dict], workers: int, on_result, log=sys.stderr) -> None:
+    """Run ``tasks`` here (workers 1) or in a process pool; ``on_result(result)`` in the driver
+    as each finishes (in completion order)."""
+    if workers == 1:
+        for t in tasks:
+            on_result(run_task(t))
+        return
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        futs = [pool.submit(run_task, t) for t in tasks]
+        try:
+            for f in cf.as_completed(futs):
+                on_result(f.result())
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
+
+
+def run_ray(tasks: list[dict], address: str | None, threads: int, on_result, log=sys.stderr) -> None:
+    """Run ``tasks`` as Ray tasks (a local instance without ``address``); models and weights
+    travel inside the tasks, so workers need no shared file system."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise InputError("the Ray executor needs Ray: pip install -e '.[ray]' (or pip install 'ray==2.*')") from exc
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 **({} if address else {"num_cpus": os.cpu_count() or 1}))
+    try:
+        remote = ray.remote(num_cpus=max(1, threads))(run_task)
+        pending = [remote.remote(t) for t in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            on_result(ray.get(done[0]))
+    finally:
+        if started:
+            ray.shutdown()

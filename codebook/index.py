@@ -1,0 +1,123 @@
+"""The faiss index over all of a codebook's features: building, saving, loading.
+
+Metric: inner product on unit features (``METRIC_INNER_PRODUCT``). For unit vectors the
+squared Euclidean distance is ``2 - 2 * <a, b>``, so inner product and L2 rank neighbours the
+same; inner product needs no norms, and every faiss index type below supports it. Searches
+report the Euclidean distance ``sqrt(max(0, 2 - 2 <a, b>))`` in [0, 2], the distance the vote
+threshold tau and the weight exp(-d) are defined on.
+
+Types (``conf["type"]``) and their parameters (``DEFAULTS``):
+
+* ``flat``: exact (``IndexFlatIP``), the default;
+* ``ivf``: inverted lists (``IndexIVFFlat``), ``nlist`` cells (None = 4 sqrt(N)), ``nprobe`` searched;
+* ``hnsw``: a graph (``IndexHNSWFlat``), ``M`` links, ``ef_construction``, ``ef_search``;
+* ``ivfpq``: inverted lists with product-quantised codes (``IndexIVFPQ``), ``nlist``, ``nprobe``,
+  ``pq_m`` sub-quantisers of ``pq_bits`` bits.
+
+An index file is faiss's own binary serialisation (no code runs on load); the manifest
+records its sha256 and the digest of the shards it was built from.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gen.errors import ConfError, FormatError
+from gen.formats.fileio import atomic_write_bytes
+
+TYPES = ("flat", "ivf", "hnsw", "ivfpq")
+DEFAULTS = {"type": "flat", "nlist": None, "nprobe": 32, "M": 32, "ef_construction": 40, "ef_search": 64,
+            "pq_m": 16, "pq_bits": 8, "seed": 1234}
+
+
+def check_conf(conf: dict, feature_dim: int) -> dict:
+    """The index configuration with its values checked (ConfError naming the key)."""
+    c = dict(conf)
+    if c["type"] not in TYPES:
+        raise ConfError(f"index type {c['type']!r} is unknown; expected one of {list(TYPES)}")
+    for k in ("nprobe", "M", "ef_construction", "ef_search", "pq_m", "pq_bits"):
+        if not isinstance(c[k], int) or c[k] < 1:
+            raise ConfError(f"index setting {k}={c[k]!r}: expected a positive integer")
+    if c["nlist"] is not None and (not isinstance(c["nlist"], int) or c["nlist"] < 1):
+        raise ConfError(f"index setting nlist={c['nlist']!r}: expected a positive integer or null (automatic)")
+    if c["type"] == "ivfpq" and feature_dim % c["pq_m"]:
+        raise ConfError(f"index setting pq_m={c['pq_m']}: must divide the feature dimension {feature_dim}")
+    return c
+
+
+def nlist_for(n: int, conf: dict) -> int:
+    """Cells of an IVF index over n entries: conf's ``nlist``, or 4 sqrt(n), at most n / 39
+    (faiss wants >= 39 training points a cell), at least 1."""
+    want = conf["nlist"] or int(round(4 * math.sqrt(max(n, 1))))
+    return max(1, min(want, n // 39 if n >= 39 else 1))
+
+
+def build(features: np.ndarray, conf: dict):
+    """A faiss index over ``features`` (N, F) float32 unit rows, entry ids 0..N-1."""
+    import faiss
+
+    x = np.ascontiguousarray(features, np.float32)
+    n, d = x.shape
+    c = check_conf(conf, d)
+    ip = faiss.METRIC_INNER_PRODUCT
+    if c["type"] == "flat" or n == 0:
+        index = faiss.IndexFlatIP(d)
+    elif c["type"] == "hnsw":
+        index = faiss.IndexHNSWFlat(d, c["M"], ip)
+        index.hnsw.efConstruction = c["ef_construction"]
+    else:
+        nlist = nlist_for(n, c)
+        quantizer = faiss.IndexFlatIP(d)
+        if c["type"] == "ivf":
+            index = faiss.IndexIVFFlat(quantizer, d, nlist, ip)
+        else:
+            index = faiss.IndexIVFPQ(quantizer, d, nlist, c["pq_m"], c["pq_bits"], ip)
+        index.cp.seed = c["seed"]
+        index.train(x)   # faiss's Python wrapper keeps the quantizer alive with the index
+    if n:
+        index.add(x)
+    set_search_params(index, c)
+    return index
+
+
+def set_search_params(index, conf: dict) -> None:
+    """Apply the search-time parameters (nprobe, ef_search) of ``conf`` to a built or loaded index."""
+    import faiss
+
+    if hasattr(index, "nprobe"):
+        faiss.extract_index_ivf(index).nprobe = int(conf["nprobe"])
+    if hasattr(index, "hnsw"):
+        index.hnsw.efSearch = int(conf["ef_search"])
+
+
+def save(index, path) -> tuple[int, str]:
+    """Write the index atomically; returns (bytes, sha256)."""
+    import hashlib
+
+    import faiss
+
+    data = faiss.serialize_index(index).tobytes()
+    atomic_write_bytes(path, data)
+    return len(data), hashlib.sha256(data).hexdigest()
+
+
+def load(path, sha256: str, conf: dict):
+    """Read an index file whose bytes must have checksum ``sha256`` (FormatError otherwise)."""
+    import hashlib
+
+    import faiss
+
+    data = open(path, "rb").read()
+    got = hashlib.sha256(data).hexdigest()
+    if got != sha256:
+        raise FormatError(f"{path}: checksum {got[:12]}... differs from the manifest's {sha256[:12]}...; "
+                          f"rebuild the index with 'codebook build' on the same folder")
+    index = faiss.deserialize_index(np.frombuffer(data, np.uint8))
+    set_search_params(index, conf)
+    return index
+
+
+def unit_distance(ip: np.ndarray) -> np.ndarray:
+    """Euclidean distance of unit vectors from their inner product: sqrt(max(0, 2 - 2 ip)), float32."""
+    return np.sqrt(np.maximum(0.0, 2.0 - 2.0 * np.asarray(ip, np.float32))).astype(np.float32)

@@ -1,0 +1,128 @@
+"""Checking and reshaping built codebooks: ``verify``, ``merge`` and ``remove``.
+
+Each changes a codebook folder only through its manifest and atomically written files, in the
+order shard, then manifest, then index, so a codebook is consistent at every instant.
+"""
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+from gen.errors import FormatError, InputError, OutputError
+from gen.formats.fileio import atomic_path
+
+from . import index as cbindex
+from . import manifest as mf
+from .build import ENTRY_KEYS, write_index
+from .shard import read_shard, sha256_file
+
+
+def verify(folder) -> list[str]:
+    """Every inconsistency of codebook ``folder``, one line each naming the file ([] = sound):
+    shard checksums, sizes and entry counts, the descriptor weights' checksum (when the file is
+    still there), the index's checksum, shard digest and size."""
+    folder = Path(folder)
+    try:
+        m = mf.read(folder)
+    except FormatError as exc:
+        return [str(exc)]
+    problems = []
+    F = int(m["descriptor"]["feature_dim"])
+    total = 0
+    for s in m["shards"]:
+        p = folder / "shards" / s["file"]
+        try:
+            meta, arrs = read_shard(p, s["sha256"])
+        except FormatError as exc:
+            problems.append(str(exc))
+            continue
+        n = len(arrs["features"])
+        total += n
+        if n != int(s["entries"]) or p.stat().st_size != int(s["bytes"]):
+            problems.append(f"{p}: {n} entries in {p.stat().st_size} bytes, the manifest says {s['entries']} in "
+                            f"{s['bytes']}")
+        if arrs["features"].shape[1] != F or int(meta.get("obj_id", -1)) != int(s["obj_id"]):
+            problems.append(f"{p}: object {meta.get('obj_id')} with F = {arrs['features'].shape[1]}, the manifest "
+                            f"says object {s['obj_id']} with F = {F}")
+    listed = {s["file"] for s in m["shards"]}
+    for oid, o in m["objects"].items():
+        for f in o.get("shards", []):
+            if f not in listed:
+                problems.append(f"{folder / mf.NAME}: object {oid} names shard {f}, which the shard list lacks")
+    w = Path(m["descriptor"].get("weights", ""))
+    if w.is_file() and sha256_file(w) != m["descriptor"]["sha256"]:
+        problems.append(f"{w}: the descriptor weights changed since the build (sha256 differs from the "
+                        f"manifest's); features of new scenes would not match the codebook: rebuild it")
+    rec = m.get("index")
+    if not rec:
+        problems.append(f"{folder}: no index recorded; run 'codebook build' on the folder again")
+    elif rec.get("shards") != mf.shards_digest(m["shards"]):
+        problems.append(f"{folder / rec['file']}: built from other shards than the manifest lists; rebuild it")
+    elif not (folder / rec["file"]).is_file():
+        problems.append(f"{folder / rec['file']}: index file missing")
+    else:
+        try:
+            idx = cbindex.load(folder / rec["file"], rec["sha256"], dict(cbindex.DEFAULTS, **rec["params"]))
+            if idx.ntotal != total and not problems:
+                problems.append(f"{folder / rec['file']}: holds {idx.ntotal} entries, the shards {total}")
+        except FormatError as exc:
+            problems.append(str(exc))
+    return problems
+
+
+def merge(sources: list, output, log=sys.stderr) -> Path:
+    """Join codebooks of the same descriptor and patch settings into a new folder ``output``.
+    Refuses (naming the difference) other descriptors or settings and objects present twice."""
+    output = Path(output).resolve()
+    if (output / mf.NAME).exists():
+        raise OutputError(f"{output} already holds a codebook; merge into a new folder")
+    if len(sources) < 2:
+        raise InputError("merge needs at least two codebooks")
+    books = [(Path(s), mf.read(s)) for s in sources]
+    first_dir, first = books[0]
+    out = mf.empty(first["descriptor"], dict(first["config"]))
+    for d, m in books:
+        diff = mf.differences(first["descriptor"], m["descriptor"])
+        diff += [f"{k}: {first['config'].get(k)!r} vs {m['config'].get(k)!r}" for k in ENTRY_KEYS
+                 if first["config"].get(k) != m["config"].get(k)]
+        if diff:
+            raise InputError(f"{d} and {first_dir} differ ({'; '.join(diff)}); only codebooks of one descriptor and "
+                             f"patch settings can be merged")
+        twice = sorted(set(m["objects"]) & set(out["objects"]), key=int)
+        if twice:
+            raise InputError(f"{d}: objects {twice} are also in another of the codebooks; remove them from one "
+                             f"first (codebook remove)")
+        for s in m["shards"]:
+            read_shard(d / "shards" / s["file"], s["sha256"])   # never copy a corrupt shard
+        out["objects"].update(m["objects"])
+        out["shards"] += m["shards"]
+    (output / "shards").mkdir(parents=True, exist_ok=True)
+    for d, m in books:
+        for s in m["shards"]:
+            with atomic_path(output / "shards" / s["file"]) as tmp:
+                shutil.copyfile(d / "shards" / s["file"], tmp)
+    write_index(output, out, log)
+    print(f"merge: {len(out['objects'])} objects from {len(books)} codebooks -> {output}", file=log)
+    return output
+
+
+def remove(folder, objects: list[int], log=sys.stderr) -> Path:
+    """Remove ``objects`` from codebook ``folder`` (manifest first, then the shard files), then
+    rebuild its index."""
+    folder = Path(folder)
+    m = mf.read(folder)
+    missing = [o for o in objects if str(int(o)) not in m["objects"]]
+    if missing:
+        raise InputError(f"objects {missing} are not in {folder} (it holds {sorted(int(k) for k in m['objects'])})")
+    files = [f for o in objects for f in m["objects"][str(int(o))]["shards"]]
+    for o in objects:
+        del m["objects"][str(int(o))]
+    m["shards"] = [s for s in m["shards"] if s["file"] not in files]
+    m["index"] = None
+    mf.write(folder, m)
+    for f in files:
+        (folder / "shards" / f).unlink(missing_ok=True)
+    write_index(folder, m, log)
+    print(f"remove: {len(objects)} objects removed from {folder}; {len(m['objects'])} left", file=log)
+    return folder

@@ -1,0 +1,185 @@
+"""Opening a codebook and searching it: the API the detector uses.
+
+    cb = Codebook.open("out/codebook")
+    hits = cb.search(features, k=3)               # (Q, F) float32 unit features -> Hits
+    hits = cb.search(features, k=3, objects=[5])  # only object 5's entries (LineMOD protocol)
+
+Opening checks the manifest, every shard's sha256 (a corrupt or truncated shard is named and
+never searched) and the index's checksum and shard digest; an index that does not match the
+shards is rebuilt in memory (and ``codebook build`` rewrites it). Searching all objects uses
+the joint index (exact or approximate, :mod:`codebook.index`); ``objects=`` searches exactly
+in those objects' entries alone, without scanning the others.
+
+Conventions: distances are Euclidean distances of unit features, in [0, 2]; votes are in the
+codebook view's camera frame, mm (see :mod:`codebook.shard`).
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from gen.conventions import check_shape
+from gen.errors import FormatError, InputError
+
+from . import index as cbindex
+from . import manifest as mf
+from .shard import read_shard
+
+
+class Hits(NamedTuple):
+    """Neighbours of Q query features, k each, nearest first; where fewer than k entries exist,
+    entry_ids are -1, distances inf and the other fields zero.
+
+    distances: (Q, k) float32, Euclidean distance of unit features, [0, 2].
+    obj_ids: (Q, k) int32. entry_ids: (Q, k) int64 (rows over all shards, manifest order).
+    offsets: (Q, k, 3) float32 mm, quaternions: (Q, k, 4) float32 (w, x, y, z), points: (Q, k, 3)
+    float32 mm: the entries' local votes and patch centres, view camera frame.
+    """
+    distances: np.ndarray
+    obj_ids: np.ndarray
+    entry_ids: np.ndarray
+    offsets: np.ndarray
+    quaternions: np.ndarray
+    points: np.ndarray
+
+
+class Codebook:
+    """A codebook folder opened for searching (see the module docstring)."""
+
+    def __init__(self, folder: Path, manifest: dict, arrays: dict, index, log=None):
+        self.folder = folder
+        self.manifest = manifest
+        self.arrays = arrays          # name -> (N, ...) arrays over all shards, manifest order
+        self.index = index
+        self.log = log
+        obj = arrays["obj_ids"]
+        self.ranges = {}              # obj_id -> (first entry, end)
+        for o in np.unique(obj):
+            rows = np.flatnonzero(obj == o)
+            self.ranges[int(o)] = (int(rows[0]), int(rows[-1]) + 1)
+        self._per_object: dict = {}
+
+    @property
+    def feature_dim(self) -> int:
+        return int(self.manifest["descriptor"]["feature_dim"])
+
+    @property
+    def objects(self) -> list[int]:
+        return sorted(int(k) for k in self.manifest["objects"])
+
+    def __len__(self) -> int:
+        return int(len(self.arrays["obj_ids"]))
+
+    @classmethod
+    def open(cls, folder, verify: bool = True, log=sys.stderr) -> "Codebook":
+        """Open ``folder``. verify: check every shard's sha256 (the default; a corrupt shard raises
+        FormatError naming it)."""
+        folder = Path(folder)
+        m = mf.read(folder)
+        parts: dict = {}
+        obj_ids = []
+        for s in m["shards"]:
+            _, arrs = read_shard(folder / "shards" / s["file"], s["sha256"] if verify else None)
+            if len(arrs["features"]) != int(s["entries"]):
+                raise FormatError(f"{folder / 'shards' / s['file']}: holds {len(arrs['features'])} entries, "
+                                  f"the manifest says {s['entries']}; rebuild the object")
+            if arrs["features"].shape[1] != int(m["descriptor"]["feature_dim"]):
+                raise FormatError(f"{folder / 'shards' / s['file']}: features of dimension "
+                                  f"{arrs['features'].shape[1]}, the manifest's descriptor has F = "
+                                  f"{m['descriptor']['feature_dim']}")
+            for k, v in arrs.items():
+                parts.setdefault(k, []).append(v)
+            obj_ids.append(np.full(len(arrs["features"]), int(s["obj_id"]), np.int32))
+        F = int(m["descriptor"]["feature_dim"])
+        arrays = {k: (np.concatenate(v) if len(v) > 1 else np.asarray(v[0])) for k, v in parts.items()}
+        if not parts:
+            arrays = {"features": np.zeros((0, F), np.float32), "offsets": np.zeros((0, 3), np.float32),
+                      "quaternions": np.zeros((0, 4), np.float32), "points": np.zeros((0, 3), np.float32),
+                      "view_ids": np.zeros(0, np.int32), "pixels": np.zeros((0, 2), np.int32),
+                      "patch_px": np.zeros(0, np.float32)}
+        arrays["obj_ids"] = np.concatenate(obj_ids) if obj_ids else np.zeros(0, np.int32)
+        index = None
+        rec = m.get("index")
+        conf = dict(cbindex.DEFAULTS, **(m["config"].get("index") or {}))
+        if rec and rec.get("shards") == mf.shards_digest(m["shards"]) and (folder / rec["file"]).is_file():
+            index = cbindex.load(folder / rec["file"], rec["sha256"], conf)
+            if index.ntotal != len(arrays["obj_ids"]):
+                raise FormatError(f"{folder / rec['file']}: index holds {index.ntotal} entries, the shards "
+                                  f"{len(arrays['obj_ids'])}; rebuild it with 'codebook build'")
+        else:
+            if log is not None:
+                print(f"codebook: {folder}: the index does not match the shards; rebuilding it in memory "
+                      f"(run 'codebook build' on the folder to store it)", file=log)
+            index = cbindex.build(np.asarray(arrays["features"], np.float32), conf)
+        return cls(folder, m, arrays, index, log)
+
+    def search(self, features, k: int = 3, objects=None) -> Hits:
+        """The k nearest entries of each query. features: (Q, F) float32 unit features (as
+        ``encode(..., unit=True)`` gives). objects: None (all objects, the joint index) or a list of
+        object ids (exact search over those objects' entries only). Returns :class:`Hits`."""
+        q = check_shape("features", features, (None, self.feature_dim), np.float32)
+        q = np.ascontiguousarray(q)
+        if not isinstance(k, (int, np.integer)) or k < 1:
+            raise InputError(f"k={k!r}: expected a positive number of neighbours")
+        if objects is None:
+            ip, ids = self.index.search(q, int(k))
+        else:
+            ip, ids = self._search_objects(q, int(k), objects)
+        return self._hits(ip, ids)
+
+    def _search_objects(self, q: np.ndarray, k: int, objects) -> tuple[np.ndarray, np.ndarray]:
+        import faiss
+
+        objs = sorted({int(o) for o in objects})
+        unknown = [o for o in objs if o not in self.ranges]
+        if unknown:
+            raise InputError(f"objects {unknown} are not in codebook {self.folder} (it holds {self.objects})")
+        ips, idss = [], []
+        for o in objs:
+            lo, hi = self.ranges[o]
+            if o not in self._per_object:
+                idx = faiss.IndexFlatIP(self.feature_dim)
+                idx.add(np.ascontiguousarray(self.arrays["features"][lo:hi], np.float32))
+                self._per_object[o] = idx
+            ip, ids = self._per_object[o].search(q, k)
+            ips.append(ip)
+            idss.append(np.where(ids >= 0, ids + lo, -1))
+        if len(objs) == 1:
+            return ips[0], idss[0]
+        ip, ids = np.concatenate(ips, 1), np.concatenate(idss, 1)
+        order = np.argsort(-ip, axis=1, kind="stable")[:, :k]
+        return np.take_along_axis(ip, order, 1), np.take_along_axis(ids, order, 1)
+
+    def _hits(self, ip: np.ndarray, ids: np.ndarray) -> Hits:
+        ok = ids >= 0
+        safe = np.where(ok, ids, 0)
+        a = self.arrays
+        if len(self) == 0:
+            z = np.zeros(ids.shape, np.float32)
+            return Hits(np.full(ids.shape, np.inf, np.float32), z.astype(np.int32), np.full(ids.shape, -1, np.int64),
+                        np.zeros(ids.shape + (3,), np.float32), np.zeros(ids.shape + (4,), np.float32),
+                        np.zeros(ids.shape + (3,), np.float32))
+        dist = np.where(ok, cbindex.unit_distance(ip), np.inf).astype(np.float32)
+
+        def take(name, fill_shape=()):
+            v = np.asarray(a[name])[safe]
+            return np.where(ok.reshape(ok.shape + (1,) * len(fill_shape)), v, 0).astype(v.dtype)
+
+        return Hits(dist, take("obj_ids"), np.where(ok, ids, -1).astype(np.int64),
+                    take("offsets", (3,)), take("quaternions", (4,)), take("points", (3,)))
+
+    def entry(self, entry_id: int) -> dict:
+        """Everything stored for one entry (object id, view id, pixel, patch size, vote), e.g. to
+        show the retrieved synthetic patch in a picture."""
+        i = int(entry_id)
+        if not 0 <= i < len(self):
+            raise InputError(f"entry {entry_id} is not in codebook {self.folder} (0..{len(self) - 1})")
+        a = self.arrays
+        obj = int(a["obj_ids"][i])
+        return {"entry_id": i, "obj_id": obj, "views": self.manifest["objects"][str(obj)]["views"],
+                "view_id": int(a["view_ids"][i]), "pixel": a["pixels"][i].tolist(),
+                "patch_px": float(a["patch_px"][i]), "offset": a["offsets"][i].tolist(),
+                "quaternion": a["quaternions"][i].tolist(), "point": a["points"][i].tolist()}
