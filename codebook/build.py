@@ -37,13 +37,14 @@ DEFAULTS = {
     "address": None,            # Ray cluster address (None: a local Ray instance)
     "workers": 1,               # local worker processes
     "threads": 0,               # torch threads per worker (0: the machine's cores / workers)
+    "shard_entries": 250_000,   # at most this many entries a shard (an object splits at view boundaries)
     "index": dict(cbindex.DEFAULTS),
     "render": {},               # view-render overrides for 'models' (gen.presets.RENDER_VIEWS keys)
     "render_preset": "default",
     "blender": None,            # Blender for 'models' (default: the launcher's search)
 }
 # Keys that change the entries of a shard: an object built with other values is another object.
-ENTRY_KEYS = ("step", "feature_dtype")
+ENTRY_KEYS = ("step", "feature_dtype", "shard_entries")
 
 
 def descriptor_record(weights) -> dict:
@@ -67,8 +68,10 @@ def resolve(conf: dict | None) -> dict:
     if c["feature_dtype"] not in ("float32", "float16"):
         raise ConfError(f"feature_dtype={c['feature_dtype']!r}: expected 'float32' or 'float16'")
     check_step(c["step"])
+    if isinstance(c["shard_entries"], bool) or not isinstance(c["shard_entries"], int) or c["shard_entries"] < 1:
+        raise ConfError(f"shard_entries={c['shard_entries']!r}: expected a positive integer")
     executors.check(c["executor"], c["workers"], c["threads"])
-    c["index"] = cbindex.check_conf(merge(cbindex.DEFAULTS, c["index"], "index"), 1)
+    c["index"] = cbindex.check_conf(merge(cbindex.DEFAULTS, c["index"], "index"))
     return c
 
 
@@ -90,6 +93,7 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
         raise ConfError("no objects given: pass --views folders or --models files")
     inputs = {int(k): Path(v).resolve() for k, v in inputs.items()}
     desc = descriptor_record(descriptor)
+    cbindex.check_conf(c["index"], desc["feature_dim"])
     if overwrite and (output / mf.NAME).exists():
         shutil.rmtree(output / "shards", ignore_errors=True)
         (output / mf.NAME).unlink()
@@ -165,13 +169,39 @@ def _write_object(output: Path, m: dict, r: dict, tasks: list[dict]) -> None:
     """Write one object's shard and record it in the manifest (atomically, in that order)."""
     oid = int(r["obj_id"])
     task = next(t for t in tasks if t["obj_id"] == oid)
-    name = f"obj_{oid:06d}.safetensors"
-    rec = write_shard(output / "shards" / name, r["arrays"], oid, {"views": r["views"], "source": task["source"]})
-    m["shards"] = [s for s in m["shards"] if int(s["obj_id"]) != oid] + [rec]
+    arrays, views = r["arrays"], r["arrays"]["view_ids"]
+    cuts = split_points(views, int(m["config"]["shard_entries"]))
+    names = [f"obj_{oid:06d}.safetensors"] if len(cuts) == 2 else [
+        f"obj_{oid:06d}-{i:03d}.safetensors" for i in range(len(cuts) - 1)]
+    old = m["objects"].get(str(oid), {}).get("shards", [])
+    recs = []
+    for name, a, b in zip(names, cuts[:-1], cuts[1:]):
+        recs.append(write_shard(output / "shards" / name, {k: v[a:b] for k, v in arrays.items()}, oid,
+                                {"views": r["views"], "source": task["source"]}))
+    m["shards"] = [s for s in m["shards"] if int(s["obj_id"]) != oid] + recs
     m["objects"][str(oid)] = {"source": task["source"], "views": r["views"], "centre": r["centre"],
-                              "views_used": r["views_used"], "entries": rec["entries"], "shards": [name]}
+                              "views_used": r["views_used"], "entries": int(len(views)), "shards": names}
     m["index"] = None
     mf.write(output, m)
+    for f in set(old) - set(names):   # a replaced object's shards that are no longer listed
+        (output / "shards" / f).unlink(missing_ok=True)
+
+
+def split_points(view_ids, most: int) -> list[int]:
+    """Row boundaries [0, ..., N] cutting an object's entries into shards of at most ``most``
+    entries, at view boundaries (a view larger than ``most`` is cut inside)."""
+    import numpy as np
+
+    v = np.asarray(view_ids)
+    starts = [0] + [int(i) for i in np.flatnonzero(v[1:] != v[:-1]) + 1] + [len(v)]
+    cuts = [0]
+    for a, b in zip(starts[:-1], starts[1:]):
+        while b - cuts[-1] > most:
+            cuts.append(a if a > cuts[-1] else cuts[-1] + most)
+            a = cuts[-1]
+    if cuts[-1] != len(v) or len(cuts) == 1:
+        cuts.append(len(v))
+    return cuts
 
 
 def write_index(output: Path, m: dict, log=sys.stderr) -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.errors import FormatError, InputError
+from gen.errors import ConfError, FormatError, InputError
 
 from .patches import extract_patches, foreground_centres
 from .votes import quat_from_matrix, view_votes
@@ -103,7 +103,7 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
 
 
 def check_step(step) -> int:
-    """The grid step as a positive int (InputError otherwise)."""
+    """The grid step as a positive int (ConfError otherwise)."""
     if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 1:
-        raise InputError(f"step={step!r}: expected a positive number of pixels between patch centres")
+        raise ConfError(f"step={step!r}: expected a positive number of pixels between patch centres")
     return int(step)

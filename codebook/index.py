@@ -31,8 +31,9 @@ DEFAULTS = {"type": "flat", "nlist": None, "nprobe": 32, "M": 32, "ef_constructi
             "pq_m": 16, "pq_bits": 8, "seed": 1234}
 
 
-def check_conf(conf: dict, feature_dim: int) -> dict:
-    """The index configuration with its values checked (ConfError naming the key)."""
+def check_conf(conf: dict, feature_dim: int | None = None) -> dict:
+    """The index configuration with its values checked (ConfError naming the key); with
+    ``feature_dim`` also that IVF-PQ's sub-quantisers divide it."""
     c = dict(conf)
     if c["type"] not in TYPES:
         raise ConfError(f"index type {c['type']!r} is unknown; expected one of {list(TYPES)}")
@@ -41,7 +42,7 @@ def check_conf(conf: dict, feature_dim: int) -> dict:
             raise ConfError(f"index setting {k}={c[k]!r}: expected a positive integer")
     if c["nlist"] is not None and (not isinstance(c["nlist"], int) or c["nlist"] < 1):
         raise ConfError(f"index setting nlist={c['nlist']!r}: expected a positive integer or null (automatic)")
-    if c["type"] == "ivfpq" and feature_dim % c["pq_m"]:
+    if c["type"] == "ivfpq" and feature_dim is not None and feature_dim % c["pq_m"]:
         raise ConfError(f"index setting pq_m={c['pq_m']}: must divide the feature dimension {feature_dim}")
     return c
 

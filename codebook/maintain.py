@@ -87,7 +87,7 @@ def merge(sources: list, output, log=sys.stderr) -> Path:
         diff += [f"{k}: {first['config'].get(k)!r} vs {m['config'].get(k)!r}" for k in ENTRY_KEYS
                  if first["config"].get(k) != m["config"].get(k)]
         if diff:
-            raise InputError(f"{d} and {first_dir} differ ({'; '.join(diff)}); only codebooks of one descriptor and "
+            raise InputError(f"{first_dir} and {d} differ ({'; '.join(diff)}); only codebooks of one descriptor and "
                              f"patch settings can be merged")
         twice = sorted(set(m["objects"]) & set(out["objects"]), key=int)
         if twice:

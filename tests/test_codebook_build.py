@@ -1,0 +1,212 @@
+"""codebook build / info / verify / merge / remove and the search API, on the built-in objects."""
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codebook import build, maintain
+from codebook import manifest as mf
+from codebook.search import Codebook
+from codebook.votes import matrix_from_quat
+from gen.errors import ConfError, FormatError, InputError, OutputError
+
+REPO = Path(__file__).resolve().parents[1]
+SMALL = {"level": 0, "width": 320, "height": 240}
+
+
+@pytest.fixture(scope="module")
+def views(tmp_path_factory):
+    """Views of the three built-in objects (ids 1-3), level 0 (12 views), 320x240."""
+    import shutil
+    from gen import presets, procedural
+    from gen import views as gviews
+    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("a Blender backend is required in CI")
+        pytest.skip("no Blender backend")
+    root = tmp_path_factory.mktemp("views")
+    conf = presets.resolve("default", **SMALL)
+    return {i + 1: gviews.main(conf, procedural.make(n), root / f"obj_{i + 1:06d}", log=io.StringIO())
+            for i, n in enumerate(procedural.BUILTIN)}
+
+
+def _build(views, out, **conf):
+    return build.main(dict({"step": 4, "threads": 1}, **conf), views, out, log=io.StringIO())
+
+
+def test_votes_recover_each_views_centroid_and_rotation(views, tmp_path):
+    cb = Codebook.open(_build({1: views[1], 2: views[2]}, tmp_path / "cb"))
+    for oid in (1, 2):
+        index = json.loads((views[oid] / "views.json").read_text())
+        lo, hi = cb.ranges[oid]
+        a = {k: np.asarray(v[lo:hi], np.float64) for k, v in cb.arrays.items()}
+        for v in index["views"]:
+            sel = a["view_ids"] == v["id"]
+            R, t = np.reshape(v["R"], (3, 3)), np.asarray(v["t"])
+            centroid = R @ np.asarray(index["centre"]) + t
+            assert sel.sum() > 0
+            err = np.linalg.norm(a["points"][sel] + a["offsets"][sel] - centroid, axis=1)
+            assert err.max() < 0.1, (oid, v["id"], err.max())
+            Rq = matrix_from_quat(a["quaternions"][sel])
+            ang = np.degrees(np.arccos(np.clip((np.trace(np.swapaxes(Rq, 1, 2) @ R, axis1=1, axis2=2) - 1) / 2,
+                                               -1, 1)))
+            assert ang.max() < 0.01
+            # the stored patch size is m / z * fx of the centre pixel
+            assert np.allclose(a["patch_px"][sel], 50.0 * index["K"][0][0] / a["points"][sel, 2], rtol=1e-5)
+
+
+def test_sharded_search_equals_exact_search_and_objects_restricts_it(views, tmp_path):
+    import faiss
+    out = _build(views, tmp_path / "cb", shard_entries=400)
+    m = mf.read(out)
+    assert len(m["shards"]) >= 4 and all(s["entries"] <= 400 for s in m["shards"])
+    cb = Codebook.open(out)
+    feats = np.asarray(cb.arrays["features"], np.float32)
+    rng = np.random.default_rng(0)
+    q = feats[rng.choice(len(feats), 300, replace=False)] + rng.normal(0, 0.05, (300, feats.shape[1])).astype(np.float32)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    ref = faiss.IndexFlatIP(feats.shape[1])
+    ref.add(feats)
+    ip, ids = ref.search(q, 3)
+    h = cb.search(q, k=3)
+    assert np.array_equal(h.entry_ids, ids)
+    assert np.allclose(h.distances, np.sqrt(np.maximum(0, 2 - 2 * ip)), atol=1e-6)
+    assert np.array_equal(h.obj_ids, cb.arrays["obj_ids"][ids])
+    assert np.array_equal(h.offsets, np.asarray(cb.arrays["offsets"])[ids])
+    lo, hi = cb.ranges[2]
+    one = faiss.IndexFlatIP(feats.shape[1])
+    one.add(feats[lo:hi])
+    ip2, ids2 = one.search(q, 3)
+    h2 = cb.search(q, k=3, objects=[2])
+    assert np.array_equal(h2.entry_ids, ids2 + lo) and (h2.obj_ids == 2).all()
+    assert np.allclose(h2.distances, np.sqrt(np.maximum(0, 2 - 2 * ip2)), atol=1e-6)
+    with pytest.raises(InputError, match=r"features: expected shape \(None, 128\)|features"):
+        cb.search(q[:, :64], k=3)
+    with pytest.raises(InputError, match=r"objects \[7\] are not in codebook"):
+        cb.search(q, k=3, objects=[7])
+
+
+def test_approximate_indices_are_built_saved_and_found_again(views, tmp_path):
+    for typ, extra in (("ivf", {"nlist": 8, "nprobe": 8}), ("hnsw", {}), ("ivfpq", {"nlist": 8, "pq_m": 16})):
+        out = _build({1: views[1]}, tmp_path / typ, index=dict({"type": typ}, **extra))
+        m = mf.read(out)
+        assert m["index"]["type"] == typ and (out / "index.faiss").is_file()
+        cb = Codebook.open(out)
+        f = np.asarray(cb.arrays["features"][:50], np.float32)
+        h = cb.search(f, k=1)
+        assert (h.entry_ids[:, 0] == np.arange(50)).mean() > (0.8 if typ != "ivfpq" else 0.3)
+        assert maintain.verify(out) == []
+
+
+def test_adding_objects_leaves_the_others_and_replace_is_needed_for_other_views(views, tmp_path):
+    out = _build({1: views[1]}, tmp_path / "cb")
+    first = mf.read(out)["shards"][0]
+    _build({2: views[2]}, out)
+    m = mf.read(out)
+    assert sorted(m["objects"]) == ["1", "2"] and m["shards"][0] == first
+    log = io.StringIO()
+    build.main({"step": 4, "threads": 1}, {1: views[1]}, out, log=log)   # the same views again: skipped
+    assert "already in" in log.getvalue()
+    with pytest.raises(OutputError, match="object 1 is already in .* pass --replace"):
+        _build({1: views[3]}, out)
+    build.main({"step": 4, "threads": 1}, {1: views[3]}, out, replace=True, log=io.StringIO())
+    assert mf.read(out)["objects"]["1"]["source"]["path"] == str(views[3].resolve())
+    with pytest.raises(OutputError, match=r"another descriptor or patch settings \(step: 4 vs 8\)"):
+        build.main({"step": 8}, {3: views[3]}, out, log=io.StringIO())
+
+
+def test_merge_remove_and_verify(views, tmp_path):
+    a = _build({1: views[1]}, tmp_path / "a")
+    b = _build({2: views[2], 3: views[3]}, tmp_path / "b")
+    ab = maintain.merge([a, b], tmp_path / "ab", log=io.StringIO())
+    cb = Codebook.open(ab)
+    assert cb.objects == [1, 2, 3] and maintain.verify(ab) == []
+    with pytest.raises(InputError, match=r"objects \['1'\] are also in another"):
+        maintain.merge([a, ab], tmp_path / "x", log=io.StringIO())
+    c = _build({1: views[1]}, tmp_path / "c", step=8)
+    with pytest.raises(InputError, match=r"/a and .*/c differ \(step: 4 vs 8\)"):
+        maintain.merge([a, c], tmp_path / "y", log=io.StringIO())
+    maintain.remove(ab, [2], log=io.StringIO())
+    assert Codebook.open(ab).objects == [1, 3] and not list((ab / "shards").glob("obj_000002*"))
+    assert maintain.verify(ab) == []
+    shard = ab / "shards" / "obj_000003.safetensors"
+    shard.write_bytes(shard.read_bytes()[:-100])
+    problems = maintain.verify(ab)
+    assert len(problems) == 1 and "obj_000003.safetensors: checksum" in problems[0]
+    with pytest.raises(FormatError, match="obj_000003.safetensors: checksum"):
+        Codebook.open(ab)
+
+
+def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
+    args = [sys.executable, "-m", "codebook.cli", "build", "--views"] + [str(views[i]) for i in (1, 2, 3)] + [
+        "--step", "2", "--threads", "1"]
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    subprocess.run(args + ["--out", str(tmp_path / "whole")], check=True, env=env, capture_output=True)
+    p = subprocess.Popen(args + ["--out", str(tmp_path / "killed")], env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    man = tmp_path / "killed" / "manifest.json"
+    t0 = time.time()
+    while time.time() - t0 < 120:
+        if man.exists() and json.loads(man.read_text())["shards"]:
+            break
+        time.sleep(0.02)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    assert len(json.loads(man.read_text())["shards"]) < 3, "the build finished before it could be killed"
+    subprocess.run(args + ["--out", str(tmp_path / "killed")], check=True, env=env, capture_output=True)
+    a, b = mf.read(tmp_path / "whole"), mf.read(tmp_path / "killed")
+    assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
+    assert a["index"]["sha256"] == b["index"]["sha256"]
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    assert not list((tmp_path / "killed" / "shards").glob(".tmp-*"))
+
+
+def test_bad_inputs_are_named(views, tmp_path):
+    import shutil
+    bad = tmp_path / "incomplete"
+    shutil.copytree(views[1], bad)
+    idx = json.loads((bad / "views.json").read_text())
+    (bad / "views.json").write_text(json.dumps(dict(idx, complete=False)))
+    with pytest.raises(FormatError, match=r"incomplete/views.json: the render is incomplete"):
+        _build({1: bad}, tmp_path / "cb")
+    (bad / "views.json").write_text(json.dumps(idx))
+    (bad / idx["views"][3]["file"]).write_bytes(b"\x76\x2f\x31\x01 truncated")
+    with pytest.raises(FormatError, match=r"incomplete/000003.exr"):
+        _build({1: bad}, tmp_path / "cb2")
+    assert not (tmp_path / "cb2" / "manifest.json").exists() or not mf.read(tmp_path / "cb2")["shards"]
+    with pytest.raises(ConfError, match="step=0"):
+        _build({1: views[1]}, tmp_path / "cb3", step=0)
+    with pytest.raises(ConfError, match="unknown build setting 'stp'"):
+        _build({1: views[1]}, tmp_path / "cb3", stp=3)
+    out = _build({1: views[1]}, tmp_path / "cb4")
+    m = json.loads((out / "manifest.json").read_text())
+    (out / "manifest.json").write_text(json.dumps(dict(m, format_version=99)))
+    with pytest.raises(FormatError, match="codebook format version 99"):
+        Codebook.open(out)
+
+
+def test_cli_build_info_verify_and_errors(views, tmp_path, capsys):
+    from codebook.cli import main
+    out = tmp_path / "cb"
+    assert main(["build", "--views", str(views[1]), str(views[2]), "--out", str(out), "--step", "4",
+                 "--threads", "1"]) == 0
+    capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert sorted(info["objects"]) == ["1", "2"] and info["bytes_per_entry"] == 568
+    assert main(["verify", str(out)]) == 0
+    (out / "index.faiss").write_bytes(b"junk")
+    assert main(["verify", str(out)]) == 1
+    assert "index.faiss: checksum" in capsys.readouterr().err
+    assert main(["build", "--views", str(views[1]), "--out", str(tmp_path / "x"), "--set", "step=-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("codebook build: error: step=-1")
+    assert main(["build", "--views", str(views[1]), str(views[2]), "--ids", "4", "--out", str(tmp_path / "x")]) == 2
+    assert "2 inputs but 1 ids" in capsys.readouterr().err
