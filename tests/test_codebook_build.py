@@ -210,3 +210,35 @@ def test_cli_build_info_verify_and_errors(views, tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith("codebook build: error: step=-1")
     assert main(["build", "--views", str(views[1]), str(views[2]), "--ids", "4", "--out", str(tmp_path / "x")]) == 2
     assert "2 inputs but 1 ids" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def ray_available():
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("Ray is required in CI (pip install -e '.[ray]')")
+        pytest.skip("Ray not installed (pip install -e '.[ray]')")
+
+
+@pytest.mark.slow
+def test_ray_builds_the_same_codebook_as_the_local_executor(views, tmp_path, ray_available):
+    from gen.models import save_ply
+    from gen import procedural
+    local = _build({1: views[1], 2: views[2]}, tmp_path / "local")
+    ray = _build({1: views[1], 2: views[2]}, tmp_path / "ray", executor="ray")
+    a, b = mf.read(local), mf.read(ray)
+    assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]   # features bit-identical
+    assert a["index"]["sha256"] == b["index"]["sha256"]
+    # from a mesh: the Ray worker renders in a folder of its own and only the arrays come back
+    mesh = save_ply(procedural.make("block"), tmp_path / "obj_000001.ply")
+    conf = {"inputs": "models", "render": SMALL}
+    m_local = _build({1: mesh}, tmp_path / "m_local", **conf)
+    m_ray = _build({1: mesh}, tmp_path / "m_ray", executor="ray", **conf)
+    assert (m_local / "views" / "obj_000001" / "views.json").is_file() and not (m_ray / "views").exists()
+    x, y = Codebook.open(m_local), Codebook.open(m_ray)
+    for k in ("offsets", "quaternions", "points", "view_ids", "pixels", "patch_px"):
+        assert np.array_equal(x.arrays[k], y.arrays[k]), k
+    # the colour of two renders may differ by a half-float step (see README), so the features by a little
+    assert np.abs(np.asarray(x.arrays["features"]) - np.asarray(y.arrays["features"])).max() < 0.05
