@@ -22,6 +22,7 @@ from pathlib import Path
 
 from gen.conf import merge
 from gen.errors import ConfError, FormatError, OutputError
+from gen.formats.fileio import atomic_write_bytes
 
 from . import executors
 from . import index as cbindex
@@ -124,9 +125,13 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
     t0 = time.time()
     done = [0]
 
+    timings = []
+
     def on_result(r: dict) -> None:
         _write_object(output, m, r, tasks)
         done[0] += 1
+        timings.append({"obj_id": r["obj_id"], "entries": int(len(r["arrays"]["features"])),
+                        "views": r["views_used"], "worker": r["worker"], **r["seconds"]})
         s = r["seconds"]
         print(f"build: [{done[0]}/{len(tasks)}] object {r['obj_id']}: {r['views_used']} views, "
               f"{len(r['arrays']['features'])} entries, {s['total']:.1f} s (render {s['render']:.1f}, cut "
@@ -142,6 +147,10 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
     else:
         executors.run_local(tasks, workers, on_result, log)
     write_index(output, m, log)
+    if timings:   # timings vary from run to run, so they live beside the manifest, not in it
+        atomic_write_bytes(output / "build_log.json", json.dumps(
+            {"executor": c["executor"], "workers": workers, "threads": threads, "seconds": round(time.time() - t0, 3),
+             "objects": timings}, indent=1).encode())
     n = sum(int(s["entries"]) for s in m["shards"])
     print(f"build: {output}: {len(m['objects'])} objects, {n} entries, "
           f"{bytes_per_entry(desc['feature_dim'], c['feature_dtype'])} bytes/entry, index "
