@@ -28,8 +28,20 @@ def _conf(a) -> dict:
                            width=a.width, height=a.height, K=presets.K_from_flags(a.K), threads=a.threads)
 
 
+def _paths(a, *names):
+    """Resolve the path flags ``names`` of ``a`` against the working folder, once, before anything
+    runs (the Blender scripts run with the repository as their working folder)."""
+    for n in names:
+        v = getattr(a, n, None)
+        if isinstance(v, list):
+            setattr(a, n, [str(Path(x).resolve()) for x in v])
+        elif v is not None:
+            setattr(a, n, str(Path(v).resolve()))
+
+
 def cmd_prepare(a):
     from .views import prepare
+    _paths(a, "model", "out")
     p = prepare(a.model, Path(a.out), a.units, a.repair)
     print(json.dumps(json.loads((Path(a.out) / "model_info.json").read_text())["models_info"], indent=1))
     print(f"wrote {p}")
@@ -37,22 +49,29 @@ def cmd_prepare(a):
 
 def cmd_render(a):
     from . import views
+    _paths(a, "model", "out")
     out = views.main(_conf(a), a.model, a.out, overwrite=a.overwrite, units=a.units, do_repair=a.repair,
                      blender=a.blender)
-    print(json.dumps(views.check(out), indent=1))
+    r = views.check(out)
+    print(json.dumps(r, indent=1))
+    if not views.passes(r):
+        raise RenderError(f"{out} fails the back-projection check ({views.describe(r)}); render it again with "
+                          f"--overwrite, and check the model's units and faces")
 
 
 def cmd_check(a):
-    from .views import check
-    r = check(a.dir)
+    from . import views
+    _paths(a, "dir")
+    r = views.check(a.dir)
     print(json.dumps(r, indent=1))
-    if not (r["mask_is_depth"] and r["median_mm"] < 0.5 and r["p99_mm"] < 2.0):
-        raise RenderError(f"{a.dir} fails the back-projection check (median {r['median_mm']:.4f} mm, p99 {r['p99_mm']:.4f} mm)")
+    if not views.passes(r):
+        raise RenderError(f"{a.dir} fails the back-projection check ({views.describe(r)})")
 
 
 def cmd_demo(a):
     from . import procedural, views
     from .preview import contact_sheet
+    _paths(a, "out")
     out = Path(a.out)
     conf = _conf(a)
     for name in procedural.BUILTIN:
@@ -65,6 +84,7 @@ def cmd_demo(a):
 
 def cmd_scenes(a):
     from . import scenes
+    _paths(a, "models", "out")
     overrides, mode = presets.scene_overrides(a)
     conf = scenes.resolve(**overrides)
     if a.models:

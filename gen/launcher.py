@@ -20,6 +20,7 @@ from collections import deque
 from pathlib import Path
 
 from .errors import BlenderError
+from .formats.lock import HOLDER_ENV
 
 REPO = Path(__file__).resolve().parents[1]
 INSTALL_HINT = ("install one with 'apt-get install -y blender python3-numpy' (Blender 3.4), or make a venv with "
@@ -43,6 +44,7 @@ def find_blender(blender: str | None = None) -> list[str]:
             if c in (blender, os.environ.get("BLENDER")) and c:
                 raise BlenderError(f"Blender not found at {c!r}; {INSTALL_HINT}")
             continue
+        exe = os.path.abspath(exe)  # the script runs with the repository as its working folder
         return [exe] if _is_python(exe) else [exe, "--background", "--factory-startup", "--python-exit-code", "1",
                                               "--python"]
     raise BlenderError(f"no Blender found; {INSTALL_HINT}")
@@ -67,13 +69,15 @@ def blender_version(blender: str | None = None) -> str:
 def run_script(script, args: list[str], blender: str | None = None, echo=sys.stderr, timeout: float | None = None) -> str:
     """Run ``script`` (a path in the repo, e.g. 'gen/render_views.py') in Blender with ``args``.
 
-    Progress lines the script prints on stderr are echoed to ``echo`` as they come.
+    Progress lines the script prints on stderr are echoed to ``echo`` as they come. Path
+    arguments must be absolute (the script runs with the repository as its working folder).
     Returns the combined output; raises BlenderError carrying the last 80 lines on failure.
     """
     cmd = find_blender(blender) + [str(REPO / script), "--"] + [str(a) for a in args]
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)  # keep the host's packages (numpy 2) out of Blender's Python
     env.pop("PYTHONHOME", None)
+    env[HOLDER_ENV] = str(os.getpid())  # a lock this process holds is the script's too (gen.formats.lock)
     # A Blender built against the system Python (Debian's) finds its standard library through the
     # first python3 on PATH; a virtualenv or pyenv Python there would lend it the wrong one.
     env["PATH"] = os.pathsep.join([str(Path(cmd[0]).parent), env.get("PATH", "")])

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -32,6 +32,8 @@ from gen import conventions, presets, scene_layout  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
 from gen.command import run  # noqa: E402
 from gen.errors import InputError, RenderError  # noqa: E402
+from gen.formats.fileio import ensure_writable_dir  # noqa: E402
+from gen.formats.lock import output_lock  # noqa: E402
 from gen.scene_layout import frame_spec, m2c  # noqa: E402
 from gen.viewplan import crop_box, load_model  # noqa: E402
 
@@ -170,17 +172,25 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stder
 
     model_paths: {obj_id: PLY or prepared .npz}. mode: 'new' (refuse an existing scene),
     'overwrite', 'append' (add frames after the existing ones) or 'resume' (finish an interrupted
-    run of the same configuration). Returns the scene folder.
+    run of the same configuration). The dataset root is locked for the run
+    (:mod:`gen.formats.lock`). Returns the scene folder.
     """
+    output = Path(output).resolve()
+    if not model_paths:
+        raise InputError("no models given")
+    model_paths = {k: Path(p).resolve() for k, p in model_paths.items()}
+    ensure_writable_dir(output)
+    with output_lock(output, "render_scenes.py", log=log):
+        return _render(conf, model_paths, output, mode, log)
+
+
+def _render(conf: dict, model_paths: dict, output: Path, mode: str, log) -> Path:
     from gen.blender import scene as bs
     from gen.blender import tabletop as tt
     from gen import sensor
     from gen.blender.runtime import open_template
     from gen.formats import bopwrite
 
-    output = Path(output)
-    if not model_paths:
-        raise InputError("no models given")
     models = {int(k): load_model(p) for k, p in model_paths.items()}
     K = conventions.check_intrinsics(conf["K"], conf["width"], conf["height"])
     W, H = int(conf["width"]), int(conf["height"])
@@ -229,7 +239,10 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stder
         col = None if m["colors"] is None else conventions.srgb_to_linear(m["colors"])
         meshes[oid] = bs.make_mesh(f"obj_{oid:06d}", m["vertices"], m["faces"], col, mat)
         meshes[oid].use_fake_user = True
-    tmp = Path(tempfile.mkdtemp(prefix="patchvote-scene-"))
+    for d in output.glob(".tmp-scene-*"):  # left by a killed run (we hold the lock)
+        shutil.rmtree(d, ignore_errors=True)
+    tmp = output / f".tmp-scene-{os.getpid()}"
+    tmp.mkdir()
     t_start = time.time()
     try:
         for n, i in enumerate(todo, 1):

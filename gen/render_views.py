@@ -26,7 +26,6 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -38,22 +37,56 @@ from gen import conventions, presets  # noqa: E402
 from gen.command import run  # noqa: E402
 from gen.errors import InputError, RenderError  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
-from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir  # noqa: E402
+from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir, sha256_file  # noqa: E402
+from gen.formats.lock import output_lock  # noqa: E402
 from gen.viewplan import crop_box, load_model, plan, same_plan  # noqa: E402
+
+TMP_PREFIX = ".tmp-render-"  # scratch folder of a running render inside its output folder
+NEAR_MM = 1.0  # a view needs every vertex at least this far in front of the camera (as crop_box)
+
+
+def _clear_stale_temps(output: Path, prefix: str = TMP_PREFIX) -> None:
+    """Remove temp folders a killed run left in ``output`` (call only while holding its lock)."""
+    for d in output.glob(prefix + "*"):
+        if d.is_dir():
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def _empty_hint(model: dict, p: dict, conf: dict, empty: list, around: list) -> str:
+    v = model["vertices"]
+    extent = (v.max(0) - v.min(0)).round(3).tolist()
+    radius = float(np.linalg.norm(v - np.asarray(p["centre"]), axis=1).max())
+    what = []
+    if empty:
+        what.append(f"{len(empty)} of {len(p['views'])} views show no object pixel (views {empty[:8]})")
+    if around:
+        what.append(f"in {len(around)} views the camera is inside the model or part of the model lies behind "
+                    f"it (views {around[:8]})")
+    return (f"{' and '.join(what)}; the model (units: {model['units']}, extent {extent} mm, radius {radius:.4g} "
+            f"mm about the centre) is off the image, too small to cover a pixel, or around the camera at camera "
+            f"distance(s) {conf.get('radii') if not conf.get('poses') else 'given by --poses'} mm; check --units "
+            f"(a mesh in metres read as mm is 1000 times too small, one in mm read as m 1000 times too large) and --radii (mm from the model centre, finite "
+            f"and larger than the model's radius); the folder is left incomplete")
 
 
 def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "auto", log=sys.stderr) -> Path:
-    """Render every view of ``model_path`` into ``output``; skips views already on disk. Returns output."""
+    """Render every view of ``model_path`` into ``output``; skips views already on disk that read back
+    whole. Raises RenderError (folder left incomplete) if a view shows no object pixel. Returns output."""
+    output, model_path = Path(output).resolve(), Path(model_path).resolve()
+    with output_lock(output, f"render_views.py --model {model_path}", log=log):
+        return _render(conf, model_path, output, overwrite, units, log)
+
+
+def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: str, log) -> Path:
     from gen.blender import scene as bs
     from gen.blender.runtime import open_template, quiet_stdout
-    from gen.formats.viewfile import blender_layers, write_view
+    from gen.formats.viewfile import blender_layers, verify_view, write_view
 
-    output = Path(output)
     model = load_model(model_path, units)
     for w in model["warnings"]:
         print(f"warning: {w}", file=log)
     p = plan(conf, model)
-    p["model"] = {"path": str(Path(model_path).resolve()), "units_in_file": model["units"],
+    p["model"] = {"path": str(model_path), "sha256": sha256_file(model_path), "units_in_file": model["units"],
                   "vertices": int(len(model["vertices"])), "faces": int(len(model["faces"])),
                   "colored": model["colors"] is not None}
     index = output / "views.json"
@@ -61,34 +94,55 @@ def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "
         old = json.loads(index.read_text())
         if not same_plan(old, p):
             if not overwrite:
-                raise FileExistsError(f"{output} holds views rendered with other settings or another model; "
-                                      f"pass --overwrite to replace them or choose another --out")
+                was = (old.get("model") or {}).get("path")
+                raise FileExistsError(f"{output} holds views rendered with other settings or another model "
+                                      f"(they were made from {was}, sha256 "
+                                      f"{str((old.get('model') or {}).get('sha256'))[:12]}; now {model_path}, "
+                                      f"sha256 {p['model']['sha256'][:12]}); pass --overwrite to replace them "
+                                      f"or choose another --out")
             for f in output.glob("*.exr"):
                 f.unlink()
     ensure_writable_dir(output)
+    _clear_stale_temps(output)
     p["blender"] = ".".join(str(x) for x in bs.version())
     p["complete"] = False
     atomic_write_bytes(index, json.dumps(p, indent=1).encode())
 
-    todo = [v for v in p["views"] if not (output / v["file"]).exists()]
+    size = (p["width"], p["height"])
+    todo = []
+    for v in p["views"]:
+        why = verify_view(output / v["file"], v["id"], size)
+        if why is not None:
+            if why != "missing":
+                print(f"render_views: {output / v['file']} is {why}; rendering it again", file=log)
+            todo.append(v)
     print(f"render_views: {len(p['views'])} views of {model_path} (units: {model['units']}) -> {output}; "
           f"{len(p['views']) - len(todo)} already done", file=log)
+    empty, around = [], []
     if todo:
         K = np.asarray(p["K"])
-        W, H = p["width"], p["height"]
+        W, H = size
         scene = open_template(bs)
         space = bs.configure(scene, conf, K, W, H)
         colors = None if model["colors"] is None else conventions.srgb_to_linear(model["colors"])
         obj = bs.add_mesh(model["vertices"], model["faces"], colors)
         bs.attach(obj, space)
-        tmp = Path(tempfile.mkdtemp(prefix="patchvote-render-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None))
+        tmp = output / f"{TMP_PREFIX}{os.getpid()}"
+        tmp.mkdir(exist_ok=True)
         t0 = time.time()
         try:
             for n, v in enumerate(todo, 1):
                 R, t = np.asarray(v["R"]).reshape(3, 3), np.asarray(v["t"])
                 box = crop_box(model["vertices"], K, R, t, W, H, conf["crop_margin"]) if conf["crop"] else (0, 0, W - 1, H - 1)
-                if box is None:
-                    box = (0, 0, 0, 0)
+                if not np.all(np.isfinite(t)):
+                    empty.append(v["id"])
+                    continue
+                if float((model["vertices"] @ R[2] + t[2]).min()) <= NEAR_MM:  # part of it behind the camera
+                    around.append(v["id"])
+                    continue
+                if box is None:  # nothing of the model on the image
+                    empty.append(v["id"])
+                    continue
                 bs.set_crop(scene, box, W, H)
                 bs.set_model_pose(obj, R, t)
                 raw = str(tmp / "raw.exr")
@@ -99,6 +153,9 @@ def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "
                 exp = (box[3] - box[1] + 1, box[2] - box[0] + 1)
                 if layers["z"].shape != exp:
                     raise RenderError(f"Blender rendered a {layers['z'].shape} region, expected {exp}")
+                if not (layers["rgba"][..., 3] > 0.5).any():
+                    empty.append(v["id"])
+                    continue
                 write_view(output / v["file"], layers, box[:2], (W, H), v["id"], conf["exr_level"])
                 if n == len(todo) or n % 10 == 0:
                     rate = n / (time.time() - t0)
@@ -106,6 +163,8 @@ def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         p["seconds"] = round(time.time() - t0, 3)
+    if empty or around:
+        raise RenderError(f"{output}: " + _empty_hint(model, p, conf, empty, around))
     p["complete"] = True
     atomic_write_bytes(index, json.dumps(p, indent=1).encode())
     return output

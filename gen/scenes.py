@@ -15,6 +15,7 @@ from . import presets
 from .launcher import run_script
 from .formats.bop import write_models_info
 from .formats.fileio import ensure_writable_dir
+from .formats.lock import output_lock
 from .models import Model, load_model, model_info, save_ply, save_prepared
 from .errors import InputError
 
@@ -49,14 +50,18 @@ def prepare_models(models: dict, root: Path, log=sys.stderr) -> dict:
 
 def main(conf: dict, models: dict, output, mode: str = "new", blender: str | None = None, log=sys.stderr) -> Path:
     """Render one scene of ``conf['frames']`` frames. mode: 'new' (refuse an existing scene),
-    'overwrite', 'append' (add frames) or 'resume' (finish an interrupted run). Returns the scene folder."""
+    'overwrite', 'append' (add frames) or 'resume' (finish an interrupted run). Paths are resolved
+    against the working folder; the dataset root is locked for the run (:mod:`gen.formats.lock`).
+    Returns the scene folder."""
     if mode not in ("new", "overwrite", "append", "resume"):
         raise InputError(f"mode must be 'new', 'overwrite', 'append' or 'resume', got {mode!r}")
     if not models:
         raise InputError("no models given: pass at least one object")
-    root = ensure_writable_dir(Path(output))
-    npz = prepare_models(models, root, log)
-    args = ["--out", root, "--config-json", json.dumps(conf), "--mode", mode, "--models"]
-    args += [str(p) for p in npz.values()] + ["--ids"] + [str(i) for i in npz]
-    run_script("gen/render_scenes.py", args, blender=blender, echo=log)
+    root = ensure_writable_dir(Path(output).resolve())
+    models = {k: (m if isinstance(m, Model) else Path(m).resolve()) for k, m in models.items()}
+    with output_lock(root, "gen render-scenes", log=log):
+        npz = prepare_models(models, root, log)
+        args = ["--out", root, "--config-json", json.dumps(conf), "--mode", mode, "--models"]
+        args += [str(p) for p in npz.values()] + ["--ids"] + [str(i) for i in npz]
+        run_script("gen/render_scenes.py", args, blender=blender, echo=log)
     return root / "test" / f"{int(conf['scene_id']):06d}"

@@ -1,13 +1,16 @@
 """The render-views stage on the host: prepare the model, run Blender, check the result.
 
 ``main(conf, model, output, overwrite=False) -> Path`` (hloc style) skips work
-already on disk: finished views are kept and the prepared model is reused.
+already on disk: finished views that read back whole are kept, and the prepared model is
+reused while ``model_info.json`` records that it was made from the same file (path and sha256
+of its content) with the same units and repair setting.
 Layout of ``output`` (one folder per object): ``model.npz`` (prepared mesh, mm),
 ``models_info.json`` entry in ``model_info.json``, ``views.json`` and
 ``<id:06d>.exr`` (see :mod:`gen.formats.viewfile`).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -16,44 +19,133 @@ import numpy as np
 
 from .launcher import run_script
 from .conventions import backproject
-from .formats.fileio import atomic_write_bytes, ensure_writable_dir
+from .errors import ModelError, OutputError, RenderError
+from .formats.fileio import atomic_write_bytes, ensure_writable_dir, sha256_file
+from .formats.lock import output_lock
 from .models import Model, load_model, model_info, repair, save_prepared
-from .formats.viewfile import read_view
+from .formats.viewfile import read_view, verify_view
+
+
+def source_record(model, units: str = "auto", do_repair: bool = False) -> dict:
+    """What a prepared model is made from: {'path', 'sha256' (of the file's content, or of a
+    Model's arrays), 'units', 'repair'}. A textured mesh's image files are not hashed."""
+    if isinstance(model, Model):
+        h = hashlib.sha256()
+        for a in (model.vertices, model.faces, model.colors):
+            if a is not None:
+                a = np.ascontiguousarray(a)
+                h.update(f"{a.dtype.str}{a.shape}".encode())
+                h.update(a.tobytes())
+        return {"path": model.source or "<in-memory Model>", "sha256": h.hexdigest(), "units": model.units_in_file,
+                "repair": bool(do_repair)}
+    path = Path(model).resolve()
+    if not path.is_file():
+        raise ModelError(f"{path}: model file not found")
+    return {"path": str(path), "sha256": sha256_file(path), "units": units, "repair": bool(do_repair)}
+
+
+def made_from(output) -> dict | None:
+    """The source record of ``output/model.npz`` (see :func:`source_record`, plus 'prepared_sha256'),
+    or None if there is none or the file no longer matches it."""
+    output = Path(output)
+    try:
+        rec = json.loads((output / "model_info.json").read_text()).get("made_from")
+        if not isinstance(rec, dict) or sha256_file(output / "model.npz") != rec.get("prepared_sha256"):
+            return None
+    except (OSError, ValueError, AttributeError):
+        return None
+    return rec
 
 
 def prepare(model, output: Path, units: str = "auto", do_repair: bool = False, log=sys.stderr) -> Path:
-    """Write ``output/model.npz`` and ``output/model_info.json`` from a mesh file or a Model."""
+    """Write ``output/model.npz`` and ``output/model_info.json`` from a mesh file or a Model; the
+    latter records what the model was made from (:func:`made_from`)."""
+    output = Path(output).resolve()
     ensure_writable_dir(output)
-    m = model if isinstance(model, Model) else load_model(model, units)
+    rec = source_record(model, units, do_repair)
+    m = model if isinstance(model, Model) else load_model(rec["path"], units)
     if do_repair:
         m = repair(m)
     for line in m.report:
         print(f"prepare: {line}", file=log)
     info = model_info(m)
     npz = save_prepared(m, output / "model.npz")
+    rec["prepared_sha256"] = sha256_file(npz)
     atomic_write_bytes(output / "model_info.json",
-                       json.dumps({"source": m.source, "report": m.report, "models_info": info}, indent=1).encode())
+                       json.dumps({"source": m.source, "made_from": rec, "report": m.report, "models_info": info},
+                                  indent=1).encode())
     return npz
+
+
+def _same_source(a: dict | None, b: dict) -> bool:
+    return a is not None and all(a.get(k) == b[k] for k in ("path", "sha256", "units", "repair"))
+
+
+def _views_readable(output: Path, index: dict) -> bool:
+    size = (index["width"], index["height"])
+    return all(verify_view(output / v["file"], v["id"], size) is None for v in index["views"])
 
 
 def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto", do_repair: bool = False,
          blender: str | None = None, log=sys.stderr) -> Path:
-    """Render the views of ``model`` (a path or a :class:`gen.models.Model`) into ``output``. Returns output."""
-    output = Path(output)
-    index = output / "views.json"
-    if index.exists() and not overwrite:
-        done = json.loads(index.read_text())
-        if done.get("complete") and done.get("config") == json.loads(json.dumps(conf)):
+    """Render the views of ``model`` (a path or a :class:`gen.models.Model`) into ``output``.
+
+    Paths are resolved against the caller's working folder first. The folder is locked for the
+    whole run (:mod:`gen.formats.lock`). A folder made from another model or other settings is
+    refused (OutputError, FileExistsError) unless ``overwrite``. Raises RenderError (folder left
+    incomplete) when a view is empty or the back-projection check fails. Returns output (resolved).
+    """
+    output = Path(output).resolve()
+    if not isinstance(model, Model):
+        model = Path(model).resolve()
+    with output_lock(output, f"gen render-views --model {model if isinstance(model, Path) else model.source}",
+                     log=log):
+        rec = source_record(model, units, do_repair)
+        index, npz = output / "views.json", output / "model.npz"
+        old = made_from(output)
+        done = None
+        if index.exists():
+            try:
+                done = json.loads(index.read_text())
+            except ValueError:
+                done = None
+        if done is not None and not overwrite and _same_source(old, rec) and done.get("complete") \
+                and done.get("config") == json.loads(json.dumps(conf)) \
+                and (done.get("model") or {}).get("sha256") == old["prepared_sha256"] and _views_readable(output, done):
             print(f"views: {output} is complete; skipping", file=log)
             return output
-    npz = output / "model.npz"
-    if overwrite or not npz.exists():
-        prepare(model, output, units, do_repair, log)
-    args = ["--model", npz, "--out", output, "--config-json", json.dumps(conf)]
-    if overwrite:
-        args.append("--overwrite")
-    run_script("gen/render_views.py", args, blender=blender, echo=log)
+        has_views = index.exists() or any(output.glob("*.exr"))
+        if not _same_source(old, rec):
+            if has_views and not overwrite:
+                was = (f"{old['path']} (sha256 {old['sha256'][:12]}, units {old['units']}, repair {old['repair']})"
+                       if old else "an unrecorded or changed model.npz")
+                raise OutputError(f"{output} holds views made from {was}, not from {rec['path']} (sha256 "
+                                  f"{rec['sha256'][:12]}, units {rec['units']}, repair {rec['repair']}); pass "
+                                  f"--overwrite to replace them or choose another --out")
+            prepare(model, output, units, do_repair, log)
+        elif overwrite:
+            prepare(model, output, units, do_repair, log)
+        args = ["--model", npz, "--out", output, "--config-json", json.dumps(conf)]
+        if overwrite:
+            args.append("--overwrite")
+        run_script("gen/render_views.py", args, blender=blender, echo=log)
+        r = check(output)
+        if not passes(r):
+            p = json.loads(index.read_text())
+            atomic_write_bytes(index, json.dumps(dict(p, complete=False, check=r), indent=1).encode())
+            raise RenderError(f"{output} fails its back-projection check ({describe(r)}); the folder is "
+                              f"marked incomplete: check the model's units and faces, then render with --overwrite")
     return output
+
+
+def passes(r: dict) -> bool:
+    """Whether a :func:`check` result passes: mask == depth > 0, median < 0.5 mm, p99 < 2 mm."""
+    return bool(r["mask_is_depth"] and r["median_mm"] < 0.5 and r["p99_mm"] < 2.0)
+
+
+def describe(r: dict) -> str:
+    return (f"{r['pixels']} pixels of {r['views']} views: median {r['median_mm']:.4f} mm, p99 {r['p99_mm']:.4f} mm, "
+            f"mask equals depth > 0: {r['mask_is_depth']}")
 
 
 def check(output) -> dict:

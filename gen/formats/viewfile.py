@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..conventions import linear_to_srgb
-from .exr import ExrError, write_exr
+from .exr import ExrError, read_exr, write_exr
 
 FORMAT = "views-exr/1"
 CHANNELS = {"R": "HALF", "G": "HALF", "B": "HALF", "depth.Z": "FLOAT", "xyz.X": "FLOAT",
@@ -85,12 +85,13 @@ def read_view(path, crop: bool = False) -> dict:
     """
     import OpenEXR  # host side only
 
-    try:
+    try:  # a truncated file opens, then fails on the header or the pixels
         f = OpenEXR.File(str(path), separate_channels=True)
-    except Exception as exc:  # OpenEXR raises plain RuntimeError/OSError
-        raise ExrError(f"{path}: cannot be read as OpenEXR ({exc})") from exc
-    hdr = f.header()
-    chans = f.channels()
+        hdr = f.header()
+        chans = f.channels()
+    except Exception as exc:  # OpenEXR raises plain RuntimeError/OSError/ValueError
+        raise ExrError(f"{path}: cannot be read as OpenEXR ({exc}); the file is truncated or corrupt: "
+                       f"run the same render-views command again, which renders views that do not read back") from exc
     fmt = hdr.get("patchvote.format")
     if fmt != FORMAT:
         raise ExrError(f"{path}: not a patchvote view file (patchvote.format={fmt!r}, expected {FORMAT!r})")
@@ -126,3 +127,34 @@ def read_view(path, crop: bool = False) -> dict:
         full[k][y0:y1 + 1, x0:x1 + 1] = v
     out.update(full)
     return out
+
+
+def verify_view(path, view_id: int, size: tuple[int, int]) -> str | None:
+    """Why view file ``path`` cannot be trusted, or None if it reads back whole.
+
+    Blender-safe (decodes every block with :func:`gen.formats.exr.read_exr`): checks the header
+    strings (``patchvote.format``, ``patchvote.view == view_id``), the display window against
+    size (width, height), every channel of :data:`CHANNELS` with its type, and at least one
+    object pixel. A missing file reads as 'missing'.
+    """
+    import os
+    import struct
+    if not os.path.exists(path):
+        return "missing"
+    try:
+        hdr, ch = read_exr(path)
+    except (ExrError, struct.error, ValueError, IndexError, OSError) as exc:
+        return f"unreadable ({exc})"
+    if hdr.get("patchvote.format") != FORMAT or hdr.get("patchvote.view") != str(view_id):
+        return (f"header says format {hdr.get('patchvote.format')!r}, view {hdr.get('patchvote.view')!r}; "
+                f"expected {FORMAT!r}, view {view_id}")
+    W, H = size
+    if tuple(hdr["displayWindow"]) != (0, 0, W - 1, H - 1):
+        return f"display window {hdr['displayWindow']}, expected {W}x{H}"
+    want = {"HALF": np.float16, "FLOAT": np.float32}
+    for name, typ in CHANNELS.items():
+        if name not in ch or ch[name].dtype != want[typ]:
+            return f"channel {name!r} missing or not {typ}"
+    if not (ch["mask.Y"] > 0.5).any():
+        return "no object pixel"
+    return None
