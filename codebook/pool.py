@@ -27,7 +27,8 @@ from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
 
 from .patches import extract_patches
-from gen.errors import InputError
+from gen.errors import ConfError, InputError
+from gen.formats.lock import output_lock
 
 DEFAULTS = {"patches_per_frame": 1000, "object_share": 0.5, "max_frames": None, "seed": 0,
             "metric_size_mm": 50.0, "view_sensor": True}
@@ -101,11 +102,42 @@ def sample_centres(depth, obj, n: int, share: float, rng: np.random.Generator) -
     return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
 
 
+def check_conf(c: dict) -> dict:
+    """Refuse settings that cannot cut a pool (ConfError naming the key, the value and the range);
+    returns ``c``. Called before anything is written."""
+    def num(k, lo, hi, integer=False, none=False):
+        v = c[k]
+        if v is None and none:
+            return
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (not integer or float(v).is_integer())
+        if not ok or not (lo <= float(v) <= hi):
+            kind = "an integer" if integer else "a number"
+            raise ConfError(f"pool conf {k}={v!r}: expected {kind} in [{lo}, {hi}]"
+                            f"{' or null' if none else ''}; fix the --set value")
+    num("patches_per_frame", 1, 10**7, integer=True)
+    num("object_share", 0.0, 1.0)
+    num("max_frames", 1, 10**9, integer=True, none=True)
+    num("seed", 0, 2**63 - 1, integer=True)
+    num("metric_size_mm", 1e-3, 1e5)
+    if not isinstance(c["view_sensor"], bool):
+        raise ConfError(f"pool conf view_sensor={c['view_sensor']!r}: expected true or false")
+    return c
+
+
 def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) -> Path:
-    """Cut the pool; returns the .npy path. Skips the work if ``output`` exists with the same record."""
-    c = merge(DEFAULTS, conf, "pool")
-    output = Path(output)
+    """Cut the pool; returns the .npy path (resolved). Skips the work if ``output`` exists with the
+    same record. The conf is checked before anything is written; ``output`` is locked
+    (``<output>.lock``, :mod:`gen.formats.lock`) while it is cut; no temp file survives an error."""
+    c = check_conf(merge(DEFAULTS, conf, "pool"))
+    output = Path(output).resolve()
+    inputs = [Path(inputs).resolve()] if isinstance(inputs, (str, Path)) else [Path(p).resolve() for p in inputs]
     frames = find_frames(inputs)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    with output_lock(output, "codebook pool", is_file=True, log=log):
+        return _cut(c, inputs, frames, output, overwrite, log)
+
+
+def _cut(c: dict, inputs: list, frames: list, output: Path, overwrite: bool, log) -> Path:
     if c["max_frames"]:
         idx = np.random.default_rng(c["seed"]).permutation(len(frames))[: int(c["max_frames"])]
         frames = [frames[i] for i in sorted(idx)]
@@ -119,11 +151,12 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) ->
             return output
         raise FileExistsError(f"{output} was cut from other inputs or settings; pass --overwrite")
     n = int(c["patches_per_frame"])
-    output.parent.mkdir(parents=True, exist_ok=True)
     tmp = output.with_name(f".tmp-{output.name}")
-    arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(len(frames) * n, 4, 32, 32))
+    for t in (tmp, tmp.with_name(tmp.name + ".2")):  # left by a killed run (we hold the lock)
+        t.unlink(missing_ok=True)
     counts, pos = [], 0
     try:
+        arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(len(frames) * n, 4, 32, 32))
         for f, (kind, folder, im) in enumerate(frames):
             rng = np.random.default_rng([int(c["seed"]), f])
             rgb, depth, K, obj = load_frame(kind, folder, im, rng, c)

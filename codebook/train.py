@@ -46,7 +46,8 @@ from codebook.picture import reconstruction_sheet
 from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
 from gen.preview import save_png
-from gen.errors import InputError
+from gen.errors import ConfError, InputError
+from gen.formats.lock import output_lock
 
 DEFAULTS = {
     "architecture": "cae", "feature_dim": 128, "widths": None, "hidden": None, "decoder_widths": None,
@@ -244,8 +245,24 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     after that many steps (leaving a checkpoint; a later call resumes).
     """
     c = full_conf(conf)
-    out = Path(output)
+    out = Path(output).resolve()
+    inputs = [Path(inputs).resolve()] if isinstance(inputs, (str, Path)) else [Path(p).resolve() for p in inputs]
     arrays = open_inputs(inputs)
+    try:  # the device is checked before anything is written
+        dev = torch.device(c["device"])
+    except (RuntimeError, TypeError) as exc:
+        raise ConfError(f"conf device={c['device']!r}: not a torch device ({exc}); expected 'cpu' or 'cuda'") from exc
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfError(f"conf device={c['device']!r} but torch sees no CUDA device; use device='cpu' "
+                        f"(--set device='\"cpu\"') or run where CUDA is available")
+    if dev.type not in ("cpu", "cuda"):
+        raise ConfError(f"conf device={c['device']!r}: expected 'cpu' or 'cuda' (or 'cuda:N')")
+    out.mkdir(parents=True, exist_ok=True)
+    with output_lock(out, "codebook train", log=log):
+        return _train(c, inputs, arrays, out, dev, overwrite, log, max_steps)
+
+
+def _train(c: dict, inputs: list, arrays: list, out: Path, dev, overwrite: bool, log, max_steps) -> Path:
     record = {"conf": c, "inputs": _describe(inputs, arrays)}
     if c["init_weights"] is not None:  # the starting weights' hash: a changed file is another run
         record["init"] = _file_id(c["init_weights"], out)
@@ -284,9 +301,6 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
         x = draw_batch(arrays, rng, min(c["pca_patches"], sum(len(a) for a in arrays)), c["augment"])
         model.fit(x)
         return _finish(model, weights, rec_path, record, training, log, arrays)
-    dev = torch.device(c["device"])
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise InputError("conf device='cuda' but torch sees no CUDA device; use device='cpu'")
     opt = torch.optim.Adam(model.parameters(), lr=c["lr"])
     step = _load_checkpoint(ckpt, model, opt, rng) if ckpt.exists() else 0
     model.to(dev)

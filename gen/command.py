@@ -3,13 +3,18 @@
 Blender-safe: standard library only. :func:`run` calls a command's function; a
 :class:`gen.errors.PatchvoteError` or an ``OSError`` (bad input, a refused or failed write)
 becomes one line ``prog: error: ...`` on stderr and exit code 2; an interruption exits 130.
-Anything else is a bug and keeps its traceback.
+Anything else is a bug and keeps its traceback. Under the launcher (``$PATCHVOTE_LAUNCHED``) the
+error's class name goes first on a line of its own, so the host re-raises the same type.
 """
 from __future__ import annotations
 
+import os
 import sys
 
 from .errors import PatchvoteError
+
+LAUNCHED_ENV = "PATCHVOTE_LAUNCHED"  # set by gen.launcher.run_script for the scripts it starts
+ERROR_CLASS_TAG = "patchvote-error-class: "
 
 
 def one_line(exc: BaseException) -> str:
@@ -23,6 +28,9 @@ def run(prog: str, fn, /, *args, **kwargs) -> int:
     try:
         code = fn(*args, **kwargs)
     except (PatchvoteError, OSError) as exc:
+        if isinstance(exc, PatchvoteError) and os.environ.get(LAUNCHED_ENV):
+            # started by gen.launcher.run_script: tell it the type, so the host raises the same one
+            print(f"{ERROR_CLASS_TAG}{type(exc).__name__}", file=sys.stderr)
         print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

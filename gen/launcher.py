@@ -19,6 +19,7 @@ import sys
 from collections import deque
 from pathlib import Path
 
+from .command import ERROR_CLASS_TAG, LAUNCHED_ENV
 from .errors import BlenderError
 from .formats.lock import HOLDER_ENV
 
@@ -66,6 +67,17 @@ def blender_version(blender: str | None = None) -> str:
     raise BlenderError(f"cannot read a version from {cmd[0]}'s output:\n{out.stdout}")
 
 
+def _error_class(lines) -> type:
+    """The PatchvoteError subclass a script reported (gen.command.run), as a BlenderError that is
+    also that class (so ``except RenderError`` and ``except BlenderError`` both catch it)."""
+    from . import errors
+    named = [ln[len(ERROR_CLASS_TAG):].strip() for ln in lines if ln.startswith(ERROR_CLASS_TAG)]
+    cls = getattr(errors, named[-1], None) if named else None
+    if not (isinstance(cls, type) and issubclass(cls, errors.PatchvoteError)) or issubclass(cls, BlenderError):
+        return BlenderError
+    return type(cls.__name__, (cls, BlenderError), {"__module__": "gen.errors"})
+
+
 def run_script(script, args: list[str], blender: str | None = None, echo=sys.stderr, timeout: float | None = None) -> str:
     """Run ``script`` (a path in the repo, e.g. 'gen/render_views.py') in Blender with ``args``.
 
@@ -78,6 +90,7 @@ def run_script(script, args: list[str], blender: str | None = None, echo=sys.std
     env.pop("PYTHONPATH", None)  # keep the host's packages (numpy 2) out of Blender's Python
     env.pop("PYTHONHOME", None)
     env[HOLDER_ENV] = str(os.getpid())  # a lock this process holds is the script's too (gen.formats.lock)
+    env[LAUNCHED_ENV] = "1"  # the script reports its error's class (gen.command.run)
     # A Blender built against the system Python (Debian's) finds its standard library through the
     # first python3 on PATH; a virtualenv or pyenv Python there would lend it the wrong one.
     env["PATH"] = os.pathsep.join([str(Path(cmd[0]).parent), env.get("PATH", "")])
@@ -88,7 +101,7 @@ def run_script(script, args: list[str], blender: str | None = None, echo=sys.std
     for line in proc.stdout:
         lines.append(line)
         tail.append(line)
-        if echo is not None and (line.startswith("  [") or line.startswith("render_") or "warning" in line
+        if echo is not None and not line.startswith(ERROR_CLASS_TAG) and (line.startswith("  [") or line.startswith("render_") or "warning" in line
                                  or "error" in line.lower()):
             echo.write(line)
             echo.flush()
@@ -98,7 +111,7 @@ def run_script(script, args: list[str], blender: str | None = None, echo=sys.std
         # the scripts report bad input as one line 'prog: error: ...' (gen.command.run): pass it on
         said = [ln.split(": error: ", 1)[1].strip() for ln in lines if ": error: " in ln and not ln.startswith(" ")]
         if said:
-            raise BlenderError(said[-1], output)
+            raise _error_class(lines)(said[-1], output)
         raise BlenderError(f"{script} failed in {cmd[0]} (exit code {code}); Blender's last lines: "
                            + " | ".join(ln.strip() for ln in list(tail)[-6:] if ln.strip()), output)
     return "".join(lines)

@@ -1,0 +1,341 @@
+"""Issue 9, section 1: data is never destroyed, mixed or trusted wrongly.
+
+Relative paths from another working folder, a views folder made from another model, concurrent
+and killed writers (the output lock), empty renders and failed checks, truncated views on resume,
+half-written leftovers, and what "reproducible" means for views. The rendering tests use one
+Blender backend (Debian's Blender 3.4, else the bpy wheel) unless behaviour differs between them;
+views are small (level 0: 12 views, 160x120).
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gen import presets, procedural, views
+from gen.errors import ConfError, OutputError, RenderError
+from gen.formats.exr import read_exr, write_exr
+from gen.formats.lock import lock_path, output_lock, read_lock
+from gen.formats.viewfile import read_view
+from gen.models import Model, save_ply
+
+REPO = Path(__file__).resolve().parents[1]
+SMALL = ["--level", "0", "--width", "160", "--height", "120", "--K", "143", "143", "79.5", "59.5"]
+SMALL_CONF = {"level": 0, "width": 160, "height": 120, "K": [[143.0, 0, 79.5], [0, 143.0, 59.5], [0, 0, 1]]}
+
+
+@pytest.fixture(scope="module")
+def backend():
+    """One Blender backend for the tests whose behaviour does not depend on it."""
+    import shutil
+    exe = os.environ.get("PATCHVOTE_BLENDER") or shutil.which("blender")
+    bpy = os.environ.get("PATCHVOTE_BPY_PYTHON") or str(REPO / ".venv-bpy" / "bin" / "python")
+    path = exe or (bpy if Path(bpy).is_file() else None)
+    if path is None:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("a Blender backend is required in CI (CI=true) but missing")
+        pytest.skip("no Blender backend")
+    return path
+
+
+def _ply(path: Path, name: str = "block", scale: float = 1.0) -> Path:
+    m = procedural.make(name)
+    save_ply(Model(m.vertices * scale, m.faces, m.colors, name), path)
+    return path
+
+
+def _gen(args, cwd, backend, timeout=300, **kw):
+    """Run the ``gen`` CLI of this worktree in ``cwd``; returns the CompletedProcess (or Popen with popen=True)."""
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    cmd = [sys.executable, "-m", "gen.cli", *args, "--blender", backend]
+    if kw.pop("popen", False):
+        return subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def _render(backend, model, out, log=None, overwrite=False, units="auto", **over):
+    conf = presets.resolve("default", **{**SMALL_CONF, **over})
+    return views.main(conf, model, out, overwrite=overwrite, units=units, blender=backend,
+                      log=log if log is not None else io.StringIO())
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen(["true"])
+    p.wait()
+    return p.pid
+
+
+def _holder(target, is_file=False):
+    """A live process holding the lock of ``target``; returns (Popen, pid). Kill it when done."""
+    code = ("import sys, time; from gen.formats.lock import output_lock\n"
+            f"with output_lock({str(target)!r}, 'test holder', is_file={is_file}):\n"
+            "    print('held', flush=True); time.sleep(120)\n")
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
+                         stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "held"
+    return p
+
+
+def _scene(d):
+    from gen.formats.bopwrite import SceneWriter
+    K = np.array([[500.0, 0, 79.5], [0, 500.0, 59.5], [0, 0, 1]])
+    with SceneWriter(d, K, 160, 120) as w:
+        depth = np.full((120, 160), 800.0, np.float32)
+        w.add_frame(np.zeros((120, 160, 3), np.uint8), depth, [], np.zeros((120, 160), np.int32))
+    return d
+
+
+# --- 1. relative paths ---------------------------------------------------------------------------
+
+@pytest.mark.blender
+def test_relative_paths_resolve_against_the_callers_folder(tmp_path, backend):
+    work = tmp_path / "elsewhere"
+    (work / "models").mkdir(parents=True)
+    _ply(work / "models" / "block.ply")
+    assert not (REPO / "rel_views").exists()
+    r = _gen(["render-views", "--model", "models/block.ply", "--out", "rel_views", *SMALL], work, backend)
+    assert r.returncode == 0, r.stderr
+    p = json.loads((work / "rel_views" / "views.json").read_text())
+    assert p["complete"] and len(list((work / "rel_views").glob("*.exr"))) == 12
+    # --overwrite from another folder replaces the caller's folder, not one of the same name in the project
+    r = _gen(["render-views", "--model", "models/block.ply", "--out", "rel_views", "--overwrite", *SMALL],
+             work, backend)
+    assert r.returncode == 0, r.stderr
+    assert not (REPO / "rel_views").exists() and not (REPO / "models" / "block.ply").exists()
+    assert json.loads((work / "rel_views" / "model_info.json").read_text())["made_from"]["path"] == \
+        str(work / "models" / "block.ply")
+
+
+# --- 2. stale prepared models --------------------------------------------------------------------
+
+@pytest.mark.blender
+def test_another_model_into_a_finished_folder_is_refused_or_redone(tmp_path, backend):
+    block, can = _ply(tmp_path / "block.ply"), _ply(tmp_path / "can.ply", "can")
+    out = _render(backend, block, tmp_path / "v")
+    before = {f.name: f.read_bytes() for f in out.glob("*.exr")}
+    with pytest.raises(OutputError, match="--overwrite") as e:
+        _render(backend, can, out)
+    assert str(block) in str(e.value) and str(can) in str(e.value)
+    assert {f.name: f.read_bytes() for f in out.glob("*.exr")} == before  # nothing touched
+    log = io.StringIO()
+    _render(backend, can, out, overwrite=True, log=log)
+    assert "skipping" not in log.getvalue()
+    assert json.loads((out / "model_info.json").read_text())["made_from"]["path"] == str(can)
+    after = {f.name: f.read_bytes() for f in out.glob("*.exr")}
+    assert after.keys() == before.keys() and after != before  # the can's views, not the block's
+    # the same file with other content (edited in place) counts as another model too
+    _ply(can, "lamp")
+    with pytest.raises(OutputError, match="sha256"):
+        _render(backend, can, out)
+
+
+@pytest.mark.blender
+def test_resume_after_a_kill_with_another_model_is_refused(tmp_path, backend):
+    block, can = _ply(tmp_path / "block.ply"), _ply(tmp_path / "can.ply", "can")
+    out = _render(backend, block, tmp_path / "v")
+    p = json.loads((out / "views.json").read_text())
+    # as a killed run leaves it: the index not complete, some views missing
+    (out / "views.json").write_text(json.dumps(dict(p, complete=False)))
+    for f in sorted(out.glob("*.exr"))[6:]:
+        f.unlink()
+    with pytest.raises(OutputError, match="not from .*can.ply"):
+        _render(backend, can, out)
+    log = io.StringIO()  # the same model resumes
+    _render(backend, block, out, log=log)
+    assert "6 already done" in log.getvalue()
+
+
+# --- 3. concurrent writers -------------------------------------------------------------------------
+
+def test_lock_refuses_a_second_writer_and_takes_over_a_dead_ones(tmp_path):
+    d = tmp_path / "out"
+    with output_lock(d, "first") as path:
+        rec = read_lock(path)
+        assert rec["pid"] == os.getpid() and rec["host"] == socket.gethostname() and rec["what"] == "first"
+        with pytest.raises(OutputError, match=f"another writer.*process {os.getpid()}.*first") as e:
+            with output_lock(d, "second"):
+                pass
+        assert str(d) in str(e.value) and "delete" in str(e.value)
+    assert not (d / ".lock").exists()  # released
+    (d / ".lock").write_text(json.dumps({"pid": _dead_pid(), "host": socket.gethostname(),
+                                         "started": "2026-01-01T00:00:00Z", "what": "killed"}))
+    log = io.StringIO()
+    with output_lock(d, "third", log=log):
+        assert read_lock(d / ".lock")["what"] == "third"
+    assert "no longer running" in log.getvalue() and not (d / ".lock").exists()
+
+
+def test_codebook_stages_are_locked(tmp_path):
+    from codebook import pool, train
+    patches = np.random.default_rng(0).uniform(-1, 1, (64, 4, 32, 32)).astype(np.float32)
+    np.save(tmp_path / "p.npy", patches)
+    h = _holder(tmp_path / "w")
+    try:
+        with pytest.raises(OutputError, match=f"process {h.pid}"):
+            train.main({"architecture": "pca", "feature_dim": 32, "pca_patches": 64}, tmp_path / "p.npy",
+                       tmp_path / "w")
+        assert not (tmp_path / "w" / "train.json").exists()
+    finally:
+        h.kill()
+        h.wait()
+    _scene(tmp_path / "ds" / "test" / "000000")
+    h = _holder(tmp_path / "pool.npy", is_file=True)
+    try:
+        with pytest.raises(OutputError, match=f"process {h.pid}"):
+            pool.main({}, [tmp_path / "ds"], tmp_path / "pool.npy")
+        assert not (tmp_path / "pool.npy").exists() and not list(tmp_path.glob(".tmp-*"))
+    finally:
+        h.kill()
+        h.wait()
+    assert lock_path(tmp_path / "pool.npy", is_file=True) == str(tmp_path / "pool.npy.lock")
+
+
+@pytest.mark.blender
+def test_two_concurrent_overwrite_writers(tmp_path, backend):
+    _ply(tmp_path / "block.ply")
+    out = tmp_path / "v"
+    a = _gen(["render-views", "--model", "block.ply", "--out", "v", "--overwrite", *SMALL, "--level", "2",
+              "--radii", "500"], tmp_path, backend, popen=True)
+    t0 = time.time()
+    while not (out / ".lock").exists() and a.poll() is None and time.time() - t0 < 60:
+        time.sleep(0.02)
+    b = _gen(["render-views", "--model", "block.ply", "--out", "v", "--overwrite", *SMALL, "--level", "2",
+              "--radii", "700"], tmp_path, backend)
+    assert a.poll() is None, "the first writer finished before the second started; the test proves nothing"
+    _, err_a = a.communicate(timeout=300)
+    assert a.returncode == 0, err_a
+    assert b.returncode == 2, b.stderr
+    line = b.stderr.strip().splitlines()[-1]
+    assert line.startswith("gen render-views: error: ") and str(out) in line and f"process {a.pid}" in line
+    p = json.loads((out / "views.json").read_text())
+    assert p["complete"] and p["config"]["radii"] == [500.0]
+    assert {round(v["radius"], 3) for v in p["views"]} == {500.0}
+    assert not (out / ".lock").exists()
+
+
+@pytest.mark.blender
+def test_a_killed_render_leaves_no_lock_or_temp_folder_that_blocks(tmp_path, backend):
+    _ply(tmp_path / "block.ply")
+    out = tmp_path / "v"
+    a = _gen(["render-views", "--model", "block.ply", "--out", "v", *SMALL, "--level", "2"], tmp_path, backend,
+             popen=True)
+    t0 = time.time()
+    while not list(out.glob(".tmp-render-*")) and a.poll() is None and time.time() - t0 < 60:
+        time.sleep(0.02)
+    # the render's scratch folder lives in the output folder (not in /dev/shm, where a kill left it)
+    assert a.poll() is None, "the render finished (or never made its scratch folder in the output) before the kill"
+    os.killpg(a.pid, signal.SIGKILL)  # the launcher and Blender
+    a.wait()
+    assert (out / ".lock").exists() and read_lock(out / ".lock")["pid"] == a.pid
+    assert list(out.glob(".tmp-render-*"))
+    r = _gen(["render-views", "--model", "block.ply", "--out", "v", *SMALL, "--level", "2"], tmp_path, backend)
+    assert r.returncode == 0, r.stderr
+    assert "no longer running" in r.stderr
+    assert json.loads((out / "views.json").read_text())["complete"]
+    assert not list(out.glob(".tmp-*")) and not (out / ".lock").exists()
+
+
+# --- 4. exit status and empty output ---------------------------------------------------------------
+
+def _degenerate():
+    m = procedural.make("block")
+    f = np.stack([np.arange(len(m.vertices) - 1)] * 2 + [np.arange(1, len(m.vertices))], 1)
+    return Model(m.vertices, f, m.colors, "degenerate")
+
+
+@pytest.mark.blender
+@pytest.mark.parametrize("case", ["radii-nan", "camera-inside", "metres-as-mm", "degenerate-faces", "off-image"])
+def test_empty_views_are_an_error_and_not_complete(tmp_path, backend, case):
+    kw, model = {}, procedural.make("block")
+    if case == "radii-nan":
+        kw["radii"] = [float("nan")]
+    elif case == "camera-inside":
+        kw["radii"] = [20.0]
+    elif case == "metres-as-mm":
+        model, kw["units"] = _ply(tmp_path / "m.ply", scale=0.001), "mm"
+    elif case == "degenerate-faces":
+        model = _degenerate()
+    else:
+        kw["poses"] = [{"R": np.eye(3).reshape(-1).tolist(), "t": [3000.0, 0.0, 500.0]}]
+    with pytest.raises(RenderError) as e:
+        _render(backend, model, tmp_path / "v", **kw)
+    msg = str(e.value)
+    assert str(tmp_path / "v") in msg and "--units" in msg and "--radii" in msg
+    assert "no object pixel" in msg or "camera is inside" in msg
+    assert json.loads((tmp_path / "v" / "views.json").read_text())["complete"] is False
+
+
+@pytest.mark.blender
+def test_cli_exits_2_on_empty_views_and_on_a_failed_back_projection_check(tmp_path, backend):
+    _ply(tmp_path / "block.ply")
+    r = _gen(["render-views", "--model", "block.ply", "--out", "e", *SMALL, "--radii", "nan"], tmp_path, backend)
+    assert r.returncode == 2 and "no object pixel" in r.stderr.strip().splitlines()[-1], r.stderr
+    r = _gen(["render-views", "--model", "block.ply", "--out", "v", *SMALL], tmp_path, backend)
+    assert r.returncode == 0, r.stderr
+    f = tmp_path / "v" / "000004.exr"  # a view whose depth disagrees with its coordinates by 5 mm
+    hdr, ch = read_exr(f)
+    ch["depth.Z"] = np.where(ch["depth.Z"] > 0, ch["depth.Z"] + 5, 0).astype(np.float32)
+    x0, y0, x1, y1 = hdr["dataWindow"]
+    write_exr(f, ch, (160, 120), (x0, y0), strings={"patchvote.format": "views-exr/1", "patchvote.view": "4"})
+    r = _gen(["render-views", "--model", "block.ply", "--out", "v", *SMALL], tmp_path, backend)
+    assert r.returncode == 2 and "back-projection" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-m", "gen.cli", "check-views", "v"], cwd=tmp_path, capture_output=True,
+                       text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert r.returncode == 2 and "back-projection" in r.stderr
+
+
+# --- 5. truncated or corrupt files ------------------------------------------------------------------
+
+@pytest.mark.blender
+def test_truncated_view_is_rendered_again_on_resume_and_named_by_the_readers(tmp_path, backend):
+    out = _render(backend, procedural.make("block"), tmp_path / "v")
+    f = out / "000003.exr"
+    good = f.read_bytes()
+    f.write_bytes(good[: len(good) // 2])
+    r = subprocess.run([sys.executable, "-m", "gen.cli", "check-views", str(out)], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert r.returncode == 2 and str(f) in r.stderr.strip().splitlines()[-1], r.stderr
+    from codebook import pool
+    with pytest.raises(Exception, match="000003.exr"):
+        pool.main({"patches_per_frame": 10}, [out], tmp_path / "p.npy")
+    assert not list(tmp_path.glob("*.npy")) and not list(tmp_path.glob(".tmp-*"))
+    log = io.StringIO()
+    _render(backend, procedural.make("block"), out, log=log)  # the folder said complete: it is not trusted
+    assert "000003.exr is unreadable" in log.getvalue() and "11 already done" in log.getvalue()
+    assert f.read_bytes() == good
+    assert views.passes(views.check(out))
+
+
+# --- 6. half-written leftovers ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("bad", [{"patches_per_frame": -5}, {"patches_per_frame": 0}, {"object_share": 1.5},
+                                 {"max_frames": 0}, {"patches_per_frame": "many"}])
+def test_pool_checks_its_conf_before_writing(tmp_path, bad):
+    from codebook import pool
+    _scene(tmp_path / "ds" / "test" / "000000")
+    with pytest.raises(ConfError, match=list(bad)[0]):
+        pool.main(bad, [tmp_path / "ds"], tmp_path / "out" / "p.npy")
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
+
+
+def test_train_on_a_missing_cuda_writes_nothing(tmp_path, monkeypatch):
+    import torch
+    from codebook import train
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    np.save(tmp_path / "p.npy", np.zeros((16, 4, 32, 32), np.float32))
+    with pytest.raises(ConfError, match="CUDA"):
+        train.main({"device": "cuda", "iterations": 2, "warmup": 0}, tmp_path / "p.npy", tmp_path / "w")
+    assert not (tmp_path / "w").exists()
+    with pytest.raises(ConfError, match="not a torch device"):
+        train.main({"device": "gpu0", "iterations": 2, "warmup": 0}, tmp_path / "p.npy", tmp_path / "w")
+    assert not (tmp_path / "w").exists()
