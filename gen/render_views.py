@@ -12,9 +12,11 @@ or with the ``bpy`` wheel (4.2 to 5.x) in its own environment::
 
 Writes ``<out>/views.json`` (K, image size, every view's pose, the resolved
 configuration, Blender's version) and one EXR per view, ``<out>/<id:06d>.exr``
-(format in :mod:`gen.formats.viewfile`). Deterministic; resumable: finished views are
-skipped, and an output folder holding views of other settings is refused
-unless ``--overwrite`` is given. Models: PLY (read in numpy) or the ``.npz``
+(format in :mod:`gen.formats.viewfile`). Reproducible (depth, coordinates and masks
+bit-identical; RGB within one half-float step with Blender 3.4, see the README); resumable:
+finished views that read back whole are skipped, and an output folder holding views of other
+settings or another model (its sha256) is refused unless ``--overwrite`` is given. The folder is
+locked while it is written (``gen/formats/lock.py``); empty views raise RenderError. Models: PLY (read in numpy) or the ``.npz``
 written by ``gen prepare`` (for OBJ, STL, textures and repaired meshes).
 Only bpy, mathutils, numpy, the standard library and the project's
 Blender-safe modules are imported here.

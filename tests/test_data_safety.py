@@ -339,3 +339,53 @@ def test_train_on_a_missing_cuda_writes_nothing(tmp_path, monkeypatch):
     with pytest.raises(ConfError, match="not a torch device"):
         train.main({"device": "gpu0", "iterations": 2, "warmup": 0}, tmp_path / "p.npy", tmp_path / "w")
     assert not (tmp_path / "w").exists()
+
+
+def test_render_scenes_is_locked(tmp_path):
+    from gen import scenes
+    h = _holder(tmp_path / "ds")
+    try:
+        with pytest.raises(OutputError, match=f"process {h.pid}"):
+            scenes.main(scenes.resolve(frames=1), scenes.builtin_models(), tmp_path / "ds", log=io.StringIO())
+        assert not (tmp_path / "ds" / "models").exists()  # nothing written
+    finally:
+        h.kill()
+        h.wait()
+
+
+@pytest.mark.blender
+def test_the_blender_script_run_directly_takes_the_lock(tmp_path, backend):
+    _ply(tmp_path / "block.ply")
+    h = _holder(tmp_path / "v")
+    try:
+        cmd = [backend] if "python" in Path(backend).name else [backend, "-b", "--factory-startup",
+                                                                  "--python-exit-code", "1", "-P"]
+        r = subprocess.run(cmd + [str(REPO / "gen" / "render_views.py"), "--", "--model", "block.ply", "--out", "v",
+                                  *SMALL], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                           env={k: v for k, v in os.environ.items() if k != "PYTHONPATH"})
+        assert r.returncode == 2 and f"process {h.pid}" in r.stderr + r.stdout
+        assert not (tmp_path / "v" / "views.json").exists()
+    finally:
+        h.kill()
+        h.wait()
+
+
+# --- 7. what "reproducible" means for views ------------------------------------------------------------
+
+def _half_steps(a, b):
+    """Per-value distance in half-float steps between two float32 arrays holding half values (>= 0)."""
+    return np.abs(a.astype(np.float16).view(np.int16).astype(np.int64) - b.astype(np.float16).view(np.int16))
+
+
+@pytest.mark.blender
+def test_two_identical_renders_agree_as_the_readme_says(tmp_path, blender_backend):
+    """Depth, object coordinates and masks bit-identical; RGB within one half-float step."""
+    a = _render(blender_backend, procedural.make("can"), tmp_path / "a", level=1)
+    b = _render(blender_backend, procedural.make("can"), tmp_path / "b", level=1)
+    for fa in sorted(a.glob("*.exr")):
+        va, vb = read_view(fa), read_view(b / fa.name)
+        assert va["box"] == vb["box"]
+        np.testing.assert_array_equal(va["mask"], vb["mask"])
+        np.testing.assert_array_equal(va["depth"], vb["depth"])
+        np.testing.assert_array_equal(va["xyz"], vb["xyz"])  # NaN where absent, in both
+        assert _half_steps(va["rgb"], vb["rgb"]).max() <= 1, fa.name
