@@ -2,11 +2,13 @@
 
 Blender-safe: standard library only. Every stage that writes a folder (render-views,
 render-scenes, codebook pool, codebook train) runs its writes inside
-``with output_lock(folder, what):``, which creates ``folder/.lock`` with ``O_CREAT | O_EXCL``
-(so of two writers exactly one wins) holding JSON ``{"pid", "host", "started" (UTC ISO 8601),
+``with output_lock(folder, what):``, which creates ``folder/.lock`` atomically (a hard link of a
+complete temp file, which fails if the lock exists, as ``O_CREAT | O_EXCL`` does: of two writers
+exactly one wins) holding JSON ``{"pid", "host", "started" (UTC ISO 8601),
 "what"}``; the file is removed on exit. A second writer gets :class:`gen.errors.OutputError`
 naming the folder, the holder and what to do. A lock left by a process that is gone (same host,
-``os.kill(pid, 0)`` fails) is taken over with a note on ``log``.
+``os.kill(pid, 0)`` fails) is taken over with a note on ``log``. A lock from another host is never
+taken over (its pid means nothing here): the message says to delete it.
 
 Nesting: the host launcher takes the lock and starts the Blender script, which takes the same
 lock again; it passes ``PATCHVOTE_LOCK_HOLDER=<its pid>`` in the environment, and a lock held by
@@ -65,15 +67,49 @@ def _alive(pid) -> bool:
 
 
 def _create(path: str, what: str) -> bool:
-    """Create the lock file atomically; False if it exists."""
-    try:
-        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-    except FileExistsError:
-        return False
+    """Create the lock file atomically with its whole record; False if it exists.
+
+    The record goes to a temp file first, which is then hard-linked to ``path`` (``link`` fails
+    if ``path`` exists, like ``O_CREAT | O_EXCL``, and a reader never sees a half-written lock)."""
     rec = {"pid": os.getpid(), "host": socket.gethostname(),
            "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "what": what}
-    with os.fdopen(fd, "w") as fh:
-        fh.write(json.dumps(rec))
+    tmp = f"{path}.new-{os.getpid()}"
+    fd = os.open(tmp, os.O_CREAT | os.O_TRUNC | os.O_WRONLY, 0o644)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(json.dumps(rec))
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            raise
+        except OSError:  # a file system without hard links: exclusive create, then write
+            fd2 = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            with os.fdopen(fd2, "w") as fh:
+                fh.write(json.dumps(rec))
+    except FileExistsError:
+        return False
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+    return True
+
+
+def _remove_stale(path: str, rec: dict) -> bool:
+    """Remove the dead writer's lock ``rec`` at ``path``; False if it changed hands meanwhile.
+
+    The file is first renamed aside (atomic: of two processes taking over, one gets it) and
+    checked; a lock that is not the dead one (a live writer's, created since) is put back."""
+    aside = f"{path}.stale-{os.getpid()}"
+    try:
+        os.rename(path, aside)
+    except FileNotFoundError:
+        return False
+    if read_lock(aside) != rec:
+        with contextlib.suppress(FileExistsError):
+            os.link(aside, path)
+        os.unlink(aside)
+        return False
+    os.unlink(aside)
     return True
 
 
@@ -99,10 +135,9 @@ def output_lock(target, what: str, is_file: bool = False, log=sys.stderr):
             yield path  # our parent (the host launcher) holds it for us
             return
         if host == socket.gethostname() and not _alive(pid):
-            print(f"note: {path}: taking over the lock of process {pid} ({rec.get('what')}, started "
-                  f"{rec.get('started')}), which is no longer running", file=log)
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(path)
+            if _remove_stale(path, rec):
+                print(f"note: {path}: taking over the lock of process {pid} ({rec.get('what')}, started "
+                      f"{rec.get('started')}), which is no longer running", file=log)
             continue
         where = f"process {pid} on {host}" if pid is not None else f"an unreadable lock ({rec.get('raw')!r})"
         raise OutputError(
