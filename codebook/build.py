@@ -28,7 +28,8 @@ from . import executors
 from . import index as cbindex
 from . import manifest as mf
 from .entries import check_step
-from .shard import bytes_per_entry, sha256_file, write_shard
+from gen.formats.fileio import sha256_file
+from .shard import bytes_per_entry, write_shard
 
 DEFAULTS = {
     "inputs": "views",          # 'views': inputs are views folders; 'models': mesh files rendered first

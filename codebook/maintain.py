@@ -15,7 +15,8 @@ from gen.formats.fileio import atomic_path
 from . import index as cbindex
 from . import manifest as mf
 from .build import ENTRY_KEYS, write_index
-from .shard import read_shard, sha256_file
+from gen.formats.fileio import sha256_file
+from .shard import read_shard
 
 
 def verify(folder) -> list[str]:

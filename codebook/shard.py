@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.errors import FormatError
-from gen.formats.fileio import atomic_write_bytes
+from gen.formats.fileio import atomic_write_bytes, sha256_file
 
 FORMAT = "patchvote-codebook-shard"
 FORMAT_VERSION = 1
@@ -50,15 +50,6 @@ _NP_DTYPES = {v: k for k, v in _ST_DTYPES.items()}
 def bytes_per_entry(feature_dim: int, feature_dtype: str = "float32") -> int:
     """Bytes one entry takes in a shard (all arrays, header excluded)."""
     return int(feature_dim * np.dtype(feature_dtype).itemsize + (3 + 4 + 3) * 4 + 4 + 2 * 4 + 4)
-
-
-def sha256_file(path) -> str:
-    """Hex sha256 of a file's bytes (read in 1 MiB blocks)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _check(arrays: dict, where: str) -> int:
