@@ -54,6 +54,9 @@ def load_model(path, units: str = "auto", bake_max_edge_mm: float | None = None)
         raise ModelError(f"{path}: model file not found")
     if path.suffix.lower() not in FORMATS:
         raise ModelError(f"{path}: unknown model format {path.suffix!r}; expected one of {', '.join(FORMATS)}")
+    if path.suffix.lower() == ".ply":  # trimesh reads bad counts, indices and colours without a word
+        from .formats.ply import read_ply
+        read_ply(path)
     try:
         loaded = trimesh.load(str(path), process=False, force="mesh")
     except Exception as exc:  # trimesh raises many kinds
@@ -62,6 +65,10 @@ def load_model(path, units: str = "auto", bake_max_edge_mm: float | None = None)
         raise ModelError(f"{path}: the file holds no triangle faces; nothing to render")
     mesh = loaded
     v = np.asarray(mesh.vertices, np.float64)
+    f = np.asarray(mesh.faces)
+    if f.min() < 0 or f.max() >= len(v):
+        raise ModelError(f"{path}: face indices outside 0..{len(v) - 1} (the file has {len(v)} vertices); "
+                         f"export the model again")
     bad = ~np.isfinite(v).all(1)
     if bad.any():
         raise ModelError(f"{path}: {int(bad.sum())} of {len(v)} vertices are NaN or infinite")
@@ -75,6 +82,7 @@ def load_model(path, units: str = "auto", bake_max_edge_mm: float | None = None)
     colors = None
     kind = getattr(mesh.visual, "kind", None)
     if kind == "texture" and getattr(mesh.visual, "uv", None) is not None and mesh.visual.material is not None:
+        _check_texture(path, mesh.visual.material)
         mesh, colors, msg = _bake_texture(mesh, scale, bake_max_edge_mm)
         report.append(msg)
     elif kind == "vertex":
@@ -90,6 +98,22 @@ def load_model(path, units: str = "auto", bake_max_edge_mm: float | None = None)
         report.append("colour: none; the renderer will use a uniform grey")
     verts = np.asarray(mesh.vertices, np.float64) * scale
     return Model(verts, np.asarray(mesh.faces, np.int64), colors, str(path), decided, report)
+
+
+def _check_texture(path: Path, material) -> None:
+    """Refuse a material whose texture image trimesh could not load (a missing or unreadable file)."""
+    image = getattr(material, "image", None)
+    if image is None:
+        image = getattr(material, "baseColorTexture", None)
+    if image is not None:
+        return
+    names = []
+    for mtl in path.parent.glob("*.mtl"):
+        names += [ln.split(None, 1)[1].strip() for ln in mtl.read_text(errors="replace").splitlines()
+                  if ln.strip().lower().startswith("map_kd") and len(ln.split(None, 1)) > 1]
+    raise ModelError(f"{path}: the model has texture coordinates but its texture image "
+                     f"{', '.join(repr(n) for n in names) or '(none named)'} is missing or unreadable; "
+                     f"put the image beside the model (as its .mtl names it) or remove the texture reference")
 
 
 def _bake_texture(mesh, scale: float, max_edge_mm):
@@ -134,6 +158,16 @@ def repair(model: Model, merge_mm: float = 1e-3) -> Model:
     import pymeshlab as ml
     import trimesh
 
+    name = model.source or "model"
+    try:
+        return _repair(model, merge_mm, ml, trimesh, name)
+    except ml.PyMeshLabException as exc:
+        msg = " ".join(str(exc).split())
+        raise ModelError(f"{name}: --repair failed in pymeshlab ({msg}); the mesh may be degenerate: check it "
+                         f"in a mesh editor, or prepare it without --repair") from None
+
+
+def _repair(model: Model, merge_mm: float, ml, trimesh, name: str) -> Model:
     ms = ml.MeshSet()
     kw = {}
     if model.colors is not None:
@@ -147,6 +181,9 @@ def repair(model: Model, merge_mm: float = 1e-3) -> Model:
     ms.meshing_remove_null_faces()
     ms.meshing_remove_duplicate_faces()
     nf1 = ms.current_mesh().face_number()
+    if nf1 == 0:
+        raise ModelError(f"{name}: --repair removed all {nf0} faces (every face is degenerate or a duplicate after "
+                         f"merging vertices closer than {merge_mm:g} mm); check the model's units, or export it again")
     ms.meshing_remove_unreferenced_vertices()
     ms.meshing_re_orient_faces_coherently()
     m = ms.current_mesh()

@@ -23,10 +23,10 @@ from .formats.viewfile import read_view
 
 def prepare(model, output: Path, units: str = "auto", do_repair: bool = False, log=sys.stderr) -> Path:
     """Write ``output/model.npz`` and ``output/model_info.json`` from a mesh file or a Model."""
-    ensure_writable_dir(output)
     m = model if isinstance(model, Model) else load_model(model, units)
     if do_repair:
         m = repair(m)
+    ensure_writable_dir(output)  # after loading: a refused model leaves no folder behind
     for line in m.report:
         print(f"prepare: {line}", file=log)
     info = model_info(m)
