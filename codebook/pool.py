@@ -25,6 +25,7 @@ import numpy as np
 
 from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
+from gen.formats.viewfile import read_views_index
 
 from .patches import extract_patches
 from gen.errors import InputError
@@ -41,7 +42,7 @@ def find_frames(inputs) -> list[tuple[str, Path, int]]:
         p = Path(inp)
         found = []
         if (p / "views.json").is_file():
-            views = json.loads((p / "views.json").read_text())["views"]
+            views = read_views_index(p)["views"]
             found = [("view", p, int(v["id"])) for v in views if (p / v["file"]).exists()]
         else:
             scenes = [p] if (p / "scene_camera.json").is_file() else sorted(
@@ -74,7 +75,7 @@ def load_frame(kind: str, folder: Path, im: int, rng: np.random.Generator, conf:
         return rgb, depth, K, obj
     from gen import sensor
     from gen.formats.viewfile import read_view
-    index = json.loads((folder / "views.json").read_text())
+    index = read_views_index(folder)
     v = read_view(folder / f"{im:06d}.exr")
     K = np.asarray(index["K"], np.float64)
     depth, rgb = v["depth"], v["rgb"]

@@ -1,7 +1,6 @@
 """Pictures a person can check at a glance: view contact sheets and silhouette overlays (PIL)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -35,10 +34,10 @@ def contact_sheet(views_dir, path, n: int = 12, cell: int = 160) -> Path:
     """RGB above depth for ``n`` evenly spaced views of a views folder, cropped around the object."""
     from PIL import Image
 
-    from .formats.viewfile import read_view
+    from .formats.viewfile import read_view, read_views_index
 
     views_dir = Path(views_dir)
-    p = json.loads((views_dir / "views.json").read_text())
+    p = read_views_index(views_dir)
     ids = np.linspace(0, len(p["views"]) - 1, min(n, len(p["views"]))).astype(int)
     tiles = []
     for i in ids:

@@ -36,9 +36,10 @@ import numpy as np  # noqa: E402
 
 from gen import conventions, presets  # noqa: E402
 from gen.command import run  # noqa: E402
-from gen.errors import InputError, RenderError  # noqa: E402
+from gen.errors import FormatError, InputError, RenderError  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
 from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir  # noqa: E402
+from gen.formats.viewfile import read_views_index  # noqa: E402
 from gen.viewplan import crop_box, load_model, plan, same_plan  # noqa: E402
 
 
@@ -58,7 +59,12 @@ def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "
                   "colored": model["colors"] is not None}
     index = output / "views.json"
     if index.exists():
-        old = json.loads(index.read_text())
+        try:
+            old = read_views_index(output)
+        except FormatError:
+            if not overwrite:
+                raise
+            old = {}  # --overwrite replaces an unreadable index
         if not same_plan(old, p):
             if not overwrite:
                 raise FileExistsError(f"{output} holds views rendered with other settings or another model; "

@@ -18,7 +18,7 @@ from .launcher import run_script
 from .conventions import backproject
 from .formats.fileio import atomic_write_bytes, ensure_writable_dir
 from .models import Model, load_model, model_info, repair, save_prepared
-from .formats.viewfile import read_view
+from .formats.viewfile import read_view, read_views_index
 
 
 def prepare(model, output: Path, units: str = "auto", do_repair: bool = False, log=sys.stderr) -> Path:
@@ -42,7 +42,7 @@ def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto"
     output = Path(output)
     index = output / "views.json"
     if index.exists() and not overwrite:
-        done = json.loads(index.read_text())
+        done = read_views_index(output)
         if done.get("complete") and done.get("config") == json.loads(json.dumps(conf)):
             print(f"views: {output} is complete; skipping", file=log)
             return output
@@ -62,7 +62,7 @@ def check(output) -> dict:
     Returns {'views', 'pixels', 'median_mm', 'p99_mm', 'max_mm', 'mask_is_depth', 'mean_bytes'}.
     """
     output = Path(output)
-    p = json.loads((output / "views.json").read_text())
+    p = read_views_index(output)
     K = np.asarray(p["K"])
     errs, sizes, mask_ok = [], [], True
     for v in p["views"]:

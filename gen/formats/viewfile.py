@@ -22,14 +22,94 @@ the object's tight box, so a view stores only the pixels around the object.
 """
 from __future__ import annotations
 
+import json
+import math
+from pathlib import Path
+
 import numpy as np
 
 from ..conventions import linear_to_srgb
+from ..errors import FormatError
 from .exr import ExrError, write_exr
 
 FORMAT = "views-exr/1"
 CHANNELS = {"R": "HALF", "G": "HALF", "B": "HALF", "depth.Z": "FLOAT", "xyz.X": "FLOAT",
             "xyz.Y": "FLOAT", "xyz.Z": "FLOAT", "mask.Y": "HALF"}
+
+
+INDEX = "views.json"
+_REDO = "render the folder again (gen render-views ... --overwrite)"
+
+
+class ViewsIndexError(FormatError):
+    """A ``views.json`` that is not a views index; the message names the file, the view and the key."""
+
+
+def _numbers(where: str, value, n: int) -> np.ndarray:
+    """value as (n,) float64 of finite numbers, else ViewsIndexError naming ``where``."""
+    flat = value if isinstance(value, list) else None
+    if flat is not None and n == 9 and len(flat) == 3 and all(isinstance(r, list) for r in flat):
+        flat = [x for r in flat for x in r]
+    if (flat is None or len(flat) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                  and math.isfinite(x) for x in flat)):
+        raise ViewsIndexError(f"{where}: expected {n} finite numbers, got {json.dumps(value)[:80]}; {_REDO}")
+    return np.asarray(flat, np.float64)
+
+
+def read_views_index(folder) -> dict:
+    """Read and validate ``<folder>/views.json``, the index a view render writes beside its EXRs.
+
+    Returns the parsed dict as written (``K`` 3x3 nested lists, pixels; ``width``, ``height`` int;
+    ``views``: [{'id': int, 'file': '<id:06d>.exr', 'R': 9 floats row-major, 't': 3 floats mm, ...}];
+    ``config``, ``complete`` ...). Raises ViewsIndexError (a FormatError) naming the file and, for a
+    bad view, its id: malformed JSON, not an object, missing keys, K that is not an intrinsic
+    matrix, a view without R or t, an R that is not a rotation.
+    """
+    from ..conventions import check_intrinsics
+
+    path = Path(folder) / INDEX
+    if not path.is_file():
+        raise ViewsIndexError(f"{path}: not found; {Path(folder)} is not a views folder (render one with "
+                              f"gen render-views)")
+    try:
+        p = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ViewsIndexError(f"{path}: not valid JSON ({exc}); {_REDO}") from None
+    if not isinstance(p, dict):
+        raise ViewsIndexError(f"{path}: expected a JSON object with K, width, height and views, "
+                              f"got a {type(p).__name__}; {_REDO}")
+    missing = [k for k in ("K", "width", "height", "views") if k not in p]
+    if missing:
+        raise ViewsIndexError(f"{path}: missing keys {missing}; {_REDO}")
+    for k in ("width", "height"):
+        if not isinstance(p[k], int) or isinstance(p[k], bool) or p[k] < 1:
+            raise ViewsIndexError(f"{path}: {k} must be a positive integer, got {p[k]!r}; {_REDO}")
+    K = _numbers(f"{path}: K", p["K"], 9).reshape(3, 3)
+    try:
+        check_intrinsics(K, p["width"], p["height"])
+    except ValueError as exc:
+        raise ViewsIndexError(f"{path}: {exc}; {_REDO}") from None
+    if not isinstance(p["views"], list):
+        raise ViewsIndexError(f"{path}: views must be a list, got a {type(p['views']).__name__}; {_REDO}")
+    for i, v in enumerate(p["views"]):
+        if not isinstance(v, dict):
+            raise ViewsIndexError(f"{path}: views[{i}] must be an object, got {json.dumps(v)[:60]}; {_REDO}")
+        vid = v.get("id")
+        if not isinstance(vid, int) or isinstance(vid, bool) or vid < 0:
+            raise ViewsIndexError(f"{path}: views[{i}] has id {vid!r}, expected a non-negative integer; {_REDO}")
+        where = f"{path}: view {vid}"
+        gone = [k for k in ("file", "R", "t") if k not in v]
+        if gone:
+            raise ViewsIndexError(f"{where} lacks {gone}; {_REDO}")
+        f = v["file"]
+        if not isinstance(f, str) or not f.endswith(".exr") or Path(f).name != f:
+            raise ViewsIndexError(f"{where}: file must be a plain file name ending in .exr, got {f!r}; {_REDO}")
+        R = _numbers(f"{where} R", v["R"], 9).reshape(3, 3)
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+            raise ViewsIndexError(f"{where}: R is not a rotation matrix (R R^T != I or det < 0: "
+                                  f"{np.round(R, 4).tolist()}); {_REDO}")
+        _numbers(f"{where} t", v["t"], 3)
+    return p
 
 
 def blender_layers(channels: dict, path="render") -> dict:
