@@ -31,7 +31,7 @@ from torch import nn
 from codebook.patches import PATCH_SIZE, patch_params
 from gen.conventions import check_shape
 from gen.formats.fileio import new_file_mode
-from gen.errors import DescriptorError
+from gen.errors import DescriptorError, InputError
 
 FORMAT = "patchvote-descriptor"
 FORMAT_VERSION = 1
@@ -125,10 +125,27 @@ class Descriptor(nn.Module):
         return out
 
 
-def _as_patches(name: str, patches) -> np.ndarray:
+RANGE_TOLERANCE = 1e-3  # patches may overshoot [-1, 1] by this much (resampling round-off)
+
+
+def _as_patches(name: str, patches, in_range: bool = True) -> np.ndarray:
+    """(N, 4, 32, 32) float32 numpy of finite values, in [-1, 1] (within :data:`RANGE_TOLERANCE`)
+    unless ``in_range`` is False, else InputError saying how many patches are off and the range found."""
     if isinstance(patches, torch.Tensor):
         patches = patches.detach().cpu().numpy()
-    return check_shape(name, patches, (None,) + PATCH_SHAPE, np.float32)
+    x = check_shape(name, patches, (None,) + PATCH_SHAPE, np.float32)
+    fin = np.isfinite(x)
+    off = ~fin
+    if in_range:
+        off = off | (np.abs(np.where(fin, x, 0)) > 1 + RANGE_TOLERANCE)
+    off = off.any(axis=(1, 2, 3))
+    if off.any():
+        lo, hi = (float(f(x[fin])) if fin.any() else float("nan") for f in (np.min, np.max))
+        raise InputError(f"{name}: {int(off.sum())} of {len(x)} patches hold NaN/infinite values "
+                         f"({int((~fin).sum())} values) or values outside [-1, 1] (finite range found "
+                         f"[{lo:.4g}, {hi:.4g}]); cut them with codebook.patches.extract_patches, which "
+                         f"normalises to [-1, 1]")
+    return x
 
 
 def count_macs(fn, input_shape: tuple) -> int:
@@ -316,6 +333,11 @@ def load_descriptor(path=None, architecture: str | None = None, feature_dim: int
         if tuple(tensors[k].shape) != tuple(v.shape) or tensors[k].dtype != v.dtype:
             raise DescriptorError(f"{path}: tensor {k!r} is {tuple(tensors[k].shape)} {tensors[k].dtype}, "
                              f"{arch} expects {tuple(v.shape)} {v.dtype}")
+    for k, v in tensors.items():
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            n = int((~torch.isfinite(v)).sum())
+            raise DescriptorError(f"{path}: tensor {k!r} holds {n} NaN or infinite values of {v.numel()}; the "
+                                  f"weights are broken (a diverged training run?): train again or use other weights")
     model.load_state_dict(tensors, strict=True)
     if "feature_mean" in meta:
         try:

@@ -39,7 +39,7 @@ class PCA(Descriptor):
         method: 'gram' (n x n Gram matrix, for N < 4096), 'covariance' (4096 x 4096,
         for any N) or 'auto'. Returns self, fitted.
         """
-        x = _as_patches("patches", patches)
+        x = _as_patches("patches", patches, in_range=False)  # any finite data can be fitted
         n = len(x)
         if n <= self.feature_dim:
             raise DescriptorError(f"patches: PCA-{self.feature_dim} needs more than {self.feature_dim} "

@@ -17,6 +17,7 @@ the inputs, the configuration and the patch count per frame.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -25,13 +26,40 @@ import numpy as np
 
 from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
+from gen.formats.bop import read_scene_camera
 from gen.formats.viewfile import read_views_index
 
 from .patches import extract_patches
-from gen.errors import InputError
+from gen.errors import ConfError, FormatError, InputError
 
 DEFAULTS = {"patches_per_frame": 1000, "object_share": 0.5, "max_frames": None, "seed": 0,
             "metric_size_mm": 50.0, "view_sensor": True}
+
+
+def check_conf(c: dict) -> dict:
+    """Refuse pool settings out of range (ConfError naming the key and value); returns ``c``."""
+    def bad(k, want):
+        raise ConfError(f"pool setting {k}={json.dumps(c[k])}: expected {want}; fix --set {k}=...")
+
+    def integer(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    if not integer(c["patches_per_frame"]) or c["patches_per_frame"] < 1:
+        bad("patches_per_frame", "a whole number >= 1")
+    if not number(c["object_share"]) or not 0 <= c["object_share"] <= 1:
+        bad("object_share", "a number in [0, 1] (the share of patches on annotated objects)")
+    if c["max_frames"] is not None and (not integer(c["max_frames"]) or c["max_frames"] < 1):
+        bad("max_frames", "null (every frame) or a whole number >= 1")
+    if not integer(c["seed"]) or c["seed"] < 0:
+        bad("seed", "a whole number >= 0")
+    if not number(c["metric_size_mm"]) or c["metric_size_mm"] <= 0:
+        bad("metric_size_mm", "a patch size in mm > 0")
+    if not isinstance(c["view_sensor"], bool):
+        bad("view_sensor", "true or false")
+    return c
 
 
 def find_frames(inputs) -> list[tuple[str, Path, int]]:
@@ -48,8 +76,8 @@ def find_frames(inputs) -> list[tuple[str, Path, int]]:
             scenes = [p] if (p / "scene_camera.json").is_file() else sorted(
                 s.parent for s in p.glob("**/scene_camera.json"))
             for s in scenes:
-                cams = json.loads((s / "scene_camera.json").read_text())
-                found += [("bop", s, int(k)) for k in sorted(cams, key=int)
+                cams = read_scene_camera(s / "scene_camera.json")
+                found += [("bop", s, int(k)) for k in sorted(cams)
                           if (s / "depth" / f"{int(k):06d}.png").exists() and (s / "rgb" / f"{int(k):06d}.png").exists()]
         if not found:
             raise InputError(f"{p}: no usable RGB-D frames (expected a BOP scene with rgb/ and depth/, a BOP "
@@ -62,10 +90,13 @@ def load_frame(kind: str, folder: Path, im: int, rng: np.random.Generator, conf:
     """(rgb (H, W, 3) uint8, depth (H, W) float32 mm, K (3, 3), object mask (H, W) bool or None)."""
     from gen.formats.png import read_png
     if kind == "bop":
-        cam = json.loads((folder / "scene_camera.json").read_text())[str(im)]
-        K = np.asarray(cam["cam_K"], np.float64).reshape(3, 3)
+        cam = read_scene_camera(folder / "scene_camera.json")[im]
+        K = cam["K"]
         rgb = read_png(folder / "rgb" / f"{im:06d}.png")[..., :3]
-        depth = read_png(folder / "depth" / f"{im:06d}.png").astype(np.float32) * float(cam.get("depth_scale", 1.0))
+        depth = read_png(folder / "depth" / f"{im:06d}.png").astype(np.float32) * cam["depth_scale"]
+        if depth.ndim != 2 or rgb.shape[:2] != depth.shape:
+            raise FormatError(f"{folder}: frame {im}: depth/{im:06d}.png is {_size(depth)} but rgb/{im:06d}.png is "
+                              f"{_size(rgb)}; a frame's depth and colour must have the same size (one-channel depth)")
         masks = sorted((folder / "mask_visib").glob(f"{im:06d}_*.png")) if (folder / "mask_visib").is_dir() else []
         obj = None
         if masks:
@@ -87,6 +118,10 @@ def load_frame(kind: str, folder: Path, im: int, rng: np.random.Generator, conf:
     return rgb, depth, K, v["mask"]
 
 
+def _size(a: np.ndarray) -> str:
+    return f"{a.shape[1]}x{a.shape[0]}" + ("" if a.ndim == 2 else f"x{a.shape[2]}")
+
+
 def sample_centres(depth, obj, n: int, share: float, rng: np.random.Generator) -> np.ndarray:
     """(m, 2) int64 (u, v) pixel centres with depth, ``share`` of them on ``obj`` (if given)."""
     valid = depth > 0
@@ -104,7 +139,7 @@ def sample_centres(depth, obj, n: int, share: float, rng: np.random.Generator) -
 
 def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) -> Path:
     """Cut the pool; returns the .npy path. Skips the work if ``output`` exists with the same record."""
-    c = merge(DEFAULTS, conf, "pool")
+    c = check_conf(merge(DEFAULTS, conf, "pool"))
     output = Path(output)
     frames = find_frames(inputs)
     if c["max_frames"]:
@@ -130,6 +165,11 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) ->
             rgb, depth, K, obj = load_frame(kind, folder, im, rng, c)
             centres = sample_centres(depth, obj, n, float(c["object_share"]), rng)
             patches, _ = extract_patches(rgb, depth, K, centres, c["metric_size_mm"])
+            bad = int((~np.isfinite(patches)).any(axis=(1, 2, 3)).sum())
+            if bad:
+                src = folder / f"{im:06d}.exr" if kind == "view" else folder / "rgb" / f"{im:06d}.png"
+                raise FormatError(f"{src}: frame {im} gives {bad} patches with NaN or infinite values (colour or "
+                                  f"depth not finite); fix or leave out this input")
             arr[pos:pos + len(patches)] = patches
             pos += len(patches)
             counts.append(int(len(patches)))

@@ -46,7 +46,7 @@ from codebook.picture import reconstruction_sheet
 from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
 from gen.preview import save_png
-from gen.errors import InputError
+from gen.errors import FormatError, InputError
 
 DEFAULTS = {
     "architecture": "cae", "feature_dim": 128, "widths": None, "hidden": None, "decoder_widths": None,
@@ -106,16 +106,43 @@ def learning_rate(c: dict, step: int) -> float:
 
 
 def open_inputs(inputs) -> list[np.ndarray]:
-    """inputs: .npy paths of (N, 4, 32, 32) float32 patches. Returns their memory maps."""
+    """inputs: .npy paths of (N, 4, 32, 32) float32 patches in [-1, 1]. Returns their memory maps.
+
+    Raises FormatError naming the file for one that is not a plain .npy array (truncated, a
+    pickle, an .npz, object dtype; never unpickled), of another shape or dtype, or whose
+    patches hold NaN or values outside [-1, 1] (scanned in chunks)."""
     arrays = []
     for p in [inputs] if isinstance(inputs, (str, Path)) else list(inputs):
-        a = np.load(p, mmap_mode="r")
+        if not Path(p).is_file():
+            raise FileNotFoundError(f"{p}: no such pool file; cut one with codebook pool")
+        try:
+            a = np.load(p, mmap_mode="r", allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            why = ("pickled or foreign data, which patchvote never unpickles" if "pickle" in str(exc)
+                   else " ".join(str(exc).split()))
+            raise FormatError(f"{p}: not a readable .npy array of patches ({why}); cut the pool again with "
+                              f"codebook pool") from None
+        if not isinstance(a, np.ndarray):
+            raise FormatError(f"{p}: holds an .npz archive, not one .npy array of patches; give the pool's .npy")
         if a.ndim != 4 or a.shape[1:] != PATCH_SHAPE or a.dtype != np.float32:
             raise InputError(f"{p}: expected (N, 4, 32, 32) float32 patches, got {a.shape} {a.dtype}")
+        _check_values(p, a)
         arrays.append(a)
     if not arrays or sum(len(a) for a in arrays) == 0:
         raise InputError("inputs: no patches")
     return arrays
+
+
+def _check_values(path, a: np.ndarray, chunk: int = 4096, tol: float = 1e-3) -> None:
+    nan = out = 0
+    for i in range(0, len(a), chunk):
+        x = np.asarray(a[i:i + chunk])
+        fin = np.isfinite(x)
+        nan += int((~fin).any(axis=(1, 2, 3)).sum())
+        out += int((fin & (np.abs(x) > 1 + tol)).any(axis=(1, 2, 3)).sum())
+    if nan or out:
+        raise FormatError(f"{path}: {nan} of {len(a)} patches hold NaN or infinite values and {out} hold values "
+                          f"outside [-1, 1]; cut the pool again with codebook pool (patches are normalised to [-1, 1])")
 
 
 def _describe(inputs, arrays) -> list:

@@ -9,6 +9,7 @@ and plain integers (as strings) in JSON keys; boxes are (x, y, width, height) in
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -29,20 +30,80 @@ def _load(path) -> dict:
         raise BopError(f"{path}: file not found")
     try:
         return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise BopError(f"{path}: not valid JSON ({exc})") from exc
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BopError(f"{path}: not valid JSON ({exc}); write the file again") from None
+
+
+def _kind(v) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean"}.get(type(v), type(v).__name__)
+
+
+def _obj(path, where: str, value) -> dict:
+    if not isinstance(value, dict):
+        raise BopError(f"{path}: {where} must be a JSON object, got {_kind(value)} ({json.dumps(value)[:60]})")
+    return value
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _number(path, key: str, value, lo: float | None = None, integer: bool = False) -> float:
+    """A finite JSON number (an int if ``integer``), > ``lo`` when given; else BopError naming the key."""
+    if not _is_number(value) or (integer and not (isinstance(value, int) or float(value).is_integer())):
+        raise BopError(f"{path}: {key} must be a finite {'integer' if integer else 'number'}, "
+                       f"got {json.dumps(value)[:60]}")
+    if lo is not None and not value > lo:
+        raise BopError(f"{path}: {key} must be > {lo:g}, got {value}")
+    return int(value) if integer else float(value)
 
 
 def _matrix(path, key, value, shape) -> np.ndarray:
-    a = np.asarray(value, np.float64)
-    if a.size != int(np.prod(shape)):
-        raise BopError(f"{path}: {key} has {a.size} values, expected {int(np.prod(shape))}")
-    return a.reshape(shape)
+    n = int(np.prod(shape))
+    flat = value
+    while isinstance(flat, list) and flat and all(isinstance(r, list) for r in flat):
+        flat = [x for r in flat for x in r]
+    if not isinstance(flat, list) or not all(_is_number(x) for x in flat):
+        raise BopError(f"{path}: {key} must be a list of {n} finite numbers, got {json.dumps(value)[:80]}")
+    if len(flat) != n:
+        raise BopError(f"{path}: {key} has {len(flat)} values, expected {n}")
+    return np.asarray(flat, np.float64).reshape(shape)
 
 
-def _ids(path, d: dict) -> dict:
+def _rotation(path, key, value) -> np.ndarray:
+    """A row-major 3x3 rotation (annotations keep a few digits: |R R^T - I| <= 0.02, det > 0)."""
+    R = _matrix(path, key, value, (3, 3))
+    if not np.allclose(R @ R.T, np.eye(3), atol=0.02) or np.linalg.det(R) <= 0:
+        raise BopError(f"{path}: {key} is not a rotation matrix (R R^T != I or det <= 0: "
+                       f"{np.round(R, 4).tolist()}); fix the annotation")
+    return R
+
+
+def _intrinsics(path, key, value) -> np.ndarray:
+    K = _matrix(path, key, value, (3, 3))
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise BopError(f"{path}: {key} has focal lengths fx={K[0, 0]:g} fy={K[1, 1]:g}; both must be > 0 "
+                       f"(cam_K is row-major [fx, 0, cx, 0, fy, cy, 0, 0, 1])")
+    if not np.allclose(K[2], [0, 0, 1]) or abs(K[1, 0]) > 1e-9:
+        raise BopError(f"{path}: {key} is not a pinhole matrix (row-major [fx, 0, cx, 0, fy, cy, 0, 0, 1]), got "
+                       f"{K.reshape(-1).tolist()}")
+    return K
+
+
+def depth_scale(path, key: str, value) -> float:
+    """A BOP ``depth_scale`` (mm per depth PNG unit): a number in [0.01, 100]; a metre-like or
+    negative scale raises BopError naming ``key``."""
+    s = _number(path, key, value)
+    if not 0.01 <= s <= 100:
+        why = "metres-like (BOP depth is in mm)" if 0 < s < 0.01 else "out of range"
+        raise BopError(f"{path}: {key} {s:g} is {why}; depth_scale gives millimetres per depth PNG unit "
+                       f"(1.0 or 0.1 in BOP datasets), so it must lie in [0.01, 100]")
+    return s
+
+
+def _ids(path, d) -> dict:
     out = {}
-    for k, v in d.items():
+    for k, v in _obj(path, "the top level", d).items():
         try:
             out[int(k)] = v
         except ValueError:
@@ -52,32 +113,43 @@ def _ids(path, d: dict) -> dict:
 
 def read_camera(path) -> dict:
     """Dataset ``camera.json``. Returns {'K': (3, 3) float64, 'width', 'height', 'depth_scale'}."""
-    d = _load(path)
+    d = _obj(path, "the top level", _load(path))
     for k in ("fx", "fy", "cx", "cy", "width", "height"):
         if k not in d:
             raise BopError(f"{path}: missing field {k!r}")
-    K = np.array([[d["fx"], 0.0, d["cx"]], [0.0, d["fy"], d["cy"]], [0.0, 0.0, 1.0]])
+    fx, fy, cx, cy = (_number(path, k, d[k]) for k in ("fx", "fy", "cx", "cy"))
+    W, H = (_number(path, k, d[k], 0, integer=True) for k in ("width", "height"))
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     try:
-        check_intrinsics(K, d["width"], d["height"])
+        check_intrinsics(K, W, H)
     except ValueError as exc:
         raise BopError(f"{path}: {exc}") from exc
-    return {"K": K, "width": int(d["width"]), "height": int(d["height"]),
-            "depth_scale": float(d.get("depth_scale", 1.0))}
+    return {"K": K, "width": W, "height": H, "depth_scale": depth_scale(path, "depth_scale", d.get("depth_scale", 1.0))}
 
 
 def read_scene_camera(path) -> dict:
     """``scene_camera.json``: {im_id: {'K': (3, 3), 'depth_scale': float, optional 'R_w2c', 't_w2c' (mm)}}."""
     out = {}
     for im, e in _ids(path, _load(path)).items():
+        _obj(path, f"image {im}", e)
         if "cam_K" not in e:
             raise BopError(f"{path}: image {im} lacks 'cam_K'")
-        rec = {"K": _matrix(path, f"[{im}].cam_K", e["cam_K"], (3, 3)),
-               "depth_scale": float(e.get("depth_scale", 1.0))}
+        rec = {"K": _intrinsics(path, f"[{im}].cam_K", e["cam_K"]),
+               "depth_scale": depth_scale(path, f"[{im}].depth_scale", e.get("depth_scale", 1.0))}
         if "cam_R_w2c" in e:
-            rec["R_w2c"] = _matrix(path, f"[{im}].cam_R_w2c", e["cam_R_w2c"], (3, 3))
+            rec["R_w2c"] = _rotation(path, f"[{im}].cam_R_w2c", e["cam_R_w2c"])
+            if "cam_t_w2c" not in e:
+                raise BopError(f"{path}: image {im} has cam_R_w2c but lacks 'cam_t_w2c'")
             rec["t_w2c"] = _matrix(path, f"[{im}].cam_t_w2c", e["cam_t_w2c"], (3,))
         out[im] = rec
     return out
+
+
+def _list(path, where: str, value) -> list:
+    if not isinstance(value, list):
+        raise BopError(f"{path}: {where} must be a JSON list of instances, got {_kind(value)} "
+                       f"({json.dumps(value)[:60]})")
+    return value
 
 
 def read_scene_gt(path) -> dict:
@@ -85,11 +157,13 @@ def read_scene_gt(path) -> dict:
     out = {}
     for im, lst in _ids(path, _load(path)).items():
         recs = []
-        for j, e in enumerate(lst):
+        for j, e in enumerate(_list(path, f"image {im}", lst)):
+            _obj(path, f"image {im} instance {j}", e)
             for k in ("obj_id", "cam_R_m2c", "cam_t_m2c"):
                 if k not in e:
                     raise BopError(f"{path}: image {im} instance {j} lacks {k!r}")
-            recs.append({"obj_id": int(e["obj_id"]), "R": _matrix(path, f"[{im}][{j}].cam_R_m2c", e["cam_R_m2c"], (3, 3)),
+            recs.append({"obj_id": _number(path, f"[{im}][{j}].obj_id", e["obj_id"], 0, integer=True),
+                         "R": _rotation(path, f"[{im}][{j}].cam_R_m2c", e["cam_R_m2c"]),
                          "t": _matrix(path, f"[{im}][{j}].cam_t_m2c", e["cam_t_m2c"], (3,))})
         out[im] = recs
     return out
@@ -97,15 +171,35 @@ def read_scene_gt(path) -> dict:
 
 def read_scene_gt_info(path) -> dict:
     """``scene_gt_info.json``: {im_id: [{'bbox_obj': (x, y, w, h), 'bbox_visib', 'px_count_all', ...}]}."""
-    return {im: [dict(e) for e in lst] for im, lst in _ids(path, _load(path)).items()}
+    out = {}
+    for im, lst in _ids(path, _load(path)).items():
+        recs = []
+        for j, e in enumerate(_list(path, f"image {im}", lst)):
+            _obj(path, f"image {im} instance {j}", e)
+            for k in ("bbox_obj", "bbox_visib"):
+                if k in e:
+                    _matrix(path, f"[{im}][{j}].{k}", e[k], (4,))
+            for k in ("px_count_all", "px_count_valid", "px_count_visib"):
+                if k in e:
+                    _number(path, f"[{im}][{j}].{k}", e[k], -1, integer=True)
+            if "visib_fract" in e:
+                _number(path, f"[{im}][{j}].visib_fract", e["visib_fract"])
+            recs.append(dict(e))
+        out[im] = recs
+    return out
 
 
 def read_models_info(path) -> dict:
     """``models_info.json``: {obj_id: {'diameter': mm, 'min_x', ..., 'size_z', optional symmetries}}."""
     out = {}
     for oid, e in _ids(path, _load(path)).items():
+        _obj(path, f"object {oid}", e)
         if "diameter" not in e:
             raise BopError(f"{path}: object {oid} lacks 'diameter'")
+        _number(path, f"[{oid}].diameter", e["diameter"], 0)
+        for k in ("min_x", "min_y", "min_z", "size_x", "size_y", "size_z"):
+            if k in e:
+                _number(path, f"[{oid}].{k}", e[k])
         out[oid] = dict(e)
     return out
 
