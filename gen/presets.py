@@ -7,7 +7,11 @@ stage's defaults updated by ``PRESETS[NAME]``, a named partial configuration, th
 """
 from __future__ import annotations
 
+import json
+import math
+
 from .conf import resolve as resolve_conf
+from .errors import ConfError
 
 # LineMOD / LM-O Kinect intrinsics (BOP ``camera.json`` of lm and lmo).
 LINEMOD_K = [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]]
@@ -50,8 +54,124 @@ PRESETS = {
 
 def resolve(preset: str = "default", **overrides) -> dict:
     """:data:`RENDER_VIEWS`, updated by :data:`PRESETS` ``[preset]``, then by the explicit
-    overrides (None values are "not given")."""
-    return resolve_conf(RENDER_VIEWS, PRESETS, preset, overrides, "render")
+    overrides (None values are "not given"); values out of range raise ConfError
+    (:func:`check_views`)."""
+    return check_views(resolve_conf(RENDER_VIEWS, PRESETS, preset, overrides, "render"))
+
+
+MIN_IMAGE = 32  # pixels: the smallest width or height a render accepts
+
+# conf keys the command lines set with a flag (add_view_flags, add_scene_flags)
+_FLAGS = {"level": "--level", "radii": "--radii", "inplane": "--inplane", "width": "--width", "height": "--height",
+          "K": "--K", "threads": "--threads", "frames": "--frames", "scene_id": "--scene-id", "seed": "--seed",
+          "samples": "--samples"}
+
+
+def _refuse(key: str, value, want: str):
+    """ConfError: ``--flag VALUE (setting key=VALUE): expected WANT; ...``."""
+    setting = f"setting {key}={json.dumps(value)}"
+    if key in _FLAGS:
+        shown = " ".join(json.dumps(v) for v in value) if isinstance(value, list) else json.dumps(value)
+        setting = f"{_FLAGS[key]} {shown} ({setting})"
+    raise ConfError(f"{setting}: expected {want}; give a value in that range")
+
+
+def _integer(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_int(c, key, lo, hi=None):
+    v = c[key]
+    if not _integer(v) or v < lo or (hi is not None and v > hi):
+        _refuse(key, v, f"a whole number >= {lo}" + ("" if hi is None else f" and <= {hi}"))
+
+
+def _check_num(c, key, lo, strict=False, hi=None):
+    v = c[key]
+    if not _number(v) or (v <= lo if strict else v < lo) or (hi is not None and v > hi):
+        _refuse(key, v, f"a finite number {'>' if strict else '>='} {lo:g}" + ("" if hi is None else f" and <= {hi:g}"))
+
+
+def _check_camera(c):
+    for k in ("width", "height"):
+        if not _integer(c[k]) or c[k] < MIN_IMAGE:
+            _refuse(k, c[k], f"a whole number of pixels >= {MIN_IMAGE}")
+    K = c["K"]
+    flat = [x for row in K for x in row] if isinstance(K, list) and all(isinstance(r, list) for r in K) else None
+    if flat is None or len(K) != 3 or len(flat) != 9 or not all(_number(x) for x in flat):
+        _refuse("K", K, "a 3x3 matrix of finite numbers, FX FY CX CY on the command line")
+    fx, fy, cx, cy = flat[0], flat[4], flat[2], flat[5]
+    if fx <= 0 or fy <= 0:
+        _refuse("K", [fx, fy, cx, cy], "focal lengths FX and FY > 0 (pixels)")
+    if not (-c["width"] <= cx <= 2 * c["width"] and -c["height"] <= cy <= 2 * c["height"]):
+        _refuse("K", [fx, fy, cx, cy], f"a principal point CX CY near the {c['width']}x{c['height']} image")
+
+
+def check_views(c: dict) -> dict:
+    """Refuse a view-rendering conf with values out of range (ConfError naming the flag and the
+    value, e.g. ``--radii nan``). Returns ``c``."""
+    _check_int(c, "level", 0, 7)
+    for k, want in (("radii", "camera distances in mm, finite and > 0"), ("inplane", "finite angles in degrees")):
+        v = c[k]
+        if (not isinstance(v, list) or not v or not all(_number(x) for x in v)
+                or (k == "radii" and not all(x > 0 for x in v))):
+            _refuse(k, v, f"one or more {want}")
+    if not isinstance(c["hemisphere"], bool):
+        _refuse("hemisphere", c["hemisphere"], "true or false")
+    ce = c["centre"]
+    if ce not in ("bbox", "origin") and not (isinstance(ce, list) and len(ce) == 3 and all(_number(x) for x in ce)):
+        _refuse("centre", ce, "'bbox', 'origin' or [x, y, z] in mm")
+    if c["poses"] is not None and (not isinstance(c["poses"], list) or not c["poses"]
+                                   or not all(isinstance(p, dict) and "R" in p and "t" in p for p in c["poses"])):
+        _refuse("poses", c["poses"], "a non-empty list of {'R': 9 numbers, 't': 3 numbers (mm)}")
+    _check_camera(c)
+    for k in ("ambient", "diffuse", "grey"):
+        _check_num(c, k, 0.0)
+    _check_num(c, "filter_width", 0.0, strict=True)
+    _check_int(c, "seed", 0)
+    _check_int(c, "threads", 0)
+    _check_int(c, "crop_margin", 0)
+    _check_int(c, "exr_level", 0, 9)
+    if not isinstance(c["crop"], bool):
+        _refuse("crop", c["crop"], "true or false")
+    return c
+
+
+def check_scenes(c: dict) -> dict:
+    """Refuse a scene-rendering conf with values out of range (ConfError naming the flag and the
+    value, e.g. ``--frames 0``). Returns ``c``."""
+    _check_int(c, "frames", 1)
+    _check_int(c, "scene_id", 0, 999999)
+    _check_int(c, "seed", 0)
+    _check_int(c, "samples", 1)
+    _check_int(c, "bounces", 0)
+    _check_int(c, "retries", 1)
+    _check_int(c, "threads", 0)
+    _check_camera(c)
+    _check_num(c, "filter_width", 0.0, strict=True)
+    _check_num(c, "light_scale", 0.0, strict=True)
+    _check_num(c, "depth_scale", 0.01, hi=100.0)
+    if not isinstance(c["sensor"], bool):
+        _refuse("sensor", c["sensor"], "true or false")
+    lay = c["layout"]
+    for k, lo in (("targets", 1), ("instances", 1), ("distractors", 0), ("clutter", 0)):
+        v = lay[k]
+        if not _integer(v) or v < lo:
+            _refuse(f"layout.{k}", v, f"a whole number >= {lo}")
+    if not _number(lay["min_visib"]) or not 0 <= lay["min_visib"] <= 1:
+        _refuse("layout.min_visib", lay["min_visib"], "a visible fraction in [0, 1]")
+    if not _number(lay["area"]) or lay["area"] <= 0:
+        _refuse("layout.area", lay["area"], "a table side in mm > 0")
+    for k, lo in (("distance", 0.0), ("elevation", -90.0)):
+        v = lay[k]
+        if not (isinstance(v, list) and len(v) == 2 and all(_number(x) for x in v) and lo < v[0] <= v[1]
+                and (k != "elevation" or v[1] <= 90)):
+            _refuse(f"layout.{k}", v, f"[low, high] with {lo:g} < low <= high" + (" <= 90 degrees" if k == "elevation" else " mm"))
+    return c
 
 
 def K_from_flags(fx_fy_cx_cy):
@@ -163,4 +283,4 @@ def resolve_scenes(preset: str | None = None, **overrides) -> dict:
         K[0][0], K[0][2] = K[0][0] * sx, (K[0][2] + 0.5) * sx - 0.5
         K[1][1], K[1][2] = K[1][1] * sy, (K[1][2] + 0.5) * sy - 0.5
         conf["K"] = K
-    return conf
+    return check_scenes(conf)

@@ -133,10 +133,19 @@ def parse_args(argv):
 def cli(argv=None) -> int:
     from gen.blender.runtime import blender_argv
     a = parse_args(blender_argv() if argv is None else argv)
+    return run("render_views", _from_flags, a)
+
+
+def _from_flags(a) -> Path:
+    """Resolve the flags' conf (bad values raise ConfError inside the wrapper) and render."""
     poses = None
     if a.poses:
-        with open(a.poses) as fh:
-            poses = json.load(fh)
+        try:
+            with open(a.poses) as fh:
+                poses = json.load(fh)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"--poses {a.poses}: not valid JSON ({exc}); give a JSON list of "
+                             f"{{'R': 9 floats, 't': 3 floats mm}}") from None
     K = presets.K_from_flags(a.K)
     if a.config_json:
         conf = presets.resolve("default", **json.loads(a.config_json))
@@ -144,7 +153,7 @@ def cli(argv=None) -> int:
         conf = presets.resolve(a.preset, level=a.level, radii=a.radii, inplane=a.inplane, hemisphere=a.hemisphere,
                                width=a.width, height=a.height, K=K, threads=a.threads,
                                crop=False if a.no_crop else None, poses=poses)
-    return run("render_views", main, conf, a.model, a.out, overwrite=a.overwrite, units=a.units)
+    return main(conf, a.model, a.out, overwrite=a.overwrite, units=a.units)
 
 
 if __name__ == "__main__":
