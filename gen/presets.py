@@ -108,7 +108,8 @@ def _check_camera(c):
     if fx <= 0 or fy <= 0:
         _refuse("K", [fx, fy, cx, cy], "focal lengths FX and FY > 0 (pixels)")
     if not (-c["width"] <= cx <= 2 * c["width"] and -c["height"] <= cy <= 2 * c["height"]):
-        _refuse("K", [fx, fy, cx, cy], f"a principal point CX CY near the {c['width']}x{c['height']} image")
+        _refuse("K", [fx, fy, cx, cy], f"a principal point CX CY near the {c['width']}x{c['height']} "
+                f"image (give --K FX FY CX CY for this image size)")
 
 
 def check_views(c: dict) -> dict:

@@ -1,0 +1,132 @@
+"""Shared pieces of the bad-input suite (issue 9, section 2): small valid inputs to break, and
+the checks every case makes.
+
+Every case builds a bad input in ``tmp_path`` from a small valid one and asserts the exception
+type (API) or exit code 2 with exactly one stderr line ``prog: error: ...`` (CLI), that the
+message names the culprit (file, view, frame, flag and value), and that nothing a later run
+would trust is left behind (:func:`assert_nothing_trusted`).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gen import presets, viewplan
+
+# a closed tetrahedron, mm, with vertex colours (uchar)
+VERTS = np.array([[0, 0, 0], [60, 0, 0], [0, 60, 0], [0, 0, 60]], np.float64)
+FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], np.int64)
+COLORS = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [128, 128, 128]])
+
+
+def ascii_ply(verts=VERTS, faces=FACES, colors=COLORS, n_verts=None, n_faces=None, color_type="uchar",
+              extra_lines=(), vertex_lines=None, face_lines=None) -> str:
+    """An ASCII PLY; the counts in the header may be given to disagree with the data."""
+    head = ["ply", "format ascii 1.0", f"element vertex {len(verts) if n_verts is None else n_verts}",
+            "property float x", "property float y", "property float z"]
+    if colors is not None:
+        head += [f"property {color_type} {c}" for c in ("red", "green", "blue")]
+    head += [f"element face {len(faces) if n_faces is None else n_faces}",
+             "property list uchar int vertex_indices", "end_header"]
+    if vertex_lines is None:
+        vertex_lines = [" ".join(f"{x:g}" for x in v) + ("" if colors is None else " " + " ".join(str(c) for c in col))
+                        for v, col in zip(verts, colors if colors is not None else [None] * len(verts))]
+    if face_lines is None:
+        face_lines = ["3 " + " ".join(str(int(i)) for i in f) for f in faces]
+    return "\n".join(head + list(vertex_lines) + list(face_lines) + list(extra_lines)) + "\n"
+
+
+def binary_ply(verts=VERTS, faces=FACES, n_verts=None, n_faces=None, cut: int = 0, extra: bytes = b"") -> bytes:
+    """A binary little-endian PLY (float xyz, uchar colours, uchar/int faces); ``cut`` bytes
+    removed from the end, ``extra`` appended."""
+    head = ["ply", "format binary_little_endian 1.0", f"element vertex {len(verts) if n_verts is None else n_verts}",
+            "property float x", "property float y", "property float z", "property uchar red",
+            "property uchar green", "property uchar blue",
+            f"element face {len(faces) if n_faces is None else n_faces}",
+            "property list uchar int vertex_indices", "end_header"]
+    va = np.zeros(len(verts), [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
+    for i, k in enumerate("xyz"):
+        va[k] = verts[:, i]
+    va["r"], va["g"], va["b"] = COLORS[: len(verts)].T
+    fa = np.zeros(len(faces), [("n", "u1"), ("i", "<i4", (3,))])
+    fa["n"], fa["i"] = 3, faces
+    data = ("\n".join(head) + "\n").encode() + va.tobytes() + fa.tobytes()
+    return (data[:-cut] if cut else data) + extra
+
+
+def write(path: Path, content) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        path.write_text(content)
+    return path
+
+
+def leftovers(root: Path) -> list[str]:
+    """Half-written files below ``root`` (``.tmp-*``, ``*.tmp``)."""
+    return sorted(str(p) for p in Path(root).rglob("*") if p.name.startswith(".tmp") or p.name.endswith(".tmp"))
+
+
+def assert_nothing_trusted(root: Path, *outputs: Path) -> None:
+    """No half-written file below ``root``; each of ``outputs`` is absent, or an empty folder, or a
+    views folder / training folder not marked complete."""
+    assert leftovers(root) == []
+    for out in outputs:
+        out = Path(out)
+        if not out.exists():
+            continue
+        assert out.is_dir(), f"{out} was written"
+        for name in ("views.json", "train.json"):
+            if (out / name).exists():
+                try:
+                    rec = json.loads((out / name).read_text())
+                except ValueError:
+                    continue  # the broken input itself
+                assert not (isinstance(rec, dict) and rec.get("complete")), f"{out / name} is marked complete"
+        for name in ("model.npz", "descriptor.safetensors"):
+            assert not (out / name).exists(), f"{out / name} was written"
+
+
+def cli_error(capsys, main, argv, prog: str, *culprits) -> str:
+    """Run a CLI ``main(argv)`` in-process; assert exit 2 and one stderr line ``prog: error: ...``
+    naming every culprit. Returns the line."""
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert code == 2, (code, err)
+    assert "Traceback" not in err
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"{prog}: error: "), lines[0]
+    for c in culprits:
+        assert str(c) in lines[0], (c, lines[0])
+    return lines[0]
+
+
+def views_index(level: int = 0) -> dict:
+    """A valid views.json (level 0, 160x120) for the tetrahedron, as the renderer writes it."""
+    conf = presets.resolve(level=level, width=160, height=120, K=presets.K_from_flags([200, 200, 79.5, 59.5]))
+    model = {"vertices": VERTS, "faces": FACES, "colors": None}
+    p = viewplan.plan(conf, model)
+    return json.loads(json.dumps(dict(p, complete=True)))
+
+
+@pytest.fixture
+def good_ply(tmp_path) -> Path:
+    return write(tmp_path / "good.ply", ascii_ply())
+
+
+@pytest.fixture
+def views_folder(tmp_path):
+    """(folder, index): a views folder holding only its valid views.json and empty EXR stand-ins;
+    write a changed index to break it."""
+    d = tmp_path / "views"
+    d.mkdir()
+    p = views_index()
+    for v in p["views"]:
+        (d / v["file"]).write_bytes(b"")
+    (d / "views.json").write_text(json.dumps(p))
+    return d, p
