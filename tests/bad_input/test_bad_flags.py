@@ -1,0 +1,130 @@
+"""Bad flags: values out of range are refused where the conf is resolved (gen.presets.resolve and
+resolve_scenes), so the API, ``gen`` and the Blender scripts all refuse them with one line naming
+the flag and the value, before any output folder is made (no Blender needed)."""
+from __future__ import annotations
+
+import pytest
+from conftest import cli_error
+
+from gen import cli as gen_cli
+from gen import presets
+from gen import render_scenes, render_views
+from gen.errors import ConfError
+
+SMALL = ["--width", "160", "--height", "120", "--K", "200", "200", "79.5", "59.5"]
+
+# (flags, what the one line must name)
+SCENE_FLAGS = {
+    "frames_zero": (["--frames", "0"], "--frames 0"),
+    "frames_negative": (["--frames", "-3"], "--frames -3"),
+    "samples_negative": (["--samples", "-1"], "--samples -1"),
+    "samples_zero": (["--samples", "0"], "--samples 0"),
+    "width_tiny": (["--width", "8"], "--width 8"),
+    "height_tiny": (["--height", "4"], "--height 4"),
+    "seed_negative": (["--seed", "-1"], "--seed -1"),
+    "scene_id_negative": (["--scene-id", "-2"], "--scene-id -2"),
+    "K_zero_focal": (["--K", "0", "500", "80", "60"], "--K 0.0 500.0 80.0 60.0"),
+}
+VIEW_FLAGS = {
+    "radii_nan": (["--radii", "nan"], "--radii NaN"),
+    "radii_inf": (["--radii", "800", "inf"], "--radii 800.0 Infinity"),
+    "radii_negative": (["--radii", "-5"], "--radii -5.0"),
+    "radii_zero": (["--radii", "0"], "--radii 0.0"),
+    "inplane_nan": (["--inplane", "0", "nan"], "--inplane 0.0 NaN"),
+    "inplane_inf": (["--inplane=-inf"], "--inplane -Infinity"),
+    "threads_negative": (["--threads", "-1"], "--threads -1"),
+    "width_tiny": (["--width", "8"], "--width 8"),
+    "height_tiny": (["--height", "10"], "--height 10"),
+    "level_too_big": (["--level", "9"], "--level 9"),
+    "level_negative": (["--level", "-1"], "--level -1"),
+    "K_zero_focal": (["--K", "500", "0", "80", "60"], "--K 500.0 0.0 80.0 60.0"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SCENE_FLAGS))
+def test_gen_render_scenes_refuses(case, tmp_path, capsys):
+    flags, words = SCENE_FLAGS[case]
+    out = tmp_path / "ds"
+    cli_error(capsys, gen_cli.main, ["render-scenes", "--out", out, *flags], "gen render-scenes", words)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("case", ["frames_zero", "samples_negative", "width_tiny"])
+def test_render_scenes_script_refuses(case, good_ply, tmp_path, capsys):
+    flags, words = SCENE_FLAGS[case]
+    out = tmp_path / "ds"
+    cli_error(capsys, render_scenes.cli, ["--models", good_ply, "--out", out, *flags], "render_scenes", words)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("case", sorted(VIEW_FLAGS))
+def test_gen_render_views_refuses(case, good_ply, tmp_path, capsys):
+    flags, words = VIEW_FLAGS[case]
+    out = tmp_path / "views"
+    argv = ["render-views", "--model", good_ply, "--out", out, "--level", "0", *SMALL, *flags]
+    cli_error(capsys, gen_cli.main, argv, "gen render-views", words)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("case", ["radii_nan", "inplane_nan", "threads_negative", "width_tiny"])
+def test_render_views_script_refuses(case, good_ply, tmp_path, capsys):
+    flags, words = VIEW_FLAGS[case]
+    out = tmp_path / "views"
+    cli_error(capsys, render_views.cli, ["--model", good_ply, "--out", out, "--level", "0", *SMALL, *flags],
+              "render_views", words)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("case", ["radii_nan", "threads_negative"])
+def test_gen_demo_refuses(case, tmp_path, capsys):
+    flags, words = VIEW_FLAGS[case]
+    out = tmp_path / "demo"
+    cli_error(capsys, gen_cli.main, ["demo", "--out", out, "--level", "0", *SMALL, *flags], "gen demo", words)
+    assert not out.exists()
+
+
+def test_render_views_script_refuses_bad_poses_json(good_ply, tmp_path, capsys):
+    poses = tmp_path / "poses.json"
+    poses.write_text('[{"R": [1, 0, 0')
+    cli_error(capsys, render_views.cli, ["--model", good_ply, "--out", tmp_path / "v", "--poses", poses],
+              "render_views", poses, "not valid JSON")
+
+
+@pytest.mark.parametrize("overrides, words", [
+    ({"radii": [float("nan")]}, "radii=[NaN]"),
+    ({"inplane": [float("nan")]}, "inplane=[NaN]"),
+    ({"threads": -4}, "threads=-4"),
+    ({"width": 16}, "width=16"),
+    ({"radii": []}, "radii=[]"),
+    ({"exr_level": 12}, "exr_level=12"),
+    ({"ambient": -0.5}, "ambient=-0.5"),
+    ({"centre": "middle"}, "centre=\"middle\""),
+])
+def test_resolve_views_api_refuses(overrides, words):
+    with pytest.raises(ConfError) as e:
+        presets.resolve(**overrides)
+    assert words in str(e.value)
+
+
+@pytest.mark.parametrize("overrides, words", [
+    ({"frames": 0}, "frames=0"),
+    ({"samples": -8}, "samples=-8"),
+    ({"threads": -1}, "threads=-1"),
+    ({"height": 2}, "height=2"),
+    ({"depth_scale": 0.001}, "depth_scale=0.001"),
+    ({"depth_scale": -1.0}, "depth_scale=-1.0"),
+    ({"layout": {"min_visib": 1.5}}, "layout.min_visib=1.5"),
+    ({"layout": {"distance": [900.0, 600.0]}}, "layout.distance=[900.0, 600.0]"),
+    ({"frames": True}, "frames=true"),
+])
+def test_resolve_scenes_api_refuses(overrides, words):
+    with pytest.raises(ConfError) as e:
+        presets.resolve_scenes(**overrides)
+    assert words in str(e.value)
+
+
+def test_every_preset_resolves():
+    for p in presets.PRESETS:
+        presets.resolve(p)
+    for p in presets.SCENE_PRESETS:
+        presets.resolve_scenes(p, width=160, height=120, frames=1)
