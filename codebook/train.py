@@ -46,7 +46,7 @@ from codebook.picture import reconstruction_sheet
 from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
 from gen.preview import save_png
-from gen.errors import FormatError, InputError
+from gen.errors import ConfError, FormatError, InputError
 
 DEFAULTS = {
     "architecture": "cae", "feature_dim": 128, "widths": None, "hidden": None, "decoder_widths": None,
@@ -387,7 +387,14 @@ def cli(argv=None, prog: str = "python3 -m codebook.train") -> int:
     ap.add_argument("--overwrite", action="store_true")
     ap.add_argument("--max-steps", type=int, help="stop after this many steps (resume later)")
     a = ap.parse_args(argv)
-    conf = json.loads(Path(a.conf).read_text()) if a.conf else {}
+    conf = {}
+    if a.conf:
+        try:
+            conf = json.loads(Path(a.conf).read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfError(f"--conf {a.conf}: not valid JSON ({exc}); give a JSON object of conf keys") from None
+        if not isinstance(conf, dict):
+            raise ConfError(f"--conf {a.conf}: expected a JSON object of conf keys, got {type(conf).__name__}")
     conf.update(parse_sets(a.set))
     main(conf, a.inputs, a.out, overwrite=a.overwrite, max_steps=a.max_steps)
     return 0
