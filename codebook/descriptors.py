@@ -141,10 +141,11 @@ def _as_patches(name: str, patches, in_range: bool = True) -> np.ndarray:
     off = off.any(axis=(1, 2, 3))
     if off.any():
         lo, hi = (float(f(x[fin])) if fin.any() else float("nan") for f in (np.min, np.max))
-        raise InputError(f"{name}: {int(off.sum())} of {len(x)} patches hold NaN/infinite values "
-                         f"({int((~fin).sum())} values) or values outside [-1, 1] (finite range found "
-                         f"[{lo:.4g}, {hi:.4g}]); cut them with codebook.patches.extract_patches, which "
-                         f"normalises to [-1, 1]")
+        n_out = int((fin & (np.abs(np.where(fin, x, 0)) > 1 + RANGE_TOLERANCE)).sum()) if in_range else 0
+        raise InputError(f"{name}: {int(off.sum())} of {len(x)} patches are not finite values in "
+                         f"{'[-1, 1]' if in_range else 'range'} ({int((~fin).sum())} values NaN or infinite, "
+                         f"{n_out} outside [-1, 1]; finite range found [{lo:.4g}, {hi:.4g}]); cut patches with "
+                         f"codebook.patches.extract_patches, which normalises them to [-1, 1]")
     return x
 
 
