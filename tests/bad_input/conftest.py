@@ -14,6 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import codebook.pool  # noqa: F401  imported at collection: stage functions bind ``log=sys.stderr``
+import codebook.train  # noqa: F401  when imported, and a capsys stream imported under is closed later
+import gen.views  # noqa: F401
 from gen import presets, viewplan
 
 # a closed tetrahedron, mm, with vertex colours (uchar)
