@@ -6,6 +6,7 @@ millimetres, OpenCV camera, ``x_cam = R @ x_model + t``.
 """
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +28,15 @@ def load_model(path, units: str = "auto") -> dict:
         from gen.formats.ply import read_ply
         m = read_ply(path)
     elif suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            m = {"vertices": z["vertices"].astype(np.float64), "faces": z["faces"].astype(np.int64),
-                 "colors": z["colors"].astype(np.float32) if "colors" in z.files else None}
-            if units == "auto":
-                units = str(z["units"]) if "units" in z.files else "mm"
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                m = {"vertices": z["vertices"].astype(np.float64), "faces": z["faces"].astype(np.int64),
+                     "colors": z["colors"].astype(np.float32) if "colors" in z.files else None}
+                if units == "auto":
+                    units = str(z["units"]) if "units" in z.files else "mm"
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            raise InputError(f"{path}: not a prepared model ({type(exc).__name__}: {exc}); write it with "
+                             f"'gen prepare MODEL --out DIR'") from None
     else:
         raise InputError(f"{path}: unknown model format {suffix!r} for the Blender renderer; "
                          f"expected .ply or a .npz from 'gen prepare' (which also reads .obj and .stl)")
@@ -62,13 +67,20 @@ def plan(conf: dict, model: dict) -> dict:
     if conf.get("poses"):
         views = []
         for i, ps in enumerate(conf["poses"]):
-            R = conventions.check_shape(f"poses[{i}].R", np.reshape(ps["R"], (3, 3)), (3, 3), np.float64)
+            try:
+                Rin, tin = np.asarray(ps["R"], np.float64), np.asarray(ps["t"], np.float64)
+            except (KeyError, TypeError, ValueError):
+                raise InputError(f"poses[{i}]: expected {{'R': 9 numbers row-major, 't': 3 numbers (mm)}}, "
+                                 f"got {str(ps)[:80]}") from None
+            if Rin.size != 9 or tin.size != 3 or not (np.isfinite(Rin).all() and np.isfinite(tin).all()):
+                raise InputError(f"poses[{i}]: R must hold 9 finite numbers and t 3 (mm), got {str(ps)[:80]}")
+            R = conventions.check_shape(f"poses[{i}].R", Rin.reshape(3, 3), (3, 3), np.float64)
             if not np.allclose(R @ R.T, np.eye(3), atol=1e-2) or np.linalg.det(R) < 0:
                 raise InputError(f"poses[{i}].R is not a rotation matrix: {R.tolist()}")
             # annotations store rotations to a few digits: render the nearest rotation (SVD)
             u, _, vt = np.linalg.svd(R)
             R = u @ vt
-            t = conventions.check_shape(f"poses[{i}].t", np.reshape(ps["t"], -1), (3,), np.float64)
+            t = conventions.check_shape(f"poses[{i}].t", tin.reshape(-1), (3,), np.float64)
             views.append({"id": i, "file": f"{i:06d}.exr", "R": R.reshape(-1).tolist(), "t": t.tolist(),
                           "vertex": -1, "radius": float(np.linalg.norm(t)), "inplane": 0.0})
         return {"format": VIEWS_FORMAT, "K": K.tolist(), "width": int(conf["width"]), "height": int(conf["height"]),

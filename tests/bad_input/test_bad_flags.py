@@ -128,3 +128,25 @@ def test_every_preset_resolves():
         presets.resolve(p)
     for p in presets.SCENE_PRESETS:
         presets.resolve_scenes(p, width=160, height=120, frames=1)
+
+
+@pytest.mark.parametrize("poses, words", [
+    ([{"R": [1, 0, 0, 0, 1, 0, 0, 0], "t": [0, 0, 500]}], "poses[0]: R must hold 9"),
+    ([{"R": [1, 0, 0, 0, 1, 0, 0, 0, 1], "t": [0, 0, float("nan")]}], "poses[0]: R must hold 9 finite numbers and t 3"),
+    ([{"R": [1, 0, 0, 0, 1, 0, 0, 0, 1], "t": [0, 0, 500]}, {"R": "identity", "t": [0, 0, 500]}], "poses[1]"),
+    ([{"R": [2, 0, 0, 0, 2, 0, 0, 0, 2], "t": [0, 0, 500]}], "poses[0].R is not a rotation"),
+])
+def test_plan_refuses_bad_poses(poses, words):
+    from conftest import FACES, VERTS
+
+    from gen import viewplan
+    from gen.errors import InputError
+    conf = presets.resolve(width=160, height=120, K=presets.K_from_flags([200, 200, 79.5, 59.5]), poses=poses)
+    with pytest.raises(InputError) as e:
+        viewplan.plan(conf, {"vertices": VERTS, "faces": FACES, "colors": None})
+    assert words in str(e.value)
+
+
+def test_resolve_refuses_poses_that_are_not_a_list():
+    with pytest.raises(ConfError, match="setting poses="):
+        presets.resolve(poses={"R": [1, 0, 0, 0, 1, 0, 0, 0, 1], "t": [0, 0, 500]})

@@ -150,3 +150,18 @@ def test_repair_of_an_unrepairable_mesh_cli(tmp_path, capsys):
     cli_error(capsys, gen_cli.main, ["prepare", path, "--out", out, "--repair"], "gen prepare", path, "--repair")
     assert_nothing_trusted(tmp_path, out)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 not really a zip", b"\x93NUMPY"])
+def test_renderer_loader_refuses_a_broken_prepared_model(content, tmp_path):
+    path = write(tmp_path / "model.npz", content)
+    with pytest.raises(PatchvoteError) as e:
+        viewplan.load_model(path)
+    assert str(path) in str(e.value) and "gen prepare" in str(e.value)
+
+
+def test_renderer_loader_refuses_a_prepared_model_without_faces(tmp_path):
+    path = tmp_path / "model.npz"
+    np.savez(path, vertices=VERTS.astype(np.float32))
+    with pytest.raises(PatchvoteError, match="not a prepared model"):
+        viewplan.load_model(path)
