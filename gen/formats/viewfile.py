@@ -161,7 +161,7 @@ def read_view(path, crop: bool = False) -> dict:
     ``xyz`` (H, W, 3) float32 mm model frame, NaN = absent; ``mask`` (H, W) bool;
     ``box`` [x0, y0, x1, y1] of the stored window (inclusive); ``size`` (W, H).
     With ``crop=True`` the arrays cover only the stored window (offset ``box[:2]``).
-    Raises ExrError naming the file and the missing or malformed channel.
+    Raises ExrError naming the file and the missing or malformed channel (NaN colour or depth included).
     """
     import OpenEXR  # host side only
 
@@ -194,6 +194,10 @@ def read_view(path, crop: bool = False) -> dict:
     mask = chans["mask.Y"].pixels > 0.5
     if not np.array_equal(mask, depth > 0):
         raise ExrError(f"{path}: mask.Y disagrees with depth.Z > 0 in {(mask != (depth > 0)).sum()} pixels")
+    for name, a in (("R, G, B", rgb), ("depth.Z", depth)):
+        if not np.isfinite(a).all():
+            raise ExrError(f"{path}: {int((~np.isfinite(a)).sum())} values of channel {name} are NaN or infinite "
+                           f"(depth is 0 where the object is absent, colour in [0, 1]); re-render the view")
     out = {"box": [x0, y0, x1, y1], "size": (W, H)}
     if crop:
         out.update(rgb=rgb, depth=depth, xyz=xyz, mask=mask)

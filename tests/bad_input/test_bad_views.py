@@ -118,3 +118,40 @@ def test_check_views_of_a_folder_without_index(tmp_path, capsys):
     (tmp_path / "nothing").mkdir()
     cli_error(capsys, gen_cli.main, ["check-views", tmp_path / "nothing"], "gen check-views",
               tmp_path / "nothing", "not a views folder")
+
+
+def _view_exr(path, nan_in: str):
+    """A one-view file with NaN in the colour or the depth channel (outside the object)."""
+    import numpy as np
+
+    from gen.formats.exr import write_exr
+    from gen.formats.viewfile import FORMAT
+    H, W = 120, 160
+    m = np.zeros((H, W), bool)
+    m[40:80, 60:100] = True
+    z = np.where(m, 500.0, 0).astype(np.float32)
+    rgb = np.full((H, W), 0.5, np.float16)
+    if nan_in == "depth":
+        z[10:20, 10:20] = np.nan
+    else:
+        rgb = rgb.copy()
+        rgb[50, 70] = np.nan
+    xyz = np.where(m, 1.0, np.nan).astype(np.float32)
+    write_exr(path, {"R": rgb, "G": rgb, "B": rgb, "depth.Z": z, "xyz.X": xyz, "xyz.Y": xyz, "xyz.Z": xyz,
+                     "mask.Y": m.astype(np.float16)}, (W, H), strings={"patchvote.format": FORMAT,
+                                                                      "patchvote.view": "0"})
+    return path
+
+
+@pytest.mark.parametrize("nan_in, words", [("depth", "channel depth.Z are NaN"), ("colour", "channel R, G, B are NaN")])
+def test_view_with_nan_is_refused(nan_in, words, views_folder, tmp_path, capsys):
+    from gen.formats.viewfile import read_view
+    d, p = views_folder
+    exr = _view_exr(d / "000000.exr", nan_in)
+    with pytest.raises(FormatError, match=words):
+        read_view(exr)
+    out = tmp_path / "pool.npy"
+    cli_error(capsys, codebook_cli.main, ["pool", "--inputs", d, "--out", out, "--set", "view_sensor=false"],
+              "codebook pool", exr, words)
+    assert not out.exists() and not out.with_suffix(".json").exists()
+    assert_nothing_trusted(tmp_path)
