@@ -150,3 +150,25 @@ def test_plan_refuses_bad_poses(poses, words):
 def test_resolve_refuses_poses_that_are_not_a_list():
     with pytest.raises(ConfError, match="setting poses="):
         presets.resolve(poses={"R": [1, 0, 0, 0, 1, 0, 0, 0, 1], "t": [0, 0, 500]})
+
+
+@pytest.mark.parametrize("cmd, prog, words", [
+    (["-m", "gen.cli", "render-scenes", "--out", "{tmp}/ds", "--frames", "0"], "gen render-scenes", "--frames 0"),
+    (["-m", "codebook.cli", "pool", "--inputs", "{tmp}", "--out", "{tmp}/p.npy", "--set", "object_share=2"],
+     "codebook pool", "object_share=2"),
+    (["gen/render_views.py", "--", "--model", "{tmp}/m.ply", "--out", "{tmp}/v", "--radii", "nan"],
+     "render_views", "--radii NaN"),
+])
+def test_real_process_exits_2_with_one_line(cmd, prog, words, tmp_path):
+    """The same refusals from a real process: exit status 2, one stderr line, no traceback."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    argv = [sys.executable] + [c.replace("{tmp}", str(tmp_path)) for c in cmd]
+    r = subprocess.run(argv, cwd=repo, capture_output=True, text=True, timeout=120)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"{prog}: error: ") and words in lines[0]
+    assert list(tmp_path.iterdir()) == []
