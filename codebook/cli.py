@@ -28,7 +28,7 @@ def main(argv=None) -> int:
         return 0
     if not argv or argv[0] not in stages:
         what = f"unknown stage {argv[0]!r}" if argv else "no stage given"
-        print(f"{usage}\ncodebook: error: {what}; expected one of {sorted(stages)}", file=sys.stderr)
+        print(f"codebook: error: {what}; expected one of {sorted(stages)} (see codebook --help)", file=sys.stderr)
         return 2
     if argv[0] == "pool":
         from codebook.pool import cli

@@ -196,10 +196,9 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) ->
 
 def cli(argv=None, prog: str = "python3 -m codebook.pool") -> int:
     """``codebook pool --inputs DIR [DIR ...] --out pool.npy [--set key=value ...] [--overwrite]``"""
-    import argparse
-
+    from gen.command import ArgumentParser
     from gen.conf import parse_sets
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     ap.add_argument("--inputs", nargs="+", required=True, help="BOP datasets, scene folders or view folders")
     ap.add_argument("--out", required=True, help="the pool's .npy file")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="conf keys (JSON values)")

@@ -376,10 +376,9 @@ def _finish(model, weights: Path, rec_path: Path, record: dict, training, log, a
 
 def cli(argv=None, prog: str = "python3 -m codebook.train") -> int:
     """``codebook train --inputs a.npy [b.npy ...] --out DIR [--conf conf.json] [--set k=v ...]``."""
-    import argparse
-
+    from gen.command import ArgumentParser
     from gen.conf import parse_sets
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     ap.add_argument("--inputs", nargs="+", required=True, help=".npy files of (N, 4, 32, 32) float32 patches")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--conf", help="JSON file with conf keys (see DEFAULTS)")

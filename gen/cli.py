@@ -8,13 +8,12 @@
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 from . import presets
-from .command import run
+from .command import ArgumentParser, run
 from .errors import ConfError, RenderError
 
 
@@ -79,7 +78,7 @@ def cmd_scenes(a):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="gen", description="patchvote generation stages")
+    ap = ArgumentParser(prog="gen", description="patchvote generation stages")
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("demo", help="render the views of the built-in objects")
     p.add_argument("--out", default="out/demo")

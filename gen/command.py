@@ -7,9 +7,18 @@ Anything else is a bug and keeps its traceback.
 """
 from __future__ import annotations
 
+import argparse
 import sys
 
 from .errors import PatchvoteError
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse under the same contract: a flag it cannot parse (``--frames abc``, a missing
+    required flag) prints one line ``prog: error: ...; see prog --help`` and exits 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}; see {self.prog} --help\n")
 
 
 def one_line(exc: BaseException) -> str:

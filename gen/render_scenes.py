@@ -16,7 +16,6 @@ configuration, the sensor parameters and each frame's layout). Frame i is drawn 
 """
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
@@ -30,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from gen import conventions, presets, scene_layout  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
-from gen.command import run  # noqa: E402
+from gen.command import ArgumentParser, run  # noqa: E402
 from gen.errors import InputError, RenderError  # noqa: E402
 from gen.scene_layout import frame_spec, m2c  # noqa: E402
 from gen.viewplan import crop_box, load_model  # noqa: E402
@@ -276,7 +275,7 @@ def cli(argv=None) -> int:
     if argv is None:
         from gen.blender.runtime import blender_argv
         argv = blender_argv()
-    ap = argparse.ArgumentParser(prog="render_scenes.py", description=__doc__.split("\n")[1])
+    ap = ArgumentParser(prog="render_scenes.py", description=__doc__.split("\n")[1])
     ap.add_argument("--models", nargs="+", required=True, help="PLY or prepared .npz files")
     presets.add_scene_flags(ap)
     ap.add_argument("--config-json", help="a fully resolved configuration (as the 'gen' launcher passes it)")

@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from gen import conventions, presets  # noqa: E402
-from gen.command import run  # noqa: E402
+from gen.command import ArgumentParser, run  # noqa: E402
 from gen.errors import FormatError, InputError, RenderError  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
 from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir  # noqa: E402
@@ -118,7 +118,7 @@ def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "
 
 
 def parse_args(argv):
-    ap = argparse.ArgumentParser(prog="render_views.py", description=__doc__.split("\n")[1],
+    ap = ArgumentParser(prog="render_views.py", description=__doc__.split("\n")[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", required=True, help="PLY, or .npz from 'gen prepare'")
     ap.add_argument("--out", required=True, help="output folder for this object")

@@ -172,3 +172,37 @@ def test_real_process_exits_2_with_one_line(cmd, prog, words, tmp_path):
     assert r.returncode == 2 and len(lines) == 1, r.stderr
     assert lines[0].startswith(f"{prog}: error: ") and words in lines[0]
     assert list(tmp_path.iterdir()) == []
+
+
+def _codebook(argv):
+    from codebook import cli as codebook_cli
+    return codebook_cli.main(argv)
+
+
+@pytest.mark.parametrize("main, argv, prog, words", [
+    (gen_cli.main, ["render-scenes", "--out", "x", "--frames", "abc"], "gen render-scenes", "--frames: invalid int"),
+    (gen_cli.main, ["render-views", "--model", "m.ply", "--out", "x", "--radii", "far"], "gen render-views",
+     "--radii: invalid float"),
+    (gen_cli.main, ["prepare", "m.ply"], "gen prepare", "required: --out"),
+    (gen_cli.main, ["bogus"], "gen", "invalid choice: 'bogus'"),
+    (_codebook, ["pool", "--out", "p.npy"], "codebook pool", "required: --inputs"),
+    (_codebook, ["train", "--inputs", "p.npy", "--out", "o", "--max-steps", "ten"], "codebook train",
+     "--max-steps: invalid int"),
+    (render_views.cli, ["--model", "m.ply", "--out", "x", "--level", "two"], "render_views.py", "--level: invalid int"),
+    (render_scenes.cli, ["--models", "m.ply", "--out", "x", "--mode", "bogus"], "render_scenes.py",
+     "--mode: invalid choice"),
+])
+def test_unparsable_flags_are_one_line(main, argv, prog, words, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert e.value.code == 2 and len(lines) == 1, err
+    assert lines[0].startswith(f"{prog}: error: ") and words in lines[0] and "--help" in lines[0]
+
+
+@pytest.mark.parametrize("argv, words", [(["bogus"], "unknown stage 'bogus'"), ([], "no stage given")])
+def test_codebook_without_a_stage_is_one_line(argv, words, capsys):
+    assert _codebook(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("codebook: error: ") and words in lines[0]
