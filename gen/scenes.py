@@ -34,11 +34,10 @@ def builtin_models() -> dict:
 def prepare_models(models: dict, root: Path, log=sys.stderr) -> dict:
     """Write ``root/models`` (PLY in mm + models_info.json) and the renderer's .npz files.
     Returns {obj_id: npz path}."""
-    mdir = ensure_writable_dir(root / "models")
+    loaded = {oid: m if isinstance(m, Model) else load_model(m) for oid, m in sorted(models.items())}
+    mdir = ensure_writable_dir(root / "models")  # after loading: a refused model leaves no folder behind
     infos, npz = {}, {}
-    for oid, m in sorted(models.items()):
-        if not isinstance(m, Model):
-            m = load_model(m)
+    for oid, m in loaded.items():
         ply = mdir / f"obj_{int(oid):06d}.ply"
         save_ply(m, ply)
         npz[int(oid)] = save_prepared(m, mdir / ".prepared" / f"obj_{int(oid):06d}.npz")
@@ -54,7 +53,7 @@ def main(conf: dict, models: dict, output, mode: str = "new", blender: str | Non
         raise InputError(f"mode must be 'new', 'overwrite', 'append' or 'resume', got {mode!r}")
     if not models:
         raise InputError("no models given: pass at least one object")
-    root = ensure_writable_dir(Path(output))
+    root = Path(output)
     npz = prepare_models(models, root, log)
     args = ["--out", root, "--config-json", json.dumps(conf), "--mode", mode, "--models"]
     args += [str(p) for p in npz.values()] + ["--ids"] + [str(i) for i in npz]

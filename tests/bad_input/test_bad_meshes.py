@@ -165,3 +165,14 @@ def test_renderer_loader_refuses_a_prepared_model_without_faces(tmp_path):
     np.savez(path, vertices=VERTS.astype(np.float32))
     with pytest.raises(PatchvoteError, match="not a prepared model"):
         viewplan.load_model(path)
+
+
+@pytest.mark.parametrize("case", ["vertex_count_too_big", "colour_above_255", "binary_truncated_in_faces"])
+def test_gen_render_scenes_refuses_before_writing(case, good_ply, tmp_path, capsys):
+    """A bad model among good ones stops render-scenes before the dataset root is made."""
+    path = write(tmp_path / f"{case}.ply", BAD_PLY[case][0])
+    out = tmp_path / "ds"
+    cli_error(capsys, gen_cli.main, ["render-scenes", "--models", good_ply, path, "--out", out, "--frames", "1",
+                                     "--width", "160", "--height", "120"], "gen render-scenes", path,
+              BAD_PLY[case][1])
+    assert not out.exists()
