@@ -176,3 +176,24 @@ def test_gen_render_scenes_refuses_before_writing(case, good_ply, tmp_path, caps
                                      "--width", "160", "--height", "120"], "gen render-scenes", path,
               BAD_PLY[case][1])
     assert not out.exists()
+
+
+# an edge shared by four faces: pymeshlab cannot orient a mesh that is not 2-manifold
+NON_MANIFOLD_V = np.array([[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, -100, 0], [0, 0, 100], [50, 50, 50.0]])
+NON_MANIFOLD_F = np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4], [1, 0, 5]])
+
+
+def test_repair_of_a_non_manifold_mesh_api():
+    with pytest.raises(ModelError) as e:
+        repair(Model(NON_MANIFOLD_V, NON_MANIFOLD_F, None, source="nm.ply"))
+    assert "nm.ply" in str(e.value) and "pymeshlab" in str(e.value) and "manifold" in str(e.value)
+
+
+def test_repair_of_a_non_manifold_mesh_cli(tmp_path, capsys):
+    path = write(tmp_path / "nm.ply", ascii_ply(verts=NON_MANIFOLD_V, faces=NON_MANIFOLD_F, colors=None))
+    out = tmp_path / "prepared"
+    cli_error(capsys, gen_cli.main, ["prepare", path, "--out", out, "--repair"], "gen prepare", path,
+              "--repair failed in pymeshlab")
+    assert not out.exists()
+    assert gen_cli.main(["prepare", str(path), "--out", str(out)]) == 0  # without --repair it prepares
+    capsys.readouterr()
