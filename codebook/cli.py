@@ -24,7 +24,7 @@ import re
 import sys
 from pathlib import Path
 
-from gen.command import run
+from gen.command import ArgumentParser, run
 from gen.conf import parse_sets
 from gen.errors import ConfError
 
@@ -50,7 +50,7 @@ def object_ids(paths: list, ids: list | None) -> dict:
 
 def _build(argv, prog):
     from codebook import build
-    ap = argparse.ArgumentParser(prog=prog, description=STAGES["build"])
+    ap = ArgumentParser(prog=prog, description=STAGES["build"])
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--views", nargs="+", help="views folders (gen render-views), one per object")
     g.add_argument("--models", nargs="+", help="mesh files: their views are rendered first")
@@ -81,14 +81,14 @@ def _build(argv, prog):
 
 def _info(argv, prog):
     from codebook import build
-    ap = argparse.ArgumentParser(prog=prog, description=STAGES["info"])
+    ap = ArgumentParser(prog=prog, description=STAGES["info"])
     ap.add_argument("codebook")
     print(build.dumps(build.info(ap.parse_args(argv).codebook)))
 
 
 def _verify(argv, prog) -> int:
     from codebook import maintain
-    ap = argparse.ArgumentParser(prog=prog, description=STAGES["verify"])
+    ap = ArgumentParser(prog=prog, description=STAGES["verify"])
     ap.add_argument("codebook")
     a = ap.parse_args(argv)
     problems = maintain.verify(a.codebook)
@@ -101,7 +101,7 @@ def _verify(argv, prog) -> int:
 
 def _merge(argv, prog):
     from codebook import maintain
-    ap = argparse.ArgumentParser(prog=prog, description=STAGES["merge"])
+    ap = ArgumentParser(prog=prog, description=STAGES["merge"])
     ap.add_argument("codebooks", nargs="+")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
@@ -110,7 +110,7 @@ def _merge(argv, prog):
 
 def _remove(argv, prog):
     from codebook import maintain
-    ap = argparse.ArgumentParser(prog=prog, description=STAGES["remove"])
+    ap = ArgumentParser(prog=prog, description=STAGES["remove"])
     ap.add_argument("codebook")
     ap.add_argument("--objects", type=int, nargs="+", required=True)
     a = ap.parse_args(argv)
@@ -125,7 +125,7 @@ def main(argv=None) -> int:
         return 0
     if not argv or argv[0] not in STAGES:
         what = f"unknown stage {argv[0]!r}" if argv else "no stage given"
-        print(f"{usage}\ncodebook: error: {what}; expected one of {sorted(STAGES)}", file=sys.stderr)
+        print(f"codebook: error: {what}; expected one of {sorted(STAGES)} (see codebook --help)", file=sys.stderr)
         return 2
     prog = f"codebook {argv[0]}"
     if argv[0] == "pool":

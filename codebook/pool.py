@@ -17,6 +17,7 @@ the inputs, the configuration and the patch count per frame.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -26,13 +27,40 @@ import numpy as np
 from gen.conf import merge
 from gen.formats.bopscene import BopScene, find_scenes
 from gen.formats.fileio import atomic_write_bytes
+from gen.formats.viewfile import read_views_index
 
 from .patches import extract_patches
-from gen.errors import ConfError, InputError
+from gen.errors import ConfError, FormatError, InputError
 from gen.formats.lock import output_lock
 
 DEFAULTS = {"patches_per_frame": 1000, "object_share": 0.5, "max_frames": None, "seed": 0,
             "metric_size_mm": 50.0, "view_sensor": True}
+
+
+def check_conf(c: dict) -> dict:
+    """Refuse pool settings out of range (ConfError naming the key and value); returns ``c``."""
+    def bad(k, want):
+        raise ConfError(f"pool setting {k}={json.dumps(c[k])}: expected {want}; fix --set {k}=...")
+
+    def integer(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    if not integer(c["patches_per_frame"]) or c["patches_per_frame"] < 1:
+        bad("patches_per_frame", "a whole number >= 1")
+    if not number(c["object_share"]) or not 0 <= c["object_share"] <= 1:
+        bad("object_share", "a number in [0, 1] (the share of patches on annotated objects)")
+    if c["max_frames"] is not None and (not integer(c["max_frames"]) or c["max_frames"] < 1):
+        bad("max_frames", "null (every frame) or a whole number >= 1")
+    if not integer(c["seed"]) or c["seed"] < 0:
+        bad("seed", "a whole number >= 0")
+    if not number(c["metric_size_mm"]) or c["metric_size_mm"] <= 0:
+        bad("metric_size_mm", "a patch size in mm > 0")
+    if not isinstance(c["view_sensor"], bool):
+        bad("view_sensor", "true or false")
+    return c
 
 
 def find_frames(inputs) -> list[tuple[str, Path, int]]:
@@ -43,7 +71,7 @@ def find_frames(inputs) -> list[tuple[str, Path, int]]:
         p = Path(inp)
         found = []
         if (p / "views.json").is_file():
-            views = json.loads((p / "views.json").read_text())["views"]
+            views = read_views_index(p)["views"]
             found = [("view", p, int(v["id"])) for v in views if (p / v["file"]).exists()]
         else:
             for folder in find_scenes(p):
@@ -69,7 +97,7 @@ def load_frame(kind: str, folder: Path, im: int, rng: np.random.Generator, conf:
         return f["rgb"], f["depth"], f["K"], obj
     from gen import sensor
     from gen.formats.viewfile import read_view
-    index = json.loads((folder / "views.json").read_text())
+    index = read_views_index(folder)
     v = read_view(folder / f"{im:06d}.exr")
     K = np.asarray(index["K"], np.float64)
     depth, rgb = v["depth"], v["rgb"]
@@ -94,28 +122,6 @@ def sample_centres(depth, obj, n: int, share: float, rng: np.random.Generator) -
             i = rng.integers(0, len(vv), k)
             out.append(np.stack([uu[i], vv[i]], 1))
     return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
-
-
-def check_conf(c: dict) -> dict:
-    """Refuse settings that cannot cut a pool (ConfError naming the key, the value and the range);
-    returns ``c``. Called before anything is written."""
-    def num(k, lo, hi, integer=False, none=False):
-        v = c[k]
-        if v is None and none:
-            return
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (not integer or float(v).is_integer())
-        if not ok or not (lo <= float(v) <= hi):
-            kind = "an integer" if integer else "a number"
-            raise ConfError(f"pool conf {k}={v!r}: expected {kind} in [{lo}, {hi}]"
-                            f"{' or null' if none else ''}; fix the --set value")
-    num("patches_per_frame", 1, 10**7, integer=True)
-    num("object_share", 0.0, 1.0)
-    num("max_frames", 1, 10**9, integer=True, none=True)
-    num("seed", 0, 2**63 - 1, integer=True)
-    num("metric_size_mm", 1e-3, 1e5)
-    if not isinstance(c["view_sensor"], bool):
-        raise ConfError(f"pool conf view_sensor={c['view_sensor']!r}: expected true or false")
-    return c
 
 
 def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) -> Path:
@@ -157,6 +163,11 @@ def _cut(c: dict, inputs: list, frames: list, output: Path, overwrite: bool, log
             rgb, depth, K, obj = load_frame(kind, folder, im, rng, c, scenes)
             centres = sample_centres(depth, obj, n, float(c["object_share"]), rng)
             patches, _ = extract_patches(rgb, depth, K, centres, c["metric_size_mm"])
+            bad = int((~np.isfinite(patches)).any(axis=(1, 2, 3)).sum())
+            if bad:
+                src = folder / f"{im:06d}.exr" if kind == "view" else folder / "rgb" / f"{im:06d}.png"
+                raise FormatError(f"{src}: frame {im} gives {bad} patches with NaN or infinite values (colour or "
+                                  f"depth not finite); fix or leave out this input")
             arr[pos:pos + len(patches)] = patches
             pos += len(patches)
             counts.append(int(len(patches)))
@@ -183,10 +194,9 @@ def _cut(c: dict, inputs: list, frames: list, output: Path, overwrite: bool, log
 
 def cli(argv=None, prog: str = "python3 -m codebook.pool") -> int:
     """``codebook pool --inputs DIR [DIR ...] --out pool.npy [--set key=value ...] [--overwrite]``"""
-    import argparse
-
+    from gen.command import ArgumentParser
     from gen.conf import parse_sets
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     ap.add_argument("--inputs", nargs="+", required=True, help="BOP datasets, scene folders or view folders")
     ap.add_argument("--out", required=True, help="the pool's .npy file")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="conf keys (JSON values)")

@@ -46,7 +46,7 @@ from codebook.picture import reconstruction_sheet
 from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
 from gen.preview import save_png
-from gen.errors import ConfError, InputError
+from gen.errors import ConfError, FormatError, InputError
 from gen.formats.lock import output_lock
 
 DEFAULTS = {
@@ -107,16 +107,43 @@ def learning_rate(c: dict, step: int) -> float:
 
 
 def open_inputs(inputs) -> list[np.ndarray]:
-    """inputs: .npy paths of (N, 4, 32, 32) float32 patches. Returns their memory maps."""
+    """inputs: .npy paths of (N, 4, 32, 32) float32 patches in [-1, 1]. Returns their memory maps.
+
+    Raises FormatError naming the file for one that is not a plain .npy array (truncated, a
+    pickle, an .npz, object dtype; never unpickled), of another shape or dtype, or whose
+    patches hold NaN or values outside [-1, 1] (scanned in chunks)."""
     arrays = []
     for p in [inputs] if isinstance(inputs, (str, Path)) else list(inputs):
-        a = np.load(p, mmap_mode="r")
+        if not Path(p).is_file():
+            raise FileNotFoundError(f"{p}: no such pool file; cut one with codebook pool")
+        try:
+            a = np.load(p, mmap_mode="r", allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            why = ("pickled or foreign data, which patchvote never unpickles" if "pickle" in str(exc)
+                   else " ".join(str(exc).split()))
+            raise FormatError(f"{p}: not a readable .npy array of patches ({why}); cut the pool again with "
+                              f"codebook pool") from None
+        if not isinstance(a, np.ndarray):
+            raise FormatError(f"{p}: holds an .npz archive, not one .npy array of patches; give the pool's .npy")
         if a.ndim != 4 or a.shape[1:] != PATCH_SHAPE or a.dtype != np.float32:
             raise InputError(f"{p}: expected (N, 4, 32, 32) float32 patches, got {a.shape} {a.dtype}")
+        _check_values(p, a)
         arrays.append(a)
     if not arrays or sum(len(a) for a in arrays) == 0:
         raise InputError("inputs: no patches")
     return arrays
+
+
+def _check_values(path, a: np.ndarray, chunk: int = 4096, tol: float = 1e-3) -> None:
+    nan = out = 0
+    for i in range(0, len(a), chunk):
+        x = np.asarray(a[i:i + chunk])
+        fin = np.isfinite(x)
+        nan += int((~fin).any(axis=(1, 2, 3)).sum())
+        out += int((fin & (np.abs(x) > 1 + tol)).any(axis=(1, 2, 3)).sum())
+    if nan or out:
+        raise FormatError(f"{path}: {nan} of {len(a)} patches hold NaN or infinite values and {out} hold values "
+                          f"outside [-1, 1]; cut the pool again with codebook pool (patches are normalised to [-1, 1])")
 
 
 def _describe(inputs, arrays) -> list:
@@ -363,10 +390,9 @@ def _finish(model, weights: Path, rec_path: Path, record: dict, training, log, a
 
 def cli(argv=None, prog: str = "python3 -m codebook.train") -> int:
     """``codebook train --inputs a.npy [b.npy ...] --out DIR [--conf conf.json] [--set k=v ...]``."""
-    import argparse
-
+    from gen.command import ArgumentParser
     from gen.conf import parse_sets
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     ap.add_argument("--inputs", nargs="+", required=True, help=".npy files of (N, 4, 32, 32) float32 patches")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--conf", help="JSON file with conf keys (see DEFAULTS)")
@@ -374,7 +400,14 @@ def cli(argv=None, prog: str = "python3 -m codebook.train") -> int:
     ap.add_argument("--overwrite", action="store_true")
     ap.add_argument("--max-steps", type=int, help="stop after this many steps (resume later)")
     a = ap.parse_args(argv)
-    conf = json.loads(Path(a.conf).read_text()) if a.conf else {}
+    conf = {}
+    if a.conf:
+        try:
+            conf = json.loads(Path(a.conf).read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfError(f"--conf {a.conf}: not valid JSON ({exc}); give a JSON object of conf keys") from None
+        if not isinstance(conf, dict):
+            raise ConfError(f"--conf {a.conf}: expected a JSON object of conf keys, got {type(conf).__name__}")
     conf.update(parse_sets(a.set))
     main(conf, a.inputs, a.out, overwrite=a.overwrite, max_steps=a.max_steps)
     return 0

@@ -8,6 +8,7 @@ error's class name goes first on a line of its own, so the host re-raises the sa
 """
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 
@@ -15,6 +16,14 @@ from .errors import PatchvoteError
 
 LAUNCHED_ENV = "PATCHVOTE_LAUNCHED"  # set by gen.launcher.run_script for the scripts it starts
 ERROR_CLASS_TAG = "patchvote-error-class: "
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse under the same contract: a flag it cannot parse (``--frames abc``, a missing
+    required flag) prints one line ``prog: error: ...; see prog --help`` and exits 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}; see {self.prog} --help\n")
 
 
 def one_line(exc: BaseException) -> str:

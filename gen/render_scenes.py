@@ -16,7 +16,6 @@ configuration, the sensor parameters and each frame's layout). Frame i is drawn 
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -31,7 +30,7 @@ import numpy as np  # noqa: E402
 from gen import conventions, presets, scene_layout  # noqa: E402
 from gen.formats.bop import models_info_entry  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
-from gen.command import run  # noqa: E402
+from gen.command import ArgumentParser, run  # noqa: E402
 from gen.errors import InputError, RenderError  # noqa: E402
 from gen.formats.fileio import ensure_writable_dir  # noqa: E402
 from gen.formats.lock import output_lock  # noqa: E402
@@ -275,7 +274,7 @@ def cli(argv=None) -> int:
 
 
 def _cli(argv) -> None:
-    ap = argparse.ArgumentParser(prog="render_scenes.py", description=__doc__.split("\n")[1])
+    ap = ArgumentParser(prog="render_scenes.py", description=__doc__.split("\n")[1])
     ap.add_argument("--models", nargs="+", required=True, help="PLY or prepared .npz files")
     presets.add_scene_flags(ap)
     ap.add_argument("--config-json", help="a fully resolved configuration (as the 'gen' launcher passes it)")

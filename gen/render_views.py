@@ -36,11 +36,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from gen import conventions, presets  # noqa: E402
-from gen.command import run  # noqa: E402
-from gen.errors import InputError, RenderError  # noqa: E402
+from gen.command import ArgumentParser, run  # noqa: E402
+from gen.errors import FormatError, InputError, RenderError  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
 from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir, sha256_file  # noqa: E402
 from gen.formats.lock import output_lock  # noqa: E402
+from gen.formats.viewfile import read_views_index  # noqa: E402
 from gen.viewplan import crop_box, load_model, plan, same_plan  # noqa: E402
 
 TMP_PREFIX = ".tmp-render-"  # scratch folder of a running render inside its output folder
@@ -93,7 +94,12 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
                   "colored": model["colors"] is not None}
     index = output / "views.json"
     if index.exists():
-        old = json.loads(index.read_text())
+        try:
+            old = read_views_index(output)
+        except FormatError:
+            if not overwrite:
+                raise
+            old = {}  # --overwrite replaces an unreadable index
         if not same_plan(old, p):
             if not overwrite:
                 was = (old.get("model") or {}).get("path")
@@ -173,7 +179,7 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
 
 
 def parse_args(argv):
-    ap = argparse.ArgumentParser(prog="render_views.py", description=__doc__.split("\n")[1],
+    ap = ArgumentParser(prog="render_views.py", description=__doc__.split("\n")[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", required=True, help="PLY, or .npz from 'gen prepare'")
     ap.add_argument("--out", required=True, help="output folder for this object")
@@ -195,8 +201,12 @@ def _cli(argv) -> None:
     a = parse_args(argv)
     poses = None
     if a.poses:
-        with open(a.poses) as fh:
-            poses = json.load(fh)
+        try:
+            with open(a.poses) as fh:
+                poses = json.load(fh)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"--poses {a.poses}: not valid JSON ({exc}); give a JSON list of "
+                             f"{{'R': 9 floats, 't': 3 floats mm}}") from None
     K = presets.K_from_flags(a.K)
     if a.config_json:
         conf = presets.resolve("default", **json.loads(a.config_json))

@@ -23,7 +23,7 @@ from .errors import ModelError, OutputError, RenderError
 from .formats.fileio import atomic_write_bytes, ensure_writable_dir, sha256_file
 from .formats.lock import output_lock
 from .models import Model, load_model, model_info, repair, save_prepared
-from .formats.viewfile import read_view, verify_view
+from .formats.viewfile import read_view, read_views_index, verify_view
 
 
 def source_record(model, units: str = "auto", do_repair: bool = False) -> dict:
@@ -66,6 +66,7 @@ def prepare(model, output: Path, units: str = "auto", do_repair: bool = False, l
     m = model if isinstance(model, Model) else load_model(rec["path"], units)
     if do_repair:
         m = repair(m)
+    ensure_writable_dir(output)  # after loading: a refused model leaves no folder behind
     for line in m.report:
         print(f"prepare: {line}", file=log)
     info = model_info(m)
@@ -154,7 +155,7 @@ def check(output) -> dict:
     Returns {'views', 'pixels', 'median_mm', 'p99_mm', 'max_mm', 'mask_is_depth', 'mean_bytes'}.
     """
     output = Path(output)
-    p = json.loads((output / "views.json").read_text())
+    p = read_views_index(output)
     K = np.asarray(p["K"])
     errs, sizes, mask_ok = [], [], True
     for v in p["views"]:
