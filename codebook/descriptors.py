@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -264,8 +265,9 @@ def _open(path: Path, read_tensors: bool):
     return meta, tensors
 
 
-# The CAE-128 weights that ship with the project (trained by scripts/train_descriptors.sh, see README).
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "cae128.safetensors"
+# The CAE-128 weights that ship with the project, as package data of codebook (trained by
+# scripts/train_descriptors.sh, see README).
+DEFAULT_WEIGHTS = resources.files("codebook") / "weights" / "cae128.safetensors"
 
 
 def load_descriptor(path=None, architecture: str | None = None, feature_dim: int | None = None,
@@ -281,10 +283,13 @@ def load_descriptor(path=None, architecture: str | None = None, feature_dim: int
     Returns the model in eval mode; its features are bit-identical to the saved model's.
     """
     if path is None:
-        path = DEFAULT_WEIGHTS
-        if not path.exists():
-            raise FileNotFoundError(f"the default descriptor weights {path} are missing from this checkout; "
-                                    f"train them with scripts/train_descriptors.sh or pass a weights file")
+        if not DEFAULT_WEIGHTS.is_file():
+            raise FileNotFoundError(f"the default descriptor weights {DEFAULT_WEIGHTS} are missing from this "
+                                    f"patchvote: in a checkout, train them with scripts/train_descriptors.sh; "
+                                    f"an installed copy lacks its package data, reinstall it; or pass a weights file")
+        with resources.as_file(DEFAULT_WEIGHTS) as p:  # a real file even from a zipped install
+            return load_descriptor(p, architecture=architecture, feature_dim=feature_dim, patch_size=patch_size,
+                                   metric_size_mm=metric_size_mm)
     path = Path(path)
     meta, tensors = _open(path, read_tensors=True)
     arch, fdim, patch = meta["architecture"], meta["feature_dim"], meta["patch"]

@@ -9,6 +9,11 @@ Two kinds of backend, both supported everywhere:
 
 Lookup order: the ``blender`` argument, ``$BLENDER`` (either kind), ``$PATCHVOTE_BPY_PYTHON``,
 ``blender`` on ``PATH``, then ``.venv-bpy/bin/python`` in the repository.
+
+The scripts are found where the ``gen`` package lies (a source checkout or an installed copy),
+through :mod:`importlib.resources`; they import ``gen`` from there and nothing else found there
+(see the top of ``gen/render_views.py``), so an installed copy's site-packages (numpy 2, torch)
+stays out of Blender's Python. They run in the caller's working folder.
 """
 from __future__ import annotations
 
@@ -17,11 +22,12 @@ import shutil
 import subprocess
 import sys
 from collections import deque
+from importlib import resources
 from pathlib import Path
 
 from .errors import BlenderError
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[1]  # a source checkout's root (only used to look for .venv-bpy)
 INSTALL_HINT = ("install one with 'apt-get install -y blender python3-numpy' (Blender 3.4), or make a venv with "
                 "the bpy wheel ('python3.11 -m venv .venv-bpy && .venv-bpy/bin/pip install \"bpy==5.*\" \"numpy<2\"'), "
                 "or point BLENDER= at a Blender executable or at a Python that can import bpy")
@@ -64,20 +70,39 @@ def blender_version(blender: str | None = None) -> str:
     raise BlenderError(f"cannot read a version from {cmd[0]}'s output:\n{out.stdout}")
 
 
+def script_path(script) -> Path:
+    """The file of ``script``: '<package>/<file>' (e.g. 'gen/render_views.py') in the installed or
+    checked-out package, or an absolute path."""
+    if Path(script).is_absolute():
+        return Path(script)
+    package, _, name = str(script).replace(os.sep, "/").rpartition("/")
+    try:
+        path = resources.files(package.replace("/", ".")) / name
+    except ModuleNotFoundError as e:
+        raise BlenderError(f"{script}: no package {package!r} to find the script in; reinstall patchvote") from e
+    if not isinstance(path, Path):  # Blender runs files, and imports gen from beside them
+        raise BlenderError(f"{script}: patchvote is installed as an archive ({path}); install it unpacked "
+                           f"(pip install does)")
+    if not path.is_file():
+        raise BlenderError(f"{path}: the Blender script {script} is missing from this patchvote; reinstall it")
+    return path
+
+
 def run_script(script, args: list[str], blender: str | None = None, echo=sys.stderr, timeout: float | None = None) -> str:
-    """Run ``script`` (a path in the repo, e.g. 'gen/render_views.py') in Blender with ``args``.
+    """Run ``script`` ('<package>/<file>', e.g. 'gen/render_views.py', see :func:`script_path`) in
+    Blender with ``args``, in the caller's working folder.
 
     Progress lines the script prints on stderr are echoed to ``echo`` as they come.
     Returns the combined output; raises BlenderError carrying the last 80 lines on failure.
     """
-    cmd = find_blender(blender) + [str(REPO / script), "--"] + [str(a) for a in args]
+    cmd = find_blender(blender) + [str(script_path(script)), "--"] + [str(a) for a in args]
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)  # keep the host's packages (numpy 2) out of Blender's Python
     env.pop("PYTHONHOME", None)
     # A Blender built against the system Python (Debian's) finds its standard library through the
     # first python3 on PATH; a virtualenv or pyenv Python there would lend it the wrong one.
     env["PATH"] = os.pathsep.join([str(Path(cmd[0]).parent), env.get("PATH", "")])
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     tail: deque[str] = deque(maxlen=80)
     lines = []
     assert proc.stdout is not None

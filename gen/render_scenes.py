@@ -17,6 +17,7 @@ configuration, the sensor parameters and each frame's layout). Frame i is drawn 
 from __future__ import annotations
 
 import argparse
+import importlib.machinery
 import json
 import shutil
 import sys
@@ -24,7 +25,18 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_ROOT = str(Path(__file__).resolve().parents[1])
+
+
+class _OwnPackages:
+    """Import gen and blend_templates from beside this script, and nothing else found there: an
+    installed copy lies in a site-packages whose numpy 2, torch, ... must not reach Blender."""
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        return importlib.machinery.PathFinder.find_spec(name, [_ROOT]) if name in ("gen", "blend_templates") else None
+
+
+sys.meta_path.insert(0, _OwnPackages)
 
 import numpy as np  # noqa: E402
 

@@ -22,6 +22,7 @@ Blender-safe modules are imported here.
 from __future__ import annotations
 
 import argparse
+import importlib.machinery
 import json
 import os
 import shutil
@@ -30,7 +31,18 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_ROOT = str(Path(__file__).resolve().parents[1])
+
+
+class _OwnPackages:
+    """Import gen and blend_templates from beside this script, and nothing else found there: an
+    installed copy lies in a site-packages whose numpy 2, torch, ... must not reach Blender."""
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        return importlib.machinery.PathFinder.find_spec(name, [_ROOT]) if name in ("gen", "blend_templates") else None
+
+
+sys.meta_path.insert(0, _OwnPackages)
 
 import numpy as np  # noqa: E402
 

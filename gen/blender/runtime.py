@@ -1,24 +1,56 @@
 """Helpers of the bpy entry scripts that are about Blender itself: their arguments, the blend
-template and Blender's own log output. Runs inside Blender (the template is built with bpy)."""
+template and Blender's own log output. Runs inside Blender (the template is built with bpy).
+
+The template (``blend_templates/views_scene.json`` built by ``blend_templates/make_templates.py``)
+is generated per Blender version on first use, into a cache folder outside the package, since an
+installed package's folder may be read-only: ``$PATCHVOTE_CACHE``, else
+``$XDG_CACHE_HOME/patchvote``, else ``~/.cache/patchvote``. Its file name carries the Blender
+version and a hash of what the template is built from, so checkouts and installs of other versions
+share the folder without ever loading another's template.
+"""
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import sys
+from importlib import resources
 from pathlib import Path
 
-TEMPLATES = Path(__file__).resolve().parents[2] / "blend_templates"
+from gen.errors import BlenderError, OutputError
+
+SPEC = resources.files("blend_templates") / "views_scene.json"
+# what a template is made from: its description and the code that builds it
+TEMPLATE_SOURCES = (SPEC, resources.files("blend_templates") / "make_templates.py",
+                    resources.files("gen.blender") / "scene.py")
 
 
 def template_spec() -> dict:
-    return json.loads((TEMPLATES / "views_scene.json").read_text())
+    return json.loads(SPEC.read_text())
+
+
+def cache_dir() -> Path:
+    """``$PATCHVOTE_CACHE``, else ``$XDG_CACHE_HOME/patchvote``, else ``~/.cache/patchvote``."""
+    if os.environ.get("PATCHVOTE_CACHE"):
+        return Path(os.environ["PATCHVOTE_CACHE"]).expanduser().resolve()
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache"  # XDG: a relative value is ignored
+    return base / "patchvote"
+
+
+def template_key() -> str:
+    """12 hex digits of the sha256 of the template's description and of the code that builds it."""
+    h = hashlib.sha256()
+    for src in TEMPLATE_SOURCES:
+        h.update(src.read_bytes())
+    return h.hexdigest()[:12]
 
 
 def template_path(bs) -> Path:
-    """``blend_templates/build/views_<major>.<minor>.blend`` for the running Blender."""
+    """``<cache>/templates/views_<major>.<minor>-<key>.blend`` for the running Blender."""
     v = bs.version()
-    return TEMPLATES / "build" / f"views_{v[0]}.{v[1]}.blend"
+    return cache_dir() / "templates" / f"views_{v[0]}.{v[1]}-{template_key()}.blend"
 
 
 def open_template(bs):
@@ -28,7 +60,12 @@ def open_template(bs):
     if not path.exists():
         from blend_templates.make_templates import make
         make(path)
-    return bs.load_template(path, tpl)
+    try:
+        return bs.load_template(path, tpl)
+    except RuntimeError as e:  # bpy cannot open it, or it is no template of this format
+        detail = " ".join(str(e).split())  # bpy's messages run over several lines
+        raise BlenderError(f"{path}: cannot use this cached Blender template; delete the file, it is rebuilt "
+                           f"on the next run ({detail})") from e
 
 
 @contextlib.contextmanager
