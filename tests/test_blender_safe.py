@@ -49,6 +49,6 @@ def test_only_gen_blender_imports_bpy_and_init_files_are_import_free():
         if rel.startswith((".venv", "gen/blender/", "blend_templates/")):
             continue
         assert not pat.search(f.read_text()), f"{rel} imports bpy; only gen/blender/ may"
-    for pkg in ("gen", "gen/formats", "gen/blender", "codebook", "detect"):
+    for pkg in ("gen", "gen/formats", "gen/blender", "codebook", "detect", "blend_templates"):
         text = (ROOT.parent / pkg / "__init__.py").read_text()
         assert not re.search(r"^\s*(import|from) ", text, re.M), f"{pkg}/__init__.py imports something"
