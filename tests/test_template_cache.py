@@ -1,13 +1,16 @@
-"""The Blender template cache (gen.blender.runtime): built once per Blender version and template
-source, outside the package (an installed one may be read-only), and named in every error."""
+"""Where an installed or checked-out patchvote finds its pieces: the Blender scripts (gen.launcher,
+through importlib.resources) and the Blender template cache (gen.blender.runtime: built once per
+Blender version and template source, outside the package, which may be read-only when installed,
+and named in every error)."""
 import io
+from pathlib import Path
 
 import pytest
 
 from gen import presets, procedural, views
 from gen.blender import runtime
 from gen.errors import BlenderError
-from gen.launcher import blender_version
+from gen.launcher import blender_version, script_path
 
 SMALL = dict(level=0, width=160, height=120, K=presets.K_from_flags([143.0, 143.0, 80.0, 60.0]))
 
@@ -15,6 +18,16 @@ SMALL = dict(level=0, width=160, height=120, K=presets.K_from_flags([143.0, 143.
 def _render(backend, out):
     return views.main(presets.resolve("default", **SMALL), procedural.make("block"), out, blender=backend,
                       log=io.StringIO())
+
+
+def test_scripts_are_found_in_their_package():
+    import gen as pkg
+    assert script_path("gen/render_views.py") == Path(pkg.__file__).parent / "render_views.py"
+    assert script_path("blend_templates/make_templates.py").is_file()
+    with pytest.raises(BlenderError, match="no package 'nopackage'.*reinstall"):
+        script_path("nopackage/x.py")
+    with pytest.raises(BlenderError, match="gen/missing.py is missing from this patchvote; reinstall"):
+        script_path("gen/missing.py")
 
 
 def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
