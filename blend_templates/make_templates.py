@@ -6,16 +6,13 @@ Usage::
     .venv-bpy/bin/python blend_templates/make_templates.py [-- --out PATH]
 
 Default output: the template cache, ``<cache>/templates/views_<major>.<minor>-<key>.blend``
-(:func:`gen.blender.runtime.template_path`; not committed: a file saved by Blender 5 does not open
+(:func:`gen.blender.runtime.template_path`, built by :func:`gen.blender.runtime.make_template`; not committed: a file saved by Blender 5 does not open
 in 3.4, so each version gets its own, built from the same code and
 ``blend_templates/views_scene.json``). ``gen/render_views.py`` builds it on first use.
 """
 from __future__ import annotations
 
-import argparse
-import contextlib
 import importlib.machinery
-import os
 import sys
 from pathlib import Path
 
@@ -33,36 +30,18 @@ class _OwnPackages:
 sys.meta_path.insert(0, _OwnPackages)
 
 
-def make(path=None) -> Path:
-    """Build the template into ``path`` (default: the cache path for this Blender), atomically."""
-    import bpy
-
-    from gen.blender import runtime, scene as bs
-    from gen.errors import OutputError
-
-    path = Path(path or runtime.template_path(bs))
-    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")  # concurrent first runs each write their own
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        bs.build_template(runtime.template_spec())
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), compress=True, copy=True)
-        tmp.replace(path)
-    except (OSError, RuntimeError) as e:  # bpy reports a failed save as RuntimeError
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        why = e.strerror if isinstance(e, OSError) and e.strerror else " ".join(str(e).split())
-        raise OutputError(f"{path.parent}: cannot write the Blender template here ({why}); set PATCHVOTE_CACHE "
-                          f"to a writable folder") from e
-    return path
-
-
 def cli():
-    from gen.blender.runtime import blender_argv
-    from gen.command import run
-    ap = argparse.ArgumentParser(prog="make_templates.py")
-    ap.add_argument("--out")
-    a = ap.parse_args(blender_argv())
-    return run("make_templates.py", lambda a: print(f"make_templates: wrote {make(a.out)}", file=sys.stderr), a)
+    from gen.blender import runtime, scene as bs
+    from gen.command import ArgumentParser, run
+    ap = ArgumentParser(prog="make_templates.py")
+    ap.add_argument("--out", help="where to write the .blend (default: the template cache)")
+    a = ap.parse_args(runtime.blender_argv())
+
+    def build(out):
+        path = runtime.make_template(Path(out).resolve() if out else runtime.template_path(bs))
+        print(f"make_templates: wrote {path}", file=sys.stderr)
+
+    return run("make_templates.py", build, a.out)
 
 
 if __name__ == "__main__":

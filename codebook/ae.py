@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from codebook.descriptors import PATCH_SHAPE, Descriptor
+from codebook.descriptor_base import PATCH_SHAPE, Descriptor
 from gen.errors import DescriptorError
 
 PATCH_VALUES = PATCH_SHAPE[0] * PATCH_SHAPE[1] * PATCH_SHAPE[2]  # 4096

@@ -10,7 +10,8 @@ one shard (:mod:`codebook.shard`); then one faiss index over all shards (:mod:`c
 Building into an existing codebook adds the new objects and leaves the others untouched; an
 object already built from the same views is skipped (so a killed build resumes where it
 stopped), one built from other views is refused unless ``replace``. The manifest is rewritten
-after every shard; the resolved configuration lives in it.
+after every shard; the resolved configuration lives in it. The folder is locked while it is
+written (``.lock``, :mod:`gen.formats.lock`): a second build into it is refused.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from pathlib import Path
 from gen.conf import merge
 from gen.errors import ConfError, FormatError, OutputError
 from gen.formats.fileio import atomic_write_bytes
+from gen.formats.lock import output_lock
 
 from . import executors
 from . import index as cbindex
@@ -96,6 +98,12 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
     inputs = {int(k): Path(v).resolve() for k, v in inputs.items()}
     desc = descriptor_record(descriptor)
     cbindex.check_conf(c["index"], desc["feature_dim"])
+    with output_lock(output, f"codebook build ({len(inputs)} objects)", log=log):
+        return _build(c, inputs, output, overwrite, replace, desc, log)
+
+
+def _build(c: dict, inputs: dict, output: Path, overwrite: bool, replace: bool, desc: dict, log) -> Path:
+    """The body of :func:`main`, run while holding the codebook folder's lock."""
     if overwrite and (output / mf.NAME).exists():
         shutil.rmtree(output / "shards", ignore_errors=True)
         (output / mf.NAME).unlink()

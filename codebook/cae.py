@@ -34,7 +34,7 @@ import math
 import torch
 from torch import nn
 
-from codebook.descriptors import Descriptor
+from codebook.descriptor_base import Descriptor
 from gen.errors import DescriptorError
 
 DEFAULT_WIDTHS = (8, 16, 32)

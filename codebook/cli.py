@@ -19,7 +19,6 @@ codebook.pool`` and ``python3 -m codebook.train`` are the same commands. ``--set
 """
 from __future__ import annotations
 
-import argparse
 import re
 import sys
 from pathlib import Path

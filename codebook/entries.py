@@ -26,19 +26,14 @@ ENCODE_BATCH = 256
 
 
 def read_views(folder) -> dict:
-    """A complete views folder's index (``views.json``); FormatError naming the folder otherwise."""
-    import json
+    """A complete views folder's index (``views.json``, validated by
+    :func:`gen.formats.viewfile.read_views_index`); FormatError naming the file otherwise."""
+    from gen.formats.viewfile import read_views_index
 
-    folder = Path(folder)
-    path = folder / "views.json"
-    if not path.is_file():
-        raise FormatError(f"{folder}: no views.json; expected a folder rendered by 'gen render-views'")
-    try:
-        index = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FormatError(f"{path}: not valid JSON ({exc}); re-render the views") from exc
-    if not isinstance(index, dict) or not {"K", "views", "centre"} <= set(index):
-        raise FormatError(f"{path}: not a views index (needs K, centre and views); re-render the views")
+    index = read_views_index(folder)
+    path = Path(folder) / "views.json"
+    if "centre" not in index:
+        raise FormatError(f"{path}: no 'centre' (the look-at point of the views); re-render the views")
     if not index.get("complete"):
         raise FormatError(f"{path}: the render is incomplete (complete = false); finish it with the same "
                           f"'gen render-views' command first")

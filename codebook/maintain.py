@@ -10,12 +10,12 @@ import sys
 from pathlib import Path
 
 from gen.errors import FormatError, InputError, OutputError
-from gen.formats.fileio import atomic_path
+from gen.formats.fileio import atomic_path, sha256_file
+from gen.formats.lock import output_lock
 
 from . import index as cbindex
 from . import manifest as mf
 from .build import ENTRY_KEYS, write_index
-from gen.formats.fileio import sha256_file
 from .shard import read_shard
 
 
@@ -98,12 +98,13 @@ def merge(sources: list, output, log=sys.stderr) -> Path:
             read_shard(d / "shards" / s["file"], s["sha256"])   # never copy a corrupt shard
         out["objects"].update(m["objects"])
         out["shards"] += m["shards"]
-    (output / "shards").mkdir(parents=True, exist_ok=True)
-    for d, m in books:
-        for s in m["shards"]:
-            with atomic_path(output / "shards" / s["file"]) as tmp:
-                shutil.copyfile(d / "shards" / s["file"], tmp)
-    write_index(output, out, log)
+    with output_lock(output, "codebook merge", log=log):
+        (output / "shards").mkdir(parents=True, exist_ok=True)
+        for d, m in books:
+            for s in m["shards"]:
+                with atomic_path(output / "shards" / s["file"]) as tmp:
+                    shutil.copyfile(d / "shards" / s["file"], tmp)
+        write_index(output, out, log)
     print(f"merge: {len(out['objects'])} objects from {len(books)} codebooks -> {output}", file=log)
     return output
 
@@ -111,7 +112,13 @@ def merge(sources: list, output, log=sys.stderr) -> Path:
 def remove(folder, objects: list[int], log=sys.stderr) -> Path:
     """Remove ``objects`` from codebook ``folder`` (manifest first, then the shard files), then
     rebuild its index."""
-    folder = Path(folder)
+    folder = Path(folder).resolve()
+    mf.read(folder)   # a folder that is no codebook is named before a lock is made in it
+    with output_lock(folder, "codebook remove", log=log):
+        return _remove(folder, objects, log)
+
+
+def _remove(folder: Path, objects: list[int], log) -> Path:
     m = mf.read(folder)
     missing = [o for o in objects if str(int(o)) not in m["objects"]]
     if missing:

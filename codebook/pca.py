@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from codebook.ae import PATCH_VALUES
-from codebook.descriptors import PATCH_SHAPE, Descriptor, as_patches
+from codebook.descriptor_base import PATCH_SHAPE, Descriptor, as_patches
 from gen.errors import DescriptorError
 
 

@@ -284,6 +284,9 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
                         f"(--set device='\"cpu\"') or run where CUDA is available")
     if dev.type not in ("cpu", "cuda"):
         raise ConfError(f"conf device={c['device']!r}: expected 'cpu' or 'cuda' (or 'cuda:N')")
+    if c["init_weights"] is not None:  # the starting weights are checked before anything is written too
+        _file_id(c["init_weights"], out)
+        _init_from(_model(c), c["init_weights"])
     out.mkdir(parents=True, exist_ok=True)
     with output_lock(out, "codebook train", log=log):
         return _train(c, inputs, arrays, out, dev, overwrite, log, max_steps)

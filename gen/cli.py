@@ -14,7 +14,7 @@ from pathlib import Path
 
 from . import presets
 from .command import ArgumentParser, run
-from .errors import ConfError, RenderError
+from .errors import RenderError
 
 
 def _add_render_flags(ap):

@@ -51,7 +51,7 @@ def find_blender(blender: str | None = None) -> list[str]:
             if c in (blender, os.environ.get("BLENDER")) and c:
                 raise BlenderError(f"Blender not found at {c!r}; {INSTALL_HINT}")
             continue
-        exe = os.path.abspath(exe)  # the script runs with the repository as its working folder
+        exe = os.path.abspath(exe)  # a relative --blender is the caller's, wherever the script runs
         return [exe] if _is_python(exe) else [exe, "--background", "--factory-startup", "--python-exit-code", "1",
                                               "--python"]
     raise BlenderError(f"no Blender found; {INSTALL_HINT}")

@@ -16,7 +16,6 @@ configuration, the sensor parameters and each frame's layout). Frame i is drawn 
 """
 from __future__ import annotations
 
-import argparse
 import importlib.machinery
 import json
 import os

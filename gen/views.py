@@ -61,7 +61,6 @@ def prepare(model, output: Path, units: str = "auto", do_repair: bool = False, l
     """Write ``output/model.npz`` and ``output/model_info.json`` from a mesh file or a Model; the
     latter records what the model was made from (:func:`made_from`)."""
     output = Path(output).resolve()
-    ensure_writable_dir(output)
     rec = source_record(model, units, do_repair)
     m = model if isinstance(model, Model) else load_model(rec["path"], units)
     if do_repair:
@@ -104,12 +103,8 @@ def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto"
         rec = source_record(model, units, do_repair)
         index, npz = output / "views.json", output / "model.npz"
         old = made_from(output)
-        done = None
-        if index.exists():
-            try:
-                done = json.loads(index.read_text())
-            except ValueError:
-                done = None
+        # a broken index is named (its reader says to --overwrite) unless it is being replaced anyway
+        done = read_views_index(output) if index.exists() and not overwrite else None
         if done is not None and not overwrite and _same_source(old, rec) and done.get("complete") \
                 and done.get("config") == json.loads(json.dumps(conf)) \
                 and (done.get("model") or {}).get("sha256") == old["prepared_sha256"] and _views_readable(output, done):

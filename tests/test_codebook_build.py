@@ -145,6 +145,8 @@ def test_merge_remove_and_verify(views, tmp_path):
 
 
 def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
+    """Also: a second build into a folder being built is refused, naming the other writer; the
+    lock the killed build leaves does not block the rerun."""
     args = [sys.executable, "-m", "codebook.cli", "build", "--views"] + [str(views[i]) for i in (1, 2, 3)] + [
         "--step", "2", "--threads", "1"]
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -157,8 +159,11 @@ def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
         if man.exists() and json.loads(man.read_text())["shards"]:
             break
         time.sleep(0.02)
+    with pytest.raises(OutputError, match=rf"another writer is at work \(process {p.pid} .*codebook build"):
+        _build({1: views[1]}, tmp_path / "killed", step=2)
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
+    assert (tmp_path / "killed" / ".lock").exists()
     assert len(json.loads(man.read_text())["shards"]) < 3, "the build finished before it could be killed"
     subprocess.run(args + ["--out", str(tmp_path / "killed")], check=True, env=env, capture_output=True)
     a, b = mf.read(tmp_path / "whole"), mf.read(tmp_path / "killed")
@@ -166,6 +171,7 @@ def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
     assert a["index"]["sha256"] == b["index"]["sha256"]
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
     assert not list((tmp_path / "killed" / "shards").glob(".tmp-*"))
+    assert not (tmp_path / "killed" / ".lock").exists()
 
 
 def test_bad_inputs_are_named(views, tmp_path):

@@ -254,12 +254,10 @@ def _degenerate():
 
 
 @pytest.mark.blender
-@pytest.mark.parametrize("case", ["radii-nan", "camera-inside", "metres-as-mm", "degenerate-faces", "off-image"])
+@pytest.mark.parametrize("case", ["camera-inside", "metres-as-mm", "degenerate-faces", "off-image"])
 def test_empty_views_are_an_error_and_not_complete(tmp_path, backend, case):
     kw, model = {}, procedural.make("block")
-    if case == "radii-nan":
-        kw["radii"] = [float("nan")]
-    elif case == "camera-inside":
+    if case == "camera-inside":
         kw["radii"] = [20.0]
     elif case == "metres-as-mm":
         model, kw["units"] = _ply(tmp_path / "m.ply", scale=0.001), "mm"
@@ -275,11 +273,20 @@ def test_empty_views_are_an_error_and_not_complete(tmp_path, backend, case):
     assert json.loads((tmp_path / "v" / "views.json").read_text())["complete"] is False
 
 
+def test_a_nan_radius_is_refused_before_anything_is_written(tmp_path):
+    """--radii nan (an empty render once) is refused where the conf is resolved."""
+    with pytest.raises(ConfError, match=r"--radii NaN .*finite and > 0"):
+        views.main(presets.resolve("default", radii=[float("nan")], **SMALL_CONF), procedural.make("block"),
+                    tmp_path / "v", log=io.StringIO())
+    assert not (tmp_path / "v").exists()
+
+
 @pytest.mark.blender
 def test_cli_exits_2_on_empty_views_and_on_a_failed_back_projection_check(tmp_path, backend):
     _ply(tmp_path / "block.ply")
-    r = _gen(["render-views", "--model", "block.ply", "--out", "e", *SMALL, "--radii", "nan"], tmp_path, backend)
-    assert r.returncode == 2 and "no object pixel" in r.stderr.strip().splitlines()[-1], r.stderr
+    r = _gen(["render-views", "--model", "block.ply", "--out", "e", *SMALL, "--radii", "20"], tmp_path, backend)
+    last = r.stderr.strip().splitlines()[-1]
+    assert r.returncode == 2 and ("camera is inside" in last or "no object pixel" in last), r.stderr
     r = _gen(["render-views", "--model", "block.ply", "--out", "v", *SMALL], tmp_path, backend)
     assert r.returncode == 0, r.stderr
     f = tmp_path / "v" / "000004.exr"  # a view whose depth disagrees with its coordinates by 5 mm

@@ -53,3 +53,69 @@ def test_only_gen_blender_imports_bpy_and_init_files_are_import_free():
         text = (ROOT.parent / pkg / "__init__.py").read_text()
         assert not re.search(r"^\s*(import|from) ", text, re.M), f"{pkg}/__init__.py imports something"
 
+
+
+def _import_graph() -> dict:
+    """{module: {modules of the project it imports, at module level or inside a function}}."""
+    import ast
+    repo = ROOT.parent
+    mods = {}
+    for pkg in ("gen", "codebook", "detect", "blend_templates"):
+        for f in (repo / pkg).rglob("*.py"):
+            parts = list(f.relative_to(repo).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            mods[".".join(parts)] = f
+    graph = {}
+    for name, f in mods.items():
+        is_pkg = f.name == "__init__.py"
+        pkg = name if is_pkg else name.rpartition(".")[0]
+        deps = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = pkg.split(".")[: len(pkg.split(".")) - (node.level - 1)]
+                    base = ".".join(up + ([base] if base else []))
+                targets = [base] + [f"{base}.{a.name}" for a in node.names]
+            else:
+                continue
+            deps |= {t for t in targets if t in mods and t != name}
+        graph[name] = deps
+    return graph
+
+
+def test_no_import_cycles():
+    """No module imports itself back through others, not even through an import inside a function
+    (a lazy import hides a cycle; it does not remove it)."""
+    graph = _import_graph()
+    assert "codebook.descriptors" in graph and "gen.formats.exr" in graph
+    index, low, stack, on, cycles = {}, {}, [], set(), []
+
+    def visit(v):  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    assert not cycles, f"import cycles: {cycles}"

@@ -1,7 +1,7 @@
 """Helpers of the bpy entry scripts that are about Blender itself: their arguments, the blend
 template and Blender's own log output. Runs inside Blender (the template is built with bpy).
 
-The template (``blend_templates/views_scene.json`` built by ``blend_templates/make_templates.py``)
+The template (``blend_templates/views_scene.json`` built by :func:`make_template`)
 is generated per Blender version on first use, into a cache folder outside the package, since an
 installed package's folder may be read-only: ``$PATCHVOTE_CACHE``, else
 ``$XDG_CACHE_HOME/patchvote``, else ``~/.cache/patchvote``. Its file name carries the Blender
@@ -22,7 +22,7 @@ from gen.errors import BlenderError, OutputError
 
 SPEC = resources.files("blend_templates") / "views_scene.json"
 # what a template is made from: its description and the code that builds it
-TEMPLATE_SOURCES = (SPEC, resources.files("blend_templates") / "make_templates.py",
+TEMPLATE_SOURCES = (SPEC, resources.files("gen.blender") / "runtime.py",
                     resources.files("gen.blender") / "scene.py")
 
 
@@ -58,14 +58,35 @@ def open_template(bs):
     tpl = template_spec()
     path = template_path(bs)
     if not path.exists():
-        from blend_templates.make_templates import make
-        make(path)
+        make_template(path)
     try:
         return bs.load_template(path, tpl)
     except RuntimeError as e:  # bpy cannot open it, or it is no template of this format
         detail = " ".join(str(e).split())  # bpy's messages run over several lines
         raise BlenderError(f"{path}: cannot use this cached Blender template; delete the file, it is rebuilt "
                            f"on the next run ({detail})") from e
+
+
+def make_template(path) -> Path:
+    """Build the template (``blend_templates/views_scene.json``) into ``path``, atomically."""
+    import bpy
+
+    from gen.blender import scene as bs
+
+    path = Path(path)
+    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")  # concurrent first runs each write their own
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        bs.build_template(template_spec())
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), compress=True, copy=True)
+        tmp.replace(path)
+    except (OSError, RuntimeError) as e:  # bpy reports a failed save as RuntimeError
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        why = e.strerror if isinstance(e, OSError) and e.strerror else " ".join(str(e).split())
+        raise OutputError(f"{path.parent}: cannot write the Blender template here ({why}); set PATCHVOTE_CACHE "
+                          f"to a writable folder") from e
+    return path
 
 
 @contextlib.contextmanager

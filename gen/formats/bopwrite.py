@@ -41,7 +41,7 @@ import numpy as np
 from .bop import mask_bbox, write_json, write_models_info
 from ..conventions import check_intrinsics, check_shape
 from .exr import read_exr, write_exr
-from .fileio import atomic_path, atomic_write_bytes
+from .fileio import atomic_path
 from .ply import write_ply
 from .png import write_png
 from ..errors import InputError
