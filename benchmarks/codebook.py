@@ -14,7 +14,7 @@ shipped CAE-128's unit features.
 2. Size: entries and bytes per object; bytes per entry for float32 and float16 features.
 3. Search: 5,000 queries (grid patches of whole scene frames, as the detector sends them), k = 3,
    against codebooks of 1, 8 and 14 objects: the exact index and approximate ones (build time,
-   query time best of 3, recall@3 against exact); the per-object search (``objects=``); a
+   query time best of 3 after a warm-up, recall@3 against exact); the per-object search (``objects=``); a
    frame's 4,500 queries against the 8-object codebook.
 4. Retrieval success through the API (``benchmarks/retrieval.py``'s criterion: a neighbour within
    10 mm of the same surface point, seen from within 30 degrees), per object (``objects=``, the
@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks._machine import describe  # noqa: E402
+from benchmarks._timing import best_time  # noqa: E402
 from benchmarks.retrieval import ANGLE_DEG, DIST_MM, hits, scene_side  # noqa: E402
 from codebook import build, maintain  # noqa: E402
 from codebook import index as cbindex  # noqa: E402
@@ -85,15 +86,6 @@ def label(conf: dict) -> str:
     if conf["type"] == "hnsw":
         return f"HNSW{conf['M']}, efSearch {conf['ef_search']}"
     return f"IVF-PQ{conf['pq_m']}x{conf['pq_bits']}, nprobe {conf['nprobe']}"
-
-
-def best_of(fn, n: int = 3) -> float:
-    best = float("inf")
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def frame_queries(data: Path, model, n: int, step: int = 8, seed: int = 0) -> np.ndarray:
@@ -217,7 +209,7 @@ def main():
             t0 = time.perf_counter()
             cb.index = cbindex.build(np.asarray(cb.arrays["features"], np.float32), conf) if conf["type"] != "flat" else flat
             t_build = time.perf_counter() - t0
-            t = best_of(lambda: cb.search(q, 3))
+            t = best_time(lambda: cb.search(q, 3))
             got = cb.search(q, 3).entry_ids
             rec = float(np.mean([len(set(g) & set(e)) / 3 for g, e in zip(got, exact[n])]))
             row[n] = (t_build, 1000 * t, rec)
@@ -232,7 +224,7 @@ def main():
         cb8 = opened[8]
         cb8.index = cbindex.build(np.asarray(cb8.arrays["features"], np.float32), conf)
         q45 = q[:4500]
-        t45 = best_of(lambda: cb8.search(q45, 3))
+        t45 = best_time(lambda: cb8.search(q45, 3))
         print(f"recommended: {rec} (fastest at recall@3 >= 0.95 with 14 objects): query time x{r[14][1] / r[1][1]:.2f} "
               f"from 1 to 14 objects (target < 1.5); 4,500 queries against 8 objects {1000 * t45:.1f} ms (target < 100)")
     else:
@@ -241,7 +233,7 @@ def main():
     per = {}
     for oid in sorted(cb14.ranges):
         cb14.search(q[:10], 3, objects=[oid])   # builds the object's exact index once
-        per[oid] = 1000 * best_of(lambda: cb14.search(q, 3, objects=[oid]))
+        per[oid] = 1000 * best_time(lambda: cb14.search(q, 3, objects=[oid]))
     print(f"per-object search (objects=[id], exact over that object's entries, 14-object codebook), ms per "
           f"{len(q)} queries: " + ", ".join(f"{o}: {t:.0f}" for o, t in per.items()))
 
@@ -267,7 +259,7 @@ def main():
         t_build = time.perf_counter() - t0
         cb = Codebook.open(out, log=None)
         r = retrieval(cb, queries, model)
-        t45 = best_of(lambda: cb.search(q[:4500], 3))
+        t45 = best_time(lambda: cb.search(q[:4500], 3))
         mb = sum(s["bytes"] for s in cb.manifest["shards"]) / 1e6
         print(f"{name:32s} {len(cb):8d} {mb:7.1f} {t_build:8.1f} {r['own'][0]:13.1f} / {r['own'][1]:4.1f} % "
               f"{r['joint'][0]:13.1f} / {r['joint'][1]:4.1f} % {1000 * t45:16.0f}")

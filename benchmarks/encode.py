@@ -25,18 +25,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._timing import best_time  # noqa: E402
 from codebook.descriptors import load_descriptor, make_descriptor  # noqa: E402
 from codebook.patches import extract_patches, grid_centres  # noqa: E402
-
-
-def best_time(fn, repeats: int) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def cpu_model() -> str:

@@ -202,7 +202,7 @@ def grid_centres(depth, step: int = 8) -> np.ndarray:
     Returns (N, 2) int64 pixel coordinates (u = column, v = row), row-major order.
     """
     d = check_depth_mm(depth)
-    return _grid_in(d > 0, step)
+    return grid_in(d > 0, step)
 
 
 def foreground_centres(mask, step: int = 4) -> np.ndarray:
@@ -213,10 +213,12 @@ def foreground_centres(mask, step: int = 4) -> np.ndarray:
     Returns (N, 2) int64 pixel coordinates (u = column, v = row), row-major order.
     """
     m = check_shape("mask", mask, (None, None))
-    return _grid_in(m.astype(bool), step)
+    return grid_in(m.astype(bool), step)
 
 
-def _grid_in(keep: np.ndarray, step: int) -> np.ndarray:
+def grid_in(keep: np.ndarray, step: int) -> np.ndarray:
+    """(N, 2) int64 (u, v) of the grid points (every ``step`` px from ``step // 2``) where the
+    (H, W) bool ``keep`` is set, row-major order."""
     step = int(step)
     if step < 1:
         raise InputError(f"step must be >= 1 pixel, got {step}")

@@ -28,6 +28,8 @@ from . import index as cbindex
 from . import manifest as mf
 from .shard import read_shard
 
+UNIT_TOLERANCE = 1e-3  # a query's norm may differ from 1 by this much (float32 round-off, float16 features)
+
 
 class Hits(NamedTuple):
     """Neighbours of Q query features, k each, nearest first; where fewer than k entries exist,
@@ -120,8 +122,14 @@ class Codebook:
         """The k nearest entries of each query. features: (Q, F) float32 unit features (as
         ``encode(..., unit=True)`` gives). objects: None (all objects, the joint index) or a list of
         object ids (exact search over those objects' entries only). Returns :class:`Hits`."""
-        q = check_shape("features", features, (None, self.feature_dim), np.float32)
-        q = np.ascontiguousarray(q)
+        q = np.ascontiguousarray(check_shape("features", features, (None, self.feature_dim), np.float32))
+        norms = np.linalg.norm(q, axis=1)
+        bad = ~(np.abs(norms - 1) <= UNIT_TOLERANCE)   # NaN rows too
+        if bad.any():
+            finite = norms[bad & np.isfinite(norms)]
+            seen = f"norms {finite.min():.4g} to {finite.max():.4g}" if len(finite) else "all NaN or infinite"
+            raise InputError(f"features: {int(bad.sum())} of {len(q)} rows are not unit vectors ({seen}); the "
+                             f"codebook holds unit features: encode with descriptor.encode(patches, unit=True)")
         if not isinstance(k, (int, np.integer)) or k < 1:
             raise InputError(f"k={k!r}: expected a positive number of neighbours")
         if objects is None:

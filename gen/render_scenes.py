@@ -16,26 +16,16 @@ configuration, the sensor parameters and each frame's layout). Frame i is drawn 
 """
 from __future__ import annotations
 
-import importlib.machinery
 import json
 import os
+import runpy
 import shutil
 import sys
 import time
 from pathlib import Path
 
-_ROOT = str(Path(__file__).resolve().parents[1])
-
-
-class _OwnPackages:
-    """Import gen and blend_templates from beside this script, and nothing else found there: an
-    installed copy lies in a site-packages whose numpy 2, torch, ... must not reach Blender."""
-    @staticmethod
-    def find_spec(name, path=None, target=None):
-        return importlib.machinery.PathFinder.find_spec(name, [_ROOT]) if name in ("gen", "blend_templates") else None
-
-
-sys.meta_path.insert(0, _OwnPackages)
+# import gen and blend_templates from beside this script only (gen/bootstrap.py says why)
+runpy.run_path(str(Path(__file__).resolve().parents[1] / "gen" / "bootstrap.py"))
 
 import numpy as np  # noqa: E402
 

@@ -8,39 +8,13 @@ import json
 
 import numpy as np
 import pytest
-from conftest import assert_nothing_trusted, cli_error, write
+from conftest import R90, assert_nothing_trusted, cli_error
 
 from codebook import cli as codebook_cli
 from gen.errors import FormatError
 from gen.formats import bop
-from gen.formats.bopwrite import SceneWriter
 from gen.formats.png import write_png
 
-K = np.array([[200.0, 0, 79.5], [0, 200.0, 59.5], [0, 0, 1]])
-R90 = [0, -1, 0, 1, 0, 0, 0, 0, 1]
-
-
-@pytest.fixture
-def scene(tmp_path):
-    """A valid two-frame BOP scene (160x120, one annotated object) and a models_info.json."""
-    d = tmp_path / "ds" / "test" / "000000"
-    rng = np.random.default_rng(0)
-    with SceneWriter(d, K, 160, 120) as w:
-        for _ in range(2):
-            depth = np.full((120, 160), 800.0, np.float32)
-            mask = np.zeros((120, 160), bool)
-            mask[40:80, 60:100] = True
-            depth[mask] = 700.0
-            w.add_frame(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), depth,
-                        [{"obj_id": 1, "R": np.array(R90, float).reshape(3, 3), "t": [0, 0, 700.0], "mask": mask}],
-                        mask.astype(np.int32))
-    (tmp_path / "ds" / "models").mkdir()
-    bop.write_models_info(tmp_path / "ds" / "models" / "models_info.json",
-                          {1: {"diameter": 80.0, "min_x": -40.0, "min_y": -40.0, "min_z": 0.0,
-                               "size_x": 80.0, "size_y": 80.0, "size_z": 40.0}})
-    write(tmp_path / "ds" / "camera.json", json.dumps({"fx": 200.0, "fy": 200.0, "cx": 79.5, "cy": 59.5,
-                                                       "width": 160, "height": 120, "depth_scale": 1.0}))
-    return d
 
 
 def _edit(path, fn):

@@ -14,20 +14,7 @@ from codebook import cli as codebook_cli
 from codebook.descriptors import make_descriptor, save_descriptor
 from codebook.train import open_inputs
 from gen.errors import FormatError
-from gen.formats.bopwrite import SceneWriter
 
-K = np.array([[200.0, 0, 79.5], [0, 200.0, 59.5], [0, 0, 1]])
-
-
-@pytest.fixture
-def scene(tmp_path):
-    d = tmp_path / "ds" / "test" / "000000"
-    rng = np.random.default_rng(0)
-    with SceneWriter(d, K, 160, 120) as w:
-        for _ in range(2):
-            depth = np.full((120, 160), 800.0, np.float32)
-            w.add_frame(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), depth, [], np.zeros((120, 160), np.int32))
-    return d
 
 
 POOL_SETS = {

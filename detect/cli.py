@@ -1,0 +1,95 @@
+"""``detect``: the command line of the detector.
+
+    detect run   --codebook CB (--dataset DIR [--scenes ID ...] [--images ID ...] [--targets F]
+                 | --rgb PNG --depth PNG --K fx fy cx cy [--depth-scale S]) --out OUT
+                 [--objects ID ...] [--protocol all|linemod] [--preset paper|default|fast]
+                 [--device cpu|cuda] [--set KEY=VALUE ...] [--no-pictures] [--overwrite]
+    detect eval  --results OUT/results.csv --dataset DIR [--protocol linemod|instances]
+                 [--km 0.1] [--min-visib 0.1] [--top N] [--symmetric ID ...] [--json F]
+
+Each subcommand only maps its flags onto a stage function (:mod:`detect.run`,
+:mod:`detect.eval`); errors are one line ``detect <stage>: error: ...`` and exit 2.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from gen.command import ArgumentParser, run
+from gen.conf import parse_sets
+
+STAGES = {"run": "detect objects in BOP frames or one RGB-D frame", "eval": "score results against ground truth"}
+
+
+def _run(argv, prog):
+    from . import pipeline
+    from . import run as stage
+    ap = ArgumentParser(prog=prog, description=STAGES["run"])
+    ap.add_argument("--codebook", required=True)
+    ap.add_argument("--dataset")
+    ap.add_argument("--scenes", type=int, nargs="+")
+    ap.add_argument("--images", type=int, nargs="+")
+    ap.add_argument("--targets")
+    ap.add_argument("--rgb")
+    ap.add_argument("--depth")
+    ap.add_argument("--K", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"))
+    ap.add_argument("--depth-scale", type=float, default=1.0, help="mm per depth PNG unit (default 1)")
+    ap.add_argument("--objects", type=int, nargs="+")
+    ap.add_argument("--protocol", choices=["all", "linemod"], default="all")
+    ap.add_argument("--preset", default="default", choices=sorted(pipeline.PRESETS))
+    ap.add_argument("--device", choices=["cpu", "cuda"])
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--no-pictures", action="store_true")
+    ap.add_argument("--overwrite", action="store_true")
+    a = ap.parse_args(argv)
+    conf = parse_sets(a.set)
+    if a.device:
+        conf["device"] = a.device
+    if a.dataset:
+        inputs = {"dataset": a.dataset, "codebook": a.codebook, "scenes": a.scenes, "images": a.images,
+                  "targets": a.targets, "objects": a.objects, "protocol": a.protocol}
+        out = stage.main(conf, inputs, a.out, overwrite=a.overwrite, preset=a.preset, pictures=not a.no_pictures)
+    elif a.rgb and a.depth and a.K:
+        out = stage.single(conf, {"rgb": a.rgb, "depth": a.depth, "K": a.K, "depth_scale": a.depth_scale,
+                                  "codebook": a.codebook, "objects": a.objects}, a.out, overwrite=a.overwrite,
+                           preset=a.preset, pictures=not a.no_pictures)
+    else:
+        from gen.errors import ConfError
+        raise ConfError("give --dataset DIR, or --rgb, --depth and --K for one frame")
+    print(f"detect: wrote {out}")
+
+
+def _eval(argv, prog):
+    from . import eval as evaluate
+    ap = ArgumentParser(prog=prog, description=STAGES["eval"])
+    ap.add_argument("--results", required=True)
+    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--protocol", choices=["linemod", "instances"], default="instances")
+    ap.add_argument("--km", type=float, default=0.1)
+    ap.add_argument("--min-visib", type=float, default=0.1)
+    ap.add_argument("--top", type=int)
+    ap.add_argument("--symmetric", type=int, nargs="*")
+    ap.add_argument("--json")
+    a = ap.parse_args(argv)
+    rep = evaluate.main(a.results, a.dataset, protocol=a.protocol, km=a.km, min_visib=a.min_visib, top=a.top,
+                        symmetric=a.symmetric, json_out=Path(a.json) if a.json else None)
+    print(evaluate.table(rep))
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    usage = __doc__.split("\n\n")[1] + "\n" + "\n".join(f"  {k:6s} {v}" for k, v in STAGES.items())
+    if argv[:1] in (["-h"], ["--help"]):
+        print(usage)
+        return 0
+    if not argv or argv[0] not in STAGES:
+        what = f"unknown stage {argv[0]!r}" if argv else "no stage given"
+        print(f"detect: error: {what}; expected one of {sorted(STAGES)} (see detect --help)", file=sys.stderr)
+        return 2
+    prog = f"detect {argv[0]}"
+    return run(prog, {"run": _run, "eval": _eval}[argv[0]], argv[1:], prog)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,249 @@
+"""Scoring detections against BOP ground truth: ADD, ADI, and the paper's two protocols.
+
+* ADD (Hinterstoisser et al.): mean distance of the model's points under the estimated and the
+  true pose; ADI (for symmetric objects): mean distance of each estimated point to the nearest
+  true one. A pose is correct when the error is below ``km`` times the object's diameter.
+* LineMOD protocol: per frame and target object (the first ground-truth instance of each object
+  in the frame, or ``targets``), the top-scoring detection of that object; success rate per
+  object, km = 0.1.
+* Tejani / BOP-style instance protocol: every ground-truth instance with visib_fract at least
+  ``min_visib``; each frame's detections, best first, are matched greedily to an unmatched instance
+  of their object with error below km d (km = 0.15 in the paper, 0.1 here by default); precision,
+  recall and F1 per object and overall. Instances below ``min_visib`` are neither counted as
+  misses nor allowed to make their matches false positives.
+
+Conventions: mm; ``x_cam = R @ x_model + t``. Results rows are BOP 2019 CSV
+(``scene_id,im_id,obj_id,score,R,t,time``: R row-major, t mm).
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from gen.errors import FormatError, InputError
+
+COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
+
+
+def add_error(R_e, t_e, R_g, t_g, pts) -> float:
+    """ADD in mm: pts (n, 3) model points, mm."""
+    pe = pts @ np.asarray(R_e).T + np.reshape(t_e, 3)
+    pg = pts @ np.asarray(R_g).T + np.reshape(t_g, 3)
+    return float(np.linalg.norm(pe - pg, axis=1).mean())
+
+
+def adi_error(R_e, t_e, R_g, t_g, pts) -> float:
+    """ADI (ADD-S) in mm: mean distance from each estimated point to the nearest true point."""
+    from scipy.spatial import cKDTree
+
+    pe = pts @ np.asarray(R_e).T + np.reshape(t_e, 3)
+    pg = pts @ np.asarray(R_g).T + np.reshape(t_g, 3)
+    return float(cKDTree(pg).query(pe, k=1)[0].mean())
+
+
+def read_results(path) -> list[dict]:
+    """Rows of a BOP 2019 results CSV: {'scene_id', 'im_id', 'obj_id' int, 'score' float, 'R' (3, 3),
+    't' (3,) mm, 'time' float}. FormatError naming the file, the line and what is wrong."""
+    path = Path(path)
+    try:
+        fh = open(path, newline="")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the results ({exc.strerror})") from None
+    rows = []
+    with fh:
+        r = csv.DictReader(fh)
+        missing = [c for c in COLUMNS if c not in (r.fieldnames or [])]
+        if missing:
+            raise FormatError(f"{path}: missing columns {missing}; expected the BOP 2019 header {','.join(COLUMNS)}")
+        for n, row in enumerate(r, start=2):
+            try:
+                R = np.array([float(x) for x in row["R"].split()]).reshape(3, 3)
+                t = np.array([float(x) for x in row["t"].split()])
+                rec = {"scene_id": int(row["scene_id"]), "im_id": int(row["im_id"]), "obj_id": int(row["obj_id"]),
+                       "score": float(row["score"]), "R": R, "t": t.reshape(3), "time": float(row["time"])}
+            except (ValueError, TypeError) as exc:
+                raise FormatError(f"{path}: line {n}: not a BOP result row ({exc}); R is 9 numbers and t 3, "
+                                  f"separated by spaces") from None
+            if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
+                raise FormatError(f"{path}: line {n}: R is not a rotation (R R^T != I or det < 0)")
+            rows.append(rec)
+    return rows
+
+
+def write_results(path, rows: list[dict]) -> Path:
+    """Write BOP 2019 CSV rows (see :func:`read_results`) atomically."""
+    from gen.formats.fileio import atomic_write_bytes
+
+    lines = [",".join(COLUMNS)]
+    for r in rows:
+        lines.append(f"{r['scene_id']},{r['im_id']},{r['obj_id']},{r['score']:.6f},"
+                     + " ".join(f"{x:.8f}" for x in np.reshape(r["R"], -1)) + ","
+                     + " ".join(f"{x:.4f}" for x in np.reshape(r["t"], -1)) + f",{r['time']:.4f}")
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    return Path(path)
+
+
+def _error_fn(obj_id, symmetric):
+    return adi_error if obj_id in symmetric else add_error
+
+
+def linemod(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
+            targets: dict | None = None) -> dict:
+    """LineMOD protocol. gt: {(scene_id, im_id): [{'obj_id', 'R', 't', 'visib_fract'?}, ...]};
+    points/diameters: per obj_id. targets: {(scene_id, im_id): [obj_id, ...]} (default: each object
+    present in the frame once). Returns {'per_object': {obj: {'targets', 'correct', 'rate'}}, 'rate'}."""
+    best: dict = {}
+    for r in rows:
+        key = (r["scene_id"], r["im_id"], r["obj_id"])
+        if key not in best or r["score"] > best[key]["score"]:
+            best[key] = r
+    per: dict = {}
+    for frame, insts in sorted(gt.items()):
+        want = targets.get(frame, []) if targets is not None else sorted({i["obj_id"] for i in insts})
+        for oid in want:
+            inst = next((i for i in insts if i["obj_id"] == oid), None)
+            if inst is None:
+                continue
+            p = per.setdefault(oid, {"targets": 0, "correct": 0})
+            p["targets"] += 1
+            det = best.get((frame[0], frame[1], oid))
+            if det is not None and oid in points:
+                err = _error_fn(oid, symmetric)(det["R"], det["t"], inst["R"], inst["t"], points[oid])
+                p["correct"] += int(err < km * diameters[oid])
+    for p in per.values():
+        p["rate"] = p["correct"] / max(p["targets"], 1)
+    n = sum(p["targets"] for p in per.values())
+    return {"per_object": per, "rate": sum(p["correct"] for p in per.values()) / max(n, 1), "targets": n}
+
+
+def instances(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
+              min_visib: float = 0.1, top: int | None = None) -> dict:
+    """Instance protocol (module docstring). top: at most this many detections per frame (the
+    paper's N = 5). Returns per-object and overall {'tp', 'fp', 'fn', 'precision', 'recall', 'f1'}."""
+    by_frame: dict = {}
+    for r in rows:
+        by_frame.setdefault((r["scene_id"], r["im_id"]), []).append(r)
+    per: dict = {}
+
+    def acc(oid):
+        return per.setdefault(oid, {"tp": 0, "fp": 0, "fn": 0})
+
+    for frame, insts in sorted(gt.items()):
+        dets = sorted(by_frame.get(frame, []), key=lambda r: -r["score"])[:top]
+        used = [False] * len(insts)
+        for d in dets:
+            hit = None
+            for j, inst in enumerate(insts):
+                if used[j] or inst["obj_id"] != d["obj_id"] or d["obj_id"] not in points:
+                    continue
+                err = _error_fn(d["obj_id"], symmetric)(d["R"], d["t"], inst["R"], inst["t"], points[d["obj_id"]])
+                if err < km * diameters[d["obj_id"]]:
+                    hit = j
+                    break
+            if hit is None:
+                acc(d["obj_id"])["fp"] += 1
+            else:
+                used[hit] = True
+                if insts[hit].get("visib_fract", 1.0) >= min_visib:
+                    acc(d["obj_id"])["tp"] += 1
+        for j, inst in enumerate(insts):
+            if not used[j] and inst.get("visib_fract", 1.0) >= min_visib:
+                acc(inst["obj_id"])["fn"] += 1
+    tot = {"tp": 0, "fp": 0, "fn": 0}
+    for p in list(per.values()) + [tot]:
+        if p is not tot:
+            for k in tot:
+                tot[k] += p[k]
+    for p in list(per.values()) + [tot]:
+        p["precision"] = p["tp"] / max(p["tp"] + p["fp"], 1)
+        p["recall"] = p["tp"] / max(p["tp"] + p["fn"], 1)
+        p["f1"] = 2 * p["precision"] * p["recall"] / max(p["precision"] + p["recall"], 1e-12)
+    return {"per_object": per, **tot}
+
+
+def ground_truth(dataset) -> tuple[dict, dict, dict, set]:
+    """(gt {(scene_id, im_id): [{'obj_id', 'R', 't', 'visib_fract'}]}, model points {obj_id: (n, 3)},
+    diameters {obj_id: mm}, symmetric obj_ids from models_info's ``symmetries_*``) of a BOP dataset:
+    its scenes below ``dataset``, its models in ``<root>/models`` (root: ``dataset`` or an ancestor)."""
+    from gen.formats import bop
+    from gen.formats.bopscene import BopScene, find_scenes
+    from gen.formats.ply import read_ply
+
+    dataset = Path(dataset).resolve()
+    root = next((p for p in [dataset, *dataset.parents] if (p / "models" / "models_info.json").is_file()), None)
+    if root is None:
+        raise InputError(f"{dataset}: no models/models_info.json at or above it; evaluation needs the dataset's "
+                         f"models")
+    info = bop.read_models_info(root / "models" / "models_info.json")
+    gt: dict = {}
+    for s in find_scenes(dataset):
+        sc = BopScene(s)
+        gi_path = s / "scene_gt_info.json"
+        gi = bop.read_scene_gt_info(gi_path) if gi_path.is_file() else {}
+        for im, insts in sc.gt.items():
+            vis = gi.get(im, [])
+            gt[(int(s.name), im)] = [{"obj_id": e["obj_id"], "R": e["R"], "t": e["t"],
+                                      "visib_fract": vis[j]["visib_fract"] if j < len(vis) else 1.0}
+                                     for j, e in enumerate(insts)]
+    points, diameters, symmetric = {}, {}, set()
+    for oid in sorted({e["obj_id"] for v in gt.values() for e in v}):
+        ply = root / "models" / f"obj_{oid:06d}.ply"
+        if oid not in info or not ply.is_file():
+            raise InputError(f"object {oid}: no model {ply} or models_info entry; evaluation needs both")
+        v = read_ply(ply)["vertices"].astype(np.float64)
+        points[oid] = v[np.random.default_rng(0).permutation(len(v))[:5000]]
+        diameters[oid] = float(info[oid]["diameter"])
+        if info[oid].get("symmetries_discrete") or info[oid].get("symmetries_continuous"):
+            symmetric.add(oid)
+    return gt, points, diameters, symmetric
+
+
+def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_visib: float = 0.1,
+         top: int | None = None, symmetric=None, json_out=None) -> dict:
+    """Score a results CSV against the dataset's ground truth; returns (and with ``json_out``
+    writes) the report. symmetric: obj_ids scored with ADI (default: models_info's symmetries)."""
+    import json
+
+    from gen.formats.fileio import atomic_write_bytes
+
+    rows = read_results(results)
+    gt, points, diameters, sym = ground_truth(dataset)
+    sym = set(symmetric) if symmetric is not None else sym
+    extra = sorted({(r["scene_id"], r["im_id"]) for r in rows} - set(gt))
+    if extra:
+        raise InputError(f"{results}: {len(extra)} frames are not in {dataset}'s ground truth (first: scene "
+                         f"{extra[0][0]} image {extra[0][1]}); evaluate against the dataset the results came from")
+    frames = {(r["scene_id"], r["im_id"]) for r in rows}
+    gt = {k: v for k, v in gt.items() if k in frames} if frames else gt
+    if protocol == "linemod":
+        rep = linemod(rows, gt, points, diameters, sym, km)
+    elif protocol == "instances":
+        rep = instances(rows, gt, points, diameters, sym, km, min_visib, top)
+    else:
+        raise InputError(f"protocol {protocol!r}: expected 'linemod' or 'instances'")
+    rep = {"protocol": protocol, "km": km, "min_visib": min_visib, "symmetric": sorted(sym), "frames": len(gt),
+           "results": str(Path(results).resolve()), **rep}
+    rep["per_object"] = {str(k): v for k, v in sorted(rep["per_object"].items())}
+    if json_out is not None:
+        atomic_write_bytes(json_out, json.dumps(rep, indent=1).encode())
+    return rep
+
+
+def table(rep: dict) -> str:
+    """The report as a terminal table."""
+    lines = [f"{rep['protocol']} protocol, {rep['frames']} frames, km = {rep['km']}"
+             + (f", ADI for {rep['symmetric']}" if rep["symmetric"] else "")]
+    if rep["protocol"] == "linemod":
+        lines.append(f"{'obj':>5s} {'targets':>8s} {'correct':>8s} {'rate':>7s}")
+        for k, p in rep["per_object"].items():
+            lines.append(f"{k:>5s} {p['targets']:8d} {p['correct']:8d} {100 * p['rate']:6.1f}%")
+        lines.append(f"{'all':>5s} {rep['targets']:8d} {sum(p['correct'] for p in rep['per_object'].values()):8d} "
+                     f"{100 * rep['rate']:6.1f}%")
+    else:
+        lines.append(f"{'obj':>5s} {'tp':>5s} {'fp':>5s} {'fn':>5s} {'precision':>10s} {'recall':>7s} {'F1':>6s}")
+        for k, p in list(rep["per_object"].items()) + [("all", rep)]:
+            lines.append(f"{k:>5s} {p['tp']:5d} {p['fp']:5d} {p['fn']:5d} {p['precision']:10.3f} {p['recall']:7.3f} "
+                         f"{p['f1']:6.3f}")
+    return "\n".join(lines)

@@ -1,0 +1,149 @@
+"""Vote filtering (paper, section 3.4): from thousands of 6D votes to a few pose modes per object.
+
+Per object: the votes' centroids are projected into the image and their weights accumulated on a
+grid of ``cell`` x ``cell`` pixels; cells with fewer than ``min_votes`` votes are dropped; the
+grid is smoothed with a separable tent (bilinear) filter; its local maxima (3x3) are the
+candidates, strongest first. Each candidate gathers the votes of its own and its 8 neighbour
+cells, then a flat-kernel mean shift runs on their centroids (radius ``shift_mm``), then on the
+rotations of the translation inliers (radius ``shift_deg``). A mode is the weighted mean pose of
+the votes inside both kernels; its support is their summed weight.
+
+Conventions: mm, scene camera frame, ``x_cam = R @ x_model + t``; the centroid is the object's
+centre point (``centre`` of its views, model frame), so ``t = centroid - R @ centre``.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .voting import Votes
+
+DEFAULTS = {"cell": 5, "min_votes": 3, "max_candidates": 8, "shift_mm": 25.0, "shift_deg": 7.0, "iterations": 10}
+
+
+class Mode(NamedTuple):
+    """One pose mode: obj_id int; centroid (3,) float64 mm; R (3, 3) float64; support float (summed
+    vote weight); votes (n,) int64 indices into the Votes it came from; peak float (filtered
+    grid value at its candidate cell)."""
+    obj_id: int
+    centroid: np.ndarray
+    R: np.ndarray
+    support: float
+    votes: np.ndarray
+    peak: float
+
+
+def project(points, K) -> np.ndarray:
+    """(N, 2) float64 pixel coordinates (u, v) of (N, 3) camera-frame points (z > 0)."""
+    p = np.asarray(points, np.float64)
+    z = np.where(p[:, 2] > 1e-6, p[:, 2], np.nan)
+    return np.stack([K[0, 0] * p[:, 0] / z + K[0, 2], K[1, 1] * p[:, 1] / z + K[1, 2]], 1)
+
+
+def _tent(a: np.ndarray) -> np.ndarray:
+    """Separable [1, 2, 1] / 4 filter along both axes (zero padding)."""
+    p = np.pad(a, 1)
+    a = (p[:-2, 1:-1] + 2 * p[1:-1, 1:-1] + p[2:, 1:-1]) / 4
+    p = np.pad(a, 1)
+    return (p[1:-1, :-2] + 2 * p[1:-1, 1:-1] + p[1:-1, 2:]) / 4
+
+
+def _local_maxima(a: np.ndarray) -> np.ndarray:
+    """(n, 2) int (row, col) of cells > 0 that are >= all 8 neighbours, strongest first."""
+    p = np.pad(a, 1, constant_values=-np.inf)
+    nb = np.max(np.stack([p[1 + dy:p.shape[0] - 1 + dy, 1 + dx:p.shape[1] - 1 + dx]
+                          for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]), axis=0)
+    r, c = np.nonzero((a > 0) & (a >= nb))
+    order = np.argsort(-a[r, c], kind="stable")
+    return np.stack([r[order], c[order]], 1)
+
+
+def quat_mean(R, w) -> np.ndarray:
+    """Weighted mean rotation (3, 3) of (n, 3, 3) rotations close to each other (sign-aligned
+    quaternion average)."""
+    from codebook.votes import matrix_from_quat, quat_from_matrix
+
+    q = quat_from_matrix(R)
+    q = q * np.where(q @ q[np.argmax(w)] < 0, -1.0, 1.0)[:, None]
+    m = (w[:, None] * q).sum(0)
+    return matrix_from_quat(m / np.linalg.norm(m))
+
+
+def angles_deg(R, R0) -> np.ndarray:
+    """(n,) angles in degrees between (n, 3, 3) rotations and one (3, 3) rotation."""
+    c = (np.einsum("nij,ij->n", R, R0) - 1) / 2
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def mean_shift(votes: Votes, idx: np.ndarray, conf: dict):
+    """Translation then rotation mean shift over ``votes[idx]``; returns (inlier indices, centroid,
+    R) or None when nothing stays inside the kernels."""
+    c, w = votes.centroids[idx], votes.weights[idx]
+    cur = (w[:, None] * c).sum(0) / w.sum()
+    for _ in range(conf["iterations"]):
+        inl = np.linalg.norm(c - cur, axis=1) < conf["shift_mm"]
+        if not inl.any():
+            return None
+        new = (w[inl, None] * c[inl]).sum(0) / w[inl].sum()
+        if np.linalg.norm(new - cur) < 0.1:
+            cur = new
+            break
+        cur = new
+    idx = idx[np.linalg.norm(c - cur, axis=1) < conf["shift_mm"]]
+    if not len(idx):
+        return None
+    R, w = votes.rotations[idx], votes.weights[idx]
+    cur = R[np.argmax(w)]
+    for _ in range(conf["iterations"]):
+        inl = angles_deg(R, cur) < conf["shift_deg"]
+        new = quat_mean(R[inl], w[inl])
+        done = angles_deg(new[None], cur)[0] < 0.05
+        cur = new
+        if done:
+            break
+    inl = angles_deg(R, cur) < conf["shift_deg"]
+    if not inl.any():
+        return None
+    idx = idx[inl]
+    w = votes.weights[idx]
+    return idx, (w[:, None] * votes.centroids[idx]).sum(0) / w.sum(), quat_mean(votes.rotations[idx], w)
+
+
+def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None) -> tuple[list[Mode], dict]:
+    """Modes of ``votes`` for every object voted for, strongest support first, and the filtered
+    grids {obj_id: (gh, gw) float64} (for pictures). shape: (H, W) of the scene image."""
+    c = dict(DEFAULTS, **(conf or {}))
+    K = np.asarray(K, np.float64)
+    h, w = shape
+    gh, gw = -(-h // c["cell"]), -(-w // c["cell"])
+    uv = project(votes.centroids, K)
+    inside = np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    cells = np.full(len(votes), -1, np.int64)
+    cu = np.floor(np.where(inside, uv[:, 0], 0) / c["cell"]).astype(np.int64)
+    cv = np.floor(np.where(inside, uv[:, 1], 0) / c["cell"]).astype(np.int64)
+    cells[inside] = (cv * gw + cu)[inside]
+    modes, grids = [], {}
+    for oid in np.unique(votes.obj_ids):
+        sel = np.flatnonzero((votes.obj_ids == oid) & inside)
+        if not len(sel):
+            continue
+        acc = np.bincount(cells[sel], votes.weights[sel], gh * gw)
+        cnt = np.bincount(cells[sel], minlength=gh * gw)
+        acc[cnt < c["min_votes"]] = 0
+        grid = _tent(acc.reshape(gh, gw))
+        grids[int(oid)] = grid
+        taken = np.zeros(len(votes), bool)
+        for r, col in _local_maxima(grid)[: c["max_candidates"]]:
+            near = (np.abs(cv[sel] - r) <= 1) & (np.abs(cu[sel] - col) <= 1) & ~taken[sel]
+            idx = sel[near]
+            if len(idx) < c["min_votes"]:
+                continue
+            got = mean_shift(votes, idx, c)
+            if got is None:
+                continue
+            inl, centroid, R = got
+            taken[inl] = True
+            modes.append(Mode(int(oid), centroid, R, float(votes.weights[inl].sum()), inl, float(grid[r, col])))
+    modes.sort(key=lambda m: -m.support)
+    return modes, grids

@@ -1,0 +1,222 @@
+"""The detector: one RGB-D frame and a codebook in, detections with 6D poses out.
+
+    from codebook.search import Codebook
+    from detect.pipeline import Detector
+    det = Detector(Codebook.open("out/cb"))              # loads the descriptor and the models once
+    found = det(rgb, depth, K, objects=None)             # list[Detection], best first
+    found = detect(rgb, depth, K, "out/cb", objects=[5], preset="paper")
+
+Stages (paper, section 3; every value in :data:`DEFAULTS`, the paper's in ``PRESETS['paper']``):
+sampling (grid of ``step`` px, no depth skipped) -> patches and unit features -> k nearest
+codebook entries -> votes below ``tau`` weighted ``exp(-d / weight_scale)``, corrected for the
+viewing ray -> vote filtering and mean shift (:mod:`detect.filtering`) -> the ``hypotheses``
+strongest modes -> ICP and verification (:mod:`detect.verification`) -> overlapping detections of
+one object suppressed.
+
+Conventions: rgb (H, W, 3) uint8; depth (H, W) float32 mm, 0 = none; K (3, 3) pixels; poses map
+model to camera, ``x_cam = R @ x_model + t``, t in mm.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from gen.conf import merge
+from gen.errors import InputError
+
+from . import filtering, verification
+from .voting import cast_votes
+
+DEFAULTS = {
+    "step": 8,                 # px between samples
+    "k": 3,                    # neighbours per sample
+    "tau": 1.0,                # votes only below this feature distance (unit features: [0, 2])
+    "weight_scale": 0.25,      # vote weight exp(-d / weight_scale)
+    "ray_correction": True,
+    "hypotheses": 5,           # strongest modes verified per frame (per object under objects=)
+    "filtering": dict(filtering.DEFAULTS),
+    "verification": dict(verification.DEFAULTS),
+    "nms_fraction": 0.5,       # detections of one object closer than this share of its diameter: keep the best
+    "max_detections": 20,
+    "device": "cpu",
+    "batch_size": 512,
+}
+PRESETS = {
+    # the paper's values (section 3); tau and the weight as the paper gives them for raw features
+    # have no meaning for unit features, so the paper preset keeps every vote (tau = 2) weighted exp(-d)
+    "paper": {"step": 8, "k": 3, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
+              "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0}},
+    "default": {},
+    "fast": {"step": 12, "hypotheses": 3, "verification": {"icp_iterations": 5, "stride": 3}},
+}
+
+
+class Detection(NamedTuple):
+    """One detected object. obj_id int; R (3, 3) float64; t (3,) float64 mm; score float in [0, 1]
+    (verification); support float (summed vote weight of its mode); visible float (share of its
+    silhouette the scene sees); mask (H, W) bool (its rendered silhouette); votes (n,) int64
+    (indices of the supporting votes, into ``info['votes']``)."""
+    obj_id: int
+    R: np.ndarray
+    t: np.ndarray
+    score: float
+    support: float
+    visible: float
+    mask: np.ndarray
+    votes: np.ndarray
+
+
+def resolve(preset: str = "default", **overrides) -> dict:
+    """DEFAULTS, then the preset, then the overrides (one merge: unknown keys are named)."""
+    if preset not in PRESETS:
+        from gen.errors import ConfError
+        raise ConfError(f"preset {preset!r} is unknown; expected one of {sorted(PRESETS)}")
+    return merge(merge(DEFAULTS, PRESETS[preset], "detect"), overrides, "detect")
+
+
+def object_model(codebook, oid: int) -> verification.SurfaceModel:
+    """The surface sample of object ``oid``'s mesh, found from the codebook's record of its source:
+    the views folder's prepared ``model.npz``, or the mesh file itself."""
+    from gen.models import load_model
+
+    rec = codebook.manifest["objects"][str(oid)]["source"]
+    src = Path(rec["path"])
+    cands = [src / "model.npz"] if rec["kind"] == "views" else [src]
+    cands.append(codebook.folder / "views" / f"obj_{oid:06d}" / "model.npz")
+    for p in cands:
+        if p.is_file():
+            if p.suffix == ".npz":
+                with np.load(p, allow_pickle=False) as z:
+                    v, f = z["vertices"], z["faces"]
+            else:
+                m = load_model(p)
+                v, f = m.vertices, m.faces
+            return verification.sample_surface(v, f)
+    raise InputError(f"object {oid}: its mesh is not found (looked for {', '.join(map(str, cands))}); the "
+                     f"codebook was built from views or a mesh that is no longer there")
+
+
+class Detector:
+    """The descriptor, the codebook and the object models, loaded once for many frames."""
+
+    def __init__(self, codebook, descriptor=None, conf: dict | None = None, preset: str = "default"):
+        from codebook.descriptors import load_descriptor
+        from codebook.search import Codebook
+
+        self.codebook = codebook if isinstance(codebook, Codebook) else Codebook.open(codebook)
+        self.conf = resolve(preset, **(conf or {}))
+        d = self.codebook.manifest["descriptor"]
+        self.descriptor = load_descriptor(descriptor or d["weights"])
+        if self.descriptor.feature_dim != int(d["feature_dim"]) or self.descriptor.patch != d["patch"]:
+            raise InputError(f"descriptor: F = {self.descriptor.feature_dim}, patch {self.descriptor.patch}, but "
+                             f"the codebook {self.codebook.folder} was built with F = {d['feature_dim']}, patch "
+                             f"{d['patch']}; use the descriptor it was built with")
+        self.models: dict = {}
+
+    def model(self, oid: int) -> verification.SurfaceModel:
+        if oid not in self.models:
+            self.models[oid] = object_model(self.codebook, oid)
+        return self.models[oid]
+
+    def __call__(self, rgb, depth, K, objects=None, info: dict | None = None) -> list[Detection]:
+        return run(self, rgb, depth, K, objects, info)
+
+
+def check_frame(rgb, depth, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    from codebook.patches import check_depth_mm
+    from gen.conventions import check_intrinsics
+
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise InputError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
+    d = check_depth_mm(depth)
+    if d.shape != rgb.shape[:2]:
+        raise InputError(f"rgb is {rgb.shape[1]}x{rgb.shape[0]} but depth is {d.shape[1]}x{d.shape[0]}; give the "
+                         f"colour and depth of one frame, registered")
+    return rgb, d, check_intrinsics(K, d.shape[1], d.shape[0])
+
+
+def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) -> list[Detection]:
+    """Detect in one frame (see the module docstring). ``info``, if given, receives 'timings' (ms per
+    stage), 'samples' (M, 2) int pixel centres used, 'skipped' (S, 2) centres without depth or
+    patch, 'votes' (:class:`detect.voting.Votes`), 'modes', 'grids' and 'hypotheses' (every
+    verified pose with its check)."""
+    from codebook.patches import centre_points, extract_patches, grid_in
+
+    c = det.conf
+    rgb, depth, K = check_frame(rgb, depth, K)
+    objects = None if objects is None else sorted({int(o) for o in objects})
+    if objects:
+        unknown = [o for o in objects if o not in det.codebook.ranges]
+        if unknown:
+            raise InputError(f"objects {unknown} are not in codebook {det.codebook.folder} (it holds "
+                             f"{det.codebook.objects})")
+    tm = {}
+    t0 = time.perf_counter()
+    grid = grid_in(np.ones(depth.shape, bool), c["step"])
+    has = depth[grid[:, 1], grid[:, 0]] > 0
+    centres = grid[has]
+    tm["sampling"] = 1000 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    patches, kept = extract_patches(rgb, depth, K, centres, float(det.codebook.manifest["descriptor"]["patch"]
+                                                                     ["metric_size_mm"]))
+    feats = det.descriptor.encode(patches, batch_size=c["batch_size"], unit=True)
+    tm["patches_and_descriptor"] = 1000 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    pts, _ = centre_points(depth, K, centres[kept])
+    hits = det.codebook.search(feats, c["k"], objects=objects)
+    votes = cast_votes(pts, hits, c["tau"], c["weight_scale"], c["ray_correction"])
+    tm["knn_and_voting"] = 1000 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    modes, grids = filtering.find_modes(votes, K, depth.shape, c["filtering"])
+    tm["filtering"] = 1000 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    frame = verification.prepare_frame(depth, K)
+    hyps, found = [], []
+    chosen = []
+    if objects:
+        for o in objects:
+            chosen += [m for m in modes if m.obj_id == o][: c["hypotheses"]]
+    else:
+        chosen = modes[: c["hypotheses"]]
+    for m in chosen:
+        model = det.model(m.obj_id)
+        centre = np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
+        t = m.centroid - m.R @ centre
+        R, t, rms = verification.icp(model, m.R, t, frame, c["verification"])
+        ch = verification.check(model, R, t, frame, c["verification"])
+        ok = ch.score >= c["verification"]["min_score"] and ch.visible >= c["verification"]["min_visible"]
+        hyps.append({"obj_id": m.obj_id, "R": R, "t": t, "support": m.support, "icp_rms_mm": rms,
+                     "score": ch.score, "visible": ch.visible, "agree": ch.agree, "against": ch.against,
+                     "occluded": ch.occluded, "silhouette": ch.silhouette, "accepted": bool(ok),
+                     "mode_R": m.R, "mode_centroid": m.centroid})
+        if ok:
+            found.append(Detection(m.obj_id, R, t, float(ch.score), m.support, float(ch.visible), ch.mask, m.votes))
+    found = suppress(found, {o: det.model(o).diameter for o in {d.obj_id for d in found}}, c["nms_fraction"])
+    found = found[: c["max_detections"]]
+    tm["verification"] = 1000 * (time.perf_counter() - t0)
+    tm["total"] = sum(tm.values())
+    if info is not None:
+        info.update(timings=tm, samples=centres[kept], skipped=np.concatenate([grid[~has], centres[
+            np.setdiff1d(np.arange(len(centres)), kept)]]), votes=votes, modes=modes, grids=grids, hypotheses=hyps)
+    return found
+
+
+def suppress(found: list[Detection], diameters: dict, fraction: float) -> list[Detection]:
+    """Best first (score x support); a detection of an object whose centre lies within ``fraction``
+    of its diameter of a better one of the same object is dropped."""
+    found = sorted(found, key=lambda d: -(d.score * d.support))
+    kept: list[Detection] = []
+    for d in found:
+        if all(k.obj_id != d.obj_id or np.linalg.norm(k.t - d.t) > fraction * diameters[d.obj_id] for k in kept):
+            kept.append(d)
+    return kept
+
+
+def detect(rgb, depth, K, codebook, objects=None, preset: str = "default", descriptor=None, info=None,
+           **conf) -> list[Detection]:
+    """One frame through a fresh :class:`Detector` (for many frames make one Detector and call it)."""
+    return Detector(codebook, descriptor, conf, preset)(rgb, depth, K, objects, info)

@@ -1,0 +1,206 @@
+"""Hypothesis verification: projective point-to-plane ICP, then depth and normal agreement over
+the hypothesis's visible surface (paper, section 3.5, with a rendered-surface test).
+
+The model is rendered on the CPU by splatting a dense, area-uniform sample of its surface (points
+and normals, :class:`SurfaceModel`) into a z-buffer: every pixel keeps its nearest sample,
+empty pixels inside the silhouette are filled from their nearest neighbours. Per pixel of the
+rendered silhouette with scene depth, the scene either *agrees* (depth within ``depth_tol_mm``
+and normals within ``normal_tol_deg``), is *nearer* (an occluder: allowed, counted neither way),
+or is *farther or disagreeing* (the model would hide what the camera sees: counted against).
+score = agree / (agree + against); visible = (agree + against) / silhouette pixels. A pose lying
+flush on a table is refused, since the table is seen behind where the model would be.
+
+Conventions: mm; scene camera (OpenCV); ``x_cam = R @ x_model + t``; depth planar, 0 = none.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from gen.conventions import backproject
+
+DEFAULTS = {"icp_iterations": 8, "icp_max_mm": 20.0, "icp_points": 1500, "depth_tol_mm": 10.0,
+            "normal_tol_deg": 35.0, "min_score": 0.6, "min_visible": 0.15, "stride": 2}
+
+
+class SurfaceModel(NamedTuple):
+    """points (n, 3) float32 mm, model frame; normals (n, 3) float32 unit (outward); diameter float mm."""
+    points: np.ndarray
+    normals: np.ndarray
+    diameter: float
+
+
+def sample_surface(vertices, faces, spacing_mm: float = 1.0, seed: int = 0, most: int = 400_000) -> SurfaceModel:
+    """An area-uniform random sample of a triangle mesh, about one point per ``spacing_mm``^2
+    (at most ``most``). vertices (V, 3) float mm, faces (F, 3) int."""
+    from gen.formats.bop import diameter
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    area = 0.5 * np.linalg.norm(n, axis=1)
+    keep = area > 0
+    a, b, c, n, area = a[keep], b[keep], c[keep], n[keep], area[keep]
+    count = int(min(most, max(1000, area.sum() / spacing_mm ** 2)))
+    rng = np.random.default_rng(seed)
+    tri = rng.choice(len(area), count, p=area / area.sum())
+    r1, r2 = rng.random(count), rng.random(count)
+    s = np.sqrt(r1)
+    p = (1 - s)[:, None] * a[tri] + (s * (1 - r2))[:, None] * b[tri] + (s * r2)[:, None] * c[tri]
+    nn = n[tri] / np.linalg.norm(n[tri], axis=1, keepdims=True)
+    return SurfaceModel(p.astype(np.float32), nn.astype(np.float32), float(diameter(v)))
+
+
+def render(model: SurfaceModel, R, t, K, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (H, W) float32 mm (0 = background) and normals (H, W, 3) float32 (camera frame,
+    turned towards the camera) of the model at pose (R, t), by z-buffered splatting of its surface
+    sample."""
+    h, w = shape
+    P = model.points.astype(np.float64) @ np.asarray(R, np.float64).T + np.asarray(t, np.float64)
+    N = model.normals.astype(np.float64) @ np.asarray(R, np.float64).T
+    N *= np.where(np.einsum("ni,ni->n", N, P) > 0, -1.0, 1.0)[:, None]   # facing the camera, as the scene's
+    z = P[:, 2]
+    ok = z > 1.0
+    u = np.rint(K[0, 0] * P[ok, 0] / z[ok] + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * P[ok, 1] / z[ok] + K[1, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    pix, zz, nn = (v * w + u)[inside], z[ok][inside], N[ok][inside]
+    depth = np.full(h * w, np.inf)
+    order = np.argsort(zz)[::-1]          # far to near: the nearest sample is written last
+    depth[pix[order]] = zz[order]
+    normals = np.zeros((h * w, 3))
+    normals[pix[order]] = nn[order]
+    depth = depth.reshape(h, w)
+    normals = normals.reshape(h, w, 3)
+    # fill pinholes: an empty pixel with at least 5 of its 8 neighbours set takes their nearest
+    empty = ~np.isfinite(depth)
+    pad = np.pad(depth, 1, constant_values=np.inf)
+    nb = np.stack([pad[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx])
+    full = np.isfinite(nb).sum(0) >= 5
+    fill = empty & full
+    if fill.any():
+        k = np.argmin(np.where(np.isfinite(nb), nb, np.inf), axis=0)
+        dys = np.array([dy for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx])
+        dxs = np.array([dx for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx])
+        r, c = np.nonzero(fill)
+        rr, cc = np.clip(r + dys[k[r, c]], 0, h - 1), np.clip(c + dxs[k[r, c]], 0, w - 1)
+        depth[r, c] = depth[rr, cc]
+        normals[r, c] = normals[rr, cc]
+    depth[~np.isfinite(depth)] = 0
+    return depth.astype(np.float32), normals.astype(np.float32)
+
+
+def scene_normals(points: np.ndarray) -> np.ndarray:
+    """(H, W, 3) unit normals, facing the camera, of back-projected scene points (H, W, 3) (NaN
+    where there is no depth), from central differences."""
+    dx = np.zeros_like(points)
+    dy = np.zeros_like(points)
+    dx[:, 1:-1] = points[:, 2:] - points[:, :-2]
+    dy[1:-1] = points[2:] - points[:-2]
+    n = np.cross(dx, dy)
+    n /= np.linalg.norm(n, axis=2, keepdims=True) + 1e-12
+    flip = np.einsum("hwi,hwi->hw", n, points) > 0
+    n[flip] *= -1
+    return n
+
+
+class Frame(NamedTuple):
+    """A scene frame prepared once for all hypotheses: depth (H, W) float32 mm, K (3, 3),
+    points (H, W, 3) float64 mm (NaN where no depth), normals (H, W, 3) float64."""
+    depth: np.ndarray
+    K: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+
+
+def prepare_frame(depth, K) -> Frame:
+    depth = np.asarray(depth, np.float32)
+    K = np.asarray(K, np.float64)
+    pts = backproject(depth, K)
+    return Frame(depth, K, pts, scene_normals(pts))
+
+
+def icp(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> tuple[np.ndarray, np.ndarray, float]:
+    """Projective point-to-plane ICP of the model's visible surface sample against the scene.
+    Returns (R, t, rms mm of the last iteration's pairs; inf when too few pairs)."""
+    h, w = frame.depth.shape
+    K = frame.K
+    R, t = np.asarray(R, np.float64).copy(), np.asarray(t, np.float64).copy()
+    rng = np.random.default_rng(0)
+    sub = model.points[rng.choice(len(model.points), min(len(model.points), 20 * conf["icp_points"]), replace=False)]
+    rms = float("inf")
+    dmax = conf["icp_max_mm"]
+    for it in range(conf["icp_iterations"]):
+        P = sub @ R.T + t
+        z = P[:, 2]
+        u = np.rint(K[0, 0] * P[:, 0] / z + K[0, 2]).astype(np.int64)
+        v = np.rint(K[1, 1] * P[:, 1] / z + K[1, 2]).astype(np.int64)
+        ok = (z > 1) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        P, u, v = P[ok], u[ok], v[ok]
+        # keep the front surface: per pixel the nearest model point
+        pix = v * w + u
+        order = np.lexsort((P[:, 2], pix))
+        first = np.ones(len(order), bool)
+        first[1:] = pix[order][1:] != pix[order][:-1]
+        sel = order[first]
+        if len(sel) > conf["icp_points"]:
+            sel = sel[rng.choice(len(sel), conf["icp_points"], replace=False)]
+        P, u, v = P[sel], u[sel], v[sel]
+        Q, N = frame.points[v, u], frame.normals[v, u]
+        good = np.isfinite(Q).all(1) & np.isfinite(N).all(1)
+        d = np.einsum("ni,ni->n", P - Q, N)
+        good &= np.abs(d) < dmax
+        if good.sum() < 30:
+            return R, t, float("inf")
+        P, Q, N, d = P[good], Q[good], N[good], d[good]
+        A = np.concatenate([np.cross(P, N), N], 1)
+        x, *_ = np.linalg.lstsq(A, -d, rcond=None)
+        rms = float(np.sqrt(np.mean(d ** 2)))
+        wv = x[:3]
+        ang = np.linalg.norm(wv)
+        if ang > 1e-12:
+            kx = np.array([[0, -wv[2], wv[1]], [wv[2], 0, -wv[0]], [-wv[1], wv[0], 0]]) / ang
+            dR = np.eye(3) + np.sin(ang) * kx + (1 - np.cos(ang)) * kx @ kx
+        else:
+            dR = np.eye(3)
+        R, t = dR @ R, dR @ t + x[3:]
+        dmax = max(conf["depth_tol_mm"], dmax * 0.7)
+        if ang < 1e-4 and np.linalg.norm(x[3:]) < 0.05:
+            break
+    return R, t, rms
+
+
+class Check(NamedTuple):
+    """Verification of one pose: score (agree / (agree + against)), visible (share of the rendered
+    silhouette the scene sees), agree, against, occluded, silhouette pixel counts (at ``stride``),
+    and the silhouette mask (H, W) bool at full resolution."""
+    score: float
+    visible: float
+    agree: int
+    against: int
+    occluded: int
+    silhouette: int
+    mask: np.ndarray
+
+
+def check(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> Check:
+    """Depth and normal agreement of the model at (R, t) with the scene (module docstring)."""
+    h, w = frame.depth.shape
+    depth, normals = render(model, R, t, frame.K, (h, w))
+    mask = depth > 0
+    s = conf["stride"]
+    m = mask[::s, ::s]
+    dh, nh = depth[::s, ::s][m], normals[::s, ::s][m]
+    ds, ns = frame.depth[::s, ::s][m], frame.normals[::s, ::s][m]
+    seen = ds > 0
+    diff = ds - dh
+    near = seen & (diff < -conf["depth_tol_mm"])
+    close = seen & (np.abs(diff) <= conf["depth_tol_mm"])
+    cos = np.einsum("ni,ni->n", np.nan_to_num(ns), nh)
+    agree = close & (cos >= np.cos(np.radians(conf["normal_tol_deg"])))
+    against = seen & ~near & ~agree
+    a, b = int(agree.sum()), int(against.sum())
+    sil = int(m.sum())
+    return Check(a / max(a + b, 1), (a + b) / max(sil, 1), a, b, int(near.sum()), sil, mask)

@@ -1,0 +1,198 @@
+"""The detector's pieces: votes with the viewing-ray correction, vote filtering and mean shift,
+the verification renderer against Blender, ICP, the depth/normal check, ADD/ADI and the BOP CSV."""
+from __future__ import annotations
+
+import io
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codebook.search import Hits
+from codebook.votes import quat_from_matrix
+from detect import eval as ev
+from detect import filtering, verification
+from detect.voting import cast_votes, ray_rotations
+from gen.errors import FormatError
+
+REPO = Path(__file__).resolve().parents[1]
+K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+
+
+def rot(axis, deg):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    x = np.radians(deg)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(x) * k + (1 - np.cos(x)) * k @ k
+
+
+def angle(R1, R2):
+    return np.degrees(np.arccos(np.clip((np.trace(R1.T @ R2) - 1) / 2, -1, 1)))
+
+
+def test_ray_rotations_take_a_onto_b_by_the_smallest_rotation():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(50, 3)) + [0, 0, 4]
+    b = rng.normal(size=(50, 3)) + [0, 0, 4]
+    C = ray_rotations(a, b)
+    an, bn = a / np.linalg.norm(a, axis=1, keepdims=True), b / np.linalg.norm(b, axis=1, keepdims=True)
+    assert np.allclose(np.einsum("nij,nj->ni", C, an), bn, atol=1e-9)
+    assert np.allclose(C @ np.swapaxes(C, 1, 2), np.eye(3), atol=1e-9) and np.allclose(np.linalg.det(C), 1)
+    # smallest: the angle of C equals the angle between the rays
+    ang = np.degrees(np.arccos(np.clip((np.trace(C, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert np.allclose(ang, np.degrees(np.arccos(np.einsum("ni,ni->n", an, bn))), atol=1e-6)
+
+
+def _hits(p_view, offset, R_view, d=0.2, obj=3):
+    n = len(p_view)
+    q = np.repeat(quat_from_matrix(R_view)[None], n, 0)
+    return Hits(np.full((n, 1), d, np.float32), np.full((n, 1), obj, np.int32), np.arange(n)[:, None],
+                offset[:, None].astype(np.float32), q[:, None].astype(np.float32), p_view[:, None].astype(np.float32))
+
+
+def test_a_vote_off_the_optical_axis_recovers_the_pose_only_with_the_ray_correction():
+    """A view's patch seen by a camera turned by C (the scene) votes for the turned pose."""
+    R_v, c_v = rot([1, 2, 0.5], 40), np.array([0.0, 0.0, 800.0])   # the view: object centre on the axis
+    p_v = c_v + np.array([[20.0, -10, -30], [-25, 15, -20]])          # patch centres on its surface
+    for deg in (5, 15, 25):
+        C = rot([0.3, 1, 0], deg)                                     # the scene camera, turned
+        s = p_v @ C.T
+        votes = cast_votes(s, _hits(p_v, c_v - p_v, R_v), tau=1.0)
+        assert np.allclose(votes.centroids, C @ c_v, atol=1e-3)
+        assert all(angle(R, C @ R_v) < 1e-3 for R in votes.rotations)
+        plain = cast_votes(s, _hits(p_v, c_v - p_v, R_v), tau=1.0, ray_correction=False)
+        assert all(abs(angle(R, C @ R_v) - deg) < 1.0 for R in plain.rotations)
+    assert np.allclose(votes.weights, np.exp(-0.2))
+    assert len(cast_votes(s, _hits(p_v, c_v - p_v, R_v, d=1.5), tau=1.0)) == 0
+
+
+def _cluster(rng, centre, R, n, obj, spread_mm=4.0, spread_deg=2.0):
+    c = centre + rng.normal(0, spread_mm, (n, 3))
+    Rs = np.stack([rot(rng.normal(size=3), abs(rng.normal(0, spread_deg))) @ R for _ in range(n)])
+    return c, Rs, np.full(n, obj)
+
+
+def test_find_modes_recovers_two_objects_among_clutter():
+    from detect.voting import Votes
+    rng = np.random.default_rng(1)
+    A = (np.array([60.0, -40, 700]), rot([0, 1, 0], 30), 1)
+    B = (np.array([-120.0, 50, 900]), rot([1, 0, 1], 100), 2)
+    parts = [_cluster(rng, *A[:2], 300, A[2]), _cluster(rng, *B[:2], 200, B[2])]
+    noise_c = np.stack([rng.uniform(-300, 300, 400), rng.uniform(-200, 200, 400), rng.uniform(500, 1200, 400)], 1)
+    noise_R = np.stack([rot(rng.normal(size=3), rng.uniform(0, 180)) for _ in range(400)])
+    parts.append((noise_c, noise_R, rng.integers(1, 3, 400)))
+    c = np.concatenate([p[0] for p in parts])
+    R = np.concatenate([p[1] for p in parts])
+    o = np.concatenate([p[2] for p in parts]).astype(np.int32)
+    n = len(c)
+    votes = Votes(c, R, np.ones(n), o, np.arange(n), np.arange(n), np.zeros(n, np.float32))
+    modes, grids = filtering.find_modes(votes, K, (480, 640))
+    best = {}
+    for m in modes:
+        best.setdefault(m.obj_id, m)
+    for centre, Rt, oid in (A, B):
+        m = best[oid]
+        assert np.linalg.norm(m.centroid - centre) < 2.0, (oid, m.centroid)
+        assert angle(m.R, Rt) < 1.0
+        assert m.support > 100
+    assert set(grids) == {1, 2}
+
+
+def _box_mesh(size=(80.0, 60.0, 40.0)):
+    import trimesh
+    m = trimesh.creation.box(extents=size)
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def test_check_accepts_the_true_pose_refuses_a_shifted_one_and_a_pose_flush_on_the_table():
+    v, f = _box_mesh()
+    model = verification.sample_surface(v, f, spacing_mm=1.0)
+    R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 600])
+    table = np.full((480, 640), 0, np.float32)
+    rows = np.arange(480)[:, None].repeat(640, 1)
+    table[:] = 650 + 0.4 * (rows - 240)              # a tilted plane behind the object
+    d, _ = verification.render(model, R, t, K, (480, 640))
+    scene = np.where(d > 0, d, table).astype(np.float32)
+    frame = verification.prepare_frame(scene, K)
+    conf = dict(verification.DEFAULTS)
+    good = verification.check(model, R, t, frame, conf)
+    assert good.score > 0.95 and good.visible > 0.9
+    shifted = verification.check(model, R, t + [30, 0, 0], frame, conf)
+    assert shifted.score < 0.6
+    # a pose in front of the table, away from the object: the table is seen behind it
+    flush = verification.check(model, R, np.array([-150.0, 80, 600]), frame, conf)
+    assert flush.score < 0.2
+    # ICP brings a pose 8 mm and 4 degrees off back within 1 mm and 0.5 degree
+    R0, t0 = rot([0, 0, 1], 4) @ R, t + [6, -5, 3]
+    R1, t1, rms = verification.icp(model, R0, t0, frame, conf)
+    assert np.linalg.norm(t1 - t) < 1.0 and angle(R1, R) < 0.5 and rms < 1.0
+
+
+@pytest.mark.blender
+def test_the_verification_renderer_agrees_with_blender(tmp_path):
+    """Depth of the surface-sample renderer against Blender's for the same poses: median |difference|
+    under 0.5 mm inside the silhouettes and silhouette IoU at least 0.98."""
+    from gen import presets, procedural
+    from gen import views as gviews
+    from gen.formats.viewfile import read_view, read_views_index
+    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("a Blender backend is required in CI")
+        pytest.skip("no Blender backend")
+    m = procedural.make("can")
+    out = gviews.main(presets.resolve("default", level=0), m, tmp_path / "v", log=io.StringIO())
+    idx = read_views_index(out)
+    Kv = np.asarray(idx["K"])
+    model = verification.sample_surface(m.vertices, m.faces, spacing_mm=0.7)
+    for v in idx["views"][:6]:
+        ref = read_view(out / v["file"])["depth"]
+        got, _ = verification.render(model, np.reshape(v["R"], (3, 3)), np.asarray(v["t"]), Kv, ref.shape)
+        a, b = ref > 0, got > 0
+        iou = (a & b).sum() / (a | b).sum()
+        diff = np.abs(ref - got)[a & b]
+        assert iou >= 0.98 and np.median(diff) < 0.5, (v["id"], iou, np.median(diff))
+
+
+def test_add_and_adi():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(0, 50, (500, 3))
+    R, t = rot([1, 0, 0], 20), np.array([0, 0, 500.0])
+    assert ev.add_error(R, t, R, t, pts) == 0
+    assert abs(ev.add_error(R, t + [3, 4, 0], R, t, pts) - 5.0) < 1e-9
+    flip = rot([0, 0, 1], 180)
+    sym = np.concatenate([pts, pts @ flip.T])       # an object symmetric under the flip
+    assert ev.adi_error(R @ flip, t, R, t, sym) < 1e-9 < ev.add_error(R @ flip, t, R, t, sym)
+
+
+def test_results_csv_round_trip_and_bad_files(tmp_path):
+    rows = [{"scene_id": 2, "im_id": 7, "obj_id": 5, "score": 0.875, "R": rot([1, 2, 3], 50), "t": np.array([1.5, -20.25, 800.125]),
+             "time": 0.3125}]
+    p = ev.write_results(tmp_path / "r.csv", rows)
+    back = ev.read_results(p)
+    assert back[0]["obj_id"] == 5 and np.allclose(back[0]["R"], rows[0]["R"], atol=1e-8)
+    assert np.allclose(back[0]["t"], rows[0]["t"], atol=1e-4) and back[0]["time"] == 0.3125
+    (tmp_path / "bad.csv").write_text("scene_id,im_id,obj_id,score,R,t\n")
+    with pytest.raises(FormatError, match=r"bad.csv: missing columns \['time'\]"):
+        ev.read_results(tmp_path / "bad.csv")
+    (tmp_path / "bad2.csv").write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,0.5,2 0 0 0 1 0 0 0 1,0 0 500,0.1\n")
+    with pytest.raises(FormatError, match="line 2: R is not a rotation"):
+        ev.read_results(tmp_path / "bad2.csv")
+
+
+def test_protocols_count_what_they_should():
+    pts = np.random.default_rng(0).normal(0, 30, (300, 3))
+    R, t = np.eye(3), np.array([0, 0, 600.0])
+    gt = {(1, 0): [{"obj_id": 1, "R": R, "t": t, "visib_fract": 1.0}, {"obj_id": 2, "R": R, "t": t + [100, 0, 0],
+                                                                        "visib_fract": 0.05}]}
+    rows = [{"scene_id": 1, "im_id": 0, "obj_id": 1, "score": 0.9, "R": R, "t": t + [2, 0, 0], "time": 0},
+            {"scene_id": 1, "im_id": 0, "obj_id": 1, "score": 0.5, "R": R, "t": t + [60, 0, 0], "time": 0},
+            {"scene_id": 1, "im_id": 0, "obj_id": 2, "score": 0.8, "R": R, "t": t + [100, 0, 0], "time": 0}]
+    d = {1: 100.0, 2: 100.0}
+    lm = ev.linemod(rows, gt, {1: pts, 2: pts}, d)
+    assert lm["per_object"][1]["correct"] == 1 and lm["per_object"][2]["correct"] == 1
+    inst = ev.instances(rows, gt, {1: pts, 2: pts}, d, min_visib=0.1)
+    # obj 1: one right, one duplicate (false positive); obj 2 is below min_visib: neither counted
+    assert inst["per_object"][1] == {**inst["per_object"][1], "tp": 1, "fp": 1, "fn": 0}
+    assert inst["tp"] == 1 and inst["fp"] == 1 and inst["fn"] == 0
