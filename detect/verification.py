@@ -1,9 +1,9 @@
 """Hypothesis verification: projective point-to-plane ICP, then depth and normal agreement over
 the hypothesis's visible surface (paper, section 3.5, with a rendered-surface test).
 
-The model is rendered on the CPU by splatting a dense, area-uniform sample of its surface (points
-and normals, :class:`SurfaceModel`) into a z-buffer: every pixel keeps its nearest sample,
-empty pixels inside the silhouette are filled from their nearest neighbours. Per pixel of the
+The model is rendered on the CPU by a vectorised z-buffer rasteriser of its mesh, subdivided so that
+each triangle covers a few pixels (:func:`render`); ICP uses an area-uniform sample of its surface
+(:class:`SurfaceModel`). Per pixel of the
 rendered silhouette with scene depth, the scene either *agrees* (depth within ``depth_tol_mm``
 and normals within ``normal_tol_deg``), is *nearer* (an occluder: allowed, counted neither way),
 or is *farther or disagreeing* (the model would hide what the camera sees: counted against).
@@ -20,18 +20,24 @@ import numpy as np
 
 from gen.conventions import backproject
 
+EDGE_MM = 15.0    # a central difference spanning more depth than this crosses a depth edge
+MAX_EDGE_MM = 4.0  # the rendered mesh's longest edge: a triangle covers a few pixels at working distances
 DEFAULTS = {"icp_iterations": 8, "icp_max_mm": 20.0, "icp_points": 1500, "depth_tol_mm": 10.0,
             "normal_tol_deg": 35.0, "min_score": 0.6, "min_visible": 0.15, "stride": 2}
 
 
 class SurfaceModel(NamedTuple):
-    """points (n, 3) float32 mm, model frame; normals (n, 3) float32 unit (outward); diameter float mm."""
+    """What verification needs of a model. points (n, 3) float32 mm and normals (n, 3) float32 unit:
+    an area-uniform surface sample (ICP); vertices (V, 3) float64 mm and faces (F, 3) int64: the
+    mesh subdivided to edges of at most ``MAX_EDGE_MM`` (rendering); diameter float mm."""
     points: np.ndarray
     normals: np.ndarray
     diameter: float
+    vertices: np.ndarray
+    faces: np.ndarray
 
 
-def sample_surface(vertices, faces, spacing_mm: float = 1.0, seed: int = 0, most: int = 400_000) -> SurfaceModel:
+def sample_surface(vertices, faces, spacing_mm: float = 0.7, seed: int = 0, most: int = 400_000) -> SurfaceModel:
     """An area-uniform random sample of a triangle mesh, about one point per ``spacing_mm``^2
     (at most ``most``). vertices (V, 3) float mm, faces (F, 3) int."""
     from gen.formats.bop import diameter
@@ -50,57 +56,83 @@ def sample_surface(vertices, faces, spacing_mm: float = 1.0, seed: int = 0, most
     s = np.sqrt(r1)
     p = (1 - s)[:, None] * a[tri] + (s * (1 - r2))[:, None] * b[tri] + (s * r2)[:, None] * c[tri]
     nn = n[tri] / np.linalg.norm(n[tri], axis=1, keepdims=True)
-    return SurfaceModel(p.astype(np.float32), nn.astype(np.float32), float(diameter(v)))
+    from trimesh.remesh import subdivide_to_size
+    sv, sf = subdivide_to_size(v, f, MAX_EDGE_MM, max_iter=20)
+    return SurfaceModel(p.astype(np.float32), nn.astype(np.float32), float(diameter(v)), np.asarray(sv, np.float64),
+                        np.asarray(sf, np.int64))
 
 
 def render(model: SurfaceModel, R, t, K, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 mm (0 = background) and normals (H, W, 3) float32 (camera frame,
-    turned towards the camera) of the model at pose (R, t), by z-buffered splatting of its surface
-    sample."""
+    turned towards the camera) of the model's mesh at pose (R, t): a z-buffer rasteriser (a pixel
+    is covered when its centre lies in a projected triangle, as in Blender), depth interpolated
+    perspective-correctly, each pixel the nearest triangle's."""
     h, w = shape
-    P = model.points.astype(np.float64) @ np.asarray(R, np.float64).T + np.asarray(t, np.float64)
-    N = model.normals.astype(np.float64) @ np.asarray(R, np.float64).T
-    N *= np.where(np.einsum("ni,ni->n", N, P) > 0, -1.0, 1.0)[:, None]   # facing the camera, as the scene's
+    R, t = np.asarray(R, np.float64), np.asarray(t, np.float64).reshape(3)
+    P = model.vertices @ R.T + t
+    F = model.faces
     z = P[:, 2]
-    ok = z > 1.0
-    u = np.rint(K[0, 0] * P[ok, 0] / z[ok] + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * P[ok, 1] / z[ok] + K[1, 2]).astype(np.int64)
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    pix, zz, nn = (v * w + u)[inside], z[ok][inside], N[ok][inside]
-    depth = np.full(h * w, np.inf)
-    order = np.argsort(zz)[::-1]          # far to near: the nearest sample is written last
-    depth[pix[order]] = zz[order]
-    normals = np.zeros((h * w, 3))
-    normals[pix[order]] = nn[order]
-    depth = depth.reshape(h, w)
-    normals = normals.reshape(h, w, 3)
-    # fill pinholes: an empty pixel with at least 5 of its 8 neighbours set takes their nearest
-    empty = ~np.isfinite(depth)
-    pad = np.pad(depth, 1, constant_values=np.inf)
-    nb = np.stack([pad[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx])
-    full = np.isfinite(nb).sum(0) >= 5
-    fill = empty & full
-    if fill.any():
-        k = np.argmin(np.where(np.isfinite(nb), nb, np.inf), axis=0)
-        dys = np.array([dy for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx])
-        dxs = np.array([dx for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx])
-        r, c = np.nonzero(fill)
-        rr, cc = np.clip(r + dys[k[r, c]], 0, h - 1), np.clip(c + dxs[k[r, c]], 0, w - 1)
-        depth[r, c] = depth[rr, cc]
-        normals[r, c] = normals[rr, cc]
-    depth[~np.isfinite(depth)] = 0
-    return depth.astype(np.float32), normals.astype(np.float32)
+    front = (z[F] > 1.0).all(1)                       # triangles behind or at the camera are dropped
+    F = F[front]
+    zs = np.where(z > 1.0, z, np.nan)
+    u, v = K[0, 0] * P[:, 0] / zs + K[0, 2], K[1, 1] * P[:, 1] / zs + K[1, 2]
+    fu, fv, fz = u[F], v[F], z[F]
+    x0 = np.clip(np.ceil(fu.min(1)), 0, w).astype(np.int64)
+    x1 = np.clip(np.floor(fu.max(1)), -1, w - 1).astype(np.int64)
+    y0 = np.clip(np.ceil(fv.min(1)), 0, h).astype(np.int64)
+    y1 = np.clip(np.floor(fv.max(1)), -1, h - 1).astype(np.int64)
+    bw, bh = x1 - x0 + 1, y1 - y0 + 1
+    ok = (bw > 0) & (bh > 0)
+    depth = np.zeros((h, w), np.float32)
+    normals = np.zeros((h, w, 3), np.float32)
+    if not ok.any():
+        return depth, normals
+    idx = np.flatnonzero(ok)
+    n = (bw * bh)[idx]
+    tri = np.repeat(idx, n)
+    k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+    px = x0[tri] + k % bw[tri]
+    py = y0[tri] + k // bw[tri]
+    a_u, a_v = fu[tri, 0], fv[tri, 0]
+    e1u, e1v = fu[tri, 1] - a_u, fv[tri, 1] - a_v
+    e2u, e2v = fu[tri, 2] - a_u, fv[tri, 2] - a_v
+    den = e1u * e2v - e2u * e1v
+    du, dv = px - a_u, py - a_v
+    with np.errstate(divide="ignore", invalid="ignore"):
+        b1 = (du * e2v - e2u * dv) / den
+        b2 = (e1u * dv - du * e1v) / den
+    b0 = 1 - b1 - b2
+    eps = -1e-7
+    inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps) & (np.abs(den) > 1e-12)
+    tri, px, py = tri[inside], px[inside], py[inside]
+    b0, b1, b2 = b0[inside], b1[inside], b2[inside]
+    zz = 1.0 / (b0 / fz[tri, 0] + b1 / fz[tri, 1] + b2 / fz[tri, 2])
+    pix = py * w + px
+    order = np.lexsort((zz, pix))
+    first = np.ones(len(order), bool)
+    first[1:] = pix[order][1:] != pix[order][:-1]
+    sel = order[first]
+    fn = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-12
+    fn *= np.where(np.einsum("ni,ni->n", fn, P[F[:, 0]]) > 0, -1.0, 1.0)[:, None]   # towards the camera
+    depth.reshape(-1)[pix[sel]] = zz[sel]
+    normals.reshape(-1, 3)[pix[sel]] = fn[tri[sel]]
+    return depth, normals
 
 
 def scene_normals(points: np.ndarray) -> np.ndarray:
     """(H, W, 3) unit normals, facing the camera, of back-projected scene points (H, W, 3) (NaN
-    where there is no depth), from central differences."""
+    where there is no depth or across a depth edge of more than ``EDGE_MM``), from central
+    differences."""
     dx = np.zeros_like(points)
     dy = np.zeros_like(points)
     dx[:, 1:-1] = points[:, 2:] - points[:, :-2]
     dy[1:-1] = points[2:] - points[:-2]
     n = np.cross(dx, dy)
     n /= np.linalg.norm(n, axis=2, keepdims=True) + 1e-12
+    # across a depth edge the difference spans two surfaces: no normal there (NaN)
+    jump = (np.abs(dx[..., 2]) > EDGE_MM) | (np.abs(dy[..., 2]) > EDGE_MM)
+    n[jump] = np.nan
     flip = np.einsum("hwi,hwi->hw", n, points) > 0
     n[flip] *= -1
     return n
@@ -155,6 +187,9 @@ def icp(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> tuple[np.ndarray
         if good.sum() < 30:
             return R, t, float("inf")
         P, Q, N, d = P[good], Q[good], N[good], d[good]
+        # trimmed: pairs far beyond the typical residual (edges, occluders) do not pull
+        keep = np.abs(d) <= max(3.0 * float(np.median(np.abs(d))), 1.0)
+        P, Q, N, d = P[keep], Q[keep], N[keep], d[keep]
         A = np.concatenate([np.cross(P, N), N], 1)
         x, *_ = np.linalg.lstsq(A, -d, rcond=None)
         rms = float(np.sqrt(np.mean(d ** 2)))
@@ -198,8 +233,10 @@ def check(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> Check:
     diff = ds - dh
     near = seen & (diff < -conf["depth_tol_mm"])
     close = seen & (np.abs(diff) <= conf["depth_tol_mm"])
+    known = np.isfinite(ns).all(1)
     cos = np.einsum("ni,ni->n", np.nan_to_num(ns), nh)
-    agree = close & (cos >= np.cos(np.radians(conf["normal_tol_deg"])))
+    # where the scene has no normal (a depth edge), depth alone decides
+    agree = close & (~known | (cos >= np.cos(np.radians(conf["normal_tol_deg"]))))
     against = seen & ~near & ~agree
     a, b = int(agree.sum()), int(against.sum())
     sil = int(m.sum())

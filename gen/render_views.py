@@ -46,15 +46,45 @@ from gen.formats.lock import output_lock  # noqa: E402
 from gen.formats.viewfile import read_views_index  # noqa: E402
 from gen.viewplan import crop_box, load_model, plan, same_plan  # noqa: E402
 
-TMP_PREFIX = ".tmp-render-"  # scratch folder of a running render inside its output folder
+TMP_PREFIX = ".tmp-render-"  # scratch folder of a running render inside its output folder (no /dev/shm)
+SHM_PREFIX = "patchvote-render-"  # scratch folder in shared memory: /dev/shm/patchvote-render-<pid>
 NEAR_MM = 1.0  # a view needs every vertex at least this far in front of the camera (as crop_box)
 
 
-def _clear_stale_temps(output: Path, prefix: str = TMP_PREFIX) -> None:
-    """Remove temp folders a killed run left in ``output`` (call only while holding its lock)."""
-    for d in output.glob(prefix + "*"):
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _clear_stale_temps(output: Path) -> None:
+    """Remove scratch folders killed runs left: in ``output`` (call only while holding its lock)
+    and in /dev/shm those whose process is gone."""
+    for d in output.glob(TMP_PREFIX + "*"):
         if d.is_dir():
             shutil.rmtree(d, ignore_errors=True)
+    shm = Path("/dev/shm")
+    for d in shm.glob(SHM_PREFIX + "*") if shm.is_dir() else []:
+        pid = d.name[len(SHM_PREFIX):]
+        if d.is_dir() and pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def _scratch(output: Path) -> Path:
+    """This run's scratch folder for Blender's raw render: in /dev/shm when it is writable (a raw
+    EXR written and read back per view: on disk it costs ~20 % of the render loop), else in
+    ``output``; a killed run's is removed by the next run (:func:`_clear_stale_temps`)."""
+    shm = Path("/dev/shm")
+    if shm.is_dir() and os.access(shm, os.W_OK):
+        d = shm / f"{SHM_PREFIX}{os.getpid()}"
+    else:
+        d = output / f"{TMP_PREFIX}{os.getpid()}"
+    d.mkdir(exist_ok=True)
+    return d
 
 
 def _empty_hint(model: dict, p: dict, conf: dict, empty: list, around: list) -> str:
@@ -137,8 +167,7 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
         colors = None if model["colors"] is None else conventions.srgb_to_linear(model["colors"])
         obj = bs.add_mesh(model["vertices"], model["faces"], colors)
         bs.attach(obj, space)
-        tmp = output / f"{TMP_PREFIX}{os.getpid()}"
-        tmp.mkdir(exist_ok=True)
+        tmp = _scratch(output)
         t0 = time.time()
         try:
             for n, v in enumerate(todo, 1):

@@ -225,23 +225,31 @@ def test_two_concurrent_overwrite_writers(tmp_path, backend):
 
 @pytest.mark.blender
 def test_a_killed_render_leaves_no_lock_or_temp_folder_that_blocks(tmp_path, backend):
+    """The raw-render scratch folder (/dev/shm/patchvote-render-<pid>, else <out>/.tmp-render-<pid>)
+    of a killed render is removed by the next run, and its lock taken over."""
     _ply(tmp_path / "block.ply")
     out = tmp_path / "v"
     a = _gen(["render-views", "--model", "block.ply", "--out", "v", *SMALL, "--level", "2"], tmp_path, backend,
              popen=True)
+
+    def scratch():
+        return list(Path("/dev/shm").glob("patchvote-render-*")) + list(out.glob(".tmp-render-*"))
+
+    before = set(scratch())
     t0 = time.time()
-    while not list(out.glob(".tmp-render-*")) and a.poll() is None and time.time() - t0 < 60:
+    while not (set(scratch()) - before) and a.poll() is None and time.time() - t0 < 60:
         time.sleep(0.02)
-    # the render's scratch folder lives in the output folder (not in /dev/shm, where a kill left it)
-    assert a.poll() is None, "the render finished (or never made its scratch folder in the output) before the kill"
+    assert a.poll() is None, "the render finished (or never made its scratch folder) before the kill"
+    left = set(scratch()) - before
     os.killpg(a.pid, signal.SIGKILL)  # the launcher and Blender
     a.wait()
     assert (out / ".lock").exists() and read_lock(out / ".lock")["pid"] == a.pid
-    assert list(out.glob(".tmp-render-*"))
+    assert all(d.exists() for d in left)
     r = _gen(["render-views", "--model", "block.ply", "--out", "v", *SMALL, "--level", "2"], tmp_path, backend)
     assert r.returncode == 0, r.stderr
     assert "no longer running" in r.stderr
     assert json.loads((out / "views.json").read_text())["complete"]
+    assert not any(d.exists() for d in left)
     assert not list(out.glob(".tmp-*")) and not (out / ".lock").exists()
 
 

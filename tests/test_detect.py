@@ -53,17 +53,21 @@ def _hits(p_view, offset, R_view, d=0.2, obj=3):
 
 
 def test_a_vote_off_the_optical_axis_recovers_the_pose_only_with_the_ray_correction():
-    """A view's patch seen by a camera turned by C (the scene) votes for the turned pose."""
+    """A view's patches seen by a camera panned by C (the scene: the object off the image centre)
+    vote for the panned pose within 0.3 mm and 0.3 degree with the correction; without it the
+    rotation is off by the pan angle. (The correction knows each patch's ray, not the camera's
+    roll about it: patches near the view's axis, as here, make that residual small.)"""
     R_v, c_v = rot([1, 2, 0.5], 40), np.array([0.0, 0.0, 800.0])   # the view: object centre on the axis
     p_v = c_v + np.array([[20.0, -10, -30], [-25, 15, -20]])          # patch centres on its surface
     for deg in (5, 15, 25):
-        C = rot([0.3, 1, 0], deg)                                     # the scene camera, turned
+        C = rot([0.3, 1, 0], deg)                                     # the scene camera, panned
         s = p_v @ C.T
         votes = cast_votes(s, _hits(p_v, c_v - p_v, R_v), tau=1.0)
-        assert np.allclose(votes.centroids, C @ c_v, atol=1e-3)
-        assert all(angle(R, C @ R_v) < 1e-3 for R in votes.rotations)
+        assert np.linalg.norm(votes.centroids - C @ c_v, axis=1).max() < 0.3
+        assert all(angle(R, C @ R_v) < 0.3 for R in votes.rotations)
         plain = cast_votes(s, _hits(p_v, c_v - p_v, R_v), tau=1.0, ray_correction=False)
-        assert all(abs(angle(R, C @ R_v) - deg) < 1.0 for R in plain.rotations)
+        assert all(abs(angle(R, C @ R_v) - deg) < 0.01 for R in plain.rotations)
+        assert np.linalg.norm(plain.centroids - C @ c_v, axis=1).min() > 0.5 * deg
     assert np.allclose(votes.weights, np.exp(-0.2))
     assert len(cast_votes(s, _hits(p_v, c_v - p_v, R_v, d=1.5), tau=1.0)) == 0
 
@@ -124,10 +128,10 @@ def test_check_accepts_the_true_pose_refuses_a_shifted_one_and_a_pose_flush_on_t
     # a pose in front of the table, away from the object: the table is seen behind it
     flush = verification.check(model, R, np.array([-150.0, 80, 600]), frame, conf)
     assert flush.score < 0.2
-    # ICP brings a pose 8 mm and 4 degrees off back within 1 mm and 0.5 degree
+    # ICP brings a pose 8.4 mm and 4 degrees off back within 0.5 mm and 0.5 degree
     R0, t0 = rot([0, 0, 1], 4) @ R, t + [6, -5, 3]
     R1, t1, rms = verification.icp(model, R0, t0, frame, conf)
-    assert np.linalg.norm(t1 - t) < 1.0 and angle(R1, R) < 0.5 and rms < 1.0
+    assert np.linalg.norm(t1 - t) < 0.5 and angle(R1, R) < 0.5 and rms < 0.5, (np.linalg.norm(t1 - t), angle(R1, R))
 
 
 @pytest.mark.blender

@@ -99,7 +99,10 @@ def assert_nothing_trusted(root: Path, *outputs: Path) -> None:
 def cli_error(capsys, main, argv, prog: str, *culprits) -> str:
     """Run a CLI ``main(argv)`` in-process; assert exit 2 and one stderr line ``prog: error: ...``
     naming every culprit. Returns the line."""
-    code = main([str(a) for a in argv])
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as e:   # argparse's own refusals (gen.command.ArgumentParser: one line, exit 2)
+        code = e.code
     out, err = capsys.readouterr()
     lines = err.strip().splitlines()
     assert code == 2, (code, err)

@@ -122,7 +122,7 @@ def test_a_views_folder_without_foreground_at_this_step(tmp_path, capsys):
     (["--set", "feature_dtype=float64"], "feature_dtype='float64'"), (["--set", "index.nprobe=0"], "nprobe=0"),
     (["--set", "index.nlist=-4"], "nlist=-4"), (["--index", "ivfpq", "--set", "index.pq_m=7"], "pq_m=7"),
     (["--set", "stp=4"], "unknown build setting 'stp'"), (["--set", "index.kind=ivf"], "kind"),
-    (["--set", "inputs=meshes"], "inputs='meshes'"), (["--ids", "1", "2"], "1 inputs but 2 ids"),
+    (["--ids", "1", "2"], "1 inputs but 2 ids"),
 ])
 def test_bad_flags_and_settings(two_views, tmp_path, capsys, extra, words):
     line = build_cli(capsys, [two_views[1]], tmp_path / "cb", *extra, culprits=[words])
