@@ -215,8 +215,15 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
     if extra:
         raise InputError(f"{results}: {len(extra)} frames are not in {dataset}'s ground truth (first: scene "
                          f"{extra[0][0]} image {extra[0][1]}); evaluate against the dataset the results came from")
-    frames = {(r["scene_id"], r["im_id"]) for r in rows}
-    gt = {k: v for k, v in gt.items() if k in frames} if frames else gt
+    # the frames evaluated: those the run processed (its frames/ folder beside the CSV: a frame
+    # without detections has no row), else every frame of the scenes the results name
+    run_frames = Path(results).resolve().parent / "frames"
+    if run_frames.is_dir():
+        frames = {tuple(int(x) for x in f.stem.split("_")) for f in run_frames.glob("*_*.json")}
+        gt = {k: v for k, v in gt.items() if k in frames}
+    else:
+        scenes = {r["scene_id"] for r in rows}
+        gt = {k: v for k, v in gt.items() if k[0] in scenes}
     if protocol == "linemod":
         rep = linemod(rows, gt, points, diameters, sym, km)
     elif protocol == "instances":

@@ -76,8 +76,8 @@ def frame_pictures(folder, rgb, depth, K, info: dict, found: list, det) -> Path:
         ok = np.isfinite(uv).all(1)
         w = v.weights[ok] / max(v.weights.max(), 1e-12)
         order = np.argsort(w)
-        cols = (np.stack([w, w ** 2, 0.3 + 0 * w], 1) * 255).astype(np.uint8)
-        img = _dots(img, uv[ok][order], cols[order], r=0)
+        cols = (np.stack([0.4 + 0.6 * w, 0.2 + 0.8 * w ** 2, 0.2 + 0 * w], 1) * 255).astype(np.uint8)
+        img = _dots(img, uv[ok][order], cols[order], r=1)
     save_png(folder / "votes.png", img)
     if info["grids"]:
         best = found[0].obj_id if found else max(info["grids"], key=lambda o: info["grids"][o].max())

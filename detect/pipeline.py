@@ -36,8 +36,10 @@ DEFAULTS = {
     "tau": 1.0,                # votes only below this feature distance (unit features: [0, 2])
     "weight_scale": 0.25,      # vote weight exp(-d / weight_scale)
     "ray_correction": True,
-    "hypotheses": 5,           # strongest modes verified per frame (per object under objects=)
-    "filtering": dict(filtering.DEFAULTS),
+    "hypotheses": 5,           # strongest modes verified per frame, over all objects (Tejani protocol: N = 5)
+    "hypotheses_per_target": 10,  # with objects= (LineMOD protocol): modes verified per target object
+    "best_per_target": True,   # with objects=: report each target's best-verified pose even if rejected
+    "filtering": dict(filtering.DEFAULTS, max_candidates=12),
     "verification": dict(verification.DEFAULTS),
     "nms_fraction": 0.5,       # detections of one object closer than this share of its diameter: keep the best
     "max_detections": 20,
@@ -50,7 +52,7 @@ PRESETS = {
     "paper": {"step": 8, "k": 3, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
               "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0}},
     "default": {},
-    "fast": {"step": 12, "hypotheses": 3, "verification": {"icp_iterations": 5, "stride": 3}},
+    "fast": {"step": 12, "hypotheses": 3, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
 }
 
 
@@ -179,7 +181,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     chosen = []
     if objects:
         for o in objects:
-            chosen += [m for m in modes if m.obj_id == o][: c["hypotheses"]]
+            chosen += [m for m in modes if m.obj_id == o][: c["hypotheses_per_target"]]
     else:
         chosen = modes[: c["hypotheses"]]
     for m in chosen:
@@ -193,8 +195,19 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
                      "score": ch.score, "visible": ch.visible, "agree": ch.agree, "against": ch.against,
                      "occluded": ch.occluded, "silhouette": ch.silhouette, "accepted": bool(ok),
                      "mode_R": m.R, "mode_centroid": m.centroid})
+        hyps[-1]["detection"] = Detection(m.obj_id, R, t, float(ch.score), m.support, float(ch.visible), ch.mask,
+                                          m.votes)
         if ok:
-            found.append(Detection(m.obj_id, R, t, float(ch.score), m.support, float(ch.visible), ch.mask, m.votes))
+            found.append(hyps[-1]["detection"])
+    if objects and c["best_per_target"]:
+        # the LineMOD protocol: the target is known to be there; its best-verified pose is the answer
+        for o in objects:
+            if not any(d.obj_id == o for d in found):
+                mine = [h for h in hyps if h["obj_id"] == o]
+                if mine:
+                    found.append(max(mine, key=lambda h: h["score"])["detection"])
+    for h in hyps:
+        del h["detection"]
     found = suppress(found, {o: det.model(o).diameter for o in {d.obj_id for d in found}}, c["nms_fraction"])
     found = found[: c["max_detections"]]
     tm["verification"] = 1000 * (time.perf_counter() - t0)

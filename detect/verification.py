@@ -101,9 +101,9 @@ def render(model: SurfaceModel, R, t, K, shape: tuple[int, int]) -> tuple[np.nda
     with np.errstate(divide="ignore", invalid="ignore"):
         b1 = (du * e2v - e2u * dv) / den
         b2 = (e1u * dv - du * e1v) / den
-    b0 = 1 - b1 - b2
-    eps = -1e-7
-    inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps) & (np.abs(den) > 1e-12)
+        b0 = 1 - b1 - b2
+        eps = -1e-7
+        inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps) & (np.abs(den) > 1e-12)
     tri, px, py = tri[inside], px[inside], py[inside]
     b0, b1, b2 = b0[inside], b1[inside], b2[inside]
     zz = 1.0 / (b0 / fz[tri, 0] + b1 / fz[tri, 1] + b2 / fz[tri, 2])

@@ -200,3 +200,36 @@ def test_protocols_count_what_they_should():
     # obj 1: one right, one duplicate (false positive); obj 2 is below min_visib: neither counted
     assert inst["per_object"][1] == {**inst["per_object"][1], "tp": 1, "fp": 1, "fn": 0}
     assert inst["tp"] == 1 and inst["fp"] == 1 and inst["fn"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="issue 11 open: the detector finds 1 of the 3 built-in objects in this frame today (the "
+                          "block's and the lamp's votes land on the table); any other failure is an error")
+def test_detect_finds_the_built_in_objects_in_a_generated_scene(tmp_path):
+    """End to end: views of the three built-in objects (level 1), a codebook, one generated
+    'occlusion' frame (sensor model on), ``detect run`` under the LineMOD protocol, ``detect eval``:
+    every target's pose within 0.1 of its diameter (ADD), and pictures written."""
+    from codebook import build
+    from detect import cli as detect_cli
+    from gen import presets, scenes
+    from gen import views as gviews
+    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("a Blender backend is required in CI")
+        pytest.skip("no Blender backend")
+    models = scenes.builtin_models()
+    conf = presets.resolve("default", level=1)
+    views = {oid: gviews.main(conf, m, tmp_path / "views" / f"obj_{oid:06d}", log=io.StringIO())
+             for oid, m in models.items()}
+    cb = build.main({"threads": 2}, views, tmp_path / "cb", log=io.StringIO())
+    sc = scenes.resolve(preset="occlusion", frames=1, samples=4, seed=3)
+    scenes.main(sc, models, tmp_path / "ds", log=io.StringIO())
+    out = tmp_path / "det"
+    assert detect_cli.main(["run", "--codebook", str(cb), "--dataset", str(tmp_path / "ds"), "--protocol", "linemod",
+                            "--out", str(out)]) == 0
+    rep = ev.main(out / "results.csv", tmp_path / "ds", protocol="linemod")
+    assert rep["targets"] == len(models) and rep["rate"] == 1.0, ev.table(rep)
+    pics = next((out / "pictures").iterdir())
+    assert {"samples.png", "votes.png", "detections.png", "segmentation.png"} <= {p.name for p in pics.iterdir()}
