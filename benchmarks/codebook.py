@@ -26,6 +26,7 @@ Without ``--reuse`` the work folder is cleared first, so every build is timed fr
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import shutil
 import sys
@@ -71,7 +72,7 @@ def models() -> dict:
 
 def timed_build(conf: dict, inputs: dict, out: Path) -> dict:
     t0 = time.perf_counter()
-    build.main(conf, inputs, out, log=open("/dev/null", "w"))
+    build.main(conf, inputs, out, log=io.StringIO())
     wall = time.perf_counter() - t0
     log = json.loads((out / "build_log.json").read_text())
     return {"wall": wall, "objects": {int(o["obj_id"]): o for o in log["objects"]}, "workers": log["workers"],
@@ -190,7 +191,7 @@ def main():
         dst = work / f"cb{n}"
         if not dst.exists():
             shutil.copytree(work / "cb14", dst, ignore=shutil.ignore_patterns("views"))
-            maintain.remove(dst, [o for o in mesh if o not in keep], log=open("/dev/null", "w"))
+            maintain.remove(dst, [o for o in mesh if o not in keep], log=io.StringIO())
         books[n] = dst
 
     # 3. search -----------------------------------------------------------------------------------------
@@ -255,7 +256,7 @@ def main():
     for name, conf in variants:
         out = work / f"cb8_{name.replace(', ', '_').replace(' ', '')}"
         t0 = time.perf_counter()
-        build.main(dict(conf, workers=2), lmo_views, out, log=open("/dev/null", "w"))
+        build.main(dict(conf, workers=2), lmo_views, out, log=io.StringIO())
         t_build = time.perf_counter() - t0
         cb = Codebook.open(out, log=None)
         r = retrieval(cb, queries, model)

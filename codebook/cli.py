@@ -23,7 +23,7 @@ import re
 import sys
 from pathlib import Path
 
-from gen.command import ArgumentParser, run
+from gen.command import ArgumentParser, run_stage
 from gen.conf import parse_sets
 from gen.errors import ConfError
 
@@ -116,25 +116,20 @@ def _remove(argv, prog):
     maintain.remove(a.codebook, a.objects)
 
 
+def _pool(argv, prog):
+    from codebook.pool import cli
+    return cli(argv, prog)
+
+
+def _train(argv, prog):
+    from codebook.train import cli
+    return cli(argv, prog)
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    usage = __doc__.split("\n\n")[1] + "\n" + "\n".join(f"  {k:6s} {v}" for k, v in STAGES.items())
-    if argv[:1] in (["-h"], ["--help"]):
-        print(usage)
-        return 0
-    if not argv or argv[0] not in STAGES:
-        what = f"unknown stage {argv[0]!r}" if argv else "no stage given"
-        print(f"codebook: error: {what}; expected one of {sorted(STAGES)} (see codebook --help)", file=sys.stderr)
-        return 2
-    prog = f"codebook {argv[0]}"
-    if argv[0] == "pool":
-        from codebook.pool import cli
-        return run(prog, cli, argv[1:], prog=prog)
-    if argv[0] == "train":
-        from codebook.train import cli
-        return run(prog, cli, argv[1:], prog=prog)
-    fn = {"build": _build, "info": _info, "verify": _verify, "merge": _merge, "remove": _remove}[argv[0]]
-    return run(prog, fn, argv[1:], prog)
+    return run_stage("codebook", __doc__, STAGES, {"pool": _pool, "train": _train, "build": _build, "info": _info,
+                                                   "verify": _verify, "merge": _merge, "remove": _remove}, argv)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from gen.command import ArgumentParser, run
+from gen.command import ArgumentParser, run_stage
 from gen.conf import parse_sets
 
 STAGES = {"run": "detect objects in BOP frames or one RGB-D frame", "eval": "score results against ground truth"}
@@ -79,16 +79,7 @@ def _eval(argv, prog):
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    usage = __doc__.split("\n\n")[1] + "\n" + "\n".join(f"  {k:6s} {v}" for k, v in STAGES.items())
-    if argv[:1] in (["-h"], ["--help"]):
-        print(usage)
-        return 0
-    if not argv or argv[0] not in STAGES:
-        what = f"unknown stage {argv[0]!r}" if argv else "no stage given"
-        print(f"detect: error: {what}; expected one of {sorted(STAGES)} (see detect --help)", file=sys.stderr)
-        return 2
-    prog = f"detect {argv[0]}"
-    return run(prog, {"run": _run, "eval": _eval}[argv[0]], argv[1:], prog)
+    return run_stage("detect", __doc__, STAGES, {"run": _run, "eval": _eval}, argv)
 
 
 if __name__ == "__main__":

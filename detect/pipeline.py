@@ -83,6 +83,7 @@ def object_model(codebook, oid: int) -> verification.SurfaceModel:
     """The surface sample of object ``oid``'s mesh, found from the codebook's record of its source:
     the views folder's prepared ``model.npz``, or the mesh file itself."""
     from gen.models import load_model
+    from gen.viewplan import load_model as read_prepared
 
     rec = codebook.manifest["objects"][str(oid)]["source"]
     src = Path(rec["path"])
@@ -90,13 +91,11 @@ def object_model(codebook, oid: int) -> verification.SurfaceModel:
     cands.append(codebook.folder / "views" / f"obj_{oid:06d}" / "model.npz")
     for p in cands:
         if p.is_file():
-            if p.suffix == ".npz":
-                with np.load(p, allow_pickle=False) as z:
-                    v, f = z["vertices"], z["faces"]
-            else:
-                m = load_model(p)
-                v, f = m.vertices, m.faces
-            return verification.sample_surface(v, f)
+            if p.suffix == ".npz":   # a prepared model (mm), read as the renderer reads it
+                m = read_prepared(p)
+                return verification.sample_surface(m["vertices"], m["faces"])
+            m = load_model(p)
+            return verification.sample_surface(m.vertices, m.faces)
     raise InputError(f"object {oid}: its mesh is not found (looked for {', '.join(map(str, cands))}); the "
                      f"codebook was built from views or a mesh that is no longer there")
 

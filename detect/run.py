@@ -29,8 +29,9 @@ from . import pipeline
 from .eval import write_results
 
 
-def frames_of(inputs: dict) -> list[tuple[Path, int, int, list | None]]:
-    """[(scene folder, scene_id, im_id, objects to look for or None)] in order."""
+def frames_of(inputs: dict) -> list[tuple]:
+    """[(scene (:class:`gen.formats.bopscene.BopScene`, its JSON read once), scene_id, im_id, objects to
+    look for or None)] in order."""
     from gen.formats.bopscene import BopScene, find_scenes
 
     root = Path(inputs["dataset"])
@@ -70,7 +71,7 @@ def frames_of(inputs: dict) -> list[tuple[Path, int, int, list | None]]:
             elif inputs.get("protocol") == "linemod":
                 gt = sorted({g["obj_id"] for g in sc.gt.get(im, [])})
                 objs = sorted(set(gt) & set(objs)) if objs else gt
-            out.append((s, sid, im, objs))
+            out.append((sc, sid, im, objs))
     if not out:
         raise InputError(f"{root}: no frame matches the scenes, images or targets given")
     return out
@@ -87,8 +88,6 @@ def _jsonable(x):
 def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default", pictures: bool = True,
          log=sys.stderr) -> Path:
     """Detect in every selected frame; returns ``output/results.csv`` (module docstring)."""
-    from gen.formats.bopscene import BopScene
-
     c = pipeline.resolve(preset, **(conf or {}))
     output = Path(output).resolve()
     inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).resolve()), codebook=str(Path(inputs["codebook"]).resolve()))
@@ -107,14 +106,12 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
                     f.unlink()
         atomic_write_bytes(rec_path, json.dumps(record, indent=1).encode())
         (output / "frames").mkdir(exist_ok=True)
-        scenes: dict = {}
         t_all, done = time.time(), 0
-        for n, (folder, sid, im, objs) in enumerate(frames, 1):
+        for n, (sc, sid, im, objs) in enumerate(frames, 1):
             path = output / "frames" / f"{sid:06d}_{im:06d}.json"
             if path.exists():
                 continue
             try:
-                sc = scenes.setdefault(folder, BopScene(folder))
                 f = sc.frame(im)
             except (FormatError, OSError, ValueError) as exc:
                 print(f"detect: frame {sid}/{im}: skipped, cannot be read: {exc}", file=log)
@@ -125,7 +122,7 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
             secs = time.perf_counter() - t0
             rec = {"scene_id": sid, "im_id": im, "objects": objs, "seconds": secs, "timings_ms": info["timings"],
                    "samples": int(len(info["samples"])), "votes": int(len(info["votes"])), "modes": len(info["modes"]),
-                   "hypotheses": [{k: v for k, v in h.items()} for h in info["hypotheses"]],
+                   "hypotheses": info["hypotheses"],
                    "detections": [{"obj_id": d.obj_id, "score": d.score, "support": d.support, "visible": d.visible,
                                    "R": d.R, "t": d.t} for d in found]}
             if pictures:
@@ -139,7 +136,7 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
                   f"({', '.join(str(d.obj_id) for d in found) or 'none'}), {1000 * secs:.0f} ms; "
                   f"{el / done:.1f} s/frame", file=log, flush=True)
         rows = []
-        for folder, sid, im, _ in frames:
+        for _, sid, im, _ in frames:
             path = output / "frames" / f"{sid:06d}_{im:06d}.json"
             if not path.exists():
                 continue

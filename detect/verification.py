@@ -28,7 +28,7 @@ DEFAULTS = {"icp_iterations": 8, "icp_max_mm": 20.0, "icp_points": 1500, "depth_
 
 class SurfaceModel(NamedTuple):
     """What verification needs of a model. points (n, 3) float32 mm and normals (n, 3) float32 unit:
-    an area-uniform surface sample (ICP); vertices (V, 3) float64 mm and faces (F, 3) int64: the
+    an area-uniform surface sample in random order (ICP); vertices (V, 3) float64 mm and faces (F, 3) int64: the
     mesh subdivided to edges of at most ``MAX_EDGE_MM`` (rendering); diameter float mm."""
     points: np.ndarray
     normals: np.ndarray
@@ -161,7 +161,7 @@ def icp(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> tuple[np.ndarray
     K = frame.K
     R, t = np.asarray(R, np.float64).copy(), np.asarray(t, np.float64).copy()
     rng = np.random.default_rng(0)
-    sub = model.points[rng.choice(len(model.points), min(len(model.points), 20 * conf["icp_points"]), replace=False)]
+    sub = model.points[: 20 * conf["icp_points"]]   # the sample is in random order: its head is a random subset
     rms = float("inf")
     dmax = conf["icp_max_mm"]
     for it in range(conf["icp_iterations"]):

@@ -46,3 +46,20 @@ def run(prog: str, fn, /, *args, **kwargs) -> int:
         print(f"{prog}: interrupted; run the same command again to resume", file=sys.stderr)
         return 130
     return code if isinstance(code, int) and not isinstance(code, bool) else 0
+
+
+def run_stage(tool: str, doc: str, stages: dict, handlers: dict, argv: list) -> int:
+    """Run the stage of a multi-stage command (``codebook``, ``detect``) that ``argv[0]`` names:
+    ``run(f"{tool} {stage}", handlers[stage], argv[1:], f"{tool} {stage}")``. stages: {name: one-line
+    help}; handlers: {name: fn(argv, prog)} (a handler imports what its stage needs, so the others'
+    imports wait). ``-h``/``--help`` prints the usage (the docstring's second paragraph, then the stages) and
+    returns 0; no or an unknown stage is one line ``tool: error: ...`` and 2."""
+    if argv[:1] in (["-h"], ["--help"]):
+        print(doc.split("\n\n")[1] + "\n" + "\n".join(f"  {k:6s} {v}" for k, v in stages.items()))
+        return 0
+    if not argv or argv[0] not in stages:
+        what = f"unknown stage {argv[0]!r}" if argv else "no stage given"
+        print(f"{tool}: error: {what}; expected one of {sorted(stages)} (see {tool} --help)", file=sys.stderr)
+        return 2
+    prog = f"{tool} {argv[0]}"
+    return run(prog, handlers[argv[0]], argv[1:], prog)

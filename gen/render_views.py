@@ -42,23 +42,13 @@ from gen.command import ArgumentParser, run  # noqa: E402
 from gen.errors import FormatError, InputError, RenderError  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
 from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir, sha256_file  # noqa: E402
-from gen.formats.lock import output_lock  # noqa: E402
+from gen.formats.lock import output_lock, process_alive  # noqa: E402
 from gen.formats.viewfile import read_views_index  # noqa: E402
 from gen.viewplan import crop_box, load_model, plan, same_plan  # noqa: E402
 
 TMP_PREFIX = ".tmp-render-"  # scratch folder of a running render inside its output folder (no /dev/shm)
 SHM_PREFIX = "patchvote-render-"  # scratch folder in shared memory: /dev/shm/patchvote-render-<pid>
 NEAR_MM = 1.0  # a view needs every vertex at least this far in front of the camera (as crop_box)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _clear_stale_temps(output: Path) -> None:
@@ -70,7 +60,7 @@ def _clear_stale_temps(output: Path) -> None:
     shm = Path("/dev/shm")
     for d in shm.glob(SHM_PREFIX + "*") if shm.is_dir() else []:
         pid = d.name[len(SHM_PREFIX):]
-        if d.is_dir() and pid.isdigit() and not _alive(int(pid)):
+        if d.is_dir() and pid.isdigit() and not process_alive(int(pid)):
             shutil.rmtree(d, ignore_errors=True)
 
 

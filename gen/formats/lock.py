@@ -53,7 +53,7 @@ def read_lock(path) -> dict | None:
     return rec
 
 
-def _alive(pid) -> bool:
+def process_alive(pid) -> bool:
     """Whether process ``pid`` exists on this host (a process of another user counts as alive)."""
     if not isinstance(pid, int) or pid <= 0:
         return False
@@ -134,7 +134,7 @@ def output_lock(target, what: str, is_file: bool = False, log=sys.stderr):
         if parent.isdigit() and pid == int(parent) and host == socket.gethostname():
             yield path  # our parent (the host launcher) holds it for us
             return
-        if host == socket.gethostname() and not _alive(pid):
+        if host == socket.gethostname() and not process_alive(pid):
             if _remove_stale(path, rec):
                 print(f"note: {path}: taking over the lock of process {pid} ({rec.get('what')}, started "
                       f"{rec.get('started')}), which is no longer running", file=log)

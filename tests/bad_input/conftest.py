@@ -17,6 +17,9 @@ import pytest
 import codebook.pool  # noqa: F401  imported at collection: stage functions bind ``log=sys.stderr``
 import codebook.train  # noqa: F401  when imported, and a capsys stream imported under is closed later
 import gen.views  # noqa: F401
+import codebook.build  # noqa: F401
+import codebook.maintain  # noqa: F401
+import detect.run  # noqa: F401
 from gen import presets, viewplan
 from gen.formats import bop
 from gen.formats.bopwrite import SceneWriter
