@@ -198,6 +198,7 @@ def _write_object(output: Path, m: dict, r: dict, tasks: list[dict]) -> None:
                                 {"views": r["views"], "source": task["source"]}))
     m["shards"] = [s for s in m["shards"] if int(s["obj_id"]) != oid] + recs
     m["objects"][str(oid)] = {"source": task["source"], "views": r["views"], "centre": r["centre"],
+                              "diameter": r["diameter"],
                               "views_used": r["views_used"], "entries": int(len(views)), "shards": names}
     m["index"] = None
     mf.write(output, m)

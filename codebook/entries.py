@@ -47,7 +47,9 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
     descriptor: a loaded :class:`codebook.descriptors.Descriptor` (unit features are stored).
     step: grid spacing (pixels) of the patch centres on each view's foreground.
     Returns {'arrays': shard arrays (see :mod:`codebook.shard`), 'centre': (3,) list mm,
-    'views_used': int, 'seconds': {'read_cut': s, 'encode': s}}. Raises InputError when no view
+    'diameter': float mm (of the prepared ``model.npz`` beside the views, exactly; without one, of
+    the object points the patch centres see, a lower bound within a few mm), 'views_used': int,
+    'seconds': {'read_cut': s, 'encode': s}}. Raises InputError when no view
     has a foreground patch, FormatError naming an unreadable view file.
     """
     from gen.formats.viewfile import read_view
@@ -58,6 +60,7 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
     centre = np.asarray(index["centre"], np.float64)
     t0 = time.time()
     patches, cols = [], {k: [] for k in ("offsets", "quaternions", "points", "view_ids", "pixels", "patch_px")}
+    seen = []   # object coordinates (mm) of the patch centres: the diameter when no model is beside the views
     used = 0
     for v in index["views"]:
         f = views_dir / v["file"]
@@ -81,6 +84,7 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
         cols["view_ids"].append(np.full(len(kept), int(v["id"]), np.int32))
         cols["pixels"].append(cc[kept].astype(np.int32))
         cols["patch_px"].append((metric_size_mm * K[0, 0] / vv.points[kept, 2]).astype(np.float32))
+        seen.append(r["xyz"][cc[kept, 1], cc[kept, 0]])
         used += 1
     if not patches:
         raise InputError(f"{views_dir}: no view has a foreground patch at step {step}; check that the views show "
@@ -93,8 +97,22 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
     arrays["features"] = feats.astype(feature_dtype)
     if log is not None:
         print(f"  {views_dir.name}: {used} views, {len(feats)} entries", file=log, flush=True)
-    return {"arrays": arrays, "centre": centre.tolist(), "views_used": used,
+    return {"arrays": arrays, "centre": centre.tolist(), "diameter": object_diameter(views_dir, np.concatenate(seen)),
+            "views_used": used,
             "seconds": {"read_cut": round(t1 - t0, 3), "encode": round(time.time() - t1, 3)}}
+
+
+def object_diameter(views_dir: Path, seen: np.ndarray) -> float:
+    """mm: the diameter of ``views_dir/model.npz`` (the prepared model the views were rendered
+    from) when there is one, else of ``seen`` (n, 3) object points."""
+    from gen.formats.bop import diameter
+
+    model = views_dir / "model.npz"
+    if model.is_file():
+        from gen.viewplan import load_model
+        return round(float(diameter(load_model(model)["vertices"])), 4)
+    seen = np.asarray(seen, np.float64)
+    return round(float(diameter(seen[np.isfinite(seen).all(1)])), 4)
 
 
 def check_step(step) -> int:

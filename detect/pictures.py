@@ -1,7 +1,7 @@
 """Pictures of one detection run, like the paper's figures (PNG, written atomically).
 
 For a frame, into a folder: ``samples.png`` (the grid samples on the RGB; skipped ones, without
-depth or patch, in red), ``votes.png`` (every vote's projected centroid, coloured by weight, dark
+depth or patch, in red, those on the dominant plane in blue), ``votes.png`` (every vote's projected centroid, coloured by weight, dark
 to bright), ``filtered.png`` (the filtered vote map of the strongest object, with its modes),
 ``detections.png`` (each detection's silhouette outline in its object's colour, labelled with its
 id and score) and ``segmentation.png`` (per pixel the detection whose silhouette covers it, from
@@ -68,6 +68,8 @@ def frame_pictures(folder, rgb, depth, K, info: dict, found: list, det) -> Path:
     img = _dots(dim.copy(), info["samples"], np.array([0, 255, 0], np.uint8))
     if len(info["skipped"]):
         img = _dots(img, info["skipped"], np.array([255, 0, 0], np.uint8))
+    if len(info.get("on_plane", ())):
+        img = _dots(img, info["on_plane"], np.array([60, 120, 255], np.uint8))
     save_png(folder / "samples.png", img)
     v = info["votes"]
     img = (dim * 0.5).astype(np.uint8)

@@ -7,7 +7,7 @@
     found = detect(rgb, depth, K, "out/cb", objects=[5], preset="paper")
 
 Stages (paper, section 3; every value in :data:`DEFAULTS`, the paper's in ``PRESETS['paper']``):
-sampling (grid of ``step`` px, no depth skipped) -> patches and unit features -> k nearest
+sampling (grid of ``step`` px, no depth skipped, the dominant plane skipped: :mod:`detect.sampling`) -> patches and unit features -> k nearest
 codebook entries -> votes below ``tau`` weighted ``exp(-d / weight_scale)``, corrected for the
 viewing ray -> vote filtering and mean shift (:mod:`detect.filtering`) -> the ``hypotheses``
 strongest modes -> ICP and verification (:mod:`detect.verification`) -> overlapping detections of
@@ -27,11 +27,12 @@ import numpy as np
 from gen.conf import merge
 from gen.errors import InputError
 
-from . import filtering, verification
+from . import filtering, sampling, verification
 from .voting import cast_votes
 
 DEFAULTS = {
     "step": 8,                 # px between samples
+    "sampling": dict(sampling.DEFAULTS),  # the dominant plane's centres skipped (detect.sampling)
     "k": 3,                    # neighbours per sample
     "tau": 1.0,                # votes only below this feature distance (unit features: [0, 2])
     "weight_scale": 0.25,      # vote weight exp(-d / weight_scale)
@@ -50,6 +51,7 @@ PRESETS = {
     # the paper's values (section 3); tau and the weight as the paper gives them for raw features
     # have no meaning for unit features, so the paper preset keeps every vote (tau = 2) weighted exp(-d)
     "paper": {"step": 8, "k": 3, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
+              "sampling": {"skip_plane": False},
               "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0}},
     "default": {},
     "fast": {"step": 12, "hypotheses": 3, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
@@ -116,6 +118,11 @@ class Detector:
                              f"the codebook {self.codebook.folder} was built with F = {d['feature_dim']}, patch "
                              f"{d['patch']}; use the descriptor it was built with")
         self.models: dict = {}
+        # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);
+        # codebooks built before the manifest recorded diameters have their models loaded for it
+        objs = self.codebook.manifest["objects"]
+        self.largest_diameter = max((float(r["diameter"]) if "diameter" in r else self.model(int(o)).diameter)
+                                    for o, r in objs.items())
 
     def model(self, oid: int) -> verification.SurfaceModel:
         if oid not in self.models:
@@ -143,9 +150,10 @@ def check_frame(rgb, depth, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) -> list[Detection]:
     """Detect in one frame (see the module docstring). ``info``, if given, receives 'timings' (ms per
     stage), 'samples' (M, 2) int pixel centres used, 'skipped' (S, 2) centres without depth or
-    patch, 'votes' (:class:`detect.voting.Votes`), 'modes', 'grids' and 'hypotheses' (every
-    verified pose with its check)."""
-    from codebook.patches import centre_points, extract_patches, grid_in
+    patch, 'on_plane' (P, 2) centres skipped on the dominant plane, 'plane' (4,) float64 or None,
+    'votes' (:class:`detect.voting.Votes`), 'modes', 'grids' and 'hypotheses' (every verified pose
+    with its check)."""
+    from codebook.patches import centre_points, extract_patches
 
     c = det.conf
     rgb, depth, K = check_frame(rgb, depth, K)
@@ -157,9 +165,8 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
                              f"{det.codebook.objects})")
     tm = {}
     t0 = time.perf_counter()
-    grid = grid_in(np.ones(depth.shape, bool), c["step"])
-    has = depth[grid[:, 1], grid[:, 0]] > 0
-    centres = grid[has]
+    smp = sampling.sample(depth, K, c["step"], c["sampling"], det.largest_diameter)
+    centres = smp.centres
     tm["sampling"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     patches, kept = extract_patches(rgb, depth, K, centres, float(det.codebook.manifest["descriptor"]["patch"]
@@ -194,7 +201,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
                      "score": ch.score, "visible": ch.visible, "agree": ch.agree, "against": ch.against,
                      "occluded": ch.occluded, "silhouette": ch.silhouette, "accepted": bool(ok),
                      "mode_R": m.R, "mode_centroid": m.centroid})
-        hyps[-1]["detection"] = Detection(m.obj_id, R, t, float(ch.score), m.support, float(ch.visible), ch.mask,
+        hyps[-1]["detection"] = Detection(m.obj_id, R, t, float(ch.score), m.support, float(ch.visible), None,
                                           m.votes)
         if ok:
             found.append(hyps[-1]["detection"])
@@ -209,11 +216,15 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
         del h["detection"]
     found = suppress(found, {o: det.model(o).diameter for o in {d.obj_id for d in found}}, c["nms_fraction"])
     found = found[: c["max_detections"]]
+    # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``)
+    found = [d._replace(mask=verification.render(det.model(d.obj_id), d.R, d.t, K, depth.shape)[0] > 0)
+             for d in found]
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())
     if info is not None:
-        info.update(timings=tm, samples=centres[kept], skipped=np.concatenate([grid[~has], centres[
-            np.setdiff1d(np.arange(len(centres)), kept)]]), votes=votes, modes=modes, grids=grids, hypotheses=hyps)
+        info.update(timings=tm, samples=centres[kept], skipped=np.concatenate([smp.no_depth, centres[
+            np.setdiff1d(np.arange(len(centres)), kept)]]), on_plane=smp.on_plane, plane=smp.plane, votes=votes,
+            modes=modes, grids=grids, hypotheses=hyps)
     return found
 
 

@@ -22,19 +22,46 @@ from gen.conventions import backproject
 
 EDGE_MM = 15.0    # a central difference spanning more depth than this crosses a depth edge
 MAX_EDGE_MM = 4.0  # the rendered mesh's longest edge: a triangle covers a few pixels at working distances
-DEFAULTS = {"icp_iterations": 8, "icp_max_mm": 20.0, "icp_points": 1500, "depth_tol_mm": 10.0,
+DEFAULTS = {"icp_iterations": 8, "icp_max_mm": 20.0, "icp_points": 1500, "icp_revisit": 4, "depth_tol_mm": 10.0,
             "normal_tol_deg": 35.0, "min_score": 0.6, "min_visible": 0.15, "stride": 2}
+
+
+COARSE_FACES = 5000  # the mesh the per-hypothesis check renders (at ``stride``) is decimated to this
 
 
 class SurfaceModel(NamedTuple):
     """What verification needs of a model. points (n, 3) float32 mm and normals (n, 3) float32 unit:
     an area-uniform surface sample in random order (ICP); vertices (V, 3) float64 mm and faces (F, 3) int64: the
-    mesh subdivided to edges of at most ``MAX_EDGE_MM`` (rendering); diameter float mm."""
+    mesh subdivided to edges of at most ``MAX_EDGE_MM`` (rendering the final silhouettes); diameter
+    float mm; coarse_vertices (V', 3) float64 mm and coarse_faces (F', 3) int64: the mesh decimated to
+    at most ``COARSE_FACES`` faces (quadric edge collapse), which the per-hypothesis check renders at
+    reduced resolution, where a triangle still covers about a pixel."""
     points: np.ndarray
     normals: np.ndarray
     diameter: float
     vertices: np.ndarray
     faces: np.ndarray
+    coarse_vertices: np.ndarray
+    coarse_faces: np.ndarray
+
+    def coarse(self) -> "SurfaceModel":
+        """This model with the decimated mesh as its mesh (what :func:`check` renders)."""
+        return self._replace(vertices=self.coarse_vertices, faces=self.coarse_faces)
+
+
+def decimate(vertices, faces, most: int = COARSE_FACES) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh (V, 3) float mm, (F, 3) int with at most ``most`` faces: itself when it has no more,
+    else pymeshlab's quadric edge collapse (normals preserved). Returns float64, int64 arrays."""
+    v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+    if len(f) <= most:
+        return v, f
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(v, f.astype(np.int32)))
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(most), preservenormal=True, qualitythr=0.5)
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64)
 
 
 def sample_surface(vertices, faces, spacing_mm: float = 0.7, seed: int = 0, most: int = 400_000) -> SurfaceModel:
@@ -58,8 +85,9 @@ def sample_surface(vertices, faces, spacing_mm: float = 0.7, seed: int = 0, most
     nn = n[tri] / np.linalg.norm(n[tri], axis=1, keepdims=True)
     from trimesh.remesh import subdivide_to_size
     sv, sf = subdivide_to_size(v, f, MAX_EDGE_MM, max_iter=20)
+    cv, cf = decimate(v, f)
     return SurfaceModel(p.astype(np.float32), nn.astype(np.float32), float(diameter(v)), np.asarray(sv, np.float64),
-                        np.asarray(sf, np.int64))
+                        np.asarray(sf, np.int64), cv, cf)
 
 
 def render(model: SurfaceModel, R, t, K, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -70,29 +98,37 @@ def render(model: SurfaceModel, R, t, K, shape: tuple[int, int]) -> tuple[np.nda
     h, w = shape
     R, t = np.asarray(R, np.float64), np.asarray(t, np.float64).reshape(3)
     P = model.vertices @ R.T + t
-    F = model.faces
     z = P[:, 2]
-    front = (z[F] > 1.0).all(1)                       # triangles behind or at the camera are dropped
-    F = F[front]
+    F = model.faces
+    # per-triangle minima and maxima as element-wise ops over the three corners (a reduction along
+    # an axis of length 3 is several times slower in numpy)
+    z0, z1, z2 = z[F[:, 0]], z[F[:, 1]], z[F[:, 2]]
+    F = F[(z0 > 1.0) & (z1 > 1.0) & (z2 > 1.0)]        # triangles behind or at the camera are dropped
     zs = np.where(z > 1.0, z, np.nan)
     u, v = K[0, 0] * P[:, 0] / zs + K[0, 2], K[1, 1] * P[:, 1] / zs + K[1, 2]
-    fu, fv, fz = u[F], v[F], z[F]
-    x0 = np.clip(np.ceil(fu.min(1)), 0, w).astype(np.int64)
-    x1 = np.clip(np.floor(fu.max(1)), -1, w - 1).astype(np.int64)
-    y0 = np.clip(np.ceil(fv.min(1)), 0, h).astype(np.int64)
-    y1 = np.clip(np.floor(fv.max(1)), -1, h - 1).astype(np.int64)
+    fu = [u[F[:, i]] for i in range(3)]
+    fv = [v[F[:, i]] for i in range(3)]
+    x0 = np.clip(np.ceil(np.minimum(np.minimum(fu[0], fu[1]), fu[2])), 0, w).astype(np.int64)
+    x1 = np.clip(np.floor(np.maximum(np.maximum(fu[0], fu[1]), fu[2])), -1, w - 1).astype(np.int64)
+    y0 = np.clip(np.ceil(np.minimum(np.minimum(fv[0], fv[1]), fv[2])), 0, h).astype(np.int64)
+    y1 = np.clip(np.floor(np.maximum(np.maximum(fv[0], fv[1]), fv[2])), -1, h - 1).astype(np.int64)
     bw, bh = x1 - x0 + 1, y1 - y0 + 1
     ok = (bw > 0) & (bh > 0)
     depth = np.zeros((h, w), np.float32)
     normals = np.zeros((h, w, 3), np.float32)
     if not ok.any():
         return depth, normals
-    idx = np.flatnonzero(ok)
-    n = (bw * bh)[idx]
-    tri = np.repeat(idx, n)
+    idx = np.flatnonzero(ok)              # only the triangles whose box holds a pixel centre go on
+    F, x0, y0, bw, bh = F[idx], x0[idx], y0[idx], bw[idx], bh[idx]
+    fu = np.stack([c[idx] for c in fu], 1)
+    fv = np.stack([c[idx] for c in fv], 1)
+    fz = z[F]
+    n = bw * bh
+    tri = np.repeat(np.arange(len(F)), n)
     k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
-    px = x0[tri] + k % bw[tri]
-    py = y0[tri] + k // bw[tri]
+    bwt = bw[tri]
+    px = x0[tri] + k % bwt
+    py = y0[tri] + k // bwt
     a_u, a_v = fu[tri, 0], fv[tri, 0]
     e1u, e1v = fu[tri, 1] - a_u, fv[tri, 1] - a_v
     e2u, e2v = fu[tri, 2] - a_u, fv[tri, 2] - a_v
@@ -112,75 +148,95 @@ def render(model: SurfaceModel, R, t, K, shape: tuple[int, int]) -> tuple[np.nda
     first = np.ones(len(order), bool)
     first[1:] = pix[order][1:] != pix[order][:-1]
     sel = order[first]
-    fn = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
+    ts = tri[sel]
+    Fs = F[ts]
+    fn = np.cross(P[Fs[:, 1]] - P[Fs[:, 0]], P[Fs[:, 2]] - P[Fs[:, 0]])
     fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-12
-    fn *= np.where(np.einsum("ni,ni->n", fn, P[F[:, 0]]) > 0, -1.0, 1.0)[:, None]   # towards the camera
+    fn *= np.where(np.einsum("ni,ni->n", fn, P[Fs[:, 0]]) > 0, -1.0, 1.0)[:, None]   # towards the camera
     depth.reshape(-1)[pix[sel]] = zz[sel]
-    normals.reshape(-1, 3)[pix[sel]] = fn[tri[sel]]
+    normals.reshape(-1, 3)[pix[sel]] = fn
     return depth, normals
 
 
-def scene_normals(points: np.ndarray) -> np.ndarray:
-    """(H, W, 3) unit normals, facing the camera, of back-projected scene points (H, W, 3) (NaN
-    where there is no depth or across a depth edge of more than ``EDGE_MM``), from central
-    differences."""
-    dx = np.zeros_like(points)
-    dy = np.zeros_like(points)
-    dx[:, 1:-1] = points[:, 2:] - points[:, :-2]
-    dy[1:-1] = points[2:] - points[:-2]
+def scene_normals(points: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(n, 3) float32 unit normals, facing the camera, of the back-projected scene points (H, W, 3)
+    at pixels (v, u) (n,) int, from central differences of their neighbours; NaN where a
+    neighbour has no depth, at the image border, and across a depth edge of more than
+    ``EDGE_MM``. Computed only where asked: a hypothesis looks at a few thousand pixels."""
+    h, w = points.shape[:2]
+    v = np.asarray(v, np.int64)
+    u = np.asarray(u, np.int64)
+    inner = (u > 0) & (u < w - 1) & (v > 0) & (v < h - 1)
+    vi, ui = np.clip(v, 1, h - 2), np.clip(u, 1, w - 2)
+    dx = points[vi, ui + 1] - points[vi, ui - 1]
+    dy = points[vi + 1, ui] - points[vi - 1, ui]
     n = np.cross(dx, dy)
-    n /= np.linalg.norm(n, axis=2, keepdims=True) + 1e-12
-    # across a depth edge the difference spans two surfaces: no normal there (NaN)
-    jump = (np.abs(dx[..., 2]) > EDGE_MM) | (np.abs(dy[..., 2]) > EDGE_MM)
-    n[jump] = np.nan
-    flip = np.einsum("hwi,hwi->hw", n, points) > 0
-    n[flip] *= -1
-    return n
+    with np.errstate(invalid="ignore"):
+        n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
+        # across a depth edge the difference spans two surfaces: no normal there
+        bad = ~inner | (np.abs(dx[:, 2]) > EDGE_MM) | (np.abs(dy[:, 2]) > EDGE_MM)
+    n[bad] = np.nan
+    n[np.einsum("ni,ni->n", n, points[v, u]) > 0] *= -1
+    return n.astype(np.float32)
 
 
 class Frame(NamedTuple):
     """A scene frame prepared once for all hypotheses: depth (H, W) float32 mm, K (3, 3),
-    points (H, W, 3) float64 mm (NaN where no depth), normals (H, W, 3) float64."""
+    points (H, W, 3) float64 mm (NaN where no depth); normals come from :func:`scene_normals`."""
     depth: np.ndarray
     K: np.ndarray
     points: np.ndarray
-    normals: np.ndarray
 
 
 def prepare_frame(depth, K) -> Frame:
     depth = np.asarray(depth, np.float32)
     K = np.asarray(K, np.float64)
-    pts = backproject(depth, K)
-    return Frame(depth, K, pts, scene_normals(pts))
+    return Frame(depth, K, backproject(depth, K))
+
+
+def _front(P: np.ndarray, K: np.ndarray, h: int, w: int, cell: int = 2) -> np.ndarray:
+    """Indices of the points (n, 3) camera frame that are nearest the camera in their ``cell`` x
+    ``cell`` pixel block and inside the (h, w) image: the visible front surface of a dense sample."""
+    z = P[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.rint(K[0, 0] * P[:, 0] / z + K[0, 2])
+        v = np.rint(K[1, 1] * P[:, 1] / z + K[1, 2])
+    ok = np.flatnonzero((z > 1) & (u >= 0) & (u < w) & (v >= 0) & (v < h))
+    pix = (v[ok].astype(np.int64) // cell) * (w // cell + 1) + u[ok].astype(np.int64) // cell
+    order = np.lexsort((z[ok], pix))
+    first = np.ones(len(order), bool)
+    first[1:] = pix[order][1:] != pix[order][:-1]
+    return ok[order[first]]
 
 
 def icp(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> tuple[np.ndarray, np.ndarray, float]:
     """Projective point-to-plane ICP of the model's visible surface sample against the scene.
-    Returns (R, t, rms mm of the last iteration's pairs; inf when too few pairs)."""
+    The visible subset (per pixel the nearest sample point, at most ``icp_points`` of them) is
+    chosen at the start and again every ``icp_revisit`` iterations, as the pose moves little
+    between. Returns (R, t, rms mm of the last iteration's pairs; inf when too few pairs)."""
     h, w = frame.depth.shape
     K = frame.K
     R, t = np.asarray(R, np.float64).copy(), np.asarray(t, np.float64).copy()
     rng = np.random.default_rng(0)
-    sub = model.points[: 20 * conf["icp_points"]]   # the sample is in random order: its head is a random subset
+    dense = model.points[: 10 * conf["icp_points"]].astype(np.float64)  # random order: its head is a random subset
     rms = float("inf")
     dmax = conf["icp_max_mm"]
+    revisit = max(int(conf.get("icp_revisit", 4)), 1)
+    sub = dense[:0]
     for it in range(conf["icp_iterations"]):
+        if it % revisit == 0:
+            sel = _front(dense @ R.T + t, K, h, w)
+            if len(sel) > conf["icp_points"]:
+                sel = sel[rng.choice(len(sel), conf["icp_points"], replace=False)]
+            sub = dense[sel]
         P = sub @ R.T + t
         z = P[:, 2]
-        u = np.rint(K[0, 0] * P[:, 0] / z + K[0, 2]).astype(np.int64)
-        v = np.rint(K[1, 1] * P[:, 1] / z + K[1, 2]).astype(np.int64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.rint(K[0, 0] * P[:, 0] / z + K[0, 2])
+            v = np.rint(K[1, 1] * P[:, 1] / z + K[1, 2])
         ok = (z > 1) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        P, u, v = P[ok], u[ok], v[ok]
-        # keep the front surface: per pixel the nearest model point
-        pix = v * w + u
-        order = np.lexsort((P[:, 2], pix))
-        first = np.ones(len(order), bool)
-        first[1:] = pix[order][1:] != pix[order][:-1]
-        sel = order[first]
-        if len(sel) > conf["icp_points"]:
-            sel = sel[rng.choice(len(sel), conf["icp_points"], replace=False)]
-        P, u, v = P[sel], u[sel], v[sel]
-        Q, N = frame.points[v, u], frame.normals[v, u]
+        P, u, v = P[ok], u[ok].astype(np.int64), v[ok].astype(np.int64)
+        Q, N = frame.points[v, u], scene_normals(frame.points, v, u)
         good = np.isfinite(Q).all(1) & np.isfinite(N).all(1)
         d = np.einsum("ni,ni->n", P - Q, N)
         good &= np.abs(d) < dmax
@@ -191,7 +247,7 @@ def icp(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> tuple[np.ndarray
         keep = np.abs(d) <= max(3.0 * float(np.median(np.abs(d))), 1.0)
         P, Q, N, d = P[keep], Q[keep], N[keep], d[keep]
         A = np.concatenate([np.cross(P, N), N], 1)
-        x, *_ = np.linalg.lstsq(A, -d, rcond=None)
+        x = np.linalg.solve(A.T @ A + 1e-9 * np.eye(6), -A.T @ d)
         rms = float(np.sqrt(np.mean(d ** 2)))
         wv = x[:3]
         ang = np.linalg.norm(wv)
@@ -210,7 +266,7 @@ def icp(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> tuple[np.ndarray
 class Check(NamedTuple):
     """Verification of one pose: score (agree / (agree + against)), visible (share of the rendered
     silhouette the scene sees), agree, against, occluded, silhouette pixel counts (at ``stride``),
-    and the silhouette mask (H, W) bool at full resolution."""
+    and the silhouette mask (ceil(H / stride), ceil(W / stride)) bool at that resolution."""
     score: float
     visible: float
     agree: int
@@ -221,14 +277,18 @@ class Check(NamedTuple):
 
 
 def check(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> Check:
-    """Depth and normal agreement of the model at (R, t) with the scene (module docstring)."""
+    """Depth and normal agreement of the model at (R, t) with the scene (module docstring), on
+    every ``stride``-th pixel: the model's decimated mesh is rendered at that resolution (pixel
+    (i, j) of it sees what full-resolution pixel (s i, s j) sees) and compared with the scene there."""
     h, w = frame.depth.shape
-    depth, normals = render(model, R, t, frame.K, (h, w))
-    mask = depth > 0
-    s = conf["stride"]
-    m = mask[::s, ::s]
-    dh, nh = depth[::s, ::s][m], normals[::s, ::s][m]
-    ds, ns = frame.depth[::s, ::s][m], frame.normals[::s, ::s][m]
+    s = int(conf["stride"])
+    Ks = frame.K.copy()
+    Ks[:2] /= s
+    depth, normals = render(model.coarse(), R, t, Ks, ((h + s - 1) // s, (w + s - 1) // s))
+    m = depth > 0
+    dh, nh = depth[m], normals[m]
+    vv, uu = np.nonzero(m)
+    ds, ns = frame.depth[s * vv, s * uu], scene_normals(frame.points, s * vv, s * uu)
     seen = ds > 0
     diff = ds - dh
     near = seen & (diff < -conf["depth_tol_mm"])
@@ -240,4 +300,4 @@ def check(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> Check:
     against = seen & ~near & ~agree
     a, b = int(agree.sum()), int(against.sum())
     sil = int(m.sum())
-    return Check(a / max(a + b, 1), (a + b) / max(sil, 1), a, b, int(near.sum()), sil, mask)
+    return Check(a / max(a + b, 1), (a + b) / max(sil, 1), a, b, int(near.sum()), sil, m)

@@ -13,7 +13,7 @@ import pytest
 from codebook.search import Hits
 from codebook.votes import quat_from_matrix
 from detect import eval as ev
-from detect import filtering, verification
+from detect import filtering, sampling, verification
 from detect.voting import cast_votes, ray_rotations
 from gen.errors import FormatError
 
@@ -135,6 +135,39 @@ def test_check_accepts_the_true_pose_refuses_a_shifted_one_and_a_pose_flush_on_t
 
 
 @pytest.mark.blender
+def test_sampling_skips_the_dominant_plane_and_keeps_the_object():
+    """A tilted table with a box on it: the plane is found (normal within 0.5 degree, offset within
+    1 mm, facing the camera), every grid centre on the box is kept, nearly every one on the table
+    skipped; the box alone has no dominant plane when planes must spread beyond its diameter (as
+    the detector asks), though its largest face holds a fifth of its samples."""
+    v, f = _box_mesh()
+    model = verification.sample_surface(v, f, spacing_mm=1.0)
+    R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 560])
+    rows, cols = np.mgrid[0:480, 0:640]
+    n = np.array([0.0, -0.35, -1.0]) / np.linalg.norm([0.0, -0.35, -1.0])   # the table: n . x + 650 = 0
+    ray = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones_like(cols, float)], -1)
+    table = (650.0 / -(ray @ n)).astype(np.float32)                # planar depth of the plane per pixel
+    table += np.random.default_rng(0).normal(0, 1.0, table.shape).astype(np.float32)   # 1 mm noise
+    d, _ = verification.render(model, R, t, K, (480, 640))
+    scene = np.where(d > 0, d, table).astype(np.float32)
+    s = sampling.sample(scene, K, 8, min_extent_mm=model.diameter)
+    assert s.plane is not None
+    nn = s.plane[:3]
+    assert np.degrees(np.arccos(min(1.0, abs(nn @ n)))) < 0.5 and abs(abs(s.plane[3]) - 650) < 1.0
+    assert s.plane[3] > 0                                           # the camera on its positive side
+    on_box = d[s.centres[:, 1], s.centres[:, 0]] > 0
+    grid_box = (d[4::8, 4::8] > 0).sum()
+    assert on_box.sum() == grid_box                                  # no box centre skipped
+    assert (~on_box).sum() < 0.02 * len(s.on_plane)                  # the table is (almost) all skipped
+    assert (d[s.on_plane[:, 1], s.on_plane[:, 0]] == 0).all()
+    box = np.where(d > 0, d, 0).astype(np.float32)
+    alone = sampling.sample(box, K, 8, min_extent_mm=model.diameter)
+    assert alone.plane is None and len(alone.on_plane) == 0 and len(alone.centres) == grid_box
+    assert sampling.sample(box, K, 8).plane is not None        # a face, without the extent rule
+    off = sampling.sample(scene, K, 8, {"skip_plane": False}, model.diameter)
+    assert off.plane is None and len(off.centres) == len(s.centres) + len(s.on_plane)
+
+
 def test_the_verification_renderer_agrees_with_blender(tmp_path):
     """Depth of the surface-sample renderer against Blender's for the same poses: median |difference|
     under 0.5 mm inside the silhouettes and silhouette IoU at least 0.98."""
