@@ -106,10 +106,12 @@ class Descriptor(nn.Module):
         if int(batch_size) < 1:
             raise DescriptorError(f"batch_size must be >= 1, got {batch_size}")
         out = np.empty((len(x),) + tuple(out_shape), np.float32)
+        p = next(self.parameters(), None)
+        dev = p.device if p is not None else torch.device("cpu")   # the module's device (a GPU after .to('cuda'))
         with torch.inference_mode():
             for i in range(0, len(x), int(batch_size)):
-                xb = torch.from_numpy(np.ascontiguousarray(x[i:i + int(batch_size)]))
-                out[i:i + len(xb)] = fn(xb).float().numpy()
+                xb = torch.from_numpy(np.ascontiguousarray(x[i:i + int(batch_size)])).to(dev)
+                out[i:i + len(xb)] = fn(xb).float().cpu().numpy()
         return out
 
 

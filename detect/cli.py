@@ -6,9 +6,10 @@
                  [--device cpu|cuda] [--set KEY=VALUE ...] [--no-pictures] [--overwrite]
     detect eval  --results OUT/results.csv --dataset DIR [--protocol linemod|instances]
                  [--km 0.1] [--min-visib 0.1] [--top N] [--symmetric ID ...] [--json F]
+    detect demo  --out DIR [--frames N] [--level L] [--set KEY=VALUE ...] [--overwrite]
 
 Each subcommand only maps its flags onto a stage function (:mod:`detect.run`,
-:mod:`detect.eval`); errors are one line ``detect <stage>: error: ...`` and exit 2.
+:mod:`detect.eval`, :mod:`detect.demo`); errors are one line ``detect <stage>: error: ...`` and exit 2.
 """
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ from pathlib import Path
 from gen.command import ArgumentParser, run_stage
 from gen.conf import parse_sets
 
-STAGES = {"run": "detect objects in BOP frames or one RGB-D frame", "eval": "score results against ground truth"}
+STAGES = {"run": "detect objects in BOP frames or one RGB-D frame", "eval": "score results against ground truth",
+          "demo": "built-in objects -> views -> codebook -> test scene -> detections and their pose errors"}
 
 
 def _run(argv, prog):
@@ -77,9 +79,27 @@ def _eval(argv, prog):
     print(evaluate.table(rep))
 
 
+def _demo(argv, prog):
+    from . import demo
+    ap = ArgumentParser(prog=prog, description=STAGES["demo"])
+    ap.add_argument("--out", default="out/demo")
+    ap.add_argument("--frames", type=int, help=f"test frames (default {demo.DEFAULTS['frames']})")
+    ap.add_argument("--level", type=int, help=f"view refinement level (default {demo.DEFAULTS['level']})")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--blender", help="Blender executable or a Python with bpy (default: $BLENDER, PATH)")
+    ap.add_argument("--overwrite", action="store_true", help="redo every stage")
+    a = ap.parse_args(argv)
+    conf = parse_sets(a.set)
+    for k in ("frames", "level"):
+        if getattr(a, k) is not None:
+            conf[k] = getattr(a, k)
+    path = demo.main(conf, None, a.out, overwrite=a.overwrite, blender=a.blender)
+    print(f"detect: wrote {path}")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    return run_stage("detect", __doc__, STAGES, {"run": _run, "eval": _eval}, argv)
+    return run_stage("detect", __doc__, STAGES, {"run": _run, "eval": _eval, "demo": _demo}, argv)
 
 
 if __name__ == "__main__":

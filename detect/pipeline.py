@@ -117,6 +117,14 @@ class Detector:
             raise InputError(f"descriptor: F = {self.descriptor.feature_dim}, patch {self.descriptor.patch}, but "
                              f"the codebook {self.codebook.folder} was built with F = {d['feature_dim']}, patch "
                              f"{d['patch']}; use the descriptor it was built with")
+        if self.conf["device"] not in ("cpu", "cuda"):
+            raise InputError(f"device {self.conf['device']!r}: expected 'cpu' or 'cuda'")
+        if self.conf["device"] == "cuda":
+            import torch
+            if not torch.cuda.is_available():
+                raise InputError("device 'cuda': this torch sees no CUDA GPU (torch.cuda.is_available() is False); "
+                                 "use --device cpu, or install a CUDA build of torch on a machine with a GPU")
+            self.descriptor = self.descriptor.to("cuda")   # encoding on the GPU; search and the rest stay on the CPU
         self.models: dict = {}
         # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);
         # codebooks built before the manifest recorded diameters have their models loaded for it

@@ -22,7 +22,7 @@ from gen.conventions import backproject
 
 EDGE_MM = 15.0    # a central difference spanning more depth than this crosses a depth edge
 MAX_EDGE_MM = 4.0  # the rendered mesh's longest edge: a triangle covers a few pixels at working distances
-DEFAULTS = {"icp_iterations": 8, "icp_max_mm": 20.0, "icp_points": 1500, "icp_revisit": 4, "depth_tol_mm": 10.0,
+DEFAULTS = {"icp_iterations": 6, "icp_max_mm": 20.0, "icp_points": 600, "icp_revisit": 4, "depth_tol_mm": 10.0,
             "normal_tol_deg": 35.0, "min_score": 0.6, "min_visible": 0.15, "stride": 2}
 
 

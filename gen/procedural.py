@@ -12,6 +12,10 @@ from .models import Model, subdivide_with_attrs
 from .errors import InputError
 
 BUILTIN = ("block", "can", "lamp")
+# BOP models_info symmetries of the built-in objects. The lamp is a body of revolution about +z and
+# its shade's hue turns by only 0.05 six times around: no view fixes its turn about the axis. The
+# block (off-centre knob, hue gradient) and the can (its label) have none.
+SYMMETRIES = {"lamp": {"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}}
 
 
 def _dense(mesh, max_edge: float):

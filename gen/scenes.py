@@ -32,6 +32,29 @@ def builtin_models() -> dict:
     return {i + 1: make(n) for i, n in enumerate(BUILTIN)}
 
 
+def symmetries_of(model: Model) -> dict:
+    """The BOP ``symmetries_discrete`` / ``symmetries_continuous`` of a model, for its
+    ``models_info.json`` entry: a built-in object's (:data:`gen.procedural.SYMMETRIES`), or those
+    of the ``models_info.json`` beside a BOP model file ``obj_<id>.ply`` (the LM-O eggbox and glue
+    carry one); {} when none is known."""
+    import json
+
+    from .procedural import SYMMETRIES
+
+    src = str(model.source)
+    if src.startswith("builtin:"):
+        return dict(SYMMETRIES.get(src.split(":", 1)[1], {}))
+    path = Path(src)
+    info = path.parent / "models_info.json"
+    if not (path.stem.startswith("obj_") and info.is_file()):
+        return {}
+    try:
+        entry = json.loads(info.read_text()).get(str(int(path.stem[4:])), {})
+    except (OSError, ValueError):
+        return {}
+    return {k: entry[k] for k in ("symmetries_discrete", "symmetries_continuous") if entry.get(k)}
+
+
 def prepare_models(models: dict, root: Path, log=sys.stderr) -> dict:
     """Write ``root/models`` (PLY in mm + models_info.json) and the renderer's .npz files.
     Returns {obj_id: npz path}."""
@@ -42,7 +65,7 @@ def prepare_models(models: dict, root: Path, log=sys.stderr) -> dict:
         ply = mdir / f"obj_{int(oid):06d}.ply"
         save_ply(m, ply)
         npz[int(oid)] = save_prepared(m, mdir / ".prepared" / f"obj_{int(oid):06d}.npz")
-        infos[int(oid)] = model_info(m)
+        infos[int(oid)] = dict(model_info(m), **symmetries_of(m))
     write_models_info(mdir / "models_info.json", infos)
     return npz
 

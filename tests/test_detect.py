@@ -168,6 +168,27 @@ def test_sampling_skips_the_dominant_plane_and_keeps_the_object():
     assert off.plane is None and len(off.centres) == len(s.centres) + len(s.on_plane)
 
 
+def test_the_decimated_check_mesh_renders_like_the_full_mesh(shared_data):
+    """The per-hypothesis check renders a mesh decimated to at most COARSE_FACES faces at half
+    resolution: on an LM-O mesh (45,666 faces) its depth stays within 0.2 mm (median) of the full
+    mesh's inside the common silhouette, silhouette IoU at least 0.99, over random poses."""
+    from scipy.spatial.transform import Rotation
+
+    from gen.models import load_model
+    m = load_model(shared_data / "lmo" / "models" / "obj_000005.ply")
+    sm = verification.sample_surface(m.vertices, m.faces)
+    assert len(sm.coarse_faces) <= verification.COARSE_FACES < len(m.faces)
+    Ks = K.copy()
+    Ks[:2] /= 2
+    for s in range(4):
+        R = Rotation.random(random_state=s).as_matrix()
+        a, _ = verification.render(sm, R, [30, -20, 900.0], Ks, (240, 320))
+        b, _ = verification.render(sm.coarse(), R, [30, -20, 900.0], Ks, (240, 320))
+        both = (a > 0) & (b > 0)
+        assert np.median(np.abs(a[both] - b[both])) < 0.2
+        assert both.sum() / ((a > 0) | (b > 0)).sum() > 0.99
+
+
 def test_the_verification_renderer_agrees_with_blender(tmp_path):
     """Depth of the surface-sample renderer against Blender's for the same poses: median |difference|
     under 0.5 mm inside the silhouettes and silhouette IoU at least 0.98."""
@@ -239,7 +260,8 @@ def test_protocols_count_what_they_should():
 @pytest.mark.blender
 @pytest.mark.xfail(strict=True, raises=AssertionError,
                    reason="issue 11 open: the detector finds 1 of the 3 built-in objects in this frame today (the "
-                          "block's and the lamp's votes land on the table); any other failure is an error")
+                          "can; the block's pose is 180 degrees off or misplaced, the lamp's misplaced); any other "
+                          "failure is an error")
 def test_detect_finds_the_built_in_objects_in_a_generated_scene(tmp_path):
     """End to end: views of the three built-in objects (level 1), a codebook, one generated
     'occlusion' frame (sensor model on), ``detect run`` under the LineMOD protocol, ``detect eval``:
@@ -266,3 +288,35 @@ def test_detect_finds_the_built_in_objects_in_a_generated_scene(tmp_path):
     assert rep["targets"] == len(models) and rep["rate"] == 1.0, ev.table(rep)
     pics = next((out / "pictures").iterdir())
     assert {"samples.png", "votes.png", "detections.png", "segmentation.png"} <= {p.name for p in pics.iterdir()}
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+def test_detect_demo_runs_from_nothing_and_resumes(tmp_path):
+    """``detect demo`` (coarse views, one frame): views, codebook, scene, detections, the report
+    and its pictures; the report's correct count is ``detect eval``'s; a second run redoes no
+    stage (views and codebook skipped, the frame's detections kept) and reports the same."""
+    from detect import demo
+    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("a Blender backend is required in CI")
+        pytest.skip("no Blender backend")
+    conf = {"level": 1, "frames": 1, "samples": 4}
+    log = io.StringIO()
+    path = demo.main(conf, None, tmp_path / "demo", log=log)
+    import json
+    rep = json.loads(path.read_text())
+    assert rep["targets"] == 3 and {r["obj_id"] for r in rep["rows"]} == {1, 2, 3}
+    assert all(Path(p).is_file() for p in rep["pictures"]) and len(rep["pictures"]) == 1
+    ev_rep = ev.main(Path(rep["results"]), Path(rep["scene"]), protocol="linemod")
+    assert sum(p["correct"] for p in ev_rep["per_object"].values()) == rep["found"]
+    assert ev_rep["symmetric"] == [3]                      # the lamp's symmetry reached models_info.json
+    for r in rep["rows"]:
+        if r["found"]:
+            assert 0 <= r["add"] and 0 <= r["adi"] <= r["add"] + 1e-9 and 0 <= r["R_err_deg"] <= 180
+    frame = next((tmp_path / "demo" / "detections" / "frames").glob("*.json"))
+    stamp = frame.stat().st_mtime_ns
+    log2 = io.StringIO()
+    again = json.loads(demo.main(conf, None, tmp_path / "demo", log=log2).read_text())
+    assert "already in" in log2.getvalue() and frame.stat().st_mtime_ns == stamp
+    assert again["rows"] == rep["rows"]
