@@ -83,7 +83,8 @@ def main(conf: dict | None, inputs: dict | None, output, overwrite: bool = False
 def pose_errors(results, dataset) -> list[dict]:
     """Per ground-truth instance of every frame the run processed: its object's best detection
     (top score) with its errors. Returns [{'scene_id', 'im_id', 'obj_id', 'found', 'score',
-    't_err_mm', 'R_err_deg', 'add', 'adi' (shares of the diameter), 'correct'}]."""
+    't_err_mm', 'R_err_deg', 'add', 'adi' (shares of the diameter), 'metric' (the one that decides:
+    'ADI' for objects whose models_info lists symmetries, else 'ADD'), 'correct'}]."""
     from . import eval as ev
 
     rows = ev.read_results(results)
@@ -101,7 +102,8 @@ def pose_errors(results, dataset) -> list[dict]:
         for g in insts:
             oid = g["obj_id"]
             d = best.get((sid, im, oid))
-            rec = {"scene_id": sid, "im_id": im, "obj_id": oid, "found": d is not None}
+            rec = {"scene_id": sid, "im_id": im, "obj_id": oid, "found": d is not None,
+                   "metric": "ADI" if oid in symmetric else "ADD"}
             if d is not None:
                 dR = np.asarray(d["R"]).T @ g["R"]
                 ang = float(np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))))
@@ -127,6 +129,8 @@ def table(report: dict) -> str:
         else:
             lines.append(f"{r['im_id']:6d} {r['obj_id']:4d} {'-':>6s} {'-':>9s} {'-':>10s} {'-':>6s} {'-':>6s}  "
                          f"not found")
-    lines.append(f"{report['found']} of {report['targets']} objects within 0.1 of their diameter (ADD)")
+    adi = sorted({r["obj_id"] for r in report["rows"] if r["metric"] == "ADI"})
+    rule = f"ADI for the symmetric {adi}, ADD for the others" if adi else "ADD"
+    lines.append(f"{report['found']} of {report['targets']} objects within 0.1 of their diameter ({rule})")
     lines += ["pictures:"] + [f"  {p}" for p in report["pictures"]]
     return "\n".join(lines)
