@@ -89,8 +89,9 @@ def _source(kind: str, path: Path) -> dict:
 
 
 def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, replace: bool = False,
-         descriptor=None, log=sys.stderr) -> Path:
+         descriptor=None, log=None) -> Path:
     """Build (or extend) the codebook in folder ``output``; returns it. See the module docstring."""
+    log = sys.stderr if log is None else log
     c = resolve(conf)
     output = Path(output).resolve()
     if not inputs:
@@ -146,8 +147,11 @@ def _build(c: dict, inputs: dict, output: Path, overwrite: bool, replace: bool, 
               f"{len(r['arrays']['features'])} entries, {s['total']:.1f} s (render {s['render']:.1f}, cut "
               f"{s['read_cut']:.1f}, encode {s['encode']:.1f})", file=log, flush=True)
 
+    from .entries import read_views
     for t in tasks:
         t["threads"] = threads
+        if "views" in t:     # a broken or incomplete views index is refused before any work starts
+            read_views(t["views"])
     if tasks:
         print(f"build: {len(tasks)} objects on {c['executor']}"
               + (f" ({workers} workers x {threads} threads)" if c["executor"] == "local" else ""), file=log)
@@ -223,8 +227,9 @@ def split_points(view_ids, most: int) -> list[int]:
     return cuts
 
 
-def write_index(output: Path, m: dict, log=sys.stderr) -> None:
+def write_index(output: Path, m: dict, log=None) -> None:
     """(Re)build the index over the manifest's shards unless the stored one matches them."""
+    log = sys.stderr if log is None else log
     from .search import Codebook
 
     digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))

@@ -81,9 +81,10 @@ def check(executor: str, workers: int, threads: int) -> tuple[int, int]:
     return workers, threads or max(1, cores // workers)
 
 
-def run_local(tasks: list[dict], workers: int, on_result, log=sys.stderr) -> None:
+def run_local(tasks: list[dict], workers: int, on_result, log=None) -> None:
     """Run ``tasks`` here (workers 1) or in a process pool; ``on_result(result)`` in the driver
     as each finishes (in completion order)."""
+    log = sys.stderr if log is None else log
     if workers == 1:
         for t in tasks:
             on_result(run_task(t))
@@ -102,9 +103,10 @@ def run_local(tasks: list[dict], workers: int, on_result, log=sys.stderr) -> Non
             raise
 
 
-def run_ray(tasks: list[dict], address: str | None, threads: int, on_result, log=sys.stderr) -> None:
+def run_ray(tasks: list[dict], address: str | None, threads: int, on_result, log=None) -> None:
     """Run ``tasks`` as Ray tasks (a local instance without ``address``); models and weights
     travel inside the tasks, so workers need no shared file system."""
+    log = sys.stderr if log is None else log
     try:
         import ray
     except ImportError as exc:

@@ -72,9 +72,10 @@ def verify(folder) -> list[str]:
     return problems
 
 
-def merge(sources: list, output, log=sys.stderr) -> Path:
+def merge(sources: list, output, log=None) -> Path:
     """Join codebooks of the same descriptor and patch settings into a new folder ``output``.
     Refuses (naming the difference) other descriptors or settings and objects present twice."""
+    log = sys.stderr if log is None else log
     output = Path(output).resolve()
     if (output / mf.NAME).exists():
         raise OutputError(f"{output} already holds a codebook; merge into a new folder")
@@ -109,9 +110,10 @@ def merge(sources: list, output, log=sys.stderr) -> Path:
     return output
 
 
-def remove(folder, objects: list[int], log=sys.stderr) -> Path:
+def remove(folder, objects: list[int], log=None) -> Path:
     """Remove ``objects`` from codebook ``folder`` (manifest first, then the shard files), then
     rebuild its index."""
+    log = sys.stderr if log is None else log
     folder = Path(folder).resolve()
     mf.read(folder)   # a folder that is no codebook is named before a lock is made in it
     with output_lock(folder, "codebook remove", log=log):

@@ -124,10 +124,11 @@ def sample_centres(depth, obj, n: int, share: float, rng: np.random.Generator) -
     return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
 
 
-def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr) -> Path:
+def main(conf: dict, inputs, output, overwrite: bool = False, log=None) -> Path:
     """Cut the pool; returns the .npy path (resolved). Skips the work if ``output`` exists with the
     same record. The conf is checked before anything is written; ``output`` is locked
     (``<output>.lock``, :mod:`gen.formats.lock`) while it is cut; no temp file survives an error."""
+    log = sys.stderr if log is None else log
     c = check_conf(merge(DEFAULTS, conf, "pool"))
     output = Path(output).resolve()
     inputs = [Path(inputs).resolve()] if isinstance(inputs, (str, Path)) else [Path(p).resolve() for p in inputs]

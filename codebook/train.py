@@ -263,7 +263,7 @@ def _load_checkpoint(path: Path, model, opt, rng) -> int:
     return int(meta["step"])
 
 
-def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
+def main(conf: dict, inputs, output, overwrite: bool = False, log=None,
          max_steps: int | None = None) -> Path:
     """Train (or resume training) a descriptor; returns ``output/descriptor.safetensors``.
 
@@ -271,6 +271,7 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=sys.stderr,
     (N, 4, 32, 32) float32 patches. output: folder. max_steps: stop this call
     after that many steps (leaving a checkpoint; a later call resumes).
     """
+    log = sys.stderr if log is None else log
     c = full_conf(conf)
     out = Path(output).resolve()
     inputs = [Path(inputs).resolve()] if isinstance(inputs, (str, Path)) else [Path(p).resolve() for p in inputs]

@@ -42,8 +42,9 @@ DEFAULTS = {
 
 
 def main(conf: dict | None, inputs: dict | None, output, overwrite: bool = False, blender: str | None = None,
-         log=sys.stderr) -> Path:
+         log=None) -> Path:
     """Run the demo into ``output`` (module docstring); returns ``output/report.json``."""
+    log = sys.stderr if log is None else log
     from codebook import build
     from gen import presets, scenes, views
 

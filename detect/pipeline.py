@@ -113,10 +113,14 @@ class Detector:
         self.conf = resolve(preset, **(conf or {}))
         d = self.codebook.manifest["descriptor"]
         self.descriptor = load_descriptor(descriptor or d["weights"])
-        if self.descriptor.feature_dim != int(d["feature_dim"]) or self.descriptor.patch != d["patch"]:
-            raise InputError(f"descriptor: F = {self.descriptor.feature_dim}, patch {self.descriptor.patch}, but "
-                             f"the codebook {self.codebook.folder} was built with F = {d['feature_dim']}, patch "
-                             f"{d['patch']}; use the descriptor it was built with")
+        diff = ([f"F = {self.descriptor.feature_dim} vs {d['feature_dim']}"]
+                if self.descriptor.feature_dim != int(d["feature_dim"]) else [])
+        diff += [f"patch {k} = {self.descriptor.patch.get(k)!r} vs {d['patch'].get(k)!r}"
+                 for k in sorted(set(self.descriptor.patch) | set(d["patch"]))
+                 if self.descriptor.patch.get(k) != d["patch"].get(k)]
+        if diff:
+            raise InputError(f"descriptor {descriptor or d['weights']}: {'; '.join(diff)} (this descriptor vs the one "
+                             f"codebook {self.codebook.folder} was built with); use the descriptor it was built with")
         if self.conf["device"] not in ("cpu", "cuda"):
             raise InputError(f"device {self.conf['device']!r}: expected 'cpu' or 'cuda'")
         if self.conf["device"] == "cuda":
@@ -149,6 +153,9 @@ def check_frame(rgb, depth, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise InputError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
     d = check_depth_mm(depth)
+    if not (d > 0).any():
+        raise InputError(f"depth ({d.shape[1]}x{d.shape[0]}) has no valid pixel (all zero, negative or NaN); give "
+                         f"the frame's depth in mm, 0 where there is none")
     if d.shape != rgb.shape[:2]:
         raise InputError(f"rgb is {rgb.shape[1]}x{rgb.shape[0]} but depth is {d.shape[1]}x{d.shape[0]}; give the "
                          f"colour and depth of one frame, registered")

@@ -77,6 +77,14 @@ def frames_of(inputs: dict) -> list[tuple]:
     return out
 
 
+def check_objects(objects, det) -> None:
+    """InputError naming the ids of ``objects`` (or None) that the detector's codebook does not hold."""
+    unknown = sorted({int(o) for o in objects or ()} - set(det.codebook.objects))
+    if unknown:
+        raise InputError(f"--objects {unknown}: not in codebook {det.codebook.folder}, which holds objects "
+                         f"{det.codebook.objects}")
+
+
 def _jsonable(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
@@ -86,13 +94,15 @@ def _jsonable(x):
 
 
 def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default", pictures: bool = True,
-         log=sys.stderr) -> Path:
+         log=None) -> Path:
     """Detect in every selected frame; returns ``output/results.csv`` (module docstring)."""
+    log = sys.stderr if log is None else log
     c = pipeline.resolve(preset, **(conf or {}))
     output = Path(output).resolve()
     inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).resolve()), codebook=str(Path(inputs["codebook"]).resolve()))
     frames = frames_of(inputs)
     det = pipeline.Detector(inputs["codebook"], conf=c)
+    check_objects(inputs.get("objects"), det)
     record = json.loads(json.dumps({"conf": c, "preset": preset, "inputs": inputs}))
     with output_lock(output, "detect", log=log):
         rec_path = output / "conf.json"
@@ -118,7 +128,11 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
                 continue
             info: dict = {}
             t0 = time.perf_counter()
-            found = det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
+            try:
+                found = det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
+            except InputError as exc:      # this frame's data, not the run's: the others go on
+                print(f"detect: frame {sid}/{im}: skipped: {exc}", file=log)
+                continue
             secs = time.perf_counter() - t0
             rec = {"scene_id": sid, "im_id": im, "objects": objs, "seconds": secs, "timings_ms": info["timings"],
                    "samples": int(len(info["samples"])), "votes": int(len(info["votes"])), "modes": len(info["modes"]),
@@ -147,10 +161,11 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
 
 
 def single(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default",
-           pictures: bool = True, log=sys.stderr) -> Path:
+           pictures: bool = True, log=None) -> Path:
     """Detect in one frame given as files: inputs {'rgb': PNG, 'depth': PNG (uint16), 'K': [fx, fy,
     cx, cy], 'depth_scale': mm per unit, 'codebook', 'objects'}. Writes ``output/detections.json``
     (and pictures); returns it."""
+    log = sys.stderr if log is None else log
     from gen.formats.png import read_png
 
     output = Path(output).resolve()
@@ -165,6 +180,7 @@ def single(conf: dict, inputs: dict, output, overwrite: bool = False, preset: st
     fx, fy, cx, cy = inputs["K"]
     K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], np.float64)
     det = pipeline.Detector(inputs["codebook"], conf=pipeline.resolve(preset, **(conf or {})))
+    check_objects(inputs.get("objects"), det)
     info: dict = {}
     with output_lock(output, "detect", log=log):
         path = output / "detections.json"

@@ -149,7 +149,7 @@ def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path) -> dict:
             "inst": inst, "full_masks": full}
 
 
-def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stderr) -> Path:
+def main(conf: dict, model_paths: dict, output, mode: str = "new", log=None) -> Path:
     """Render ``conf['frames']`` frames of scene ``conf['scene_id']`` into the BOP dataset ``output``.
 
     model_paths: {obj_id: PLY or prepared .npz}. mode: 'new' (refuse an existing scene),
@@ -157,6 +157,7 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=sys.stder
     run of the same configuration). The dataset root is locked for the run
     (:mod:`gen.formats.lock`). Returns the scene folder.
     """
+    log = sys.stderr if log is None else log
     output = Path(output).resolve()
     if not model_paths:
         raise InputError("no models given")

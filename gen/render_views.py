@@ -94,9 +94,10 @@ def _empty_hint(model: dict, p: dict, conf: dict, empty: list, around: list) -> 
             f"and larger than the model's radius); the folder is left incomplete")
 
 
-def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "auto", log=sys.stderr) -> Path:
+def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "auto", log=None) -> Path:
     """Render every view of ``model_path`` into ``output``; skips views already on disk that read back
     whole. Raises RenderError (folder left incomplete) if a view shows no object pixel. Returns output."""
+    log = sys.stderr if log is None else log
     output, model_path = Path(output).resolve(), Path(model_path).resolve()
     with output_lock(output, f"render_views.py --model {model_path}", log=log):
         return _render(conf, model_path, output, overwrite, units, log)

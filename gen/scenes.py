@@ -55,9 +55,10 @@ def symmetries_of(model: Model) -> dict:
     return {k: entry[k] for k in ("symmetries_discrete", "symmetries_continuous") if entry.get(k)}
 
 
-def prepare_models(models: dict, root: Path, log=sys.stderr) -> dict:
+def prepare_models(models: dict, root: Path, log=None) -> dict:
     """Write ``root/models`` (PLY in mm + models_info.json) and the renderer's .npz files.
     Returns {obj_id: npz path}."""
+    log = sys.stderr if log is None else log
     loaded = {oid: m if isinstance(m, Model) else load_model(m) for oid, m in sorted(models.items())}
     mdir = ensure_writable_dir(root / "models")  # after loading: a refused model leaves no folder behind
     infos, npz = {}, {}
@@ -70,11 +71,12 @@ def prepare_models(models: dict, root: Path, log=sys.stderr) -> dict:
     return npz
 
 
-def main(conf: dict, models: dict, output, mode: str = "new", blender: str | None = None, log=sys.stderr) -> Path:
+def main(conf: dict, models: dict, output, mode: str = "new", blender: str | None = None, log=None) -> Path:
     """Render one scene of ``conf['frames']`` frames. mode: 'new' (refuse an existing scene),
     'overwrite', 'append' (add frames) or 'resume' (finish an interrupted run). Paths are resolved
     against the working folder; the dataset root is locked for the run (:mod:`gen.formats.lock`).
     Returns the scene folder."""
+    log = sys.stderr if log is None else log
     if mode not in ("new", "overwrite", "append", "resume"):
         raise InputError(f"mode must be 'new', 'overwrite', 'append' or 'resume', got {mode!r}")
     if not models:

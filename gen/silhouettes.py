@@ -28,12 +28,13 @@ def box_iou(a, b) -> float:
     return inter / union if union > 0 else 0.0
 
 
-def render_scene_gt(scene_dir, models_dir, output, blender=None, overwrite=False, log=sys.stderr) -> list[dict]:
+def render_scene_gt(scene_dir, models_dir, output, blender=None, overwrite=False, log=None) -> list[dict]:
     """Render every annotated instance of a BOP scene alone at its GT pose.
 
     Returns one record per instance: im_id, obj_id, gt index, our (x, y, w, h) box of the
     rendered mask (None if not visible), BOP's bbox_obj, IoU, and the views folder and file.
     """
+    log = sys.stderr if log is None else log
     scene_dir, models_dir, output = Path(scene_dir), Path(models_dir), Path(output)
     gt = bop.read_scene_gt(scene_dir / "scene_gt.json")
     info = bop.read_scene_gt_info(scene_dir / "scene_gt_info.json")

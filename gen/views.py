@@ -57,9 +57,10 @@ def made_from(output) -> dict | None:
     return rec
 
 
-def prepare(model, output: Path, units: str = "auto", do_repair: bool = False, log=sys.stderr) -> Path:
+def prepare(model, output: Path, units: str = "auto", do_repair: bool = False, log=None) -> Path:
     """Write ``output/model.npz`` and ``output/model_info.json`` from a mesh file or a Model; the
     latter records what the model was made from (:func:`made_from`)."""
+    log = sys.stderr if log is None else log
     output = Path(output).resolve()
     rec = source_record(model, units, do_repair)
     m = model if isinstance(model, Model) else load_model(rec["path"], units)
@@ -87,7 +88,7 @@ def _views_readable(output: Path, index: dict) -> bool:
 
 
 def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto", do_repair: bool = False,
-         blender: str | None = None, log=sys.stderr) -> Path:
+         blender: str | None = None, log=None) -> Path:
     """Render the views of ``model`` (a path or a :class:`gen.models.Model`) into ``output``.
 
     Paths are resolved against the caller's working folder first. The folder is locked for the
@@ -95,6 +96,7 @@ def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto"
     refused (OutputError, FileExistsError) unless ``overwrite``. Raises RenderError (folder left
     incomplete) when a view is empty or the back-projection check fails. Returns output (resolved).
     """
+    log = sys.stderr if log is None else log
     output = Path(output).resolve()
     if not isinstance(model, Model):
         model = Path(model).resolve()

@@ -114,13 +114,14 @@ def _remove_stale(path: str, rec: dict) -> bool:
 
 
 @contextlib.contextmanager
-def output_lock(target, what: str, is_file: bool = False, log=sys.stderr):
+def output_lock(target, what: str, is_file: bool = False, log=None):
     """Hold the lock of output folder ``target`` (or output file, ``is_file=True``) for the block.
 
     what: the stage and its command, e.g. 'render-views' (written into the lock for the next
     writer's message). The folder is created if needed. Raises OutputError if another live
     process holds it. Yields the lock file's path.
     """
+    log = sys.stderr if log is None else log
     path = lock_path(target, is_file)
     ensure_writable_dir(os.path.dirname(path))
     parent = os.environ.get(HOLDER_ENV, "")

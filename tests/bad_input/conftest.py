@@ -21,8 +21,10 @@ import codebook.build  # noqa: F401
 import codebook.maintain  # noqa: F401
 import detect.run  # noqa: F401
 from gen import presets, viewplan
+from gen.conventions import backproject
 from gen.formats import bop
 from gen.formats.bopwrite import SceneWriter
+from gen.formats.viewfile import write_view
 
 # a closed tetrahedron, mm, with vertex colours (uchar)
 VERTS = np.array([[0, 0, 0], [60, 0, 0], [0, 60, 0], [0, 0, 60]], np.float64)
@@ -99,9 +101,10 @@ def assert_nothing_trusted(root: Path, *outputs: Path) -> None:
             assert not (out / name).exists(), f"{out / name} was written"
 
 
-def cli_error(capsys, main, argv, prog: str, *culprits) -> str:
+def cli_error(capsys, main, argv, prog: str, *culprits, progress: str | None = None) -> str:
     """Run a CLI ``main(argv)`` in-process; assert exit 2 and one stderr line ``prog: error: ...``
-    naming every culprit. Returns the line."""
+    naming every culprit. With ``progress``, the error may follow progress lines that start with it
+    (a long job that found the problem part way). Returns the error line."""
     try:
         code = main([str(a) for a in argv])
     except SystemExit as e:   # argparse's own refusals (gen.command.ArgumentParser: one line, exit 2)
@@ -110,6 +113,9 @@ def cli_error(capsys, main, argv, prog: str, *culprits) -> str:
     lines = err.strip().splitlines()
     assert code == 2, (code, err)
     assert "Traceback" not in err
+    if progress is not None:
+        assert all(line.startswith(progress) for line in lines[:-1]), err
+        lines = lines[-1:]
     assert len(lines) == 1, err
     assert lines[0].startswith(f"{prog}: error: "), lines[0]
     for c in culprits:
@@ -168,3 +174,25 @@ def scene(tmp_path):
     write(tmp_path / "ds" / "camera.json", json.dumps({"fx": 200.0, "fy": 200.0, "cx": 79.5, "cy": 59.5,
                                                        "width": 160, "height": 120, "depth_scale": 1.0}))
     return d
+
+
+def synthetic_views(folder, seed: int = 0):
+    """A complete views folder (level 0, 160x120) whose views show a 60x50 px card through the
+    look-at point, facing the camera, with random colours; xyz = R^T (P - t) exactly."""
+    folder.mkdir(parents=True)
+    p = views_index()
+    K = np.asarray(p["K"])
+    rng = np.random.default_rng(seed)
+    for v in p["views"]:
+        R, t = np.reshape(v["R"], (3, 3)), np.asarray(v["t"])
+        z = float((R @ np.asarray(p["centre"]) + t)[2])
+        depth = np.zeros((120, 160), np.float32)
+        depth[35:85, 50:110] = z
+        P = backproject(depth, K)
+        xyz = ((P - t) @ R).astype(np.float32)
+        rgba = np.zeros((120, 160, 4), np.float32)
+        rgba[..., :3] = rng.random((120, 160, 3))
+        rgba[..., 3] = depth > 0
+        write_view(folder / v["file"], {"rgba": rgba, "z": depth, "xyz": xyz}, (0, 0), (160, 120), v["id"])
+    (folder / "views.json").write_text(json.dumps(p))
+    return folder

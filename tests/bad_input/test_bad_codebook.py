@@ -9,36 +9,12 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import assert_nothing_trusted, cli_error, views_index
+from conftest import assert_nothing_trusted, cli_error, synthetic_views, views_index
 
 from codebook import build, maintain
 from codebook import cli as codebook_cli
 from codebook.search import Codebook
-from gen.conventions import backproject
 from gen.errors import ConfError, FormatError, InputError, OutputError
-from gen.formats.viewfile import write_view
-
-
-def synthetic_views(folder, seed: int = 0):
-    """A complete views folder (level 0, 160x120) whose views show a 60x50 px card through the
-    look-at point, facing the camera, with random colours; xyz = R^T (P - t) exactly."""
-    folder.mkdir(parents=True)
-    p = views_index()
-    K = np.asarray(p["K"])
-    rng = np.random.default_rng(seed)
-    for v in p["views"]:
-        R, t = np.reshape(v["R"], (3, 3)), np.asarray(v["t"])
-        z = float((R @ np.asarray(p["centre"]) + t)[2])
-        depth = np.zeros((120, 160), np.float32)
-        depth[35:85, 50:110] = z
-        P = backproject(depth, K)
-        xyz = ((P - t) @ R).astype(np.float32)
-        rgba = np.zeros((120, 160, 4), np.float32)
-        rgba[..., :3] = rng.random((120, 160, 3))
-        rgba[..., 3] = depth > 0
-        write_view(folder / v["file"], {"rgba": rgba, "z": depth, "xyz": xyz}, (0, 0), (160, 120), v["id"])
-    (folder / "views.json").write_text(json.dumps(p))
-    return folder
 
 
 @pytest.fixture(scope="module")
@@ -61,8 +37,10 @@ def codebook(built, tmp_path):
 
 
 def build_cli(capsys, views, out, *extra, culprits=()):
+    """A refused build: its error line, after at most its progress lines (a view found broken
+    while encoding is named once the build has started)."""
     argv = ["build", "--views", *[str(v) for v in views], "--out", str(out), "--threads", "1", *extra]
-    return cli_error(capsys, codebook_cli.main, argv, "codebook build", *culprits)
+    return cli_error(capsys, codebook_cli.main, argv, "codebook build", *culprits, progress="build: ")
 
 
 # --- views folders --------------------------------------------------------------------------------

@@ -1,10 +1,14 @@
 """Bad detector inputs: ``detect`` flags and stages, results CSVs and datasets of ``detect eval``."""
 from __future__ import annotations
 
+import io
+
+import numpy as np
 import pytest
-from conftest import ascii_ply, cli_error, write
+from conftest import ascii_ply, cli_error, synthetic_views, write
 
 from detect import cli as detect_cli
+from gen.errors import InputError
 
 ROW = "1,2,1,0.5,1 0 0 0 1 0 0 0 1,0 0 700,0.1\n"
 HEAD = "scene_id,im_id,obj_id,score,R,t,time\n"
@@ -52,3 +56,82 @@ def test_eval_needs_the_models(scene, tmp_path, capsys):
     cli_error(capsys, detect_cli.main, ["eval", "--results", f, "--dataset", scene.parents[1], "--json",
                                         tmp_path / "report.json"], "detect eval", "no models/models_info.json")
     assert not (tmp_path / "report.json").exists()
+
+
+@pytest.fixture(scope="module")
+def card_codebook(tmp_path_factory):
+    """A one-object codebook (id 1) of synthetic card views, with a box mesh as the views' model
+    (what verification renders)."""
+    import trimesh
+
+    from codebook import build
+    from gen.models import Model, save_prepared
+    root = tmp_path_factory.mktemp("detcb")
+    views = synthetic_views(root / "obj_000001", 1)
+    box = trimesh.creation.box((60.0, 50.0, 20.0))
+    save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), views / "model.npz")
+    return build.main({"step": 8, "threads": 1}, {1: views}, root / "cb", log=io.StringIO())
+
+
+KF = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+
+
+def _frame():
+    rgb = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    return rgb, np.full((480, 640), 800.0, np.float32)
+
+
+@pytest.mark.parametrize("case,words", [
+    ("size", "rgb is 640x240 but depth is 640x480"), ("metres", "looks like metres"),
+    ("zeros", "has no valid pixel"), ("nan", "has no valid pixel"),
+    ("K", "principal point (1325.3, 242.0) is far outside the 640x480 image"),
+])
+def test_the_detector_refuses_a_bad_frame(card_codebook, case, words):
+    from detect.pipeline import Detector
+    rgb, depth = _frame()
+    K = KF.copy()
+    if case == "size":
+        rgb = rgb[:240]
+    elif case == "metres":
+        depth = depth / 1000
+    elif case == "zeros":
+        depth = depth * 0
+    elif case == "nan":
+        depth = depth * np.nan
+    elif case == "K":
+        K[0, 2] = 1325.3
+    with pytest.raises(InputError, match=None) as e:
+        Detector(card_codebook)(rgb, depth, K)
+    assert words in str(e.value)
+
+
+def test_a_frame_with_no_object_gives_no_detections(card_codebook):
+    from detect.pipeline import Detector
+    rgb, depth = _frame()                                  # a flat wall of noise: nothing to find
+    assert Detector(card_codebook)(np.zeros_like(rgb), depth, KF) == []
+
+
+def test_a_descriptor_other_than_the_codebooks_is_refused(card_codebook, tmp_path):
+    from codebook.descriptors import make_descriptor, save_descriptor
+    from detect.pipeline import Detector
+    w = save_descriptor(make_descriptor("cae", 64), tmp_path / "cae64.safetensors")
+    with pytest.raises(InputError) as e:
+        Detector(card_codebook, descriptor=w)
+    assert str(w) in str(e.value) and "F = 64 vs 128" in str(e.value)
+
+
+def test_unknown_objects_are_refused_before_any_frame(card_codebook, scene, tmp_path, capsys):
+    cli_error(capsys, detect_cli.main, ["run", "--codebook", card_codebook, "--dataset", scene, "--objects", "1", "9",
+                                        "--out", tmp_path / "o"], "detect run", "--objects [9]", card_codebook)
+    assert not (tmp_path / "o" / "frames").exists()
+
+
+def test_an_unreadable_frame_is_reported_and_the_others_go_on(card_codebook, scene, tmp_path, capsys):
+    (scene / "rgb" / "000000.png").write_bytes(b"not a png")
+    out = tmp_path / "o"
+    assert detect_cli.main(["run", "--codebook", str(card_codebook), "--dataset", str(scene), "--out", str(out),
+                            "--no-pictures"]) == 0
+    err = capsys.readouterr().err
+    assert "frame 0/0: skipped" in err and str(scene / "rgb" / "000000.png") in err
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["000000_000001.json"]
+    assert (out / "results.csv").is_file()
