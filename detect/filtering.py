@@ -59,24 +59,7 @@ def _local_maxima(a: np.ndarray) -> np.ndarray:
     return np.stack([r[order], c[order]], 1)
 
 
-def quat_mean(R, w) -> np.ndarray:
-    """Weighted mean rotation (3, 3) of (n, 3, 3) rotations close to each other (sign-aligned
-    quaternion average)."""
-    from codebook.votes import matrix_from_quat, quat_from_matrix
-
-    q = quat_from_matrix(R)
-    q = q * np.where(q @ q[np.argmax(w)] < 0, -1.0, 1.0)[:, None]
-    m = (w[:, None] * q).sum(0)
-    return matrix_from_quat(m / np.linalg.norm(m))
-
-
-def angles_deg(R, R0) -> np.ndarray:
-    """(n,) angles in degrees between (n, 3, 3) rotations and one (3, 3) rotation."""
-    c = (np.einsum("nij,ij->n", R, R0) - 1) / 2
-    return np.degrees(np.arccos(np.clip(c, -1, 1)))
-
-
-def mean_shift(votes: Votes, idx: np.ndarray, conf: dict):
+def mean_shift(votes: Votes, idx: np.ndarray, conf: dict, quats: np.ndarray | None = None):
     """Translation then rotation mean shift over ``votes[idx]``; returns (inlier indices, centroid,
     R) or None when nothing stays inside the kernels."""
     c, w = votes.centroids[idx], votes.weights[idx]
@@ -93,21 +76,35 @@ def mean_shift(votes: Votes, idx: np.ndarray, conf: dict):
     idx = idx[np.linalg.norm(c - cur, axis=1) < conf["shift_mm"]]
     if not len(idx):
         return None
-    R, w = votes.rotations[idx], votes.weights[idx]
-    cur = R[np.argmax(w)]
+    # rotation: in quaternions, computed once (|q1 . q2| = cos(angle / 2); the sign is free)
+    from codebook.votes import matrix_from_quat, quat_from_matrix
+
+    q = quat_from_matrix(votes.rotations[idx]) if quats is None else quats[idx]
+    w = votes.weights[idx]
+    cos_half = np.cos(np.radians(conf["shift_deg"]) / 2)
+    done_cos = np.cos(np.radians(0.05) / 2)
+    cur = q[np.argmax(w)]
+
+    def mean(inl):
+        d = q[inl] @ cur
+        m = ((w[inl] * np.where(d < 0, -1.0, 1.0))[:, None] * q[inl]).sum(0)
+        return m / np.linalg.norm(m)
+
     for _ in range(conf["iterations"]):
-        inl = angles_deg(R, cur) < conf["shift_deg"]
-        new = quat_mean(R[inl], w[inl])
-        done = angles_deg(new[None], cur)[0] < 0.05
+        inl = np.abs(q @ cur) > cos_half
+        if not inl.any():
+            return None
+        new = mean(inl)
+        done = abs(new @ cur) > done_cos
         cur = new
         if done:
             break
-    inl = angles_deg(R, cur) < conf["shift_deg"]
+    inl = np.abs(q @ cur) > cos_half
     if not inl.any():
         return None
     idx = idx[inl]
-    w = votes.weights[idx]
-    return idx, (w[:, None] * votes.centroids[idx]).sum(0) / w.sum(), quat_mean(votes.rotations[idx], w)
+    w2 = votes.weights[idx]
+    return idx, (w2[:, None] * votes.centroids[idx]).sum(0) / w2.sum(), matrix_from_quat(mean(inl))
 
 
 def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None) -> tuple[list[Mode], dict]:
@@ -124,6 +121,8 @@ def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None
     cv = np.floor(np.where(inside, uv[:, 1], 0) / c["cell"]).astype(np.int64)
     cells[inside] = (cv * gw + cu)[inside]
     modes, grids = [], {}
+    from codebook.votes import quat_from_matrix
+    quats = quat_from_matrix(votes.rotations) if len(votes) else np.zeros((0, 4))   # once, for every mean shift
     for oid in np.unique(votes.obj_ids):
         sel = np.flatnonzero((votes.obj_ids == oid) & inside)
         if not len(sel):
@@ -139,7 +138,7 @@ def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None
             idx = sel[near]
             if len(idx) < c["min_votes"]:
                 continue
-            got = mean_shift(votes, idx, c)
+            got = mean_shift(votes, idx, c, quats)
             if got is None:
                 continue
             inl, centroid, R = got

@@ -34,8 +34,8 @@ DEFAULTS = {
     "step": 8,                 # px between samples
     "sampling": dict(sampling.DEFAULTS),  # the dominant plane's centres skipped (detect.sampling)
     "k": 3,                    # neighbours per sample
-    "tau": 1.0,                # votes only below this feature distance (unit features: [0, 2])
-    "weight_scale": 0.25,      # vote weight exp(-d / weight_scale)
+    "tau": 1.4,                # votes only below this feature distance (unit features: [0, 2]; README's sweep)
+    "weight_scale": 0.5,       # vote weight exp(-d / weight_scale) (README's sweep)
     "ray_correction": True,
     "hypotheses": 5,           # strongest modes verified per frame, over all objects (Tejani protocol: N = 5)
     "hypotheses_per_target": 10,  # with objects= (LineMOD protocol): modes verified per target object

@@ -23,7 +23,8 @@ from gen.conventions import backproject
 EDGE_MM = 15.0    # a central difference spanning more depth than this crosses a depth edge
 MAX_EDGE_MM = 4.0  # the rendered mesh's longest edge: a triangle covers a few pixels at working distances
 DEFAULTS = {"icp_iterations": 6, "icp_max_mm": 20.0, "icp_points": 600, "icp_revisit": 4, "depth_tol_mm": 10.0,
-            "normal_tol_deg": 35.0, "min_score": 0.6, "min_visible": 0.15, "stride": 2}
+            "icp_normal_px": 1, "normal_tol_deg": 35.0, "normal_px": 3, "min_score": 0.6, "min_visible": 0.15,
+            "stride": 2}
 
 
 COARSE_FACES = 5000  # the mesh the per-hypothesis check renders (at ``stride``) is decimated to this
@@ -158,23 +159,26 @@ def render(model: SurfaceModel, R, t, K, shape: tuple[int, int]) -> tuple[np.nda
     return depth, normals
 
 
-def scene_normals(points: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+def scene_normals(points: np.ndarray, v: np.ndarray, u: np.ndarray, px: int = 1) -> np.ndarray:
     """(n, 3) float32 unit normals, facing the camera, of the back-projected scene points (H, W, 3)
-    at pixels (v, u) (n,) int, from central differences of their neighbours; NaN where a
-    neighbour has no depth, at the image border, and across a depth edge of more than
-    ``EDGE_MM``. Computed only where asked: a hypothesis looks at a few thousand pixels."""
+    at pixels (v, u) (n,) int, from central differences of the neighbours ``px`` pixels away; NaN
+    where a neighbour has no depth, near the image border, and across a depth edge (a difference
+    of more than ``EDGE_MM`` per pixel of baseline, ``px`` px each side). Computed only where asked: a
+    hypothesis looks at a few thousand pixels. A Kinect's depth is quantised in steps of ~3 mm at
+    1 m, so over 1 px (~1.7 mm) the normals are mostly noise; over 3 px they hold within ~15 deg."""
     h, w = points.shape[:2]
     v = np.asarray(v, np.int64)
     u = np.asarray(u, np.int64)
-    inner = (u > 0) & (u < w - 1) & (v > 0) & (v < h - 1)
-    vi, ui = np.clip(v, 1, h - 2), np.clip(u, 1, w - 2)
-    dx = points[vi, ui + 1] - points[vi, ui - 1]
-    dy = points[vi + 1, ui] - points[vi - 1, ui]
+    px = max(int(px), 1)
+    inner = (u >= px) & (u < w - px) & (v >= px) & (v < h - px)
+    vi, ui = np.clip(v, px, h - 1 - px), np.clip(u, px, w - 1 - px)
+    dx = points[vi, ui + px] - points[vi, ui - px]
+    dy = points[vi + px, ui] - points[vi - px, ui]
     n = np.cross(dx, dy)
     with np.errstate(invalid="ignore"):
         n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
         # across a depth edge the difference spans two surfaces: no normal there
-        bad = ~inner | (np.abs(dx[:, 2]) > EDGE_MM) | (np.abs(dy[:, 2]) > EDGE_MM)
+        bad = ~inner | (np.abs(dx[:, 2]) > EDGE_MM * px) | (np.abs(dy[:, 2]) > EDGE_MM * px)
     n[bad] = np.nan
     n[np.einsum("ni,ni->n", n, points[v, u]) > 0] *= -1
     return n.astype(np.float32)
@@ -236,7 +240,7 @@ def icp(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> tuple[np.ndarray
             v = np.rint(K[1, 1] * P[:, 1] / z + K[1, 2])
         ok = (z > 1) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
         P, u, v = P[ok], u[ok].astype(np.int64), v[ok].astype(np.int64)
-        Q, N = frame.points[v, u], scene_normals(frame.points, v, u)
+        Q, N = frame.points[v, u], scene_normals(frame.points, v, u, conf.get("icp_normal_px", 1))
         good = np.isfinite(Q).all(1) & np.isfinite(N).all(1)
         d = np.einsum("ni,ni->n", P - Q, N)
         good &= np.abs(d) < dmax
@@ -288,7 +292,7 @@ def check(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> Check:
     m = depth > 0
     dh, nh = depth[m], normals[m]
     vv, uu = np.nonzero(m)
-    ds, ns = frame.depth[s * vv, s * uu], scene_normals(frame.points, s * vv, s * uu)
+    ds, ns = frame.depth[s * vv, s * uu], scene_normals(frame.points, s * vv, s * uu, conf.get("normal_px", 1))
     seen = ds > 0
     diff = ds - dh
     near = seen & (diff < -conf["depth_tol_mm"])
