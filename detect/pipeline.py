@@ -231,8 +231,9 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
         del h["detection"]
     found = suppress(found, {o: det.model(o).diameter for o in {d.obj_id for d in found}}, c["nms_fraction"])
     found = found[: c["max_detections"]]
-    # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``)
-    found = [d._replace(mask=verification.render(det.model(d.obj_id), d.R, d.t, K, depth.shape)[0] > 0)
+    # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``), from
+    # the decimated mesh (silhouette IoU with the full mesh above 0.99: a test)
+    found = [d._replace(mask=verification.render(det.model(d.obj_id).coarse(), d.R, d.t, K, depth.shape)[0] > 0)
              for d in found]
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())
