@@ -170,3 +170,19 @@ def test_scene_flags_are_shared_by_gen_and_render_scenes():
     from gen.cli import main
     with pytest.raises(SystemExit):
         main(["render-scenes", "--out", "x", "--preset", "nosuch"])
+
+
+def test_symmetries_reach_the_generated_models_info(shared_data, tmp_path):
+    """A BOP model's symmetries (the LM-O eggbox, obj 10) and the built-in lamp's are written into
+    a generated dataset's models_info.json; an asymmetric object (the ape, obj 1; the can) gets none."""
+    from gen.models import load_model
+    lmo = shared_data / "lmo" / "models"
+    truth = json.loads((lmo / "models_info.json").read_text())
+    models = {10: load_model(lmo / "obj_000010.ply"), 1: load_model(lmo / "obj_000001.ply"),
+              3: scenes.builtin_models()[3], 2: scenes.builtin_models()[2]}
+    scenes.prepare_models(models, tmp_path, log=io.StringIO())
+    info = bop.read_models_info(tmp_path / "models" / "models_info.json")
+    assert info[10]["symmetries_discrete"] == truth["10"]["symmetries_discrete"]
+    assert info[3]["symmetries_continuous"] == [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]
+    for o in (1, 2):
+        assert not any(k.startswith("symmetries") for k in info[o])

@@ -105,6 +105,12 @@ def test_the_detector_refuses_a_bad_frame(card_codebook, case, words):
     assert words in str(e.value)
 
 
+def test_the_manifest_records_the_diameter_of_the_views_model(card_codebook):
+    import json
+    rec = json.loads((card_codebook / "manifest.json").read_text())["objects"]["1"]
+    assert abs(rec["diameter"] - np.sqrt(60 ** 2 + 50 ** 2 + 20 ** 2)) < 1e-3     # the box's diagonal
+
+
 def test_a_frame_with_no_object_gives_no_detections(card_codebook):
     from detect.pipeline import Detector
     rgb, depth = _frame()                                  # a flat wall of noise: nothing to find
