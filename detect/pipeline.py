@@ -130,6 +130,7 @@ class Detector:
                                  "use --device cpu, or install a CUDA build of torch on a machine with a GPU")
             self.descriptor = self.descriptor.to("cuda")   # encoding on the GPU; search and the rest stay on the CPU
         self.models: dict = {}
+        self._blas = None          # numpy's BLAS controller (threadpoolctl), made at the first frame
         # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);
         # codebooks built before the manifest recorded diameters have their models loaded for it
         objs = self.codebook.manifest["objects"]
@@ -142,7 +143,23 @@ class Detector:
         return self.models[oid]
 
     def __call__(self, rgb, depth, K, objects=None, info: dict | None = None) -> list[Detection]:
-        return run(self, rgb, depth, K, objects, info)
+        # numpy's BLAS on one thread while detecting: the frame's numpy matrix products are small,
+        # and its idle BLAS threads spin after each, taking the cores from torch's encoder (measured:
+        # patches + descriptor ~150 -> ~80 ms a frame on 2 cores). faiss keeps its own BLAS threads
+        # (its exact search needs them). Restored on return.
+        if self._blas is None:
+            self._blas = _numpy_blas()
+        with self._blas.limit(limits=1):
+            return run(self, rgb, depth, K, objects, info)
+
+
+def _numpy_blas():
+    """A threadpoolctl controller of numpy's own BLAS library alone (none selected when numpy has none)."""
+    from threadpoolctl import ThreadpoolController
+
+    ctl = ThreadpoolController()
+    mine = [lib.filepath for lib in ctl.lib_controllers if lib.user_api == "blas" and "numpy" in lib.filepath]
+    return ctl.select(filepath=mine)
 
 
 def check_frame(rgb, depth, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
