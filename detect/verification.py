@@ -145,10 +145,7 @@ def render(model: SurfaceModel, R, t, K, shape: tuple[int, int]) -> tuple[np.nda
     b0, b1, b2 = b0[inside], b1[inside], b2[inside]
     zz = 1.0 / (b0 / fz[tri, 0] + b1 / fz[tri, 1] + b2 / fz[tri, 2])
     pix = py * w + px
-    order = np.lexsort((zz, pix))
-    first = np.ones(len(order), bool)
-    first[1:] = pix[order][1:] != pix[order][:-1]
-    sel = order[first]
+    sel = nearest_per_key(pix, zz)
     ts = tri[sel]
     Fs = F[ts]
     fn = np.cross(P[Fs[:, 1]] - P[Fs[:, 0]], P[Fs[:, 2]] - P[Fs[:, 0]])
@@ -198,6 +195,15 @@ def prepare_frame(depth, K) -> Frame:
     return Frame(depth, K, backproject(depth, K))
 
 
+def nearest_per_key(key: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Indices of the smallest ``z`` (n,) for each distinct ``key`` (n,) int (a z-buffer: per pixel
+    the nearest candidate), ordered by key."""
+    order = np.lexsort((z, key))
+    first = np.ones(len(order), bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    return order[first]
+
+
 def _front(P: np.ndarray, K: np.ndarray, h: int, w: int, cell: int = 2) -> np.ndarray:
     """Indices of the points (n, 3) camera frame that are nearest the camera in their ``cell`` x
     ``cell`` pixel block and inside the (h, w) image: the visible front surface of a dense sample."""
@@ -207,10 +213,7 @@ def _front(P: np.ndarray, K: np.ndarray, h: int, w: int, cell: int = 2) -> np.nd
         v = np.rint(K[1, 1] * P[:, 1] / z + K[1, 2])
     ok = np.flatnonzero((z > 1) & (u >= 0) & (u < w) & (v >= 0) & (v < h))
     pix = (v[ok].astype(np.int64) // cell) * (w // cell + 1) + u[ok].astype(np.int64) // cell
-    order = np.lexsort((z[ok], pix))
-    first = np.ones(len(order), bool)
-    first[1:] = pix[order][1:] != pix[order][:-1]
-    return ok[order[first]]
+    return ok[nearest_per_key(pix, z[ok])]
 
 
 def icp(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> tuple[np.ndarray, np.ndarray, float]:
