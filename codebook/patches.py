@@ -140,9 +140,20 @@ def extract_patches(rgb, depth, K, centres, metric_size_mm: float = METRIC_SIZE_
     """
     d = check_depth_mm(depth)
     h, w = d.shape
-    col = _colour01(rgb, (h, w))
     K = check_intrinsics(K, w, h)
     c = check_shape("centres", centres, (None, 2), np.float64)
+    patches, kept, _ = cut_checked(rgb, d, K, c, metric_size_mm, size)
+    return patches, kept
+
+
+def cut_checked(rgb, d: np.ndarray, K: np.ndarray, c: np.ndarray, metric_size_mm: float = METRIC_SIZE_MM,
+                size: int = PATCH_SIZE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`extract_patches` of a depth map and K already validated (by :func:`check_depth_mm`,
+    ``check_intrinsics``: a detector checks its frame once) and centres (N, 2) float64; also returns
+    the centres' 3D points. Returns (patches (M, 4, size, size) float32, kept (M,) int64,
+    points (M, 3) float64 mm camera frame, as :func:`centre_points`)."""
+    h, w = d.shape
+    col = _colour01(rgb, (h, w))
     if not metric_size_mm > 0:
         raise InputError(f"metric_size_mm must be positive, got {metric_size_mm}")
     if int(size) < 1:
@@ -156,12 +167,12 @@ def extract_patches(rgb, depth, K, centres, metric_size_mm: float = METRIC_SIZE_
     img[0, 3] = dt
     valid = (dt > 0).to(torch.float32)[None, None]
     if n <= _CHUNK:
-        return _sample(img, valid, K, c[kept], pts[:, 2], float(metric_size_mm), size).numpy(), kept
+        return _sample(img, valid, K, c[kept], pts[:, 2], float(metric_size_mm), size).numpy(), kept, pts
     out = np.empty((n, 4, size, size), np.float32)
     for i in range(0, n, _CHUNK):
         j = min(n, i + _CHUNK)
         out[i:j] = _sample(img, valid, K, c[kept[i:j]], pts[i:j, 2], float(metric_size_mm), size).numpy()
-    return out, kept
+    return out, kept, pts
 
 
 # Patches per grid_sample call: bounds the temporaries (about 20 KB per patch) for large N.

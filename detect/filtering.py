@@ -63,17 +63,23 @@ def mean_shift(votes: Votes, idx: np.ndarray, conf: dict, quats: np.ndarray | No
     """Translation then rotation mean shift over ``votes[idx]``; returns (inlier indices, centroid,
     R) or None when nothing stays inside the kernels."""
     c, w = votes.centroids[idx], votes.weights[idx]
-    cur = (w[:, None] * c).sum(0) / w.sum()
+    r2 = float(conf["shift_mm"]) ** 2
+
+    def within(cur):   # squared distances: np.linalg.norm's overhead dominates on a few dozen votes
+        e = c - cur
+        return np.einsum("ni,ni->n", e, e) < r2
+
+    cur = w @ c / w.sum()
     for _ in range(conf["iterations"]):
-        inl = np.linalg.norm(c - cur, axis=1) < conf["shift_mm"]
+        inl = within(cur)
         if not inl.any():
             return None
-        new = (w[inl, None] * c[inl]).sum(0) / w[inl].sum()
-        if np.linalg.norm(new - cur) < 0.1:
-            cur = new
-            break
+        new = w[inl] @ c[inl] / w[inl].sum()
+        e = new - cur
         cur = new
-    idx = idx[np.linalg.norm(c - cur, axis=1) < conf["shift_mm"]]
+        if e @ e < 0.01:
+            break
+    idx = idx[within(cur)]
     if not len(idx):
         return None
     # rotation: in quaternions, computed once (|q1 . q2| = cos(angle / 2); the sign is free)
@@ -86,9 +92,9 @@ def mean_shift(votes: Votes, idx: np.ndarray, conf: dict, quats: np.ndarray | No
     cur = q[np.argmax(w)]
 
     def mean(inl):
-        d = q[inl] @ cur
-        m = ((w[inl] * np.where(d < 0, -1.0, 1.0))[:, None] * q[inl]).sum(0)
-        return m / np.linalg.norm(m)
+        qi = q[inl]
+        m = (w[inl] * np.where(qi @ cur < 0, -1.0, 1.0)) @ qi
+        return m / np.sqrt(m @ m)
 
     for _ in range(conf["iterations"]):
         inl = np.abs(q @ cur) > cos_half
@@ -104,7 +110,7 @@ def mean_shift(votes: Votes, idx: np.ndarray, conf: dict, quats: np.ndarray | No
         return None
     idx = idx[inl]
     w2 = votes.weights[idx]
-    return idx, (w2[:, None] * votes.centroids[idx]).sum(0) / w2.sum(), matrix_from_quat(mean(inl))
+    return idx, w2 @ votes.centroids[idx] / w2.sum(), matrix_from_quat(mean(inl))
 
 
 def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None) -> tuple[list[Mode], dict]:

@@ -28,6 +28,8 @@ from gen.conf import merge
 from gen.errors import InputError
 
 from . import filtering, sampling, verification
+from .rendering import render_many
+from .surface import SurfaceModel, sample_surface
 from .voting import cast_votes
 
 DEFAULTS = {
@@ -81,7 +83,7 @@ def resolve(preset: str = "default", **overrides) -> dict:
     return merge(merge(DEFAULTS, PRESETS[preset], "detect"), overrides, "detect")
 
 
-def object_model(codebook, oid: int) -> verification.SurfaceModel:
+def object_model(codebook, oid: int) -> SurfaceModel:
     """The surface sample of object ``oid``'s mesh, found from the codebook's record of its source:
     the views folder's prepared ``model.npz``, or the mesh file itself."""
     from gen.models import load_model
@@ -95,9 +97,9 @@ def object_model(codebook, oid: int) -> verification.SurfaceModel:
         if p.is_file():
             if p.suffix == ".npz":   # a prepared model (mm), read as the renderer reads it
                 m = read_prepared(p)
-                return verification.sample_surface(m["vertices"], m["faces"])
+                return sample_surface(m["vertices"], m["faces"])
             m = load_model(p)
-            return verification.sample_surface(m.vertices, m.faces)
+            return sample_surface(m.vertices, m.faces)
     raise InputError(f"object {oid}: its mesh is not found (looked for {', '.join(map(str, cands))}); the "
                      f"codebook was built from views or a mesh that is no longer there")
 
@@ -137,7 +139,7 @@ class Detector:
         self.largest_diameter = max((float(r["diameter"]) if "diameter" in r else self.model(int(o)).diameter)
                                     for o, r in objs.items())
 
-    def model(self, oid: int) -> verification.SurfaceModel:
+    def model(self, oid: int) -> SurfaceModel:
         if oid not in self.models:
             self.models[oid] = object_model(self.codebook, oid)
         return self.models[oid]
@@ -185,7 +187,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     patch, 'on_plane' (P, 2) centres skipped on the dominant plane, 'plane' (4,) float64 or None,
     'votes' (:class:`detect.voting.Votes`), 'modes', 'grids' and 'hypotheses' (every verified pose
     with its check)."""
-    from codebook.patches import centre_points, extract_patches
+    from codebook.patches import cut_checked
 
     c = det.conf
     rgb, depth, K = check_frame(rgb, depth, K)
@@ -201,12 +203,12 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     centres = smp.centres
     tm["sampling"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    patches, kept = extract_patches(rgb, depth, K, centres, float(det.codebook.manifest["descriptor"]["patch"]
-                                                                     ["metric_size_mm"]))
+    # the frame was validated once (check_frame): the cut reads it as it is, and returns the centres' 3D points
+    patches, kept, pts = cut_checked(rgb, depth, K, np.asarray(centres, np.float64),
+                                     float(det.codebook.manifest["descriptor"]["patch"]["metric_size_mm"]))
     feats = det.descriptor.encode(patches, batch_size=c["batch_size"], unit=True)
     tm["patches_and_descriptor"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    pts, _ = centre_points(depth, K, centres[kept])
     hits = det.codebook.search(feats, c["k"], objects=objects)
     votes = cast_votes(pts, hits, c["tau"], c["weight_scale"], c["ray_correction"])
     tm["knn_and_voting"] = 1000 * (time.perf_counter() - t0)
@@ -222,12 +224,13 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
             chosen += [m for m in modes if m.obj_id == o][: c["hypotheses_per_target"]]
     else:
         chosen = modes[: c["hypotheses"]]
-    for m in chosen:
-        model = det.model(m.obj_id)
-        centre = np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
-        t = m.centroid - m.R @ centre
-        R, t, rms = verification.icp(model, m.R, t, frame, c["verification"])
-        ch = verification.check(model, R, t, frame, c["verification"])
+    models = [det.model(m.obj_id) for m in chosen]
+    starts = [m.centroid - m.R @ np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
+              for m in chosen]
+    refined = verification.icp_many(models, [m.R for m in chosen], starts, frame, c["verification"])
+    checks = verification.check_many(models, [r[0] for r in refined], [r[1] for r in refined], frame,
+                                     c["verification"])
+    for m, (R, t, rms), ch in zip(chosen, refined, checks):
         ok = ch.score >= c["verification"]["min_score"] and ch.visible >= c["verification"]["min_visible"]
         hyps.append({"obj_id": m.obj_id, "R": R, "t": t, "support": m.support, "icp_rms_mm": rms,
                      "score": ch.score, "visible": ch.visible, "agree": ch.agree, "against": ch.against,
@@ -250,8 +253,9 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     found = found[: c["max_detections"]]
     # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``), from
     # the decimated mesh (silhouette IoU with the full mesh above 0.99: a test)
-    found = [d._replace(mask=verification.render(det.model(d.obj_id).coarse(), d.R, d.t, K, depth.shape)[0] > 0)
-             for d in found]
+    sil, _ = render_many([(det.model(d.obj_id).coarse_vertices, det.model(d.obj_id).coarse_faces) for d in found],
+                         [d.R for d in found], [d.t for d in found], K, depth.shape)
+    found = [d._replace(mask=s > 0) for d, s in zip(found, sil)]
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())
     if info is not None:

@@ -151,13 +151,15 @@ def backproject(depth, K, offset=(0, 0)) -> np.ndarray:
     depth = check_shape("depth", depth, (None, None), np.float64)
     K = np.asarray(K, np.float64)
     h, w = depth.shape
-    u = np.arange(w) + offset[0]
-    v = np.arange(h) + offset[1]
-    uu, vv = np.meshgrid(u, v)
-    z = np.where(depth > 0, depth, np.nan)
-    x = (uu - K[0, 2]) * z / K[0, 0]
-    y = (vv - K[1, 2]) * z / K[1, 1]
-    return np.stack([x, y, z], axis=-1)
+    out = np.empty((h, w, 3), np.float64)     # written in place: no meshgrid or stack temporaries
+    z = out[..., 2]
+    np.copyto(z, depth)
+    z[~(depth > 0)] = np.nan
+    np.multiply((np.arange(w) + offset[0] - K[0, 2])[None, :], z, out=out[..., 0])
+    out[..., 0] /= K[0, 0]
+    np.multiply((np.arange(h) + offset[1] - K[1, 2])[:, None], z, out=out[..., 1])
+    out[..., 1] /= K[1, 1]
+    return out
 
 
 def rot_z(angle_rad: float) -> np.ndarray:

@@ -10,7 +10,7 @@ depth_scale 1), mask, mask_visib, scene_camera.json, scene_gt.json, scene_gt_inf
 models (``out/models``: PLY and models_info.json, symmetries included):
 
 * the depth of the annotated objects at their poses, from the detector's z-buffer rasteriser
-  (:func:`detect.verification.render`, equal to Blender's depth in the tests), nearest surface
+  (:func:`detect.rendering.render`, equal to Blender's depth in the tests), nearest surface
   per pixel;
 * the supporting plane under them, where no object is: its normal ``n`` is the direction along
   which the objects' lowest points (min over each posed model's vertices of n . x) lie at the
@@ -74,7 +74,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-depth", type=float, default=2500.0, help="the plane is cut off beyond this (mm)")
     a = ap.parse_args(argv)
 
-    from detect.verification import render, sample_surface
+    from detect.rendering import render
+    from detect.surface import sample_surface
     from gen import sensor
     from gen.formats import bop
     from gen.formats.fileio import atomic_write_bytes

@@ -13,7 +13,7 @@ import pytest
 from codebook.search import Hits
 from codebook.votes import quat_from_matrix
 from detect import eval as ev
-from detect import filtering, sampling, verification
+from detect import filtering, rendering, sampling, surface, verification
 from detect.voting import cast_votes, ray_rotations
 from gen.errors import FormatError
 
@@ -112,12 +112,12 @@ def _box_mesh(size=(80.0, 60.0, 40.0)):
 
 def test_check_accepts_the_true_pose_refuses_a_shifted_one_and_a_pose_flush_on_the_table():
     v, f = _box_mesh()
-    model = verification.sample_surface(v, f, spacing_mm=1.0)
+    model = surface.sample_surface(v, f, spacing_mm=1.0)
     R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 600])
     table = np.full((480, 640), 0, np.float32)
     rows = np.arange(480)[:, None].repeat(640, 1)
     table[:] = 650 + 0.4 * (rows - 240)              # a tilted plane behind the object
-    d, _ = verification.render(model, R, t, K, (480, 640))
+    d, _ = rendering.render(model, R, t, K, (480, 640))
     scene = np.where(d > 0, d, table).astype(np.float32)
     frame = verification.prepare_frame(scene, K)
     conf = dict(verification.DEFAULTS)
@@ -134,6 +134,64 @@ def test_check_accepts_the_true_pose_refuses_a_shifted_one_and_a_pose_flush_on_t
     assert np.linalg.norm(t1 - t) < 0.5 and angle(R1, R) < 0.5 and rms < 0.5, (np.linalg.norm(t1 - t), angle(R1, R))
 
 
+def test_batched_verification_equals_one_hypothesis_at_a_time():
+    """A frame's hypotheses go through ICP, the check and the rasteriser together: each result is
+    the one it gets alone (poses within 1e-9, identical pixel counts and images), including a
+    hypothesis that leaves the scene (too few pairs: rms inf, pose where it stopped) and two
+    different meshes in one pass."""
+    import trimesh
+    v, f = _box_mesh()
+    box = surface.sample_surface(v, f, spacing_mm=1.0)
+    s = trimesh.creation.icosphere(subdivisions=3, radius=30.0)
+    ball = surface.sample_surface(np.asarray(s.vertices), np.asarray(s.faces), spacing_mm=1.0)
+    R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 600])
+    rows = np.arange(480)[:, None].repeat(640, 1)
+    d, _ = rendering.render(box, R, t, K, (480, 640))
+    ds, _ = rendering.render(ball, np.eye(3), np.array([-120.0, 40, 560]), K, (480, 640))
+    scene = np.where(d > 0, d, 650 + 0.4 * (rows - 240)).astype(np.float32)
+    scene = np.where((ds > 0) & ((ds < scene) | (scene == 0)), ds, scene).astype(np.float32)
+    frame = verification.prepare_frame(scene, K)
+    conf = dict(verification.DEFAULTS)
+    models = [box, ball, box, box]
+    Rs = [rot([0, 0, 1], 4) @ R, rot([1, 0, 0], 5), R, R]
+    ts = [t + [6, -5, 3], np.array([-115.0, 36, 565]), t + [30, 0, 0], np.array([0.0, 0, -500])]   # the last behind the camera
+    many = verification.icp_many(models, Rs, ts, frame, conf)
+    for m, R0, t0, got in zip(models, Rs, ts, many):
+        one = verification.icp(m, R0, t0, frame, conf)
+        assert np.abs(got[0] - one[0]).max() < 1e-9 and np.abs(got[1] - one[1]).max() < 1e-9
+        assert got[2] == one[2] or abs(got[2] - one[2]) < 1e-9
+    assert np.isinf(many[3][2]) and np.allclose(many[3][1], ts[3])
+    assert np.linalg.norm(many[0][1] - t) < 0.5 and many[1][2] < 0.5
+    checks = verification.check_many(models[:3], [r[0] for r in many[:3]], [r[1] for r in many[:3]], frame, conf)
+    for m, r, c in zip(models, many, checks):
+        one = verification.check(m, r[0], r[1], frame, conf)
+        assert c[:6] == one[:6] and np.array_equal(c.mask, one.mask)
+    assert checks[0].score > 0.95 and checks[1].score > 0.95 and checks[2].score < 0.6
+    dd, nn = rendering.render_many([(box.vertices, box.faces), (ball.vertices, ball.faces)], [R, np.eye(3)],
+                                   [t, [-120.0, 40, 560]], K, (480, 640))
+    assert np.array_equal(dd[0], d) and np.array_equal(dd[1], ds)
+    assert np.array_equal(nn[0], rendering.render(box, R, t, K, (480, 640))[1])
+
+
+def test_the_z_buffer_keeps_the_nearest_candidate_per_pixel():
+    """nearest_per_key picks, per key, the smallest z (the reference: a two-key lexsort), ordered by
+    key; a group median matches numpy's for odd and even group sizes."""
+    rng = np.random.default_rng(3)
+    key = rng.integers(0, 500, 4000)
+    z = rng.random(4000) * 900 + 300
+    got = rendering.nearest_per_key(key, z)
+    order = np.lexsort((z, key))
+    first = np.r_[True, key[order][1:] != key[order][:-1]]
+    assert np.array_equal(got, order[first])
+    assert len(rendering.nearest_per_key(np.zeros(0, np.int64), np.zeros(0))) == 0
+    g = np.sort(rng.integers(0, 6, 301))
+    vals = rng.random(301)
+    med = verification._group_median(vals, g, 7)
+    for i in range(6):
+        assert med[i] == np.median(vals[g == i])
+    assert np.isnan(med[6])
+
+
 @pytest.mark.blender
 def test_sampling_skips_the_dominant_plane_and_keeps_the_object():
     """A tilted table with a box on it: the plane is found (normal within 0.5 degree, offset within
@@ -141,14 +199,14 @@ def test_sampling_skips_the_dominant_plane_and_keeps_the_object():
     skipped; the box alone has no dominant plane when planes must spread beyond its diameter (as
     the detector asks), though its largest face holds a fifth of its samples."""
     v, f = _box_mesh()
-    model = verification.sample_surface(v, f, spacing_mm=1.0)
+    model = surface.sample_surface(v, f, spacing_mm=1.0)
     R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 560])
     rows, cols = np.mgrid[0:480, 0:640]
     n = np.array([0.0, -0.35, -1.0]) / np.linalg.norm([0.0, -0.35, -1.0])   # the table: n . x + 650 = 0
     ray = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones_like(cols, float)], -1)
     table = (650.0 / -(ray @ n)).astype(np.float32)                # planar depth of the plane per pixel
     table += np.random.default_rng(0).normal(0, 1.0, table.shape).astype(np.float32)   # 1 mm noise
-    d, _ = verification.render(model, R, t, K, (480, 640))
+    d, _ = rendering.render(model, R, t, K, (480, 640))
     scene = np.where(d > 0, d, table).astype(np.float32)
     s = sampling.sample(scene, K, 8, min_extent_mm=model.diameter)
     assert s.plane is not None
@@ -176,14 +234,14 @@ def test_the_decimated_check_mesh_renders_like_the_full_mesh(shared_data):
 
     from gen.models import load_model
     m = load_model(shared_data / "lmo" / "models" / "obj_000005.ply")
-    sm = verification.sample_surface(m.vertices, m.faces)
-    assert len(sm.coarse_faces) <= verification.COARSE_FACES < len(m.faces)
+    sm = surface.sample_surface(m.vertices, m.faces)
+    assert len(sm.coarse_faces) <= surface.COARSE_FACES < len(m.faces)
     Ks = K.copy()
     Ks[:2] /= 2
     for s in range(4):
         R = Rotation.random(random_state=s).as_matrix()
-        a, _ = verification.render(sm, R, [30, -20, 900.0], Ks, (240, 320))
-        b, _ = verification.render(sm.coarse(), R, [30, -20, 900.0], Ks, (240, 320))
+        a, _ = rendering.render(sm, R, [30, -20, 900.0], Ks, (240, 320))
+        b, _ = rendering.render(sm.coarse(), R, [30, -20, 900.0], Ks, (240, 320))
         both = (a > 0) & (b > 0)
         assert np.median(np.abs(a[both] - b[both])) < 0.2
         assert both.sum() / ((a > 0) | (b > 0)).sum() > 0.99
@@ -203,10 +261,10 @@ def test_the_verification_renderer_agrees_with_blender(tmp_path):
     out = gviews.main(presets.resolve("default", level=0), m, tmp_path / "v", log=io.StringIO())
     idx = read_views_index(out)
     Kv = np.asarray(idx["K"])
-    model = verification.sample_surface(m.vertices, m.faces, spacing_mm=0.7)
+    model = surface.sample_surface(m.vertices, m.faces, spacing_mm=0.7)
     for v in idx["views"][:6]:
         ref = read_view(out / v["file"])["depth"]
-        got, _ = verification.render(model, np.reshape(v["R"], (3, 3)), np.asarray(v["t"]), Kv, ref.shape)
+        got, _ = rendering.render(model, np.reshape(v["R"], (3, 3)), np.asarray(v["t"]), Kv, ref.shape)
         a, b = ref > 0, got > 0
         iou = (a & b).sum() / (a | b).sum()
         diff = np.abs(ref - got)[a & b]

@@ -1,0 +1,74 @@
+"""What verification knows of an object: an area-uniform sample of its surface (ICP), its mesh
+subdivided to short edges (final silhouettes) and decimated (the per-hypothesis check).
+
+Conventions: mm, the model's own frame.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+MAX_EDGE_MM = 4.0  # the rendered mesh's longest edge: a triangle covers a few pixels at working distances
+COARSE_FACES = 5000  # the mesh the per-hypothesis check renders (at ``stride``) is decimated to this
+
+
+class SurfaceModel(NamedTuple):
+    """What verification needs of a model. points (n, 3) float32 mm and normals (n, 3) float32 unit:
+    an area-uniform surface sample in random order (ICP); vertices (V, 3) float64 mm and faces (F, 3) int64: the
+    mesh subdivided to edges of at most ``MAX_EDGE_MM`` (rendering the final silhouettes); diameter
+    float mm; coarse_vertices (V', 3) float64 mm and coarse_faces (F', 3) int64: the mesh decimated to
+    at most ``COARSE_FACES`` faces (quadric edge collapse), which the per-hypothesis check renders at
+    reduced resolution, where a triangle still covers about a pixel."""
+    points: np.ndarray
+    normals: np.ndarray
+    diameter: float
+    vertices: np.ndarray
+    faces: np.ndarray
+    coarse_vertices: np.ndarray
+    coarse_faces: np.ndarray
+
+    def coarse(self) -> "SurfaceModel":
+        """This model with the decimated mesh as its mesh (what :func:`check` renders)."""
+        return self._replace(vertices=self.coarse_vertices, faces=self.coarse_faces)
+
+
+def decimate(vertices, faces, most: int = COARSE_FACES) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh (V, 3) float mm, (F, 3) int with at most ``most`` faces: itself when it has no more,
+    else pymeshlab's quadric edge collapse (normals preserved). Returns float64, int64 arrays."""
+    v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+    if len(f) <= most:
+        return v, f
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(v, f.astype(np.int32)))
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(most), preservenormal=True, qualitythr=0.5)
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64)
+
+
+def sample_surface(vertices, faces, spacing_mm: float = 0.7, seed: int = 0, most: int = 400_000) -> SurfaceModel:
+    """An area-uniform random sample of a triangle mesh, about one point per ``spacing_mm``^2
+    (at most ``most``). vertices (V, 3) float mm, faces (F, 3) int."""
+    from gen.formats.bop import diameter
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    area = 0.5 * np.linalg.norm(n, axis=1)
+    keep = area > 0
+    a, b, c, n, area = a[keep], b[keep], c[keep], n[keep], area[keep]
+    count = int(min(most, max(1000, area.sum() / spacing_mm ** 2)))
+    rng = np.random.default_rng(seed)
+    tri = rng.choice(len(area), count, p=area / area.sum())
+    r1, r2 = rng.random(count), rng.random(count)
+    s = np.sqrt(r1)
+    p = (1 - s)[:, None] * a[tri] + (s * (1 - r2))[:, None] * b[tri] + (s * r2)[:, None] * c[tri]
+    nn = n[tri] / np.linalg.norm(n[tri], axis=1, keepdims=True)
+    from trimesh.remesh import subdivide_to_size
+    sv, sf = subdivide_to_size(v, f, MAX_EDGE_MM, max_iter=20)
+    cv, cf = decimate(v, f)
+    return SurfaceModel(p.astype(np.float32), nn.astype(np.float32), float(diameter(v)), np.asarray(sv, np.float64),
+                        np.asarray(sf, np.int64), cv, cf)
