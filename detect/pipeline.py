@@ -9,9 +9,10 @@
 Stages (paper, section 3; every value in :data:`DEFAULTS`, the paper's in ``PRESETS['paper']``):
 sampling (grid of ``step`` px, no depth skipped, the dominant plane skipped: :mod:`detect.sampling`) -> patches and unit features -> k nearest
 codebook entries -> votes below ``tau`` weighted ``exp(-d / weight_scale)``, corrected for the
-viewing ray -> vote filtering and mean shift (:mod:`detect.filtering`) -> the ``hypotheses``
-strongest modes -> ICP and verification (:mod:`detect.verification`) -> overlapping detections of
-one object suppressed.
+viewing ray -> vote filtering and mean shift (:mod:`detect.filtering`) -> ``hypotheses`` modes
+(every object's strongest, then every object's second, ...; ``round_robin`` off: the strongest
+over all objects, as the paper) -> ICP and verification of them together
+(:mod:`detect.verification`) -> overlapping detections of one object suppressed.
 
 Conventions: rgb (H, W, 3) uint8; depth (H, W) float32 mm, 0 = none; K (3, 3) pixels; poses map
 model to camera, ``x_cam = R @ x_model + t``, t in mm.
@@ -28,7 +29,7 @@ from gen.conf import merge
 from gen.errors import InputError
 
 from . import filtering, sampling, verification
-from .rendering import render_many
+from .rendering import silhouettes
 from .surface import SurfaceModel, sample_surface
 from .voting import cast_votes
 
@@ -39,10 +40,12 @@ DEFAULTS = {
     "tau": 1.4,                # votes only below this feature distance (unit features: [0, 2]; README's sweep)
     "weight_scale": 0.5,       # vote weight exp(-d / weight_scale) (README's sweep)
     "ray_correction": True,
-    "hypotheses": 5,           # strongest modes verified per frame, over all objects (Tejani protocol: N = 5)
+    "hypotheses": 16,          # modes verified per frame, over all objects (the paper, Tejani protocol: N = 5)
+    "round_robin": True,       # ... taken by their rank within their object first, then by support (README)
     "hypotheses_per_target": 10,  # with objects= (LineMOD protocol): modes verified per target object
     "best_per_target": True,   # with objects=: report each target's best-verified pose even if rejected
-    "filtering": dict(filtering.DEFAULTS, max_candidates=12),
+    # max_candidates None: as many modes per object as the hypotheses can use (:func:`candidates`)
+    "filtering": dict(filtering.DEFAULTS, max_candidates=None),
     "verification": dict(verification.DEFAULTS),
     "nms_fraction": 0.5,       # detections of one object closer than this share of its diameter: keep the best
     "max_detections": 20,
@@ -53,10 +56,11 @@ PRESETS = {
     # the paper's values (section 3); tau and the weight as the paper gives them for raw features
     # have no meaning for unit features, so the paper preset keeps every vote (tau = 2) weighted exp(-d)
     "paper": {"step": 8, "k": 3, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
+              "round_robin": False,
               "sampling": {"skip_plane": False},
               "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0}},
     "default": {},
-    "fast": {"step": 12, "hypotheses": 3, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
+    "fast": {"step": 12, "hypotheses": 8, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
 }
 
 
@@ -213,7 +217,8 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     votes = cast_votes(pts, hits, c["tau"], c["weight_scale"], c["ray_correction"])
     tm["knn_and_voting"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    modes, grids = filtering.find_modes(votes, K, depth.shape, c["filtering"])
+    modes, grids = filtering.find_modes(votes, K, depth.shape, dict(c["filtering"], max_candidates=candidates(
+        c, len(objects) if objects else len(det.codebook.objects), bool(objects))))
     tm["filtering"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     frame = verification.prepare_frame(depth, K)
@@ -222,6 +227,15 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     if objects:
         for o in objects:
             chosen += [m for m in modes if m.obj_id == o][: c["hypotheses_per_target"]]
+    elif c["round_robin"]:
+        # every object's strongest mode, then every object's second, ...: a mode's support grows with its
+        # object's size and texture, so one ranking across objects starves the small ones
+        rank, seen = [], {}
+        for m in modes:
+            seen[m.obj_id] = seen.get(m.obj_id, -1) + 1
+            rank.append(seen[m.obj_id])
+        chosen = [modes[i] for i in sorted(range(len(modes)), key=lambda i: (rank[i], -modes[i].support))]
+        chosen = chosen[: c["hypotheses"]]
     else:
         chosen = modes[: c["hypotheses"]]
     models = [det.model(m.obj_id) for m in chosen]
@@ -253,9 +267,10 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     found = found[: c["max_detections"]]
     # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``), from
     # the decimated mesh (silhouette IoU with the full mesh above 0.99: a test)
-    sil, _ = render_many([(det.model(d.obj_id).coarse_vertices, det.model(d.obj_id).coarse_faces) for d in found],
-                         [d.R for d in found], [d.t for d in found], K, depth.shape)
-    found = [d._replace(mask=s > 0) for d, s in zip(found, sil)]
+    sil = silhouettes([(det.model(d.obj_id).coarse_vertices, det.model(d.obj_id).coarse_faces) for d in found],
+                      [d.R for d in found], [d.t for d in found], K, depth.shape,
+                      [det.model(d.obj_id).coarse_planes for d in found])
+    found = [d._replace(mask=s) for d, s in zip(found, sil)]
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())
     if info is not None:
@@ -263,6 +278,21 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
             np.setdiff1d(np.arange(len(centres)), kept)]]), on_plane=smp.on_plane, plane=smp.plane, votes=votes,
             modes=modes, grids=grids, hypotheses=hyps)
     return found
+
+
+def candidates(c: dict, n_objects: int, targets: bool) -> int:
+    """Modes per object the vote filtering looks for: ``filtering.max_candidates`` when set, else
+    what the hypotheses can use: ``hypotheses_per_target`` under the LineMOD protocol, the
+    round-robin share of ``hypotheses`` plus 2 (a candidate may vanish in mean shift), or all
+    ``hypotheses`` when they are the strongest over all objects. More only costs time (measured:
+    4 instead of 12 per object on the occlusion set found 108 instances instead of 105)."""
+    if c["filtering"]["max_candidates"]:
+        return int(c["filtering"]["max_candidates"])
+    if targets:
+        return int(c["hypotheses_per_target"])
+    if c["round_robin"]:
+        return -(-int(c["hypotheses"]) // max(n_objects, 1)) + 2
+    return int(c["hypotheses"])
 
 
 def suppress(found: list[Detection], diameters: dict, fraction: float) -> list[Detection]:

@@ -10,6 +10,8 @@ depth planar, 0 = background; normals in the camera frame, turned towards the ca
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 
@@ -45,24 +47,41 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def render_many(meshes, Rs, ts, K, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Depth (n, H, W) float32 mm (0 = background) and normals (n, H, W, 3) float32 of n meshes, each
-    at its own pose, each into its own image. meshes: n pairs (vertices (V, 3) float mm, faces (F, 3)
-    int); Rs (n, 3, 3); ts (n, 3) mm; K (3, 3); shape (H, W)."""
+class Fragments(NamedTuple):
+    """The visible surface of n rendered meshes: per covered pixel, ordered by image then pixel:
+    image (m,) int64 in [0, n); pixel (m,) int64, row * W + column; depth (m,) float64 mm;
+    normal (m, 3) float64 unit, camera frame, towards the camera."""
+    image: np.ndarray
+    pixel: np.ndarray
+    depth: np.ndarray
+    normal: np.ndarray
+
+
+def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragments:
+    """The covered pixels of n meshes, each at its own pose, each in its own (H, W) image: what
+    :func:`render_many` draws, without the images (a check needs only the covered pixels).
+    meshes: n pairs (vertices (V, 3) float mm, faces (F, 3) int); Rs (n, 3, 3); ts (n, 3) mm;
+    K (3, 3); shape (H, W). planes: None, or per mesh None or its faces' planes (F, 4) float64 in
+    the model frame, (n, -n . a) with n pointing out of a closed mesh: a face whose plane does not
+    have the camera on its positive side is a back face, never seen, and is not rasterised (half
+    the work; :func:`detect.surface.face_planes` gives them where that is safe)."""
     h, w = shape
     K = np.asarray(K, np.float64)
-    n_img = len(meshes)
-    depth = np.zeros((n_img, h, w), np.float32)
-    normals = np.zeros((n_img, h, w, 3), np.float32)
-    if n_img == 0:
-        return depth, normals
+    none = Fragments(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)))
+    if len(meshes) == 0:
+        return none
     Ps, Fs, img = [], [], []
     base = 0
     for i, ((verts, faces), R, t) in enumerate(zip(meshes, Rs, ts)):
-        Ps.append(np.asarray(verts, np.float64) @ np.asarray(R, np.float64).T + np.asarray(t, np.float64).reshape(3))
-        Fs.append(np.asarray(faces, np.int64) + base)
-        img.append(np.full(len(faces), i, np.int64))
-        base += len(verts)
+        Pi = np.asarray(verts, np.float64) @ np.asarray(R, np.float64).T + np.asarray(t, np.float64).reshape(3)
+        Fi = np.asarray(faces, np.int64)
+        if planes is not None and planes[i] is not None:
+            cam = -np.asarray(R, np.float64).T @ np.asarray(t, np.float64).reshape(3)   # the camera, model frame
+            Fi = Fi[planes[i][:, :3] @ cam + planes[i][:, 3] > 0]
+        Ps.append(Pi)
+        Fs.append(Fi + base)
+        img.append(np.full(len(Fi), i, np.int64))
+        base += len(Pi)
     P = np.concatenate(Ps)
     F = np.concatenate(Fs)
     img = np.concatenate(img)
@@ -82,7 +101,7 @@ def render_many(meshes, Rs, ts, K, shape: tuple[int, int]) -> tuple[np.ndarray, 
     bw, bh = x1 - x0 + 1, y1 - y0 + 1
     idx = np.flatnonzero((bw > 0) & (bh > 0))   # only the triangles whose box holds a pixel centre go on
     if len(idx) == 0:
-        return depth, normals
+        return none
     F, img, x0, y0, bw, bh = F[idx], img[idx], x0[idx], y0[idx], bw[idx], bh[idx]
     fu = np.stack([c[idx] for c in fu], 1)
     fv = np.stack([c[idx] for c in fv], 1)
@@ -107,16 +126,36 @@ def render_many(meshes, Rs, ts, K, shape: tuple[int, int]) -> tuple[np.ndarray, 
     tri, px, py = tri[inside], px[inside], py[inside]
     b0, b1, b2 = b0[inside], b1[inside], b2[inside]
     zz = 1.0 / (b0 / fz[tri, 0] + b1 / fz[tri, 1] + b2 / fz[tri, 2])
-    pix = (img[tri] * h + py) * w + px
-    sel = nearest_per_key(pix, zz)
+    key = (img[tri] * h + py) * w + px
+    sel = nearest_per_key(key, zz)
     Fsel = F[tri[sel]]
     a = P[Fsel[:, 0]]
     fn = cross(P[Fsel[:, 1]] - a, P[Fsel[:, 2]] - a)
     fn /= np.sqrt(np.einsum("ni,ni->n", fn, fn))[:, None] + 1e-12
     fn *= np.where(np.einsum("ni,ni->n", fn, a) > 0, -1.0, 1.0)[:, None]   # towards the camera
-    depth.reshape(-1)[pix[sel]] = zz[sel]
-    normals.reshape(-1, 3)[pix[sel]] = fn
+    return Fragments(img[tri[sel]], py[sel] * w + px[sel], zz[sel], fn)
+
+
+def render_many(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (n, H, W) float32 mm (0 = background) and normals (n, H, W, 3) float32 of the n meshes
+    of :func:`rasterise` (same arguments)."""
+    h, w = shape
+    fr = rasterise(meshes, Rs, ts, K, shape, planes)
+    depth = np.zeros((len(meshes), h, w), np.float32)
+    normals = np.zeros((len(meshes), h, w, 3), np.float32)
+    at = fr.image * (h * w) + fr.pixel
+    depth.reshape(-1)[at] = fr.depth
+    normals.reshape(-1, 3)[at] = fr.normal
     return depth, normals
+
+
+def silhouettes(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> np.ndarray:
+    """(n, H, W) bool: the pixels the n meshes of :func:`rasterise` (same arguments) cover."""
+    h, w = shape
+    fr = rasterise(meshes, Rs, ts, K, shape, planes)
+    out = np.zeros((len(meshes), h, w), bool)
+    out.reshape(-1)[fr.image * (h * w) + fr.pixel] = True
+    return out
 
 
 def render(model, R, t, K, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:

@@ -19,7 +19,9 @@ class SurfaceModel(NamedTuple):
     mesh subdivided to edges of at most ``MAX_EDGE_MM`` (rendering the final silhouettes); diameter
     float mm; coarse_vertices (V', 3) float64 mm and coarse_faces (F', 3) int64: the mesh decimated to
     at most ``COARSE_FACES`` faces (quadric edge collapse), which the per-hypothesis check renders at
-    reduced resolution, where a triangle still covers about a pixel."""
+    reduced resolution, where a triangle still covers about a pixel; coarse_planes (F', 4) float64 or
+    None: the decimated mesh's outward face planes, for back-face culling where it renders the same
+    with it (:func:`face_planes`)."""
     points: np.ndarray
     normals: np.ndarray
     diameter: float
@@ -27,6 +29,7 @@ class SurfaceModel(NamedTuple):
     faces: np.ndarray
     coarse_vertices: np.ndarray
     coarse_faces: np.ndarray
+    coarse_planes: np.ndarray | None = None
 
     def coarse(self) -> "SurfaceModel":
         """This model with the decimated mesh as its mesh (what :func:`check` renders)."""
@@ -71,4 +74,45 @@ def sample_surface(vertices, faces, spacing_mm: float = 0.7, seed: int = 0, most
     sv, sf = subdivide_to_size(v, f, MAX_EDGE_MM, max_iter=20)
     cv, cf = decimate(v, f)
     return SurfaceModel(p.astype(np.float32), nn.astype(np.float32), float(diameter(v)), np.asarray(sv, np.float64),
-                        np.asarray(sf, np.int64), cv, cf)
+                        np.asarray(sf, np.int64), cv, cf, face_planes(cv, cf))
+
+
+def planes_of(vertices, faces, sign: int = 1) -> np.ndarray:
+    """(F, 4) float64 planes (n, -n . a) of the faces (F, 3) of vertices (V, 3) mm, n = sign * (b - a) x (c - a)."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    a = v[f[:, 0]]
+    n = sign * np.cross(v[f[:, 1]] - a, v[f[:, 2]] - a)
+    return np.concatenate([n, -np.einsum("ni,ni->n", n, a)[:, None]], 1)
+
+
+def face_planes(vertices, faces, views: int = 12, size: int = 160) -> np.ndarray | None:
+    """The outward face planes (F, 4) of a mesh (V, 3) mm, (F, 3), for back-face culling, or None
+    when culling would change its pictures (open, or wound both ways). Measured, not assumed: the
+    mesh is rendered from ``views`` directions around it at ``size`` px with and without culling
+    (faces wound either way round); a winding is taken when at least 99.5 % of the silhouette
+    pixels keep their depth (within 0.01 mm) and at most 0.5 % of the silhouette changes."""
+    from gen.viewsampling import look_at
+    from .rendering import render_many
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    centre = 0.5 * (v.min(0) + v.max(0))
+    radius = float(np.linalg.norm(v - centre, axis=1).max()) or 1.0
+    K = np.array([[size, 0, (size - 1) / 2], [0, size, (size - 1) / 2], [0, 0, 1.0]])
+    k = np.arange(views) + 0.5
+    z = 1 - 2 * k / views                            # a Fibonacci sphere of directions
+    turn = 2 * np.pi * k / ((1 + 5 ** 0.5) / 2)
+    dirs = np.stack([np.sqrt(1 - z ** 2) * np.cos(turn), np.sqrt(1 - z ** 2) * np.sin(turn), z], 1)
+    poses = [look_at(centre + 3 * radius * d, centre) for d in dirs]
+    Rs, ts = [p[0] for p in poses], [p[1] for p in poses]
+    meshes = [(v, f)] * views
+    ref, _ = render_many(meshes, Rs, ts, K, (size, size))
+    sil = ref > 0
+    for sign in (1, -1):
+        planes = planes_of(v, f, sign)
+        got, _ = render_many(meshes, Rs, ts, K, (size, size), [planes] * views)
+        same = sil & (got > 0) & (np.abs(got - ref) <= 0.01)
+        if same.sum() >= 0.995 * sil.sum() and ((got > 0) != sil).sum() <= 0.005 * sil.sum():
+            return planes
+    return None

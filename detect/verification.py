@@ -21,11 +21,11 @@ import numpy as np
 
 from gen.conventions import backproject
 
-from .rendering import cross, key_order, nearest_per_key, render_many
+from .rendering import cross, key_order, nearest_per_key, rasterise
 from .surface import SurfaceModel
 
 EDGE_MM = 15.0    # a central difference spanning more depth than this crosses a depth edge
-DEFAULTS = {"icp_iterations": 6, "icp_max_mm": 20.0, "icp_points": 600, "icp_revisit": 4, "depth_tol_mm": 10.0,
+DEFAULTS = {"icp_iterations": 6, "icp_max_mm": 20.0, "icp_points": 600, "icp_revisit": 6, "depth_tol_mm": 10.0,
             "icp_normal_px": 1, "normal_tol_deg": 35.0, "normal_px": 3, "min_score": 0.6, "min_visible": 0.15,
             "stride": 2}
 
@@ -242,11 +242,11 @@ def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> 
     s = int(conf["stride"])
     Ks = frame.K.copy()
     Ks[:2] /= s
-    depth, normals = render_many([(m.coarse_vertices, m.coarse_faces) for m in models], Rs, ts, Ks,
-                                 ((h + s - 1) // s, (w + s - 1) // s))
-    m = depth > 0
-    g, vv, uu = np.nonzero(m)
-    dh, nh = depth[m], normals[m]
+    hs, ws = (h + s - 1) // s, (w + s - 1) // s
+    fr = rasterise([(m.coarse_vertices, m.coarse_faces) for m in models], Rs, ts, Ks, (hs, ws),
+                   [m.coarse_planes for m in models])
+    g, dh, nh = fr.image, fr.depth, fr.normal
+    vv, uu = fr.pixel // ws, fr.pixel % ws
     ds = np.take(frame.depth.reshape(-1), s * vv * w + s * uu)
     ns = scene_normals(frame.points, s * vv, s * uu, conf.get("normal_px", 1))
     seen = ds > 0
@@ -262,8 +262,10 @@ def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> 
     b = np.bincount(g[against], minlength=n)
     occ = np.bincount(g[near], minlength=n)
     sil = np.bincount(g, minlength=n)
+    masks = np.zeros((n, hs, ws), bool)
+    masks.reshape(-1)[g * (hs * ws) + fr.pixel] = True
     return [Check(int(a[i]) / max(int(a[i] + b[i]), 1), int(a[i] + b[i]) / max(int(sil[i]), 1), int(a[i]), int(b[i]),
-                  int(occ[i]), int(sil[i]), m[i]) for i in range(n)]
+                  int(occ[i]), int(sil[i]), masks[i]) for i in range(n)]
 
 
 def check(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> Check:

@@ -173,6 +173,26 @@ def test_batched_verification_equals_one_hypothesis_at_a_time():
     assert np.array_equal(nn[0], rendering.render(box, R, t, K, (480, 640))[1])
 
 
+def test_back_face_culling_only_where_it_changes_nothing():
+    """face_planes: a closed box wound outwards or inwards gets planes, and renders with them exactly
+    as without; an open box, or one wound both ways, gets none (culling would cut holes in it)."""
+    import trimesh
+    b = trimesh.creation.box(extents=(80.0, 60.0, 40.0))
+    v, f = np.asarray(b.vertices), np.asarray(b.faces)
+    R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 600])
+    full, nf = rendering.render_many([(v, f)], [R], [t], K, (480, 640))
+    for faces in (f, f[:, ::-1]):
+        planes = surface.face_planes(v, faces)
+        assert planes is not None and planes.shape == (len(faces), 4)
+        got, ng = rendering.render_many([(v, faces)], [R], [t], K, (480, 640), [planes])
+        assert np.array_equal(got, full) and np.array_equal(ng, nf)
+    mixed = f.copy()
+    mixed[::2] = mixed[::2, ::-1]
+    assert surface.face_planes(v, f[:6]) is None and surface.face_planes(v, mixed) is None
+    sil = rendering.silhouettes([(v, f)], [R], [t], K, (480, 640))
+    assert np.array_equal(sil[0], full[0] > 0)
+
+
 def test_the_z_buffer_keeps_the_nearest_candidate_per_pixel():
     """nearest_per_key picks, per key, the smallest z (the reference: a two-key lexsort), ordered by
     key; a group median matches numpy's for odd and even group sizes."""
