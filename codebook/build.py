@@ -51,13 +51,15 @@ DEFAULTS = {
 ENTRY_KEYS = ("step", "feature_dtype", "shard_entries")
 
 
-def descriptor_record(weights) -> dict:
-    """The manifest's descriptor record of a weights file (None: the shipped CAE-128)."""
+def descriptor_record(weights, need_mean: bool = True) -> dict:
+    """The manifest's descriptor record of a weights file (None: the shipped CAE-128). FormatError
+    when ``need_mean`` and the weights carry no feature mean (a codebook needs unit features; a
+    record only compared with a codebook's does not)."""
     from .descriptors import DEFAULT_WEIGHTS, load_descriptor
 
     path = Path(weights) if weights else DEFAULT_WEIGHTS
     model = load_descriptor(path)
-    if model.feature_mean is None:
+    if need_mean and model.feature_mean is None:
         raise FormatError(f"{path}: the weights carry no feature mean, so their unit features are undefined; "
                           f"re-finish the training run (codebook train) to add it")
     return {"architecture": model.architecture, "feature_dim": int(model.feature_dim), "patch": model.patch,

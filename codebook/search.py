@@ -138,13 +138,19 @@ class Codebook:
             ip, ids = self._search_objects(q, int(k), objects)
         return self._hits(ip, ids)
 
-    def _search_objects(self, q: np.ndarray, k: int, objects) -> tuple[np.ndarray, np.ndarray]:
-        import faiss
-
+    def check_objects(self, objects, name: str = "objects") -> list[int]:
+        """The sorted distinct ids of ``objects`` (iterable of int); InputError, the ids called
+        ``name``, when some are not in this codebook."""
         objs = sorted({int(o) for o in objects})
         unknown = [o for o in objs if o not in self.ranges]
         if unknown:
-            raise InputError(f"objects {unknown} are not in codebook {self.folder} (it holds {self.objects})")
+            raise InputError(f"{name} {unknown} are not in codebook {self.folder} (it holds {self.objects})")
+        return objs
+
+    def _search_objects(self, q: np.ndarray, k: int, objects) -> tuple[np.ndarray, np.ndarray]:
+        import faiss
+
+        objs = self.check_objects(objects)
         ips, idss = [], []
         for o in objs:
             lo, hi = self.ranges[o]

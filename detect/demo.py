@@ -90,16 +90,9 @@ def pose_errors(results, dataset) -> list[dict]:
 
     rows = ev.read_results(results)
     gt, points, diameters, symmetric = ev.ground_truth(dataset)
-    frames = {tuple(int(x) for x in f.stem.split("_")) for f in (Path(results).parent / "frames").glob("*_*.json")}
-    best: dict = {}
-    for r in rows:
-        key = (r["scene_id"], r["im_id"], r["obj_id"])
-        if key not in best or r["score"] > best[key]["score"]:
-            best[key] = r
+    best = ev.best_per_object(rows)
     out = []
-    for (sid, im), insts in sorted(gt.items()):
-        if (sid, im) not in frames:
-            continue
+    for (sid, im), insts in sorted(ev.evaluated_frames(results, rows, gt).items()):
         for g in insts:
             oid = g["obj_id"]
             d = best.get((sid, im, oid))

@@ -89,16 +89,35 @@ def _error_fn(obj_id, symmetric):
     return adi_error if obj_id in symmetric else add_error
 
 
-def linemod(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
-            targets: dict | None = None) -> dict:
-    """LineMOD protocol. gt: {(scene_id, im_id): [{'obj_id', 'R', 't', 'visib_fract'?}, ...]};
-    points/diameters: per obj_id. targets: {(scene_id, im_id): [obj_id, ...]} (default: each object
-    present in the frame once). Returns {'per_object': {obj: {'targets', 'correct', 'rate'}}, 'rate'}."""
+def best_per_object(rows: list[dict]) -> dict:
+    """{(scene_id, im_id, obj_id): the row of the highest score} of result rows (the LineMOD
+    protocol's top-1 hypothesis per target)."""
     best: dict = {}
     for r in rows:
         key = (r["scene_id"], r["im_id"], r["obj_id"])
         if key not in best or r["score"] > best[key]["score"]:
             best[key] = r
+    return best
+
+
+def evaluated_frames(results, rows: list[dict], gt: dict) -> dict:
+    """The part of ``gt`` a run's results are scored on: the frames the run processed (its frames/
+    folder beside the CSV: a frame without detections has no row), else every frame of the scenes
+    the rows name."""
+    run_frames = Path(results).resolve().parent / "frames"
+    if run_frames.is_dir():
+        frames = {tuple(int(x) for x in f.stem.split("_")) for f in run_frames.glob("*_*.json")}
+        return {k: v for k, v in gt.items() if k in frames}
+    scenes = {r["scene_id"] for r in rows}
+    return {k: v for k, v in gt.items() if k[0] in scenes}
+
+
+def linemod(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
+            targets: dict | None = None) -> dict:
+    """LineMOD protocol. gt: {(scene_id, im_id): [{'obj_id', 'R', 't', 'visib_fract'?}, ...]};
+    points/diameters: per obj_id. targets: {(scene_id, im_id): [obj_id, ...]} (default: each object
+    present in the frame once). Returns {'per_object': {obj: {'targets', 'correct', 'rate'}}, 'rate'}."""
+    best = best_per_object(rows)
     per: dict = {}
     for frame, insts in sorted(gt.items()):
         want = targets.get(frame, []) if targets is not None else sorted({i["obj_id"] for i in insts})
@@ -215,15 +234,7 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
     if extra:
         raise InputError(f"{results}: {len(extra)} frames are not in {dataset}'s ground truth (first: scene "
                          f"{extra[0][0]} image {extra[0][1]}); evaluate against the dataset the results came from")
-    # the frames evaluated: those the run processed (its frames/ folder beside the CSV: a frame
-    # without detections has no row), else every frame of the scenes the results name
-    run_frames = Path(results).resolve().parent / "frames"
-    if run_frames.is_dir():
-        frames = {tuple(int(x) for x in f.stem.split("_")) for f in run_frames.glob("*_*.json")}
-        gt = {k: v for k, v in gt.items() if k in frames}
-    else:
-        scenes = {r["scene_id"] for r in rows}
-        gt = {k: v for k, v in gt.items() if k[0] in scenes}
+    gt = evaluated_frames(results, rows, gt)
     if protocol == "linemod":
         rep = linemod(rows, gt, points, diameters, sym, km)
     elif protocol == "instances":

@@ -112,21 +112,22 @@ class Detector:
     """The descriptor, the codebook and the object models, loaded once for many frames."""
 
     def __init__(self, codebook, descriptor=None, conf: dict | None = None, preset: str = "default"):
+        from codebook import manifest as mf
+        from codebook.build import descriptor_record
         from codebook.descriptors import load_descriptor
         from codebook.search import Codebook
 
         self.codebook = codebook if isinstance(codebook, Codebook) else Codebook.open(codebook)
         self.conf = resolve(preset, **(conf or {}))
         d = self.codebook.manifest["descriptor"]
-        self.descriptor = load_descriptor(descriptor or d["weights"])
-        diff = ([f"F = {self.descriptor.feature_dim} vs {d['feature_dim']}"]
-                if self.descriptor.feature_dim != int(d["feature_dim"]) else [])
-        diff += [f"patch {k} = {self.descriptor.patch.get(k)!r} vs {d['patch'].get(k)!r}"
-                 for k in sorted(set(self.descriptor.patch) | set(d["patch"]))
-                 if self.descriptor.patch.get(k) != d["patch"].get(k)]
+        weights = descriptor or d["weights"]
+        # the descriptor must be the one the codebook was built with: the manifest's record of it compared as
+        # codebook build and merge compare them (architecture, F, patch, features, sha256 of the weights)
+        diff = mf.differences(dict(descriptor_record(weights, need_mean=False), feature_dtype=d.get("feature_dtype")), d)
         if diff:
-            raise InputError(f"descriptor {descriptor or d['weights']}: {'; '.join(diff)} (this descriptor vs the one "
-                             f"codebook {self.codebook.folder} was built with); use the descriptor it was built with")
+            raise InputError(f"descriptor {weights}: {'; '.join(diff)} (this descriptor vs the one codebook "
+                             f"{self.codebook.folder} was built with); use the descriptor it was built with")
+        self.descriptor = load_descriptor(weights)
         if self.conf["device"] not in ("cpu", "cuda"):
             raise InputError(f"device {self.conf['device']!r}: expected 'cpu' or 'cuda'")
         if self.conf["device"] == "cuda":
@@ -195,12 +196,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
 
     c = det.conf
     rgb, depth, K = check_frame(rgb, depth, K)
-    objects = None if objects is None else sorted({int(o) for o in objects})
-    if objects:
-        unknown = [o for o in objects if o not in det.codebook.ranges]
-        if unknown:
-            raise InputError(f"objects {unknown} are not in codebook {det.codebook.folder} (it holds "
-                             f"{det.codebook.objects})")
+    objects = None if objects is None else det.codebook.check_objects(objects)
     tm = {}
     t0 = time.perf_counter()
     smp = sampling.sample(depth, K, c["step"], c["sampling"], det.largest_diameter)

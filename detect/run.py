@@ -77,14 +77,6 @@ def frames_of(inputs: dict) -> list[tuple]:
     return out
 
 
-def check_objects(objects, det) -> None:
-    """InputError naming the ids of ``objects`` (or None) that the detector's codebook does not hold."""
-    unknown = sorted({int(o) for o in objects or ()} - set(det.codebook.objects))
-    if unknown:
-        raise InputError(f"--objects {unknown}: not in codebook {det.codebook.folder}, which holds objects "
-                         f"{det.codebook.objects}")
-
-
 def _jsonable(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
@@ -102,7 +94,7 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
     inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).resolve()), codebook=str(Path(inputs["codebook"]).resolve()))
     frames = frames_of(inputs)
     det = pipeline.Detector(inputs["codebook"], conf=c)
-    check_objects(inputs.get("objects"), det)
+    det.codebook.check_objects(inputs.get("objects") or (), "--objects")
     record = json.loads(json.dumps({"conf": c, "preset": preset, "inputs": inputs}))
     with output_lock(output, "detect", log=log):
         rec_path = output / "conf.json"
@@ -180,7 +172,7 @@ def single(conf: dict, inputs: dict, output, overwrite: bool = False, preset: st
     fx, fy, cx, cy = inputs["K"]
     K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], np.float64)
     det = pipeline.Detector(inputs["codebook"], conf=pipeline.resolve(preset, **(conf or {})))
-    check_objects(inputs.get("objects"), det)
+    det.codebook.check_objects(inputs.get("objects") or (), "--objects")
     info: dict = {}
     with output_lock(output, "detect", log=log):
         path = output / "detections.json"

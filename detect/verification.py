@@ -72,20 +72,6 @@ def prepare_frame(depth, K) -> Frame:
     return Frame(depth, K, backproject(depth, K))
 
 
-class Frame(NamedTuple):
-    """A scene frame prepared once for all hypotheses: depth (H, W) float32 mm, K (3, 3),
-    points (H, W, 3) float64 mm (NaN where no depth); normals come from :func:`scene_normals`."""
-    depth: np.ndarray
-    K: np.ndarray
-    points: np.ndarray
-
-
-def prepare_frame(depth, K) -> Frame:
-    depth = np.asarray(depth, np.float32)
-    K = np.asarray(K, np.float64)
-    return Frame(depth, K, backproject(depth, K))
-
-
 def _front(P: np.ndarray, group: np.ndarray, K: np.ndarray, h: int, w: int, cell: int = 2) -> np.ndarray:
     """Indices of the points (n, 3) camera frame that are nearest the camera in their ``cell`` x
     ``cell`` pixel block and inside the (h, w) image, separately for each ``group`` (n,) int >= 0

@@ -123,7 +123,7 @@ def test_a_descriptor_other_than_the_codebooks_is_refused(card_codebook, tmp_pat
     w = save_descriptor(make_descriptor("cae", 64), tmp_path / "cae64.safetensors")
     with pytest.raises(InputError) as e:
         Detector(card_codebook, descriptor=w)
-    assert str(w) in str(e.value) and "F = 64 vs 128" in str(e.value)
+    assert str(w) in str(e.value) and "feature_dim: 64 vs 128" in str(e.value)
 
 
 def test_unknown_objects_are_refused_before_any_frame(card_codebook, scene, tmp_path, capsys):
