@@ -1,7 +1,7 @@
 """The paper's runtime table (section 4, Table 3): the detector's per-stage times on 640 x 480
 frames, medians over the frames, beside the paper's (Titan X GPU).
 
-    .venv/bin/python benchmarks/detect.py [--codebook CB] [--dataset DIR] [--frames 24]
+    .venv/bin/python benchmarks/detect.py [--codebook CB] [--dataset DIR] [--frames 24] [--preset default]
 
 Defaults: the 8-object LM-O codebook of ``benchmarks/codebook.py`` (benchmarks/out/codebook/cb8)
 and the generated sets of ``scripts/make_detect_sets.sh`` (out/data/detect): scene 93
@@ -66,6 +66,7 @@ def main(argv=None) -> int:
     ap.add_argument("--codebook", default=str(REPO / "benchmarks" / "out" / "codebook" / "cb8"))
     ap.add_argument("--dataset", default=str(REPO / "out" / "data" / "detect"))
     ap.add_argument("--frames", type=int, default=24)
+    ap.add_argument("--preset", default="default", help="detector preset (detect.pipeline.PRESETS)")
     a = ap.parse_args(argv)
     from codebook import index as cbindex
     from codebook.search import Codebook
@@ -75,10 +76,10 @@ def main(argv=None) -> int:
         sys.exit(f"benchmarks/detect.py: no codebook at {a.codebook}; run .venv/bin/python benchmarks/codebook.py")
     print(f"machine: {describe()}")
     cb = Codebook.open(a.codebook)
-    det = Detector(cb)
+    det = Detector(cb, preset=a.preset)
     for o in cb.objects:
         det.model(o)
-    print(f"codebook: {a.codebook}: {len(cb.objects)} objects, {len(cb)} entries; preset default")
+    print(f"codebook: {a.codebook}: {len(cb.objects)} objects, {len(cb)} entries; preset {a.preset}")
     ds = Path(a.dataset)
     occ, lm = frames(ds, 93, a.frames, False), frames(ds, 92, a.frames, True)
     cols = {}
