@@ -5,6 +5,7 @@
     gen render-views --model MODEL --out DIR [--preset P] [--level L] [--radii R ...] ...
     gen check-views DIR                             back-projection check of a views folder
     gen render-scenes --out DATASET [--models M ... --ids I ...] [--preset occlusion] [--frames N] ...
+    gen semireal --scene SCENE --models DIR --out DATASET [--split train|eval|all] [--frames N] [--seed S]
 """
 from __future__ import annotations
 
@@ -94,6 +95,13 @@ def cmd_scenes(a):
     print(f"scene written to {d}")
 
 
+def cmd_semireal(a):
+    from . import semireal
+    conf = {"split": a.split, "seed": a.seed, "max_depth_mm": a.max_depth, "frames": a.frames}
+    d = semireal.main(conf, a.scene, a.models, a.out, overwrite=a.overwrite)
+    print(f"scene written to {d}")
+
+
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="gen", description="patchvote generation stages")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -119,6 +127,17 @@ def main(argv=None) -> int:
     presets.add_scene_flags(p)
     p.add_argument("--blender")
     p.set_defaults(func=cmd_scenes)
+    p = sub.add_parser("semireal", help="complete a BOP scene of real RGB and poses with rendered depth")
+    p.add_argument("--scene", required=True, help="BOP scene folder: rgb/, scene_camera.json, scene_gt.json")
+    p.add_argument("--models", required=True, help="folder of the scene's obj_XXXXXX.ply models")
+    p.add_argument("--out", required=True, help="BOP dataset to write (out/test/<scene id>, out/models)")
+    p.add_argument("--split", default="eval", choices=["train", "eval", "all"],
+                   help="frames by sorted id: first half train, the rest eval (default eval)")
+    p.add_argument("--frames", type=int, help="only the split's first N frames")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-depth", type=float, default=2500.0, help="the table plane is cut off beyond this (mm)")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_semireal)
     p = sub.add_parser("check-views", help="check a views folder's geometry")
     p.add_argument("dir")
     p.set_defaults(func=cmd_check)

@@ -164,8 +164,9 @@ class SceneWriter:
         return max(self.camera) + 1 if self.camera else 0
 
     # ------------------------------------------------------------------ frames
-    def add_frame(self, rgb, depth, objects, inst, xyz=None, R_w2c=None, t_w2c=None) -> int:
-        """Write one frame; returns its image id.
+    def add_frame(self, rgb, depth, objects, inst, xyz=None, R_w2c=None, t_w2c=None, im_id: int | None = None) -> int:
+        """Write one frame; returns its image id: ``im_id`` (at least :attr:`next_id`: ids ascend; a
+        scene made from another keeps its ids) or, by default, :attr:`next_id`.
 
         rgb: (H, W, 3) uint8. depth: (H, W) float, mm, the measured (noisy) depth; 0 = missing.
         objects: the annotated instances, a list of dicts with ``obj_id`` (int), ``R`` (3, 3)
@@ -186,7 +187,10 @@ class SceneWriter:
             raise InputError(f"inst: expected an integer array (gt index + 1), got {inst.dtype}")
         if inst.size and (inst.min() < 0 or inst.max() > len(objects)):
             raise InputError(f"inst: values must lie in 0..{len(objects)} (gt index + 1), got {inst.min()}..{inst.max()}")
-        im = self.next_id
+        im = self.next_id if im_id is None else int(im_id)
+        if im < self.next_id:
+            raise InputError(f"{self.dir}: image id {im} is not above the scene's last ({self.next_id - 1}); frames "
+                             f"are added in ascending id order")
         gts, infos, masks = [], [], []
         for j, o in enumerate(objects):
             R = check_shape(f"objects[{j}].R", o["R"], (3, 3), np.float64)
