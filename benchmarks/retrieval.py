@@ -1,6 +1,11 @@
 """Retrieval quality of the descriptors, the figure that matters downstream (issue 4).
 
     python benchmarks/retrieval.py [--weights out/weights] [--data out/data] [--view-step 8]
+        [--scenes DATASET_OR_SCENE] [--dims 128 ...]
+
+``--scenes``: the query scenes, any BOP dataset or scene with depth, masks and object coordinates
+(``xyz/``: generated scenes, and the semi-real ones of ``gen semireal``); default
+``<data>/test/test`` (generated scenes 90-91). ``--dims``: only these feature sizes.
 
 For patches of generated test scenes (sensor model on, scenes 90-91 that the training never saw)
 centred on an annotated object, search the patches of that object's rendered views
@@ -30,7 +35,7 @@ from benchmarks._descriptors import ARCHS, DATA, DIMS, WEIGHTS, available  # noq
 from benchmarks._machine import describe  # noqa: E402
 from codebook.descriptors import load_descriptor  # noqa: E402
 from codebook.patches import extract_patches, foreground_centres, grid_centres  # noqa: E402
-from gen.formats.bopscene import BopScene  # noqa: E402
+from gen.formats.bopscene import BopScene, find_scenes  # noqa: E402
 from gen.formats.bopwrite import read_xyz  # noqa: E402
 from gen.formats.viewfile import read_view  # noqa: E402
 
@@ -99,14 +104,19 @@ def main():
     ap.add_argument("--data", default=str(DATA))
     ap.add_argument("--view-step", type=int, default=8)
     ap.add_argument("--scene-step", type=int, default=8)
+    ap.add_argument("--scenes", help="BOP dataset or scene folder of the queries (default <data>/test/test)")
+    ap.add_argument("--dims", type=int, nargs="+", default=list(DIMS), help="feature sizes to measure")
     a = ap.parse_args()
     torch.set_num_threads(2)
     faiss.omp_set_num_threads(2)
     data = Path(a.data)
-    models = {k: load_descriptor(p) for k, p in available(Path(a.weights)).items()}
+    models = {k: load_descriptor(p) for k, p in available(Path(a.weights)).items() if k[1] in a.dims}
     t0 = time.time()
     queries: dict = {}
-    for s in sorted((data / "test" / "test").iterdir()):
+    scenes = find_scenes(a.scenes or data / "test" / "test")
+    if not scenes:
+        sys.exit(f"benchmarks/retrieval.py: no BOP scene at or below {a.scenes or data / 'test' / 'test'}")
+    for s in scenes:
         for oid, q in scene_side(s, a.scene_step).items():
             o = queries.setdefault(oid, {"P": [], "X": [], "D": []})
             for k in q:
@@ -130,17 +140,17 @@ def main():
                 counts[(key, norm)] += [h[:, :1].any(1).sum(), h.any(1).sum()]
         del cP
     print(f"machine: {describe()}")
-    print(f"queries: {total} scene patches on 8 LM-O objects (scenes {[s.name for s in sorted((data / 'test' / 'test').iterdir())]}, "
-          f"sensor model on, never seen in training); codebook: {books} view patches (162 views/object, step "
+    print(f"queries: {total} scene patches on {len(queries)} objects (scenes {[str(s) for s in scenes]}, "
+          f"sensor model on); codebook: {books} view patches (162 views/object, step "
           f"{a.view_step}); {time.time() - t0:.0f} s")
     print(f"success = a neighbour within {DIST_MM:g} mm of the same surface point, seen from within {ANGLE_DEG:g} deg; "
           f"chance (random neighbour) {100 * chance / total:.2f} %")
     for norm in NORMS:
         print(f"\nfeatures: {NORMS[norm]}")
-        print(f"{'k=1 / k=3':10s}" + "".join(f"{'F=' + str(f):>16s}" for f in DIMS))
+        print(f"{'k=1 / k=3':10s}" + "".join(f"{'F=' + str(f):>16s}" for f in a.dims))
         for arch in ARCHS:
             row = f"{arch.upper():10s}"
-            for f in DIMS:
+            for f in a.dims:
                 c = counts.get(((arch, f), norm))
                 row += f"{'-':>16s}" if c is None else f"{100 * c[0] / total:>8.1f} /{100 * c[1] / total:5.1f}%"
             print(row)

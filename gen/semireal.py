@@ -12,7 +12,8 @@ the most equal height, least median absolute deviation over a coarse-to-fine sea
 directions facing the camera; its offset the median of those heights; this assumes the objects
 stand on one table, as in LM-O; cut off beyond ``max_depth_mm``, no wall behind); then the
 Kinect-v1 sensor model (:func:`gen.sensor.apply_depth`, seeded per frame); masks, mask_visib and
-``scene_gt_info.json`` as for generated scenes (:class:`gen.formats.bopwrite.SceneWriter`); the
+``scene_gt_info.json`` as for generated scenes (:class:`gen.formats.bopwrite.SceneWriter`), and
+the visible objects' coordinates (``xyz/``, model frame, mm: what retrieval is scored on); the
 models with ``models_info.json`` (symmetries included) in ``<out>/models``. Image ids are the
 source scene's.
 
@@ -187,9 +188,16 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
             clean = np.where(np.isfinite(near), near, zt).astype(np.float32)
             depth = sensor.apply_depth(clean, K, np.random.default_rng([int(c["seed"]), sid, im]))
             inst = np.where(np.isfinite(near) & (depth > 0), which + 1, 0).astype(np.int32)
+            # object coordinates of the visible surface (as generated scenes have them): the rendered
+            # point, back into its model's frame
+            pts = ray * np.where(np.isfinite(near), near, 0.0)[..., None]
+            xyz = np.full((h, w, 3), np.nan, np.float32)
+            for j, g in enumerate(insts):
+                on = inst == j + 1
+                xyz[on] = (pts[on] - g["t"]) @ g["R"]
             wr.add_frame(rgb[..., :3].astype(np.uint8), depth, [{"obj_id": g["obj_id"], "R": g["R"], "t": g["t"],
                                                                "mask": z > 0} for g, z in zip(insts, depths)],
-                         inst, im_id=im)
+                         inst, xyz=xyz, im_id=im)
             print(f"gen semireal: [{n_done}/{len(ids)}] image {im}: {len(insts)} objects, table spread "
                   f"{spread:.1f} mm", file=log, flush=True)
     if spreads:

@@ -64,6 +64,12 @@ def test_semireal_frames_are_full_bop_frames_and_resume(lmo_scene, shared_data, 
             vis = read_png(d / "mask_visib" / f"{im:06d}_{j:06d}.png") > 0
             assert 0 <= inf["visib_fract"] <= 1 and not (vis & ~full).any()
             assert inf["px_count_all"] == int(full.sum()) > 0
+        # the object coordinates put back at the GT pose land on the measured depth (sensor noise: mm)
+        from gen.formats.bopwrite import read_xyz
+        xyz, inst = read_xyz(d / "xyz" / f"{im:06d}.exr")
+        err = np.concatenate([np.abs((xyz[inst == j + 1] @ e["R"].T + e["t"])[:, 2] - f["depth"][inst == j + 1])
+                              for j, e in enumerate(sc.gt[im])])
+        assert np.median(err) < 3.0      # pooled: at the objects' edges the sensor model moves depth sideways
     assert (out / "models" / "models_info.json").is_file()
     assert any("table spread" in s for s in logs)
     before = {p.name: p.read_bytes() for p in (d / "depth").iterdir()}
