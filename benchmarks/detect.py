@@ -31,13 +31,10 @@ LABELS = {"sampling": "sampling", "patches_and_descriptor": "patches + descripto
           "k-NN and voting", "filtering": "vote filtering", "verification": "verification", "total": "total"}
 
 
-def frames(dataset: Path, scene: int, n: int, linemod: bool) -> list:
-    from gen.formats.bopscene import BopScene
+def frames(dataset: Path, scene: int, n: int, linemod: bool, codebook) -> list:
+    from benchmarks._scenes import detect_inputs
 
-    folder = next(iter(sorted(dataset.glob(f"*/{scene:06d}"))), None)
-    if folder is None:
-        sys.exit(f"benchmarks/detect.py: {dataset} has no scene {scene}; run bash scripts/make_detect_sets.sh")
-    sc = BopScene(folder)
+    sc, _ = detect_inputs("benchmarks/detect.py", dataset, scene, codebook)
     out = []
     for im in sc.image_ids()[:n]:
         objs = sorted({g["obj_id"] for g in sc.gt.get(im, [])}) if linemod else None
@@ -72,16 +69,14 @@ def main(argv=None) -> int:
     from codebook.search import Codebook
     from detect.pipeline import Detector
 
-    if not (Path(a.codebook) / "manifest.json").is_file():
-        sys.exit(f"benchmarks/detect.py: no codebook at {a.codebook}; run .venv/bin/python benchmarks/codebook.py")
+    ds = Path(a.dataset)
+    occ, lm = frames(ds, 93, a.frames, False, a.codebook), frames(ds, 92, a.frames, True, a.codebook)
     print(f"machine: {describe()}")
     cb = Codebook.open(a.codebook)
     det = Detector(cb, preset=a.preset)
     for o in cb.objects:
         det.model(o)
     print(f"codebook: {a.codebook}: {len(cb.objects)} objects, {len(cb)} entries; preset {a.preset}")
-    ds = Path(a.dataset)
-    occ, lm = frames(ds, 93, a.frames, False), frames(ds, 92, a.frames, True)
     cols = {}
     cols["all objects, exact"] = timings(det, occ)
     flat = cb.index

@@ -33,17 +33,13 @@ def main(argv=None) -> int:
     ap.add_argument("--dataset", default=str(REPO / "out" / "data" / "detect"))
     ap.add_argument("--scene", type=int, default=92)
     a = ap.parse_args(argv)
+    from benchmarks._scenes import detect_inputs
     from codebook.search import Codebook
     from detect.pipeline import Detector
-    from gen.formats.bopscene import BopScene
 
-    folder = next(iter(sorted(Path(a.dataset).glob(f"*/{a.scene:06d}"))), None)
-    if folder is None or not (Path(a.codebook) / "manifest.json").is_file():
-        sys.exit("benchmarks/ray_correction.py: make the inputs first: .venv/bin/python benchmarks/codebook.py and "
-                 "bash scripts/make_detect_sets.sh")
+    sc, book = detect_inputs("benchmarks/ray_correction.py", a.dataset, a.scene, a.codebook)
     print(f"machine: {describe()}")
-    cb = Codebook.open(a.codebook)
-    sc = BopScene(folder)
+    cb = Codebook.open(book)
     rows = {True: [], False: []}
     for corr in (True, False):
         det = Detector(cb, conf={"ray_correction": corr, "hypotheses_per_target": 0, "best_per_target": False})

@@ -7,9 +7,6 @@
 # Needs ../shared/data (the LM-O meshes). About 6 minutes on 2 cores; --resume finishes a killed run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-GEN=${GEN:-.venv/bin/gen}
-LMO=../shared/data/lmo/models
-M=("$LMO"/obj_0000{01,05,06,08,09,10,11,12}.ply)
-IDS=(1 5 6 8 9 10 11 12)
+source scripts/_lmo.sh
 $GEN render-scenes --out out/data/detect --resume --preset lm        --scene-id 92 --frames 56 --seed 2 --models "${M[@]}" --ids "${IDS[@]}"
 $GEN render-scenes --out out/data/detect --resume --preset occlusion --scene-id 93 --frames 24 --seed 2 --models "${M[@]}" --ids "${IDS[@]}"

@@ -6,10 +6,7 @@
 # Needs ../shared/data (the LM-O meshes). About 10 minutes on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-GEN=${GEN:-.venv/bin/gen}
-LMO=../shared/data/lmo/models
-M=("$LMO"/obj_0000{01,05,06,08,09,10,11,12}.ply)
-IDS=(1 5 6 8 9 10 11 12)
+source scripts/_lmo.sh
 $GEN render-scenes --out out/data/train --resume --preset occlusion --scene-id 10 --frames 20 --seed 0 --models "${M[@]}" --ids "${IDS[@]}"
 $GEN render-scenes --out out/data/train --resume --preset lm        --scene-id 11 --frames 24 --seed 0 --models "${M[@]}" --ids "${IDS[@]}"
 $GEN render-scenes --out out/data/train --resume --preset tejani    --scene-id 12 --frames 16 --seed 0 --models "${M[@]}" --ids "${IDS[@]}"
