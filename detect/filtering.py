@@ -6,7 +6,10 @@ grid is smoothed with a separable tent (bilinear) filter; its local maxima (3x3)
 candidates, strongest first. Each candidate gathers the votes of its own and its 8 neighbour
 cells, then a flat-kernel mean shift runs on their centroids (radius ``shift_mm``), then on the
 rotations of the translation inliers (radius ``shift_deg``). A mode is the weighted mean pose of
-the votes inside both kernels; its support is their summed weight.
+the votes inside both kernels; its support is their summed weight. With ``modes_per_candidate``
+above 1 the votes a mode left are shifted again (another rotation at the same place: an object
+seen from a view that looks like another), kept while their support is at least
+``next_mode_share`` of the first's.
 
 Conventions: mm, scene camera frame, ``x_cam = R @ x_model + t``; the centroid is the object's
 centre point (``centre`` of its views, model frame), so ``t = centroid - R @ centre``.
@@ -19,7 +22,8 @@ import numpy as np
 
 from .voting import Votes
 
-DEFAULTS = {"cell": 5, "min_votes": 3, "max_candidates": 8, "shift_mm": 25.0, "shift_deg": 7.0, "iterations": 10}
+DEFAULTS = {"cell": 5, "min_votes": 3, "max_candidates": 8, "shift_mm": 25.0, "shift_deg": 7.0, "iterations": 10,
+            "modes_per_candidate": 1, "next_mode_share": 0.3}
 
 
 class Mode(NamedTuple):
@@ -144,11 +148,20 @@ def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None
             idx = sel[near]
             if len(idx) < c["min_votes"]:
                 continue
-            got = mean_shift(votes, idx, c, quats)
-            if got is None:
-                continue
-            inl, centroid, R = got
-            taken[inl] = True
-            modes.append(Mode(int(oid), centroid, R, float(votes.weights[inl].sum()), inl, float(grid[r, col])))
+            first = None
+            for _ in range(int(c["modes_per_candidate"])):
+                got = mean_shift(votes, idx, c, quats)
+                if got is None:
+                    break
+                inl, centroid, R = got
+                support = float(votes.weights[inl].sum())
+                first = support if first is None else first
+                if support < c["next_mode_share"] * first:
+                    break
+                taken[inl] = True
+                modes.append(Mode(int(oid), centroid, R, support, inl, float(grid[r, col])))
+                idx = idx[~taken[idx]]       # what the mode left: another rotation of the same place, say
+                if len(idx) < c["min_votes"]:
+                    break
     modes.sort(key=lambda m: -m.support)
     return modes, grids

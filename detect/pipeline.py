@@ -45,7 +45,8 @@ DEFAULTS = {
     "hypotheses_per_target": 10,  # with objects= (LineMOD protocol): modes verified per target object
     "best_per_target": True,   # with objects=: report each target's best-verified pose even if rejected
     # max_candidates None: as many modes per object as the hypotheses can use (:func:`candidates`)
-    "filtering": dict(filtering.DEFAULTS, max_candidates=None),
+    # modes_per_candidate 2: a second rotation at a candidate's place (LineMOD 49 -> 50 of 56, README)
+    "filtering": dict(filtering.DEFAULTS, max_candidates=None, modes_per_candidate=2),
     "verification": dict(verification.DEFAULTS),
     "nms_fraction": 0.5,       # detections of one object closer than this share of its diameter: keep the best
     "max_detections": 20,
@@ -58,7 +59,7 @@ PRESETS = {
     "paper": {"step": 8, "k": 3, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
               "round_robin": False,
               "sampling": {"skip_plane": False},
-              "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0}},
+              "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0, "modes_per_candidate": 1}},
     "default": {},
     "fast": {"step": 12, "hypotheses": 8, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
 }
@@ -292,9 +293,11 @@ def candidates(c: dict, n_objects: int, targets: bool) -> int:
 
 
 def suppress(found: list[Detection], diameters: dict, fraction: float) -> list[Detection]:
-    """Best first (score x support); a detection of an object whose centre lies within ``fraction``
-    of its diameter of a better one of the same object is dropped."""
-    found = sorted(found, key=lambda d: -(d.score * d.support))
+    """Best first (verification score); a detection of an object whose centre lies within ``fraction``
+    of its diameter of a better one of the same object is dropped. (Ranked by score x support, a
+    well-supported wrong rotation at the right place hid the right one: LineMOD 48 against 50 of 56
+    with two modes per candidate.)"""
+    found = sorted(found, key=lambda d: -d.score)
     kept: list[Detection] = []
     for d in found:
         if all(k.obj_id != d.obj_id or np.linalg.norm(k.t - d.t) > fraction * diameters[d.obj_id] for k in kept):

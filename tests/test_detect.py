@@ -104,6 +104,29 @@ def test_find_modes_recovers_two_objects_among_clutter():
     assert set(grids) == {1, 2}
 
 
+def test_a_second_rotation_at_one_place_becomes_a_second_mode():
+    """Votes at one place split between two rotations 120 degrees apart (3:2): one mode per
+    candidate finds the stronger alone; two find both, each within 1 degree, the weaker second;
+    a weaker share than next_mode_share is not kept."""
+    from detect.voting import Votes
+    rng = np.random.default_rng(2)
+    centre = np.array([30.0, 20, 750])
+    R1, R2 = rot([0, 0, 1], 10), rot([0, 0, 1], 130)
+    parts = [_cluster(rng, centre, R1, 300, 1), _cluster(rng, centre, R2, 200, 1)]
+    c = np.concatenate([p[0] for p in parts])
+    R = np.concatenate([p[1] for p in parts])
+    n = len(c)
+    votes = Votes(c, R, np.ones(n), np.ones(n, np.int32), np.arange(n), np.arange(n), np.zeros(n, np.float32))
+    one, _ = filtering.find_modes(votes, K, (480, 640), {"max_candidates": 1, "modes_per_candidate": 1})
+    assert len(one) == 1 and angle(one[0].R, R1) < 1.0
+    two, _ = filtering.find_modes(votes, K, (480, 640), {"max_candidates": 1, "modes_per_candidate": 2})
+    assert len(two) == 2 and angle(two[0].R, R1) < 1.0 and angle(two[1].R, R2) < 1.0
+    assert two[0].support > two[1].support and not set(two[0].votes) & set(two[1].votes)
+    strict, _ = filtering.find_modes(votes, K, (480, 640), {"max_candidates": 1, "modes_per_candidate": 2,
+                                                           "next_mode_share": 0.9})
+    assert len(strict) == 1
+
+
 def _box_mesh(size=(80.0, 60.0, 40.0)):
     import trimesh
     m = trimesh.creation.box(extents=size)
