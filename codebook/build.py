@@ -51,19 +51,22 @@ DEFAULTS = {
 ENTRY_KEYS = ("step", "feature_dtype", "shard_entries")
 
 
-def descriptor_record(weights, need_mean: bool = True) -> dict:
-    """The manifest's descriptor record of a weights file (None: the shipped CAE-128). FormatError
-    when ``need_mean`` and the weights carry no feature mean (a codebook needs unit features; a
-    record only compared with a codebook's does not)."""
+def descriptor_record(weights) -> dict:
+    """The manifest's descriptor record of a weights file (None: the shipped CAE-128)."""
     from .descriptors import DEFAULT_WEIGHTS, load_descriptor
 
     path = Path(weights) if weights else DEFAULT_WEIGHTS
     model = load_descriptor(path)
-    if need_mean and model.feature_mean is None:
+    if model.feature_mean is None:
         raise FormatError(f"{path}: the weights carry no feature mean, so their unit features are undefined; "
                           f"re-finish the training run (codebook train) to add it")
+    return describe(model, path)
+
+
+def describe(model, path) -> dict:
+    """The descriptor record (manifest keys) of a loaded descriptor ``model`` read from ``path``."""
     return {"architecture": model.architecture, "feature_dim": int(model.feature_dim), "patch": model.patch,
-            "features": "unit", "sha256": sha256_file(path), "weights": str(path.resolve())}
+            "features": "unit", "sha256": sha256_file(path), "weights": str(Path(path).resolve())}
 
 
 def resolve(conf: dict | None) -> dict:

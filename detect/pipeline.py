@@ -114,7 +114,7 @@ class Detector:
 
     def __init__(self, codebook, descriptor=None, conf: dict | None = None, preset: str = "default"):
         from codebook import manifest as mf
-        from codebook.build import descriptor_record
+        from codebook.build import describe
         from codebook.descriptors import load_descriptor
         from codebook.search import Codebook
 
@@ -122,13 +122,13 @@ class Detector:
         self.conf = resolve(preset, **(conf or {}))
         d = self.codebook.manifest["descriptor"]
         weights = descriptor or d["weights"]
+        self.descriptor = load_descriptor(weights)
         # the descriptor must be the one the codebook was built with: the manifest's record of it compared as
         # codebook build and merge compare them (architecture, F, patch, features, sha256 of the weights)
-        diff = mf.differences(dict(descriptor_record(weights, need_mean=False), feature_dtype=d.get("feature_dtype")), d)
+        diff = mf.differences(dict(describe(self.descriptor, weights), feature_dtype=d.get("feature_dtype")), d)
         if diff:
             raise InputError(f"descriptor {weights}: {'; '.join(diff)} (this descriptor vs the one codebook "
                              f"{self.codebook.folder} was built with); use the descriptor it was built with")
-        self.descriptor = load_descriptor(weights)
         if self.conf["device"] not in ("cpu", "cuda"):
             raise InputError(f"device {self.conf['device']!r}: expected 'cpu' or 'cuda'")
         if self.conf["device"] == "cuda":
@@ -264,9 +264,9 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     found = found[: c["max_detections"]]
     # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``), from
     # the decimated mesh (silhouette IoU with the full mesh above 0.99: a test)
-    sil = silhouettes([(det.model(d.obj_id).coarse_vertices, det.model(d.obj_id).coarse_faces) for d in found],
-                      [d.R for d in found], [d.t for d in found], K, depth.shape,
-                      [det.model(d.obj_id).coarse_planes for d in found])
+    shown = [det.model(d.obj_id) for d in found]
+    sil = silhouettes([(m.coarse_vertices, m.coarse_faces) for m in shown], [d.R for d in found],
+                      [d.t for d in found], K, depth.shape, [m.coarse_planes for m in shown])
     found = [d._replace(mask=s) for d, s in zip(found, sil)]
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())

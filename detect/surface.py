@@ -70,11 +70,19 @@ def sample_surface(vertices, faces, spacing_mm: float = 0.7, seed: int = 0, most
     s = np.sqrt(r1)
     p = (1 - s)[:, None] * a[tri] + (s * (1 - r2))[:, None] * b[tri] + (s * r2)[:, None] * c[tri]
     nn = n[tri] / np.linalg.norm(n[tri], axis=1, keepdims=True)
-    from trimesh.remesh import subdivide_to_size
-    sv, sf = subdivide_to_size(v, f, MAX_EDGE_MM, max_iter=20)
+    sv, sf = fine_mesh(v, f)
     cv, cf = decimate(v, f)
-    return SurfaceModel(p.astype(np.float32), nn.astype(np.float32), float(diameter(v)), np.asarray(sv, np.float64),
-                        np.asarray(sf, np.int64), cv, cf, face_planes(cv, cf))
+    return SurfaceModel(p.astype(np.float32), nn.astype(np.float32), float(diameter(v)), sv, sf, cv, cf,
+                        face_planes(cv, cf))
+
+
+def fine_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh (V, 3) mm, (F, 3) subdivided to edges of at most ``MAX_EDGE_MM`` (what
+    :class:`SurfaceModel` renders full silhouettes from). Returns float64, int64 arrays."""
+    from trimesh.remesh import subdivide_to_size
+
+    sv, sf = subdivide_to_size(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), MAX_EDGE_MM, max_iter=20)
+    return np.asarray(sv, np.float64), np.asarray(sf, np.int64)
 
 
 def planes_of(vertices, faces, sign: int = 1) -> np.ndarray:

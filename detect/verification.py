@@ -132,7 +132,7 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
     dmax = np.full(H, float(conf["icp_max_mm"]))
     active = np.ones(H, bool)
     most = int(conf["icp_points"])
-    revisit = max(int(conf.get("icp_revisit", 4)), 1)
+    revisit = max(int(conf.get("icp_revisit", DEFAULTS["icp_revisit"])), 1)
     dense = [m.points[: 10 * most].astype(np.float64) for m in models]   # random order: the head is a random subset
     rngs = [np.random.default_rng(0) for _ in range(H)]
     flat = frame.points.reshape(-1, 3)

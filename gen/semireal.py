@@ -87,7 +87,9 @@ def _camera_size(scene: Path) -> tuple[int, int] | None:
 
 
 def _load_models(oids, models_dir: Path, scene: Path, out: Path) -> tuple[dict, dict]:
-    from detect.surface import sample_surface
+    """({obj_id: (vertices, faces) of the mesh the depth is rendered from}, {obj_id: its convex hull's
+    vertices (n, 3) mm}); copies the models and writes models_info.json into ``out/models``."""
+    from detect.surface import fine_mesh
     from scipy.spatial import ConvexHull
 
     from .formats import bop
@@ -102,7 +104,7 @@ def _load_models(oids, models_dir: Path, scene: Path, out: Path) -> tuple[dict, 
             raise InputError(f"object {o} is annotated in {scene / 'scene_gt.json'} but its model {ply} does not "
                              f"exist; give --models the folder holding obj_{o:06d}.ply")
         m = load_model(ply)
-        models[o] = sample_surface(m.vertices, m.faces, spacing_mm=3.0)
+        models[o] = fine_mesh(m.vertices, m.faces)
         hulls[o] = np.asarray(m.vertices, np.float64)[ConvexHull(m.vertices).vertices]   # a lowest point is on it
         infos[o] = dict(bop.models_info_entry(m.vertices), **symmetries_of(m))
         if not (out / "models" / ply.name).exists():
@@ -118,7 +120,7 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
     from detect.rendering import render_many
 
     from . import sensor
-    from .conventions import check_intrinsics
+    from .conventions import backproject, check_intrinsics
     from .formats import bop
     from .formats.bopwrite import SceneWriter
     from .formats.fileio import atomic_write_bytes
@@ -138,8 +140,7 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
         raise InputError(f"{scene}: split {c['split']!r} holds no frame ({len(gts)} annotated)")
     sid = int(scene.name)
     size = _camera_size(scene)
-    first = read_png(scene / "rgb" / f"{ids[0]:06d}.png")
-    w, h = size or (first.shape[1], first.shape[0])
+    w, h = size or read_png(scene / "rgb" / f"{ids[0]:06d}.png").shape[1::-1]
     K0 = check_intrinsics(cams[ids[0]]["K"], w, h)
     models, hulls = _load_models(sorted({g["obj_id"] for i in ids for g in gts[i]}), models_dir, scene, out)
     atomic_write_bytes(out / "split.json", json.dumps(
@@ -168,8 +169,8 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
                     raise InputError(f"{scene}: image {im}, annotation {j} (object {g['obj_id']}): its pose puts the "
                                      f"model behind the camera (nearest point z = {z.min():.1f} mm); poses must map "
                                      f"model to camera, t in mm")
-            depths, normals = render_many([(models[g["obj_id"]].vertices, models[g["obj_id"]].faces) for g in insts],
-                                          [g["R"] for g in insts], [g["t"] for g in insts], K, (h, w))
+            depths, _ = render_many([models[g["obj_id"]] for g in insts], [g["R"] for g in insts],
+                                    [g["t"] for g in insts], K, (h, w))
             for j, (g, z) in enumerate(zip(insts, depths)):
                 if not (z > 0).any():
                     raise InputError(f"{scene}: image {im}, annotation {j} (object {g['obj_id']}): the model lies "
@@ -180,8 +181,7 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
             spreads.append(spread)
             stack = np.where(depths > 0, depths, np.inf)
             near, which = stack.min(0), stack.argmin(0)
-            ray = np.stack(list(np.meshgrid((np.arange(w) - K[0, 2]) / K[0, 0], (np.arange(h) - K[1, 2]) / K[1, 1]))
-                           + [np.ones((h, w))], -1)
+            ray = backproject(np.ones((h, w)), K)       # each pixel's ray at z = 1
             with np.errstate(divide="ignore", invalid="ignore"):
                 zt = d / (ray @ n)
             zt = np.where((zt > 0) & (zt < c["max_depth_mm"]), zt, 0.0)
