@@ -20,8 +20,9 @@ source scene's.
 **Split** (``split``): the frames sorted by image id, the first half (rounded up) is ``train``,
 the rest ``eval``; ``all`` is every frame (for a detector nothing was trained on). Contiguous
 halves, not alternate frames: neighbouring frames of a sequence are near-duplicates, and must
-not sit on both sides. ``<out>/split.json`` records the rule and the ids. A finished frame is not
-redone: an interrupted run resumes (the scene's JSON lists only complete frames).
+not sit on both sides. ``<out>/split.json`` records the rule and the ids, written once every
+frame of the split is. A finished frame is not redone: an interrupted or refused run resumes
+(the scene's JSON lists only complete frames).
 
 Conventions: mm; OpenCV camera; ``x_cam = R @ x_model + t``; depth planar, 0 = none.
 """
@@ -143,9 +144,6 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
     w, h = size or read_png(scene / "rgb" / f"{ids[0]:06d}.png").shape[1::-1]
     K0 = check_intrinsics(cams[ids[0]]["K"], w, h)
     models, hulls = _load_models(sorted({g["obj_id"] for i in ids for g in gts[i]}), models_dir, scene, out)
-    atomic_write_bytes(out / "split.json", json.dumps(
-        {"source": str(scene.resolve()), "split": c["split"], "rule": "image ids sorted; the first half (rounded "
-         "up) is train, the rest eval; all = every frame", "image_ids": ids}, indent=1).encode())
     dst = out / "test" / f"{sid:06d}"
     mode = "overwrite" if overwrite else ("append" if (dst / "scene_camera.json").is_file() else "new")
     spreads = []
@@ -200,6 +198,10 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
                          inst, xyz=xyz, im_id=im)
             print(f"gen semireal: [{n_done}/{len(ids)}] image {im}: {len(insts)} objects, table spread "
                   f"{spread:.1f} mm", file=log, flush=True)
+    # last: it lists the split's frames, so it exists only once they all do
+    atomic_write_bytes(out / "split.json", json.dumps(
+        {"source": str(scene.resolve()), "split": c["split"], "rule": "image ids sorted; the first half (rounded "
+         "up) is train, the rest eval; all = every frame", "image_ids": ids}, indent=1).encode())
     if spreads:
         print(f"gen semireal: {len(spreads)} frames -> {dst}; the table plane holds the objects' lowest points within "
               f"{np.median(spreads):.1f} mm (median over frames; max {np.max(spreads):.1f} mm)", file=log)
