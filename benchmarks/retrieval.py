@@ -1,11 +1,12 @@
 """Retrieval quality of the descriptors, the figure that matters downstream (issue 4).
 
     python benchmarks/retrieval.py [--weights out/weights] [--data out/data] [--view-step 8]
-        [--scenes DATASET_OR_SCENE] [--dims 128 ...]
+        [--scenes DATASET_OR_SCENE] [--dims 128 ...] [--model NAME=WEIGHTS ...]
 
 ``--scenes``: the query scenes, any BOP dataset or scene with depth, masks and object coordinates
 (``xyz/``: generated scenes, and the semi-real ones of ``gen semireal``); default
-``<data>/test/test`` (generated scenes 90-91). ``--dims``: only these feature sizes.
+``<data>/test/test`` (generated scenes 90-91). ``--dims``: only these feature sizes. ``--model NAME=WEIGHTS``: also measure this weights file
+(repeatable; ``default`` for the shipped CAE-128), printed as a row of its own.
 
 For patches of generated test scenes (sensor model on, scenes 90-91 that the training never saw)
 centred on an annotated object, search the patches of that object's rendered views
@@ -106,11 +107,20 @@ def main():
     ap.add_argument("--scene-step", type=int, default=8)
     ap.add_argument("--scenes", help="BOP dataset or scene folder of the queries (default <data>/test/test)")
     ap.add_argument("--dims", type=int, nargs="+", default=list(DIMS), help="feature sizes to measure")
+    ap.add_argument("--model", action="append", default=[], metavar="NAME=WEIGHTS",
+                    help="also measure this weights file ('default' = the shipped CAE-128); repeatable")
     a = ap.parse_args()
     torch.set_num_threads(2)
     faiss.omp_set_num_threads(2)
     data = Path(a.data)
     models = {k: load_descriptor(p) for k, p in available(Path(a.weights)).items() if k[1] in a.dims}
+    for spec in a.model:
+        name, sep, path = spec.partition("=")
+        if not sep or not name:
+            ap.error(f"--model {spec!r}: expected NAME=WEIGHTS, e.g. mine=out/cae128/descriptor.safetensors")
+        m = load_descriptor(None if path == "default" else path)
+        models[(name, m.feature_dim)] = m
+    extra = sorted({k[0] for k in models if k[0] not in ARCHS})
     t0 = time.time()
     queries: dict = {}
     scenes = find_scenes(a.scenes or data / "test" / "test")
@@ -148,8 +158,10 @@ def main():
     for norm in NORMS:
         print(f"\nfeatures: {NORMS[norm]}")
         print(f"{'k=1 / k=3':10s}" + "".join(f"{'F=' + str(f):>16s}" for f in a.dims))
-        for arch in ARCHS:
-            row = f"{arch.upper():10s}"
+        for arch in ARCHS + tuple(extra):
+            if arch in extra and not any(k[0] == arch and k[1] in a.dims for k in models):
+                continue
+            row = f"{arch.upper() if arch in ARCHS else arch:10s}"
             for f in a.dims:
                 c = counts.get(((arch, f), norm))
                 row += f"{'-':>16s}" if c is None else f"{100 * c[0] / total:>8.1f} /{100 * c[1] / total:5.1f}%"

@@ -47,6 +47,23 @@ class Descriptor(nn.Module):
         self.feature_mean: np.ndarray | None = None
         if int(self.patch.get("size", -1)) != PATCH_SIZE:
             raise DescriptorError(f"patch size must be {PATCH_SIZE}, got {self.patch.get('size')}")
+        w = self.patch.get("colour_weight", 1.0)
+        if not isinstance(w, (int, float)) or not 0.0 < float(w) <= 1.0:
+            raise DescriptorError(f"patch colour_weight must be a number in (0, 1], got {w!r}")
+        # the colour channels are multiplied by this before the network reads them (1 = as cut)
+        self.colour_weight = float(w)
+
+    def weigh_colour(self, x):
+        """(N, 4, 32, 32) float32 patches (numpy or torch) as the network reads them: the colour
+        channels times :attr:`colour_weight` (a copy; the input itself when the weight is 1).
+        A weight below 1 lowers colour's share of the feature distance against depth's: measured,
+        shading and white-balance differences between rendered views and real frames otherwise
+        outweigh the surface shape (README, "Real RGB")."""
+        if self.colour_weight == 1.0:
+            return x
+        y = x.clone() if isinstance(x, torch.Tensor) else np.array(x, np.float32, copy=True)
+        y[:, :3] *= self.colour_weight
+        return y
 
     # -- torch path -----------------------------------------------------------------
     def features(self, x: torch.Tensor) -> torch.Tensor:
@@ -77,7 +94,7 @@ class Descriptor(nn.Module):
         passed through :meth:`normalise`. Deterministic for a given batch_size and thread count.
         """
         x = as_patches("patches", patches)
-        z = self._batched(self.features, x, (self.feature_dim,), batch_size)
+        z = self._batched(self._weighted(self.features), x, (self.feature_dim,), batch_size)
         return self.normalise(z) if unit else z
 
     def normalise(self, features) -> np.ndarray:
@@ -91,16 +108,36 @@ class Descriptor(nn.Module):
         return (z / np.maximum(n, 1e-12)).astype(np.float32)
 
     def decode(self, features, batch_size: int = 512) -> np.ndarray:
-        """features: (N, F) float32. Returns (N, 4, 32, 32) float32 numpy."""
+        """features: (N, F) float32. Returns (N, 4, 32, 32) float32 numpy, in patch units (the
+        colour weight undone)."""
         if isinstance(features, torch.Tensor):
             features = features.detach().cpu().numpy()
         z = check_shape("features", features, (None, self.feature_dim), np.float32)
-        return self._batched(self.decode_features, z, PATCH_SHAPE, batch_size)
+        y = self._batched(self.decode_features, z, PATCH_SHAPE, batch_size)
+        if self.colour_weight != 1.0:
+            y[:, :3] /= self.colour_weight
+        return y
 
     def reconstruct(self, patches, batch_size: int = 512) -> np.ndarray:
-        """patches: (N, 4, 32, 32) float32. Returns their reconstructions, same shape, float32 numpy."""
+        """patches: (N, 4, 32, 32) float32. Returns their reconstructions, same shape, float32 numpy,
+        in the patches' own units (the colour weight undone)."""
         x = as_patches("patches", patches)
-        return self._batched(self.forward, x, PATCH_SHAPE, batch_size)
+        y = self._batched(self._weighted(self.forward), x, PATCH_SHAPE, batch_size)
+        if self.colour_weight != 1.0:
+            y[:, :3] /= self.colour_weight
+        return y
+
+    def _weighted(self, fn):
+        """fn, reading its (B, 4, 32, 32) torch batch with the colour weighted (batch by batch: no
+        copy of the whole input)."""
+        if self.colour_weight == 1.0:
+            return fn
+        w = self.colour_weight
+
+        def weighted(xb):
+            scale = torch.tensor([w, w, w, 1.0], dtype=xb.dtype, device=xb.device).view(1, 4, 1, 1)
+            return fn(xb * scale)
+        return weighted
 
     def _batched(self, fn, x: np.ndarray, out_shape: tuple, batch_size: int) -> np.ndarray:
         if int(batch_size) < 1:

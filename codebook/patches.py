@@ -50,10 +50,18 @@ NORMALISATION = ("colour 2*c-1, c in [0,1]; depth clip((d - z_centre)/m, -1, 1);
 METRES_SUSPECT_MM = 10.0
 
 
-def patch_params(metric_size_mm: float = METRIC_SIZE_MM, size: int = PATCH_SIZE) -> dict:
-    """The patch parameters as a JSON-able dict (stored with weights and codebooks)."""
-    return {"metric_size_mm": float(metric_size_mm), "size": int(size), "channels": CHANNELS,
-            "normalisation": NORMALISATION}
+def patch_params(metric_size_mm: float = METRIC_SIZE_MM, size: int = PATCH_SIZE,
+                 colour_weight: float = 1.0) -> dict:
+    """The patch parameters as a JSON-able dict (stored with weights and codebooks).
+
+    colour_weight: in (0, 1], the factor a descriptor applies to the colour channels before it
+    reads a patch (:meth:`codebook.descriptor_base.Descriptor.weigh_colour`); stored only when it
+    is not 1, so that files written before it existed keep their parameters."""
+    out = {"metric_size_mm": float(metric_size_mm), "size": int(size), "channels": CHANNELS,
+           "normalisation": NORMALISATION}
+    if float(colour_weight) != 1.0:
+        out["colour_weight"] = float(colour_weight)
+    return out
 
 
 def check_depth_mm(depth, name: str = "depth") -> np.ndarray:

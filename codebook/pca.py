@@ -37,9 +37,9 @@ class PCA(Descriptor):
         """patches: (N, 4, 32, 32) float32, N > F. batch_size: rows per covariance update.
 
         method: 'gram' (n x n Gram matrix, for N < 4096), 'covariance' (4096 x 4096,
-        for any N) or 'auto'. Returns self, fitted.
+        for any N) or 'auto'. Returns self, fitted (on the patches as it reads them: colour weighted).
         """
-        x = as_patches("patches", patches, in_range=False)  # any finite data can be fitted
+        x = self.weigh_colour(as_patches("patches", patches, in_range=False))  # any finite data can be fitted
         n = len(x)
         if n <= self.feature_dim:
             raise DescriptorError(f"patches: PCA-{self.feature_dim} needs more than {self.feature_dim} "

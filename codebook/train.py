@@ -21,7 +21,9 @@ weights bit-identical to an uninterrupted run (same thread count). A call whose
 conf or inputs differ from what ``output/train.json`` records raises
 FileExistsError unless ``overwrite``. ``init_weights`` starts a run from the weights of an
 existing descriptor file of the same model (fine-tuning, or continuing a finished run under a new
-schedule); the record holds that file's sha256, so a changed file is another run. Progress and
+schedule); the record holds that file's sha256, so a changed file is another run. With
+``iterations`` 0 the starting weights are re-issued unchanged but for this run's ``colour_weight``
+and a feature mean over these inputs (how the shipped default got its colour weight). Progress and
 loss are printed to ``log``. At the end,
 ``output/reconstruction.png`` shows 8 patches of the inputs (top row; colour | depth) and the
 model's reconstructions of them (bottom row); ``benchmarks/reconstruction.py`` draws PCA, AE and
@@ -42,6 +44,7 @@ import torch
 
 from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, read_descriptor_metadata,
                                   save_descriptor, save_safetensors_atomic)
+from codebook.patches import patch_params
 from codebook.picture import reconstruction_sheet
 from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
@@ -64,7 +67,16 @@ DEFAULTS = {
     # start from these weights (a descriptor file of the same architecture and config) instead of
     # a fresh initialisation: fine-tuning, or continuing a finished run with a new schedule
     "init_weights": None,
+    # the factor on the colour channels the descriptor applies before reading a patch, in (0, 1]
+    # (codebook.descriptor_base.Descriptor.weigh_colour; stored with the weights): 1 = colour as cut
+    "colour_weight": 1.0,
+    # colour changes on the network's input only (the loss compares with the unchanged patch), so
+    # that the features learn to ignore them; per patch: a brightness gain drawn log-uniformly in
+    # [1 / gain, gain], per-channel white-balance gains with this relative sigma, a saturation
+    # factor log-uniform in [1 / saturation, saturation]; 1 / 0 / 1 = off. Ranges: README, "Real RGB".
+    "colour_jitter": {"gain": 1.0, "white_balance": 0.0, "saturation": 1.0},
 }
+JITTER_OFF = dict(DEFAULTS["colour_jitter"])
 WEIGHTS, CHECKPOINT, RECORD = "descriptor.safetensors", "checkpoint.safetensors", "train.json"
 PICTURE = "reconstruction.png"  # 8 pool patches (top) and the model's reconstructions (bottom)
 STATS_PATCHES, STATS_SEED, PICTURE_SEED = 20_000, 54321, 12345  # feature mean and picture samples
@@ -73,15 +85,25 @@ STATS_PATCHES, STATS_SEED, PICTURE_SEED = 20_000, 54321, 12345  # feature mean a
 def full_conf(conf: dict) -> dict:
     """conf with defaults filled in; unknown keys raise ValueError."""
     c = merge(DEFAULTS, conf, "train")
-    for k in ("iterations", "batch_size", "checkpoint_every", "log_every", "pca_patches"):
+    for k in ("batch_size", "checkpoint_every", "log_every", "pca_patches"):
         if int(c[k]) < 1:
             raise InputError(f"conf: {k} must be >= 1, got {c[k]}")
+    if int(c["iterations"]) < (0 if c["init_weights"] is not None else 1):
+        raise InputError(f"conf: iterations must be >= 1 (0 only with init_weights: the starting weights "
+                         f"re-issued with this run's colour_weight and feature mean), got {c['iterations']}")
     if c["lr_schedule"] not in ("cosine", "constant"):
         raise InputError(f"conf: lr_schedule must be 'cosine' or 'constant', got {c['lr_schedule']!r}")
-    if not 0 <= int(c["warmup"]) < int(c["iterations"]):
+    if not 0 <= int(c["warmup"]) < max(int(c["iterations"]), 1):
         raise InputError(f"conf: warmup must be >= 0 and below iterations ({c['iterations']}), got {c['warmup']}")
     if float(c["clip_grad_norm"]) < 0:
         raise InputError(f"conf: clip_grad_norm must be >= 0 (0 = off), got {c['clip_grad_norm']}")
+    w = c["colour_weight"]
+    if not isinstance(w, (int, float)) or not 0 < float(w) <= 1:
+        raise InputError(f"conf: colour_weight must be a number in (0, 1] (1 = colour as cut), got {w!r}")
+    j = c["colour_jitter"]
+    if not (float(j["gain"]) >= 1 and float(j["saturation"]) >= 1 and 0 <= float(j["white_balance"]) <= 0.5):
+        raise InputError(f"conf: colour_jitter needs gain >= 1, saturation >= 1 (1 = off) and white_balance "
+                         f"in [0, 0.5] (0 = off), got {j}")
     if float(c["lr"]) <= 0:
         raise InputError(f"conf: lr must be > 0, got {c['lr']}")
     fa = c["feature_activation"]
@@ -154,7 +176,8 @@ def _describe(inputs, arrays) -> list:
 
 def _model(c: dict):
     kw = {k: c[k] for k in ("widths", "hidden", "decoder_widths", "feature_activation") if c[k] is not None}
-    return make_descriptor(c["architecture"], c["feature_dim"], **kw)
+    return make_descriptor(c["architecture"], c["feature_dim"], patch=patch_params(colour_weight=c["colour_weight"]),
+                           **kw)
 
 
 def _init_from(model, path) -> None:
@@ -162,7 +185,9 @@ def _init_from(model, path) -> None:
     else ValueError naming both)."""
     p = Path(path)
     src = load_descriptor(p)
-    if (src.architecture, src.config(), src.patch) != (model.architecture, model.config(), model.patch):
+    same = {k: v for k, v in src.patch.items() if k != "colour_weight"} == \
+        {k: v for k, v in model.patch.items() if k != "colour_weight"}  # a new colour weight is fine-tuning
+    if (src.architecture, src.config()) != (model.architecture, model.config()) or not same:
         raise InputError(f"conf init_weights: {p} holds {src.architecture} {src.config()} for patches "
                          f"{src.patch}, but this run trains {model.architecture} {model.config()} for "
                          f"{model.patch}; give weights of the same model")
@@ -186,6 +211,9 @@ def _file_id(path, out: Path) -> dict:
     return {"path": str(p.resolve()), "sha256": hashlib.sha256(p.read_bytes()).hexdigest(), "training": training}
 
 
+NEUTRAL = {"colour_weight": 1.0, "colour_jitter": JITTER_OFF}
+
+
 def _differences(old: dict, new: dict) -> list[str]:
     """What differs between a stored record and this call's: conf keys, inputs, starting weights
     (compared by content: the same file named another way is the same run, and a record from
@@ -193,6 +221,8 @@ def _differences(old: dict, new: dict) -> list[str]:
     added since records were first written changed what training does, so their absence differs."""
     skip = {"init_weights"}
     oc, nc = dict(old.get("conf") or {}), new["conf"]
+    for k, v in NEUTRAL.items():  # keys added later whose default changes nothing
+        oc.setdefault(k, v)
     if oc.get("architecture") == "cae" and oc.get("feature_activation") is None:
         oc["feature_activation"] = "none"  # records written before None was spelled "none"
     keys = sorted(k for k in (set(oc) | set(nc)) - skip if oc.get(k) != nc.get(k))
@@ -218,6 +248,36 @@ def add_noise(x: np.ndarray, rng: np.random.Generator, noise: dict | None) -> np
     if noise.get("holes"):
         y[:, 3][rng.random(y[:, 3].shape) < noise["holes"]] = 1.0
     return np.clip(y, -1.0, 1.0, out=y)
+
+
+_LUMA = np.array([0.299, 0.587, 0.114], np.float32).reshape(1, 3, 1, 1)
+
+
+def colour_jitter(x: np.ndarray, rng: np.random.Generator, jitter: dict | None) -> np.ndarray:
+    """Per-patch colour changes of (N, 4, 32, 32) patches in [-1, 1] (see DEFAULTS, "colour_jitter"),
+    on colour c = (x + 1) / 2 in [0, 1]: saturation about the luma (Rec. 601), then brightness gain
+    times white-balance gains, clipped to [0, 1]. Depth is untouched. Returns a copy; draws nothing
+    from ``rng`` when every change is off (so runs without jitter keep their random streams)."""
+    j = dict(JITTER_OFF, **(jitter or {}))
+    y = x.copy()
+    if j == JITTER_OFF:
+        return y
+    n = len(y)
+    c = (y[:, :3] + 1.0) * 0.5
+    if float(j["saturation"]) != 1.0:
+        ls = math.log(float(j["saturation"]))
+        s = np.exp(rng.uniform(-ls, ls, n)).astype(np.float32).reshape(n, 1, 1, 1)
+        lum = (c * _LUMA).sum(1, keepdims=True)
+        c = lum + s * (c - lum)
+    g = np.ones((n, 3), np.float32)
+    if float(j["gain"]) != 1.0:
+        lg = math.log(float(j["gain"]))
+        g *= np.exp(rng.uniform(-lg, lg, (n, 1))).astype(np.float32)
+    if float(j["white_balance"]):
+        g *= np.clip(1.0 + float(j["white_balance"]) * rng.standard_normal((n, 3)), 0.5, 1.5).astype(np.float32)
+    c = np.clip(c * g[:, :, None, None], 0.0, 1.0)
+    y[:, :3] = c * 2.0 - 1.0
+    return y
 
 
 def draw_batch(arrays, rng: np.random.Generator, n: int, augment: bool) -> np.ndarray:
@@ -347,7 +407,8 @@ def _train(c: dict, inputs: list, arrays: list, out: Path, dev, overwrite: bool,
     t0, run_loss, run_n = time.perf_counter(), 0.0, 0
     while step < stop:
         clean = draw_batch(arrays, rng, c["batch_size"], c["augment"])
-        noisy = add_noise(clean, rng, c["noise"]) if c["augment"] else clean
+        noisy = add_noise(colour_jitter(clean, rng, c["colour_jitter"]), rng, c["noise"]) if c["augment"] else clean
+        noisy, clean = model.weigh_colour(noisy), model.weigh_colour(clean)  # what the network reads
         x, target = torch.from_numpy(noisy).to(dev), torch.from_numpy(clean).to(dev)
         loss = torch.nn.functional.mse_loss(model(x), target)
         opt.zero_grad(set_to_none=True)

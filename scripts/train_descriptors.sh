@@ -41,7 +41,13 @@ if [[ " $ARCHS " == *" cae "* ]]; then
       --set architecture='"cae"' feature_dim=128 feature_activation='"tanh"' iterations=30000 \
             batch_size=128 lr=0.0005 seed=1 threads=2 log_every=500 checkpoint_every=1000 \
             init_weights="\"${OUT}_default/cae128/descriptor.safetensors\""
+  # Issue 12, real colour: the same network re-issued with its colour channels weighted 0.25 before
+  # it reads a patch (0 steps: only the colour weight and the feature mean over the pool change;
+  # README, "Real RGB"). Fine-tuning at that weight on real patches did worse, so nothing is trained.
+  $PY -m codebook.train --inputs out/data/train_patches.npy --out ${OUT}_default/cae128_cw \
+      --set architecture='"cae"' feature_dim=128 feature_activation='"tanh"' iterations=0 warmup=0 \
+            colour_weight=0.25 threads=2 init_weights="\"${OUT}_default/cae128_ft/descriptor.safetensors\""
   mkdir -p codebook/weights
-  cp ${OUT}_default/cae128_ft/descriptor.safetensors codebook/weights/cae128.safetensors
+  cp ${OUT}_default/cae128_cw/descriptor.safetensors codebook/weights/cae128.safetensors
   echo "installed codebook/weights/cae128.safetensors"
 fi
