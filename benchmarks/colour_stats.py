@@ -37,6 +37,11 @@ from gen.preview import save_png  # noqa: E402
 PICTURE_FRAMES = 4
 
 
+def _spread(n: int, k: int) -> np.ndarray:
+    """Up to k indices spread evenly over range(n)."""
+    return np.unique(np.linspace(0, n - 1, min(k, n)).round().astype(int))
+
+
 def _frames(root: Path) -> list:
     return [(s, im) for s in find_scenes(root) for im in BopScene(s).image_ids()]
 
@@ -46,7 +51,7 @@ def picture(sets: dict, path: Path) -> Path:
     rows = []
     for name, root in sets.items():
         items = _frames(root)
-        pick = np.unique(np.linspace(0, len(items) - 1, PICTURE_FRAMES).round().astype(int))
+        pick = _spread(len(items), PICTURE_FRAMES)
         cells = [BopScene(items[i][0]).frame(items[i][1])["rgb"][::2, ::2] for i in pick]
         h = max(c.shape[0] for c in cells)
         cells = [np.pad(c, ((0, h - c.shape[0]), (0, 4), (0, 0)), constant_values=255) for c in cells]
@@ -61,7 +66,7 @@ def dataset_stats(root: Path, frames: int) -> dict:
     items = _frames(root)
     if not items:
         sys.exit(f"benchmarks/colour_stats.py: no BOP scene with rgb and depth at or below {root}")
-    pick = np.unique(np.linspace(0, len(items) - 1, min(frames, len(items))).round().astype(int))
+    pick = _spread(len(items), frames)
     whole, objs = [], []
     for i in pick:
         s, im = items[i]
@@ -85,7 +90,7 @@ def views_stats(root: Path, frames: int) -> dict:
     stats = []
     for folder in folders:
         views = read_views_index(folder)["views"]
-        for i in np.unique(np.linspace(0, len(views) - 1, min(per, len(views))).round().astype(int)):
+        for i in _spread(len(views), per):
             r = read_view(folder / views[i]["file"])
             if r["mask"].sum() >= MIN_PIXELS:
                 stats.append(frame_stats(r["rgb"], r["mask"]))
@@ -116,7 +121,7 @@ def surface_pairs(root: Path, views: Path, frames: int) -> str:
 
     rng = np.random.default_rng(0)
     items = _frames(root)
-    pick = np.unique(np.linspace(0, len(items) - 1, min(frames, len(items))).round().astype(int))
+    pick = _spread(len(items), frames)
     per: dict = {}
     for i in pick:
         s, im = items[i]
@@ -184,15 +189,18 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if not a.set and not a.views:
         ap.error("give at least one --set NAME=DATASET or --views DIR")
+    if a.pairs and not a.views:
+        ap.error("--pairs needs --views DIR (the rendered views to pair with)")
     t0 = time.time()
-    results: dict = {}
+    sets: dict = {}
     for spec in a.set:
         name, sep, path = spec.partition("=")
         if not sep or not name or not path:
             ap.error(f"--set {spec!r}: expected NAME=DATASET, e.g. real=out/data/lmo_real_train")
         if not Path(path).exists():
             ap.error(f"--set {spec!r}: {path} does not exist")
-        results[name] = dataset_stats(Path(path), a.frames)
+        sets[name] = Path(path)
+    results = {name: dataset_stats(root, a.frames) for name, root in sets.items()}
     if a.views:
         results["views"] = views_stats(Path(a.views), a.frames)
     print(f"machine: {describe()}; {time.time() - t0:.0f} s")
@@ -205,14 +213,11 @@ def main(argv=None) -> int:
     if a.json:
         Path(a.json).write_text(json.dumps(results, indent=1))
     if a.pairs:
-        if not a.views:
-            ap.error("--pairs needs --views")
-        for spec in a.set:
-            name, _, path = spec.partition("=")
+        for name, root in sets.items():
             print(f"\nsurface pairs, {name} against the views:")
-            print(surface_pairs(Path(path), Path(a.views), a.frames))
+            print(surface_pairs(root, Path(a.views), a.frames))
     if a.picture:
-        print(f"picture: {picture({n: Path(p) for n, _, p in (x.partition('=') for x in a.set)}, Path(a.picture))}")
+        print(f"picture: {picture(sets, Path(a.picture))}")
     return 0
 
 

@@ -47,11 +47,8 @@ class Descriptor(nn.Module):
         self.feature_mean: np.ndarray | None = None
         if int(self.patch.get("size", -1)) != PATCH_SIZE:
             raise DescriptorError(f"patch size must be {PATCH_SIZE}, got {self.patch.get('size')}")
-        w = self.patch.get("colour_weight", 1.0)
-        if not isinstance(w, (int, float)) or not 0.0 < float(w) <= 1.0:
-            raise DescriptorError(f"patch colour_weight must be a number in (0, 1], got {w!r}")
         # the colour channels are multiplied by this before the network reads them (1 = as cut)
-        self.colour_weight = float(w)
+        self.colour_weight = check_colour_weight(self.patch.get("colour_weight", 1.0), "patch colour_weight")
 
     def weigh_colour(self, x):
         """(N, 4, 32, 32) float32 patches (numpy or torch) as the network reads them: the colour
@@ -113,31 +110,24 @@ class Descriptor(nn.Module):
         if isinstance(features, torch.Tensor):
             features = features.detach().cpu().numpy()
         z = check_shape("features", features, (None, self.feature_dim), np.float32)
-        y = self._batched(self.decode_features, z, PATCH_SHAPE, batch_size)
-        if self.colour_weight != 1.0:
-            y[:, :3] /= self.colour_weight
-        return y
+        return self._unweigh(self._batched(self.decode_features, z, PATCH_SHAPE, batch_size))
 
     def reconstruct(self, patches, batch_size: int = 512) -> np.ndarray:
         """patches: (N, 4, 32, 32) float32. Returns their reconstructions, same shape, float32 numpy,
         in the patches' own units (the colour weight undone)."""
         x = as_patches("patches", patches)
-        y = self._batched(self._weighted(self.forward), x, PATCH_SHAPE, batch_size)
-        if self.colour_weight != 1.0:
-            y[:, :3] /= self.colour_weight
-        return y
+        return self._unweigh(self._batched(self._weighted(self.forward), x, PATCH_SHAPE, batch_size))
 
     def _weighted(self, fn):
         """fn, reading its (B, 4, 32, 32) torch batch with the colour weighted (batch by batch: no
         copy of the whole input)."""
-        if self.colour_weight == 1.0:
-            return fn
-        w = self.colour_weight
+        return fn if self.colour_weight == 1.0 else (lambda xb: fn(self.weigh_colour(xb)))
 
-        def weighted(xb):
-            scale = torch.tensor([w, w, w, 1.0], dtype=xb.dtype, device=xb.device).view(1, 4, 1, 1)
-            return fn(xb * scale)
-        return weighted
+    def _unweigh(self, y: np.ndarray) -> np.ndarray:
+        """Decoded (N, 4, 32, 32) patches back in patch units (the colour weight undone, in place)."""
+        if self.colour_weight != 1.0:
+            y[:, :3] /= self.colour_weight
+        return y
 
     def _batched(self, fn, x: np.ndarray, out_shape: tuple, batch_size: int) -> np.ndarray:
         if int(batch_size) < 1:
@@ -150,6 +140,14 @@ class Descriptor(nn.Module):
                 xb = torch.from_numpy(np.ascontiguousarray(x[i:i + int(batch_size)])).to(dev)
                 out[i:i + len(xb)] = fn(xb).float().cpu().numpy()
         return out
+
+
+def check_colour_weight(w, name: str, error=DescriptorError) -> float:
+    """``w`` as a float in (0, 1] (the factor on a patch's colour channels), else ``error`` naming
+    ``name`` and the value."""
+    if not isinstance(w, (int, float)) or not 0.0 < float(w) <= 1.0:
+        raise error(f"{name} must be a number in (0, 1] (1 = colour as cut), got {w!r}")
+    return float(w)
 
 
 RANGE_TOLERANCE = 1e-3  # patches may overshoot [-1, 1] by this much (resampling round-off)

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from codebook.descriptor_base import check_colour_weight
 from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, read_descriptor_metadata,
                                   save_descriptor, save_safetensors_atomic)
 from codebook.patches import patch_params
@@ -97,9 +98,7 @@ def full_conf(conf: dict) -> dict:
         raise InputError(f"conf: warmup must be >= 0 and below iterations ({c['iterations']}), got {c['warmup']}")
     if float(c["clip_grad_norm"]) < 0:
         raise InputError(f"conf: clip_grad_norm must be >= 0 (0 = off), got {c['clip_grad_norm']}")
-    w = c["colour_weight"]
-    if not isinstance(w, (int, float)) or not 0 < float(w) <= 1:
-        raise InputError(f"conf: colour_weight must be a number in (0, 1] (1 = colour as cut), got {w!r}")
+    check_colour_weight(c["colour_weight"], "conf: colour_weight", InputError)
     j = c["colour_jitter"]
     if not (float(j["gain"]) >= 1 and float(j["saturation"]) >= 1 and 0 <= float(j["white_balance"]) <= 0.5):
         raise InputError(f"conf: colour_jitter needs gain >= 1, saturation >= 1 (1 = off) and white_balance "
@@ -256,12 +255,13 @@ _LUMA = np.array([0.299, 0.587, 0.114], np.float32).reshape(1, 3, 1, 1)
 def colour_jitter(x: np.ndarray, rng: np.random.Generator, jitter: dict | None) -> np.ndarray:
     """Per-patch colour changes of (N, 4, 32, 32) patches in [-1, 1] (see DEFAULTS, "colour_jitter"),
     on colour c = (x + 1) / 2 in [0, 1]: saturation about the luma (Rec. 601), then brightness gain
-    times white-balance gains, clipped to [0, 1]. Depth is untouched. Returns a copy; draws nothing
-    from ``rng`` when every change is off (so runs without jitter keep their random streams)."""
+    times white-balance gains, clipped to [0, 1]. Depth is untouched. Returns a copy, or ``x``
+    itself when every change is off, drawing nothing from ``rng`` then (so runs without jitter keep
+    their random streams and their one copy, :func:`add_noise`'s)."""
     j = dict(JITTER_OFF, **(jitter or {}))
-    y = x.copy()
     if j == JITTER_OFF:
-        return y
+        return x
+    y = x.copy()
     n = len(y)
     c = (y[:, :3] + 1.0) * 0.5
     if float(j["saturation"]) != 1.0:

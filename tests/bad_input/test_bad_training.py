@@ -149,3 +149,37 @@ def test_train_refuses_starting_weights_with_nan(tmp_path, capsys):
                                           "warmup=0", "batch_size=4", "feature_dim=32", f"init_weights={w}"],
               "codebook train", w, "NaN")
     assert_nothing_trusted(tmp_path, out)
+
+
+TRAIN_SETS = {   # conf values of the colour keys (issue 12) and of a zero-step run, with what the error names
+    "colour_weight_zero": (["colour_weight=0"], "colour_weight must be a number in (0, 1]"),
+    "colour_weight_above_one": (["colour_weight=1.5"], "colour_weight must be a number in (0, 1]"),
+    "colour_weight_string": (["colour_weight=half"], "colour_weight must be a number in (0, 1]"),
+    "jitter_gain_below_one": (['colour_jitter={"gain": 0.5}'], "colour_jitter needs gain >= 1"),
+    "jitter_white_balance_too_wide": (['colour_jitter={"white_balance": 0.8}'], "white_balance in [0, 0.5]"),
+    "jitter_unknown_key": (['colour_jitter={"hue": 0.1}'], "hue"),
+    "zero_steps_without_weights": (["iterations=0"], "0 only with init_weights"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(TRAIN_SETS))
+def test_train_refuses_colour_settings_out_of_range(case, tmp_path, capsys):
+    sets, words = TRAIN_SETS[case]
+    pool = _save(tmp_path / "ok.npy", _patches())
+    out = tmp_path / "run"
+    cli_error(capsys, codebook_cli.main, ["train", "--inputs", pool, "--out", out, "--set", "warmup=0",
+                                          "batch_size=4", *sets], "codebook train", words)
+    assert not out.exists()
+    assert_nothing_trusted(tmp_path, out)
+
+
+def test_starting_weights_with_a_bad_colour_weight_are_named(tmp_path, capsys):
+    m = make_descriptor("cae", 32)
+    m.patch = dict(m.patch, colour_weight=3.0)     # as a foreign or edited file would hold it
+    w = save_descriptor(m, tmp_path / "start.safetensors")
+    pool = _save(tmp_path / "ok.npy", _patches())
+    out = tmp_path / "run"
+    cli_error(capsys, codebook_cli.main, ["train", "--inputs", pool, "--out", out, "--set", "iterations=2",
+                                          "warmup=0", "batch_size=4", "feature_dim=32", f"init_weights={w}"],
+              "codebook train", w, "colour_weight must be a number in (0, 1]")
+    assert_nothing_trusted(tmp_path, out)
