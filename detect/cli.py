@@ -4,8 +4,9 @@
                  | --rgb PNG --depth PNG --K fx fy cx cy [--depth-scale S]) --out OUT
                  [--objects ID ...] [--protocol all|linemod] [--preset paper|default|fast]
                  [--device cpu|cuda] [--set KEY=VALUE ...] [--no-pictures] [--overwrite]
-    detect eval  --results OUT/results.csv --dataset DIR [--protocol linemod|instances]
-                 [--km 0.1] [--min-visib 0.1] [--top N] [--symmetric ID ...] [--json F]
+    detect eval  --results OUT/results.csv --dataset DIR [--protocol linemod|instances|bop]
+                 [--km 0.1] [--min-visib 0.1] [--top N] [--symmetric ID ...] [--targets F]
+                 [--json F] [--markdown F]
     detect demo  --out DIR [--frames N] [--level L] [--set KEY=VALUE ...] [--overwrite]
 
 Each subcommand only maps its flags onto a stage function (:mod:`detect.run`,
@@ -67,15 +68,19 @@ def _eval(argv, prog):
     ap = ArgumentParser(prog=prog, description=STAGES["eval"])
     ap.add_argument("--results", required=True)
     ap.add_argument("--dataset", required=True)
-    ap.add_argument("--protocol", choices=["linemod", "instances"], default="instances")
+    ap.add_argument("--protocol", choices=["linemod", "instances", "bop"], default="instances",
+                    help="bop: BOP 2019 average recall of VSD, MSSD and MSPD (needs the depth images)")
     ap.add_argument("--km", type=float, default=0.1)
     ap.add_argument("--min-visib", type=float, default=0.1)
     ap.add_argument("--top", type=int)
     ap.add_argument("--symmetric", type=int, nargs="*")
+    ap.add_argument("--targets", help="BOP 2019 targets JSON (test_targets_bop19.json), --protocol bop only")
     ap.add_argument("--json")
+    ap.add_argument("--markdown", help="write the table as Markdown to this file")
     a = ap.parse_args(argv)
     rep = evaluate.main(a.results, a.dataset, protocol=a.protocol, km=a.km, min_visib=a.min_visib, top=a.top,
-                        symmetric=a.symmetric, json_out=Path(a.json) if a.json else None)
+                        symmetric=a.symmetric, json_out=Path(a.json) if a.json else None,
+                        targets=a.targets, markdown_out=Path(a.markdown) if a.markdown else None)
     print(evaluate.table(rep))
 
 

@@ -11,6 +11,8 @@
   of their object with error below km d (km = 0.15 in the paper, 0.1 here by default); precision,
   recall and F1 per object and overall. Instances below ``min_visib`` are neither counted as
   misses nor allowed to make their matches false positives.
+* BOP 2019 protocol (``protocol='bop'``): average recall of VSD, MSSD and MSPD over their
+  thresholds, per object and overall (:mod:`detect.bop_score`, :mod:`detect.bop_metrics`).
 
 Conventions: mm; ``x_cam = R @ x_model + t``. Results rows are BOP 2019 CSV
 (``scene_id,im_id,obj_id,score,R,t,time``: R row-major, t mm).
@@ -220,14 +222,16 @@ def ground_truth(dataset) -> tuple[dict, dict, dict, set]:
 
 
 def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_visib: float = 0.1,
-         top: int | None = None, symmetric=None, json_out=None) -> dict:
-    """Score a results CSV against the dataset's ground truth; returns (and with ``json_out``
-    writes) the report. symmetric: obj_ids scored with ADI (default: models_info's symmetries)."""
-    import json
-
-    from gen.formats.fileio import atomic_write_bytes
-
+         top: int | None = None, symmetric=None, json_out=None, targets=None, markdown_out=None) -> dict:
+    """Score a results CSV against the dataset's ground truth; returns (and with ``json_out`` /
+    ``markdown_out`` writes) the report. symmetric: obj_ids scored with ADI (default: models_info's
+    symmetries). targets: a BOP 2019 targets JSON (``protocol='bop'`` only)."""
     rows = read_results(results)
+    if protocol == "bop":
+        from .bop_score import evaluate
+        return _write(evaluate(rows, dataset, results, targets, min_visib), json_out, markdown_out)
+    if targets is not None:
+        raise InputError(f"targets {targets}: a BOP 2019 targets file is read by protocol 'bop' only")
     gt, points, diameters, sym = ground_truth(dataset)
     sym = set(symmetric) if symmetric is not None else sym
     extra = sorted({(r["scene_id"], r["im_id"]) for r in rows} - set(gt))
@@ -240,17 +244,40 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
     elif protocol == "instances":
         rep = instances(rows, gt, points, diameters, sym, km, min_visib, top)
     else:
-        raise InputError(f"protocol {protocol!r}: expected 'linemod' or 'instances'")
+        raise InputError(f"protocol {protocol!r}: expected 'linemod', 'instances' or 'bop'")
     rep = {"protocol": protocol, "km": km, "min_visib": min_visib, "symmetric": sorted(sym), "frames": len(gt),
            "results": str(Path(results).resolve()), **rep}
     rep["per_object"] = {str(k): v for k, v in sorted(rep["per_object"].items())}
+    return _write(rep, json_out, markdown_out)
+
+
+def _write(rep: dict, json_out, markdown_out) -> dict:
+    import json
+
+    from gen.formats.fileio import atomic_write_bytes
+
     if json_out is not None:
         atomic_write_bytes(json_out, json.dumps(rep, indent=1).encode())
+    if markdown_out is not None:
+        atomic_write_bytes(markdown_out, markdown(rep).encode())
     return rep
+
+
+def markdown(rep: dict) -> str:
+    """The report as Markdown: the table's caption line, then its columns as a Markdown table."""
+    if rep["protocol"] == "bop":
+        from .bop_score import markdown as bop_markdown
+        return bop_markdown(rep)
+    cap, head, *body = table(rep).splitlines()
+    rows = [head.split(), ["---:"] * len(head.split())] + [b.split() for b in body]
+    return "\n".join([cap, ""] + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
 
 
 def table(rep: dict) -> str:
     """The report as a terminal table."""
+    if rep["protocol"] == "bop":
+        from .bop_score import table as bop_table
+        return bop_table(rep)
     lines = [f"{rep['protocol']} protocol, {rep['frames']} frames, km = {rep['km']}"
              + (f", ADI for {rep['symmetric']}" if rep["symmetric"] else "")]
     if rep["protocol"] == "linemod":
