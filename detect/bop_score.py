@@ -223,13 +223,14 @@ def _summary(tp: dict, n: int) -> dict:
             "recall": {k: np.round(v, 6).tolist() for k, v in rec.items()}}
 
 
-def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: float = MIN_VISIB) -> dict:
+def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: float = MIN_VISIB,
+             select=None) -> dict:
     """The BOP 2019 report of result rows (:func:`detect.eval.read_results`) on ``dataset``.
 
     targets: a ``test_targets_bop19.json`` path (only its image / object pairs, inst_count
-    instances each), or None: every instance with visib_fract >= ``min_visib`` of the frames the run
-    evaluated (:func:`detect.eval.evaluated_frames` with ``results``, the CSV path; without it
-    every frame). Returns {'protocol': 'bop', 'frames', 'targets', 'estimates', 'AR_VSD', 'AR_MSSD',
+    instances each), or None: every instance with visib_fract >= ``min_visib`` of the frames
+    ``select(gt)`` keeps ({(scene_id, im_id): instances} -> the same, narrowed; e.g. the frames the
+    run evaluated, :func:`detect.eval.evaluated_frames`), every frame without it. Returns {'protocol': 'bop', 'frames', 'targets', 'estimates', 'AR_VSD', 'AR_MSSD',
     'AR_MSPD', 'AR', 'recall': {'vsd' (taus x thresholds), 'mssd', 'mspd'}, 'per_object':
     {obj_id str: the same per object}, 'settings', 'targets_file', 'models', 'results'}."""
     ds = load_dataset(dataset)
@@ -250,8 +251,7 @@ def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: f
                 raise InputError(f"{targets}: scene {s} image {im} has no ground-truth instance of object "
                                  f"{absent[0]}; use the targets file of this dataset")
     else:
-        from .eval import evaluated_frames
-        tg = default_targets(evaluated_frames(results, rows, gt) if results is not None else gt, min_visib)
+        tg = default_targets(select(gt) if select is not None else gt, min_visib)
     models = load_models(ds, {o for c in tg.values() for o in c})
     by: dict = {}
     for r in rows:

@@ -229,7 +229,8 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
     rows = read_results(results)
     if protocol == "bop":
         from .bop_score import evaluate
-        return _write(evaluate(rows, dataset, results, targets, min_visib), json_out, markdown_out)
+        rep = evaluate(rows, dataset, results, targets, min_visib, select=lambda gt: evaluated_frames(results, rows, gt))
+        return _write(rep, json_out, markdown_out)
     if targets is not None:
         raise InputError(f"targets {targets}: a BOP 2019 targets file is read by protocol 'bop' only")
     gt, points, diameters, sym = ground_truth(dataset)
