@@ -84,14 +84,14 @@ def cmd_demo(a):
 
 def cmd_scenes(a):
     from . import scenes
-    _paths(a, "models", "out")
+    _paths(a, "models", "out", "distractor_models")
     overrides, mode = presets.scene_overrides(a)
     conf = scenes.resolve(**overrides)
     if a.models:
         models = presets.scene_models(a.models, a.ids)
     else:
         models = scenes.builtin_models()
-    d = scenes.main(conf, models, a.out, mode=mode, blender=a.blender)
+    d = scenes.main(conf, models, a.out, mode=mode, blender=a.blender, distractors=a.distractor_models or ())
     print(f"scene written to {d}")
 
 

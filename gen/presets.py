@@ -167,12 +167,33 @@ def check_scenes(c: dict) -> dict:
         _refuse("layout.min_visib", lay["min_visib"], "a visible fraction in [0, 1]")
     if not _number(lay["area"]) or lay["area"] <= 0:
         _refuse("layout.area", lay["area"], "a table side in mm > 0")
+    _check_domain(c["domain"])
     for k, lo in (("distance", 0.0), ("elevation", -90.0)):
         v = lay[k]
         if not (isinstance(v, list) and len(v) == 2 and all(_number(x) for x in v) and lo < v[0] <= v[1]
                 and (k != "elevation" or v[1] <= 90)):
             _refuse(f"layout.{k}", v, f"[low, high] with {lo:g} < low <= high" + (" <= 90 degrees" if k == "elevation" else " mm"))
     return c
+
+
+def _check_domain(d: dict):
+    if not isinstance(d["enabled"], bool):
+        _refuse("domain.enabled", d["enabled"], "true or false")
+    for k, lo, hi, whole in (("distractors", 0, 200, True), ("walls", 0, 4, True), ("markers", 0, 50, True),
+                             ("wall_distance", 100.0, 1e5, False), ("marker_size", 1.0, 1e4, False),
+                             ("exposure", -8.0, 8.0, False), ("saturation", 0.0, 4.0, False),
+                             ("contrast", 0.0, 4.0, False)):
+        v = d[k]
+        ok = isinstance(v, list) and len(v) == 2 and all((_integer if whole else _number)(x) for x in v)
+        if not ok or not lo <= v[0] <= v[1] <= hi:
+            _refuse(f"domain.{k}", v, f"[low, high] with {lo:g} <= low <= high <= {hi:g}"
+                    + (", whole numbers" if whole else ""))
+    if not _number(d["mesh_share"]) or not 0 <= d["mesh_share"] <= 1:
+        _refuse("domain.mesh_share", d["mesh_share"], "a share in [0, 1]")
+    if not _number(d["max_cover"]) or not 0 <= d["max_cover"] <= 1:
+        _refuse("domain.max_cover", d["max_cover"], "a fraction of a target's disc in [0, 1]")
+    if not _number(d["spread"]) or d["spread"] < 1:
+        _refuse("domain.spread", d["spread"], "a factor >= 1 of layout.area")
 
 
 def K_from_flags(fx_fy_cx_cy):
@@ -211,6 +232,10 @@ def add_scene_flags(ap):
     ap.add_argument("--height", type=int)
     ap.add_argument("--K", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"))
     ap.add_argument("--no-sensor", action="store_true", help="write clean depth and colour")
+    ap.add_argument("--randomise", action="store_true", help="domain randomisation: walls, markers, 10-30 "
+                    "distractors, varied exposure (gen.presets.DOMAIN)")
+    ap.add_argument("--distractor-models", nargs="+", metavar="MESH",
+                    help="unannotated meshes placed as distractors by --randomise")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--overwrite", action="store_true")
     g.add_argument("--append", action="store_true", help="add --frames frames after the existing ones")
@@ -233,7 +258,8 @@ def scene_overrides(a) -> tuple[dict, str]:
     flags left out are left out (None)."""
     given = {"preset": a.preset, "frames": a.frames, "scene_id": a.scene_id, "seed": a.seed,
              "samples": a.samples, "width": a.width, "height": a.height, "K": K_from_flags(a.K),
-             "sensor": False if a.no_sensor else None}
+             "sensor": False if a.no_sensor else None,
+             "domain": {"enabled": True} if getattr(a, "randomise", False) else None}
     mode = "overwrite" if a.overwrite else "append" if a.append else "resume" if a.resume else "new"
     return {k: v for k, v in given.items() if v is not None}, mode
 
@@ -251,9 +277,28 @@ LAYOUT_OCCLUSION = {
     "area": 320.0,            # side of the square the objects are placed in, mm
 }
 
+# Domain randomisation (gen/domain.py), off unless ``--randomise``: makes a generated frame look
+# like the real LineMOD ones (dense desk clutter, walls, printed markers, bright and varied light).
+# Ranges [low, high] are sampled uniformly per frame.
+DOMAIN = {
+    "enabled": False,
+    "distractors": [10, 30],  # extra unannotated objects per frame: distractor meshes and textured primitives
+    "mesh_share": 0.6,        # share of them taken from --distractor-models (when given), the rest primitives
+    "spread": 2.2,            # they stand in a disc of this times layout.area around the targets' centre
+    "max_cover": 0.25,        # one left out when, nearer than a target, it would cover more of its disc
+    "walls": [1, 2],          # vertical backdrop walls behind the table, procedural textures
+    "wall_distance": [350.0, 1200.0],  # mm from the look-at point to a wall, away from the camera
+    "markers": [2, 8],        # printed binary square markers lying on the table
+    "marker_size": [40.0, 110.0],      # mm, side
+    "exposure": [0.5, 1.8],   # stops: linear colour times 2**exposure before the sensor
+    "saturation": [1.0, 1.5], # gain of the colour's saturation (about its luma) before the sensor
+    "contrast": [1.2, 2.0],   # gain of the sRGB colour's distance from the frame's mean luma (a camera's tone curve)
+}
+
 RENDER_SCENES = {
     "preset": "occlusion",    # the name of the preset these values came from (recorded, not read)
     "layout": LAYOUT_OCCLUSION,
+    "domain": DOMAIN,
     "frames": 10,             # frames per scene
     "scene_id": 0,
     "seed": 0,                # frame i uses numpy.random.default_rng([seed, scene_id, i])

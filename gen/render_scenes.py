@@ -4,14 +4,17 @@ Usage (Blender's own Python, e.g. Debian's Blender 3.4)::
 
     blender -b --factory-startup --python-exit-code 1 -P gen/render_scenes.py -- \\
         --models obj_000001.ply obj_000005.ply --ids 1 5 --out DATASET [--preset occlusion] \\
-        [--frames 10] [--scene-id 0] [--seed 0] [--no-sensor] [--overwrite | --append]
+        [--frames 10] [--scene-id 0] [--seed 0] [--no-sensor] [--overwrite | --append] \\
+        [--randomise [--distractor-models MESH ...]]
 
 or with the ``bpy`` wheel: ``python gen/render_scenes.py -- ...``. The host launcher is
 ``gen render-scenes``. Writes a BOP dataset: ``DATASET/camera.json``,
 ``DATASET/models/models_info.json`` and the scene folder ``DATASET/test/<scene_id:06d>/``
 (``rgb/``, ``depth/``, ``mask/``, ``mask_visib/``, ``xyz/``, ``scene_gt.json``,
 ``scene_camera.json``, ``scene_gt_info.json``, and ``scene_meta.json`` with the resolved
-configuration, the sensor parameters and each frame's layout). Frame i is drawn from
+configuration, the sensor parameters and each frame's layout). ``--randomise`` adds the domain
+randomisation of :mod:`gen.domain` (walls, markers, 10-30 distractors, exposure, saturation and
+contrast per frame). Frame i is drawn from
 ``numpy.random.default_rng([seed, scene_id, i])``: reproducible, and resumable frame by frame.
 """
 from __future__ import annotations
@@ -29,7 +32,7 @@ runpy.run_path(str(Path(__file__).resolve().parents[1] / "gen" / "bootstrap.py")
 
 import numpy as np  # noqa: E402
 
-from gen import conventions, presets, scene_layout  # noqa: E402
+from gen import conventions, domain, presets, scene_layout  # noqa: E402
 from gen.formats.bop import models_info_entry  # noqa: E402
 from gen.formats.exr import read_exr  # noqa: E402
 from gen.command import ArgumentParser, run  # noqa: E402
@@ -56,11 +59,12 @@ def _find(ch, suffix):
     return np.asarray(ch[hits[0]], np.float32)
 
 
-def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path) -> dict:
+def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path, extra_meshes=None) -> dict:
     """Build frame ``spec`` in Blender and render it. Returns clean arrays:
     rgb (H, W, 3) float32 sRGB, depth (H, W) float32 mm (0 = nothing), xyz (H, W, 3) float32 mm
     (NaN off targets), inst (H, W) int32 (gt index + 1, 0 = none), full_masks [(mask, offset)],
     timing {pass: seconds}, silhouette_fixups_px (frame pixels added to the full masks, see below)."""
+    from gen.blender import backdrop
     K = np.asarray(conf["K"], np.float64)
     W, H = conf["width"], conf["height"]
     keep = {"camera", "camera_space"}
@@ -76,15 +80,36 @@ def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path) -> dict:
         tt.add_object(f"distractor_{j}", meshes[d["obj_id"]], space, R, tt_)
     for j, c in enumerate(spec["clutter"]):
         v, f = scene_layout.clutter_mesh(c["kind"], np.asarray(c["size"]))
-        me = bs.make_mesh(f"clutter_{j}", v, f, None, tt.lit_material(f"clutter_{j}", c["color"],
-                                                                       float(rng.uniform(0.3, 0.9))))
+        mat = (backdrop.textured_material(f"clutter_{j}", c["texture"]) if "texture" in c
+               else tt.lit_material(f"clutter_{j}", c["color"], float(rng.uniform(0.3, 0.9))))
+        me = bs.make_mesh(f"clutter_{j}", v, f, None, mat)
         me["patchvote_frame"] = True
         R, tt_ = m2c(spec, c["R_m2w"], c["t_m2w"])
         tt.add_object(f"clutter_{j}", me, space, R, tt_)
+    dom = spec.get("domain")
+    for j, e in enumerate(spec.get("extras", [])):
+        R, tt_ = m2c(spec, e["R_m2w"], e["t_m2w"])
+        obj = tt.add_object(f"extra_{j}", extra_meshes[e["name"]], space, R, tt_)
+        if extra_meshes[e["name"]].color_attributes.get("Col") is None:  # a mesh without colours: a texture
+            obj.material_slots[0].link = "OBJECT"
+            obj.material_slots[0].material = backdrop.textured_material(f"extra_{j}", e["texture"])
     tv = np.array([[-3000, -3000, 0], [3000, -3000, 0], [3000, 3000, 0], [-3000, 3000, 0]], np.float64)
-    me = bs.make_mesh("table", tv, np.array([[0, 1, 2], [0, 2, 3]]), None, tt.table_material(rng))
+    table = tt.table_material(rng) if dom is None else backdrop.textured_material("table", dom["table_texture"])
+    me = bs.make_mesh("table", tv, backdrop.quad_faces(), None, table)
     me["patchvote_frame"] = True
     tt.add_object("table", me, space, spec["R_w2c"], spec["t_w2c"])
+    for j, w in enumerate(dom["walls"] if dom else []):
+        me = bs.make_mesh(f"wall_{j}", np.asarray(w["quad"]), backdrop.quad_faces(), None,
+                          backdrop.textured_material(f"wall_{j}", w["texture"]))
+        me["patchvote_frame"] = True
+        tt.add_object(f"wall_{j}", me, space, spec["R_w2c"], spec["t_w2c"])
+    for j, mk in enumerate(dom["markers"] if dom else []):
+        v, f, col = domain.marker_mesh(np.random.default_rng(mk["seed"]), mk["side"])
+        me = bs.make_mesh(f"marker_{j}", v, f, conventions.srgb_to_linear(col), tt.lit_material(f"marker_{j}"))
+        me["patchvote_frame"] = True
+        R_m, t_m = conventions.rot_z(mk["yaw"]), np.array([mk["xy"][0], mk["xy"][1], domain.MARKER_LIFT_MM])
+        R, tt_ = m2c(spec, R_m, t_m)
+        tt.add_object(f"marker_{j}", me, space, R, tt_)
     for L in spec["lights"]:
         tt.add_light(L, space, spec["R_w2c"], spec["t_w2c"], 1.0e6 * float(conf["light_scale"]))
     raw = str(tmp / "raw.exr")
@@ -143,18 +168,23 @@ def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path) -> dict:
     tt.set_pass(scene, "color", conf["samples"], conf["filter_width"], conf["bounces"])
     ch = _render_raw(bs, scene, raw, None, (W, H))
     rgb = np.stack([_find(ch, f".Combined.{c}") for c in "RGB"], -1)
+    if dom:
+        rgb = domain.photometric(rgb, dom["exposure"], dom["saturation"])
     rgb = conventions.linear_to_srgb(rgb)
+    if dom:
+        rgb = domain.tone(rgb, dom["contrast"])
     timing["color"] = time.time() - t0
     return {"timing": timing, "silhouette_fixups_px": fixed, "rgb": rgb, "depth": depth, "xyz": xyz,
             "inst": inst, "full_masks": full}
 
 
-def main(conf: dict, model_paths: dict, output, mode: str = "new", log=None) -> Path:
+def main(conf: dict, model_paths: dict, output, mode: str = "new", log=None, distractors=()) -> Path:
     """Render ``conf['frames']`` frames of scene ``conf['scene_id']`` into the BOP dataset ``output``.
 
     model_paths: {obj_id: PLY or prepared .npz}. mode: 'new' (refuse an existing scene),
     'overwrite', 'append' (add frames after the existing ones) or 'resume' (finish an interrupted
-    run of the same configuration). The dataset root is locked for the run
+    run of the same configuration). distractors: PLY or .npz meshes the domain randomisation places
+    unannotated (keyed by file stem). The dataset root is locked for the run
     (:mod:`gen.formats.lock`). Returns the scene folder.
     """
     log = sys.stderr if log is None else log
@@ -163,11 +193,15 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=None) -> 
         raise InputError("no models given")
     model_paths = {k: Path(p).resolve() for k, p in model_paths.items()}
     ensure_writable_dir(output)
+    distractors = [Path(p).resolve() for p in distractors]
+    if distractors and not conf["domain"]["enabled"]:
+        raise InputError("--distractor-models: distractor meshes are placed by the domain randomisation only; "
+                         "add --randomise")
     with output_lock(output, "render_scenes.py", log=log):
-        return _render(conf, model_paths, output, mode, log)
+        return _render(conf, model_paths, output, mode, log, distractors)
 
 
-def _render(conf: dict, model_paths: dict, output: Path, mode: str, log) -> Path:
+def _render(conf: dict, model_paths: dict, output: Path, mode: str, log, distractors: list) -> Path:
     from gen.blender import scene as bs
     from gen.blender import tabletop as tt
     from gen import sensor
@@ -175,6 +209,10 @@ def _render(conf: dict, model_paths: dict, output: Path, mode: str, log) -> Path
     from gen.formats import bopwrite
 
     models = {int(k): load_model(p) for k, p in model_paths.items()}
+    extra = {p.stem: load_model(p) for p in distractors}
+    if len(extra) != len(distractors):
+        raise InputError(f"--distractor-models: two files share a name ({[p.name for p in distractors]}); "
+                         f"give each distractor mesh its own file name")
     K = conventions.check_intrinsics(conf["K"], conf["width"], conf["height"])
     W, H = int(conf["width"]), int(conf["height"])
     scene_dir = output / "test" / f"{int(conf['scene_id']):06d}"
@@ -183,8 +221,8 @@ def _render(conf: dict, model_paths: dict, output: Path, mode: str, log) -> Path
     if mode == "resume":
         if old_meta is None:
             mode = "new"
-        elif {k: v for k, v in old_meta.get("config", {}).items() if k != "frames"} != \
-                {k: v for k, v in json.loads(json.dumps(conf)).items() if k != "frames"}:
+        elif {k: v for k, v in {"domain": presets.DOMAIN, **old_meta.get("config", {})}.items() if k != "frames"} != \
+                {k: v for k, v in json.loads(json.dumps(conf)).items() if k != "frames"}:  # scenes older than gen.domain: off
             raise FileExistsError(f"{scene_dir}: cannot resume, it was rendered with another configuration; "
                                   f"pass --overwrite or --append")
     wmode = "append" if mode in ("append", "resume") else mode
@@ -222,6 +260,13 @@ def _render(conf: dict, model_paths: dict, output: Path, mode: str, log) -> Path
         col = None if m["colors"] is None else conventions.srgb_to_linear(m["colors"])
         meshes[oid] = bs.make_mesh(f"obj_{oid:06d}", m["vertices"], m["faces"], col, mat)
         meshes[oid].use_fake_user = True
+    extra_meshes = {}
+    for name, m in extra.items():
+        mat = tt.lit_material(f"extra_{name}", None if m["colors"] is not None else (0.35, 0.35, 0.35))
+        mat.use_fake_user = True
+        col = None if m["colors"] is None else conventions.srgb_to_linear(m["colors"])
+        extra_meshes[name] = bs.make_mesh(f"extra_{name}", m["vertices"], m["faces"], col, mat)
+        extra_meshes[name].use_fake_user = True
     for d in output.glob(".tmp-scene-*"):  # left by a killed run (we hold the lock)
         shutil.rmtree(d, ignore_errors=True)
     tmp = output / f".tmp-scene-{os.getpid()}"
@@ -230,8 +275,8 @@ def _render(conf: dict, model_paths: dict, output: Path, mode: str, log) -> Path
     try:
         for n, i in enumerate(todo, 1):
             for attempt in range(3):
-                spec = frame_spec(conf, models, i, attempt)
-                out = render_frame(bs, tt, scene, conf, models, meshes, spec, tmp)
+                spec = frame_spec(conf, models, i, attempt, extra)
+                out = render_frame(bs, tt, scene, conf, models, meshes, spec, tmp, extra_meshes)
                 vis = [float((out["inst"] == j + 1).sum()) / max(1.0, float(m.sum()))
                        for j, (m, _) in enumerate(out["full_masks"])]
                 if min(vis) >= 0.5 * spec["min_visib"]:
@@ -256,6 +301,10 @@ def _render(conf: dict, model_paths: dict, output: Path, mode: str, log) -> Path
                 "targets": [t["obj_id"] for t in spec["targets"]],
                 "distractors": [d["obj_id"] for d in spec["distractors"]],
                 "clutter": [c["kind"] for c in spec["clutter"]], "lights": spec["lights"],
+                **({"extras": [e["name"] for e in spec["extras"]], "walls": len(spec["domain"]["walls"]),
+                    "markers": len(spec["domain"]["markers"]), "exposure": spec["domain"]["exposure"],
+                    "saturation": spec["domain"]["saturation"],
+                    "contrast": spec["domain"]["contrast"]} if spec["domain"] else {}),
                 "layout_tries": spec["tries"], "attempt": attempt, "seconds": out["timing"],
                 "silhouette_fixups_px": out["silhouette_fixups_px"]}
             im = writer.add_frame(rgb, depth, objs, out["inst"], out["xyz"], spec["R_w2c"], spec["t_w2c"])
@@ -288,7 +337,7 @@ def _cli(argv) -> None:
     given = json.loads(a.config_json) if a.config_json else {}
     given.update(flags)
     conf = presets.resolve_scenes(**given)
-    main(conf, models, a.out, a.mode or flag_mode)
+    main(conf, models, a.out, a.mode or flag_mode, distractors=a.distractor_models or ())
 
 
 if __name__ == "__main__":

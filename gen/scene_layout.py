@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from . import domain
 from .conventions import rot_z
 from .errors import PatchvoteError
 from .viewsampling import look_at
@@ -66,6 +67,36 @@ def place(footprints: list[tuple[float, float, np.ndarray]], area: float, rng: n
     return out
 
 
+def _upright_pose(p: np.ndarray, zmin: float, c: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pose standing a footprint's xy centre ``c`` at ``p`` (2,) mm on the table, turned by ``yaw``."""
+    R = rot_z(yaw)
+    return R, np.array([p[0], p[1], -zmin]) - R @ np.array([c[0], c[1], 0.0])
+
+
+def scatter(footprints: list, radius: float, rng: np.random.Generator, placed: list, gap: float = 3.0,
+            batch: int = 256, rounds: int = 3) -> list:
+    """Scatter more upright objects over a disc of ``radius`` mm (uniform over its area), clear of
+    each other and of ``placed`` [((2,) xy mm, footprint radius mm)]. Each object tries ``rounds``
+    batches of ``batch`` random spots at once and is left out (None) when none is free: these are
+    the domain randomisation's optional distractors. Returns [(R_m2w, t_m2w) or None], in order."""
+    xy = np.array([q for q, _ in placed], np.float64).reshape(-1, 2)
+    rad = np.array([rq for _, rq in placed], np.float64)
+    out = []
+    for r, zmin, c in footprints:
+        pose = None
+        for _ in range(rounds):
+            a, u = rng.uniform(0, 2 * np.pi, batch), radius * np.sqrt(rng.uniform(0, 1, batch))
+            cand = np.column_stack([u * np.cos(a), u * np.sin(a)])
+            free = (np.linalg.norm(cand[:, None] - xy[None], axis=2) > rad[None] + r + gap).all(1)
+            if free.any():
+                p = cand[int(np.argmax(free))]
+                pose = _upright_pose(p, zmin, c, float(rng.uniform(0, 2 * np.pi)))
+                xy, rad = np.vstack([xy, p]), np.append(rad, r)
+                break
+        out.append(pose)
+    return out
+
+
 def sample_camera(centre: np.ndarray, rng: np.random.Generator, distance=(500.0, 1500.0),
                   elevation=(20.0, 70.0), roll_deg: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
     """A camera at a random distance (mm) and elevation (degrees above the table) looking at
@@ -100,7 +131,27 @@ def visibility_estimate(spheres_cam: np.ndarray, K: np.ndarray, width: int, heig
         total[i] = max(1.0, math.pi * (rad / s) ** 2)
         owner[disc] = i
     vis = np.bincount(owner[owner >= 0].ravel(), minlength=len(spheres_cam)).astype(float)
-    return np.clip(vis / total, 0.0, 1.0)
+    return np.clip(np.divide(vis, total, out=np.zeros_like(vis), where=total > 0), 0.0, 1.0)
+
+
+def disc_cover(front: np.ndarray, back: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """How much of each ``back`` object's projected disc each ``front`` object's disc covers, where
+    the front one is nearer. front (F, 4), back (B, 4): bounding spheres, centre xyz (camera frame,
+    mm) and radius (mm), drawn as in :func:`visibility_estimate`. Returns (F, B) float in [0, 1]."""
+    def disc(s):
+        z = np.maximum(s[:, 2], 1e-6)
+        return s[:, 0] / z * K[0, 0] + K[0, 2], s[:, 1] / z * K[1, 1] + K[1, 2], K[0, 0] * s[:, 3] / z * 0.75
+    uf, vf, rf = disc(front)
+    ub, vb, rb = disc(back)
+    d = np.hypot(uf[:, None] - ub[None], vf[:, None] - vb[None])
+    r1, r2 = rf[:, None] + 0 * d, rb[None] + 0 * d
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a1 = np.arccos(np.clip((d ** 2 + r1 ** 2 - r2 ** 2) / (2 * d * r1), -1, 1))
+        a2 = np.arccos(np.clip((d ** 2 + r2 ** 2 - r1 ** 2) / (2 * d * r2), -1, 1))
+        lens = r1 ** 2 * (a1 - np.sin(2 * a1) / 2) + r2 ** 2 * (a2 - np.sin(2 * a2) / 2)
+    inter = np.where(d >= r1 + r2, 0.0, np.where(d <= np.abs(r1 - r2), np.pi * np.minimum(r1, r2) ** 2, lens))
+    nearer = front[:, 2][:, None] < back[:, 2][None]
+    return np.where(nearer & (front[:, 2][:, None] > 0), np.clip(inter / (np.pi * r2 ** 2), 0, 1), 0.0)
 
 
 def sample_lights(rng: np.random.Generator, centre: np.ndarray) -> list[dict]:
@@ -155,12 +206,15 @@ def clutter_mesh(kind: str, size: np.ndarray, sections: int = 24) -> tuple[np.nd
 CLUTTER_KINDS = ("box", "cylinder", "sphere")
 
 
-def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0) -> dict:
+def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict | None = None) -> dict:
     """Choose and place the objects, the camera and the lights of frame ``i`` (no bpy).
 
-    models: {obj_id: {'vertices': (N, 3) mm, ...}}. Returns a dict with 'targets' (list of
-    {obj_id, R_m2w, t_m2w}), 'distractors' (same, not annotated), 'clutter' (list of {kind,
-    size (3,), color, R_m2w, t_m2w}), 'R_w2c', 't_w2c', 'lights', 'table_seed', 'tries'.
+    models: {obj_id: {'vertices': (N, 3) mm, ...}}; extra: {name: same} distractor meshes for the
+    domain randomisation. Returns a dict with 'targets' (list of {obj_id, R_m2w, t_m2w}),
+    'distractors' (same, not annotated), 'clutter' (list of {kind, size (3,), color, R_m2w, t_m2w},
+    with a 'texture' for the randomisation's), 'extras' (list of {name, R_m2w, t_m2w, texture: used
+    when the mesh has no colours}), 'domain'
+    (:func:`gen.domain.sample`, or None), 'R_w2c', 't_w2c', 'lights', 'table_seed', 'tries'.
     """
     lay = conf["layout"]
     rng = np.random.default_rng([int(conf["seed"]), int(conf["scene_id"]), int(i), int(attempt)])
@@ -180,32 +234,67 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0) -> dict:
         if kind == "sphere":
             size[:] = size[0]
         clutter.append({"kind": kind, "size": size.tolist(), "color": rng.uniform(0.05, 0.9, 3).tolist()})
+    dom = conf.get("domain", {}).get("enabled", False)
+    rng_d = domain.rng_for(conf, i, attempt) if dom else None
+    extra = extra or {}
+    extra_names, extra_tex = [], []
+    if dom:
+        n_mesh, n_prim = domain.distractor_count(conf, rng_d, len(extra))
+        names = sorted(extra)
+        extra_names = [names[int(k)] for k in rng_d.integers(0, len(names), n_mesh)] if n_mesh else []
+        extra_tex = [domain.texture(rng_d) for _ in extra_names]  # for meshes without colours
+        for _ in range(n_prim):
+            kind = CLUTTER_KINDS[int(rng_d.integers(len(CLUTTER_KINDS)))]
+            size = rng_d.uniform(15, 120, 3)
+            if kind == "sphere":
+                size[:] = size[0]
+            clutter.append({"kind": kind, "size": size.tolist(), "color": [0.5, 0.5, 0.5],
+                            "texture": domain.texture(rng_d)})
     feet = [upright_footprint(models[o]["vertices"]) for o in target_list + distract]
-    for c in clutter:
-        v, _ = clutter_mesh(c["kind"], np.asarray(c["size"]))
-        feet.append(upright_footprint(v))
+    feet += [upright_footprint(extra[n]["vertices"]) for n in extra_names]
+    clutter_v = [clutter_mesh(c["kind"], np.asarray(c["size"]))[0] for c in clutter]
+    feet += [upright_footprint(v) for v in clutter_v]
+    n_e = len(extra_names)
+    n_base = len(target_list) + len(distract)
+    n_own = n_base + int(lay["clutter"])  # placed by place(); the randomisation's are scattered after
     why = ""
     vis = np.zeros(len(target_list))
     for tries in range(1, int(conf["retries"]) + 1):
         try:
-            poses = place(feet, float(lay["area"]), rng)
+            own = n_base, n_base + n_e, n_base + n_e + int(lay["clutter"])  # targets+distractors | extras | clutter
+            poses = place(feet[:own[0]] + feet[own[1]:own[2]], float(lay["area"]), rng)
         except LayoutError as exc:
             why = str(exc)
             continue
+        if dom:
+            spots = [(R @ np.r_[f[2], 0.0] + t)[:2] for (R, t), f in zip(poses, feet[:own[0]] + feet[own[1]:own[2]])]
+            more = scatter(feet[own[0]:own[1]] + feet[own[2]:], float(lay["area"]) * float(conf["domain"]["spread"]),
+                           rng_d, list(zip(spots, [f[0] for f in feet[:own[0]] + feet[own[1]:own[2]]])))
+            poses = poses[:own[0]] + more[:n_e] + poses[own[0]:] + more[n_e:]
         tpos = np.array([p[1] for p in poses[:len(target_list)]])
         centre = tpos.mean(0) * [1, 1, 0] + [0, 0, 40.0] + rng.normal(0, 20, 3) * [1, 1, 0]
         R_w2c, t_w2c = sample_camera(centre, rng, lay["distance"], lay["elevation"])
         sph = []
-        for (R, t), o in zip(poses, target_list + distract + [None] * len(clutter)):
-            v = models[o]["vertices"] if o is not None else None
+        shapes = ([models[o]["vertices"] for o in target_list + distract] + [extra[n]["vertices"] for n in extra_names]
+                  + [v if "texture" in c else None for c, v in zip(clutter, clutter_v)])
+        for pose, v in zip(poses, shapes):
+            if pose is None:  # a randomisation distractor with no free spot
+                sph.append(np.r_[0.0, 0.0, -1.0, 1.0])
+                continue
+            R, t = pose
             if v is not None:
                 c = (v.min(0) + v.max(0)) / 2
                 r = float(np.linalg.norm(np.ptp(v, axis=0)) / 2)
-            else:
+            else:  # the layout's own clutter: a fixed 40 mm sphere, as the frames made before gen.domain
                 c, r = np.zeros(3), 40.0
             cw = R @ c + t
             sph.append(np.r_[R_w2c @ cw + t_w2c, r])
         sph = np.array(sph)
+        if dom:  # a randomisation distractor may hide a little of a target, not most of it
+            extra_idx = np.r_[n_base:n_base + n_e, n_base + n_e + int(lay["clutter"]):len(poses)].astype(int)
+            cover = disc_cover(sph[extra_idx], sph[:len(target_list)], K).max(1, initial=0.0)
+            for k in extra_idx[cover > float(conf["domain"]["max_cover"])]:
+                poses[k], sph[k] = None, [0.0, 0.0, -1.0, 1.0]
         vis = visibility_estimate(sph, K, conf["width"], conf["height"])[:len(target_list)]
         uv = sph[:len(target_list), :2] / sph[:len(target_list), 2:3] * [K[0, 0], K[1, 1]] + K[:2, 2]
         inside = ((uv > 0) & (uv < [conf["width"], conf["height"]])).all(1)
@@ -219,10 +308,14 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0) -> dict:
             f"below the visible fraction {lay['min_visib']} (estimated {np.round(vis, 2).tolist()}); "
             f"use fewer instances, a lower min_visib or a larger area")
     n1 = len(target_list)
+    eye = -R_w2c.T @ t_w2c
     out = {"targets": [{"obj_id": int(o), "R_m2w": p[0], "t_m2w": p[1]} for o, p in zip(target_list, poses[:n1])],
            "distractors": [{"obj_id": int(o), "R_m2w": p[0], "t_m2w": p[1]}
                            for o, p in zip(distract, poses[n1:n1 + n_d])],
-           "clutter": [dict(c, R_m2w=p[0], t_m2w=p[1]) for c, p in zip(clutter, poses[n1 + n_d:])],
+           "extras": [{"name": n, "R_m2w": p[0], "t_m2w": p[1], "texture": tx}
+                      for n, p, tx in zip(extra_names, poses[n_base:n_base + n_e], extra_tex) if p is not None],
+           "clutter": [dict(c, R_m2w=p[0], t_m2w=p[1]) for c, p in zip(clutter, poses[n_base + n_e:]) if p is not None],
+           "domain": domain.sample(conf, rng_d, centre, eye) if dom else None,
            "R_w2c": R_w2c, "t_w2c": t_w2c, "lights": sample_lights(rng, centre),
            "table_seed": int(rng.integers(2**31)), "sensor_seed": int(rng.integers(2**31)), "tries": tries,
            "min_visib": float(lay["min_visib"])}

@@ -71,11 +71,13 @@ def prepare_models(models: dict, root: Path, log=None) -> dict:
     return npz
 
 
-def main(conf: dict, models: dict, output, mode: str = "new", blender: str | None = None, log=None) -> Path:
+def main(conf: dict, models: dict, output, mode: str = "new", blender: str | None = None, log=None,
+         distractors=()) -> Path:
     """Render one scene of ``conf['frames']`` frames. mode: 'new' (refuse an existing scene),
-    'overwrite', 'append' (add frames) or 'resume' (finish an interrupted run). Paths are resolved
-    against the working folder; the dataset root is locked for the run (:mod:`gen.formats.lock`).
-    Returns the scene folder."""
+    'overwrite', 'append' (add frames) or 'resume' (finish an interrupted run). distractors: mesh
+    files the domain randomisation (``conf['domain']``) places unannotated, e.g. the other LineMOD
+    objects. Paths are resolved against the working folder; the dataset root is locked for the run
+    (:mod:`gen.formats.lock`). Returns the scene folder."""
     log = sys.stderr if log is None else log
     if mode not in ("new", "overwrite", "append", "resume"):
         raise InputError(f"mode must be 'new', 'overwrite', 'append' or 'resume', got {mode!r}")
@@ -83,10 +85,18 @@ def main(conf: dict, models: dict, output, mode: str = "new", blender: str | Non
         raise InputError("no models given: pass at least one object")
     # every model is loaded before the dataset folder is made: a refused model leaves nothing behind
     models = {k: (m if isinstance(m, Model) else load_model(Path(m).resolve())) for k, m in sorted(models.items())}
+    extra = [(Path(p).resolve(), load_model(Path(p).resolve())) for p in distractors]
+    if extra and not conf.get("domain", {}).get("enabled"):
+        raise InputError("distractor models are placed by the domain randomisation only; pass --randomise "
+                         "(domain.enabled) with --distractor-models")
     root = ensure_writable_dir(Path(output).resolve())
     with output_lock(root, "gen render-scenes", log=log):
         npz = prepare_models(models, root, log)
         args = ["--out", root, "--config-json", json.dumps(conf), "--mode", mode, "--models"]
         args += [str(p) for p in npz.values()] + ["--ids"] + [str(i) for i in npz]
+        if extra:
+            names = [f"{k:02d}_{p.stem}" for k, (p, _) in enumerate(extra)]
+            args += ["--distractor-models"] + [str(save_prepared(m, root / ".distractors" / f"{n}.npz"))
+                                               for n, (_, m) in zip(names, extra)]
         run_script("gen/render_scenes.py", args, blender=blender, echo=log)
     return root / "test" / f"{int(conf['scene_id']):06d}"

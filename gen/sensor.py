@@ -70,7 +70,7 @@ COLOR_DEFAULTS = {
     "enabled": True,
     "vignetting": {"enabled": False, "strength": 0.2},
     "blur": {"enabled": True, "sigma_px": 0.7},
-    "noise": {"enabled": True, "a": 0.04, "b": 1.0},   # variance a * I + b, I in DN (0..255)
+    "noise": {"enabled": True, "a": 0.005, "b": 0.12},  # variance a * I + b, I in DN (0..255); matched to real LM-O frames
     "white_balance": {"enabled": True, "gains": [1.0, 1.0, 1.0], "jitter": 0.03},
 }
 
