@@ -63,18 +63,43 @@ def check_conf(c: dict) -> dict:
     return c
 
 
+BENCHMARK_MARKER = "benchmark_set.json"  # written by benchmarks/sets.py at a benchmark set's root
+
+
+def refuse_benchmark(folder: Path) -> None:
+    """Refuse a training input that is (or lies below) a benchmark set of ``benchmarks/sets.py``,
+    or a semi-real dataset (``gen semireal``) of another split than 'train': InputError naming it."""
+    folder = Path(folder).resolve()
+    for q in [folder, *folder.parents]:
+        if (q / BENCHMARK_MARKER).is_file():
+            raise InputError(f"{folder}: part of the benchmark set {q} ({BENCHMARK_MARKER}); benchmark sets are "
+                             f"never used in training: pool other scenes")
+        split = q / "split.json"
+        if split.is_file():
+            try:
+                name = json.loads(split.read_text()).get("split")
+            except (OSError, ValueError, AttributeError):
+                name = None
+            if name != "train":
+                raise InputError(f"{folder}: a semi-real dataset of split {name!r} ({split}); only the 'train' "
+                                 f"split may be pooled for training (gen semireal --split train)")
+
+
 def find_frames(inputs) -> list[tuple[str, Path, int]]:
     """[(kind 'bop' | 'view', folder, image or view id)] for every usable frame below ``inputs``.
-    Raises ValueError naming an input with no usable frame."""
+    Raises ValueError naming an input with no usable frame, InputError for a benchmark set or a
+    semi-real evaluation split (:func:`refuse_benchmark`)."""
     frames = []
     for inp in [inputs] if isinstance(inputs, (str, Path)) else inputs:
         p = Path(inp)
         found = []
+        refuse_benchmark(p)
         if (p / "views.json").is_file():
             views = read_views_index(p)["views"]
             found = [("view", p, int(v["id"])) for v in views if (p / v["file"]).exists()]
         else:
             for folder in find_scenes(p):
+                refuse_benchmark(folder)
                 found += [("bop", folder, im) for im in BopScene(folder).image_ids()]
         if not found:
             raise InputError(f"{p}: no usable RGB-D frames (expected a BOP scene with rgb/ and depth/, a BOP "

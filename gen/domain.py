@@ -12,6 +12,8 @@ textured table before black. With ``domain.enabled`` (:data:`gen.presets.DOMAIN`
   textures of random kind, colours and scale;
 * ``markers``: square binary markers (a black border round a 6 x 6 grid of black and white
   cells, on a white margin) lying on the table;
+* each target's own look (:func:`appearance`): a per-channel colour gain, a slow brightness
+  mottle over its surface and a roughness (real objects are not their scanned vertex colours);
 * a per-frame ``exposure`` (stops) and ``saturation`` gain applied to the rendered linear colour
   (:func:`photometric`), and a ``contrast`` gain of the sRGB colour (:func:`tone`), before the
   sensor model.
@@ -107,11 +109,23 @@ def wall_quads(centre: np.ndarray, eye: np.ndarray, rng: np.random.Generator, co
     return out
 
 
-def sample(conf: dict, rng: np.random.Generator, centre: np.ndarray, eye: np.ndarray) -> dict:
+def appearance(conf: dict, rng: np.random.Generator) -> dict:
+    """One target's look: 'gain' (3,) per-channel colour gain (log-normal, sigma
+    ``domain.object_gain``), 'mottle' (amplitude of a slow brightness modulation), 'mottle_scale'
+    (cycles per mm) and 'roughness'."""
+    d = conf["domain"]
+    return {"gain": np.exp(rng.normal(0.0, float(d["object_gain"]), 3)).tolist(),
+            "mottle": float(rng.uniform(*d["object_mottle"])),
+            "mottle_scale": float(math.exp(rng.uniform(math.log(0.01), math.log(0.06)))),
+            "roughness": float(rng.uniform(*d["object_roughness"]))}
+
+
+def sample(conf: dict, rng: np.random.Generator, centre: np.ndarray, eye: np.ndarray, targets: int = 0) -> dict:
     """What the domain randomisation adds to a frame besides the distractors (placed with the
     layout, :func:`gen.scene_layout.frame_spec`): {'walls': [{'quad' (4, 3) mm, 'texture'}],
     'markers': [{'side' mm, 'seed', 'xy' (2,) mm, 'yaw' rad}], 'table_texture', 'exposure'
-    (stops), 'saturation' and 'contrast' (gains)}. Markers lie within the table area (``layout.area``)."""
+    (stops), 'saturation' and 'contrast' (gains), 'appearance': one :func:`appearance` per target
+    instance}. Markers lie within the table area times ``domain.spread``."""
     d = conf["domain"]
     area = float(conf["layout"]["area"])
     walls = [{"quad": q, "texture": texture(rng)}
@@ -125,7 +139,8 @@ def sample(conf: dict, rng: np.random.Generator, centre: np.ndarray, eye: np.nda
                         "yaw": float(rng.uniform(0, 2 * math.pi))})
     return {"walls": walls, "markers": markers, "table_texture": texture(rng),
             "exposure": float(rng.uniform(*d["exposure"])), "saturation": float(rng.uniform(*d["saturation"])),
-            "contrast": float(rng.uniform(*d["contrast"]))}
+            "contrast": float(rng.uniform(*d["contrast"])),
+            "appearance": [appearance(conf, rng) for _ in range(int(targets))]}
 
 
 def distractor_count(conf: dict, rng: np.random.Generator, meshes: int) -> tuple[int, int]:

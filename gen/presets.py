@@ -182,7 +182,8 @@ def _check_domain(d: dict):
     for k, lo, hi, whole in (("distractors", 0, 200, True), ("walls", 0, 4, True), ("markers", 0, 50, True),
                              ("wall_distance", 100.0, 1e5, False), ("marker_size", 1.0, 1e4, False),
                              ("exposure", -8.0, 8.0, False), ("saturation", 0.0, 4.0, False),
-                             ("contrast", 0.0, 4.0, False)):
+                             ("contrast", 0.0, 4.0, False), ("object_mottle", 0.0, 1.0, False),
+                             ("object_roughness", 0.0, 1.0, False)):
         v = d[k]
         ok = isinstance(v, list) and len(v) == 2 and all((_integer if whole else _number)(x) for x in v)
         if not ok or not lo <= v[0] <= v[1] <= hi:
@@ -190,6 +191,8 @@ def _check_domain(d: dict):
                     + (", whole numbers" if whole else ""))
     if not _number(d["mesh_share"]) or not 0 <= d["mesh_share"] <= 1:
         _refuse("domain.mesh_share", d["mesh_share"], "a share in [0, 1]")
+    if not _number(d["object_gain"]) or not 0 <= d["object_gain"] <= 1:
+        _refuse("domain.object_gain", d["object_gain"], "a sigma of the log gain in [0, 1]")
     if not _number(d["max_cover"]) or not 0 <= d["max_cover"] <= 1:
         _refuse("domain.max_cover", d["max_cover"], "a fraction of a target's disc in [0, 1]")
     if not _number(d["spread"]) or d["spread"] < 1:
@@ -293,6 +296,10 @@ DOMAIN = {
     "exposure": [0.5, 1.8],   # stops: linear colour times 2**exposure before the sensor
     "saturation": [1.0, 1.5], # gain of the colour's saturation (about its luma) before the sensor
     "contrast": [1.2, 2.0],   # gain of the sRGB colour's distance from the frame's mean luma (a camera's tone curve)
+    # the annotated objects' own look: real objects are not their scanned vertex colours
+    "object_gain": 0.12,      # sigma of the log of each target's per-channel colour gain
+    "object_mottle": [0.0, 0.4],       # amplitude of a slow brightness modulation over a target's surface
+    "object_roughness": [0.25, 0.9],   # a target's surface roughness (lower: highlights)
 }
 
 RENDER_SCENES = {

@@ -87,6 +87,11 @@ def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path, extra_mes
         R, tt_ = m2c(spec, c["R_m2w"], c["t_m2w"])
         tt.add_object(f"clutter_{j}", me, space, R, tt_)
     dom = spec.get("domain")
+    for j, (obj, t) in enumerate(zip(targets, spec["targets"]) if dom else []):  # each target's own look
+        has_col = meshes[t["obj_id"]].color_attributes.get("Col") is not None
+        obj.material_slots[0].link = "OBJECT"
+        obj.material_slots[0].material = backdrop.object_material(f"target_{j}", dom["appearance"][j],
+                                                                  None if has_col else (0.35, 0.35, 0.35))
     for j, e in enumerate(spec.get("extras", [])):
         R, tt_ = m2c(spec, e["R_m2w"], e["t_m2w"])
         obj = tt.add_object(f"extra_{j}", extra_meshes[e["name"]], space, R, tt_)

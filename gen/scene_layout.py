@@ -315,7 +315,7 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict |
            "extras": [{"name": n, "R_m2w": p[0], "t_m2w": p[1], "texture": tx}
                       for n, p, tx in zip(extra_names, poses[n_base:n_base + n_e], extra_tex) if p is not None],
            "clutter": [dict(c, R_m2w=p[0], t_m2w=p[1]) for c, p in zip(clutter, poses[n_base + n_e:]) if p is not None],
-           "domain": domain.sample(conf, rng_d, centre, eye) if dom else None,
+           "domain": domain.sample(conf, rng_d, centre, eye, len(target_list)) if dom else None,
            "R_w2c": R_w2c, "t_w2c": t_w2c, "lights": sample_lights(rng, centre),
            "table_seed": int(rng.integers(2**31)), "sensor_seed": int(rng.integers(2**31)), "tries": tries,
            "min_visib": float(lay["min_visib"])}

@@ -44,3 +44,39 @@ def textured_material(name: str, spec: dict):
 def quad_faces() -> np.ndarray:
     """The two triangles of a quad's corners 0-1-2-3."""
     return np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+
+
+def object_material(name: str, look: dict, color=None):
+    """An annotated object's material under the domain randomisation: its vertex colours ('Col'
+    attribute; or the linear ``color`` when it has none) times ``look['gain']`` (3,) and times
+    1 + mottle (noise - 1/2), a slow noise of the object's coordinates; Principled BSDF with
+    ``look['roughness']`` (:func:`gen.domain.appearance`)."""
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    nt = mat.node_tree
+    bsdf = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Roughness"].default_value = float(look["roughness"])
+    gain = nt.nodes.new("ShaderNodeVectorMath")
+    gain.operation = "MULTIPLY"
+    gain.inputs[1].default_value = [float(g) for g in look["gain"]]
+    if color is None:
+        col = nt.nodes.new("ShaderNodeVertexColor")
+        col.layer_name = "Col"
+        link(nt, col.outputs["Color"], gain.inputs[0])
+    else:
+        gain.inputs[0].default_value = [float(c) for c in color]
+    coord = nt.nodes.new("ShaderNodeTexCoord")
+    noise = nt.nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = float(look["mottle_scale"])
+    link(nt, coord.outputs["Object"], noise.inputs["Vector"])
+    fac = nt.nodes.new("ShaderNodeMath")
+    fac.operation = "MULTIPLY_ADD"   # noise * mottle + (1 - mottle / 2)
+    link(nt, noise.outputs["Fac"], fac.inputs[0])
+    fac.inputs[1].default_value = float(look["mottle"])
+    fac.inputs[2].default_value = 1.0 - float(look["mottle"]) / 2
+    scale = nt.nodes.new("ShaderNodeVectorMath")
+    scale.operation = "SCALE"
+    link(nt, gain.outputs["Vector"], scale.inputs[0])
+    link(nt, fac.outputs["Value"], scale.inputs["Scale"])
+    link(nt, scale.outputs["Vector"], bsdf.inputs["Base Color"])
+    return mat
