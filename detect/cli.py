@@ -8,6 +8,13 @@
                  [--km 0.1] [--min-visib 0.1] [--top N] [--symmetric ID ...] [--targets F]
                  [--json F] [--markdown F]
     detect demo  --out DIR [--frames N] [--level L] [--set KEY=VALUE ...] [--overwrite]
+    detect linemod --views DIR ... [--ids ID ...] [--model DIR] --dataset DIR [--scenes ID ...]
+                 [--images ID ...] [--targets F] [--objects ID ...] [--protocol all|linemod]
+                 [--preset paper|default|fast] [--set KEY=VALUE ...] --out OUT [--overwrite]
+
+``detect linemod`` is the classical baseline (OpenCV's LINEMOD on the views, through our
+verification; :mod:`detect.linemod`, ``pip install -e '.[linemod]'``), written as ``detect run``
+writes, so that ``detect eval`` scores it unchanged; ``--set train.KEY=VALUE`` sets its training.
 
 Each subcommand only maps its flags onto a stage function (:mod:`detect.run`,
 :mod:`detect.eval`, :mod:`detect.demo`); errors are one line ``detect <stage>: error: ...`` and exit 2.
@@ -21,7 +28,8 @@ from gen.command import ArgumentParser, run_stage
 from gen.conf import parse_sets
 
 STAGES = {"run": "detect objects in BOP frames or one RGB-D frame", "eval": "score results against ground truth",
-          "demo": "built-in objects -> views -> codebook -> test scene -> detections and their pose errors"}
+          "demo": "built-in objects -> views -> codebook -> test scene -> detections and their pose errors",
+          "linemod": "the LINEMOD baseline (OpenCV) on BOP frames, through the same verification"}
 
 
 def _run(argv, prog):
@@ -102,9 +110,35 @@ def _demo(argv, prog):
     print(f"detect: wrote {path}")
 
 
+def _linemod(argv, prog):
+    from codebook.cli import object_ids
+
+    from . import pipeline
+    from . import run as stage
+    ap = ArgumentParser(prog=prog, description=STAGES["linemod"])
+    ap.add_argument("--views", nargs="+", required=True, help="views folders (gen render-views), one per object")
+    ap.add_argument("--ids", type=int, nargs="+", help="object ids (default: the number in each name)")
+    ap.add_argument("--model", help="folder of the trained templates (default OUT/model; trained on first use)")
+    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--scenes", type=int, nargs="+")
+    ap.add_argument("--images", type=int, nargs="+")
+    ap.add_argument("--targets")
+    ap.add_argument("--objects", type=int, nargs="+")
+    ap.add_argument("--protocol", choices=["all", "linemod"], default="all")
+    ap.add_argument("--preset", default="default", choices=sorted(pipeline.PRESETS))
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--overwrite", action="store_true")
+    a = ap.parse_args(argv)
+    inputs = {"views": object_ids(a.views, a.ids), "model": a.model, "dataset": a.dataset, "scenes": a.scenes,
+              "images": a.images, "targets": a.targets, "objects": a.objects, "protocol": a.protocol}
+    out = stage.linemod(parse_sets(a.set), inputs, a.out, overwrite=a.overwrite, preset=a.preset)
+    print(f"detect: wrote {out}")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    return run_stage("detect", __doc__, STAGES, {"run": _run, "eval": _eval, "demo": _demo}, argv)
+    return run_stage("detect", __doc__, STAGES, {"run": _run, "eval": _eval, "demo": _demo, "linemod": _linemod}, argv)
 
 
 if __name__ == "__main__":

@@ -219,28 +219,49 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     tm["filtering"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     frame = verification.prepare_frame(depth, K)
-    hyps, found = [], []
-    chosen = []
+    chosen = choose(modes, objects, c)
+    starts = [m.centroid - m.R @ np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
+              for m in chosen]
+    found, hyps = verify(det.model, chosen, starts, frame, objects, c)
+    tm["verification"] = 1000 * (time.perf_counter() - t0)
+    tm["total"] = sum(tm.values())
+    if info is not None:
+        info.update(timings=tm, samples=centres[kept], skipped=np.concatenate([smp.no_depth, centres[
+            np.setdiff1d(np.arange(len(centres)), kept)]]), on_plane=smp.on_plane, plane=smp.plane, votes=votes,
+            modes=modes, grids=grids, hypotheses=hyps)
+    return found
+
+
+def choose(modes: list, objects, c: dict) -> list:
+    """The modes (anything with ``obj_id`` and ``support``, strongest first) that go to verification:
+    with ``objects`` (the LineMOD protocol) each target's first ``hypotheses_per_target``; else with
+    ``round_robin`` every object's strongest, then every object's second, ..., ``hypotheses`` in all
+    (a mode's support grows with its object's size and texture, so one ranking across objects starves
+    the small ones); else the ``hypotheses`` strongest over all objects."""
     if objects:
-        for o in objects:
-            chosen += [m for m in modes if m.obj_id == o][: c["hypotheses_per_target"]]
-    elif c["round_robin"]:
-        # every object's strongest mode, then every object's second, ...: a mode's support grows with its
-        # object's size and texture, so one ranking across objects starves the small ones
+        return [m for o in objects for m in [m for m in modes if m.obj_id == o][: c["hypotheses_per_target"]]]
+    if c["round_robin"]:
         rank, seen = [], {}
         for m in modes:
             seen[m.obj_id] = seen.get(m.obj_id, -1) + 1
             rank.append(seen[m.obj_id])
-        chosen = [modes[i] for i in sorted(range(len(modes)), key=lambda i: (rank[i], -modes[i].support))]
-        chosen = chosen[: c["hypotheses"]]
-    else:
-        chosen = modes[: c["hypotheses"]]
-    models = [det.model(m.obj_id) for m in chosen]
-    starts = [m.centroid - m.R @ np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
-              for m in chosen]
+        order = sorted(range(len(modes)), key=lambda i: (rank[i], -modes[i].support))
+        return [modes[i] for i in order][: c["hypotheses"]]
+    return modes[: c["hypotheses"]]
+
+
+def verify(model, chosen: list, starts: list, frame, objects, c: dict) -> tuple[list[Detection], list[dict]]:
+    """ICP of the ``chosen`` modes (:class:`detect.filtering.Mode`: obj_id, R, centroid, support, votes)
+    from their start poses (R, ``starts`` t mm), their verification, the accepted ones (score and
+    visible share at least ``verification.min_score`` / ``min_visible``; with ``objects`` and
+    ``best_per_target`` each target's best-verified pose even if rejected), duplicates suppressed,
+    at most ``max_detections``, each with its full-resolution silhouette. ``model``: obj_id ->
+    :class:`detect.surface.SurfaceModel`. Returns (detections best first, one dict per hypothesis)."""
+    models = [model(m.obj_id) for m in chosen]
     refined = verification.icp_many(models, [m.R for m in chosen], starts, frame, c["verification"])
     checks = verification.check_many(models, [r[0] for r in refined], [r[1] for r in refined], frame,
                                      c["verification"])
+    hyps, found = [], []
     for m, (R, t, rms), ch in zip(chosen, refined, checks):
         ok = ch.score >= c["verification"]["min_score"] and ch.visible >= c["verification"]["min_visible"]
         hyps.append({"obj_id": m.obj_id, "R": R, "t": t, "support": m.support, "icp_rms_mm": rms,
@@ -260,21 +281,14 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
                     found.append(max(mine, key=lambda h: h["score"])["detection"])
     for h in hyps:
         del h["detection"]
-    found = suppress(found, {o: det.model(o).diameter for o in {d.obj_id for d in found}}, c["nms_fraction"])
+    found = suppress(found, {o: model(o).diameter for o in {d.obj_id for d in found}}, c["nms_fraction"])
     found = found[: c["max_detections"]]
     # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``), from
     # the decimated mesh (silhouette IoU with the full mesh above 0.99: a test)
-    shown = [det.model(d.obj_id) for d in found]
+    shown = [model(d.obj_id) for d in found]
     sil = silhouettes([(m.coarse_vertices, m.coarse_faces) for m in shown], [d.R for d in found],
-                      [d.t for d in found], K, depth.shape, [m.coarse_planes for m in shown])
-    found = [d._replace(mask=s) for d, s in zip(found, sil)]
-    tm["verification"] = 1000 * (time.perf_counter() - t0)
-    tm["total"] = sum(tm.values())
-    if info is not None:
-        info.update(timings=tm, samples=centres[kept], skipped=np.concatenate([smp.no_depth, centres[
-            np.setdiff1d(np.arange(len(centres)), kept)]]), on_plane=smp.on_plane, plane=smp.plane, votes=votes,
-            modes=modes, grids=grids, hypotheses=hyps)
-    return found
+                      [d.t for d in found], frame.K, frame.depth.shape, [m.coarse_planes for m in shown])
+    return [d._replace(mask=s) for d, s in zip(found, sil)], hyps
 
 
 def candidates(c: dict, n_objects: int, targets: bool) -> int:

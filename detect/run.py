@@ -10,7 +10,8 @@ Writes, in ``output``: ``conf.json`` (the resolved configuration and inputs), on
 scores and pose, the detections, per-stage timings), ``results.csv`` (BOP 2019: one row per
 detection, ``time`` the frame's seconds) rebuilt from the frame files at the end, and with
 ``pictures`` the frame's pictures (:mod:`detect.pictures`). A frame already on disk is skipped,
-so a stopped run resumes; a frame that cannot be read is reported and skipped.
+so a stopped run resumes; a frame that cannot be read is reported and skipped. :func:`linemod`
+writes the same for the LINEMOD baseline (:mod:`detect.linemod`), :func:`run_frames` for both.
 """
 from __future__ import annotations
 
@@ -97,59 +98,95 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
     det.codebook.check_objects(inputs.get("objects") or (), "--objects")
     record = json.loads(json.dumps({"conf": c, "preset": preset, "inputs": inputs}))
     with output_lock(output, "detect", log=log):
-        rec_path = output / "conf.json"
-        if rec_path.exists():
-            old = json.loads(rec_path.read_text())
-            if old != record:
-                if not overwrite:
-                    raise OutputError(f"{output} holds detections made with another configuration or inputs; pass "
-                                      f"--overwrite to replace them or choose another --out")
-                for f in (output / "frames").glob("*.json"):
-                    f.unlink()
-        atomic_write_bytes(rec_path, json.dumps(record, indent=1).encode())
-        (output / "frames").mkdir(exist_ok=True)
-        t_all, done = time.time(), 0
-        for n, (sc, sid, im, objs) in enumerate(frames, 1):
-            path = output / "frames" / f"{sid:06d}_{im:06d}.json"
-            if path.exists():
-                continue
-            try:
-                f = sc.frame(im)
-            except (FormatError, OSError, ValueError) as exc:
-                print(f"detect: frame {sid}/{im}: skipped, cannot be read: {exc}", file=log)
-                continue
-            info: dict = {}
-            t0 = time.perf_counter()
-            try:
-                found = det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
-            except InputError as exc:      # this frame's data, not the run's: the others go on
-                print(f"detect: frame {sid}/{im}: skipped: {exc}", file=log)
-                continue
-            secs = time.perf_counter() - t0
-            rec = {"scene_id": sid, "im_id": im, "objects": objs, "seconds": secs, "timings_ms": info["timings"],
-                   "samples": int(len(info["samples"])), "votes": int(len(info["votes"])), "modes": len(info["modes"]),
-                   "hypotheses": info["hypotheses"],
-                   "detections": [{"obj_id": d.obj_id, "score": d.score, "support": d.support, "visible": d.visible,
-                                   "R": d.R, "t": d.t} for d in found]}
-            if pictures:
-                from . import pictures as pics
-                pics.frame_pictures(output / "pictures" / f"{sid:06d}_{im:06d}", f["rgb"], f["depth"], f["K"],
-                                    info, found, det)
-            atomic_write_bytes(path, json.dumps(rec, default=_jsonable).encode())
-            done += 1
-            el = time.time() - t_all
-            print(f"detect: [{n}/{len(frames)}] scene {sid} image {im}: {len(found)} detections "
-                  f"({', '.join(str(d.obj_id) for d in found) or 'none'}), {1000 * secs:.0f} ms; "
-                  f"{el / done:.1f} s/frame", file=log, flush=True)
-        rows = []
-        for _, sid, im, _ in frames:
-            path = output / "frames" / f"{sid:06d}_{im:06d}.json"
-            if not path.exists():
-                continue
-            rec = json.loads(path.read_text())
-            rows += [{"scene_id": sid, "im_id": im, "obj_id": d["obj_id"], "score": d["score"], "R": d["R"],
-                      "t": d["t"], "time": rec["seconds"]} for d in rec["detections"]]
-        return write_results(output / "results.csv", rows)
+        return run_frames(det, frames, record, output, overwrite, pictures, log)
+
+
+def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, pictures: bool, log) -> Path:
+    """The frames (:func:`frames_of`) through ``det`` (called as :class:`detect.pipeline.Detector`,
+    filling ``info`` with 'timings' and 'hypotheses', and what of 'samples', 'votes', 'modes' and
+    'matches' it has, recorded as counts), under ``output``'s lock: ``conf.json`` (``record``),
+    the frame files and ``results.csv`` (module docstring)."""
+    rec_path = output / "conf.json"
+    if rec_path.exists():
+        old = json.loads(rec_path.read_text())
+        if old != record:
+            if not overwrite:
+                raise OutputError(f"{output} holds detections made with another configuration or inputs; pass "
+                                  f"--overwrite to replace them or choose another --out")
+            for f in (output / "frames").glob("*.json"):
+                f.unlink()
+    atomic_write_bytes(rec_path, json.dumps(record, indent=1).encode())
+    (output / "frames").mkdir(exist_ok=True)
+    t_all, done = time.time(), 0
+    for n, (sc, sid, im, objs) in enumerate(frames, 1):
+        path = output / "frames" / f"{sid:06d}_{im:06d}.json"
+        if path.exists():
+            continue
+        try:
+            f = sc.frame(im)
+        except (FormatError, OSError, ValueError) as exc:
+            print(f"detect: frame {sid}/{im}: skipped, cannot be read: {exc}", file=log)
+            continue
+        info: dict = {}
+        t0 = time.perf_counter()
+        try:
+            found = det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
+        except InputError as exc:      # this frame's data, not the run's: the others go on
+            print(f"detect: frame {sid}/{im}: skipped: {exc}", file=log)
+            continue
+        secs = time.perf_counter() - t0
+        rec = {"scene_id": sid, "im_id": im, "objects": objs, "seconds": secs, "timings_ms": info["timings"],
+               **{k: int(len(info[k])) for k in ("samples", "votes", "modes", "matches") if k in info},
+               "hypotheses": info["hypotheses"],
+               "detections": [{"obj_id": d.obj_id, "score": d.score, "support": d.support, "visible": d.visible,
+                               "R": d.R, "t": d.t} for d in found]}
+        if pictures:
+            from . import pictures as pics
+            pics.frame_pictures(output / "pictures" / f"{sid:06d}_{im:06d}", f["rgb"], f["depth"], f["K"],
+                                info, found, det)
+        atomic_write_bytes(path, json.dumps(rec, default=_jsonable).encode())
+        done += 1
+        el = time.time() - t_all
+        print(f"detect: [{n}/{len(frames)}] scene {sid} image {im}: {len(found)} detections "
+              f"({', '.join(str(d.obj_id) for d in found) or 'none'}), {1000 * secs:.0f} ms; "
+              f"{el / done:.1f} s/frame", file=log, flush=True)
+    rows = []
+    for _, sid, im, _ in frames:
+        path = output / "frames" / f"{sid:06d}_{im:06d}.json"
+        if not path.exists():
+            continue
+        rec = json.loads(path.read_text())
+        rows += [{"scene_id": sid, "im_id": im, "obj_id": d["obj_id"], "score": d["score"], "R": d["R"],
+                  "t": d["t"], "time": rec["seconds"]} for d in rec["detections"]]
+    return write_results(output / "results.csv", rows)
+
+
+def linemod(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default", log=None) -> Path:
+    """The LINEMOD baseline (:mod:`detect.linemod`) over a BOP dataset, written as :func:`main` writes
+    ours (no pictures). inputs: :func:`main`'s with 'views' {obj_id: views folder} instead of
+    'codebook' and 'model', the folder of its templates (default ``output/model``): trained there on
+    first use, reused while trained on the same views with the same ``conf['train']``. The other conf
+    keys are the detection's (:func:`detect.linemod.resolve`)."""
+    from . import linemod as lmod
+
+    log = sys.stderr if log is None else log
+    conf = dict(conf or {})
+    train_conf = lmod.resolve_train(**(conf.pop("train", None) or {}))
+    c = lmod.resolve(preset, **conf)
+    output = Path(output).resolve()
+    views = lmod.check_views(inputs["views"])
+    model_dir = Path(inputs.get("model") or output / "model").resolve()
+    inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).resolve()), model=str(model_dir),
+                  views={str(o): str(d) for o, d in sorted(views.items())})
+    unknown = sorted(set(inputs.get("objects") or ()) - set(views))
+    if unknown:
+        raise InputError(f"--objects {unknown} have no views folder (given for {sorted(views)})")
+    frames = frames_of(inputs)
+    record = json.loads(json.dumps({"method": "linemod", "conf": c, "train": train_conf, "preset": preset,
+                                    "inputs": inputs}))
+    with output_lock(output, "detect", log=log):
+        det = lmod.LinemodDetector(lmod.trained(views, train_conf, model_dir, overwrite, log), c)
+        return run_frames(det, frames, record, output, overwrite, False, log)
 
 
 def single(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default",
