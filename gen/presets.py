@@ -183,6 +183,7 @@ def _check_domain(d: dict):
                              ("wall_distance", 100.0, 1e5, False), ("marker_size", 1.0, 1e4, False),
                              ("exposure", -8.0, 8.0, False), ("saturation", 0.0, 4.0, False),
                              ("contrast", 0.0, 4.0, False), ("object_mottle", 0.0, 1.0, False),
+                             ("overlap", 0.0, 1000.0, False),
                              ("object_roughness", 0.0, 1.0, False)):
         v = d[k]
         ok = isinstance(v, list) and len(v) == 2 and all((_integer if whole else _number)(x) for x in v)
@@ -289,6 +290,7 @@ DOMAIN = {
     "mesh_share": 0.6,        # share of them taken from --distractor-models (when given), the rest primitives
     "spread": 2.2,            # they stand in a disc of this times layout.area around the targets' centre
     "max_cover": 0.25,        # one left out when, nearer than a target, it would cover more of its disc
+    "overlap": [20.0, 80.0],  # mm the targets' bounding footprint circles may overlap (real objects touch, lean)
     "walls": [1, 2],          # vertical backdrop walls behind the table, procedural textures
     "wall_distance": [350.0, 1200.0],  # mm from the look-at point to a wall, away from the camera
     "markers": [2, 8],        # printed binary square markers lying on the table

@@ -256,13 +256,19 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict |
     feet += [upright_footprint(v) for v in clutter_v]
     n_e = len(extra_names)
     n_base = len(target_list) + len(distract)
-    n_own = n_base + int(lay["clutter"])  # placed by place(); the randomisation's are scattered after
+    # footprints may overlap under the randomisation: real objects stand in piles, touching and leaning
+    gap = -float(rng_d.uniform(*conf["domain"]["overlap"])) if dom else 3.0
     why = ""
     vis = np.zeros(len(target_list))
-    for tries in range(1, int(conf["retries"]) + 1):
+    # with overlap: a first half of the tries fading it out, then twice the usual tries without it (the
+    # distractors and the piles make a hidden target likelier; a plain frame keeps its tries)
+    fade = int(conf["retries"]) // 2 if gap < 0 else 0
+    for tries in range(1, int(conf["retries"]) * (2 if dom else 1) + fade + 1):
         try:
             own = n_base, n_base + n_e, n_base + n_e + int(lay["clutter"])  # targets+distractors | extras | clutter
-            poses = place(feet[:own[0]] + feet[own[1]:own[2]], float(lay["area"]), rng)
+            # an overlap that keeps hiding targets shrinks over the first tries; then the usual gap
+            g = gap * (1.0 - (tries - 1) / fade) if tries <= fade else 3.0
+            poses = place(feet[:own[0]] + feet[own[1]:own[2]], float(lay["area"]), rng, gap=min(g, 3.0))
         except LayoutError as exc:
             why = str(exc)
             continue
@@ -304,7 +310,7 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict |
         if why and not vis.any():
             raise LayoutError(f"frame {i}: {why}")
         raise LayoutError(
-            f"frame {i}: after {conf['retries']} layouts some of the {len(target_list)} target instances stay "
+            f"frame {i}: after {tries} layouts some of the {len(target_list)} target instances stay "
             f"below the visible fraction {lay['min_visib']} (estimated {np.round(vis, 2).tolist()}); "
             f"use fewer instances, a lower min_visib or a larger area")
     n1 = len(target_list)

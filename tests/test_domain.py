@@ -76,7 +76,7 @@ def test_randomised_frames_are_dense_clear_of_each_other_and_reproducible():
     models = _models()
     extra = {"a": models[1], "b": models[2]}
     conf = presets.resolve_scenes("occlusion", domain={"enabled": True})
-    counts = []
+    counts, gaps = [], []
     for i in range(6):
         s = scene_layout.frame_spec(conf, models, i, 0, extra)
         again = scene_layout.frame_spec(conf, models, i, 0, extra)
@@ -86,21 +86,27 @@ def test_randomised_frames_are_dense_clear_of_each_other_and_reproducible():
         counts.append(n)
         assert all(e["name"] in extra for e in s["extras"])
         assert 1 <= len(s["domain"]["walls"]) <= 2 and 2 <= len(s["domain"]["markers"]) <= 8
-        # no two objects overlap on the table: footprint discs apart
-        objs = [(models[t["obj_id"]]["vertices"], t) for t in s["targets"] + s["distractors"]]
-        objs += [(extra[e["name"]]["vertices"], e) for e in s["extras"]]
-        objs += [(scene_layout.clutter_mesh(c["kind"], np.asarray(c["size"]))[0], c) for c in s["clutter"]]
-        xy, rad = [], []
-        for v, o in objs:
+        # on the table, the randomisation's distractors clear of everything; the layout's own objects
+        # (targets, layout clutter) may overlap their bounding footprints by at most domain.overlap
+        objs = [(models[t["obj_id"]]["vertices"], t, True) for t in s["targets"] + s["distractors"]]
+        objs += [(extra[e["name"]]["vertices"], e, False) for e in s["extras"]]
+        objs += [(scene_layout.clutter_mesh(c["kind"], np.asarray(c["size"]))[0], c, "texture" not in c)
+                 for c in s["clutter"]]
+        xy, rad, own = [], [], []
+        for v, o, mine in objs:
             r, zmin, c = scene_layout.upright_footprint(v)
             xy.append((o["R_m2w"] @ np.r_[c, 0.0] + o["t_m2w"])[:2])
             rad.append(r)
+            own.append(mine)
             assert (v @ o["R_m2w"].T + o["t_m2w"])[:, 2].min() == pytest.approx(0.0, abs=1e-6)  # on the table
-        xy, rad = np.array(xy), np.array(rad)
+        xy, rad, own = np.array(xy), np.array(rad), np.array(own)
         d = np.linalg.norm(xy[:, None] - xy[None], axis=2) + np.eye(len(xy)) * 1e9
-        assert (d > rad[:, None] + rad[None]).all()
+        slack = np.where(own[:, None] & own[None], conf["domain"]["overlap"][1], 0.0)
+        assert (d > rad[:, None] + rad[None] - slack).all()
+        gaps.append((d - rad[:, None] - rad[None])[own][:, own].min())
         assert np.linalg.norm(xy, axis=1).max() <= conf["layout"]["area"] * conf["domain"]["spread"] + 1e-6
     assert np.mean(counts) >= 10  # dense: most of the 10-30 drawn survive the cover rule
+    assert min(gaps) < 0  # and the targets do stand closer than footprints apart somewhere (piles)
     # off, nothing is added and the layout's own draw is untouched by the randomisation's generator
     plain = presets.resolve_scenes("occlusion")
     p1 = scene_layout.frame_spec(plain, models, 2, 0, extra)
@@ -168,3 +174,12 @@ def test_a_randomised_frame_renders_with_walls_markers_and_distractors(tmp_path,
     for j in range(3):
         vis = read_png(d / "mask_visib" / f"000000_{j:06d}.png") > 0
         assert vis.sum() == info[j]["px_count_visib"] and info[j]["visib_fract"] >= 0.05
+
+
+def test_a_missing_distractor_mesh_is_named_before_anything_is_written(tmp_path):
+    from gen.errors import PatchvoteError
+    conf = scenes.resolve(frames=1, domain={"enabled": True})
+    missing = tmp_path / "nosuch.ply"
+    with pytest.raises(PatchvoteError, match="nosuch.ply"):
+        scenes.main(conf, scenes.builtin_models(), tmp_path / "ds", distractors=[missing], log=io.StringIO())
+    assert not (tmp_path / "ds").exists()
