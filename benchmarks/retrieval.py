@@ -3,7 +3,7 @@
     python benchmarks/retrieval.py [--weights out/weights] [--data out/data] [--view-step 8]
         [--scenes DATASET_OR_SCENE] [--dims 128 ...] [--model NAME=WEIGHTS ...]
 
-``--scenes``: the query scenes, any BOP dataset or scene with depth, masks and object coordinates
+``--per-object``: the k=1 rate of each object too. ``--scenes``: the query scenes, any BOP dataset or scene with depth, masks and object coordinates
 (``xyz/``: generated scenes, and the semi-real ones of ``gen semireal``); default
 ``<data>/test/test`` (generated scenes 90-91). ``--dims``: only these feature sizes. ``--model NAME=WEIGHTS``: also measure this weights file
 (repeatable; ``default`` for the shipped CAE-128), printed as a row of its own.
@@ -109,6 +109,7 @@ def main():
     ap.add_argument("--dims", type=int, nargs="+", default=list(DIMS), help="feature sizes to measure")
     ap.add_argument("--model", action="append", default=[], metavar="NAME=WEIGHTS",
                     help="also measure this weights file ('default' = the shipped CAE-128); repeatable")
+    ap.add_argument("--per-object", action="store_true", help="also the k=1 rate of each object (unit features)")
     a = ap.parse_args()
     torch.set_num_threads(2)
     faiss.omp_set_num_threads(2)
@@ -133,6 +134,7 @@ def main():
                 o[k].append(q[k])
     queries = {k: {kk: np.concatenate(vv) for kk, vv in v.items()} for k, v in queries.items()}
     counts = {(key, norm): np.zeros(2) for key in models for norm in NORMS}
+    per: dict = {}  # (key, norm) -> {obj_id: (k=1 hits, queries)}
     chance, total, books = 0.0, 0, 0
     rng = np.random.default_rng(0)
     for oid, q in sorted(queries.items()):
@@ -148,6 +150,7 @@ def main():
                 _, idx = index.search(fq if norm == "raw" else model.normalise(fq), 3)
                 h = hits(q["X"], q["D"], cX, cD, idx)
                 counts[(key, norm)] += [h[:, :1].any(1).sum(), h.any(1).sum()]
+                per.setdefault((key, norm), {})[oid] = (int(h[:, :1].any(1).sum()), len(h))
         del cP
     print(f"machine: {describe()}")
     print(f"queries: {total} scene patches on {len(queries)} objects (scenes {[str(s) for s in scenes]}, "
@@ -166,6 +169,11 @@ def main():
                 c = counts.get(((arch, f), norm))
                 row += f"{'-':>16s}" if c is None else f"{100 * c[0] / total:>8.1f} /{100 * c[1] / total:5.1f}%"
             print(row)
+    if a.per_object:
+        print("\nk=1 per object, unit features (queries in brackets)")
+        for key in sorted(per_key for per_key in {k for k, n in per if n == "unit"}):
+            row = per[(key, "unit")]
+            print(f"{key[0]}-{key[1]:<6d}" + "  ".join(f"{o}: {100 * h / max(n, 1):.1f} ({n})" for o, (h, n) in sorted(row.items())))
 
 
 if __name__ == "__main__":
