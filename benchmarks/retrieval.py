@@ -171,7 +171,7 @@ def main():
             print(row)
     if a.per_object:
         print("\nk=1 per object, unit features (queries in brackets)")
-        for key in sorted(per_key for per_key in {k for k, n in per if n == "unit"}):
+        for key in sorted({k for k, n in per if n == "unit"}):
             row = per[(key, "unit")]
             print(f"{key[0]}-{key[1]:<6d}" + "  ".join(f"{o}: {100 * h / max(n, 1):.1f} ({n})" for o, (h, n) in sorted(row.items())))
 

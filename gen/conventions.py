@@ -198,6 +198,21 @@ def unit_scale(units: str) -> float:
     return scales[units]
 
 
+def hsv_to_rgb(h, s, v) -> np.ndarray:
+    """Colours (n, 3) float64 in [0, 1] from hue h (n,) in turns and saturation, value (n,) or scalars."""
+    h = (h % 1.0) * 6.0
+    i = np.floor(h).astype(int) % 6
+    fr = h - np.floor(h)
+    p, q, t = v * (1 - s), v * (1 - s * fr), v * (1 - s * (1 - fr))
+    lut = [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)]
+    out = np.zeros((len(h), 3))
+    for k, (r, g, b) in enumerate(lut):
+        m = i == k
+        out[m] = np.stack([np.broadcast_to(r, h.shape)[m], np.broadcast_to(g, h.shape)[m],
+                           np.broadcast_to(b, h.shape)[m]], 1)
+    return out
+
+
 def srgb_to_linear(c):
     """sRGB-encoded values in [0, 1] -> linear (IEC 61966-2-1)."""
     c = np.asarray(c, np.float32)

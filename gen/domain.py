@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from .conventions import srgb_to_linear
+from .conventions import hsv_to_rgb, srgb_to_linear
 
 TEXTURE_KINDS = ("noise", "checker", "wave", "voronoi", "bricks", "plain")
 MARKER_CELLS = 6
@@ -52,15 +52,9 @@ def texture(rng: np.random.Generator) -> dict:
     saturation mostly low (mean 0.32, as the real frames' 0.30), now and then strong."""
     kind = TEXTURE_KINDS[int(rng.integers(len(TEXTURE_KINDS)))]
     hsv = np.column_stack([rng.uniform(0, 1, 2), 0.8 * rng.uniform(0, 1, 2) ** 1.5, rng.uniform(0.05, 1, 2)])
-    cols = [srgb_to_linear(_hsv_to_rgb(h)).tolist() for h in hsv]
+    cols = srgb_to_linear(hsv_to_rgb(hsv[:, 0], hsv[:, 1], hsv[:, 2])).tolist()
     return {"kind": kind, "scale": float(math.exp(rng.uniform(math.log(0.004), math.log(0.08)))),
             "colors": cols, "roughness": float(rng.uniform(0.25, 0.95))}
-
-
-def _hsv_to_rgb(hsv) -> np.ndarray:
-    h, s, v = (float(x) for x in hsv)
-    k = (np.array([5.0, 3.0, 1.0]) + h * 6.0) % 6.0
-    return v - v * s * np.clip(np.minimum(k, 4.0 - k), 0.0, 1.0)
 
 
 def marker_mesh(rng: np.random.Generator, side: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

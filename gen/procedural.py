@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .conventions import hsv_to_rgb
 from .models import Model, subdivide_with_attrs
 from .errors import InputError
 
@@ -45,20 +46,6 @@ def _cylinder(radius: float, height: float, sections: int, stacks: int, z0: floa
     return v, np.concatenate(f).astype(np.int64)
 
 
-def _hsv(h, s, v):
-    h = (h % 1.0) * 6.0
-    i = np.floor(h).astype(int) % 6
-    fr = h - np.floor(h)
-    p, q, t = v * (1 - s), v * (1 - s * fr), v * (1 - s * (1 - fr))
-    lut = [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)]
-    out = np.zeros((len(h), 3))
-    for k, (r, g, b) in enumerate(lut):
-        m = i == k
-        out[m] = np.stack([np.broadcast_to(r, h.shape)[m], np.broadcast_to(g, h.shape)[m],
-                           np.broadcast_to(b, h.shape)[m]], 1)
-    return out
-
-
 def make(name: str = "block") -> Model:
     """One built-in object by name ('block', 'can', 'lamp'). Returns a Model in mm with colours."""
     import trimesh
@@ -73,8 +60,8 @@ def make(name: str = "block") -> Model:
         f = np.concatenate([f1, f2 + len(v1)])
         chk = ((np.floor(v[:, 0] / 20) + np.floor(v[:, 1] / 20) + np.floor(v[:, 2] / 20)) % 2).astype(float)
         hue = 0.55 + 0.25 * (v[:, 0] + 40) / 80
-        c = _hsv(hue, 0.7, 0.45 + 0.45 * chk)
-        c[len(v1):] = _hsv(np.full(len(v2), 0.08), 0.85, 0.9) * (0.7 + 0.3 * (np.sin(v2[:, 2] / 3) > 0))[:, None]
+        c = hsv_to_rgb(hue, 0.7, 0.45 + 0.45 * chk)
+        c[len(v1):] = hsv_to_rgb(np.full(len(v2), 0.08), 0.85, 0.9) * (0.7 + 0.3 * (np.sin(v2[:, 2] / 3) > 0))[:, None]
     elif name == "can":
         # a 66 mm x 120 mm cylinder with coloured bands and a label-like pattern
         v, f = _cylinder(33.0, 120.0, 96, 60)
@@ -98,7 +85,7 @@ def make(name: str = "block") -> Model:
         c[offs[0]:offs[1]] = (0.2, 0.2, 0.22)
         c[offs[1]:offs[2]] = (0.75, 0.75, 0.7)
         sv = v[offs[2]:]
-        c[offs[2]:] = _hsv(0.12 + 0.05 * np.sin(np.arctan2(sv[:, 1], sv[:, 0]) * 6), 0.6, 0.95)
+        c[offs[2]:] = hsv_to_rgb(0.12 + 0.05 * np.sin(np.arctan2(sv[:, 1], sv[:, 0]) * 6), 0.6, 0.95)
     else:
         raise InputError(f"unknown built-in object {name!r}; expected one of {BUILTIN}")
     return Model(v, f, np.clip(c, 0, 1).astype(np.float32), source=f"builtin:{name}", units_in_file="mm",

@@ -78,43 +78,37 @@ def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path, extra_mes
     for j, d in enumerate(spec["distractors"]):
         R, tt_ = m2c(spec, d["R_m2w"], d["t_m2w"])
         tt.add_object(f"distractor_{j}", meshes[d["obj_id"]], space, R, tt_)
+    def frame_mesh(name, v, f, col, mat, R, t):  # a mesh of this frame only (clear_frame removes it)
+        me = bs.make_mesh(name, v, f, col, mat)
+        me["patchvote_frame"] = True
+        tt.add_object(name, me, space, R, t)
+
     for j, c in enumerate(spec["clutter"]):
         v, f = scene_layout.clutter_mesh(c["kind"], np.asarray(c["size"]))
         mat = (backdrop.textured_material(f"clutter_{j}", c["texture"]) if "texture" in c
                else tt.lit_material(f"clutter_{j}", c["color"], float(rng.uniform(0.3, 0.9))))
-        me = bs.make_mesh(f"clutter_{j}", v, f, None, mat)
-        me["patchvote_frame"] = True
-        R, tt_ = m2c(spec, c["R_m2w"], c["t_m2w"])
-        tt.add_object(f"clutter_{j}", me, space, R, tt_)
+        frame_mesh(f"clutter_{j}", v, f, None, mat, *m2c(spec, c["R_m2w"], c["t_m2w"]))
     dom = spec.get("domain")
     for j, (obj, t) in enumerate(zip(targets, spec["targets"]) if dom else []):  # each target's own look
         has_col = meshes[t["obj_id"]].color_attributes.get("Col") is not None
-        obj.material_slots[0].link = "OBJECT"
-        obj.material_slots[0].material = backdrop.object_material(f"target_{j}", dom["appearance"][j],
-                                                                  None if has_col else (0.35, 0.35, 0.35))
+        backdrop.own_material(obj, backdrop.object_material(f"target_{j}", dom["appearance"][j],
+                                                            None if has_col else (0.35, 0.35, 0.35)))
     for j, e in enumerate(spec.get("extras", [])):
         R, tt_ = m2c(spec, e["R_m2w"], e["t_m2w"])
         obj = tt.add_object(f"extra_{j}", extra_meshes[e["name"]], space, R, tt_)
         if extra_meshes[e["name"]].color_attributes.get("Col") is None:  # a mesh without colours: a texture
-            obj.material_slots[0].link = "OBJECT"
-            obj.material_slots[0].material = backdrop.textured_material(f"extra_{j}", e["texture"])
+            backdrop.own_material(obj, backdrop.textured_material(f"extra_{j}", e["texture"]))
     tv = np.array([[-3000, -3000, 0], [3000, -3000, 0], [3000, 3000, 0], [-3000, 3000, 0]], np.float64)
     table = tt.table_material(rng) if dom is None else backdrop.textured_material("table", dom["table_texture"])
-    me = bs.make_mesh("table", tv, backdrop.quad_faces(), None, table)
-    me["patchvote_frame"] = True
-    tt.add_object("table", me, space, spec["R_w2c"], spec["t_w2c"])
+    frame_mesh("table", tv, backdrop.quad_faces(), None, table, spec["R_w2c"], spec["t_w2c"])
     for j, w in enumerate(dom["walls"] if dom else []):
-        me = bs.make_mesh(f"wall_{j}", np.asarray(w["quad"]), backdrop.quad_faces(), None,
-                          backdrop.textured_material(f"wall_{j}", w["texture"]))
-        me["patchvote_frame"] = True
-        tt.add_object(f"wall_{j}", me, space, spec["R_w2c"], spec["t_w2c"])
+        frame_mesh(f"wall_{j}", np.asarray(w["quad"]), backdrop.quad_faces(), None,
+                   backdrop.textured_material(f"wall_{j}", w["texture"]), spec["R_w2c"], spec["t_w2c"])
     for j, mk in enumerate(dom["markers"] if dom else []):
         v, f, col = domain.marker_mesh(np.random.default_rng(mk["seed"]), mk["side"])
-        me = bs.make_mesh(f"marker_{j}", v, f, conventions.srgb_to_linear(col), tt.lit_material(f"marker_{j}"))
-        me["patchvote_frame"] = True
         R_m, t_m = conventions.rot_z(mk["yaw"]), np.array([mk["xy"][0], mk["xy"][1], domain.MARKER_LIFT_MM])
-        R, tt_ = m2c(spec, R_m, t_m)
-        tt.add_object(f"marker_{j}", me, space, R, tt_)
+        frame_mesh(f"marker_{j}", v, f, conventions.srgb_to_linear(col), tt.lit_material(f"marker_{j}"),
+                   *m2c(spec, R_m, t_m))
     for L in spec["lights"]:
         tt.add_light(L, space, spec["R_w2c"], spec["t_w2c"], 1.0e6 * float(conf["light_scale"]))
     raw = str(tmp / "raw.exr")
@@ -181,6 +175,19 @@ def render_frame(bs, tt, scene, conf, models, meshes, spec, tmp: Path, extra_mes
     timing["color"] = time.time() - t0
     return {"timing": timing, "silhouette_fixups_px": fixed, "rgb": rgb, "depth": depth, "xyz": xyz,
             "inst": inst, "full_masks": full}
+
+
+def _kept_meshes(bs, tt, models: dict, name) -> dict:
+    """{key: mesh datablock} of ``models`` ({key: loaded model}), named ``name(key)``, with a lit
+    material (vertex colours, or grey without them), both kept across frames (fake users)."""
+    out = {}
+    for key, m in models.items():
+        mat = tt.lit_material(name(key), None if m["colors"] is not None else (0.35, 0.35, 0.35))
+        mat.use_fake_user = True
+        col = None if m["colors"] is None else conventions.srgb_to_linear(m["colors"])
+        out[key] = bs.make_mesh(name(key), m["vertices"], m["faces"], col, mat)
+        out[key].use_fake_user = True
+    return out
 
 
 def main(conf: dict, model_paths: dict, output, mode: str = "new", log=None, distractors=()) -> Path:
@@ -258,20 +265,8 @@ def _render(conf: dict, model_paths: dict, output: Path, mode: str, log, distrac
     if conf.get("threads"):
         scene.render.threads = int(conf["threads"])
     tt.add_inst_aov(scene)
-    meshes = {}
-    for oid, m in models.items():
-        mat = tt.lit_material(f"obj_{oid:06d}", None if m["colors"] is not None else (0.35, 0.35, 0.35))
-        mat.use_fake_user = True
-        col = None if m["colors"] is None else conventions.srgb_to_linear(m["colors"])
-        meshes[oid] = bs.make_mesh(f"obj_{oid:06d}", m["vertices"], m["faces"], col, mat)
-        meshes[oid].use_fake_user = True
-    extra_meshes = {}
-    for name, m in extra.items():
-        mat = tt.lit_material(f"extra_{name}", None if m["colors"] is not None else (0.35, 0.35, 0.35))
-        mat.use_fake_user = True
-        col = None if m["colors"] is None else conventions.srgb_to_linear(m["colors"])
-        extra_meshes[name] = bs.make_mesh(f"extra_{name}", m["vertices"], m["faces"], col, mat)
-        extra_meshes[name].use_fake_user = True
+    meshes = _kept_meshes(bs, tt, models, lambda oid: f"obj_{oid:06d}")
+    extra_meshes = _kept_meshes(bs, tt, extra, lambda n: f"extra_{n}")
     for d in output.glob(".tmp-scene-*"):  # left by a killed run (we hold the lock)
         shutil.rmtree(d, ignore_errors=True)
     tmp = output / f".tmp-scene-{os.getpid()}"

@@ -59,11 +59,8 @@ def place(footprints: list[tuple[float, float, np.ndarray]], area: float, rng: n
             raise LayoutError(f"cannot place object {k} (footprint radius {r:.0f} mm) beside {len(placed)} others "
                               f"within a table area of radius {area:.0f} mm after {tries} tries; "
                               f"use fewer objects or a larger area")
-        yaw = rng.uniform(0, 2 * np.pi)
-        R = rot_z(yaw)
-        t = np.array([p[0], p[1], -zmin]) - R @ np.array([c[0], c[1], 0.0])
+        out[k] = _upright_pose(p, zmin, c, rng.uniform(0, 2 * np.pi))
         placed.append((p, r))
-        out[k] = (R, t)
     return out
 
 
@@ -144,7 +141,7 @@ def disc_cover(front: np.ndarray, back: np.ndarray, K: np.ndarray) -> np.ndarray
     uf, vf, rf = disc(front)
     ub, vb, rb = disc(back)
     d = np.hypot(uf[:, None] - ub[None], vf[:, None] - vb[None])
-    r1, r2 = rf[:, None] + 0 * d, rb[None] + 0 * d
+    r1, r2 = np.broadcast_to(rf[:, None], d.shape), np.broadcast_to(rb[None], d.shape)
     with np.errstate(divide="ignore", invalid="ignore"):
         a1 = np.arccos(np.clip((d ** 2 + r1 ** 2 - r2 ** 2) / (2 * d * r1), -1, 1))
         a2 = np.arccos(np.clip((d ** 2 + r2 ** 2 - r1 ** 2) / (2 * d * r2), -1, 1))
@@ -206,6 +203,15 @@ def clutter_mesh(kind: str, size: np.ndarray, sections: int = 24) -> tuple[np.nd
 CLUTTER_KINDS = ("box", "cylinder", "sphere")
 
 
+def _primitive(rng: np.random.Generator, lo: float, hi: float) -> tuple[str, list]:
+    """A random clutter primitive: its kind and extents [x, y, z] mm drawn in [lo, hi] (a sphere's all equal)."""
+    kind = CLUTTER_KINDS[int(rng.integers(len(CLUTTER_KINDS)))]
+    size = rng.uniform(lo, hi, 3)
+    if kind == "sphere":
+        size[:] = size[0]
+    return kind, size.tolist()
+
+
 def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict | None = None) -> dict:
     """Choose and place the objects, the camera and the lights of frame ``i`` (no bpy).
 
@@ -229,11 +235,8 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict |
     distract = list(rng.choice(others, n_d, replace=False)) if n_d else []
     clutter = []
     for _ in range(int(lay["clutter"])):
-        kind = CLUTTER_KINDS[int(rng.integers(len(CLUTTER_KINDS)))]
-        size = rng.uniform(20, 90, 3)
-        if kind == "sphere":
-            size[:] = size[0]
-        clutter.append({"kind": kind, "size": size.tolist(), "color": rng.uniform(0.05, 0.9, 3).tolist()})
+        kind, size = _primitive(rng, 20, 90)
+        clutter.append({"kind": kind, "size": size, "color": rng.uniform(0.05, 0.9, 3).tolist()})
     dom = conf.get("domain", {}).get("enabled", False)
     rng_d = domain.rng_for(conf, i, attempt) if dom else None
     extra = extra or {}
@@ -244,18 +247,18 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict |
         extra_names = [names[int(k)] for k in rng_d.integers(0, len(names), n_mesh)] if n_mesh else []
         extra_tex = [domain.texture(rng_d) for _ in extra_names]  # for meshes without colours
         for _ in range(n_prim):
-            kind = CLUTTER_KINDS[int(rng_d.integers(len(CLUTTER_KINDS)))]
-            size = rng_d.uniform(15, 120, 3)
-            if kind == "sphere":
-                size[:] = size[0]
-            clutter.append({"kind": kind, "size": size.tolist(), "color": [0.5, 0.5, 0.5],
-                            "texture": domain.texture(rng_d)})
+            kind, size = _primitive(rng_d, 15, 120)
+            clutter.append({"kind": kind, "size": size, "color": [0.5, 0.5, 0.5], "texture": domain.texture(rng_d)})
     feet = [upright_footprint(models[o]["vertices"]) for o in target_list + distract]
     feet += [upright_footprint(extra[n]["vertices"]) for n in extra_names]
     clutter_v = [clutter_mesh(c["kind"], np.asarray(c["size"]))[0] for c in clutter]
     feet += [upright_footprint(v) for v in clutter_v]
     n_e = len(extra_names)
     n_base = len(target_list) + len(distract)
+    n_own = n_base + n_e + int(lay["clutter"])  # feet: targets + distractors | extras | layout clutter | the rest
+    own_feet = feet[:n_base] + feet[n_base + n_e:n_own]              # placed by place()
+    more_feet = feet[n_base:n_base + n_e] + feet[n_own:]             # scattered around them (randomisation)
+    extra_idx = np.r_[n_base:n_base + n_e, n_own:len(feet)].astype(int)
     # footprints may overlap under the randomisation: real objects stand in piles, touching and leaning
     gap = -float(rng_d.uniform(*conf["domain"]["overlap"])) if dom else 3.0
     why = ""
@@ -265,18 +268,16 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict |
     fade = int(conf["retries"]) // 2 if gap < 0 else 0
     for tries in range(1, int(conf["retries"]) * (2 if dom else 1) + fade + 1):
         try:
-            own = n_base, n_base + n_e, n_base + n_e + int(lay["clutter"])  # targets+distractors | extras | clutter
             # an overlap that keeps hiding targets shrinks over the first tries; then the usual gap
             g = gap * (1.0 - (tries - 1) / fade) if tries <= fade else 3.0
-            poses = place(feet[:own[0]] + feet[own[1]:own[2]], float(lay["area"]), rng, gap=min(g, 3.0))
+            poses = place(own_feet, float(lay["area"]), rng, gap=g)
         except LayoutError as exc:
             why = str(exc)
             continue
         if dom:
-            spots = [(R @ np.r_[f[2], 0.0] + t)[:2] for (R, t), f in zip(poses, feet[:own[0]] + feet[own[1]:own[2]])]
-            more = scatter(feet[own[0]:own[1]] + feet[own[2]:], float(lay["area"]) * float(conf["domain"]["spread"]),
-                           rng_d, list(zip(spots, [f[0] for f in feet[:own[0]] + feet[own[1]:own[2]]])))
-            poses = poses[:own[0]] + more[:n_e] + poses[own[0]:] + more[n_e:]
+            spots = [((R @ np.r_[f[2], 0.0] + t)[:2], f[0]) for (R, t), f in zip(poses, own_feet)]
+            more = scatter(more_feet, float(lay["area"]) * float(conf["domain"]["spread"]), rng_d, spots)
+            poses = poses[:n_base] + more[:n_e] + poses[n_base:] + more[n_e:]
         tpos = np.array([p[1] for p in poses[:len(target_list)]])
         centre = tpos.mean(0) * [1, 1, 0] + [0, 0, 40.0] + rng.normal(0, 20, 3) * [1, 1, 0]
         R_w2c, t_w2c = sample_camera(centre, rng, lay["distance"], lay["elevation"])
@@ -297,7 +298,6 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict |
             sph.append(np.r_[R_w2c @ cw + t_w2c, r])
         sph = np.array(sph)
         if dom:  # a randomisation distractor may hide a little of a target, not most of it
-            extra_idx = np.r_[n_base:n_base + n_e, n_base + n_e + int(lay["clutter"]):len(poses)].astype(int)
             cover = disc_cover(sph[extra_idx], sph[:len(target_list)], K).max(1, initial=0.0)
             for k in extra_idx[cover > float(conf["domain"]["max_cover"])]:
                 poses[k], sph[k] = None, [0.0, 0.0, -1.0, 1.0]

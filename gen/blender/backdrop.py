@@ -41,6 +41,12 @@ def textured_material(name: str, spec: dict):
     return mat
 
 
+def own_material(obj, mat) -> None:
+    """Give ``obj`` its own ``mat`` (linked to the object), leaving its shared mesh's material to the others."""
+    obj.material_slots[0].link = "OBJECT"
+    obj.material_slots[0].material = mat
+
+
 def quad_faces() -> np.ndarray:
     """The two triangles of a quad's corners 0-1-2-3."""
     return np.array([[0, 1, 2], [0, 2, 3]], np.int64)

@@ -138,17 +138,22 @@ def test_train_refuses_a_conf_file_that_is_not_json(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_train_refuses_starting_weights_with_nan(tmp_path, capsys):
-    m = make_descriptor("cae", 32)
-    with torch.no_grad():
-        next(iter(m.parameters()))[0] = float("nan")
+def _refuses_start(tmp_path, capsys, m, *words):
+    """``codebook train`` from the starting weights ``m`` (saved here) is refused naming the file and ``words``."""
     w = save_descriptor(m, tmp_path / "start.safetensors")
     pool = _save(tmp_path / "ok.npy", _patches())
     out = tmp_path / "run"
     cli_error(capsys, codebook_cli.main, ["train", "--inputs", pool, "--out", out, "--set", "iterations=2",
                                           "warmup=0", "batch_size=4", "feature_dim=32", f"init_weights={w}"],
-              "codebook train", w, "NaN")
+              "codebook train", w, *words)
     assert_nothing_trusted(tmp_path, out)
+
+
+def test_train_refuses_starting_weights_with_nan(tmp_path, capsys):
+    m = make_descriptor("cae", 32)
+    with torch.no_grad():
+        next(iter(m.parameters()))[0] = float("nan")
+    _refuses_start(tmp_path, capsys, m, "NaN")
 
 
 TRAIN_SETS = {   # conf values of the colour keys (issue 12) and of a zero-step run, with what the error names
@@ -176,10 +181,4 @@ def test_train_refuses_colour_settings_out_of_range(case, tmp_path, capsys):
 def test_starting_weights_with_a_bad_colour_weight_are_named(tmp_path, capsys):
     m = make_descriptor("cae", 32)
     m.patch = dict(m.patch, colour_weight=3.0)     # as a foreign or edited file would hold it
-    w = save_descriptor(m, tmp_path / "start.safetensors")
-    pool = _save(tmp_path / "ok.npy", _patches())
-    out = tmp_path / "run"
-    cli_error(capsys, codebook_cli.main, ["train", "--inputs", pool, "--out", out, "--set", "iterations=2",
-                                          "warmup=0", "batch_size=4", "feature_dim=32", f"init_weights={w}"],
-              "codebook train", w, "colour_weight must be a number in (0, 1]")
-    assert_nothing_trusted(tmp_path, out)
+    _refuses_start(tmp_path, capsys, m, "colour_weight must be a number in (0, 1]")
