@@ -204,11 +204,11 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=None, dis
     if not model_paths:
         raise InputError("no models given")
     model_paths = {k: Path(p).resolve() for k, p in model_paths.items()}
-    ensure_writable_dir(output)
     distractors = [Path(p).resolve() for p in distractors]
     if distractors and not conf["domain"]["enabled"]:
         raise InputError("--distractor-models: distractor meshes are placed by the domain randomisation only; "
                          "add --randomise")
+    ensure_writable_dir(output)
     with output_lock(output, "render_scenes.py", log=log):
         return _render(conf, model_paths, output, mode, log, distractors)
 

@@ -141,3 +141,32 @@ def test_an_unreadable_frame_is_reported_and_the_others_go_on(card_codebook, sce
     assert "frame 0/0: skipped" in err and str(scene / "rgb" / "000000.png") in err
     assert sorted(p.name for p in (out / "frames").iterdir()) == ["000000_000001.json"]
     assert (out / "results.csv").is_file()
+
+
+@pytest.mark.parametrize("targets,words", [
+    (None, "cannot read"),
+    ('[{"scene_id": 0, "im_id": 5, "obj_id": 1, "inst_count": 1}]', "scene 0 image 5 is not in"),
+    ('[{"scene_id": 0, "im_id": 0, "obj_id": 7, "inst_count": 1}]', "no ground-truth instance of object 7"),
+    ('[{"scene_id": 0, "im_id": 0, "obj_id": 1}]', "inst_count"),
+])
+def test_eval_bop_refuses_bad_targets(scene, tmp_path, capsys, targets, words):
+    """``detect eval --protocol bop --targets F`` (issue 13): one line naming the file and the entry; no report."""
+    write(scene.parents[1] / "models" / "obj_000001.ply", ascii_ply())
+    f = tmp_path / "results.csv"
+    f.write_text(HEAD + ROW.replace("1,2,1", "0,0,1", 1))
+    tg = tmp_path / "targets.json"
+    if targets is not None:
+        tg.write_text(targets)
+    line = cli_error(capsys, detect_cli.main, ["eval", "--results", f, "--dataset", scene.parents[1], "--protocol",
+                                               "bop", "--targets", tg, "--json", tmp_path / "report.json"],
+                     "detect eval", tg)
+    assert words in line
+    assert not (tmp_path / "report.json").exists()
+
+
+def test_linemod_names_a_missing_views_folder(scene, tmp_path, capsys):
+    """``detect linemod --views`` (issue 13): a views folder that is not there is named; nothing is trained."""
+    missing = tmp_path / "nowhere"
+    cli_error(capsys, detect_cli.main, ["linemod", "--views", missing, "--dataset", scene.parents[1], "--out",
+                                        tmp_path / "o"], "detect linemod", missing)
+    assert not (tmp_path / "o" / "model").exists() and not (tmp_path / "o" / "results.csv").exists()

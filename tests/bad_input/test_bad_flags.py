@@ -57,6 +57,21 @@ def test_render_scenes_script_refuses(case, good_ply, tmp_path, capsys):
     assert not out.exists()
 
 
+def test_distractor_models_need_randomise_and_must_exist(good_ply, tmp_path, capsys):
+    """--distractor-models (issue 12): refused without --randomise, a missing mesh named; no dataset made."""
+    out = tmp_path / "ds"
+    cli_error(capsys, gen_cli.main, ["render-scenes", "--out", out, "--distractor-models", good_ply],
+              "gen render-scenes", "--distractor-models", "--randomise")
+    assert not out.exists()
+    missing = tmp_path / "nosuch.ply"
+    cli_error(capsys, gen_cli.main, ["render-scenes", "--out", out, "--randomise", "--distractor-models", missing],
+              "gen render-scenes", missing)
+    assert not out.exists()
+    cli_error(capsys, render_scenes.cli, ["--models", good_ply, "--out", out, "--distractor-models", good_ply],
+              "render_scenes", "--distractor-models", "--randomise")
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("case", sorted(VIEW_FLAGS))
 def test_gen_render_views_refuses(case, good_ply, tmp_path, capsys):
     flags, words = VIEW_FLAGS[case]
