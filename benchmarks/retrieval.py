@@ -61,11 +61,14 @@ def view_side(folder: Path, step: int):
     return np.concatenate(P), np.concatenate(X), np.concatenate(D)
 
 
-def scene_side(scene: Path, step: int) -> dict:
-    """Queries per object id: patches, xyz (GT surface point, mm), directions (model frame)."""
+def scene_side(scene: Path, step: int, images=None) -> dict:
+    """Queries per object id: patches, xyz (GT surface point, mm), directions (model frame), of
+    the scene's frames (``images``: only these ids)."""
     sc = BopScene(scene)
     out: dict = {}
     for im, lst in sc.gt.items():
+        if images is not None and im not in images:
+            continue
         f = sc.frame(im)
         rgb, depth = f["rgb"], f["depth"]
         xyz, inst = read_xyz(scene / "xyz" / f"{im:06d}.exr")

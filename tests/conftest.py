@@ -43,3 +43,19 @@ def blender_backend(request) -> str:
     if path is None:
         _need(f"Blender backend {request.param}")
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_sets(tmp_path_factory, shared_data) -> Path:
+    """The tiny benchmark sets (``benchmarks/sets.py --tiny``), made once per test session; returns
+    their folder. Read them only: tests that change a set copy it first."""
+    import subprocess
+    import sys
+
+    if _backends()["blender-exe"] is None and _backends()["bpy-wheel"] is None:
+        _need("a Blender backend")
+    out = tmp_path_factory.mktemp("tiny_sets") / "sets"
+    r = subprocess.run([sys.executable, "benchmarks/sets.py", "--out", str(out), "--tiny"], capture_output=True,
+                       text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return out

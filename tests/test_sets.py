@@ -41,12 +41,10 @@ def test_pool_command_names_the_benchmark_set(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.blender
-def test_tiny_sets_are_made_resumed_and_counted(tmp_path, shared_data):
+def test_tiny_sets_are_made_resumed_and_counted(tiny_sets):
     from gen.formats import bop
-    out = tmp_path / "sets"
+    out = tiny_sets  # made by benchmarks/sets.py --tiny (conftest)
     cmd = [sys.executable, "benchmarks/sets.py", "--out", str(out), "--tiny"]
-    r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
-    assert r.returncode == 0, r.stderr[-2000:]
     want = {"lm13": 13, "tejani": 3, "occlusion": 2, "lmo-semireal": 3}
     for name, n in want.items():
         root = out / f"{name}-tiny"

@@ -1,0 +1,288 @@
+"""The measurements of ``benchmarks/paper_tables.py``, one function per part of the report.
+
+Every part takes the run's :class:`Inputs` and returns a JSON-able dict of what it measured
+(rates as fractions, times in seconds or ms as named); :mod:`benchmarks.paper_tables` caches it,
+times it and writes the report. Detections go through the project's own stages
+(:func:`detect.run.main`, :func:`detect.run.linemod`, :func:`detect.eval.main`), each into its own
+folder under ``work/``, so a stopped report resumes frame by frame.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
+NAMES = {1: "ape", 2: "benchvise", 4: "camera", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox",
+         11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone"}
+# The paper's Table 4 (detection rate, LineMOD protocol, km 0.1, real LineMOD), rows "Us" and
+# LINEMOD [Hinterstoisser 2012]; Table 5 (F1, the Tejani protocol), the same rows.
+PAPER_RATE = {1: 96.9, 2: 94.1, 4: 97.7, 5: 95.2, 6: 97.4, 8: 96.2, 9: 97.3, 10: 99.9, 11: 78.6, 12: 96.8,
+              13: 98.7, 14: 96.2, 15: 92.8}
+PAPER_LINEMOD_RATE = {1: 95.8, 2: 98.7, 4: 97.5, 5: 95.4, 6: 99.3, 8: 93.6, 9: 95.9, 10: 99.8, 11: 91.8,
+                      12: 95.9, 13: 97.5, 14: 97.7, 15: 93.3}
+PAPER_F1 = {1: 98.1, 2: 94.8, 4: 93.4, 5: 82.6, 6: 98.1, 8: 96.5, 9: 97.9, 10: 100.0, 11: 74.1, 12: 97.9,
+            13: 91.0, 14: 98.2, 15: 84.9}
+PAPER_LINEMOD_F1 = {1: 53.3, 2: 84.6, 4: 64.0, 5: 51.2, 6: 65.6, 8: 69.1, 9: 58.0, 10: 86.0, 11: 43.8, 12: 51.6,
+                    13: 68.3, 14: 67.5, 15: 56.3}
+# Table 1 (F1 on the real Tejani set, tau = infinity, k = 3) and Table 3 (its total F1).
+PAPER_DESCRIPTORS = {"pca": {32: 0.33, 64: 0.43, 128: 0.46, 256: 0.47}, "ae": {32: 0.43, 64: 0.63, 128: 0.65, 256: 0.66},
+                     "cae": {32: 0.32, 64: 0.58, 128: 0.70, 256: 0.69}}
+PAPER_TEJANI_F1 = {"ours": 0.747, "linemod": 0.740}
+KM_LINEMOD, KM_TEJANI = 0.1, 0.15   # the paper's error factors: LineMOD protocol, Tejani protocol
+TAU_INF = 2.0                        # unit features lie within distance 2 of each other: every vote kept
+SWEEPS = {"tau": [0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 2.0], "k": [1, 2, 3, 5, 8], "step": [4, 6, 8, 12, 16]}
+
+
+class MissingInput(Exception):
+    """An input the report needs is not there; the message says which and how to make it."""
+
+
+@dataclass
+class Inputs:
+    """What a report run reads: ``sets`` (benchmarks/sets.py's folder), ``views`` (one views folder
+    ``obj_<id:06d>`` per object), ``weights`` (scripts/train_descriptors.sh's folder), ``work``
+    (intermediate outputs), ``frames`` (at most this many frames of each set, None: all),
+    ``subset`` (frames of ``tejani`` for the descriptor table and the sweeps), ``tiny`` (the CI sets)."""
+    sets: Path
+    views: Path
+    weights: Path
+    work: Path
+    frames: int | None = None
+    subset: int = 25
+    tiny: bool = False
+    codebook: Path | None = None
+    log: object = field(default=sys.stderr)
+
+    def set_root(self, name: str) -> Path:
+        root = self.sets / (name + ("-tiny" if self.tiny else ""))
+        if not (root / "benchmark_set.json").is_file():
+            raise MissingInput(f"benchmark set {name!r} is missing ({root}/benchmark_set.json not found); make it with "
+                               f"`.venv/bin/python benchmarks/sets.py --out {self.sets} --sets {name}"
+                               f"{' --tiny' if self.tiny else ''}` and run the report again")
+        return root
+
+    def record(self, name: str) -> dict:
+        return json.loads((self.set_root(name) / "benchmark_set.json").read_text())
+
+    def images(self, name: str, n: int | None) -> list[int] | None:
+        """The first ``n`` image ids of set ``name`` (None: all of them)."""
+        from gen.formats.bopscene import find_scenes
+
+        if n is None:
+            return None
+        ids = sorted(int(k) for s in find_scenes(self.set_root(name))
+                     for k in json.loads((s / "scene_gt.json").read_text()))
+        return ids[:n]
+
+    def view_folders(self, objects) -> dict:
+        out = {}
+        for o in objects:
+            d = self.views / f"obj_{o:06d}"
+            if not (d / "views.json").is_file():
+                src = "lmo/models" if o in LMO_IDS else "lm_extra_models"
+                raise MissingInput(f"no views of object {o} ({d}/views.json not found); render them with `.venv/bin/gen "
+                                   f"render-views --model ../shared/data/{src}/obj_{o:06d}.ply --out {d} --level 2`")
+            out[o] = d
+        return out
+
+    def book(self, objects, descriptor=None, tag: str = "cb13") -> Path:
+        """The codebook of ``objects``' views (built under ``work/`` unless given as ``codebook``)."""
+        from codebook.build import main as build
+
+        if tag == "cb13" and self.codebook is not None:
+            return self.codebook
+        out = self.work / "codebooks" / tag
+        return build(None, self.view_folders(objects), out, descriptor=descriptor, log=self.log)
+
+
+def detect(inp: Inputs, name: str, tag: str, conf=None, objects=None, protocol="linemod", images=None,
+           codebook=None) -> Path:
+    """Our detector on set ``name`` into ``work/detect/<tag>``; returns its results.csv."""
+    from detect.run import main as run
+
+    rec = inp.record(name)
+    objs = list(objects or rec.get("objects") or LMO_IDS)
+    inputs = {"dataset": str(inp.set_root(name)), "codebook": str(codebook or inp.book(all_objects(inp))),
+              "objects": objs, "protocol": protocol, "images": images if images is not None else inp.images(name, inp.frames)}
+    return run(conf or {}, inputs, inp.work / "detect" / tag, overwrite=True, pictures=False, log=inp.log)
+
+
+def linemod(inp: Inputs, name: str, tag: str) -> Path:
+    """OpenCV's LINEMOD through our verification on set ``name`` (its frames' targets only)."""
+    from detect.run import linemod as run
+
+    rec = inp.record(name)
+    objs = list(rec.get("objects") or LMO_IDS)
+    inputs = {"dataset": str(inp.set_root(name)), "views": inp.view_folders(all_objects(inp)), "objects": objs,
+              "model": str(inp.work / "linemod_model"), "protocol": "linemod", "images": inp.images(name, inp.frames)}
+    return run({}, inputs, inp.work / "detect" / tag, overwrite=True, log=inp.log)
+
+
+def all_objects(inp: Inputs) -> list[int]:
+    """The objects of the main codebook: lm13's when that set exists, else the 8 LM-O objects."""
+    try:
+        return list(inp.record("lm13")["objects"])
+    except MissingInput:
+        return list(LMO_IDS)
+
+
+def score(results: Path, dataset: Path, protocol: str, km: float) -> dict:
+    from detect.eval import main as ev
+
+    return ev(results, dataset, protocol=protocol, km=km)
+
+
+def frame_stats(results: Path) -> dict:
+    """Per-stage median ms and the median seconds per frame of a detection folder."""
+    import numpy as np
+
+    recs = [json.loads(p.read_text()) for p in sorted((results.parent / "frames").glob("*.json"))]
+    if not recs:
+        return {"frames": 0}
+    stages = sorted({k for r in recs for k in r["timings_ms"]})
+    return {"frames": len(recs), "median_s": float(np.median([r["seconds"] for r in recs])),
+            "stages_ms": {k: float(np.median([r["timings_ms"].get(k, 0.0) for r in recs])) for k in stages}}
+
+
+def _per_object(rep: dict, keys) -> dict:
+    return {k: {kk: v[kk] for kk in keys} for k, v in rep["per_object"].items()}
+
+
+def part_lm13(inp: Inputs) -> dict:
+    """LineMOD protocol on lm13 (one target per frame, km 0.1, ADI for the symmetric): ours and
+    LINEMOD, per object; and F1 under the Tejani protocol (km 0.15) on the same runs."""
+    root = inp.set_root("lm13")
+    out = {}
+    for method, res in (("ours", detect(inp, "lm13", "lm13_ours")), ("linemod", linemod(inp, "lm13", "lm13_linemod"))):
+        rate = score(res, root, "linemod", KM_LINEMOD)
+        f1 = score(res, root, "instances", KM_TEJANI)
+        out[method] = {"rate": rate["rate"], "targets": rate["targets"], "frames": rate["frames"],
+                       "per_object": _per_object(rate, ("targets", "correct", "rate")),
+                       "f1": f1["f1"], "precision": f1["precision"], "recall": f1["recall"],
+                       "f1_per_object": _per_object(f1, ("precision", "recall", "f1")), "speed": frame_stats(res)}
+        out[method]["mean_rate"] = sum(p["rate"] for p in out[method]["per_object"].values()) / len(rate["per_object"])
+    return out
+
+
+def part_tejani(inp: Inputs) -> dict:
+    """Multi-instance F1 on tejani (the Tejani protocol: km 0.15; each frame's object looked for):
+    ours and LINEMOD, per object."""
+    root = inp.set_root("tejani")
+    out = {}
+    for method, res in (("ours", detect(inp, "tejani", "tejani_ours")), ("linemod", linemod(inp, "tejani", "tejani_linemod"))):
+        rep = score(res, root, "instances", KM_TEJANI)
+        out[method] = {k: rep[k] for k in ("tp", "fp", "fn", "precision", "recall", "f1", "frames")}
+        out[method]["per_object"] = _per_object(rep, ("tp", "fp", "fn", "precision", "recall", "f1"))
+        out[method]["speed"] = frame_stats(res)
+    return out
+
+
+def part_bop(inp: Inputs) -> dict:
+    """BOP AR (VSD, MSSD, MSPD) on occlusion (generated) and lmo-semireal (real RGB), every frame's
+    objects searched among the 8 LM-O objects; with precision / recall / F1 at ADD(-S) < 0.1 d
+    (instances with visib_fract >= 0.1)."""
+    out = {}
+    for name in ("occlusion", "lmo-semireal"):
+        root = inp.set_root(name)
+        res = detect(inp, name, f"{name}_ours", objects=LMO_IDS, protocol="all")
+        bop = score(res, root, "bop", KM_LINEMOD)
+        inst = score(res, root, "instances", KM_LINEMOD)
+        out[name] = {**{k: bop[k] for k in ("AR", "AR_VSD", "AR_MSSD", "AR_MSPD", "frames", "targets")},
+                     "per_object_AR": {k: v["AR"] for k, v in bop["per_object"].items()},
+                     **{k: inst[k] for k in ("precision", "recall", "f1")}, "speed": frame_stats(res)}
+    return out
+
+
+def part_descriptors(inp: Inputs) -> dict:
+    """F1 on the first ``subset`` frames of tejani (Tejani protocol) with each trained descriptor
+    (PCA, AE, CAE at F = 32..256, scripts/train_descriptors.sh) and the shipped CAE-128, tau =
+    infinity, k = 3, each through a codebook of the 8 LM-O objects' views built with it."""
+    from benchmarks._descriptors import available
+
+    root = inp.set_root("tejani")
+    have = {f"{a}{f}": p for (a, f), p in sorted(available(inp.weights).items())}
+    have["shipped_cae128"] = None
+    images = inp.images("tejani", inp.subset)
+    out = {"images": images, "rows": {}, "missing": sorted({f"{a}{f}" for a in ("pca", "ae", "cae")
+                                                            for f in (32, 64, 128, 256)} - set(have))}
+    for tag, w in have.items():
+        book = inp.book(LMO_IDS, descriptor=w, tag=f"desc_{tag}")
+        res = detect(inp, "tejani", f"desc_{tag}", conf={"tau": TAU_INF, "k": 3}, images=images, codebook=book)
+        rep = score(res, root, "instances", KM_TEJANI)
+        out["rows"][tag] = {k: rep[k] for k in ("precision", "recall", "f1")}
+    return out
+
+
+def part_sweeps(inp: Inputs) -> dict:
+    """F1 and seconds per frame on the first ``subset`` frames of tejani against tau, k and the
+    sampling step, one varied at a time from the default preset (the paper's parameter figure)."""
+    root = inp.set_root("tejani")
+    images = inp.images("tejani", inp.subset)
+    out = {"images": images}
+    for key, values in SWEEPS.items():
+        rows = []
+        for v in values:
+            res = detect(inp, "tejani", f"sweep_{key}_{v}", conf={key: v}, images=images)
+            rep = score(res, root, "instances", KM_TEJANI)
+            rows.append({"value": v, **{k: rep[k] for k in ("precision", "recall", "f1")},
+                         "median_s": frame_stats(res)["median_s"]})
+        out[key] = rows
+    return out
+
+
+def part_retrieval(inp: Inputs) -> dict:
+    """Share of scene patches whose nearest own-object view patch (exact, unit features) lies within
+    10 mm of the same surface point and 30 degrees of the viewpoint, k = 1 and 3: on occlusion
+    (generated) and lmo-semireal (real RGB), the shipped CAE-128 and PCA/AE-128 where trained."""
+    import faiss
+    import numpy as np
+
+    from benchmarks._descriptors import available
+    from benchmarks.retrieval import hits, scene_side, view_side
+    from codebook.descriptors import load_descriptor
+    from gen.formats.bopscene import find_scenes
+
+    models = {"CAE-128 (shipped)": load_descriptor(None)}
+    for (a, f), p in sorted(available(inp.weights).items()):
+        if f == 128 and a in ("pca", "ae"):
+            models[f"{a.upper()}-128"] = load_descriptor(p)
+    out = {}
+    for name in ("occlusion", "lmo-semireal"):
+        q: dict = {}
+        for s in find_scenes(inp.set_root(name)):
+            for oid, d in scene_side(s, 8, images=inp.images(name, inp.subset)).items():
+                for k, v in d.items():
+                    q.setdefault(oid, {}).setdefault(k, []).append(v)
+        q = {o: {k: np.concatenate(v) for k, v in d.items()} for o, d in q.items()}
+        counts = {m: np.zeros(2) for m in models}
+        total = 0
+        for oid, d in sorted(q.items()):
+            cP, cX, cD = view_side(inp.view_folders([oid])[oid], 8)
+            total += len(d["P"])
+            for m, model in models.items():
+                index = faiss.IndexFlatL2(model.feature_dim)
+                index.add(model.normalise(model.encode(cP)))
+                _, idx = index.search(model.normalise(model.encode(d["P"])), 3)
+                h = hits(d["X"], d["D"], cX, cD, idx)
+                counts[m] += [h[:, :1].any(1).sum(), h.any(1).sum()]
+        out[name] = {"queries": total, "frames": len(inp.images(name, inp.subset) or []),
+                     **{m: {"k1": c[0] / max(total, 1), "k3": c[1] / max(total, 1)} for m, c in counts.items()}}
+    return out
+
+
+def settings(part: str, inp: Inputs) -> dict:
+    """What else a part's cached result depends on: the descriptor table on the weights trained."""
+    if part != "descriptors":
+        return {}
+    from benchmarks._descriptors import available
+
+    return {"weights": sorted(f"{a}{f}" for a, f in available(inp.weights))}
+
+
+PARTS = {"retrieval": part_retrieval, "lm13": part_lm13, "tejani": part_tejani, "bop": part_bop,
+         "descriptors": part_descriptors, "sweeps": part_sweeps}
+SOURCES = {"retrieval": "generated (occlusion) and real RGB (lmo-semireal)", "lm13": "generated", "tejani": "generated",
+           "bop": "generated (occlusion) and real RGB (lmo-semireal)", "descriptors": "generated",
+           "sweeps": "generated"}
