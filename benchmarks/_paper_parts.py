@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
+ALL_IDS = (1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15)   # lm13's: the 8 LM-O objects and 5 of lm_extra_models
 NAMES = {1: "ape", 2: "benchvise", 4: "camera", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox",
          11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone"}
 # The paper's Table 4 (detection rate, LineMOD protocol, km 0.1, real LineMOD), rows "Us" and
@@ -104,7 +105,7 @@ def detect(inp: Inputs, name: str, tag: str, conf=None, objects=None, protocol="
 
     rec = inp.record(name)
     objs = list(objects or rec.get("objects") or LMO_IDS)
-    inputs = {"dataset": str(inp.set_root(name)), "codebook": str(codebook or inp.book(all_objects(inp))),
+    inputs = {"dataset": str(inp.set_root(name)), "codebook": str(codebook or inp.book(ALL_IDS)),
               "objects": objs, "protocol": protocol, "images": images if images is not None else inp.images(name, inp.frames)}
     return run(conf or {}, inputs, inp.work / "detect" / tag, overwrite=True, pictures=False, log=inp.log)
 
@@ -115,17 +116,9 @@ def linemod(inp: Inputs, name: str, tag: str) -> Path:
 
     rec = inp.record(name)
     objs = list(rec.get("objects") or LMO_IDS)
-    inputs = {"dataset": str(inp.set_root(name)), "views": inp.view_folders(all_objects(inp)), "objects": objs,
+    inputs = {"dataset": str(inp.set_root(name)), "views": inp.view_folders(ALL_IDS), "objects": objs,
               "model": str(inp.work / "linemod_model"), "protocol": "linemod", "images": inp.images(name, inp.frames)}
     return run({}, inputs, inp.work / "detect" / tag, overwrite=True, log=inp.log)
-
-
-def all_objects(inp: Inputs) -> list[int]:
-    """The objects of the main codebook: lm13's when that set exists, else the 8 LM-O objects."""
-    try:
-        return list(inp.record("lm13")["objects"])
-    except MissingInput:
-        return list(LMO_IDS)
 
 
 def score(results: Path, dataset: Path, protocol: str, km: float) -> dict:
