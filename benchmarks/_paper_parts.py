@@ -265,6 +265,48 @@ def part_retrieval(inp: Inputs) -> dict:
     return out
 
 
+def timings(det, fr: list) -> dict:
+    """Median ms per stage (the keys of the detector's ``info['timings']``) over frames ``fr`` [(frame,
+    objects)], after one warm-up frame."""
+    import numpy as np
+
+    det(fr[0][0]["rgb"], fr[0][0]["depth"], fr[0][0]["K"], objects=fr[0][1])
+    per: dict = {}
+    for f, objs in fr:
+        info: dict = {}
+        det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
+        for k, v in info["timings"].items():
+            per.setdefault(k, []).append(v)
+    return {k: float(np.median(v)) for k, v in per.items()}
+
+
+def part_runtime(inp: Inputs, n: int = 20) -> dict:
+    """Per-stage medians (ms) of ours and LINEMOD, back to back in one process on the first ``n``
+    frames of tejani (all 8 objects looked for, and each frame's object) and of lm13 (LineMOD
+    protocol), after a warm-up frame and with the object models loaded (as benchmarks/detect.py)."""
+    from codebook.search import Codebook
+    from detect import linemod as lmod
+    from detect.pipeline import Detector
+    from gen.formats.bopscene import BopScene, find_scenes
+
+    cb = Codebook.open(inp.book(ALL_IDS))
+    ours = Detector(cb)
+    lm = lmod.LinemodDetector(lmod.trained(inp.view_folders(ALL_IDS), lmod.resolve_train(),
+                                           inp.work / "linemod_model", True, inp.log), lmod.resolve())
+    for o in ALL_IDS:
+        ours.model(o), lm.model(o)
+    out = {}
+    for name, look_all in (("tejani", True), ("tejani", False), ("lm13", False)):
+        sc = BopScene(find_scenes(inp.set_root(name))[0])
+        fr = [(sc.frame(im), None if look_all else sorted({g["obj_id"] for g in sc.gt.get(im, [])}))
+              for im in sc.image_ids()[:n]]
+        if look_all:
+            fr = [(f, list(LMO_IDS)) for f, _ in fr]
+        key = f"{name}, {'the 8 LM-O objects' if look_all else 'its objects'}"
+        out[key] = {"frames": len(fr), "ours": timings(ours, fr), "linemod": timings(lm, fr)}
+    return out
+
+
 def settings(part: str, inp: Inputs) -> dict:
     """What else a part's cached result depends on: the descriptor table on the weights trained."""
     if part != "descriptors":
@@ -275,7 +317,7 @@ def settings(part: str, inp: Inputs) -> dict:
 
 
 PARTS = {"retrieval": part_retrieval, "lm13": part_lm13, "tejani": part_tejani, "bop": part_bop,
-         "descriptors": part_descriptors, "sweeps": part_sweeps}
+         "descriptors": part_descriptors, "sweeps": part_sweeps, "runtime": part_runtime}
 SOURCES = {"retrieval": "generated (occlusion) and real RGB (lmo-semireal)", "lm13": "generated", "tejani": "generated",
            "bop": "generated (occlusion) and real RGB (lmo-semireal)", "descriptors": "generated",
-           "sweeps": "generated"}
+           "sweeps": "generated", "runtime": "generated"}

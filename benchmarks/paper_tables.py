@@ -3,7 +3,7 @@ Markdown report with PNG plots.
 
     .venv/bin/python benchmarks/paper_tables.py [--sets out/sets] [--views out/data/views]
         [--weights out/weights] [--work out/paper] [--report benchmarks/report]
-        [--parts retrieval lm13 tejani bop descriptors sweeps] [--frames N] [--subset 25]
+        [--parts retrieval lm13 tejani bop descriptors sweeps runtime] [--frames N] [--subset 25]
         [--codebook CB] [--redo PART ...] [--tiny]
 
 Needs the sets (``benchmarks/sets.py``), the views of the 13 objects (``gen render-views
@@ -24,9 +24,11 @@ detection run resumes frame by frame):
 * ``bop``: BOP AR (VSD, MSSD, MSPD) on ``occlusion`` and ``lmo-semireal``, with recall at
   ADD(-S) < 0.1 d;
 * ``descriptors``: F1 of PCA, AE and CAE at F = 32..256 with tau = infinity, k = 3 (Table 1);
-* ``sweeps``: F1 and time against tau, k and the sampling step (the paper's parameter figure).
+* ``sweeps``: F1 and time against tau, k and the sampling step (the paper's parameter figure);
+* ``runtime``: the per-stage runtime table (the paper's Table 2), ours and LINEMOD back to back on
+  20 frames of tejani and lm13 (without it, the medians of the other parts' runs are shown).
 
-The per-stage runtime table comes from the ``tejani`` and ``lm13`` runs' frame files. Writes
+Every part records the load average before and after it: timings taken beside other jobs say so. Writes
 ``<report>/paper_tables.md``, ``paper_tables.json`` (every figure) and the plots beside them;
 ``--frames N`` measures only the first N frames of each set (the report says so).
 """
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -58,13 +61,13 @@ def run_part(name: str, inp: P.Inputs, redo: bool, earlier: dict) -> dict:
         for old in ([json.loads(path.read_text())] if path.is_file() else []) + [earlier.get(name) or {}]:
             if old.get("settings") == sig and "result" in old:
                 return old
-    t0 = time.time()
+    t0, load0 = time.time(), os.getloadavg()[0]
     try:
         res = {"settings": sig, "result": P.PARTS[name](inp)}
     except P.MissingInput as exc:
         return {"settings": sig, "missing": str(exc)}
     res.update(seconds=round(time.time() - t0, 1), measured=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-               machine=describe(), commit=commit())
+               machine=describe(), commit=commit(), load=[round(load0, 2), round(os.getloadavg()[0], 2)])
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, json.dumps(res, indent=1).encode())
     return res
@@ -138,6 +141,17 @@ def section_tejani(r: dict) -> str:
 def section_runtime(parts: dict) -> str:
     from benchmarks.detect import LABELS, PAPER_MS, STAGES
 
+    rt = parts.get("runtime", {}).get("result")
+    if rt:
+        keys = list(rt)
+        rows = [[LABELS[s], *(f"{rt[k]['ours'][s]:.1f}" for k in keys), PAPER_MS[s]] for s in STAGES]
+        rows.append(["LINEMOD through our verification, total", *(f"{rt[k]['linemod']['total']:.1f}" for k in keys),
+                     "-"])
+        ld = parts["runtime"].get("load", ["-", "-"])
+        return (f"Median ms per frame and stage, ours then LINEMOD back to back in one process on the first "
+                f"{rt[keys[0]]['frames']} frames of each set after a warm-up frame (this machine's CPU, 2 threads; "
+                f"load average {ld[0]} before, {ld[1]} after), beside the paper's Table 2 (Titan X GPU for the CNN, "
+                "on the real Tejani set).\n\n" + md_table(["stage", *keys, "paper"], rows))
     cols, runs = [], []
     for part, key, label in (("tejani", "ours", "tejani"), ("lm13", "ours", "lm13 (LineMOD protocol)"),
                              ("bop", "occlusion", "occlusion (8 objects)")):
@@ -281,7 +295,8 @@ SECTIONS = [("Retrieval: generated against real RGB", "retrieval", section_retri
             ("Multi-instance F1 on `tejani`", "tejani", section_tejani, False),
             ("BOP average recall", "bop", section_bop, False),
             ("Descriptors: PCA, AE and CAE at F = 32 .. 256", "descriptors", section_descriptors, True),
-            ("Parameter sweeps: tau, k, sampling step", "sweeps", section_sweeps, True)]
+            ("Parameter sweeps: tau, k, sampling step", "sweeps", section_sweeps, True),
+            ("Runtime per stage", "runtime", None, False)]
 
 
 def report(parts: dict, argv: list, out: Path) -> Path:
@@ -293,10 +308,16 @@ def report(parts: dict, argv: list, out: Path) -> Path:
             "is real RGB (LM-O scene 2, evaluation split) with depth rendered from its ground truth. The paper's "
             "numbers are on real LineMOD and the real Tejani set, so they are context, not the same test.", "",
             "## Targets", "", targets(parts), "## Parts", "",
-            md_table(["part", "data", "seconds", "measured", "commit", "machine"],
-                     [[k, P.SOURCES[k], v.get("seconds", "-"), v.get("measured", "-"), v.get("commit", "-"),
-                       v.get("machine", v.get("missing", "-"))] for k, v in parts.items()])]
+            md_table(["part", "data", "seconds", "load before / after", "measured", "commit", "machine"],
+                     [[k, P.SOURCES[k], v.get("seconds", "-"), " / ".join(map(str, v.get("load", ["-"]))),
+                       v.get("measured", "-"), v.get("commit", "-"), v.get("machine", v.get("missing", "-"))]
+                      for k, v in parts.items()]),
+            "The load average (1 min) before and after each part says how busy the machine was: on its 2 cores, "
+            "above ~2 means other jobs shared them, and the times of that part are slower than an idle machine's.", ""]
     for title, key, fn, with_plots in SECTIONS:
+        if key == "runtime" and parts.keys() & {"runtime", "tejani", "lm13", "bop"}:
+            text += [f"## {title}", "", section_runtime(parts), ""]
+            continue
         if key not in parts:
             continue
         text += [f"## {title}", ""]
@@ -305,8 +326,6 @@ def report(parts: dict, argv: list, out: Path) -> Path:
             text += [f"Not measured: {parts[key].get('missing')}", ""]
         else:
             text += [fn(res, out) if with_plots else fn(res), ""]
-        if key == "tejani":
-            text += ["## Runtime per stage", "", section_runtime(parts), ""]
     path = out / "paper_tables.md"
     atomic_write_bytes(out / "paper_tables.json", json.dumps(parts, indent=1).encode())
     atomic_write_bytes(path, "\n".join(text).encode())

@@ -57,7 +57,12 @@ def test_report_on_the_tiny_sets(tmp_path, tiny_sets, shared_data):
             str(tmp_path / "work"), "--report", str(tmp_path / "report"), "--tiny", "--subset", "2"]
     assert paper_tables.main(args) == 0
     rep = json.loads((tmp_path / "report" / "paper_tables.json").read_text())
-    assert set(rep) == {"retrieval", "lm13", "tejani", "bop", "descriptors", "sweeps"}
+    assert set(rep) == {"retrieval", "lm13", "tejani", "bop", "descriptors", "sweeps", "runtime"}
+    rt = rep["runtime"]["result"]
+    assert [v["frames"] for v in rt.values()] == [3, 3, 13]
+    for v in rt.values():
+        for m in ("ours", "linemod"):
+            assert v[m]["total"] > 0 and v[m]["total"] >= v[m]["verification"]
     lm = rep["lm13"]["result"]
     assert sorted(map(int, lm["ours"]["per_object"])) == [1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15]
     assert lm["ours"]["targets"] == lm["linemod"]["targets"] == 13   # both methods on the same frames
