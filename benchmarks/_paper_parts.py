@@ -283,7 +283,8 @@ def timings(det, fr: list) -> dict:
 def part_runtime(inp: Inputs, n: int = 20) -> dict:
     """Per-stage medians (ms) of ours and LINEMOD, back to back in one process on the first ``n``
     frames of tejani (all 8 objects looked for, and each frame's object) and of lm13 (LineMOD
-    protocol), after a warm-up frame and with the object models loaded (as benchmarks/detect.py)."""
+    protocol; left out, and named in 'missing', where that set is not made), after a warm-up frame and
+    with the object models loaded (as benchmarks/detect.py)."""
     from codebook.search import Codebook
     from detect import linemod as lmod
     from detect.pipeline import Detector
@@ -297,7 +298,14 @@ def part_runtime(inp: Inputs, n: int = 20) -> dict:
         ours.model(o), lm.model(o)
     out = {}
     for name, look_all in (("tejani", True), ("tejani", False), ("lm13", False)):
-        sc = BopScene(find_scenes(inp.set_root(name))[0])
+        try:
+            root = inp.set_root(name)
+        except MissingInput:
+            if name == "tejani":
+                raise
+            out.setdefault("missing", []).append(name)   # lm13 timed where that set exists
+            continue
+        sc = BopScene(find_scenes(root)[0])
         fr = [(sc.frame(im), None if look_all else sorted({g["obj_id"] for g in sc.gt.get(im, [])}))
               for im in sc.image_ids()[:n]]
         if look_all:

@@ -143,7 +143,7 @@ def section_runtime(parts: dict) -> str:
 
     rt = parts.get("runtime", {}).get("result")
     if rt:
-        keys = list(rt)
+        keys = [k for k in rt if k != "missing"]
         rows = [[LABELS[s], *(f"{rt[k]['ours'][s]:.1f}" for k in keys), PAPER_MS[s]] for s in STAGES]
         rows.append(["LINEMOD through our verification, total", *(f"{rt[k]['linemod']['total']:.1f}" for k in keys),
                      "-"])
@@ -151,7 +151,9 @@ def section_runtime(parts: dict) -> str:
         return (f"Median ms per frame and stage, ours then LINEMOD back to back in one process on the first "
                 f"{rt[keys[0]]['frames']} frames of each set after a warm-up frame (this machine's CPU, 2 threads; "
                 f"load average {ld[0]} before, {ld[1]} after), beside the paper's Table 2 (Titan X GPU for the CNN, "
-                "on the real Tejani set).\n\n" + md_table(["stage", *keys, "paper"], rows))
+                "on the real Tejani set)."
+                + (f" Not timed: {', '.join(rt['missing'])} (set not made)." if rt.get("missing") else "")
+                + "\n\n" + md_table(["stage", *keys, "paper"], rows))
     cols, runs = [], []
     for part, key, label in (("tejani", "ours", "tejani"), ("lm13", "ours", "lm13 (LineMOD protocol)"),
                              ("bop", "occlusion", "occlusion (8 objects)")):
