@@ -204,7 +204,9 @@ def test_codebook_stages_are_locked(tmp_path):
 def test_two_concurrent_overwrite_writers(tmp_path, backend):
     _ply(tmp_path / "block.ply")
     out = tmp_path / "v"
-    a = _gen(["render-views", "--model", "block.ply", "--out", "v", "--overwrite", *SMALL, "--level", "2",
+    # the first writer renders 642 views, so that it is still at work when the second has started,
+    # even on a loaded machine where starting a command takes seconds (162 views once finished first)
+    a = _gen(["render-views", "--model", "block.ply", "--out", "v", "--overwrite", *SMALL, "--level", "3",
               "--radii", "500"], tmp_path, backend, popen=True)
     t0 = time.time()
     while not (out / ".lock").exists() and a.poll() is None and time.time() - t0 < 60:
