@@ -100,11 +100,12 @@ class Inputs:
 
 def detect(inp: Inputs, name: str, tag: str, conf=None, objects=None, protocol="linemod", images=None,
            codebook=None) -> Path:
-    """Our detector on set ``name`` into ``work/detect/<tag>``; returns its results.csv."""
+    """Our detector on set ``name`` into ``work/detect/<tag>``; returns its results.csv. objects: the
+    ones looked for (default the set's; ``"all"``: every object of the codebook, none named)."""
     from detect.run import main as run
 
     rec = inp.record(name)
-    objs = list(objects or rec.get("objects") or LMO_IDS)
+    objs = None if objects == "all" else list(objects or rec.get("objects") or LMO_IDS)
     inputs = {"dataset": str(inp.set_root(name)), "codebook": str(codebook or inp.book(ALL_IDS)),
               "objects": objs, "protocol": protocol, "images": images if images is not None else inp.images(name, inp.frames)}
     return run(conf or {}, inputs, inp.work / "detect" / tag, overwrite=True, pictures=False, log=inp.log)
@@ -173,18 +174,26 @@ def part_tejani(inp: Inputs) -> dict:
 
 
 def part_bop(inp: Inputs) -> dict:
-    """BOP AR (VSD, MSSD, MSPD) on occlusion (generated) and lmo-semireal (real RGB), every frame's
-    objects searched among the 8 LM-O objects; with precision / recall / F1 at ADD(-S) < 0.1 d
-    (instances with visib_fract >= 0.1)."""
+    """BOP AR (VSD, MSSD, MSPD) on occlusion (generated) and lmo-semireal (real RGB), with precision /
+    recall / F1 at ADD(-S) < 0.1 d (instances with visib_fract >= 0.1), in two settings: ``known``,
+    the 8 LM-O objects named as the frame's targets (as BOP 2019 gives each image's objects: each
+    one's best pose is reported, accepted or not), and ``open``, nothing named (a codebook of the 8
+    objects searched whole; only accepted detections)."""
     out = {}
+    book8 = None
     for name in ("occlusion", "lmo-semireal"):
         root = inp.set_root(name)
-        res = detect(inp, name, f"{name}_ours", objects=LMO_IDS, protocol="all")
-        bop = score(res, root, "bop", KM_LINEMOD)
-        inst = score(res, root, "instances", KM_LINEMOD)
-        out[name] = {**{k: bop[k] for k in ("AR", "AR_VSD", "AR_MSSD", "AR_MSPD", "frames", "targets")},
-                     "per_object_AR": {k: v["AR"] for k, v in bop["per_object"].items()},
-                     **{k: inst[k] for k in ("precision", "recall", "f1")}, "speed": frame_stats(res)}
+        book8 = book8 or inp.book(LMO_IDS, tag="cb8")
+        for setting, res in (("known", lambda: detect(inp, name, f"{name}_ours", objects=LMO_IDS, protocol="all")),
+                             ("open", lambda: detect(inp, name, f"{name}_open", objects="all", protocol="all",
+                                                     codebook=book8))):
+            res = res()
+            bop = score(res, root, "bop", KM_LINEMOD)
+            inst = score(res, root, "instances", KM_LINEMOD)
+            out.setdefault(name, {})[setting] = {
+                **{k: bop[k] for k in ("AR", "AR_VSD", "AR_MSSD", "AR_MSPD", "frames", "targets")},
+                "per_object_AR": {k: v["AR"] for k, v in bop["per_object"].items()},
+                **{k: inst[k] for k in ("precision", "recall", "f1")}, "speed": frame_stats(res)}
     return out
 
 

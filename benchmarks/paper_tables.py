@@ -160,7 +160,8 @@ def section_runtime(parts: dict) -> str:
         res = parts.get(part, {}).get("result")
         if res:
             cols.append(label)
-            runs.append(res[key]["speed"].get("stages_ms", {}))
+            res = res[key]["open"] if part == "bop" else res[key]
+            runs.append(res["speed"].get("stages_ms", {}))
     if not runs:
         return "Not measured: no detection part ran.\n"
     rows = [[LABELS[s], *(f"{r.get(s, 0):.1f}" for r in runs), PAPER_MS[s]] for s in STAGES]
@@ -219,16 +220,20 @@ def section_sweeps(r: dict, plots: Path) -> str:
 
 
 def section_bop(r: dict) -> str:
-    rows = [[f"`{n}`" + (" (real RGB)" if n == "lmo-semireal" else " (generated)"), v["frames"], v["targets"],
+    label = {"known": "objects named (BOP 2019)", "open": "nothing named"}
+    rows = [[f"`{n}`" + (" (real RGB)" if n == "lmo-semireal" else " (generated)"), label[m], v["frames"], v["targets"],
              f"{v['AR']:.3f}", f"{v['AR_VSD']:.3f}", f"{v['AR_MSSD']:.3f}", f"{v['AR_MSPD']:.3f}",
-             f"{v['precision']:.3f}", f"{v['recall']:.3f}", f"{v['f1']:.3f}"] for n, v in r.items()]
-    per = sorted({k for v in r.values() for k in v["per_object_AR"]}, key=int)
+             f"{v['precision']:.3f}", f"{v['recall']:.3f}", f"{v['f1']:.3f}"] for n, d in r.items() for m, v in d.items()]
+    per = sorted({k for d in r.values() for v in d.values() for k in v["per_object_AR"]}, key=int)
     return ("BOP 2019 average recall (bop_toolkit's definitions: VSD tau 5..50 mm, delta 15 mm, MSSD and MSPD "
-            "thresholds 0.05..0.5; instances with visib_fract >= 0.1), the 8 LM-O objects searched in every frame; "
-            "P / R / F1 at ADD(-S) < 0.1 d.\n\n"
-            + md_table(["set", "frames", "targets", "AR", "AR VSD", "AR MSSD", "AR MSPD", "P", "R", "F1"], rows)
-            + "\nAR per object:\n\n" + md_table(["set", *(f"{k} {P.NAMES.get(int(k), '')}" for k in per)], [
-                [n, *(f"{v['per_object_AR'].get(k, 0):.3f}" for k in per)] for n, v in r.items()]))
+            "thresholds 0.05..0.5; instances with visib_fract >= 0.1) and P / R / F1 at ADD(-S) < 0.1 d, in two "
+            "settings: the 8 LM-O objects named as each frame's targets, as BOP 2019 gives each image's objects (each "
+            "one's best pose reported, accepted by the verification or not), and nothing named (a codebook of the 8 "
+            "objects searched whole, accepted detections only).\n\n"
+            + md_table(["set", "setting", "frames", "targets", "AR", "AR VSD", "AR MSSD", "AR MSPD", "P", "R", "F1"], rows)
+            + "\nAR per object:\n\n" + md_table(["set", "setting", *(f"{k} {P.NAMES.get(int(k), '')}" for k in per)], [
+                [n, label[m], *(f"{v['per_object_AR'].get(k, 0):.3f}" for k in per)] for n, d in r.items()
+                for m, v in d.items()]))
 
 
 def section_retrieval(r: dict, plots: Path) -> str:
@@ -288,7 +293,9 @@ def targets(parts: dict) -> str:
     for name, r in (("lm13", lm), ("tejani", tj)):
         for k in ("f1", "recall"):
             rows.append(target(f"{name} {k}: ours minus LINEMOD's", r and r["ours"][k] - r["linemod"][k], 0.0))
-    rows.append(target("lmo-semireal recall, ADD(-S) < 0.1 d", bop and bop["lmo-semireal"]["recall"], 0.5))
+    for m, label in (("open", "nothing named"), ("known", "objects named")):
+        rows.append(target(f"lmo-semireal recall, ADD(-S) < 0.1 d, {label}", bop and bop["lmo-semireal"][m]["recall"],
+                           0.5))
     return md_table(["target (issue 13)", "measured", "goal", ""], rows)
 
 

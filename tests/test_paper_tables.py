@@ -71,8 +71,9 @@ def test_report_on_the_tiny_sets(tmp_path, tiny_sets, shared_data):
         assert rep["tejani"]["result"][m]["frames"] == 3
         assert rep["tejani"]["result"][m]["tp"] + rep["tejani"]["result"][m]["fn"] == 12  # 4 instances x 3 frames
     for name in ("occlusion", "lmo-semireal"):
-        b = rep["bop"]["result"][name]
-        assert 0 <= b["AR"] <= 1 and abs(b["AR"] - (b["AR_VSD"] + b["AR_MSSD"] + b["AR_MSPD"]) / 3) < 1e-9
+        for setting in ("known", "open"):
+            b = rep["bop"]["result"][name][setting]
+            assert 0 <= b["AR"] <= 1 and abs(b["AR"] - (b["AR_VSD"] + b["AR_MSSD"] + b["AR_MSPD"]) / 3) < 1e-9
     d = rep["descriptors"]["result"]
     assert list(d["rows"]) == ["shipped_cae128"] and len(d["missing"]) == 12 and d["images"] == [0, 1]
     assert [x["value"] for x in rep["sweeps"]["result"]["k"]] == [1, 2, 3, 5, 8]
