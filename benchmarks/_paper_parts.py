@@ -325,12 +325,13 @@ def part_runtime(inp: Inputs, n: int = 20) -> dict:
 
 
 def settings(part: str, inp: Inputs) -> dict:
-    """What else a part's cached result depends on: the descriptor table on the weights trained."""
-    if part != "descriptors":
+    """What else a part's cached result depends on: the descriptor table on the weights trained, the
+    retrieval figure on the 128-dimensional ones."""
+    if part not in ("descriptors", "retrieval"):
         return {}
     from benchmarks._descriptors import available
 
-    return {"weights": sorted(f"{a}{f}" for a, f in available(inp.weights))}
+    return {"weights": sorted(f"{a}{f}" for a, f in available(inp.weights) if part == "descriptors" or f == 128)}
 
 
 PARTS = {"retrieval": part_retrieval, "lm13": part_lm13, "tejani": part_tejani, "bop": part_bop,
