@@ -13,8 +13,9 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
-ALL_IDS = (1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15)   # lm13's: the 8 LM-O objects and 5 of lm_extra_models
+from benchmarks.sets import EXTRA_IDS, LMO_IDS, MARKER
+
+ALL_IDS = tuple(sorted(LMO_IDS + EXTRA_IDS))   # lm13's: the 8 LM-O objects and 5 of lm_extra_models
 NAMES = {1: "ape", 2: "benchvise", 4: "camera", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox",
          11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone"}
 # The paper's Table 4 (detection rate, LineMOD protocol, km 0.1, real LineMOD), rows "Us" and
@@ -58,14 +59,14 @@ class Inputs:
 
     def set_root(self, name: str) -> Path:
         root = self.sets / (name + ("-tiny" if self.tiny else ""))
-        if not (root / "benchmark_set.json").is_file():
-            raise MissingInput(f"benchmark set {name!r} is missing ({root}/benchmark_set.json not found); make it with "
+        if not (root / MARKER).is_file():
+            raise MissingInput(f"benchmark set {name!r} is missing ({root}/{MARKER} not found); make it with "
                                f"`.venv/bin/python benchmarks/sets.py --out {self.sets} --sets {name}"
                                f"{' --tiny' if self.tiny else ''}` and run the report again")
         return root
 
     def record(self, name: str) -> dict:
-        return json.loads((self.set_root(name) / "benchmark_set.json").read_text())
+        return json.loads((self.set_root(name) / MARKER).read_text())
 
     def images(self, name: str, n: int | None) -> list[int] | None:
         """The first ``n`` image ids of set ``name`` (None: all of them)."""
@@ -180,14 +181,11 @@ def part_bop(inp: Inputs) -> dict:
     one's best pose is reported, accepted or not), and ``open``, nothing named (a codebook of the 8
     objects searched whole; only accepted detections)."""
     out = {}
-    book8 = None
     for name in ("occlusion", "lmo-semireal"):
         root = inp.set_root(name)
-        book8 = book8 or inp.book(LMO_IDS, tag="cb8")
-        for setting, res in (("known", lambda: detect(inp, name, f"{name}_ours", objects=LMO_IDS, protocol="all")),
-                             ("open", lambda: detect(inp, name, f"{name}_open", objects="all", protocol="all",
-                                                     codebook=book8))):
-            res = res()
+        for setting, tag, kw in (("known", "ours", {"objects": LMO_IDS}),
+                                 ("open", "open", {"objects": "all", "codebook": inp.book(LMO_IDS, tag="cb8")})):
+            res = detect(inp, name, f"{name}_{tag}", protocol="all", **kw)
             bop = score(res, root, "bop", KM_LINEMOD)
             inst = score(res, root, "instances", KM_LINEMOD)
             out.setdefault(name, {})[setting] = {
@@ -253,8 +251,9 @@ def part_retrieval(inp: Inputs) -> dict:
     out = {}
     for name in ("occlusion", "lmo-semireal"):
         q: dict = {}
+        images = inp.images(name, inp.subset)
         for s in find_scenes(inp.set_root(name)):
-            for oid, d in scene_side(s, 8, images=inp.images(name, inp.subset)).items():
+            for oid, d in scene_side(s, 8, images=images).items():
                 for k, v in d.items():
                     q.setdefault(oid, {}).setdefault(k, []).append(v)
         q = {o: {k: np.concatenate(v) for k, v in d.items()} for o, d in q.items()}
@@ -269,24 +268,9 @@ def part_retrieval(inp: Inputs) -> dict:
                 _, idx = index.search(model.normalise(model.encode(d["P"])), 3)
                 h = hits(d["X"], d["D"], cX, cD, idx)
                 counts[m] += [h[:, :1].any(1).sum(), h.any(1).sum()]
-        out[name] = {"queries": total, "frames": len(inp.images(name, inp.subset) or []),
+        out[name] = {"queries": total, "frames": len(images or []),
                      **{m: {"k1": c[0] / max(total, 1), "k3": c[1] / max(total, 1)} for m, c in counts.items()}}
     return out
-
-
-def timings(det, fr: list) -> dict:
-    """Median ms per stage (the keys of the detector's ``info['timings']``) over frames ``fr`` [(frame,
-    objects)], after one warm-up frame."""
-    import numpy as np
-
-    det(fr[0][0]["rgb"], fr[0][0]["depth"], fr[0][0]["K"], objects=fr[0][1])
-    per: dict = {}
-    for f, objs in fr:
-        info: dict = {}
-        det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
-        for k, v in info["timings"].items():
-            per.setdefault(k, []).append(v)
-    return {k: float(np.median(v)) for k, v in per.items()}
 
 
 def part_runtime(inp: Inputs, n: int = 20) -> dict:
@@ -294,6 +278,7 @@ def part_runtime(inp: Inputs, n: int = 20) -> dict:
     frames of tejani (all 8 objects looked for, and each frame's object) and of lm13 (LineMOD
     protocol; left out, and named in 'missing', where that set is not made), after a warm-up frame and
     with the object models loaded (as benchmarks/detect.py)."""
+    from benchmarks.detect import timings
     from codebook.search import Codebook
     from detect import linemod as lmod
     from detect.pipeline import Detector

@@ -43,20 +43,20 @@ def frames(dataset: Path, scene: int, n: int, linemod: bool, codebook) -> list:
 
 
 def timings(det, fr: list) -> dict:
+    """Median ms per stage over frames ``fr`` [(frame, objects)] after one warm-up frame: the keys of
+    the detector's ``info['timings']`` (ours: :data:`STAGES`; LINEMOD's: its own), with the median
+    count of 'samples' and 'hypotheses' where the detector reports them."""
     det(fr[0][0]["rgb"], fr[0][0]["depth"], fr[0][0]["K"], objects=fr[0][1])   # warm-up
-    per = {k: [] for k in STAGES}
-    extra = {"samples": [], "hypotheses": []}
+    per: dict = {}
     for f, objs in fr:
         info: dict = {}
         det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
-        for k in STAGES:
-            per[k].append(info["timings"][k])
-        extra["samples"].append(len(info["samples"]))
-        extra["hypotheses"].append(len(info["hypotheses"]))
-    med = {k: float(np.median(v)) for k, v in per.items()}
-    med.update({k: float(np.median(v)) for k, v in extra.items()})
-    return med
-
+        for k, v in info["timings"].items():
+            per.setdefault(k, []).append(v)
+        for k in ("samples", "hypotheses"):
+            if k in info:
+                per.setdefault(k, []).append(len(info[k]))
+    return {k: float(np.median(v)) for k, v in per.items()}
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -93,29 +93,32 @@ def pct(x) -> str:
     return "-" if x is None else f"{100 * x:.1f}"
 
 
-def target(label: str, value, goal: float, higher=True, fmt="{:.3f}") -> list:
+def target(label: str, value, goal: float, fmt="{:.3f}") -> list:
+    """A row of the targets table: ``value`` (None: not measured) met when at least ``goal``."""
     if value is None:
         return [label, "not measured", fmt.format(goal), "-"]
-    ok = value >= goal if higher else value <= goal
-    return [label, fmt.format(value), fmt.format(goal), "met" if ok else f"**missed by {fmt.format(abs(goal - value))}**"]
+    return [label, fmt.format(value), fmt.format(goal),
+            "met" if value >= goal else f"**missed by {fmt.format(goal - value)}**"]
 
 
 def section_lm13(r: dict, plots: Path) -> str:
     o, lm = r["ours"], r["linemod"]
+    keys = sorted(o["per_object"], key=int)
     rows = []
-    for k in sorted(o["per_object"], key=int):
+    for k in keys:
         oid = int(k)
         rows.append([f"{oid} {P.NAMES.get(oid, '')}", o["per_object"][k]["targets"], pct(o["per_object"][k]["rate"]),
                      pct(lm["per_object"].get(k, {}).get("rate")), P.PAPER_RATE.get(oid, "-"),
                      P.PAPER_LINEMOD_RATE.get(oid, "-"), pct(o["f1_per_object"][k]["f1"]),
                      pct(lm["f1_per_object"].get(k, {}).get("f1")), P.PAPER_F1.get(oid, "-"),
                      P.PAPER_LINEMOD_F1.get(oid, "-")])
-    rows.append(["mean", o["targets"], pct(o["mean_rate"]), pct(lm["mean_rate"]), 95.2, "-", pct(o["f1"]), pct(lm["f1"]),
-                 "-", "-"])
+    paper_mean = sum(P.PAPER_RATE.values()) / len(P.PAPER_RATE)   # 95.2, the paper's average
+    rows.append(["mean", o["targets"], pct(o["mean_rate"]), pct(lm["mean_rate"]), f"{paper_mean:.1f}", "-",
+                 pct(o["f1"]), pct(lm["f1"]), "-", "-"])
     _bars(plots / "lm13.png", [r[0] for r in rows[:-1]],
-          {"ours": [o["per_object"][k]["rate"] * 100 for k in sorted(o["per_object"], key=int)],
-           "LINEMOD (same frames)": [lm["per_object"].get(k, {}).get("rate", 0) * 100 for k in sorted(o["per_object"], key=int)],
-           "paper (real LineMOD)": [P.PAPER_RATE.get(int(k), 0) for k in sorted(o["per_object"], key=int)]},
+          {"ours": [o["per_object"][k]["rate"] * 100 for k in keys],
+           "LINEMOD (same frames)": [lm["per_object"].get(k, {}).get("rate", 0) * 100 for k in keys],
+           "paper (real LineMOD)": [P.PAPER_RATE.get(int(k), 0) for k in keys]},
           "LineMOD-protocol detection rate (%)")
     return ("Detection rate (%) under the LineMOD protocol (one target per frame, its object looked for, correct "
             "when ADD, ADI for eggbox and glue, is below 0.1 d) and F1 (%) under the Tejani protocol (km 0.15) of the "
@@ -134,7 +137,8 @@ def section_tejani(r: dict) -> str:
     rows.append(["all", *(f"{m[x]:.3f}" for m in (o, lm) for x in ("precision", "recall", "f1"))])
     return (f"Multi-instance detection on `tejani` (generated; {o['frames']} frames, several instances of one object "
             "per frame, its object looked for; correct when ADD(-S) < 0.15 d, the paper's Tejani protocol). The "
-            f"paper's totals on the real Tejani set: ours 0.747, LINEMOD 0.740 (Table 3).\n\n"
+            f"paper's totals on the real Tejani set: ours {P.PAPER_TEJANI_F1['ours']:.3f}, LINEMOD "
+            f"{P.PAPER_TEJANI_F1['linemod']:.3f} (Table 3).\n\n"
             + md_table(["object", "P ours", "R ours", "F1 ours", "P LINEMOD", "R LINEMOD", "F1 LINEMOD"], rows))
 
 
@@ -202,9 +206,7 @@ def section_sweeps(r: dict, plots: Path) -> str:
         text += f"\n{key}:\n\n" + md_table([key, "precision", "recall", "F1", "s/frame"], [
             [x["value"], f"{x['precision']:.3f}", f"{x['recall']:.3f}", f"{x['f1']:.3f}", f"{x['median_s']:.2f}"]
             for x in r[key]])
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
     for ax, key in zip(axes, P.SWEEPS):
         xs = [x["value"] for x in r[key]]
@@ -249,12 +251,19 @@ def section_retrieval(r: dict, plots: Path) -> str:
             + "\n![retrieval](retrieval.png)\n")
 
 
-def _bars(path: Path, labels: list, series: dict, ylabel: str):
+def _pyplot():
+    """matplotlib's pyplot on its file backend (no screen needed)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _bars(path: Path, labels: list, series: dict, ylabel: str):
     import numpy as np
 
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(max(6, 0.8 * len(labels)), 3.6))
     w = 0.8 / len(series)
     for i, (name, vals) in enumerate(series.items()):
@@ -269,10 +278,7 @@ def _bars(path: Path, labels: list, series: dict, ylabel: str):
 
 
 def _lines(path: Path, series: dict, xlabel: str, ylabel: str, dashed: dict):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for name, pts in series.items():
         ax.plot(*zip(*pts), "o-", label=name)
