@@ -248,28 +248,34 @@ def part_retrieval(inp: Inputs) -> dict:
     for (a, f), p in sorted(available(inp.weights).items()):
         if f == 128 and a in ("pca", "ae"):
             models[f"{a.upper()}-128"] = load_descriptor(p)
-    out = {}
-    for name in ("occlusion", "lmo-semireal"):
+    sets = ("occlusion", "lmo-semireal")
+    queries, images = {}, {}
+    for name in sets:
         q: dict = {}
-        images = inp.images(name, inp.subset)
+        images[name] = inp.images(name, inp.subset)
         for s in find_scenes(inp.set_root(name)):
-            for oid, d in scene_side(s, 8, images=images).items():
+            for oid, d in scene_side(s, 8, images=images[name]).items():
                 for k, v in d.items():
                     q.setdefault(oid, {}).setdefault(k, []).append(v)
-        q = {o: {k: np.concatenate(v) for k, v in d.items()} for o, d in q.items()}
-        counts = {m: np.zeros(2) for m in models}
-        total = 0
-        for oid, d in sorted(q.items()):
-            cP, cX, cD = view_side(inp.view_folders([oid])[oid], 8)
-            total += len(d["P"])
-            for m, model in models.items():
-                index = faiss.IndexFlatL2(model.feature_dim)
-                index.add(model.normalise(model.encode(cP)))
-                _, idx = index.search(model.normalise(model.encode(d["P"])), 3)
-                h = hits(d["X"], d["D"], cX, cD, idx)
-                counts[m] += [h[:, :1].any(1).sum(), h.any(1).sum()]
-        out[name] = {"queries": total, "frames": len(images or []),
-                     **{m: {"k1": c[0] / max(total, 1), "k3": c[1] / max(total, 1)} for m, c in counts.items()}}
+        queries[name] = {o: {k: np.concatenate(v) for k, v in d.items()} for o, d in q.items()}
+    counts = {(n, m): np.zeros(2) for n in sets for m in models}
+    for oid in sorted({o for q in queries.values() for o in q}):   # each object's views cut and encoded once
+        cP, cX, cD = view_side(inp.view_folders([oid])[oid], 8)
+        for m, model in models.items():
+            index = faiss.IndexFlatL2(model.feature_dim)
+            index.add(model.normalise(model.encode(cP)))
+            for name in sets:
+                d = queries[name].get(oid)
+                if d is not None:
+                    _, idx = index.search(model.normalise(model.encode(d["P"])), 3)
+                    h = hits(d["X"], d["D"], cX, cD, idx)
+                    counts[(name, m)] += [h[:, :1].any(1).sum(), h.any(1).sum()]
+    out = {}
+    for name in sets:
+        total = sum(len(d["P"]) for d in queries[name].values())
+        out[name] = {"queries": total, "frames": len(images[name] or []),
+                     **{m: {"k1": counts[(name, m)][0] / max(total, 1), "k3": counts[(name, m)][1] / max(total, 1)}
+                        for m in models}}
     return out
 
 
