@@ -46,6 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks import _paper_parts as P  # noqa: E402
 from benchmarks._machine import describe  # noqa: E402
 from gen.formats.fileio import atomic_write_bytes  # noqa: E402
+from gen.formats.markdown import md_table  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -81,12 +82,6 @@ def commit() -> str:
         return subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True).stdout.strip()
     head = git("rev-parse", "--short", "HEAD") or "unknown"
     return head + ("+changes" if git("status", "--porcelain", "--untracked-files=no") else "")
-
-
-def md_table(head: list, rows: list) -> str:
-    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return "\n".join(out) + "\n"
 
 
 def pct(x) -> str:
@@ -317,7 +312,7 @@ SECTIONS = [("Retrieval: generated against real RGB", "retrieval", section_retri
 def report(parts: dict, argv: list, out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     text = ["# The paper's experiments on patchvote's benchmark sets", "",
-            f"Made by `.venv/bin/python benchmarks/paper_tables.py {' '.join(argv)}`.", "",
+            f"Made by `.venv/bin/python {' '.join(['benchmarks/paper_tables.py', *argv])}`.", "",
             "Every number here was measured by that command (or read from a cached part it made; the date is per part). "
             "`lm13`, `tejani`, `occlusion` are generated (Blender, sensor model, domain randomisation); `lmo-semireal` "
             "is real RGB (LM-O scene 2, evaluation split) with depth rendered from its ground truth. The paper's "

@@ -313,6 +313,6 @@ def table(rep: dict) -> str:
 
 def markdown(rep: dict) -> str:
     """The BOP report as a Markdown table (caption line, then obj | targets | AR_VSD | ... | AR)."""
-    lines = [_caption(rep), "", "| obj | targets | " + " | ".join(_COLS) + " |", "|---:" * (2 + len(_COLS)) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in _rows(rep)]
-    return "\n".join(lines) + "\n"
+    from gen.formats.markdown import md_table
+
+    return _caption(rep) + "\n\n" + md_table(["obj", "targets", *_COLS], list(_rows(rep)), align="---:")

@@ -269,9 +269,10 @@ def markdown(rep: dict) -> str:
     if rep["protocol"] == "bop":
         from .bop_score import markdown as bop_markdown
         return bop_markdown(rep)
+    from gen.formats.markdown import md_table
+
     cap, head, *body = table(rep).splitlines()
-    rows = [head.split(), ["---:"] * len(head.split())] + [b.split() for b in body]
-    return "\n".join([cap, ""] + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+    return cap + "\n\n" + md_table(head.split(), [b.split() for b in body], align="---:")
 
 
 def table(rep: dict) -> str:

@@ -262,7 +262,16 @@ def test_the_command_line_writes_the_bop_tables(tmp_path, capsys):
     assert "read by protocol 'bop' only" in capsys.readouterr().err
     # the other protocols' tables as Markdown too
     assert cli.main(["eval", "--results", str(res), "--dataset", str(root), "--markdown", str(md)]) == 0
-    assert "| all | 3 | 0 | 0 | 1.000 | 1.000 | 1.000 |" in md.read_text()
+    text = md.read_text()
+    assert "| all | 3 | 0 | 0 | 1.000 | 1.000 | 1.000 |" in text
+    assert "| obj | tp | fp | fn | precision | recall | F1 |\n|---:|---:|---:|---:|---:|---:|---:|\n" in text
+
+
+def test_markdown_tables_have_a_header_a_separator_per_column_and_one_line_per_row():
+    from gen.formats.markdown import md_table
+
+    assert md_table(["a", "b"], [[1, "x"], [2.5, None]]) == "| a | b |\n|---|---|\n| 1 | x |\n| 2.5 | None |\n"
+    assert md_table(["n"], [], align="---:") == "| n |\n|---:|\n"
 
 
 def test_matching_is_greedy_by_score_to_the_least_error_below_the_threshold():
