@@ -34,6 +34,7 @@ PAPER_DESCRIPTORS = {"pca": {32: 0.33, 64: 0.43, 128: 0.46, 256: 0.47}, "ae": {3
 PAPER_TEJANI_F1 = {"ours": 0.747, "linemod": 0.740}
 KM_LINEMOD, KM_TEJANI = 0.1, 0.15   # the paper's error factors: LineMOD protocol, Tejani protocol
 TAU_INF = 2.0                        # unit features lie within distance 2 of each other: every vote kept
+LM13_PRESET = "linemod-protocol"     # our detector's preset on lm13 (detect.pipeline.PRESETS)
 SWEEPS = {"tau": [0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 2.0], "k": [1, 2, 3, 5, 8], "step": [4, 6, 8, 12, 16]}
 
 
@@ -56,6 +57,9 @@ class Inputs:
     tiny: bool = False
     codebook: Path | None = None
     log: object = field(default=sys.stderr)
+    # rows of the descriptor table measured before with the same frames ({tag: row}, :func:`prior_rows`):
+    # a row is measured again only when its descriptor's training recipe changed
+    prior: dict = field(default_factory=dict)
 
     def set_root(self, name: str) -> Path:
         root = self.sets / (name + ("-tiny" if self.tiny else ""))
@@ -100,16 +104,18 @@ class Inputs:
 
 
 def detect(inp: Inputs, name: str, tag: str, conf=None, objects=None, protocol="linemod", images=None,
-           codebook=None) -> Path:
+           codebook=None, preset="default") -> Path:
     """Our detector on set ``name`` into ``work/detect/<tag>``; returns its results.csv. objects: the
-    ones looked for (default the set's; ``"all"``: every object of the codebook, none named)."""
+    ones looked for (default the set's; ``"all"``: every object of the codebook, none named); preset:
+    :data:`detect.pipeline.PRESETS`."""
     from detect.run import main as run
 
     rec = inp.record(name)
     objs = None if objects == "all" else list(objects or rec.get("objects") or LMO_IDS)
     inputs = {"dataset": str(inp.set_root(name)), "codebook": str(codebook or inp.book(ALL_IDS)),
               "objects": objs, "protocol": protocol, "images": images if images is not None else inp.images(name, inp.frames)}
-    return run(conf or {}, inputs, inp.work / "detect" / tag, overwrite=True, pictures=False, log=inp.log)
+    return run(conf or {}, inputs, inp.work / "detect" / tag, overwrite=True, preset=preset, pictures=False,
+               log=inp.log)
 
 
 def linemod(inp: Inputs, name: str, tag: str) -> Path:
@@ -146,11 +152,13 @@ def _per_object(rep: dict, keys) -> dict:
 
 
 def part_lm13(inp: Inputs) -> dict:
-    """LineMOD protocol on lm13 (one target per frame, km 0.1, ADI for the symmetric): ours and
-    LINEMOD, per object; and F1 under the Tejani protocol (km 0.15) on the same runs."""
+    """LineMOD protocol on lm13 (one target per frame, km 0.1, ADI for the symmetric): ours (preset
+    ``linemod-protocol``, the paper's procedure for this protocol) and LINEMOD, per object; and F1
+    under the Tejani protocol (km 0.15) on the same runs."""
     root = inp.set_root("lm13")
-    out = {}
-    for method, res in (("ours", detect(inp, "lm13", "lm13_ours")), ("linemod", linemod(inp, "lm13", "lm13_linemod"))):
+    out = {"preset": LM13_PRESET}
+    for method, res in (("ours", detect(inp, "lm13", "lm13_ours_" + LM13_PRESET, preset=LM13_PRESET)),
+                        ("linemod", linemod(inp, "lm13", "lm13_linemod"))):
         rate = score(res, root, "linemod", KM_LINEMOD)
         f1 = score(res, root, "instances", KM_TEJANI)
         out[method] = {"rate": rate["rate"], "targets": rate["targets"], "frames": rate["frames"],
@@ -195,23 +203,68 @@ def part_bop(inp: Inputs) -> dict:
     return out
 
 
+def recipe(weights: Path | None) -> dict:
+    """What a descriptor's row depends on: a trained one's ``train.json`` conf, less how the run went
+    (device, threads, logging, checkpoints); the shipped one's file checksum."""
+    import hashlib
+
+    from codebook.descriptors import DEFAULT_WEIGHTS
+
+    if weights is None:
+        return {"sha256": hashlib.sha256(DEFAULT_WEIGHTS.read_bytes()).hexdigest()}
+    rec = Path(weights).parent / "train.json"
+    conf = json.loads(rec.read_text()).get("conf", {}) if rec.is_file() else {}
+    return {k: v for k, v in conf.items() if k not in ("device", "threads", "log_every", "checkpoint_every")}
+
+
+def descriptor_weights(inp: Inputs) -> dict:
+    """{tag: weights file or None (the shipped CAE-128)} of the descriptors present."""
+    from benchmarks._descriptors import available
+
+    have = {f"{a}{f}": p for (a, f), p in sorted(available(inp.weights).items())}
+    have["shipped_cae128"] = None
+    return have
+
+
+def prior_rows(olds: list, same: dict) -> dict:
+    """The descriptor rows of earlier results (``olds``: cached part records, newest first) made with
+    the settings ``same`` (frames, subset, tiny, codebook) and holding their recipe; the newest wins."""
+    rows: dict = {}
+    for old in reversed(olds):
+        st = old.get("settings") or {}
+        if "result" in old and all(st.get(k) == v for k, v in same.items()):
+            rows.update({t: r for t, r in old["result"].get("rows", {}).items() if "recipe" in r})
+    return rows
+
+
 def part_descriptors(inp: Inputs) -> dict:
     """F1 on the first ``subset`` frames of tejani (Tejani protocol) with each trained descriptor
     (PCA, AE, CAE at F = 32..256, scripts/train_descriptors.sh) and the shipped CAE-128, tau =
-    infinity, k = 3, each through a codebook of the 8 LM-O objects' views built with it."""
-    from benchmarks._descriptors import available
+    infinity, k = 3, each through a codebook of the 8 LM-O objects' views built with it. A row of
+    ``inp.prior`` is kept (with the machine and date it was measured on) unless its descriptor is
+    present here with another recipe; so the table fills up over runs on different machines."""
+    import time
+
+    from benchmarks._machine import describe
 
     root = inp.set_root("tejani")
-    have = {f"{a}{f}": p for (a, f), p in sorted(available(inp.weights).items())}
-    have["shipped_cae128"] = None
+    have = descriptor_weights(inp)
     images = inp.images("tejani", inp.subset)
-    out = {"images": images, "rows": {}, "missing": sorted({f"{a}{f}" for a in ("pca", "ae", "cae")
-                                                            for f in (32, 64, 128, 256)} - set(have))}
+    out = {"images": images, "rows": {}}
     for tag, w in have.items():
+        rec = recipe(w)
+        old = inp.prior.get(tag)
+        if old is not None and old["recipe"] == rec:
+            out["rows"][tag] = old
+            continue
         book = inp.book(LMO_IDS, descriptor=w, tag=f"desc_{tag}")
         res = detect(inp, "tejani", f"desc_{tag}", conf={"tau": TAU_INF, "k": 3}, images=images, codebook=book)
         rep = score(res, root, "instances", KM_TEJANI)
-        out["rows"][tag] = {k: rep[k] for k in ("precision", "recall", "f1")}
+        out["rows"][tag] = {**{k: rep[k] for k in ("precision", "recall", "f1")}, "recipe": rec,
+                            "machine": describe(), "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    for tag, row in inp.prior.items():      # measured elsewhere, its weights not here
+        out["rows"].setdefault(tag, row)
+    out["missing"] = sorted({f"{a}{f}" for a in ("pca", "ae", "cae") for f in (32, 64, 128, 256)} - set(out["rows"]))
     return out
 
 
@@ -291,11 +344,11 @@ def part_runtime(inp: Inputs, n: int = 20) -> dict:
     from gen.formats.bopscene import BopScene, find_scenes
 
     cb = Codebook.open(inp.book(ALL_IDS))
-    ours = Detector(cb)
+    ours = {"default": Detector(cb), LM13_PRESET: Detector(cb, preset=LM13_PRESET)}
     lm = lmod.LinemodDetector(lmod.trained(inp.view_folders(ALL_IDS), lmod.resolve_train(),
                                            inp.work / "linemod_model", True, inp.log), lmod.resolve())
     for o in ALL_IDS:
-        ours.model(o), lm.model(o)
+        ours["default"].model(o), ours[LM13_PRESET].model(o), lm.model(o)
     out = {}
     for name, look_all in (("tejani", True), ("tejani", False), ("lm13", False)):
         try:
@@ -310,19 +363,25 @@ def part_runtime(inp: Inputs, n: int = 20) -> dict:
               for im in sc.image_ids()[:n]]
         if look_all:
             fr = [(f, list(LMO_IDS)) for f, _ in fr]
+        preset = LM13_PRESET if name == "lm13" else "default"      # as the lm13 part runs it
         key = f"{name}, {'the 8 LM-O objects' if look_all else 'its objects'}"
-        out[key] = {"frames": len(fr), "ours": timings(ours, fr), "linemod": timings(lm, fr)}
+        out[key] = {"frames": len(fr), "preset": preset, "ours": timings(ours[preset], fr), "linemod": timings(lm, fr)}
     return out
 
 
 def settings(part: str, inp: Inputs) -> dict:
     """What else a part's cached result depends on: the descriptor table on the weights trained, the
-    retrieval figure on the 128-dimensional ones."""
-    if part not in ("descriptors", "retrieval"):
+    retrieval figure on the 128-dimensional ones, the runtime table on whether lm13 is made."""
+    if part == "descriptors":    # the rows it would hold: those measured before and the descriptors present
+        return {"weights": sorted(set(descriptor_weights(inp)) | set(inp.prior))}
+    if part == "runtime":        # lm13 timed where it is made
+        return {"lm13": (inp.sets / ("lm13" + ("-tiny" if inp.tiny else "")) / MARKER).is_file(),
+                "lm13_preset": LM13_PRESET}
+    if part != "retrieval":
         return {}
     from benchmarks._descriptors import available
 
-    return {"weights": sorted(f"{a}{f}" for a, f in available(inp.weights) if part == "descriptors" or f == 128)}
+    return {"weights": sorted(f"{a}{f}" for a, f in available(inp.weights) if f == 128)}
 
 
 PARTS = {"retrieval": part_retrieval, "lm13": part_lm13, "tejani": part_tejani, "bop": part_bop,

@@ -14,7 +14,8 @@ views under ``<work>/codebooks`` unless ``--codebook`` is given.
 
 Parts (:mod:`benchmarks._paper_parts`; each's result cached in ``<work>/parts/<part>.json``
 with the settings it was made with, re-measured when they change or with ``--redo``; every
-detection run resumes frame by frame):
+detection run resumes frame by frame; ``--parts`` picks what is measured, and the report keeps
+the other parts as it had them):
 
 * ``retrieval``: how often the nearest own-object view patch of a scene patch lies within 10 mm
   of the same surface point (and 30 degrees of the viewpoint), generated vs real RGB;
@@ -23,7 +24,9 @@ detection run resumes frame by frame):
 * ``tejani``: the multi-instance F1 table (the paper's Table 3), ours and LINEMOD's;
 * ``bop``: BOP AR (VSD, MSSD, MSPD) on ``occlusion`` and ``lmo-semireal``, with recall at
   ADD(-S) < 0.1 d;
-* ``descriptors``: F1 of PCA, AE and CAE at F = 32..256 with tau = infinity, k = 3 (Table 1);
+* ``descriptors``: F1 of PCA, AE and CAE at F = 32..256 with tau = infinity, k = 3 (Table 1),
+  row by row: a row measured once (on any machine) is kept while its descriptor's training recipe
+  is the same, so the table fills up over sessions (``TRAIN_ONLY=1 bash scripts/train_descriptors.sh``);
 * ``sweeps``: F1 and time against tau, k and the sampling step (the paper's parameter figure);
 * ``runtime``: the per-stage runtime table (the paper's Table 2), ours and LINEMOD back to back on
   20 frames of tejani and lm13 (without it, the medians of the other parts' runs are shown).
@@ -55,11 +58,15 @@ def run_part(name: str, inp: P.Inputs, redo: bool, earlier: dict) -> dict:
     """Part ``name``'s result: cached in ``work/parts``, or taken from the report's own JSON
     (``earlier``: a part measured by an earlier run, perhaps on another machine), while made with
     the same settings; else measured now."""
-    sig = {"frames": inp.frames, "subset": inp.subset, "tiny": inp.tiny,
-           "codebook": str(inp.codebook) if inp.codebook else None, **P.settings(name, inp)}
+    same = {"frames": inp.frames, "subset": inp.subset, "tiny": inp.tiny,
+            "codebook": str(inp.codebook) if inp.codebook else None}
     path = inp.work / "parts" / f"{name}.json"
+    olds = ([json.loads(path.read_text())] if path.is_file() else []) + [earlier.get(name) or {}]
+    if name == "descriptors" and not redo:
+        inp.prior = P.prior_rows(olds, same)
+    sig = {**same, **P.settings(name, inp)}
     if not redo:
-        for old in ([json.loads(path.read_text())] if path.is_file() else []) + [earlier.get(name) or {}]:
+        for old in olds:
             if old.get("settings") == sig and "result" in old:
                 return old
     t0, load0 = time.time(), os.getloadavg()[0]
@@ -117,7 +124,9 @@ def section_lm13(r: dict, plots: Path) -> str:
           "LineMOD-protocol detection rate (%)")
     return ("Detection rate (%) under the LineMOD protocol (one target per frame, its object looked for, correct "
             "when ADD, ADI for eggbox and glue, is below 0.1 d) and F1 (%) under the Tejani protocol (km 0.15) of the "
-            f"same runs, {o['frames']} frames of `lm13` (generated). Paper columns: Tables 4 and 5 (real LineMOD). "
+            f"same runs, {o['frames']} frames of `lm13` (generated). Ours with preset `{r.get('preset', 'default')}` "
+            "(the paper's procedure for this protocol: each target's 100 most confident votes verified beside its "
+            "modes; k = 1). Paper columns: Tables 4 and 5 (real LineMOD). "
             f"Median seconds per frame: ours {o['speed'].get('median_s', 0):.2f}, LINEMOD "
             f"{lm['speed'].get('median_s', 0):.2f}.\n\n"
             + md_table(["object", "targets", "ours", "LINEMOD", "paper", "paper's LINEMOD", "F1 ours", "F1 LINEMOD",
@@ -147,12 +156,14 @@ def section_runtime(parts: dict) -> str:
         rows.append(["LINEMOD through our verification, total", *(f"{rt[k]['linemod']['total']:.1f}" for k in keys),
                      "-"])
         ld = parts["runtime"].get("load", ["-", "-"])
+        heads = [k + (f" (preset `{rt[k]['preset']}`)" if rt[k].get("preset", "default") != "default" else "")
+                 for k in keys]
         return (f"Median ms per frame and stage, ours then LINEMOD back to back in one process on the first "
                 f"{rt[keys[0]]['frames']} frames of each set after a warm-up frame (this machine's CPU, 2 threads; "
                 f"load average {ld[0]} before, {ld[1]} after), beside the paper's Table 2 (Titan X GPU for the CNN, "
                 "on the real Tejani set)."
                 + (f" Not timed: {', '.join(rt['missing'])} (set not made)." if rt.get("missing") else "")
-                + "\n\n" + md_table(["stage", *keys, "paper"], rows))
+                + "\n\n" + md_table(["stage", *heads, "paper"], rows))
     cols, runs = [], []
     for part, key, label in (("tejani", "ours", "tejani"), ("lm13", "ours", "lm13 (LineMOD protocol)"),
                              ("bop", "occlusion", "occlusion (8 objects)")):
@@ -182,9 +193,15 @@ def section_descriptors(r: dict, plots: Path) -> str:
             + md_table(["", "F=32", "F=64", "F=128", "F=256", "paper"], rows)
             + (f"\nThe shipped CAE-128 (48,000 steps, colour weight 0.25): F1 {s['f1']:.3f} (P {s['precision']:.3f}, "
                f"R {s['recall']:.3f}).\n" if s else ""))
+    where = sorted({(v["machine"], v["measured"][:10]) for v in r["rows"].values() if "machine" in v})
+    if len(where) > 1:
+        text += "\nRows measured on: " + "; ".join(
+            f"{m}, {d} ({', '.join(t for t, v in r['rows'].items() if (v.get('machine'), v.get('measured', '')[:10]) == (m, d))})"
+            for m, d in where) + ".\n"
     if r["missing"]:
-        text += (f"\nNot trained here: {', '.join(r['missing'])} (`THREADS=2 bash scripts/train_descriptors.sh` after "
-                 "`bash scripts/make_training_data.sh`).\n")
+        text += (f"\nNot trained yet: {', '.join(r['missing'])} (`TRAIN_ONLY=1 THREADS=2 bash scripts/train_descriptors.sh` "
+                 "after `bash scripts/make_training_data.sh`; a row measured once is kept by later runs while its "
+                 "descriptor's recipe is the same).\n")
     series = {a.upper(): [(f, r["rows"][f"{a}{f}"]["f1"]) for f in (32, 64, 128, 256) if f"{a}{f}" in r["rows"]]
               for a in ("pca", "ae", "cae")}
     if any(series.values()):
@@ -368,7 +385,9 @@ def main(argv=None) -> int:
         parts[name] = run_part(name, inp, name in a.redo, earlier)
         print(f"paper_tables: {name}: " + (f"{parts[name].get('seconds')} s" if "result" in parts[name]
                                            else f"not measured: {parts[name]['missing']}"), flush=True)
-    path = report(parts, argv, Path(a.report))
+    # the report holds every part: those not asked for this time as the report had them
+    kept = {k: earlier[k] for k in P.PARTS if k not in parts and k in earlier}
+    path = report({k: parts.get(k, kept.get(k)) for k in P.PARTS if k in parts or k in kept}, argv, Path(a.report))
     print(f"report: {path}")
     return 0 if all("result" in v for v in parts.values()) else 1
 

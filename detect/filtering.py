@@ -165,3 +165,33 @@ def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None
                     break
     modes.sort(key=lambda m: -m.support)
     return modes, grids
+
+
+def top_votes(votes: Votes, obj_id: int, n: int, taken: list, shift_mm: float, shift_deg: float) -> list[Mode]:
+    """The paper's LineMOD protocol (section 4.2: the last filtering stage removed, the N most
+    confident votes as hypotheses): object ``obj_id``'s votes by weight, highest first, each kept
+    as a one-vote :class:`Mode` (support its weight, peak 0) unless a mode of ``taken`` or a vote
+    kept before lies within ``shift_mm`` of its centroid and ``shift_deg`` of its rotation (a
+    near-duplicate ICP would take to the same pose); at most ``n``."""
+    idx = np.flatnonzero(votes.obj_ids == obj_id)
+    idx = idx[np.argsort(-votes.weights[idx], kind="stable")]
+    cos_max = np.cos(np.radians(shift_deg))
+    kept_c = [np.asarray(m.centroid, np.float64) for m in taken]
+    kept_R = [np.asarray(m.R, np.float64) for m in taken]
+    out: list[Mode] = []
+    for i in idx:
+        if len(out) >= n:
+            break
+        c, R = votes.centroids[i], votes.rotations[i]
+        if kept_c:
+            near = np.linalg.norm(np.asarray(kept_c) - c, axis=1) <= shift_mm
+            if near.any():
+                # the angle between two rotations: trace(Ra^T Rb) = 1 + 2 cos(angle)
+                tr = np.einsum("kij,ij->k", np.asarray(kept_R)[near], R)
+                if ((tr - 1.0) / 2.0 >= cos_max).any():
+                    continue
+        kept_c.append(c)
+        kept_R.append(R)
+        out.append(Mode(obj_id=int(obj_id), centroid=c.copy(), R=R.copy(), support=float(votes.weights[i]),
+                        votes=np.array([i], np.int64), peak=0.0))
+    return out

@@ -44,12 +44,17 @@ DEFAULTS = {
     "round_robin": True,       # ... taken by their rank within their object first, then by support (README)
     "hypotheses_per_target": 10,  # with objects= (LineMOD protocol): modes verified per target object
     "best_per_target": True,   # with objects=: report each target's best-verified pose even if rejected
+    # with objects=: also verify each target's N most confident votes, near-duplicates of the modes or
+    # of each other left out (:func:`detect.filtering.top_votes`; the paper's LineMOD protocol: N = 100)
+    "vote_hypotheses": 0,
+    "vote_hypotheses_deg": 15.0,
     # max_candidates None: as many modes per object as the hypotheses can use (:func:`candidates`)
     # modes_per_candidate 2: a second rotation at a candidate's place (LineMOD 49 -> 50 of 56, README)
     "filtering": dict(filtering.DEFAULTS, max_candidates=None, modes_per_candidate=2),
     "verification": dict(verification.DEFAULTS),
     "nms_fraction": 0.5,       # detections of one object closer than this share of its diameter: keep the best
     "max_detections": 20,
+    "max_per_object": None,    # at most this many detections of one object, best first (None: no limit)
     "device": "cpu",
     "batch_size": 512,
 }
@@ -61,6 +66,11 @@ PRESETS = {
               "sampling": {"skip_plane": False},
               "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0, "modes_per_candidate": 1}},
     "default": {},
+    # the paper's LineMOD protocol (section 4.2: one known target per frame, the last filtering stage
+    # left out and the 100 most confident votes taken as hypotheses): each target's 100 most confident
+    # votes verified beside its modes, k = 1, and one answer per target, its best (lm13: README,
+    # "The paper's tables")
+    "linemod-protocol": {"vote_hypotheses": 100, "k": 1, "max_per_object": 1},
     "fast": {"step": 12, "hypotheses": 8, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
 }
 
@@ -220,6 +230,10 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     t0 = time.perf_counter()
     frame = verification.prepare_frame(depth, K)
     chosen = choose(modes, objects, c)
+    if objects and c["vote_hypotheses"] > 0:
+        chosen += [v for o in objects for v in filtering.top_votes(
+            votes, o, c["vote_hypotheses"], [m for m in chosen if m.obj_id == o], c["filtering"]["shift_mm"],
+            c["vote_hypotheses_deg"])]
     starts = [m.centroid - m.R @ np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
               for m in chosen]
     found, hyps = verify(det.model, chosen, starts, frame, objects, c)
@@ -282,6 +296,7 @@ def verify(model, chosen: list, starts: list, frame, objects, c: dict) -> tuple[
     for h in hyps:
         del h["detection"]
     found = suppress(found, {o: model(o).diameter for o in {d.obj_id for d in found}}, c["nms_fraction"])
+    found = per_object(found, c["max_per_object"])
     found = found[: c["max_detections"]]
     # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``), from
     # the decimated mesh (silhouette IoU with the full mesh above 0.99: a test)
@@ -304,6 +319,15 @@ def candidates(c: dict, n_objects: int, targets: bool) -> int:
     if c["round_robin"]:
         return -(-int(c["hypotheses"]) // max(n_objects, 1)) + 2
     return int(c["hypotheses"])
+
+
+def per_object(found: list, n: int | None) -> list:
+    """At most ``n`` of each object's detections (anything with ``obj_id``), keeping the order of
+    ``found`` (best first); None: all."""
+    if not n:
+        return list(found)
+    ranks = [sum(e.obj_id == d.obj_id for e in found[:i]) for i, d in enumerate(found)]
+    return [d for d, r in zip(found, ranks) if r < n]
 
 
 def suppress(found: list[Detection], diameters: dict, fraction: float) -> list[Detection]:

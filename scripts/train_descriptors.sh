@@ -4,7 +4,9 @@
 # Run scripts/make_training_data.sh first. Everything is seeded (seed 0; the fine-tuning stage seed 1).
 # Every comparison network gets the same schedule: ITERS Adam steps of 128 patches, lr 1e-3 with a 200-step
 # warm-up and cosine decay (codebook/train.py defaults), gradients clipped to norm 1.
-# ARCHS picks the families (default "pca ae cae"); THREADS the torch threads per run. On 2 cores
+# ARCHS picks the families (default "pca ae cae"); DIMS the feature sizes (default "128 32 64 256");
+# TRAIN_ONLY=1 trains the comparison networks only (for benchmarks/paper_tables.py's descriptor
+# table), skipping any already trained, and leaves the shipped default alone; THREADS the torch threads per run. On 2 cores
 # one CAE run takes ~20 minutes with 1 thread beside another run (~12 with 2 threads alone), an AE
 # run ~11; the script runs them one after the other.
 set -euo pipefail
@@ -14,10 +16,16 @@ ITERS=${ITERS:-6000}
 OUT=${OUT:-out/weights}
 ARCHS=${ARCHS:-pca ae cae}
 THREADS=${THREADS:-2}
+DIMS=${DIMS:-128 32 64 256}
+TRAIN_ONLY=${TRAIN_ONLY:-0}
+[ "$TRAIN_ONLY" = 1 ] && [ -f out/data/train_patches.npy ] || \
 $PY -m codebook.pool --inputs out/data/train out/data/train_builtin --out out/data/train_patches.npy \
     --set patches_per_frame=2000 seed=0
 for ARCH in $ARCHS; do
-  for F in 128 32 64 256; do
+  for F in $DIMS; do
+    if [ "$TRAIN_ONLY" = 1 ] && [ -f $OUT/$ARCH$F/descriptor.safetensors ]; then
+      echo "$OUT/$ARCH$F: trained already"; continue
+    fi
     if [ "$ARCH" = pca ]; then
       $PY -m codebook.train --inputs out/data/train_patches.npy --out $OUT/pca$F \
           --set architecture='"pca"' feature_dim=$F pca_patches=100000 seed=0
@@ -33,7 +41,7 @@ done
 # The shipped default: the same CAE-128 trained 3x longer (18,000 steps, 2 threads: ~37 minutes),
 # then fine-tuned from there with a fresh schedule (30,000 steps at lr 5e-4 with warm-up and cosine
 # decay, seed 1 so it draws other batches: ~63 minutes), 48,000 steps in all.
-if [[ " $ARCHS " == *" cae "* ]]; then
+if [ "$TRAIN_ONLY" != 1 ] && [[ " $ARCHS " == *" cae "* ]]; then
   $PY -m codebook.train --inputs out/data/train_patches.npy --out ${OUT}_default/cae128 \
       --set architecture='"cae"' feature_dim=128 feature_activation='"tanh"' iterations=18000 \
             batch_size=128 lr=0.001 seed=0 threads=2 log_every=1000 checkpoint_every=1000

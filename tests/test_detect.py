@@ -127,6 +127,42 @@ def test_a_second_rotation_at_one_place_becomes_a_second_mode():
     assert len(strict) == 1
 
 
+def test_top_votes_are_the_most_confident_of_the_object_without_near_duplicates():
+    """The paper's LineMOD-protocol hypotheses: object 1's votes by weight; a vote within 25 mm
+    and 15 degrees of a mode or of a vote kept before is left out, one farther in place or turned
+    more is kept; other objects' votes never; at most n."""
+    from detect.voting import Votes
+    c = np.array([[0, 0, 800.0], [5, 0, 800], [0, 0, 800], [100, 0, 800], [0, 0, 800], [0, 3, 800]])
+    R = np.stack([np.eye(3), np.eye(3), rot([0, 0, 1], 40), np.eye(3), np.eye(3), rot([1, 0, 0], 10)])
+    w = np.array([0.9, 0.8, 0.7, 0.6, 0.99, 0.5])
+    o = np.array([1, 1, 1, 1, 2, 1], np.int32)
+    votes = Votes(c, R, w, o, np.arange(6), np.arange(6), np.zeros(6, np.float32))
+    got = filtering.top_votes(votes, 1, 10, [], 25.0, 15.0)
+    # 0 kept; 1 (5 mm, same rotation) a duplicate of 0; 2 turned 40 degrees kept; 3 100 mm away kept;
+    # 4 another object's; 5 (3 mm, 10 degrees) a duplicate of 0
+    assert [int(m.votes[0]) for m in got] == [0, 2, 3]
+    assert [m.support for m in got] == [0.9, 0.7, 0.6] and all(m.obj_id == 1 for m in got)
+    assert np.allclose(got[1].R, R[2]) and np.allclose(got[2].centroid, c[3])
+    assert [int(m.votes[0]) for m in filtering.top_votes(votes, 1, 2, [], 25.0, 15.0)] == [0, 2]
+    # a mode already verified there takes vote 0's place (and so vote 1's and 5's)
+    mode = filtering.Mode(1, np.array([0, 0, 801.0]), rot([0, 1, 0], 5), 3.0, np.arange(2), 1.0)
+    assert [int(m.votes[0]) for m in filtering.top_votes(votes, 1, 10, [mode], 25.0, 15.0)] == [2, 3]
+
+
+def test_per_object_keeps_each_objects_best_in_order_and_the_linemod_protocol_preset_sets_it():
+    from types import SimpleNamespace
+
+    from detect import pipeline
+    found = [SimpleNamespace(obj_id=o, score=s) for o, s in ((5, 0.9), (1, 0.8), (5, 0.7), (1, 0.6), (2, 0.5))]
+    assert [(d.obj_id, d.score) for d in pipeline.per_object(found, 1)] == [(5, 0.9), (1, 0.8), (2, 0.5)]
+    assert [(d.obj_id, d.score) for d in pipeline.per_object(found, 2)] == [(5, 0.9), (1, 0.8), (5, 0.7), (1, 0.6),
+                                                                              (2, 0.5)]
+    assert pipeline.per_object(found, None) == found
+    c = pipeline.resolve("linemod-protocol")
+    assert (c["vote_hypotheses"], c["k"], c["max_per_object"]) == (100, 1, 1)
+    assert pipeline.resolve()["vote_hypotheses"] == 0 and pipeline.resolve()["max_per_object"] is None
+
+
 def _box_mesh(size=(80.0, 60.0, 40.0)):
     import trimesh
     m = trimesh.creation.box(extents=size)
