@@ -118,15 +118,16 @@ def detect(inp: Inputs, name: str, tag: str, conf=None, objects=None, protocol="
                log=inp.log)
 
 
-def linemod(inp: Inputs, name: str, tag: str) -> Path:
-    """OpenCV's LINEMOD through our verification on set ``name`` (its frames' targets only)."""
+def linemod(inp: Inputs, name: str, tag: str, preset: str = "default") -> Path:
+    """OpenCV's LINEMOD through our verification on set ``name`` (its frames' targets only), with the
+    keys it shares with our detector from ``preset`` (:data:`detect.linemod.SHARED`)."""
     from detect.run import linemod as run
 
     rec = inp.record(name)
     objs = list(rec.get("objects") or LMO_IDS)
     inputs = {"dataset": str(inp.set_root(name)), "views": inp.view_folders(ALL_IDS), "objects": objs,
               "model": str(inp.work / "linemod_model"), "protocol": "linemod", "images": inp.images(name, inp.frames)}
-    return run({}, inputs, inp.work / "detect" / tag, overwrite=True, log=inp.log)
+    return run({}, inputs, inp.work / "detect" / tag, overwrite=True, preset=preset, log=inp.log)
 
 
 def score(results: Path, dataset: Path, protocol: str, km: float) -> dict:
@@ -153,12 +154,13 @@ def _per_object(rep: dict, keys) -> dict:
 
 def part_lm13(inp: Inputs) -> dict:
     """LineMOD protocol on lm13 (one target per frame, km 0.1, ADI for the symmetric): ours (preset
-    ``linemod-protocol``, the paper's procedure for this protocol) and LINEMOD, per object; and F1
-    under the Tejani protocol (km 0.15) on the same runs."""
+    ``linemod-protocol``, the paper's procedure for this protocol) and LINEMOD (the keys it shares
+    from that preset: one answer per target), per object; and F1 under the Tejani protocol (km 0.15)
+    on the same runs."""
     root = inp.set_root("lm13")
     out = {"preset": LM13_PRESET}
     for method, res in (("ours", detect(inp, "lm13", "lm13_ours_" + LM13_PRESET, preset=LM13_PRESET)),
-                        ("linemod", linemod(inp, "lm13", "lm13_linemod"))):
+                        ("linemod", linemod(inp, "lm13", "lm13_linemod", preset=LM13_PRESET))):
         rate = score(res, root, "linemod", KM_LINEMOD)
         f1 = score(res, root, "instances", KM_TEJANI)
         out[method] = {"rate": rate["rate"], "targets": rate["targets"], "frames": rate["frames"],

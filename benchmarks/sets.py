@@ -12,7 +12,9 @@ Each set is a BOP dataset ``<out>/<set>/`` (``<out>/<set>-tiny/`` with ``--tiny`
 * ``occlusion``: the 8 LM-O objects together, preset ``occlusion``, 100 frames (tiny: 2);
 * ``lmo-semireal``: the real RGB frames of ``lmo/test/000002`` with depth rendered from their ground
   truth, the table plane and the sensor model (``gen semireal``), the *evaluation* split (the
-  second half of the sorted image ids, 49 frames; tiny: 3).
+  second half of the sorted image ids, 49 frames; tiny: 3);
+* ``lm13-val`` (made only when named): ``lm13``'s recipe with its own seed, 4 frames an object
+  (52), the frames detector settings are chosen on, so that no reported set is tuned on.
 
 The generated sets use the sensor model and the domain randomisation (``--randomise``: walls,
 markers, 10-30 distractors: the LineMOD meshes that are not targets, plus textured primitives),
@@ -51,7 +53,11 @@ SETS = {
     "occlusion": {"preset": "occlusion", "objects": LMO_IDS, "frames": 100, "tiny_frames": 2, "seed": 1303,
                   "scene_id": 3},
     "lmo-semireal": {"frames": 49, "tiny_frames": 3, "seed": 1304, "source": "lmo/test/000002"},
+    # for choosing detector settings, so that lm13 is never tuned on: made only when asked for
+    "lm13-val": {"preset": "lm", "objects": LMO_IDS + EXTRA_IDS, "frames": 52, "tiny_frames": 13, "seed": 1311,
+                 "scene_id": 1},
 }
+BENCHMARKS = ("lm13", "tejani", "occlusion", "lmo-semireal")   # what --sets makes by default
 TINY = {"width": 320, "height": 240, "samples": 2}
 
 
@@ -98,7 +104,7 @@ def make_set(name: str, root: Path, tiny: bool, plain: bool, blender, log) -> di
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="out/sets")
-    ap.add_argument("--sets", nargs="+", choices=sorted(SETS), default=list(SETS))
+    ap.add_argument("--sets", nargs="+", choices=sorted(SETS), default=list(BENCHMARKS))
     ap.add_argument("--tiny", action="store_true", help="the small CI versions")
     ap.add_argument("--plain", action="store_true", help="no domain randomisation")
     ap.add_argument("--blender")

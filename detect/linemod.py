@@ -48,7 +48,7 @@ __all__ = ["DEFAULTS", "SHARED", "resolve", "match", "place_in_depth", "hypothes
 
 # what the baseline shares with our detector: the same keys, defaults and presets (detect.pipeline)
 SHARED = ("hypotheses", "round_robin", "hypotheses_per_target", "best_per_target", "verification", "nms_fraction",
-          "max_detections")
+          "max_detections", "max_per_object")
 DEFAULTS = {**{k: pipeline.DEFAULTS[k] for k in SHARED}, "linemod": {
     "threshold": 80.0,         # LINEMOD similarity, percent: matches below it are dropped (the paper: 80)
     "max_candidates": None,    # hypotheses per object before choosing (None: as pipeline.candidates)
