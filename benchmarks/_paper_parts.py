@@ -34,7 +34,10 @@ PAPER_DESCRIPTORS = {"pca": {32: 0.33, 64: 0.43, 128: 0.46, 256: 0.47}, "ae": {3
 PAPER_TEJANI_F1 = {"ours": 0.747, "linemod": 0.740}
 KM_LINEMOD, KM_TEJANI = 0.1, 0.15   # the paper's error factors: LineMOD protocol, Tejani protocol
 TAU_INF = 2.0                        # unit features lie within distance 2 of each other: every vote kept
-LM13_PRESET = "linemod-protocol"     # our detector's preset on lm13 (detect.pipeline.PRESETS)
+# our detector's preset on lm13 (detect.pipeline.PRESETS), chosen on lm13-val (benchmarks/sets.py), never
+# on lm13: there "linemod-protocol" (the paper's 100 votes a target) got 44 of 52 right, "default" 47
+LM13_PRESET = "default"
+PAPER_LM_PRESET = "linemod-protocol"   # the paper's procedure for the LineMOD protocol, reported beside it
 SWEEPS = {"tau": [0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 2.0], "k": [1, 2, 3, 5, 8], "step": [4, 6, 8, 12, 16]}
 
 
@@ -154,13 +157,15 @@ def _per_object(rep: dict, keys) -> dict:
 
 def part_lm13(inp: Inputs) -> dict:
     """LineMOD protocol on lm13 (one target per frame, km 0.1, ADI for the symmetric): ours (preset
-    ``linemod-protocol``, the paper's procedure for this protocol) and LINEMOD (the keys it shares
-    from that preset: one answer per target), per object; and F1 under the Tejani protocol (km 0.15)
-    on the same runs."""
+    :data:`LM13_PRESET`) and LINEMOD (the keys it shares with that preset), per object; ours with
+    the paper's procedure for this protocol too (preset :data:`PAPER_LM_PRESET`, as 'ours_paper');
+    and F1 under the Tejani protocol (km 0.15) on the same runs."""
     root = inp.set_root("lm13")
-    out = {"preset": LM13_PRESET}
-    for method, res in (("ours", detect(inp, "lm13", "lm13_ours_" + LM13_PRESET, preset=LM13_PRESET)),
-                        ("linemod", linemod(inp, "lm13", "lm13_linemod", preset=LM13_PRESET))):
+    out = {"preset": LM13_PRESET, "paper_preset": PAPER_LM_PRESET}
+    tag = "" if LM13_PRESET == "default" else "_" + LM13_PRESET
+    for method, res in (("ours", detect(inp, "lm13", "lm13_ours" + tag, preset=LM13_PRESET)),
+                        ("linemod", linemod(inp, "lm13", "lm13_linemod" + tag, preset=LM13_PRESET)),
+                        ("ours_paper", detect(inp, "lm13", "lm13_ours_" + PAPER_LM_PRESET, preset=PAPER_LM_PRESET))):
         rate = score(res, root, "linemod", KM_LINEMOD)
         f1 = score(res, root, "instances", KM_TEJANI)
         out[method] = {"rate": rate["rate"], "targets": rate["targets"], "frames": rate["frames"],

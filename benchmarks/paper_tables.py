@@ -104,32 +104,38 @@ def target(label: str, value, goal: float, fmt="{:.3f}") -> list:
 
 
 def section_lm13(r: dict, plots: Path) -> str:
-    o, lm = r["ours"], r["linemod"]
+    o, lm, op = r["ours"], r["linemod"], r.get("ours_paper")
     keys = sorted(o["per_object"], key=int)
     rows = []
     for k in keys:
         oid = int(k)
         rows.append([f"{oid} {P.NAMES.get(oid, '')}", o["per_object"][k]["targets"], pct(o["per_object"][k]["rate"]),
+                     pct(op["per_object"].get(k, {}).get("rate")) if op else "-",
                      pct(lm["per_object"].get(k, {}).get("rate")), P.PAPER_RATE.get(oid, "-"),
                      P.PAPER_LINEMOD_RATE.get(oid, "-"), pct(o["f1_per_object"][k]["f1"]),
                      pct(lm["f1_per_object"].get(k, {}).get("f1")), P.PAPER_F1.get(oid, "-"),
                      P.PAPER_LINEMOD_F1.get(oid, "-")])
     paper_mean = sum(P.PAPER_RATE.values()) / len(P.PAPER_RATE)   # 95.2, the paper's average
-    rows.append(["mean", o["targets"], pct(o["mean_rate"]), pct(lm["mean_rate"]), f"{paper_mean:.1f}", "-",
-                 pct(o["f1"]), pct(lm["f1"]), "-", "-"])
+    rows.append(["mean", o["targets"], pct(o["mean_rate"]), pct(op["mean_rate"]) if op else "-", pct(lm["mean_rate"]),
+                 f"{paper_mean:.1f}", "-", pct(o["f1"]), pct(lm["f1"]), "-", "-"])
     _bars(plots / "lm13.png", [r[0] for r in rows[:-1]],
           {"ours": [o["per_object"][k]["rate"] * 100 for k in keys],
+           **({f"ours, {r['paper_preset']}": [op["per_object"][k]["rate"] * 100 for k in keys]} if op else {}),
            "LINEMOD (same frames)": [lm["per_object"].get(k, {}).get("rate", 0) * 100 for k in keys],
            "paper (real LineMOD)": [P.PAPER_RATE.get(int(k), 0) for k in keys]},
           "LineMOD-protocol detection rate (%)")
     return ("Detection rate (%) under the LineMOD protocol (one target per frame, its object looked for, correct "
             "when ADD, ADI for eggbox and glue, is below 0.1 d) and F1 (%) under the Tejani protocol (km 0.15) of the "
-            f"same runs, {o['frames']} frames of `lm13` (generated). Ours with preset `{r.get('preset', 'default')}` "
-            "(the paper's procedure for this protocol: each target's 100 most confident votes verified beside its "
-            "modes; k = 1). Paper columns: Tables 4 and 5 (real LineMOD). "
+            f"same runs, {o['frames']} frames of `lm13` (generated). Ours with preset `{r.get('preset', 'default')}`; "
+            + (f"the column `{r['paper_preset']}` is ours with the paper's procedure for this protocol (each target's "
+               "100 most confident votes verified beside its modes, k = 1, one answer per target), which was designed "
+               "on 20 frames of `lm13` and did worse than the default on the validation frames `lm13-val` (44 against "
+               "47 of 52), so it is shown, not adopted (README, \"Detection\"). " if op else "")
+            + "Paper columns: Tables 4 and 5 (real LineMOD). "
             f"Median seconds per frame: ours {o['speed'].get('median_s', 0):.2f}, LINEMOD "
             f"{lm['speed'].get('median_s', 0):.2f}.\n\n"
-            + md_table(["object", "targets", "ours", "LINEMOD", "paper", "paper's LINEMOD", "F1 ours", "F1 LINEMOD",
+            + md_table(["object", "targets", "ours", r.get("paper_preset", "-"), "LINEMOD", "paper", "paper's LINEMOD",
+                        "F1 ours", "F1 LINEMOD",
                         "paper F1", "paper's LINEMOD F1"], rows) + "\n![lm13](lm13.png)\n")
 
 
@@ -308,6 +314,9 @@ def targets(parts: dict) -> str:
     rows = [target("lm13 LineMOD-protocol rate, mean over the objects (%)", lm and 100 * lm["ours"]["mean_rate"], 95.0,
                    fmt="{:.1f}"),
             target("tejani F1", tj and tj["ours"]["f1"], 0.75)]
+    if lm and lm.get("ours_paper"):
+        rows.insert(1, target(f"... with the paper's procedure for it (preset `{lm['paper_preset']}`, shown, not adopted)",
+                              100 * lm["ours_paper"]["mean_rate"], 95.0, fmt="{:.1f}"))
     for name, r in (("lm13", lm), ("tejani", tj)):
         for k in ("f1", "recall"):
             rows.append(target(f"{name} {k}: ours minus LINEMOD's", r and r["ours"][k] - r["linemod"][k], 0.0))

@@ -68,8 +68,8 @@ PRESETS = {
     "default": {},
     # the paper's LineMOD protocol (section 4.2: one known target per frame, the last filtering stage
     # left out and the 100 most confident votes taken as hypotheses): each target's 100 most confident
-    # votes verified beside its modes, k = 1, and one answer per target, its best (lm13: README,
-    # "The paper's tables")
+    # votes verified beside its modes, k = 1, and one answer per target, its best; on lm13-val 44 of 52
+    # right against the default's 47, so not the default (README, "Detection")
     "linemod-protocol": {"vote_hypotheses": 100, "k": 1, "max_per_object": 1},
     "fast": {"step": 12, "hypotheses": 8, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
 }
