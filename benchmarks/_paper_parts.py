@@ -351,11 +351,13 @@ def part_runtime(inp: Inputs, n: int = 20) -> dict:
     from gen.formats.bopscene import BopScene, find_scenes
 
     cb = Codebook.open(inp.book(ALL_IDS))
-    ours = {"default": Detector(cb), LM13_PRESET: Detector(cb, preset=LM13_PRESET)}
+    ours = {p: Detector(cb, preset=p) for p in sorted({"default", LM13_PRESET})}
     lm = lmod.LinemodDetector(lmod.trained(inp.view_folders(ALL_IDS), lmod.resolve_train(),
                                            inp.work / "linemod_model", True, inp.log), lmod.resolve())
     for o in ALL_IDS:
-        ours["default"].model(o), ours[LM13_PRESET].model(o), lm.model(o)
+        lm.model(o)
+        for d in ours.values():
+            d.model(o)
     out = {}
     for name, look_all in (("tejani", True), ("tejani", False), ("lm13", False)):
         try:
