@@ -213,12 +213,11 @@ def part_bop(inp: Inputs) -> dict:
 def recipe(weights: Path | None) -> dict:
     """What a descriptor's row depends on: a trained one's ``train.json`` conf, less how the run went
     (device, threads, logging, checkpoints); the shipped one's file checksum."""
-    import hashlib
-
     from codebook.descriptors import DEFAULT_WEIGHTS
+    from gen.formats.fileio import sha256_file
 
     if weights is None:
-        return {"sha256": hashlib.sha256(DEFAULT_WEIGHTS.read_bytes()).hexdigest()}
+        return {"sha256": sha256_file(DEFAULT_WEIGHTS)}
     rec = Path(weights).parent / "train.json"
     conf = json.loads(rec.read_text()).get("conf", {}) if rec.is_file() else {}
     return {k: v for k, v in conf.items() if k not in ("device", "threads", "log_every", "checkpoint_every")}

@@ -199,11 +199,13 @@ def section_descriptors(r: dict, plots: Path) -> str:
             + md_table(["", "F=32", "F=64", "F=128", "F=256", "paper"], rows)
             + (f"\nThe shipped CAE-128 (48,000 steps, colour weight 0.25): F1 {s['f1']:.3f} (P {s['precision']:.3f}, "
                f"R {s['recall']:.3f}).\n" if s else ""))
-    where = sorted({(v["machine"], v["measured"][:10]) for v in r["rows"].values() if "machine" in v})
+    where: dict = {}     # (machine, day) -> the rows measured there
+    for t, v in r["rows"].items():
+        if "machine" in v:
+            where.setdefault((v["machine"], v["measured"][:10]), []).append(t)
     if len(where) > 1:
-        text += "\nRows measured on: " + "; ".join(
-            f"{m}, {d} ({', '.join(t for t, v in r['rows'].items() if (v.get('machine'), v.get('measured', '')[:10]) == (m, d))})"
-            for m, d in where) + ".\n"
+        text += "\nRows measured on: " + "; ".join(f"{m}, {d} ({', '.join(ts)})"
+                                                  for (m, d), ts in sorted(where.items())) + ".\n"
     if r["missing"]:
         text += (f"\nNot trained yet: {', '.join(r['missing'])} (`TRAIN_ONLY=1 THREADS=2 bash scripts/train_descriptors.sh` "
                  "after `bash scripts/make_training_data.sh`; a row measured once is kept by later runs while its "
@@ -395,8 +397,8 @@ def main(argv=None) -> int:
         print(f"paper_tables: {name}: " + (f"{parts[name].get('seconds')} s" if "result" in parts[name]
                                            else f"not measured: {parts[name]['missing']}"), flush=True)
     # the report holds every part: those not asked for this time as the report had them
-    kept = {k: earlier[k] for k in P.PARTS if k not in parts and k in earlier}
-    path = report({k: parts.get(k, kept.get(k)) for k in P.PARTS if k in parts or k in kept}, argv, Path(a.report))
+    path = report({k: parts.get(k) or earlier[k] for k in P.PARTS if k in parts or k in earlier}, argv,
+                  Path(a.report))
     print(f"report: {path}")
     return 0 if all("result" in v for v in parts.values()) else 1
 

@@ -176,22 +176,23 @@ def top_votes(votes: Votes, obj_id: int, n: int, taken: list, shift_mm: float, s
     idx = np.flatnonzero(votes.obj_ids == obj_id)
     idx = idx[np.argsort(-votes.weights[idx], kind="stable")]
     cos_max = np.cos(np.radians(shift_deg))
-    kept_c = [np.asarray(m.centroid, np.float64) for m in taken]
-    kept_R = [np.asarray(m.R, np.float64) for m in taken]
+    # the poses kept so far (the modes', then the votes'), in arrays filled as they grow
+    kept_c = np.empty((len(taken) + n, 3))
+    kept_R = np.empty((len(taken) + n, 3, 3))
+    for j, m in enumerate(taken):
+        kept_c[j], kept_R[j] = m.centroid, m.R
+    k = len(taken)
     out: list[Mode] = []
     for i in idx:
         if len(out) >= n:
             break
         c, R = votes.centroids[i], votes.rotations[i]
-        if kept_c:
-            near = np.linalg.norm(np.asarray(kept_c) - c, axis=1) <= shift_mm
-            if near.any():
-                # the angle between two rotations: trace(Ra^T Rb) = 1 + 2 cos(angle)
-                tr = np.einsum("kij,ij->k", np.asarray(kept_R)[near], R)
-                if ((tr - 1.0) / 2.0 >= cos_max).any():
-                    continue
-        kept_c.append(c)
-        kept_R.append(R)
+        near = np.linalg.norm(kept_c[:k] - c, axis=1) <= shift_mm
+        # the angle between two rotations: trace(Ra^T Rb) = 1 + 2 cos(angle)
+        if near.any() and ((np.einsum("kij,ij->k", kept_R[:k][near], R) - 1.0) / 2.0 >= cos_max).any():
+            continue
+        kept_c[k], kept_R[k] = c, R
+        k += 1
         out.append(Mode(obj_id=int(obj_id), centroid=c.copy(), R=R.copy(), support=float(votes.weights[i]),
                         votes=np.array([i], np.int64), peak=0.0))
     return out
