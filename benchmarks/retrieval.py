@@ -1,11 +1,12 @@
 """Retrieval quality of the descriptors, the figure that matters downstream (issue 4).
 
     python benchmarks/retrieval.py [--weights out/weights] [--data out/data] [--view-step 8]
-        [--scenes DATASET_OR_SCENE] [--dims 128 ...] [--model NAME=WEIGHTS ...]
+        [--scenes DATASET_OR_SCENE] [--views VIEWS_DIR] [--dims 128 ...] [--model NAME=WEIGHTS ...]
 
 ``--per-object``: the k=1 rate of each object too. ``--scenes``: the query scenes, any BOP dataset or scene with depth, masks and object coordinates
 (``xyz/``: generated scenes, and the semi-real ones of ``gen semireal``); default
-``<data>/test/test`` (generated scenes 90-91). ``--dims``: only these feature sizes. ``--model NAME=WEIGHTS``: also measure this weights file
+``<data>/test/test`` (generated scenes 90-91). ``--views``: the codebook side's view folders
+(``obj_<id:06d>``, any view plan, e.g. with in-plane rotations; default ``<data>/views``). ``--dims``: only these feature sizes. ``--model NAME=WEIGHTS``: also measure this weights file
 (repeatable; ``default`` for the shipped CAE-128), printed as a row of its own.
 
 For patches of generated test scenes (sensor model on, scenes 90-91 that the training never saw)
@@ -109,6 +110,7 @@ def main():
     ap.add_argument("--view-step", type=int, default=8)
     ap.add_argument("--scene-step", type=int, default=8)
     ap.add_argument("--scenes", help="BOP dataset or scene folder of the queries (default <data>/test/test)")
+    ap.add_argument("--views", help="folder of the obj_<id:06d> view folders (default <data>/views)")
     ap.add_argument("--dims", type=int, nargs="+", default=list(DIMS), help="feature sizes to measure")
     ap.add_argument("--model", action="append", default=[], metavar="NAME=WEIGHTS",
                     help="also measure this weights file ('default' = the shipped CAE-128); repeatable")
@@ -138,10 +140,12 @@ def main():
     queries = {k: {kk: np.concatenate(vv) for kk, vv in v.items()} for k, v in queries.items()}
     counts = {(key, norm): np.zeros(2) for key in models for norm in NORMS}
     per: dict = {}  # (key, norm) -> {obj_id: (k=1 hits, queries)}
-    chance, total, books = 0.0, 0, 0
+    chance, total, books, nviews = 0.0, 0, 0, set()
+    views = Path(a.views) if a.views else data / "views"
     rng = np.random.default_rng(0)
     for oid, q in sorted(queries.items()):
-        cP, cX, cD = view_side(data / "views" / f"obj_{oid:06d}", a.view_step)
+        cP, cX, cD = view_side(views / f"obj_{oid:06d}", a.view_step)
+        nviews.add(len(json.loads((views / f"obj_{oid:06d}" / "views.json").read_text())["views"]))
         books += len(cP)
         total += len(q["P"])
         chance += hits(q["X"], q["D"], cX, cD, rng.integers(0, len(cP), (len(q["P"]), 1))).any(1).sum()
@@ -157,8 +161,8 @@ def main():
         del cP
     print(f"machine: {describe()}")
     print(f"queries: {total} scene patches on {len(queries)} objects (scenes {[str(s) for s in scenes]}, "
-          f"sensor model on); codebook: {books} view patches (162 views/object, step "
-          f"{a.view_step}); {time.time() - t0:.0f} s")
+          f"sensor model on); codebook: {books} view patches ({'/'.join(map(str, sorted(nviews)))} views/object "
+          f"in {views}, step {a.view_step}); {time.time() - t0:.0f} s")
     print(f"success = a neighbour within {DIST_MM:g} mm of the same surface point, seen from within {ANGLE_DEG:g} deg; "
           f"chance (random neighbour) {100 * chance / total:.2f} %")
     for norm in NORMS:

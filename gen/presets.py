@@ -183,7 +183,7 @@ def _check_domain(d: dict):
                              ("wall_distance", 100.0, 1e5, False), ("marker_size", 1.0, 1e4, False),
                              ("exposure", -8.0, 8.0, False), ("saturation", 0.0, 4.0, False),
                              ("contrast", 0.0, 4.0, False), ("object_mottle", 0.0, 1.0, False),
-                             ("overlap", 0.0, 1000.0, False),
+                             ("overlap", 0.0, 1000.0, False), ("roll", -180.0, 180.0, False),
                              ("object_roughness", 0.0, 1.0, False)):
         v = d[k]
         ok = isinstance(v, list) and len(v) == 2 and all((_integer if whole else _number)(x) for x in v)
@@ -240,6 +240,8 @@ def add_scene_flags(ap):
                     "distractors, varied exposure (gen.presets.DOMAIN)")
     ap.add_argument("--distractor-models", nargs="+", metavar="MESH",
                     help="unannotated meshes placed as distractors by --randomise")
+    ap.add_argument("--roll", type=float, nargs=2, metavar=("LOW", "HIGH"),
+                    help="with --randomise: the camera's turn about its optical axis, degrees (default -25 25)")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--overwrite", action="store_true")
     g.add_argument("--append", action="store_true", help="add --frames frames after the existing ones")
@@ -264,6 +266,11 @@ def scene_overrides(a) -> tuple[dict, str]:
              "samples": a.samples, "width": a.width, "height": a.height, "K": K_from_flags(a.K),
              "sensor": False if a.no_sensor else None,
              "domain": {"enabled": True} if getattr(a, "randomise", False) else None}
+    if getattr(a, "roll", None) is not None:
+        if given["domain"] is None:
+            raise ConfError(f"--roll {a.roll[0]:g} {a.roll[1]:g}: the camera roll is part of the domain randomisation; "
+                            f"add --randomise (plain frames keep the camera within 5 degrees of level)")
+        given["domain"]["roll"] = [float(x) for x in a.roll]
     mode = "overwrite" if a.overwrite else "append" if a.append else "resume" if a.resume else "new"
     return {k: v for k, v in given.items() if v is not None}, mode
 
@@ -291,6 +298,9 @@ DOMAIN = {
     "spread": 2.2,            # they stand in a disc of this times layout.area around the targets' centre
     "max_cover": 0.25,        # one left out when, nearer than a target, it would cover more of its disc
     "overlap": [20.0, 80.0],  # mm the targets' bounding footprint circles may overlap (real objects touch, lean)
+    # degrees the camera turns about its optical axis (plain frames: [-5, 5]); LM-O scene 2's hand-held
+    # camera: -23 to 15 degrees from 10th to 90th percentile, -50 to 39 at most (README, "Real RGB")
+    "roll": [-25.0, 25.0],
     "walls": [1, 2],          # vertical backdrop walls behind the table, procedural textures
     "wall_distance": [350.0, 1200.0],  # mm from the look-at point to a wall, away from the camera
     "markers": [2, 8],        # printed binary square markers lying on the table

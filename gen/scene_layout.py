@@ -95,15 +95,16 @@ def scatter(footprints: list, radius: float, rng: np.random.Generator, placed: l
 
 
 def sample_camera(centre: np.ndarray, rng: np.random.Generator, distance=(500.0, 1500.0),
-                  elevation=(20.0, 70.0), roll_deg: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
+                  elevation=(20.0, 70.0), roll=(-5.0, 5.0)) -> tuple[np.ndarray, np.ndarray]:
     """A camera at a random distance (mm) and elevation (degrees above the table) looking at
-    ``centre`` (3,) mm, image up close to the world's +z. Returns (R_w2c (3, 3), t_w2c (3,) mm)."""
+    ``centre`` (3,) mm, turned about its optical axis by a random ``roll`` in [low, high] degrees
+    from image up along the world's +z. Returns (R_w2c (3, 3), t_w2c (3,) mm)."""
     d = rng.uniform(*distance)
     el = math.radians(rng.uniform(*elevation))
     az = rng.uniform(0, 2 * np.pi)
     eye = np.asarray(centre) + d * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
     R, t = look_at(eye, np.asarray(centre, np.float64), up=(0.0, 0.0, 1.0))
-    a = math.radians(rng.uniform(-roll_deg, roll_deg))
+    a = math.radians(rng.uniform(*roll))
     R = rot_z(a) @ R
     return R, -R @ eye
 
@@ -280,7 +281,8 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict |
             poses = poses[:n_base] + more[:n_e] + poses[n_base:] + more[n_e:]
         tpos = np.array([p[1] for p in poses[:len(target_list)]])
         centre = tpos.mean(0) * [1, 1, 0] + [0, 0, 40.0] + rng.normal(0, 20, 3) * [1, 1, 0]
-        R_w2c, t_w2c = sample_camera(centre, rng, lay["distance"], lay["elevation"])
+        R_w2c, t_w2c = sample_camera(centre, rng, lay["distance"], lay["elevation"],
+                                     conf["domain"]["roll"] if dom else (-5.0, 5.0))
         sph = []
         shapes = ([models[o]["vertices"] for o in target_list + distract] + [extra[n]["vertices"] for n in extra_names]
                   + [v if "texture" in c else None for c, v in zip(clutter, clutter_v)])

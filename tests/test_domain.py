@@ -115,6 +115,25 @@ def test_randomised_frames_are_dense_clear_of_each_other_and_reproducible():
     np.testing.assert_array_equal(p1["R_w2c"], p2["R_w2c"])
 
 
+def _roll_deg(R_w2c) -> float:
+    """The camera's turn about its optical axis: the image direction of the world's up from image up."""
+    up = np.asarray(R_w2c)[:, 2]
+    return float(np.degrees(np.arctan2(up[0], -up[1])))
+
+
+def test_randomised_cameras_roll_like_a_hand_held_one_and_plain_ones_stay_level():
+    models = _models()
+    plain = presets.resolve_scenes("occlusion")
+    rolled = presets.resolve_scenes("occlusion", domain={"enabled": True})
+    assert rolled["domain"]["roll"] == [-25.0, 25.0]
+    p = [_roll_deg(scene_layout.frame_spec(plain, models, i, 0)["R_w2c"]) for i in range(8)]
+    r = [_roll_deg(scene_layout.frame_spec(rolled, models, i, 0)["R_w2c"]) for i in range(8)]
+    assert max(map(abs, p)) <= 5.0 + 1e-6
+    assert max(map(abs, r)) <= 25.0 + 1e-6 and max(map(abs, r)) > 5.0
+    fixed = presets.resolve_scenes("occlusion", domain={"enabled": True, "roll": [30.0, 30.0]})
+    assert _roll_deg(scene_layout.frame_spec(fixed, models, 0, 0)["R_w2c"]) == pytest.approx(30.0, abs=1e-6)
+
+
 def test_photometric_exposure_saturation_and_tone():
     rgb = np.random.default_rng(0).uniform(0.1, 0.4, (4, 5, 3)).astype(np.float32)
     np.testing.assert_allclose(domain.photometric(rgb, 1.0, 1.0), 2 * rgb, rtol=1e-6)
@@ -128,7 +147,8 @@ def test_photometric_exposure_saturation_and_tone():
 
 
 @pytest.mark.parametrize("key,value", [("distractors", [30, 10]), ("walls", [0, 9]), ("exposure", [0, "x"]),
-                                       ("mesh_share", 1.5), ("spread", 0.5), ("max_cover", -1), ("enabled", 1)])
+                                       ("mesh_share", 1.5), ("spread", 0.5), ("max_cover", -1), ("enabled", 1),
+                                       ("roll", [10, -10]), ("roll", [0, 200])])
 def test_bad_domain_settings_are_refused_naming_the_key(key, value):
     with pytest.raises(ConfError, match=f"domain.{key}"):
         presets.resolve_scenes("occlusion", domain={key: value})
@@ -140,6 +160,8 @@ def test_randomise_flag_and_distractors_without_it(tmp_path):
     presets.add_scene_flags(ap)
     given, _ = presets.scene_overrides(ap.parse_args(["--out", "x", "--randomise"]))
     assert given == {"domain": {"enabled": True}}
+    rolled, _ = presets.scene_overrides(ap.parse_args(["--out", "x", "--randomise", "--roll", "-40", "10"]))
+    assert presets.resolve_scenes(**rolled)["domain"]["roll"] == [-40.0, 10.0]
     assert presets.resolve_scenes(**given)["domain"]["enabled"] is True
     conf = scenes.resolve(frames=1)
     ply = tmp_path / "d.ply"

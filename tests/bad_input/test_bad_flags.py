@@ -70,6 +70,9 @@ def test_distractor_models_need_randomise_and_must_exist(good_ply, tmp_path, cap
     cli_error(capsys, render_scenes.cli, ["--models", good_ply, "--out", out, "--distractor-models", good_ply],
               "render_scenes", "--distractor-models", "--randomise")
     assert not out.exists()
+    cli_error(capsys, gen_cli.main, ["render-scenes", "--out", out, "--roll", "-30", "30"],
+              "gen render-scenes", "--roll -30 30", "--randomise")
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("case", sorted(VIEW_FLAGS))
