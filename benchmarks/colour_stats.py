@@ -58,6 +58,7 @@ def picture(sets: dict, path: Path) -> Path:
         rows.append(np.pad(np.concatenate(cells, 1), ((0, 4), (0, 0), (0, 0)), constant_values=255))
     w = max(r.shape[1] for r in rows)
     rows = [np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+    path.parent.mkdir(parents=True, exist_ok=True)
     return save_png(path, np.concatenate(rows, 0))
 
 
