@@ -232,6 +232,19 @@ def descriptor_weights(inp: Inputs) -> dict:
     return have
 
 
+def ground_truth_sha256(root: Path) -> str:
+    """sha256 over the ``scene_gt.json`` files of a set (sorted scenes): what its frames show; a set
+    made again by the same recipe has the same poses, a set made by another recipe has not."""
+    import hashlib
+
+    from gen.formats.bopscene import find_scenes
+
+    h = hashlib.sha256()
+    for s in find_scenes(root):
+        h.update((s / "scene_gt.json").read_bytes())
+    return h.hexdigest()
+
+
 def prior_rows(olds: list, same: dict) -> dict:
     """The descriptor rows of earlier results (``olds``: cached part records, newest first) made with
     the settings ``same`` (frames, subset, tiny, codebook) and holding their recipe; the newest wins."""
@@ -256,19 +269,23 @@ def part_descriptors(inp: Inputs) -> dict:
     root = inp.set_root("tejani")
     have = descriptor_weights(inp)
     images = inp.images("tejani", inp.subset)
-    out = {"images": images, "rows": {}}
+    gt = ground_truth_sha256(root)
+    out = {"images": images, "rows": {}, "set_gt_sha256": gt}
+    # a kept row must come from the same frames: rows recording their set's ground truth are kept
+    # only with this one (rows of 2026-12-17 predate the record)
+    prior = {t: r for t, r in inp.prior.items() if r.get("set_gt_sha256", gt) == gt}
     for tag, w in have.items():
         rec = recipe(w)
-        old = inp.prior.get(tag)
+        old = prior.get(tag)
         if old is not None and old["recipe"] == rec:
             out["rows"][tag] = old
             continue
         book = inp.book(LMO_IDS, descriptor=w, tag=f"desc_{tag}")
         res = detect(inp, "tejani", f"desc_{tag}", conf={"tau": TAU_INF, "k": 3}, images=images, codebook=book)
         rep = score(res, root, "instances", KM_TEJANI)
-        out["rows"][tag] = {**{k: rep[k] for k in ("precision", "recall", "f1")}, "recipe": rec,
+        out["rows"][tag] = {**{k: rep[k] for k in ("precision", "recall", "f1")}, "recipe": rec, "set_gt_sha256": gt,
                             "machine": describe(), "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
-    for tag, row in inp.prior.items():      # measured elsewhere, its weights not here
+    for tag, row in prior.items():          # measured elsewhere, its weights not here
         out["rows"].setdefault(tag, row)
     out["missing"] = sorted({f"{a}{f}" for a in ("pca", "ae", "cae") for f in (32, 64, 128, 256)} - set(out["rows"]))
     return out
@@ -380,8 +397,10 @@ def part_runtime(inp: Inputs, n: int = 20) -> dict:
 def settings(part: str, inp: Inputs) -> dict:
     """What else a part's cached result depends on: the descriptor table on the weights trained, the
     retrieval figure on the 128-dimensional ones, the runtime table on whether lm13 is made."""
-    if part == "descriptors":    # the rows it would hold: those measured before and the descriptors present
-        return {"weights": sorted(set(descriptor_weights(inp)) | set(inp.prior))}
+    if part == "descriptors":    # the rows it would hold (those measured before, the descriptors present), and the frames
+        root = inp.sets / ("tejani" + ("-tiny" if inp.tiny else ""))
+        return {"weights": sorted(set(descriptor_weights(inp)) | set(inp.prior)),
+                "tejani_gt_sha256": ground_truth_sha256(root) if (root / MARKER).is_file() else None}
     if part == "runtime":        # lm13 timed where it is made
         return {"lm13": (inp.sets / ("lm13" + ("-tiny" if inp.tiny else "")) / MARKER).is_file(),
                 "lm13_preset": LM13_PRESET}

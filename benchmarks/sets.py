@@ -46,6 +46,11 @@ LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
 EXTRA_IDS = (2, 4, 13, 14, 15)  # lm_extra_models in lm13; its object 7 stays a distractor
 MARKER = "benchmark_set.json"
 
+# The sets' camera roll, degrees: the randomisation's range when the sets were defined and measured
+# (the report's figures); the randomisation's own default rolls wider since (gen.presets.DOMAIN), and a
+# set made with it would be another set, so its recipe keeps this one.
+SET_ROLL = (-5.0, 5.0)
+
 SETS = {
     "lm13": {"preset": "lm", "objects": LMO_IDS + EXTRA_IDS, "frames": 650, "tiny_frames": 13, "seed": 1301,
              "scene_id": 1},
@@ -89,7 +94,7 @@ def make_set(name: str, root: Path, tiny: bool, plain: bool, blender, log) -> di
         rec.update(source=s["source"], split="eval")
         return rec
     over = dict(TINY if tiny else {}, frames=frames, scene_id=s["scene_id"], seed=s["seed"],
-                domain=None if plain else {"enabled": True})
+                domain=None if plain else {"enabled": True, "roll": list(SET_ROLL)})
     conf = scenes.resolve(preset=s["preset"], **over)
     models = presets.scene_models([str(model_file(o)) for o in s["objects"]], list(s["objects"]))
     extra = [] if plain else distractors(s["objects"])

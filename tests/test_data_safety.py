@@ -235,14 +235,23 @@ def test_a_killed_render_leaves_no_lock_or_temp_folder_that_blocks(tmp_path, bac
              popen=True)
 
     def scratch():
-        return list(Path("/dev/shm").glob("patchvote-render-*")) + list(out.glob(".tmp-render-*"))
+        """This render's scratch folders: named for a process of its group (another render on the
+        machine, such as a benchmark set being made, has its own)."""
+        found = set()
+        for d in list(Path("/dev/shm").glob("patchvote-render-*")) + list(out.glob(".tmp-render-*")):
+            try:
+                if os.getpgid(int(d.name.rsplit("-", 1)[1])) == a.pid:
+                    found.add(d)
+            except (ValueError, ProcessLookupError):
+                pass
+        return found
 
-    before = set(scratch())
     t0 = time.time()
-    while not (set(scratch()) - before) and a.poll() is None and time.time() - t0 < 60:
+    while not scratch() and a.poll() is None and time.time() - t0 < 60:
         time.sleep(0.02)
     assert a.poll() is None, "the render finished (or never made its scratch folder) before the kill"
-    left = set(scratch()) - before
+    left = scratch()
+    assert left
     os.killpg(a.pid, signal.SIGKILL)  # the launcher and Blender
     a.wait()
     assert (out / ".lock").exists() and read_lock(out / ".lock")["pid"] == a.pid

@@ -91,3 +91,16 @@ def test_report_on_the_tiny_sets(tmp_path, tiny_sets, shared_data):
     again = json.loads((tmp_path / "report" / "paper_tables.json").read_text())
     assert again == rep
     assert not (tmp_path / "work").exists() or not any((tmp_path / "work").rglob("*.csv"))
+    # a descriptor row is kept only for the frames it was measured on: one recorded on another tejani
+    # (other ground truth) is measured again
+    gt = d["set_gt_sha256"]
+    assert len(gt) == 64 and d["rows"]["shipped_cae128"]["set_gt_sha256"] == gt
+    assert rep["descriptors"]["settings"]["tejani_gt_sha256"] == gt
+    other = json.loads((tmp_path / "report" / "paper_tables.json").read_text())
+    other["descriptors"]["settings"]["tejani_gt_sha256"] = "0" * 64
+    other["descriptors"]["result"]["rows"]["shipped_cae128"].update(set_gt_sha256="0" * 64, f1=-1.0)
+    (tmp_path / "report" / "paper_tables.json").write_text(json.dumps(other))
+    shutil.rmtree(tmp_path / "work")
+    assert paper_tables.main(args + ["--parts", "descriptors"]) == 0
+    row = json.loads((tmp_path / "report" / "paper_tables.json").read_text())["descriptors"]["result"]["rows"]
+    assert row["shipped_cae128"]["set_gt_sha256"] == gt and row["shipped_cae128"]["f1"] == d["rows"]["shipped_cae128"]["f1"]

@@ -61,6 +61,8 @@ def test_tiny_sets_are_made_resumed_and_counted(tiny_sets):
             assert all(sorted(e["obj_id"] for e in v) == [1, 5, 6, 8, 9, 10, 11, 12] for v in gt.values())
             meta = json.loads((scene / "scene_meta.json").read_text())
             assert meta["config"]["domain"]["enabled"] and all(f["walls"] >= 1 for f in meta["frames"].values())
+            # the sets keep the camera roll they were defined with, not the randomisation's wider default
+            assert meta["config"]["domain"]["roll"] == [-5.0, 5.0]
         with pytest.raises(InputError, match="benchmark set"):
             pool.find_frames([root])
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
