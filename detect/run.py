@@ -10,7 +10,10 @@ Writes, in ``output``: ``conf.json`` (the resolved configuration and inputs), on
 scores and pose, the detections, per-stage timings), ``results.csv`` (BOP 2019: one row per
 detection, ``time`` the frame's seconds) rebuilt from the frame files at the end, and with
 ``pictures`` the frame's pictures (:mod:`detect.pictures`). A frame already on disk is skipped,
-so a stopped run resumes; a frame that cannot be read is reported and skipped. :func:`linemod`
+so a stopped run resumes, while ``conf.json`` is the same: it also records a sha256 of each
+scene's ``scene_camera.json`` and ``scene_gt.json`` and of the codebook's ``manifest.json``
+(:func:`fingerprints`), so a dataset or codebook made again in the same folder is not mistaken for
+the one detected before; a frame that cannot be read is reported and skipped. :func:`linemod`
 writes the same for the LINEMOD baseline (:mod:`detect.linemod`), :func:`run_frames` for both.
 """
 from __future__ import annotations
@@ -101,11 +104,33 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
         return run_frames(det, frames, record, output, overwrite, pictures, log)
 
 
+def fingerprints(frames: list, codebook=None) -> dict:
+    """{'scenes': {scene folder: sha256 of its scene_camera.json + scene_gt.json (when present)},
+    'codebook': sha256 of ``codebook``/manifest.json or None}: what the frames' detections depend on
+    besides the configuration (the manifest lists every shard's checksum)."""
+    import hashlib
+
+    from gen.formats.fileio import sha256_file
+
+    out: dict = {}
+    for sc, *_ in frames:
+        key = str(sc.dir.resolve())
+        if key not in out:
+            h = hashlib.sha256()
+            for name in ("scene_camera.json", "scene_gt.json"):
+                if (sc.dir / name).is_file():
+                    h.update(name.encode() + (sc.dir / name).read_bytes())
+            out[key] = h.hexdigest()
+    man = Path(codebook) / "manifest.json" if codebook else None
+    return {"scenes": out, "codebook": sha256_file(man) if man is not None and man.is_file() else None}
+
+
 def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, pictures: bool, log) -> Path:
     """The frames (:func:`frames_of`) through ``det`` (called as :class:`detect.pipeline.Detector`,
     filling ``info`` with 'timings' and 'hypotheses', and what of 'samples', 'votes', 'modes' and
     'matches' it has, recorded as counts), under ``output``'s lock: ``conf.json`` (``record``),
     the frame files and ``results.csv`` (module docstring)."""
+    record = dict(record, fingerprints=fingerprints(frames, record.get("inputs", {}).get("codebook")))
     rec_path = output / "conf.json"
     if rec_path.exists():
         old = json.loads(rec_path.read_text())

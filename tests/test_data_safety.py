@@ -415,3 +415,21 @@ def test_two_identical_renders_agree_as_the_readme_says(tmp_path, blender_backen
         np.testing.assert_array_equal(va["depth"], vb["depth"])
         np.testing.assert_array_equal(va["xyz"], vb["xyz"])  # NaN where absent, in both
         assert _half_steps(va["rgb"], vb["rgb"]).max() <= 1, fa.name
+
+
+def test_a_killed_process_not_yet_reaped_is_not_alive():
+    """A zombie (killed, its parent not having waited for it yet) holds no lock and no scratch folder."""
+    from gen.formats.lock import process_alive
+
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        assert process_alive(p.pid)
+        p.kill()
+        t0 = time.time()
+        while process_alive(p.pid) and time.time() - t0 < 10:   # a zombie until waited for
+            time.sleep(0.01)
+        assert not process_alive(p.pid)
+        assert open(f"/proc/{p.pid}/stat").read().rsplit(")", 1)[1].split()[0] == "Z"
+    finally:
+        p.wait()
+    assert not process_alive(p.pid)

@@ -457,3 +457,45 @@ def test_detect_demo_runs_from_nothing_and_resumes(tmp_path):
     again = json.loads(demo.main(conf, None, tmp_path / "demo", log=log2).read_text())
     assert "already in" in log2.getvalue() and frame.stat().st_mtime_ns == stamp
     assert again["rows"] == rep["rows"]
+
+
+def test_a_dataset_made_again_in_place_is_not_taken_for_the_one_detected(tmp_path):
+    """run_frames resumes from the frame files only while the scenes' camera and ground truth (and
+    the codebook's manifest) are those it detected on: their sha256 is part of conf.json."""
+    import json
+
+    from detect import run as drun
+    from gen.errors import OutputError
+
+    class Scene:  # what run_frames reads of a BopScene: its folder and its frames
+        def __init__(self, d):
+            self.dir = d
+
+        def frame(self, im):
+            return {"rgb": np.zeros((4, 4, 3), np.uint8), "depth": np.zeros((4, 4), np.float32), "K": np.eye(3)}
+
+    calls = []
+
+    def det(rgb, depth, K, objects=None, info=None):
+        calls.append(1)
+        info.update(timings={"total": 1.0}, hypotheses=[])
+        return []
+
+    d = tmp_path / "ds" / "000001"
+    d.mkdir(parents=True)
+    (d / "scene_camera.json").write_text("{}")
+    (d / "scene_gt.json").write_text('{"0": []}')
+    frames = [(Scene(d), 1, 0, [1])]
+    out = tmp_path / "out"
+    out.mkdir()
+    record = {"conf": {}, "inputs": {"dataset": str(d.parent), "codebook": None}}
+    drun.run_frames(det, frames, record, out, False, False, io.StringIO())
+    drun.run_frames(det, frames, record, out, False, False, io.StringIO())
+    assert len(calls) == 1                                   # resumed: the frame is on disk
+    fp = json.loads((out / "conf.json").read_text())["fingerprints"]["scenes"]
+    assert list(fp) == [str(d.resolve())] and len(fp[str(d.resolve())]) == 64
+    (d / "scene_gt.json").write_text('{"0": [{"obj_id": 1}]}')  # the same folder, made again
+    with pytest.raises(OutputError, match="another configuration or inputs"):
+        drun.run_frames(det, frames, record, out, False, False, io.StringIO())
+    drun.run_frames(det, frames, record, out, True, False, io.StringIO())
+    assert len(calls) == 2                                   # with overwrite: detected again

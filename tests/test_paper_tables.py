@@ -100,7 +100,7 @@ def test_report_on_the_tiny_sets(tmp_path, tiny_sets, shared_data):
     other["descriptors"]["settings"]["tejani_gt_sha256"] = "0" * 64
     other["descriptors"]["result"]["rows"]["shipped_cae128"].update(set_gt_sha256="0" * 64, f1=-1.0)
     (tmp_path / "report" / "paper_tables.json").write_text(json.dumps(other))
-    shutil.rmtree(tmp_path / "work")
+    shutil.rmtree(tmp_path / "work", ignore_errors=True)
     assert paper_tables.main(args + ["--parts", "descriptors"]) == 0
     row = json.loads((tmp_path / "report" / "paper_tables.json").read_text())["descriptors"]["result"]["rows"]
     assert row["shipped_cae128"]["set_gt_sha256"] == gt and row["shipped_cae128"]["f1"] == d["rows"]["shipped_cae128"]["f1"]

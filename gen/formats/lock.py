@@ -54,7 +54,8 @@ def read_lock(path) -> dict | None:
 
 
 def process_alive(pid) -> bool:
-    """Whether process ``pid`` exists on this host (a process of another user counts as alive)."""
+    """Whether process ``pid`` runs on this host (a process of another user counts as alive; a
+    zombie, killed but not yet reaped by its parent, does not)."""
     if not isinstance(pid, int) or pid <= 0:
         return False
     try:
@@ -63,6 +64,12 @@ def process_alive(pid) -> bool:
         return False
     except PermissionError:
         return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:        # Linux: state after the ")" closing the command name
+            if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                return False
+    except (OSError, IndexError):
+        pass
     return True
 
 
