@@ -47,7 +47,17 @@ def test_deterministic_and_resumable(tmp_path, blender_backend):
     _render(blender_backend, out, log=log)
     assert "10 already done" in log.getvalue()
     after = {f.name: f.read_bytes() for f in out.glob("*.exr")}
-    assert after == before  # bit-identical re-render
+    assert sorted(after) == sorted(before)
+    # the re-rendered views as the renderer promises (gen/render_views.py): depth, object coordinates
+    # and mask bit-identical, RGB within one half-float step (Blender 3.4's colour pass varies by that)
+    for name in ("000002.exr", "000007.exr"):
+        (tmp_path / "b.exr").write_bytes(before[name])
+        a, b = read_view(out / name), read_view(tmp_path / "b.exr")
+        for k in ("depth", "xyz", "mask"):
+            np.testing.assert_array_equal(a[k], b[k])
+        step = np.spacing(np.abs(b["rgb"]).astype(np.float16)).astype(np.float32)
+        assert (np.abs(a["rgb"] - b["rgb"]) <= step + 1e-7).all()
+    assert all(after[n] == before[n] for n in after if n not in ("000002.exr", "000007.exr"))  # untouched
 
 
 def test_other_settings_are_refused_without_overwrite(tmp_path, blender_backend):
