@@ -28,6 +28,8 @@ from gen.formats.lock import lock_path, output_lock, read_lock
 from gen.formats.viewfile import read_view
 from gen.models import Model, save_ply
 
+from _halfsteps import half_steps
+
 REPO = Path(__file__).resolve().parents[1]
 SMALL = ["--level", "0", "--width", "160", "--height", "120", "--K", "143", "143", "79.5", "59.5"]
 SMALL_CONF = {"level": 0, "width": 160, "height": 120, "K": [[143.0, 0, 79.5], [0, 143.0, 59.5], [0, 0, 1]]}
@@ -398,11 +400,6 @@ def test_the_blender_script_run_directly_takes_the_lock(tmp_path, backend):
 
 # --- 7. what "reproducible" means for views ------------------------------------------------------------
 
-def _half_steps(a, b):
-    """Per-value distance in half-float steps between two float32 arrays holding half values (>= 0)."""
-    return np.abs(a.astype(np.float16).view(np.int16).astype(np.int64) - b.astype(np.float16).view(np.int16))
-
-
 @pytest.mark.blender
 def test_two_identical_renders_agree_as_the_readme_says(tmp_path, blender_backend):
     """Depth, object coordinates and masks bit-identical; RGB within one half-float step."""
@@ -414,7 +411,7 @@ def test_two_identical_renders_agree_as_the_readme_says(tmp_path, blender_backen
         np.testing.assert_array_equal(va["mask"], vb["mask"])
         np.testing.assert_array_equal(va["depth"], vb["depth"])
         np.testing.assert_array_equal(va["xyz"], vb["xyz"])  # NaN where absent, in both
-        assert _half_steps(va["rgb"], vb["rgb"]).max() <= 1, fa.name
+        assert half_steps(va["rgb"], vb["rgb"]).max() <= 1, fa.name
 
 
 def test_a_killed_process_not_yet_reaped_is_not_alive():

@@ -10,6 +10,8 @@ from gen.launcher import BlenderError, find_blender
 from gen.silhouettes import render_scene_gt
 from gen.formats.viewfile import read_view
 
+from _halfsteps import half_steps
+
 pytestmark = pytest.mark.blender
 
 
@@ -55,8 +57,7 @@ def test_deterministic_and_resumable(tmp_path, blender_backend):
         a, b = read_view(out / name), read_view(tmp_path / "b.exr")
         for k in ("depth", "xyz", "mask"):
             np.testing.assert_array_equal(a[k], b[k])
-        step = np.spacing(np.abs(b["rgb"]).astype(np.float16)).astype(np.float32)
-        assert (np.abs(a["rgb"] - b["rgb"]) <= step + 1e-7).all()
+        assert half_steps(a["rgb"], b["rgb"]).max() <= 1, name
     assert all(after[n] == before[n] for n in after if n not in ("000002.exr", "000007.exr"))  # untouched
 
 
