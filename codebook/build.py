@@ -207,9 +207,8 @@ def _write_object(output: Path, m: dict, r: dict, tasks: list[dict]) -> None:
         recs.append(write_shard(output / "shards" / name, {k: v[a:b] for k, v in arrays.items()}, oid,
                                 {"views": r["views"], "source": task["source"]}))
     m["shards"] = [s for s in m["shards"] if int(s["obj_id"]) != oid] + recs
-    m["objects"][str(oid)] = {"source": task["source"], "views": r["views"], "centre": r["centre"],
-                              "diameter": r["diameter"],
-                              "views_used": r["views_used"], "entries": int(len(views)), "shards": names}
+    m["objects"][str(oid)] = mf.object_record(task["source"], r["views"], r["centre"], r["diameter"], r["views_used"],
+                                              int(len(views)), names)
     m["index"] = None
     mf.write(output, m)
     for f in set(old) - set(names):   # a replaced object's shards that are no longer listed

@@ -1,4 +1,4 @@
-"""Checking and reshaping built codebooks: ``verify``, ``merge`` and ``remove``.
+"""Checking and reshaping built codebooks: ``verify`` (:mod:`codebook.verify`), ``merge`` and ``remove``.
 
 Each changes a codebook folder only through its manifest and atomically written files, in the
 order shard, then manifest, then index, so a codebook is consistent at every instant.
@@ -17,59 +17,7 @@ from . import index as cbindex
 from . import manifest as mf
 from .build import ENTRY_KEYS, write_index
 from .shard import read_shard
-
-
-def verify(folder) -> list[str]:
-    """Every inconsistency of codebook ``folder``, one line each naming the file ([] = sound):
-    shard checksums, sizes and entry counts, the descriptor weights' checksum (when the file is
-    still there), the index's checksum, shard digest and size."""
-    folder = Path(folder)
-    try:
-        m = mf.read(folder)
-    except FormatError as exc:
-        return [str(exc)]
-    problems = []
-    F = int(m["descriptor"]["feature_dim"])
-    total = 0
-    for s in m["shards"]:
-        p = folder / "shards" / s["file"]
-        try:
-            meta, arrs = read_shard(p, s["sha256"])
-        except FormatError as exc:
-            problems.append(str(exc))
-            continue
-        n = len(arrs["features"])
-        total += n
-        if n != int(s["entries"]) or p.stat().st_size != int(s["bytes"]):
-            problems.append(f"{p}: {n} entries in {p.stat().st_size} bytes, the manifest says {s['entries']} in "
-                            f"{s['bytes']}")
-        if arrs["features"].shape[1] != F or int(meta.get("obj_id", -1)) != int(s["obj_id"]):
-            problems.append(f"{p}: object {meta.get('obj_id')} with F = {arrs['features'].shape[1]}, the manifest "
-                            f"says object {s['obj_id']} with F = {F}")
-    listed = {s["file"] for s in m["shards"]}
-    for oid, o in m["objects"].items():
-        for f in o.get("shards", []):
-            if f not in listed:
-                problems.append(f"{folder / mf.NAME}: object {oid} names shard {f}, which the shard list lacks")
-    w = Path(m["descriptor"].get("weights", ""))
-    if w.is_file() and sha256_file(w) != m["descriptor"]["sha256"]:
-        problems.append(f"{w}: the descriptor weights changed since the build (sha256 differs from the "
-                        f"manifest's); features of new scenes would not match the codebook: rebuild it")
-    rec = m.get("index")
-    if not rec:
-        problems.append(f"{folder}: no index recorded; run 'codebook build' on the folder again")
-    elif rec.get("shards") != mf.shards_digest(m["shards"]):
-        problems.append(f"{folder / rec['file']}: built from other shards than the manifest lists; rebuild it")
-    elif not (folder / rec["file"]).is_file():
-        problems.append(f"{folder / rec['file']}: index file missing")
-    else:
-        try:
-            idx = cbindex.load(folder / rec["file"], rec["sha256"], dict(cbindex.DEFAULTS, **rec["params"]))
-            if idx.ntotal != total and not problems:
-                problems.append(f"{folder / rec['file']}: holds {idx.ntotal} entries, the shards {total}")
-        except (FormatError, ConfError) as exc:
-            problems.append(str(exc))
-    return problems
+from .verify import verify  # noqa: F401  (codebook verify: codebook.verify, kept importable from here)
 
 
 def merge(sources: list, output, log=None) -> Path:

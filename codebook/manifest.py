@@ -2,15 +2,26 @@
 
 ::
 
-    {"format": "patchvote-codebook", "format_version": 1,
+    {"format": "patchvote-codebook", "format_version": 2,
      "descriptor": {"architecture", "feature_dim", "patch" (metric size, 32, channels,
                     normalisation), "features": "unit", "feature_dtype", "sha256", "weights"},
      "config": the resolved build configuration (codebook.build.DEFAULTS),
-     "objects": {"<obj_id>": {"views": folder, "centre": [x, y, z] mm (model frame: the point
-                 the votes point at), "diameter": mm, "views_used": n, "entries": n,
+     "objects": {"<obj_id>": {"source": {"kind", "path", "sha256"} (what the object was built from),
+                 "views": folder the entries were cut from ("" when it was a Ray worker's),
+                 "views_sha256": sha256 of its views.json, "model_sha256": sha256 of its model.npz
+                 (None where there was none), "centre": [x, y, z] mm (model frame: the point the
+                 votes point at), "diameter": mm, "views_used": n, "entries": n,
                  "shards": [file, ...]}},
      "shards": [{"file", "obj_id", "entries", "bytes", "sha256"}, ...]   (sorted by obj_id, file),
-     "index": {"type", "params", "file", "sha256", "shards": digest of the shard records}}
+     "index": None or {"type", "params", "file", "bytes", "sha256", "entries",
+                       "shards": digest of the shard records (:func:`shards_digest`)},
+     "digest": sha256 of the canonical JSON of everything else (:func:`digest`)}
+
+The chain of trust: the manifest's digest covers every record; each shard record's sha256 covers
+the shard's bytes, whose header repeats its obj_id; the index record's digest covers the shard
+records with their obj_ids; each object record's checksums cover the views and the mesh the
+detector verifies with. :func:`read` refuses a manifest that is malformed, out of range,
+inconsistent or changed since it was written, one line naming the file and the key.
 
 Entry ids run over the shards in manifest order. The manifest is written atomically after each
 shard, so an interrupted build leaves a manifest listing only shards that are complete.
@@ -22,10 +33,12 @@ import json
 from pathlib import Path
 
 from gen.errors import FormatError
-from gen.formats.fileio import atomic_write_bytes
+from gen.formats.fileio import atomic_write_bytes, sha256_file
+
+from .manifest_check import check, shards_digest  # noqa: F401  (shards_digest: part of this module's API)
 
 FORMAT = "patchvote-codebook"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 NAME = "manifest.json"
 DESCRIPTOR_KEYS = ("architecture", "feature_dim", "patch", "features", "feature_dtype", "sha256")
 
@@ -36,47 +49,70 @@ def empty(descriptor: dict, config: dict) -> dict:
             "objects": {}, "shards": [], "index": None}
 
 
+def object_record(source: dict, views, centre, diameter: float, views_used: int, entries: int,
+                  shards: list[str]) -> dict:
+    """The manifest record of one built object (the one place it is made). source: {kind, path,
+    sha256} of what it was built from; views: the views folder its entries were cut from ('' or
+    None: none kept); centre (3,) mm; diameter mm; shards: its shard file names. Records the sha256
+    of the folder's ``views.json`` and ``model.npz`` (None where absent) as they are now."""
+    folder = Path(views) if views else None
+
+    def sha(name):
+        p = folder / name if folder is not None else None
+        return sha256_file(p) if p is not None and p.is_file() else None
+
+    return {"source": dict(source), "views": str(views or ""), "views_sha256": sha("views.json"),
+            "model_sha256": sha("model.npz"), "centre": [float(x) for x in centre], "diameter": float(diameter),
+            "views_used": int(views_used), "entries": int(entries), "shards": list(shards)}
+
+
+def digest(manifest: dict) -> str:
+    """sha256 of the canonical JSON (sorted keys, no spaces) of ``manifest`` without its 'digest'."""
+    body = {k: v for k, v in manifest.items() if k != "digest"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
 def read(folder) -> dict:
-    """Read and check ``folder/manifest.json``; FormatError naming the file for a foreign,
-    malformed or newer manifest."""
+    """Read and check ``folder/manifest.json``: FormatError, one line naming the file (and the key
+    where one is wrong), for a foreign, malformed, older or newer manifest, a value of the wrong
+    type or out of range, records that disagree with each other, or one changed since written."""
     path = Path(folder) / NAME
     if not path.is_file():
         raise FormatError(f"{path}: no codebook manifest; expected a folder made by 'codebook build'")
     try:
-        m = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FormatError(f"{path}: not valid JSON ({exc}); the manifest is corrupt: rebuild the codebook") from exc
+        m = json.loads(path.read_bytes().decode("utf-8"))
+    except (ValueError, RecursionError) as exc:   # not UTF-8, not JSON, an integer of > 4300 digits, too deep
+        raise FormatError(f"{path}: not valid JSON ({exc}); the manifest is corrupt: rebuild the codebook") from None
+    except OSError as exc:
+        raise FormatError(f"{path}: cannot be read ({exc})") from None
     if not isinstance(m, dict) or m.get("format") != FORMAT:
         got = m.get("format") if isinstance(m, dict) else type(m).__name__
         raise FormatError(f"{path}: not a patchvote codebook manifest (format {got!r}, expected {FORMAT!r})")
-    if m.get("format_version") != FORMAT_VERSION:
-        raise FormatError(f"{path}: codebook format version {m.get('format_version')!r}; this patchvote reads "
+    version = m.get("format_version")
+    if version == 1:
+        raise FormatError(f"{path}: codebook format version 1, which records no checksums of the views, meshes "
+                          f"and object ids; this patchvote reads version {FORMAT_VERSION}: rebuild the codebook "
+                          f"with 'codebook build --overwrite'")
+    if version != FORMAT_VERSION:
+        raise FormatError(f"{path}: codebook format version {version!r}; this patchvote reads "
                           f"version {FORMAT_VERSION}: rebuild the codebook with this version")
-    for key, typ in (("descriptor", dict), ("config", dict), ("objects", dict), ("shards", list)):
-        if not isinstance(m.get(key), typ):
-            raise FormatError(f"{path}: '{key}' must be a JSON {typ.__name__}, got {type(m.get(key)).__name__}")
-    missing = [k for k in DESCRIPTOR_KEYS if k not in m["descriptor"]]
-    if missing:
-        raise FormatError(f"{path}: descriptor record lacks {missing}")
-    for i, s in enumerate(m["shards"]):
-        if not isinstance(s, dict) or not {"file", "obj_id", "entries", "bytes", "sha256"} <= set(s):
-            raise FormatError(f"{path}: shards[{i}] must hold file, obj_id, entries, bytes and sha256; got {s!r}")
+    check(m, str(path))
+    if m.get("digest") != digest(m):
+        what = "has no digest" if "digest" not in m else "does not match its digest"
+        raise FormatError(f"{path}: {what}: it was changed since 'codebook build' wrote it; never edit a manifest "
+                          f"by hand: restore it, or rebuild the codebook (codebook build --overwrite)")
     return m
 
 
 def write(folder, manifest: dict) -> Path:
-    """Write the manifest atomically (shards sorted by object id and file)."""
+    """Write the manifest atomically (shards sorted by object id and file, its digest updated)."""
     manifest["shards"] = sorted(manifest["shards"], key=lambda s: (int(s["obj_id"]), s["file"]))
+    manifest["digest"] = digest(manifest)
     path = Path(folder) / NAME
-    atomic_write_bytes(path, (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode())
+    text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
+    check(json.loads(text), str(path))   # never write a manifest that read would refuse
+    atomic_write_bytes(path, text.encode())
     return path
-
-
-def shards_digest(shards: list[dict]) -> str:
-    """A digest of the shard records (files, entries, checksums), in manifest order: an index
-    built from other shards carries another digest and is not trusted."""
-    text = json.dumps([[s["file"], int(s["entries"]), s["sha256"]] for s in shards])
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def differences(a: dict, b: dict) -> list[str]:

@@ -4,9 +4,11 @@
     hits = cb.search(features, k=3)               # (Q, F) float32 unit features -> Hits
     hits = cb.search(features, k=3, objects=[5])  # only object 5's entries (LineMOD protocol)
 
-Opening checks the manifest, every shard's sha256 (a corrupt or truncated shard is named and
-never searched) and the index's checksum and shard digest; an index that does not match the
-shards is rebuilt in memory (and ``codebook build`` rewrites it). Searching all objects uses
+Opening checks the manifest (its structure, ranges and own digest), every shard's size, header
+object id and entry count against its record, and (``verify=True``, the default) every shard's
+sha256 and values: a corrupt, truncated, swapped or foreign shard is named and never searched.
+The index's checksum, dimension, size and shard digest are checked; an index built from other
+shard records is rebuilt in memory (and ``codebook build`` rewrites it). Searching all objects uses
 the joint index (exact or approximate, :mod:`codebook.index`); ``objects=`` searches exactly
 in those objects' entries alone, without scanning the others.
 
@@ -26,7 +28,6 @@ from gen.errors import FormatError, InputError
 
 from . import index as cbindex
 from . import manifest as mf
-from .shard import read_shard
 
 UNIT_TOLERANCE = 1e-3  # a query's norm may differ from 1 by this much (float32 round-off, float16 features)
 
@@ -58,9 +59,12 @@ class Codebook:
         self.index = index
         self.log = log
         obj = arrays["obj_ids"]
-        self.ranges = {}              # obj_id -> (first entry, end)
+        self.ranges = {}              # obj_id -> (first entry, end): each object's entries are one run of rows
         for o in np.unique(obj):
             rows = np.flatnonzero(obj == o)
+            if rows[-1] + 1 - rows[0] != len(rows):
+                raise FormatError(f"{folder / mf.NAME}: the entries of object {int(o)} are not contiguous "
+                                  f"(its shards are not listed together); rebuild the codebook")
             self.ranges[int(o)] = (int(rows[0]), int(rows[-1]) + 1)
         self._per_object: dict = {}
 
@@ -77,21 +81,20 @@ class Codebook:
 
     @classmethod
     def open(cls, folder, verify: bool = True, log=sys.stderr) -> "Codebook":
-        """Open ``folder``. verify: check every shard's sha256 (the default; a corrupt shard raises
-        FormatError naming it)."""
+        """Open ``folder``. Always checks the chain of records cheaply: the manifest
+        (:func:`codebook.manifest.read`: structure, ranges, records that agree, its own digest),
+        each shard's size, header obj_id, entry count, F and dtype against its record, and the
+        index's size, dimension and entry count. verify (the default) also checks every shard's
+        sha256 and values (:func:`codebook.verify.shard_values`). FormatError naming the file at
+        the first problem: one object's entries are never served as another's."""
+        from .verify import check_shard, index_problems, load_index
+
         folder = Path(folder)
         m = mf.read(folder)
         parts: dict = {}
         obj_ids = []
         for s in m["shards"]:
-            _, arrs = read_shard(folder / "shards" / s["file"], s["sha256"] if verify else None)
-            if len(arrs["features"]) != int(s["entries"]):
-                raise FormatError(f"{folder / 'shards' / s['file']}: holds {len(arrs['features'])} entries, "
-                                  f"the manifest says {s['entries']}; rebuild the object")
-            if arrs["features"].shape[1] != int(m["descriptor"]["feature_dim"]):
-                raise FormatError(f"{folder / 'shards' / s['file']}: features of dimension "
-                                  f"{arrs['features'].shape[1]}, the manifest's descriptor has F = "
-                                  f"{m['descriptor']['feature_dim']}")
+            arrs = check_shard(folder, m, s, sha=verify, values=verify)
             for k, v in arrs.items():
                 parts.setdefault(k, []).append(v)
             obj_ids.append(np.full(len(arrs["features"]), int(s["obj_id"]), np.int32))
@@ -104,13 +107,13 @@ class Codebook:
                       "patch_px": np.zeros(0, np.float32)}
         arrays["obj_ids"] = np.concatenate(obj_ids) if obj_ids else np.zeros(0, np.int32)
         index = None
-        rec = m.get("index")
-        conf = dict(cbindex.DEFAULTS, **(m["config"].get("index") or {}))
-        if rec and rec.get("shards") == mf.shards_digest(m["shards"]) and (folder / rec["file"]).is_file():
-            index = cbindex.load(folder / rec["file"], rec["sha256"], conf)
-            if index.ntotal != len(arrays["obj_ids"]):
-                raise FormatError(f"{folder / rec['file']}: index holds {index.ntotal} entries, the shards "
-                                  f"{len(arrays['obj_ids'])}; rebuild it with 'codebook build'")
+        rec = m["index"]
+        conf = dict(cbindex.DEFAULTS, **m["config"]["index"])
+        if rec and rec["shards"] == mf.shards_digest(m["shards"]) and (folder / rec["file"]).is_file():
+            index = load_index(folder, rec)
+            problems = index_problems(folder / rec["file"], index, F, len(arrays["obj_ids"]))
+            if problems:
+                raise FormatError(problems[0])
         else:
             if log is not None:
                 print(f"codebook: {folder}: the index does not match the shards; rebuilding it in memory "

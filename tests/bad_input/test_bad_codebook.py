@@ -19,8 +19,17 @@ from gen.errors import ConfError, FormatError, InputError, OutputError
 
 @pytest.fixture(scope="module")
 def two_views(tmp_path_factory):
+    """Two synthetic views folders, each with a box mesh as its model.npz (the mesh the detector
+    verifies with; a codebook whose objects have none is not sound)."""
+    import trimesh
+
+    from gen.models import Model, save_prepared
     root = tmp_path_factory.mktemp("cbviews")
-    return {1: synthetic_views(root / "obj_000001", 1), 2: synthetic_views(root / "obj_000002", 2)}
+    views = {1: synthetic_views(root / "obj_000001", 1), 2: synthetic_views(root / "obj_000002", 2)}
+    box = trimesh.creation.box((60.0, 50.0, 20.0))
+    for v in views.values():
+        save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), v / "model.npz")
+    return views
 
 
 @pytest.fixture(scope="module")
