@@ -75,9 +75,8 @@ class _Where:
         return self.str_(v, key, _HEX, "a sha256 (64 lowercase hex digits)", none)
 
     def plain(self, v, key: str, suffix: str):
-        self.str_(v, key, _PLAIN, f"a plain file name (no folder part, no leading dot) ending in {suffix}")
-        if not v.endswith(suffix):
-            self.fail(key, v, f"a file name ending in {suffix}")
+        if not isinstance(v, str) or not _PLAIN.fullmatch(v) or not v.endswith(suffix):
+            self.fail(key, v, f"a plain file name (no folder part, no leading dot) ending in {suffix}")
         return v
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.errors import ConfError, FormatError, InputError
+from gen.errors import ConfError, FormatError, InputError, PatchvoteError
 from gen.formats.fileio import sha256_file
 
 from . import manifest as mf
@@ -23,6 +23,7 @@ from .shard import read_shard
 
 UNIT_TOLERANCE = 1e-3   # a stored feature's or quaternion's norm may differ from 1 by this much (float16)
 CHUNK = 65536           # rows checked at a time (shards are memory-mapped)
+DIAMETER_TOLERANCE = 1e-3   # a mesh's diameter may differ from the manifest's by this share (float32 vertices)
 
 
 def shard_values(arrays: dict, path) -> list[str]:
@@ -146,6 +147,29 @@ def object_mesh(folder, m: dict, oid: int) -> Path:
     return p
 
 
+def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3) float64 mm, faces (F, 3) int64) of a prepared ``model.npz`` (read as the
+    renderer reads it) or a mesh file."""
+    p = Path(path)
+    if p.suffix == ".npz":
+        from gen.viewplan import load_model as read_prepared
+        m = read_prepared(p)
+        return m["vertices"], m["faces"]
+    from gen.models import load_model
+    m = load_model(p)
+    return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+
+
+def check_diameter(folder, m: dict, oid: int, path, measured: float) -> None:
+    """InputError naming object ``oid`` and its mesh ``path`` when the mesh's diameter ``measured``
+    (mm) differs from the manifest's by more than :data:`DIAMETER_TOLERANCE` of it."""
+    want = float(m["objects"][str(oid)]["diameter"])
+    if not abs(float(measured) - want) <= DIAMETER_TOLERANCE * want:
+        raise InputError(f"object {oid}: {path} has a diameter of {measured:.2f} mm, codebook {folder} records "
+                         f"{want:.2f} mm: it is not the mesh the codebook was built from; rebuild the object "
+                         f"(codebook build --replace)")
+
+
 def views_problems(folder: Path, m: dict, oid: str) -> list[str]:
     """Object ``oid``'s views folder and mesh against its record: the folder and its views.json
     present with the recorded sha256, and its mesh (:func:`object_mesh`); one line each, naming the file."""
@@ -166,9 +190,13 @@ def views_problems(folder: Path, m: dict, oid: str) -> list[str]:
                        f"manifest's); its entries are not of these views: rebuild the object (codebook build "
                        f"--replace)")
     try:
-        if find_mesh(folder, m, int(oid)) is None and not gone:
+        p = find_mesh(folder, m, int(oid))
+        if p is None and not gone:
             object_mesh(folder, m, int(oid))
-    except InputError as exc:
+        if p is not None:
+            from gen.formats.bop import diameter
+            check_diameter(folder, m, int(oid), p, diameter(load_mesh(p)[0]))
+    except PatchvoteError as exc:
         out.append(str(exc))
     return out
 

@@ -98,30 +98,16 @@ def resolve(preset: str = "default", **overrides) -> dict:
     return merge(merge(DEFAULTS, PRESETS[preset], "detect"), overrides, "detect")
 
 
-DIAMETER_TOLERANCE = 1e-3   # a mesh's diameter may differ from the manifest's by this share (float32 vertices)
-
-
 def object_model(codebook, oid: int) -> SurfaceModel:
     """The surface sample of object ``oid``'s mesh, found from the codebook's record of its source
     (:func:`codebook.verify.object_mesh`: a mesh file, or the views folder's prepared ``model.npz``)
     and checked against it: InputError naming the object and the file when its sha256 or its diameter
     differ from what the manifest recorded at the build (views re-rendered with another mesh)."""
-    from codebook.verify import object_mesh
-    from gen.models import load_model
-    from gen.viewplan import load_model as read_prepared
+    from codebook.verify import check_diameter, load_mesh, object_mesh
 
     p = object_mesh(codebook.folder, codebook.manifest, oid)
-    if p.suffix == ".npz":   # a prepared model (mm), read as the renderer reads it
-        m = read_prepared(p)
-        model = sample_surface(m["vertices"], m["faces"])
-    else:
-        m = load_model(p)
-        model = sample_surface(m.vertices, m.faces)
-    want = float(codebook.manifest["objects"][str(oid)]["diameter"])
-    if not abs(model.diameter - want) <= DIAMETER_TOLERANCE * want:
-        raise InputError(f"object {oid}: {p} has a diameter of {model.diameter:.2f} mm, codebook {codebook.folder} "
-                         f"records {want:.2f} mm: it is not the mesh the codebook was built from; rebuild the object "
-                         f"(codebook build --replace)")
+    model = sample_surface(*load_mesh(p))
+    check_diameter(codebook.folder, codebook.manifest, oid, p, model.diameter)
     return model
 
 
