@@ -130,7 +130,7 @@ def _build(c: dict, inputs: dict, output: Path, overwrite: bool, replace: bool, 
         src = _source(c["inputs"], path)
         have = m["objects"].get(str(oid))
         if have is not None:
-            if have["source"] == src:
+            if have["source"] == src and mf.same_views(have):
                 print(f"build: object {oid} is already in {output}; skipping", file=log)
                 continue
             if not replace:

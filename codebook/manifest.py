@@ -55,15 +55,25 @@ def object_record(source: dict, views, centre, diameter: float, views_used: int,
     sha256} of what it was built from; views: the views folder its entries were cut from ('' or
     None: none kept); centre (3,) mm; diameter mm; shards: its shard file names. Records the sha256
     of the folder's ``views.json`` and ``model.npz`` (None where absent) as they are now."""
-    folder = Path(views) if views else None
+    views_sha, model_sha = views_checksums(views)
+    return {"source": dict(source), "views": str(views or ""), "views_sha256": views_sha, "model_sha256": model_sha,
+            "centre": [float(x) for x in centre], "diameter": float(diameter), "views_used": int(views_used),
+            "entries": int(entries), "shards": list(shards)}
 
+
+def views_checksums(views) -> tuple[str | None, str | None]:
+    """sha256 of ``views/views.json`` and ``views/model.npz`` as they are now (None where absent,
+    both None for no folder)."""
     def sha(name):
-        p = folder / name if folder is not None else None
+        p = Path(views) / name if views else None
         return sha256_file(p) if p is not None and p.is_file() else None
 
-    return {"source": dict(source), "views": str(views or ""), "views_sha256": sha("views.json"),
-            "model_sha256": sha("model.npz"), "centre": [float(x) for x in centre], "diameter": float(diameter),
-            "views_used": int(views_used), "entries": int(entries), "shards": list(shards)}
+    return sha("views.json"), sha("model.npz")
+
+
+def same_views(record: dict) -> bool:
+    """Whether an object record's views folder still holds the views.json and model.npz it was built from."""
+    return views_checksums(record["views"]) == (record["views_sha256"], record["model_sha256"])
 
 
 def digest(manifest: dict) -> str:

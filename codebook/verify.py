@@ -115,7 +115,7 @@ def find_mesh(folder, m: dict, oid: int) -> Path | None:
     """The first of :func:`mesh_candidates` present, None if none is; InputError naming the object
     and the file when it is not what the codebook was built from (views re-rendered with another
     mesh, mesh replaced, or a model.npz that was not there at the build)."""
-    fix = "rebuild the object from its views as they are now (codebook build --replace)"
+    fix = "rebuild the object from its views or mesh as they are now (codebook build --replace)"
     for p, sha in mesh_candidates(folder, m, oid):
         if not p.is_file():
             continue

@@ -614,3 +614,19 @@ def test_views_without_a_mesh_are_not_sound(tmp_path, capsys):
     box_model(v)   # a model.npz that appears after the build is not what the entries were cut from
     verify_lines(cb, capsys, v / "model.npz", "was not there when codebook")
     _detector_refuses(cb, 3, v / "model.npz", "was not there")
+
+
+def test_the_advised_replace_rebuilds_an_object_whose_mesh_changed(own_views, capsys):
+    """The refusals' advice works: with the views' mesh changed, a plain build refuses to skip the
+    object (it is not what was built) and ``--replace`` rebuilds it; then verify says sound."""
+    from pathlib import Path
+
+    from gen.errors import OutputError
+    v = Path(mf.read(own_views)["objects"]["1"]["views"])
+    box_model(v, (80.0, 50.0, 20.0))
+    with pytest.raises(OutputError, match="pass --replace"):
+        build.main({"step": 8, "threads": 1}, {1: v}, own_views, log=io.StringIO())
+    build.main({"step": 8, "threads": 1}, {1: v}, own_views, replace=True, log=io.StringIO())
+    rec = mf.read(own_views)["objects"]["1"]
+    assert rec["model_sha256"] == mf.views_checksums(v)[1] and abs(rec["diameter"] - math.sqrt(9300)) < 1e-3
+    assert codebook_cli.main(["verify", str(own_views)]) == 0, capsys.readouterr().err
