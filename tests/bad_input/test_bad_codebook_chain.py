@@ -117,6 +117,8 @@ def test_the_sound_codebook_is_sound(codebook, capsys):
     assert "is sound" in capsys.readouterr().out
     m = load(codebook)
     assert m["format_version"] == 2 and m["digest"] == mf.digest(m)
+    assert m["index"]["shards"] == mf.shards_digest(m["shards"])   # obj_id is inside the digested records
+    assert mf.shards_digest([dict(m["shards"][0], obj_id=3), m["shards"][1]]) != m["index"]["shards"]
     for oid, v in m["objects"].items():
         assert set(v) == set(OBJECT_KEYS) and len(v["views_sha256"]) == 64 and len(v["model_sha256"]) == 64
 
