@@ -115,12 +115,13 @@ def read(folder) -> dict:
 
 
 def write(folder, manifest: dict) -> Path:
-    """Write the manifest atomically (shards sorted by object id and file, its digest updated)."""
+    """Write the manifest atomically (shards sorted by object id and file, its digest updated),
+    checked first as :func:`read` checks it (FormatError, nothing written)."""
     manifest["shards"] = sorted(manifest["shards"], key=lambda s: (int(s["obj_id"]), s["file"]))
     manifest["digest"] = digest(manifest)
     path = Path(folder) / NAME
     text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
-    check(json.loads(text), str(path))   # never write a manifest that read would refuse
+    check(json.loads(text), str(path), "not written: a manifest read would refuse (a bug: please report it)")
     atomic_write_bytes(path, text.encode())
     return path
 

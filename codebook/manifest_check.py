@@ -32,18 +32,18 @@ FIX = "the manifest is damaged or was edited: rebuild the codebook (codebook bui
 
 
 class _Where:
-    """Names the file in every refusal."""
+    """Names the file in every refusal, and ends it with what to do."""
 
-    def __init__(self, path: str):
-        self.path = path
+    def __init__(self, path: str, fix: str):
+        self.path, self.fix = path, fix
 
     def fail(self, key: str, value, expected: str):
         shown = repr(value)
         shown = shown if len(shown) <= 60 else shown[:57] + "..."
-        raise FormatError(f"{self.path}: {key} = {shown}: expected {expected}; {FIX}")
+        raise FormatError(f"{self.path}: {key} = {shown}: expected {expected}; {self.fix}")
 
     def fact(self, what: str):
-        raise FormatError(f"{self.path}: {what}; {FIX}")
+        raise FormatError(f"{self.path}: {what}; {self.fix}")
 
     def dict_(self, v, key: str, keys=()) -> dict:
         if not isinstance(v, dict):
@@ -80,9 +80,10 @@ class _Where:
         return v
 
 
-def check(m: dict, path: str) -> None:
-    """Check a parsed manifest ``m`` (read from ``path``) whole; FormatError at the first fault."""
-    w = _Where(path)
+def check(m: dict, path: str, fix: str = FIX) -> None:
+    """Check a parsed manifest ``m`` (read from ``path``) whole; FormatError at the first fault,
+    its line ending in ``fix``."""
+    w = _Where(path, fix)
     w.dict_(m, "the manifest", ("descriptor", "config", "objects", "shards", "index"))
     F = _descriptor(w, m["descriptor"])
     _config(w, m["config"], F)
