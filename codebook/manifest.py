@@ -82,6 +82,20 @@ def digest(manifest: dict) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
+def recognised(folder) -> int | None:
+    """The format version of the patchvote codebook manifest in ``folder`` (any version, checked no
+    further), None when there is none or it is foreign: what ``--overwrite`` may remove (a version-1
+    codebook too, as the refusal of one advises)."""
+    try:
+        m = json.loads((Path(folder) / NAME).read_bytes().decode("utf-8"))
+    except (OSError, ValueError, RecursionError):
+        return None
+    if not isinstance(m, dict) or m.get("format") != FORMAT:
+        return None
+    v = m.get("format_version")
+    return v if isinstance(v, int) and not isinstance(v, bool) else None
+
+
 def read(folder) -> dict:
     """Read and check ``folder/manifest.json``: FormatError, one line naming the file (and the key
     where one is wrong), for a foreign, malformed, older or newer manifest, a value of the wrong

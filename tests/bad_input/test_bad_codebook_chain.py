@@ -319,12 +319,27 @@ def test_an_object_key_that_is_no_id(codebook, capsys, key):
 
 # --- versions and the manifest's own digest ---------------------------------------------------------------
 
-def test_a_version_1_manifest_says_to_rebuild(codebook, capsys):
+def test_a_version_1_manifest_says_to_rebuild(codebook, two_views, capsys):
+    """... and the advised rebuild works: --overwrite recognises the old codebook as one."""
     m = load(codebook)
     m["format_version"] = 1
     (codebook / mf.NAME).write_text(json.dumps(m))
     msg = refused(codebook, capsys, codebook / mf.NAME, "format version 1", "codebook build --overwrite")
     cli_error(capsys, codebook_cli.main, ["info", codebook], "codebook info", msg)
+    build.main({"step": 8, "threads": 1}, two_views, codebook, overwrite=True, log=io.StringIO())
+    assert mf.read(codebook)["format_version"] == 2 and Codebook.open(codebook, log=None).objects == [1, 2]
+
+
+@pytest.mark.parametrize("text,version", [(None, 2), ('{"format": "patchvote-codebook", "format_version": 1}', 1),
+                                          ('{"format": "other", "format_version": 2}', None), ("[1]", None),
+                                          ("{", None), ('{"format": "patchvote-codebook", "format_version": "2"}', None)])
+def test_which_manifests_are_recognised_as_codebooks(codebook, text, version):
+    """What --overwrite may remove: a codebook's manifest of any version (so a version-1 codebook can be
+    rebuilt as its refusal advises), never a foreign or unreadable file."""
+    if text is not None:
+        (codebook / mf.NAME).write_text(text)
+    assert mf.recognised(codebook) == version
+    assert mf.recognised(codebook / "shards") is None
 
 
 @pytest.mark.parametrize("edit", ["diameter", "centre", "views", "no_digest", "digest_junk", "whitespace_only"])
