@@ -189,6 +189,8 @@ def views_problems(folder: Path, m: dict, oid: str) -> list[str]:
             out.append(f"{j}: object {oid}'s views were re-rendered since the build (sha256 differs from the "
                        f"manifest's); its entries are not of these views: rebuild the object (codebook build "
                        f"--replace)")
+        else:
+            out += _centre_problems(j, o, oid)
     try:
         p = find_mesh(folder, m, int(oid))
         if p is None and not gone:
@@ -199,6 +201,21 @@ def views_problems(folder: Path, m: dict, oid: str) -> list[str]:
     except PatchvoteError as exc:
         out.append(str(exc))
     return out
+
+
+def _centre_problems(views_json: Path, o: dict, oid: str) -> list[str]:
+    """The record's centre against its (unchanged) views.json's: the votes point at that centre."""
+    import json
+
+    try:
+        c = np.asarray(json.loads(views_json.read_text())["centre"], np.float64)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return [f"{views_json}: its centre cannot be read ({exc}); re-render the views and rebuild the object"]
+    if c.shape != (3,) or not np.allclose(c, o["centre"], rtol=0, atol=1e-6):
+        return [f"{views_json}: centre {c.tolist()}, the manifest records {o['centre']} for object {oid}: the votes "
+                f"point at the views' centre, so the detector's poses would be shifted; rebuild the object (codebook "
+                f"build --replace)"]
+    return []
 
 
 def verify(folder) -> list[str]:

@@ -622,6 +622,14 @@ def test_a_recorded_diameter_that_is_not_the_meshs(own_views, capsys):
     _detector_refuses(own_views, 1, "has a diameter of 80.62 mm")
 
 
+def test_a_recorded_centre_that_is_not_the_views(own_views, capsys):
+    m = load(own_views)
+    m["objects"]["2"]["centre"][1] += 10
+    craft(own_views, m)
+    verify_lines(own_views, capsys, "views.json: centre [30.0, 30.0, 30.0], the manifest records [30.0, 40.0, 30.0]",
+                 "for object 2")
+
+
 def test_views_without_a_mesh_are_not_sound(tmp_path, capsys):
     """A codebook whose views had no model.npz: searchable, but the detector cannot verify it."""
     v = synthetic_views(tmp_path / "obj_000003", 3)
