@@ -7,10 +7,12 @@ facing each camera) with a box mesh as their model.npz."""
 from __future__ import annotations
 
 import copy
+import hashlib
 import io
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,7 +89,9 @@ def verify_lines(cb, capsys, *culprits) -> list[str]:
     assert "Traceback" not in err and "sound" not in out
     for c in culprits:
         assert str(c) in err, (c, err)
-    return err.strip().splitlines()
+    lines = err.strip().splitlines()
+    assert lines and all(line.startswith("codebook verify: ") for line in lines), err
+    return lines
 
 
 def refused(cb, capsys, *culprits, verify: bool = True) -> str:
@@ -466,7 +470,7 @@ def _rewrite_shard(cb, file, change=None, obj_id=None, rows=None):
     p.write_bytes(data)
     m = load(cb)
     rec = next(s for s in m["shards"] if s["file"] == file)
-    rec["bytes"], rec["sha256"] = len(data), __import__("hashlib").sha256(data).hexdigest()
+    rec["bytes"], rec["sha256"] = len(data), hashlib.sha256(data).hexdigest()
     craft(cb, m)
     return p
 
@@ -547,7 +551,7 @@ def test_an_index_of_the_wrong_shape(codebook, capsys, d, n, words):
 def test_an_index_file_that_is_no_index_but_matches_its_record(codebook, capsys):
     (codebook / "index.faiss").write_bytes(b"junk" * 10)
     m = load(codebook)
-    m["index"]["bytes"], m["index"]["sha256"] = 40, __import__("hashlib").sha256(b"junk" * 10).hexdigest()
+    m["index"]["bytes"], m["index"]["sha256"] = 40, hashlib.sha256(b"junk" * 10).hexdigest()
     craft(codebook, m)
     refused(codebook, capsys, codebook / "index.faiss", "not a faiss index")
 
@@ -581,14 +585,13 @@ def _detector_refuses(cb, oid, *words):
 def test_views_re_rendered_with_another_mesh(own_views, capsys):
     """The issue's case: views re-rendered in place with another mesh after the build."""
     v = mf.read(own_views)["objects"]["1"]["views"]
-    box_model(__import__("pathlib").Path(v), (80.0, 50.0, 20.0))
+    box_model(Path(v), (80.0, 50.0, 20.0))
     p = f"{v}/model.npz"
     verify_lines(own_views, capsys, p, "changed since codebook", "--replace")
     _detector_refuses(own_views, 1, p, "changed since codebook", "codebook build --replace")
 
 
 def test_a_re_rendered_views_index(own_views, capsys):
-    from pathlib import Path
     v = Path(mf.read(own_views)["objects"]["2"]["views"])
     idx = json.loads((v / "views.json").read_text())
     idx["views"] = idx["views"][:-1]
@@ -598,7 +601,6 @@ def test_a_re_rendered_views_index(own_views, capsys):
 
 
 def test_views_moved_away(own_views, capsys, tmp_path):
-    from pathlib import Path
     v = Path(mf.read(own_views)["objects"]["1"]["views"])
     v.rename(tmp_path / "elsewhere")
     lines = verify_lines(own_views, capsys, v, "views folder is gone")
@@ -607,7 +609,6 @@ def test_views_moved_away(own_views, capsys, tmp_path):
 
 
 def test_a_model_removed_from_the_views(own_views, capsys):
-    from pathlib import Path
     v = Path(mf.read(own_views)["objects"]["2"]["views"])
     (v / "model.npz").unlink()
     verify_lines(own_views, capsys, "object 2: its mesh is not found", v / "model.npz")
@@ -644,7 +645,6 @@ def test_views_without_a_mesh_are_not_sound(tmp_path, capsys):
 def test_the_advised_replace_rebuilds_an_object_whose_mesh_changed(own_views, capsys):
     """The refusals' advice works: with the views' mesh changed, a plain build refuses to skip the
     object (it is not what was built) and ``--replace`` rebuilds it; then verify says sound."""
-    from pathlib import Path
 
     from gen.errors import OutputError
     v = Path(mf.read(own_views)["objects"]["1"]["views"])
