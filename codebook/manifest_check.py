@@ -184,6 +184,8 @@ def _index_conf(w: _Where, conf, key: str, F: int, cbindex) -> None:
         cbindex.check_conf(conf, F)
     except ConfError as exc:
         w.fact(f"{key}: {exc}")
+    if "seed" in conf:   # the k-means seed, which check_conf leaves to faiss
+        w.int_(conf["seed"], f"{key}.seed", 0, MAX_ID)
 
 
 def _object(w: _Where, o, k: str) -> None:

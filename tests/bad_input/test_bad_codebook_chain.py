@@ -247,6 +247,10 @@ def _unknown_index_setting(m):
     m["config"]["index"]["kind"] = "flat"
 
 
+def _index_seed(m):
+    m["config"]["index"]["seed"] = "a"
+
+
 def _feature_dtype(m):
     m["descriptor"]["feature_dtype"] = "float64"
 
@@ -281,6 +285,7 @@ def _objects_list(m):
     (_index_type, "index.type 'ivf' differs from index.params.type 'flat'"),
     (_index_unknown_type, "index.type = 'annoy'"),
     (_unknown_index_setting, "config.index holds unknown settings ['kind']"),
+    (_index_seed, "config.index.seed = 'a'"),
     (_feature_dtype, "descriptor.feature_dtype = 'float64'"),
     (_features_raw, "descriptor.features = 'raw'"),
     (_patch_size, "descriptor.patch.metric_size_mm = 0"),
