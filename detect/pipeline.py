@@ -28,7 +28,7 @@ import numpy as np
 from gen.conf import merge
 from gen.errors import InputError
 
-from . import filtering, sampling, verification
+from . import checks, filtering, sampling, verification
 from .rendering import silhouettes
 from .surface import SurfaceModel, sample_surface
 from .voting import cast_votes
@@ -91,11 +91,12 @@ class Detection(NamedTuple):
 
 
 def resolve(preset: str = "default", **overrides) -> dict:
-    """DEFAULTS, then the preset, then the overrides (one merge: unknown keys are named)."""
+    """DEFAULTS, then the preset, then the overrides (one merge: unknown keys are named), every value
+    checked against its rule (:data:`detect.checks.RULES`: ConfError naming the dotted key and value)."""
     if preset not in PRESETS:
         from gen.errors import ConfError
         raise ConfError(f"preset {preset!r} is unknown; expected one of {sorted(PRESETS)}")
-    return merge(merge(DEFAULTS, PRESETS[preset], "detect"), overrides, "detect")
+    return checks.check_conf(merge(merge(DEFAULTS, PRESETS[preset], "detect"), overrides, "detect"))
 
 
 def object_model(codebook, oid: int) -> SurfaceModel:
@@ -120,7 +121,14 @@ def object_model(codebook, oid: int) -> SurfaceModel:
 
 
 class Detector:
-    """The descriptor, the codebook and the object models, loaded once for many frames."""
+    """The descriptor, the codebook and the object models, loaded once for many frames.
+
+    Whatever would fail every frame fails here, once (InputError or ConfError): a configuration
+    value out of range (:func:`resolve`), a codebook without objects or entries, an object whose
+    mesh is not found or cannot be loaded (every object's model is loaded here), a descriptor
+    other than the codebook's, a device that is not there. ``view_range`` (nearest, farthest) mm:
+    the distances of the codebook's patch centres in their views, against which a frame's depth
+    is checked (:meth:`check_frame`)."""
 
     def __init__(self, codebook, descriptor=None, conf: dict | None = None, preset: str = "default"):
         from codebook import manifest as mf
@@ -128,8 +136,17 @@ class Detector:
         from codebook.descriptors import load_descriptor
         from codebook.search import Codebook
 
-        self.codebook = codebook if isinstance(codebook, Codebook) else Codebook.open(codebook)
         self.conf = resolve(preset, **(conf or {}))
+        self.codebook = codebook if isinstance(codebook, Codebook) else Codebook.open(codebook)
+        folder = self.codebook.folder
+        objs = self.codebook.manifest["objects"]
+        if not objs or len(self.codebook) == 0:
+            raise InputError(f"codebook {folder}: holds no objects ({len(objs)} objects, {len(self.codebook)} "
+                             f"entries); build objects into it with 'codebook build --views DIR ... --out {folder}'")
+        empty = sorted(set(self.codebook.objects) - set(self.codebook.ranges))
+        if empty:
+            raise InputError(f"codebook {folder}: objects {empty} have no entries; build them again with "
+                             f"'codebook build --views DIR ... --out {folder} --replace'")
         d = self.codebook.manifest["descriptor"]
         weights = descriptor or d["weights"]
         self.descriptor = load_descriptor(weights)
@@ -138,27 +155,38 @@ class Detector:
         diff = mf.differences(dict(describe(self.descriptor, weights), feature_dtype=d.get("feature_dtype")), d)
         if diff:
             raise InputError(f"descriptor {weights}: {'; '.join(diff)} (this descriptor vs the one codebook "
-                             f"{self.codebook.folder} was built with); use the descriptor it was built with")
-        if self.conf["device"] not in ("cpu", "cuda"):
-            raise InputError(f"device {self.conf['device']!r}: expected 'cpu' or 'cuda'")
+                             f"{folder} was built with); use the descriptor it was built with")
         if self.conf["device"] == "cuda":
             import torch
             if not torch.cuda.is_available():
                 raise InputError("device 'cuda': this torch sees no CUDA GPU (torch.cuda.is_available() is False); "
                                  "use --device cpu, or install a CUDA build of torch on a machine with a GPU")
             self.descriptor = self.descriptor.to("cuda")   # encoding on the GPU; search and the rest stay on the CPU
-        self.models: dict = {}
         self._blas = None          # numpy's BLAS controller (threadpoolctl), made at the first frame
+        # every object's model now: a mesh moved away or changed is one error before the first frame
+        self.models: dict = {int(o): object_model(self.codebook, int(o)) for o in sorted(objs, key=int)}
         # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);
-        # codebooks built before the manifest recorded diameters have their models loaded for it
-        objs = self.codebook.manifest["objects"]
-        self.largest_diameter = max((float(r["diameter"]) if "diameter" in r else self.model(int(o)).diameter)
+        # the manifest's where it records them, else the models'
+        self.largest_diameter = max(float(r["diameter"]) if "diameter" in r else self.models[int(o)].diameter
                                     for o, r in objs.items())
+        z = np.asarray(self.codebook.arrays["points"][:, 2], np.float64)
+        if not (np.isfinite(z).all() and z.min() > 0):
+            raise InputError(f"codebook {folder}: patch centres at view distances {z.min():.4g} to {z.max():.4g} "
+                             f"mm (expected finite and > 0); build the codebook again")
+        self.view_range = (float(z.min()), float(z.max()))
 
     def model(self, oid: int) -> SurfaceModel:
         if oid not in self.models:
             self.models[oid] = object_model(self.codebook, oid)
         return self.models[oid]
+
+    def check_frame(self, rgb, depth, K) -> None:
+        """Refuse a frame this detector would get wrong without a word (InputError, one line naming
+        the value): rgb (H, W, 3) uint8, depth (H, W) float32/float64 mm of the same size, K (3, 3)
+        fitting the image, depth finite, not negative, not 8-bit, and not scaled (its median within
+        [nearest / 5, farthest * 5] of :attr:`view_range`): :func:`detect.checks.check_frame`.
+        Called at the start of every detection; a caller may check a frame alone before writing."""
+        checks.check_frame(rgb, depth, K, self.view_range)
 
     def __call__(self, rgb, depth, K, objects=None, info: dict | None = None) -> list[Detection]:
         # numpy's BLAS on one thread while detecting: the frame's numpy matrix products are small,
@@ -181,20 +209,9 @@ def _numpy_blas():
 
 
 def check_frame(rgb, depth, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    from codebook.patches import check_depth_mm
-    from gen.conventions import check_intrinsics
-
-    rgb = np.asarray(rgb)
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise InputError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
-    d = check_depth_mm(depth)
-    if not (d > 0).any():
-        raise InputError(f"depth ({d.shape[1]}x{d.shape[0]}) has no valid pixel (all zero, negative or NaN); give "
-                         f"the frame's depth in mm, 0 where there is none")
-    if d.shape != rgb.shape[:2]:
-        raise InputError(f"rgb is {rgb.shape[1]}x{rgb.shape[0]} but depth is {d.shape[1]}x{d.shape[0]}; give the "
-                         f"colour and depth of one frame, registered")
-    return rgb, d, check_intrinsics(K, d.shape[1], d.shape[0])
+    """(rgb (H, W, 3) uint8, depth (H, W) float32 mm, K (3, 3) float64) of a frame that passes
+    :func:`detect.checks.check_frame` without a codebook's view distances (InputError otherwise)."""
+    return checks.check_frame(rgb, depth, K)
 
 
 def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) -> list[Detection]:
@@ -206,7 +223,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     from codebook.patches import cut_checked
 
     c = det.conf
-    rgb, depth, K = check_frame(rgb, depth, K)
+    rgb, depth, K = checks.check_frame(rgb, depth, K, getattr(det, "view_range", None))
     objects = None if objects is None else det.codebook.check_objects(objects)
     tm = {}
     t0 = time.perf_counter()

@@ -285,5 +285,5 @@ def test_detector_on_cuda_is_refused_without_a_gpu_and_encodes_like_the_cpu_with
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     with pytest.raises(InputError, match="device 'cuda'.*no CUDA GPU"):
         Detector(cb, conf={"device": "cuda"})
-    with pytest.raises(InputError, match="device 'tpu'"):
+    with pytest.raises(ConfError, match="device='tpu': expected one of 'cpu', 'cuda'"):
         Detector(cb, conf={"device": "tpu"})
