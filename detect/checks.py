@@ -128,6 +128,15 @@ def check_conf(conf: dict, what: str = "detect", rules: dict | None = None) -> d
     return conf
 
 
+def check_part(conf: dict, part: str, **replace) -> dict:
+    """:func:`check_conf` of one stage's own configuration (``conf``: the keys under ``part`` of
+    :data:`RULES`, e.g. a :mod:`detect.filtering` conf for 'filtering'), the keys named dotted as
+    in the detector's; ``replace``: rules of this stage that differ from the detector's."""
+    rules = {f"{part}.{k}": r for k, r in replace.items()}
+    rules = dict({k: r for k, r in RULES.items() if k.startswith(part + ".")}, **rules)
+    return check_conf({part: conf}, "detect", rules)[part]
+
+
 # ---------------------------------------------------------------------------------------------
 # frames
 

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import checks
 from .voting import Votes
 
 DEFAULTS = {"cell": 5, "min_votes": 3, "max_candidates": 8, "shift_mm": 25.0, "shift_deg": 7.0, "iterations": 10,
@@ -120,7 +121,8 @@ def mean_shift(votes: Votes, idx: np.ndarray, conf: dict, quats: np.ndarray | No
 def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None) -> tuple[list[Mode], dict]:
     """Modes of ``votes`` for every object voted for, strongest support first, and the filtered
     grids {obj_id: (gh, gw) float64} (for pictures). shape: (H, W) of the scene image."""
-    c = dict(DEFAULTS, **(conf or {}))
+    # max_candidates 0: no candidate (the detector's hypotheses_per_target 0), None: every local maximum
+    c = checks.check_part(dict(DEFAULTS, **(conf or {})), "filtering", max_candidates=checks.whole(0, none=True))
     K = np.asarray(K, np.float64)
     h, w = shape
     gh, gw = -(-h // c["cell"]), -(-w // c["cell"])

@@ -22,6 +22,8 @@ import numpy as np
 
 from gen.errors import InputError
 
+from . import checks
+
 DEFAULTS = {
     "skip_plane": True,     # skip the centres on the dominant plane
     "plane_mm": 8.0,        # a centre closer than this to the plane lies on it
@@ -47,7 +49,7 @@ def sample(depth: np.ndarray, K: np.ndarray, step: int, conf: dict | None = None
     """The grid of ``step`` px over depth (H, W) float32 mm with K (3, 3) px (module docstring)."""
     from codebook.patches import grid_in
 
-    c = dict(DEFAULTS, **(conf or {}))
+    c = checks.check_part(dict(DEFAULTS, **(conf or {})), "sampling")
     grid = grid_in(np.ones(depth.shape, bool), step)
     z = depth[grid[:, 1], grid[:, 0]].astype(np.float64)
     has = z > 0

@@ -21,6 +21,7 @@ import numpy as np
 
 from gen.conventions import backproject
 
+from . import checks
 from .rendering import cross, key_order, nearest_per_key, rasterise
 from .surface import SurfaceModel
 
@@ -121,6 +122,7 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
     between. Pairs farther than a shrinking distance, and beyond 3 median residuals, are dropped.
     Returns per hypothesis (R, t, rms mm of its last iteration's pairs); a hypothesis left with
     fewer than 30 pairs stops where it is, with rms inf."""
+    checks.check_part(conf, "verification")
     H = len(models)
     h, w = frame.depth.shape
     K = frame.K
@@ -223,6 +225,7 @@ def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> 
     scene (module docstring), on every ``stride``-th pixel: the decimated meshes are rendered at
     that resolution (pixel (i, j) of it sees what full-resolution pixel (s i, s j) sees) and
     compared with the scene there, all hypotheses in one pass."""
+    checks.check_part(conf, "verification")
     n = len(models)
     h, w = frame.depth.shape
     s = int(conf["stride"])

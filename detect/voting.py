@@ -25,6 +25,8 @@ import numpy as np
 
 from gen.conventions import check_shape
 
+from . import checks
+
 
 class Votes(NamedTuple):
     """V votes; every array has V rows.
@@ -75,6 +77,7 @@ def cast_votes(points, hits, tau: float, weight_scale: float = 1.0, ray_correcti
     """
     from codebook.votes import matrix_from_quat
 
+    checks.check_conf({"tau": tau, "weight_scale": weight_scale})
     s = check_shape("points", points, (None, 3), np.float64)
     M, k = hits.distances.shape
     if M != len(s):

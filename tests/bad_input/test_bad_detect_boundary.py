@@ -13,6 +13,7 @@ import pytest
 from conftest import cli_error, synthetic_views
 
 from detect import cli as detect_cli
+from detect import filtering, sampling, verification, voting
 from gen.errors import ConfError, InputError
 
 # LM-O's Kinect intrinsics (lmo/camera.json), for its 640x480 images
@@ -135,6 +136,23 @@ def test_values_at_the_edge_of_their_range_are_accepted(over):
     c = resolve("default", **over)
     for k, v in over.items():
         assert (c[k] == dict(c[k], **v)) if isinstance(v, dict) else c[k] == v
+
+
+STAGES = {
+    "sampling.plane_mm": lambda: sampling.sample(np.full((60, 80), 800.0, np.float32), K_LMO, 4, {"plane_mm": NAN}),
+    "filtering.cell": lambda: filtering.find_modes(None, K_LMO, (480, 640), {"cell": 0}),
+    "filtering.max_candidates": lambda: filtering.find_modes(None, K_LMO, (480, 640), {"max_candidates": -1}),
+    "verification.stride": lambda: verification.check_many([], [], [], None, {"stride": 0}),
+    "verification.icp_max_mm": lambda: verification.icp_many([], [], [], None, {"icp_max_mm": INF}),
+    "tau": lambda: voting.cast_votes(np.zeros((0, 3)), None, NAN),
+    "weight_scale": lambda: voting.cast_votes(np.zeros((0, 3)), None, 1.0, 0.0),
+}
+
+
+@pytest.mark.parametrize("key", list(STAGES))
+def test_each_stage_refuses_an_impossible_setting_given_to_it_alone(key):
+    with pytest.raises(ConfError, match=f"detect: {key}="):
+        STAGES[key]()
 
 
 CLI = [("tau", "NaN", NAN), ("tau", "Infinity", INF), ("tau", "3", 3), ("k", "0", 0), ("k", "true", True),
