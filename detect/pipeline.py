@@ -15,7 +15,9 @@ over all objects, as the paper) -> ICP and verification of them together
 (:mod:`detect.verification`) -> overlapping detections of one object suppressed.
 
 Conventions: rgb (H, W, 3) uint8; depth (H, W) float32 mm, 0 = none; K (3, 3) pixels; poses map
-model to camera, ``x_cam = R @ x_model + t``, t in mm.
+model to camera, ``x_cam = R @ x_model + t``, t in mm. What is refused at the boundary (a setting
+out of range, an unusable codebook, a frame whose depth looks scaled or 8-bit, a K that does not
+fit the image): :mod:`detect.checks`.
 """
 from __future__ import annotations
 
