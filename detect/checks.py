@@ -159,7 +159,8 @@ def check_frame(rgb, depth, K, view_range: tuple[float, float] | None = None
       mm, the distances of the codebook's patch centres in its views, outside
       [nearest / 5, farthest * 5]. The band is wide on purpose: a scene's depth is its table and
       walls behind the objects, and objects are found from somewhat nearer or farther than they
-      were rendered (LM-O's real frames: objects at 400-1,450 mm, median depth about 1,000 mm,
+      were rendered (LM-O's 99 frames: objects at 400-1,450 mm; their depth rendered from the
+      ground truth, objects on their table, since the release has none: medians 630-1,440 mm,
       against views at 800 mm: inside [160, 4,000]); a depth in the wrong unit or scale (x10,
       x0.1, metres) moves the median by a factor of 10 or more, out of the band for every frame
       whose median lies within [farthest / 2, nearest * 2].
