@@ -154,7 +154,8 @@ def check_frame(rgb, depth, K, view_range: tuple[float, float] | None = None
       point inside the W x H image (a K made for another image size, e.g. doubled for a
       half-size image, puts it outside);
     * depth holds NaN, infinite or negative values (0 is "no measurement"), or no valid pixel;
-    * every valid depth value is a whole number <= 255: an 8-bit image, not depth in mm;
+    * every valid depth value is a whole number <= 255: an 8-bit image (or whole centimetres: a
+      scene within 2.55 m), not depth in mm;
     * the median valid depth is below 10 (metres), or, with ``view_range`` (nearest, farthest)
       mm, the distances of the codebook's patch centres in its views, outside
       [nearest / 5, farthest * 5]. The band is wide on purpose: a scene's depth is its table and
@@ -194,8 +195,8 @@ def check_frame(rgb, depth, K, view_range: tuple[float, float] | None = None
     v = d[valid]
     if float(v.max()) <= 255 and bool(np.all(v == np.round(v))):
         raise InputError(f"depth: every valid value is a whole number <= 255 (at most {float(v.max()):g}): it "
-                         f"looks like an 8-bit image, not depth in mm; give 16-bit depth in mm (or the right "
-                         f"depth_scale)")
+                         f"looks like an 8-bit image (or depth in cm), not depth in mm; give 16-bit depth in mm (or "
+                         f"the depth_scale that makes it mm)")
     med = float(np.median(v))
     if med < METRES_BELOW_MM:
         raise InputError(f"depth: median valid depth is {med:.4g}, which looks like metres; depth must be planar "

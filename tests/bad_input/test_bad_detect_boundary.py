@@ -303,6 +303,42 @@ def test_depth_within_the_band_passes(det, scale):
     assert det.check_frame(rgb, depth.astype(np.float64) * scale, K) is None
 
 
+def _pngs(tmp_path, depth):
+    from gen.formats.png import write_png
+    rgb, _, _ = _frame()
+    write_png(tmp_path / "rgb.png", rgb)
+    write_png(tmp_path / "depth.png", depth)
+    return tmp_path / "rgb.png", tmp_path / "depth.png"
+
+
+MM = np.full((480, 640), 800, np.uint16) + (np.arange(640, dtype=np.uint16) % 7)   # a wall at 800-806 mm
+ONE = {
+    "8-bit depth PNG": (np.full((480, 640), 200, np.uint8), 1.0, K_LMO, "looks like an 8-bit image"),
+    "depth PNG in cm": (MM // 10, 1.0, K_LMO, "looks like an 8-bit image (or depth in cm)"),
+    "--depth-scale 0.1 on mm": (MM, 0.1, K_LMO, "looks scaled"),
+    "--depth-scale 10 on mm": (MM, 10.0, K_LMO, "median valid depth 8030 mm"),
+    "doubled K": (MM, 1.0, np.diag([2.0, 2.0, 1.0]) @ K_LMO,
+                  "principal point (650.522, 484.098) lies outside the 640x480 image"),
+}
+
+
+@pytest.mark.parametrize("case", list(ONE))
+def test_detect_run_on_one_frame_refuses_it_with_one_line(cb, tmp_path, capsys, case):
+    depth, scale, K, words = ONE[case]
+    rgb_png, depth_png = _pngs(tmp_path, depth)
+    out = tmp_path / "out"
+    cli_error(capsys, detect_cli.main, ["run", "--codebook", cb, "--rgb", rgb_png, "--depth", depth_png, "--K",
+                                        K[0, 0], K[1, 1], K[0, 2], K[1, 2], "--depth-scale", scale, "--out", out],
+              "detect run", words)
+    assert not (out / "detections.json").exists() and not (out / "pictures").exists()
+
+
+def test_a_conf_error_comes_before_the_codebook_is_opened(tmp_path):
+    from detect.pipeline import Detector
+    with pytest.raises(ConfError, match="k=0: expected"):
+        Detector(tmp_path / "no-codebook-here", conf={"k": 0})
+
+
 def test_the_generated_scenes_pass(det, scene):
     from gen.formats.bopscene import BopScene
     sc = BopScene(scene)
