@@ -142,9 +142,9 @@ class Detector:
         self.codebook = codebook if isinstance(codebook, Codebook) else Codebook.open(codebook)
         folder = self.codebook.folder
         objs = self.codebook.manifest["objects"]
-        if not objs or len(self.codebook) == 0:
-            raise InputError(f"codebook {folder}: holds no objects ({len(objs)} objects, {len(self.codebook)} "
-                             f"entries); build objects into it with 'codebook build --views DIR ... --out {folder}'")
+        if not objs:
+            raise InputError(f"codebook {folder}: holds no objects; build objects into it with 'codebook build "
+                             f"--views DIR ... --out {folder}'")
         empty = sorted(set(self.codebook.objects) - set(self.codebook.ranges))
         if empty:
             raise InputError(f"codebook {folder}: objects {empty} have no entries; build them again with "
