@@ -2,35 +2,56 @@
 
 inputs: {obj_id: views folder} (rendered by ``gen render-views``) or {obj_id: mesh file} with
 ``conf['inputs'] = 'models'`` (views rendered first, through the launcher, into
-``output/views/obj_<id>/``, resumable; on Ray each worker renders in a folder of its own).
+``output/views/obj_<id>/``, resumable; on Ray each worker renders in a folder of its own). Ids
+are positive integers; a views folder whose ``model_info.json`` records another id, or one mesh
+under two ids, is refused (:mod:`codebook.inputs`).
 
 For each object: patch centres on a grid of ``step`` pixels over every view's foreground,
 scale-invariant patches, local votes and unit features (:mod:`codebook.entries`), written as
 one shard (:mod:`codebook.shard`); then one faiss index over all shards (:mod:`codebook.index`).
 Building into an existing codebook adds the new objects and leaves the others untouched; an
-object already built from the same views is skipped (so a killed build resumes where it
-stopped), one built from other views is refused unless ``replace``. The manifest is rewritten
-after every shard; the resolved configuration lives in it. The folder is locked while it is
-written (``.lock``, :mod:`gen.formats.lock`): a second build into it is refused.
+object already built from the same views is skipped, one built from other views is refused
+unless ``replace``.
+
+Validate, then write, then swap (the same for ``codebook merge`` and ``remove``,
+:mod:`codebook.maintain`):
+
+1. every input is checked first (views complete and every view file readable, ids, meshes,
+   descriptor, conf) and the output must be absent, an empty folder, or a codebook recognised by
+   its own ``manifest.json`` (``format`` ``patchvote-codebook``); any other folder is refused and
+   left as it is, with or without ``--overwrite``;
+2. the new codebook is written into the sibling staging folder ``<parent>/.<name>.staging``
+   (:func:`codebook.staging.open_staging`; marked ``.staging.json`` with the command and a key of its inputs and
+   settings). When extending a codebook, its shards, index and ``views/`` are hard-linked (or
+   copied) there, not re-encoded; the manifest is rewritten after every shard, so a killed build
+   rerun with the same command continues in its staging folder where it stopped (a staging
+   folder of other inputs or settings is discarded);
+3. when the staging folder is complete (manifest, every shard, index), ``swap`` renames the
+   old codebook aside (``<parent>/.<name>.old``), renames the staging folder in and deletes the
+   old one. ``recover``, run first by every writing command, completes or undoes a swap a
+   kill interrupted (the output missing but its aside copy there); both in :mod:`codebook.staging`.
+
+The old codebook is never changed in place, so it survives any failure. All three commands
+hold the same lock, the sibling file ``<parent>/<name>.lock`` (:mod:`gen.formats.lock`), so they
+exclude each other.
 """
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 import time
 from pathlib import Path
 
 from gen.conf import merge
 from gen.errors import ConfError, FormatError, OutputError
-from gen.formats.fileio import atomic_write_bytes
+from gen.formats.fileio import atomic_write_bytes, sha256_file
 from gen.formats.lock import output_lock
 
 from . import executors
 from . import index as cbindex
 from . import manifest as mf
+from .staging import carry, existing, open_staging, recover, swap
 from .entries import check_step
-from gen.formats.fileio import sha256_file
 from .shard import bytes_per_entry, write_shard
 
 DEFAULTS = {
@@ -94,38 +115,65 @@ def _source(kind: str, path: Path) -> dict:
     return {"kind": kind, "path": str(path), "sha256": sha256_file(p)}
 
 
+def check_view_files(folder: Path) -> None:
+    """Every view file of complete views folder ``folder`` reads back whole; FormatError naming
+    the first that does not (checked before a build writes anything)."""
+    from gen.formats.viewfile import verify_view
+
+    from .entries import read_views
+
+    index = read_views(folder)
+    for v in index["views"]:
+        why = verify_view(folder / v["file"], v["id"], (index["width"], index["height"]))
+        if why is not None:
+            raise FormatError(f"{folder / v['file']}: view {v['id']} is {why}; render the views again "
+                              f"(gen render-views with the same flags)")
+
+
 def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, replace: bool = False,
          descriptor=None, log=None) -> Path:
     """Build (or extend) the codebook in folder ``output``; returns it. See the module docstring."""
+    from .inputs import check_id, check_inputs
+
     log = sys.stderr if log is None else log
     c = resolve(conf)
     output = Path(output).resolve()
     if not inputs:
         raise ConfError("no objects given: pass --views folders or --models files")
-    inputs = {int(k): Path(v).resolve() for k, v in inputs.items()}
+    inputs = {check_id(k, f"input {v}"): Path(v).resolve() for k, v in inputs.items()}
+    meshes = check_inputs(c["inputs"], inputs)
+    if c["inputs"] == "views":
+        from .entries import read_views
+        for p in inputs.values():   # a broken or incomplete views index is refused before any work starts
+            read_views(p)
     desc = descriptor_record(descriptor)
     cbindex.check_conf(c["index"], desc["feature_dim"])
-    with output_lock(output, f"codebook build ({len(inputs)} objects)", log=log):
-        return _build(c, inputs, output, overwrite, replace, desc, log)
+    if c["executor"] == "ray":
+        executors.check_address(c["address"])
+    with output_lock(output, f"codebook build ({len(inputs)} objects)", is_file=True, log=log):
+        recover(output, log)
+        return _build(c, inputs, meshes, output, overwrite, replace, desc, log)
 
 
-def _build(c: dict, inputs: dict, output: Path, overwrite: bool, replace: bool, desc: dict, log) -> Path:
-    """The body of :func:`main`, run while holding the codebook folder's lock."""
-    if overwrite and (output / mf.NAME).exists():
-        shutil.rmtree(output / "shards", ignore_errors=True)
-        (output / mf.NAME).unlink()
-    (output / "shards").mkdir(parents=True, exist_ok=True)
-    if (output / mf.NAME).exists():
-        m = mf.read(output)
-        diff = mf.differences(m["descriptor"], dict(desc, feature_dtype=c["feature_dtype"]))
-        diff += [f"{k}: {m['config'].get(k)!r} vs {c[k]!r}" for k in ENTRY_KEYS if m["config"].get(k) != c[k]]
+RUNTIME_KEYS = ("executor", "address", "workers", "threads")   # settings that do not change the result
+
+
+def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, replace: bool, desc: dict,
+           log) -> Path:
+    """The body of :func:`main`, run while holding the codebook's lock."""
+    from .inputs import check_meshes, mesh_sha256
+
+    existing(output, "codebook build")
+    base = None if overwrite or not (output / mf.NAME).is_file() else mf.read(output)
+    if base is not None:
+        diff = mf.differences(base["descriptor"], dict(desc, feature_dtype=c["feature_dtype"]))
+        diff += [f"{k}: {base['config'].get(k)!r} vs {c[k]!r}" for k in ENTRY_KEYS if base["config"].get(k) != c[k]]
         if diff:
             raise OutputError(f"{output} holds a codebook of another descriptor or patch settings ({'; '.join(diff)}); "
                               f"build into another folder, or pass --overwrite to replace it")
-        m["config"] = c
-    else:
-        m = mf.empty(dict(desc, feature_dtype=c["feature_dtype"]), c)
-    tasks = []
+    m = json.loads(json.dumps(base)) if base else mf.empty(dict(desc, feature_dtype=c["feature_dtype"]), c)
+    m["config"] = c
+    todo = []
     for oid, path in sorted(inputs.items()):
         src = _source(c["inputs"], path)
         have = m["objects"].get(str(oid))
@@ -136,15 +184,41 @@ def _build(c: dict, inputs: dict, output: Path, overwrite: bool, replace: bool, 
             if not replace:
                 raise OutputError(f"object {oid} is already in {output}, built from {have['source']['path']}; "
                                   f"pass --replace to rebuild it from {path}")
-        tasks.append(_task(oid, path, src, c, output, desc))
+        todo.append((oid, path, src))
+    new = {oid for oid, _, _ in todo}
+    known = {}
+    for k, o in m["objects"].items():
+        if int(k) not in new:
+            s = o.get("source") or {}
+            sha = o.get("model_sha256") or (s.get("sha256") if s.get("kind") == "models" else
+                                             mesh_sha256("views", s["path"]) if Path(s.get("path", "")).is_dir()
+                                             else None)
+            known[int(k)] = (sha, s.get("path"))
+    check_meshes(meshes, inputs, known)
+    if c["inputs"] == "views":
+        for _, path, _ in todo:
+            check_view_files(path)
+    if not todo and base is not None and index_current(output, m):
+        print(f"build: {output} is up to date ({len(m['objects'])} objects)", file=log)
+        return output
+    key = mf_key({"descriptor": desc, "config": {k: v for k, v in c.items() if k not in RUNTIME_KEYS},
+                  "inputs": {str(oid): src for oid, _, src in todo}, "replace": replace,
+                  "base": sha256_file(output / mf.NAME) if base else None})
+    staging, reused = open_staging(output, "codebook build", key)
+    if reused and (staging / mf.NAME).is_file():
+        m = mf.read(staging)
+        m["config"] = c
+    elif base is not None:
+        carry(output, staging, [s["file"] for s in base["shards"]], base.get("index"))
+    tasks = [_task(oid, path, src, c, output, staging, desc) for oid, path, src in todo
+             if (m["objects"].get(str(oid)) or {}).get("source") != src]
     workers, threads = executors.check(c["executor"], c["workers"], c["threads"])
     t0 = time.time()
     done = [0]
-
     timings = []
 
     def on_result(r: dict) -> None:
-        _write_object(output, m, r, tasks)
+        _write_object(staging, m, r, tasks)
         done[0] += 1
         timings.append({"obj_id": r["obj_id"], "entries": int(len(r["arrays"]["features"])),
                         "views": r["views_used"], "worker": r["worker"], **r["seconds"]})
@@ -153,11 +227,8 @@ def _build(c: dict, inputs: dict, output: Path, overwrite: bool, replace: bool, 
               f"{len(r['arrays']['features'])} entries, {s['total']:.1f} s (render {s['render']:.1f}, cut "
               f"{s['read_cut']:.1f}, encode {s['encode']:.1f})", file=log, flush=True)
 
-    from .entries import read_views
     for t in tasks:
         t["threads"] = threads
-        if "views" in t:     # a broken or incomplete views index is refused before any work starts
-            read_views(t["views"])
     if tasks:
         print(f"build: {len(tasks)} objects on {c['executor']}"
               + (f" ({workers} workers x {threads} threads)" if c["executor"] == "local" else ""), file=log)
@@ -165,11 +236,12 @@ def _build(c: dict, inputs: dict, output: Path, overwrite: bool, replace: bool, 
         executors.run_ray(tasks, c["address"], threads, on_result, log)
     else:
         executors.run_local(tasks, workers, on_result, log)
-    write_index(output, m, log)
+    write_index(staging, m, log)
     if timings:   # timings vary from run to run, so they live beside the manifest, not in it
-        atomic_write_bytes(output / "build_log.json", json.dumps(
+        atomic_write_bytes(staging / "build_log.json", json.dumps(
             {"executor": c["executor"], "workers": workers, "threads": threads, "seconds": round(time.time() - t0, 3),
              "objects": timings}, indent=1).encode())
+    swap(staging, output)
     n = sum(int(s["entries"]) for s in m["shards"])
     print(f"build: {output}: {len(m['objects'])} objects, {n} entries, "
           f"{bytes_per_entry(desc['feature_dim'], c['feature_dtype'])} bytes/entry, index "
@@ -177,7 +249,13 @@ def _build(c: dict, inputs: dict, output: Path, overwrite: bool, replace: bool, 
     return output
 
 
-def _task(oid: int, path: Path, src: dict, c: dict, output: Path, desc: dict) -> dict:
+def mf_key(rec: dict) -> str:
+    """A digest of a JSON-able record (the staging key of a build)."""
+    import hashlib
+    return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _task(oid: int, path: Path, src: dict, c: dict, output: Path, staging: Path, desc: dict) -> dict:
     t = {"obj_id": oid, "source": src, "step": c["step"], "metric_size_mm": float(desc["patch"]["metric_size_mm"]),
          "feature_dtype": c["feature_dtype"], "threads": c["threads"], "blender": c["blender"]}
     ray = c["executor"] == "ray"
@@ -188,8 +266,9 @@ def _task(oid: int, path: Path, src: dict, c: dict, output: Path, desc: dict) ->
         from gen import presets
         t["render"] = presets.resolve(c["render_preset"], **c["render"])
         t["model"] = {"name": path.name, "data": path.read_bytes()} if ray else {"path": str(path)}
-        if not ray:
-            t["views_out"] = str(output / "views" / f"obj_{oid:06d}")
+        if not ray:   # rendered into the staging folder, recorded where it will be after the swap
+            t["views_out"] = str(staging / "views" / f"obj_{oid:06d}")
+            t["views_record"] = str(output / "views" / f"obj_{oid:06d}")
     return t
 
 
@@ -233,16 +312,24 @@ def split_points(view_ids, most: int) -> list[int]:
     return cuts
 
 
+def index_current(output: Path, m: dict) -> bool:
+    """Whether ``output``'s stored index was built from manifest ``m``'s shards with its settings."""
+    digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
+    rec = m.get("index")
+    return bool(rec and rec.get("shards") == digest and (output / rec["file"]).is_file()
+                and cbindex.check_conf(rec.get("params") or {}) == cbindex.check_conf(m["config"]["index"]))
+
+
 def write_index(output: Path, m: dict, log=None) -> None:
     """(Re)build the index over the manifest's shards unless the stored one matches them."""
     log = sys.stderr if log is None else log
     from .search import Codebook
 
-    digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
-    rec = m.get("index")
-    if rec and rec.get("shards") == digest and (output / rec["file"]).is_file() \
-            and cbindex.check_conf(rec.get("params") or {}) == cbindex.check_conf(m["config"]["index"]):
+    if index_current(output, m):
+        mf.write(output, m)
         return
+    digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
+    m["index"] = None
     mf.write(output, m)   # shards sorted, index cleared: the codebook opens without an index
     cb = Codebook.open(output, log=None)
     t0 = time.time()

@@ -15,17 +15,14 @@ Each subcommand only maps its flags onto a stage function (:mod:`codebook.pool`,
 :mod:`codebook.train`, :mod:`codebook.build`, :mod:`codebook.maintain`); ``python3 -m
 codebook.pool`` and ``python3 -m codebook.train`` are the same commands. ``--set`` values are JSON (``lr=0.001``,
 ``widths=[8,16,32]``, ``device='"cuda"'``); a value that is not JSON is taken as a string
-(``init_weights=out/w/descriptor.safetensors``).
+(``init_weights=out/w/descriptor.safetensors``). Object ids of ``build``: :mod:`codebook.inputs`.
 """
 from __future__ import annotations
 
-import re
 import sys
-from pathlib import Path
 
 from gen.command import ArgumentParser, run_stage
 from gen.conf import parse_sets
-from gen.errors import ConfError
 
 from . import index as cbindex
 
@@ -35,27 +32,15 @@ STAGES = {"pool": "cut random training patches from RGB-D frames", "train": "tra
           "merge": "join codebooks of one descriptor", "remove": "remove objects from a codebook"}
 
 
-def object_ids(paths: list, ids: list | None) -> dict:
-    """{obj_id: path}: ``--ids`` in order, else the number in each name (``obj_000005`` -> 5),
-    else 1, 2, ...; ConfError for counts that differ or an id given twice."""
-    if ids:
-        if len(ids) != len(paths):
-            raise ConfError(f"--ids: {len(paths)} inputs but {len(ids)} ids; give one id per input")
-    else:
-        found = [re.search(r"(\d+)", Path(p).stem) for p in paths]
-        ids = [int(f.group(1)) for f in found] if all(found) else list(range(1, len(paths) + 1))
-    if len(set(ids)) != len(ids):
-        raise ConfError(f"object ids {ids}: an id is given twice; pass --ids with one id per input")
-    return dict(zip((int(i) for i in ids), paths))
-
-
 def _build(argv, prog):
     from codebook import build
+    from codebook.inputs import object_ids
     ap = ArgumentParser(prog=prog, description=STAGES["build"])
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--views", nargs="+", help="views folders (gen render-views), one per object")
     g.add_argument("--models", nargs="+", help="mesh files: their views are rendered first")
-    ap.add_argument("--ids", type=int, nargs="+", help="object ids (default: the number in each name)")
+    ap.add_argument("--ids", type=int, nargs="+", help="object ids, one per input (default: each views folder's "
+                    "model_info.json obj_id, or a mesh's BOP file name obj_NNNNNN.ply)")
     ap.add_argument("--out", required=True, help="codebook folder")
     ap.add_argument("--descriptor", help="weights file (default: the shipped CAE-128)")
     ap.add_argument("--step", type=int, help=f"pixels between patch centres (default {build.DEFAULTS['step']})")
@@ -76,7 +61,7 @@ def _build(argv, prog):
     if a.index:
         conf.setdefault("index", {})["type"] = a.index
     conf["inputs"] = "models" if a.models else "views"
-    inputs = object_ids(a.models or a.views, a.ids)
+    inputs = object_ids(a.models or a.views, a.ids, conf["inputs"])
     build.main(conf, inputs, a.out, overwrite=a.overwrite, replace=a.replace, descriptor=a.descriptor)
 
 

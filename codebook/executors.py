@@ -48,7 +48,7 @@ def run_task(task: dict) -> dict:
             render_s = time.time() - t0
         out = cut_object(views, model, task["step"], task["metric_size_mm"], task["feature_dtype"])
     out["obj_id"] = int(task["obj_id"])
-    out["views"] = str(task.get("views") or task.get("views_out") or "")
+    out["views"] = str(task.get("views") or task.get("views_record") or task.get("views_out") or "")
     out["seconds"]["render"] = round(render_s, 3)
     out["seconds"]["total"] = round(time.time() - t0, 3)
     out["worker"] = f"{os.uname().nodename}:{os.getpid()}"
@@ -66,7 +66,8 @@ def render_model(task: dict, tmp: Path) -> Path:
     else:
         src = Path(m["path"])
     out = Path(task.get("views_out") or tmp / "views")
-    gviews.main(task["render"], src, out, blender=task.get("blender"), log=open(os.devnull, "w"))
+    gviews.main(task["render"], src, out, blender=task.get("blender"), log=open(os.devnull, "w"),
+                obj_id=int(task["obj_id"]))
     return out
 
 
@@ -79,6 +80,29 @@ def check(executor: str, workers: int, threads: int) -> tuple[int, int]:
             raise ConfError(f"{name}={v!r}: expected a {'positive' if name == 'workers' else 'non-negative'} integer")
     cores = os.cpu_count() or 1
     return workers, threads or max(1, cores // workers)
+
+
+CONNECT_TIMEOUT_S = 5.0   # how long a Ray cluster's address may take to answer before the build is refused
+
+
+def check_address(address, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """Refuse, within ``timeout`` seconds, a Ray ``address`` (HOST:PORT or ray://HOST:PORT) where
+    nothing answers (Ray itself would wait for minutes); None, 'auto' and 'local' pass."""
+    import re
+    import socket
+
+    if address in (None, "auto", "local"):
+        return
+    m = re.fullmatch(r"(?:ray://)?(\[[^\]]+\]|[^:/\s]+):(\d{1,5})", str(address))
+    if not m:
+        raise ConfError(f"--address {address!r}: expected HOST:PORT or ray://HOST:PORT of a Ray cluster (or leave "
+                        f"it out for a local Ray instance)")
+    host, port = m.group(1).strip("[]"), int(m.group(2))
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise InputError(f"--address {address}: no Ray cluster answers there within {timeout:g} s ({exc}); start "
+                         f"one (ray start --head) or check the address") from None
 
 
 def run_local(tasks: list[dict], workers: int, on_result, log=None) -> None:
@@ -113,8 +137,13 @@ def run_ray(tasks: list[dict], address: str | None, threads: int, on_result, log
         raise InputError("the Ray executor needs Ray: pip install -e '.[ray]' (or pip install 'ray==2.*')") from exc
     started = not ray.is_initialized()
     if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 **({} if address else {"num_cpus": os.cpu_count() or 1}))
+        check_address(address)
+        try:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                     **({} if address else {"num_cpus": os.cpu_count() or 1}))
+        except (ConnectionError, TimeoutError, RuntimeError) as exc:
+            raise InputError(f"--address {address}: cannot join a Ray cluster there ({exc}); start one "
+                             f"(ray start --head) or check the address") from None
     try:
         remote = ray.remote(num_cpus=max(1, threads))(run_task)
         pending = [remote.remote(t) for t in tasks]

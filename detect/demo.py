@@ -59,7 +59,7 @@ def main(conf: dict | None, inputs: dict | None, output, overwrite: bool = False
     for n, (oid, m) in enumerate(sorted(models.items()), 1):
         print(f"demo: [1/4] views of object {oid} ({m.source}), {n}/{len(models)}", file=log, flush=True)
         folders[oid] = views.main(vconf, m, out / "views" / f"obj_{oid:06d}", overwrite=overwrite, blender=blender,
-                                  log=io.StringIO())
+                                  log=io.StringIO(), obj_id=int(oid))
     print("demo: [2/4] codebook", file=log, flush=True)
     cb = build.main({"threads": int(c["threads"])}, folders, out / "codebook", overwrite=overwrite, log=log)
     print("demo: [3/4] test scene", file=log, flush=True)

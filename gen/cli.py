@@ -2,7 +2,7 @@
 
     gen demo [--out out/demo]                       built-in objects -> views, check, contact sheets
     gen prepare MODEL --out DIR [--units U] [--repair]
-    gen render-views --model MODEL --out DIR [--preset P] [--level L] [--radii R ...] ...
+    gen render-views --model MODEL --out DIR [--obj-id N] [--preset P] [--level L] [--radii R ...] ...
     gen check-views DIR                             back-projection check of a views folder
     gen render-scenes --out DATASET [--models M ... --ids I ...] [--preset occlusion] [--frames N] ...
     gen semireal --scene SCENE --models DIR --out DATASET [--split train|eval|all] [--frames N] [--seed S]
@@ -51,7 +51,7 @@ def cmd_render(a):
     from . import views
     _paths(a, "model", "out")
     out = views.main(_conf(a), a.model, a.out, overwrite=a.overwrite, units=a.units, do_repair=a.repair,
-                     blender=a.blender)
+                     blender=a.blender, obj_id=a.obj_id)
     r = views.check(out)
     print(json.dumps(r, indent=1))
     if not views.passes(r):
@@ -120,6 +120,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--units", default="auto", choices=["auto", "mm", "cm", "m"])
     p.add_argument("--repair", action="store_true")
+    p.add_argument("--obj-id", type=int, help="the object's id, recorded in model_info.json for codebook build "
+                                              "(default: the number of a BOP file name obj_NNNNNN.ply)")
     _add_render_flags(p)
     p.set_defaults(func=cmd_render)
     p = sub.add_parser("render-scenes", help="render a synthetic BOP test scene")

@@ -63,7 +63,7 @@ def render_scene_gt(scene_dir, models_dir, output, blender=None, overwrite=False
         conf = presets.resolve("default", K=Kbig.tolist(), width=3 * W, height=3 * H,
                                poses=[{"R": e["R"].ravel().tolist(), "t": e["t"].tolist()} for _, _, e in items])
         d = views.main(conf, models_dir / f"obj_{oid:06d}.ply", output / f"obj_{oid:06d}", overwrite=overwrite,
-                       blender=blender, log=log)
+                       blender=blender, log=log, obj_id=int(oid))
         for k, (im, j, e) in enumerate(items):
             v = read_view(d / f"{k:06d}.exr", crop=True)
             ours = mask_bbox(v["mask"], (v["box"][0] - W, v["box"][1] - H))

@@ -6,12 +6,15 @@ reused while ``model_info.json`` records that it was made from the same file (pa
 of its content) with the same units and repair setting.
 Layout of ``output`` (one folder per object): ``model.npz`` (prepared mesh, mm),
 ``models_info.json`` entry in ``model_info.json``, ``views.json`` and
-``<id:06d>.exr`` (see :mod:`gen.formats.viewfile`).
+``<id:06d>.exr`` (see :mod:`gen.formats.viewfile`). ``model_info.json`` also records the object id
+(``"obj_id"``, a positive integer, and ``"obj_id_from"``: ``--obj-id`` or the BOP file name
+``obj_NNNNNN.ply``) that ``codebook build`` reads (:func:`object_id`).
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -19,7 +22,7 @@ import numpy as np
 
 from .launcher import run_script
 from .conventions import backproject
-from .errors import ModelError, OutputError, RenderError
+from .errors import ConfError, ModelError, OutputError, RenderError
 from .formats.fileio import atomic_write_bytes, ensure_writable_dir, sha256_file
 from .formats.lock import output_lock
 from .models import Model, load_model, model_info, repair, save_prepared
@@ -87,53 +90,97 @@ def _views_readable(output: Path, index: dict) -> bool:
     return all(verify_view(output / v["file"], v["id"], size) is None for v in index["views"])
 
 
+BOP_NAME = re.compile(r"obj_(\d{6})\.ply")
+
+
+def object_id(model, obj_id=None) -> tuple[int, str] | None:
+    """(id, where it came from) of the object a views folder shows: ``obj_id`` (a positive
+    integer, ConfError otherwise) or, without one, the id in a mesh file named exactly BOP's
+    ``obj_NNNNNN.ply``; None when neither gives one."""
+    if obj_id is not None:
+        if isinstance(obj_id, bool) or not isinstance(obj_id, int) or obj_id < 1:
+            raise ConfError(f"--obj-id {obj_id!r}: expected a positive integer (the object's id)")
+        return int(obj_id), "--obj-id"
+    m = None if isinstance(model, Model) else BOP_NAME.fullmatch(Path(model).name)
+    if m and int(m.group(1)) > 0:
+        return int(m.group(1)), f"BOP file name {Path(model).name}"
+    return None
+
+
+def _record_id(output: Path, oid: tuple[int, str] | None, overwrite: bool, check_only: bool) -> None:
+    """Check (``check_only``) or write the object id into ``output/model_info.json``; another id
+    recorded there is refused unless ``overwrite``."""
+    path = output / "model_info.json"
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError):
+        info = None
+    if oid is None or not isinstance(info, dict):
+        return
+    had = info.get("obj_id")
+    if had is not None and had != oid[0] and not overwrite:
+        raise OutputError(f"{path} records object {had} ({info.get('obj_id_from')}), not {oid[0]} ({oid[1]}); "
+                          f"pass --overwrite to render the folder again as object {oid[0]}, or choose another --out")
+    if not check_only and (had != oid[0] or info.get("obj_id_from") != oid[1]):
+        atomic_write_bytes(path, json.dumps(dict(info, obj_id=oid[0], obj_id_from=oid[1]), indent=1).encode())
+
+
 def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto", do_repair: bool = False,
-         blender: str | None = None, log=None) -> Path:
+         blender: str | None = None, log=None, obj_id: int | None = None) -> Path:
     """Render the views of ``model`` (a path or a :class:`gen.models.Model`) into ``output``.
 
     Paths are resolved against the caller's working folder first. The folder is locked for the
     whole run (:mod:`gen.formats.lock`). A folder made from another model or other settings is
     refused (OutputError, FileExistsError) unless ``overwrite``. Raises RenderError (folder left
-    incomplete) when a view is empty or the back-projection check fails. Returns output (resolved).
+    incomplete) when a view is empty or the back-projection check fails. ``obj_id`` (or a BOP
+    file name, :func:`object_id`) is recorded in ``model_info.json``. Returns output (resolved).
     """
     log = sys.stderr if log is None else log
     output = Path(output).resolve()
     if not isinstance(model, Model):
         model = Path(model).resolve()
+    oid = object_id(model, obj_id)
     with output_lock(output, f"gen render-views --model {model if isinstance(model, Path) else model.source}",
                      log=log):
-        rec = source_record(model, units, do_repair)
-        index, npz = output / "views.json", output / "model.npz"
-        old = made_from(output)
-        # a broken index is named (its reader says to --overwrite) unless it is being replaced anyway
-        done = read_views_index(output) if index.exists() and not overwrite else None
-        if done is not None and not overwrite and _same_source(old, rec) and done.get("complete") \
-                and done.get("config") == json.loads(json.dumps(conf)) \
-                and (done.get("model") or {}).get("sha256") == old["prepared_sha256"] and _views_readable(output, done):
-            print(f"views: {output} is complete; skipping", file=log)
-            return output
-        has_views = index.exists() or any(output.glob("*.exr"))
-        if not _same_source(old, rec):
-            if has_views and not overwrite:
-                was = (f"{old['path']} (sha256 {old['sha256'][:12]}, units {old['units']}, repair {old['repair']})"
-                       if old else "an unrecorded or changed model.npz")
-                raise OutputError(f"{output} holds views made from {was}, not from {rec['path']} (sha256 "
-                                  f"{rec['sha256'][:12]}, units {rec['units']}, repair {rec['repair']}); pass "
-                                  f"--overwrite to replace them or choose another --out")
-            prepare(model, output, units, do_repair, log)
-        elif overwrite:
-            prepare(model, output, units, do_repair, log)
-        args = ["--model", npz, "--out", output, "--config-json", json.dumps(conf)]
-        if overwrite:
-            args.append("--overwrite")
-        run_script("gen/render_views.py", args, blender=blender, echo=log)
-        r = check(output)
-        if not passes(r):
-            p = json.loads(index.read_text())
-            atomic_write_bytes(index, json.dumps(dict(p, complete=False, check=r), indent=1).encode())
-            raise RenderError(f"{output} fails its back-projection check ({describe(r)}); the folder is "
-                              f"marked incomplete: check the model's units and faces, then render with --overwrite")
+        _record_id(output, oid, overwrite, check_only=True)
+        _render(conf, model, output, overwrite, units, do_repair, blender, log)
+        _record_id(output, oid, overwrite, check_only=False)
     return output
+
+
+def _render(conf: dict, model, output: Path, overwrite: bool, units: str, do_repair: bool, blender, log) -> None:
+    """The body of :func:`main`, run while holding the folder's lock."""
+    rec = source_record(model, units, do_repair)
+    index, npz = output / "views.json", output / "model.npz"
+    old = made_from(output)
+    # a broken index is named (its reader says to --overwrite) unless it is being replaced anyway
+    done = read_views_index(output) if index.exists() and not overwrite else None
+    if done is not None and not overwrite and _same_source(old, rec) and done.get("complete") \
+            and done.get("config") == json.loads(json.dumps(conf)) \
+            and (done.get("model") or {}).get("sha256") == old["prepared_sha256"] and _views_readable(output, done):
+        print(f"views: {output} is complete; skipping", file=log)
+        return
+    has_views = index.exists() or any(output.glob("*.exr"))
+    if not _same_source(old, rec):
+        if has_views and not overwrite:
+            was = (f"{old['path']} (sha256 {old['sha256'][:12]}, units {old['units']}, repair {old['repair']})"
+                   if old else "an unrecorded or changed model.npz")
+            raise OutputError(f"{output} holds views made from {was}, not from {rec['path']} (sha256 "
+                              f"{rec['sha256'][:12]}, units {rec['units']}, repair {rec['repair']}); pass "
+                              f"--overwrite to replace them or choose another --out")
+        prepare(model, output, units, do_repair, log)
+    elif overwrite:
+        prepare(model, output, units, do_repair, log)
+    args = ["--model", npz, "--out", output, "--config-json", json.dumps(conf)]
+    if overwrite:
+        args.append("--overwrite")
+    run_script("gen/render_views.py", args, blender=blender, echo=log)
+    r = check(output)
+    if not passes(r):
+        p = json.loads(index.read_text())
+        atomic_write_bytes(index, json.dumps(dict(p, complete=False, check=r), indent=1).encode())
+        raise RenderError(f"{output} fails its back-projection check ({describe(r)}); the folder is "
+                          f"marked incomplete: check the model's units and faces, then render with --overwrite")
 
 
 def passes(r: dict) -> bool:

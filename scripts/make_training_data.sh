@@ -14,5 +14,5 @@ $GEN render-scenes --out out/data/train_builtin --resume --preset occlusion --sc
 $GEN render-scenes --out out/data/test  --resume --preset occlusion --scene-id 90 --frames 8 --seed 1 --models "${M[@]}" --ids "${IDS[@]}"
 $GEN render-scenes --out out/data/test  --resume --preset lm        --scene-id 91 --frames 8 --seed 1 --models "${M[@]}" --ids "${IDS[@]}"
 for i in "${IDS[@]}"; do
-  $GEN render-views --model "$LMO/obj_$(printf %06d "$i").ply" --out "out/data/views/obj_$(printf %06d "$i")" --level 2
+  $GEN render-views --model "$LMO/obj_$(printf %06d "$i").ply" --out "out/data/views/obj_$(printf %06d "$i")" --obj-id "$i" --level 2
 done

@@ -72,7 +72,8 @@ def scene(tmp_path_factory, cv2_linemod):
         pytest.skip("no Blender backend")
     tmp = tmp_path_factory.mktemp("linemod")
     m = procedural.make("block")
-    views = gviews.main(presets.resolve("default", level=1), m, tmp / "views" / "obj_000001", log=io.StringIO())
+    views = gviews.main(presets.resolve("default", level=1), m, tmp / "views" / "obj_000001", log=io.StringIO(),
+                        obj_id=1)
     idx = read_views_index(views)
     K = np.asarray(idx["K"], np.float64)
     # a view's rotation, tilted by 9 degrees and turned 17 in plane, its centre 100 px off the axis

@@ -176,9 +176,12 @@ def scene(tmp_path):
     return d
 
 
-def synthetic_views(folder, seed: int = 0):
+def synthetic_views(folder, seed: int = 0, obj_id=None, mesh: str | None = None):
     """A complete views folder (level 0, 160x120) whose views show a 60x50 px card through the
-    look-at point, facing the camera, with random colours; xyz = R^T (P - t) exactly."""
+    look-at point, facing the camera, with random colours; xyz = R^T (P - t) exactly. With
+    ``obj_id`` and/or ``mesh`` (a tag standing for the mesh's content), a minimal
+    ``model_info.json`` records the id (as ``gen render-views --obj-id``) and the mesh's sha256
+    (``made_from``)."""
     folder.mkdir(parents=True)
     p = views_index()
     K = np.asarray(p["K"])
@@ -195,4 +198,12 @@ def synthetic_views(folder, seed: int = 0):
         rgba[..., 3] = depth > 0
         write_view(folder / v["file"], {"rgba": rgba, "z": depth, "xyz": xyz}, (0, 0), (160, 120), v["id"])
     (folder / "views.json").write_text(json.dumps(p))
+    info = {}
+    if obj_id is not None:
+        info.update(obj_id=obj_id, obj_id_from="--obj-id")
+    if mesh is not None:
+        import hashlib
+        info["made_from"] = {"path": f"{mesh}.ply", "sha256": hashlib.sha256(mesh.encode()).hexdigest()}
+    if info:
+        (folder / "model_info.json").write_text(json.dumps(info))
     return folder

@@ -20,7 +20,7 @@ from gen.errors import ConfError, FormatError, InputError, OutputError
 @pytest.fixture(scope="module")
 def two_views(tmp_path_factory):
     root = tmp_path_factory.mktemp("cbviews")
-    return {1: synthetic_views(root / "obj_000001", 1), 2: synthetic_views(root / "obj_000002", 2)}
+    return {1: synthetic_views(root / "obj_000001", 1, obj_id=1), 2: synthetic_views(root / "obj_000002", 2, obj_id=2)}
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +87,7 @@ def test_a_damaged_view_file_is_named(two_views, tmp_path, capsys, damage):
 
 
 def test_a_views_folder_without_foreground_at_this_step(tmp_path, capsys):
-    d = synthetic_views(tmp_path / "obj_000001")
+    d = synthetic_views(tmp_path / "obj_000001", obj_id=1)
     build_cli(capsys, [d], tmp_path / "cb", "--step", "500", culprits=[d, "no view has a foreground patch"])
 
 
@@ -110,8 +110,9 @@ def test_bad_flags_and_settings(two_views, tmp_path, capsys, extra, words):
     assert not (tmp_path / "cb").exists() or not list((tmp_path / "cb").glob("shards/*.safetensors")), line
 
 
-def test_the_same_id_twice(two_views, tmp_path, capsys):
-    build_cli(capsys, [two_views[1], two_views[2]], tmp_path / "cb", "--ids", "3", "3", culprits=["given twice"])
+def test_the_same_id_twice(tmp_path, capsys):
+    a, b = synthetic_views(tmp_path / "a", 1), synthetic_views(tmp_path / "b", 2)   # no recorded ids
+    build_cli(capsys, [a, b], tmp_path / "cb", "--ids", "3", "3", culprits=["given twice", a, b])
 
 
 def test_no_inputs_at_all(tmp_path, capsys):
@@ -142,12 +143,13 @@ def test_another_step_into_an_existing_codebook(codebook, two_views, capsys):
     build_cli(capsys, [two_views[1]], codebook, "--step", "4", culprits=[codebook, "step: 8 vs 4", "--overwrite"])
 
 
-def test_a_folder_being_written_is_refused(codebook, two_views):
-    """A lock held by a live process (pid 1 here) refuses the build and leaves the codebook as it was."""
-    (codebook / ".lock").write_text(json.dumps({"pid": 1, "host": __import__("socket").gethostname(),
+def test_a_folder_being_written_is_refused(codebook, tmp_path):
+    """A lock held by a live process (pid 1 here) refuses the build and leaves the codebook as it was
+    (the lock is the sibling file ``<codebook>.lock``, shared by build, merge and remove)."""
+    (codebook.parent / f"{codebook.name}.lock").write_text(json.dumps({"pid": 1, "host": __import__("socket").gethostname(),
                                                 "started": "2026-01-01T00:00:00Z", "what": "codebook build"}))
     with pytest.raises(OutputError, match=r"another writer is at work \(process 1 "):
-        build.main({"step": 8}, {3: two_views[1]}, codebook, log=io.StringIO())
+        build.main({"step": 8}, {3: synthetic_views(tmp_path / "v3", 3, obj_id=3)}, codebook, log=io.StringIO())
     assert "3" not in json.loads((codebook / "manifest.json").read_text())["objects"]
 
 
@@ -223,7 +225,8 @@ def test_merge_refusals(codebook, built, two_views, tmp_path, capsys):
     cli_error(capsys, codebook_cli.main, ["merge", str(codebook), str(built), "--out", str(tmp_path / "m")],
               "codebook merge", "objects ['1', '2'] are also in another")
     assert not (tmp_path / "m" / "manifest.json").exists()
-    other = build.main({"step": 4, "threads": 1}, {5: two_views[1]}, tmp_path / "s4", log=io.StringIO())
+    other = build.main({"step": 4, "threads": 1}, {5: synthetic_views(tmp_path / "v5", 1, obj_id=5)}, tmp_path / "s4",
+                       log=io.StringIO())
     cli_error(capsys, codebook_cli.main, ["merge", str(codebook), str(other), "--out", str(tmp_path / "m")],
               "codebook merge", "step: 8 vs 4")
     cli_error(capsys, codebook_cli.main, ["merge", str(codebook), str(other), "--out", str(codebook)],
