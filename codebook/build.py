@@ -38,6 +38,7 @@ exclude each other.
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -232,10 +233,15 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
     if tasks:
         print(f"build: {len(tasks)} objects on {c['executor']}"
               + (f" ({workers} workers x {threads} threads)" if c["executor"] == "local" else ""), file=log)
-    if c["executor"] == "ray":
-        executors.run_ray(tasks, c["address"], threads, on_result, log)
-    else:
-        executors.run_local(tasks, workers, on_result, log)
+    try:
+        if c["executor"] == "ray":
+            executors.run_ray(tasks, c["address"], threads, on_result, log)
+        else:
+            executors.run_local(tasks, workers, on_result, log)
+    except BaseException:
+        if not (staging / mf.NAME).exists():   # nothing built yet: no staging folder left behind
+            shutil.rmtree(staging, ignore_errors=True)
+        raise   # (else it is kept: the same command continues where this one stopped)
     write_index(staging, m, log)
     if timings:   # timings vary from run to run, so they live beside the manifest, not in it
         atomic_write_bytes(staging / "build_log.json", json.dumps(

@@ -7,10 +7,13 @@ result everywhere: features are bit-identical at the same torch thread count.
 * ``local``: ``workers`` processes (1 = this process), each with ``threads`` torch threads.
 * ``ray``: one Ray task per object on a local Ray instance, or on an existing cluster given
   its ``address``; a model travels in the task (its bytes), the worker renders its views in a
-  temporary folder of its own (no shared file system), and only the arrays come back.
+  temporary folder of its own (no shared file system), and only the arrays come back. An
+  address where nothing answers is refused within :data:`CONNECT_TIMEOUT_S` seconds
+  (:func:`check_address`), before anything is written.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import tempfile
@@ -94,7 +97,7 @@ def check_address(address, timeout: float = CONNECT_TIMEOUT_S) -> None:
     if address in (None, "auto", "local"):
         return
     m = re.fullmatch(r"(?:ray://)?(\[[^\]]+\]|[^:/\s]+):(\d{1,5})", str(address))
-    if not m:
+    if not m or not 0 < int(m.group(2)) < 65536:
         raise ConfError(f"--address {address!r}: expected HOST:PORT or ray://HOST:PORT of a Ray cluster (or leave "
                         f"it out for a local Ray instance)")
     host, port = m.group(1).strip("[]"), int(m.group(2))
@@ -127,6 +130,19 @@ def run_local(tasks: list[dict], workers: int, on_result, log=None) -> None:
             raise
 
 
+@contextlib.contextmanager
+def _fd2_to(fh):
+    """Send file descriptor 2 (what C++ libraries print) to open file ``fh`` for the block."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    os.dup2(fh.fileno(), 2)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def run_ray(tasks: list[dict], address: str | None, threads: int, on_result, log=None) -> None:
     """Run ``tasks`` as Ray tasks (a local instance without ``address``); models and weights
     travel inside the tasks, so workers need no shared file system."""
@@ -138,11 +154,17 @@ def run_ray(tasks: list[dict], address: str | None, threads: int, on_result, log
     started = not ray.is_initialized()
     if started:
         check_address(address)
-        try:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                     **({} if address else {"num_cpus": os.cpu_count() or 1}))
-        except (ConnectionError, TimeoutError, RuntimeError) as exc:
-            raise InputError(f"--address {address}: cannot join a Ray cluster there ({exc}); start one "
+        import logging
+        with tempfile.TemporaryFile() as noise, _fd2_to(noise):   # Ray's C++ retries print a line a second
+            try:
+                ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
+                         **({} if address else {"num_cpus": os.cpu_count() or 1}))
+            except (ConnectionError, TimeoutError, RuntimeError) as exc:
+                failed = exc
+            else:
+                failed = None
+        if failed is not None:
+            raise InputError(f"--address {address}: cannot join a Ray cluster there ({failed}); start one "
                              f"(ray start --head) or check the address") from None
     try:
         remote = ray.remote(num_cpus=max(1, threads))(run_task)

@@ -129,6 +129,13 @@ def check_meshes(meshes: dict, paths: dict, known: dict | None = None) -> None:
     """Refuse one mesh under two ids. meshes: {obj_id: sha256 or None} of the new inputs; paths:
     {obj_id: path}; known: {obj_id: (sha256 or None, where)} of objects already in the codebook
     that stay there."""
+    where_from: dict[Path, int] = {}
+    for oid in sorted(meshes):
+        p = Path(paths[oid]).resolve()
+        if p in where_from:
+            raise InputError(f"{paths[oid]} is given twice, as objects {where_from[p]} and {oid}; one input is "
+                             f"one object: drop one of them")
+        where_from[p] = oid
     seen: dict[str, tuple[int, str]] = {}
     for oid, (sha, where) in sorted((known or {}).items()):
         if sha:

@@ -18,7 +18,7 @@ from . import index as cbindex
 from . import manifest as mf
 from .build import ENTRY_KEYS, write_index
 from .shard import read_shard
-from .staging import carry, existing, open_staging, recover, swap
+from .staging import aside_path, carry, existing, open_staging, recover, swap
 
 
 def verify(folder) -> list[str]:
@@ -141,7 +141,8 @@ def remove(folder, objects: list[int], log=None) -> Path:
         if o in seen:
             raise InputError(f"--objects: object {o} given twice; give each object once")
         seen.add(o)
-    mf.read(folder)   # a folder that is no codebook is named before a lock is made beside it
+    if not aside_path(folder).is_dir():   # (a swap a kill left half done is recovered under the lock)
+        mf.read(folder)   # a folder that is no codebook is named before a lock is made beside it
     with output_lock(folder, "codebook remove", is_file=True, log=log):
         recover(folder, log)
         return _remove(folder, [int(o) for o in objects], log)

@@ -33,7 +33,7 @@ def views(tmp_path_factory):
         pytest.skip("no Blender backend")
     root = tmp_path_factory.mktemp("views")
     conf = presets.resolve("default", **SMALL)
-    return {i + 1: gviews.main(conf, procedural.make(n), root / f"obj_{i + 1:06d}", log=io.StringIO())
+    return {i + 1: gviews.main(conf, procedural.make(n), root / f"obj_{i + 1:06d}", log=io.StringIO(), obj_id=i + 1)
             for i, n in enumerate(procedural.BUILTIN)}
 
 
@@ -135,10 +135,18 @@ def test_adding_objects_leaves_the_others_and_replace_is_needed_for_other_views(
     log = io.StringIO()
     build.main({"step": 4, "threads": 1}, {1: views[1]}, out, log=log)   # the same views again: skipped
     assert "already in" in log.getvalue()
-    with pytest.raises(OutputError, match="object 1 is already in .* pass --replace"):
+    import shutil
+    other = tmp_path / "other"   # object 3's views, their recorded id taken away, to be built as object 1
+    shutil.copytree(views[3], other)
+    info = json.loads((other / "model_info.json").read_text())
+    del info["obj_id"]
+    (other / "model_info.json").write_text(json.dumps(info))
+    with pytest.raises(InputError, match="records object 3"):
         _build({1: views[3]}, out)
-    build.main({"step": 4, "threads": 1}, {1: views[3]}, out, replace=True, log=io.StringIO())
-    assert mf.read(out)["objects"]["1"]["source"]["path"] == str(views[3].resolve())
+    with pytest.raises(OutputError, match="object 1 is already in .* pass --replace"):
+        _build({1: other}, out)
+    build.main({"step": 4, "threads": 1}, {1: other}, out, replace=True, log=io.StringIO())
+    assert mf.read(out)["objects"]["1"]["source"]["path"] == str(other.resolve())
     with pytest.raises(OutputError, match=r"another descriptor or patch settings \(step: 4 vs 8\)"):
         build.main({"step": 8}, {3: views[3]}, out, log=io.StringIO())
 
@@ -174,7 +182,7 @@ def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
     subprocess.run(args + ["--out", str(tmp_path / "whole")], check=True, env=env, capture_output=True)
     p = subprocess.Popen(args + ["--out", str(tmp_path / "killed")], env=env, stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL)
-    man = tmp_path / "killed" / "manifest.json"
+    man = tmp_path / ".killed.staging" / "manifest.json"   # built in the staging folder, swapped in at the end
     t0 = time.time()
     while time.time() - t0 < 120:
         if man.exists() and json.loads(man.read_text())["shards"]:
@@ -184,7 +192,7 @@ def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
         _build({1: views[1]}, tmp_path / "killed", step=2)
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
-    assert (tmp_path / "killed" / ".lock").exists()
+    assert (tmp_path / "killed.lock").exists() and not (tmp_path / "killed").exists()
     assert len(json.loads(man.read_text())["shards"]) < 3, "the build finished before it could be killed"
     subprocess.run(args + ["--out", str(tmp_path / "killed")], check=True, env=env, capture_output=True)
     a, b = mf.read(tmp_path / "whole"), mf.read(tmp_path / "killed")
@@ -192,7 +200,7 @@ def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
     assert a["index"]["sha256"] == b["index"]["sha256"]
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
     assert not list((tmp_path / "killed" / "shards").glob(".tmp-*"))
-    assert not (tmp_path / "killed" / ".lock").exists()
+    assert not (tmp_path / "killed.lock").exists() and not (tmp_path / ".killed.staging").exists()
 
 
 def test_bad_inputs_are_named(views, tmp_path):
