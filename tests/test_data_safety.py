@@ -430,3 +430,82 @@ def test_a_killed_process_not_yet_reaped_is_not_alive():
     finally:
         p.wait()
     assert not process_alive(p.pid)
+
+
+# --- issue 24: codebook build killed and resumed ---
+
+def _synthetic_views():
+    """conftest.synthetic_views of the bad-input suite (small card views, no Blender)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("_bad_input_conftest", REPO / "tests" / "bad_input" / "conftest.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.synthetic_views
+
+
+def _codebook_files(folder: Path) -> dict:
+    """sha256 of what a codebook is (manifest.json, every shard, index.faiss); build_log.json holds
+    timings and is left out."""
+    import hashlib
+    files = [folder / "manifest.json", folder / "index.faiss", *sorted((folder / "shards").glob("*"))]
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files if p.is_file()}
+
+
+def _beside(out: Path) -> list[str]:
+    """Staging and aside folders and locks beside codebook ``out``, temp files in it."""
+    near = [p.name for p in (out.parent / f".{out.name}.staging", out.parent / f".{out.name}.old",
+                             out.parent / f"{out.name}.lock") if p.exists()]
+    return sorted(near + [str(p) for p in out.rglob("*") if p.name.startswith(".tmp") or p.name == ".lock"])
+
+
+@pytest.mark.slow
+def test_a_codebook_build_killed_at_random_points_resumes_to_the_same_bytes(tmp_path, capsys):
+    """Ten seeded kill -9 points of ``codebook build`` extending a codebook of object 1 by objects 2
+    and 3 (several shards each), timed over the build's working span (from the moment its staging
+    folder appears to its exit, measured on an uninterrupted run). After each kill the codebook is
+    the old one, byte for byte, or the new one (or, killed between the swap's two renames, aside);
+    the same command run again gives manifest.json, every shard and index.faiss byte-identical to
+    the uninterrupted build, and nothing is left beside or inside it (staging, aside, lock, temp)."""
+    import random
+    import shutil
+
+    from codebook import cli as codebook_cli
+
+    synthetic_views = _synthetic_views()
+    views = {i: synthetic_views(tmp_path / "views" / f"obj_{i:06d}", i, obj_id=i, mesh=f"m{i}") for i in (1, 2, 3)}
+    flags = ["--threads", "1", "--step", "4", "--set", "shard_entries=500"]
+    assert codebook_cli.main(["build", "--views", str(views[1]), "--out", str(tmp_path / "base"), *flags]) == 0
+    base = _codebook_files(tmp_path / "base")
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+
+    def start(out: Path):
+        shutil.copytree(tmp_path / "base", out)
+        argv = ["build", "--views", str(views[2]), str(views[3]), "--out", str(out), *flags]
+        p = subprocess.Popen([sys.executable, "-m", "codebook.cli", *argv], env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+        staging = out.parent / f".{out.name}.staging"
+        while not staging.exists() and p.poll() is None:
+            time.sleep(0.002)
+        return p, argv, time.time()
+
+    p, _, t0 = start(tmp_path / "whole")
+    assert p.wait(120) == 0
+    span = time.time() - t0
+    whole = _codebook_files(tmp_path / "whole")
+    assert len([f for f in whole if f.startswith("shards/")]) >= 9 and whole != base
+    rng = random.Random(24)
+    states = []
+    for n in range(10):
+        out = tmp_path / f"killed{n}"
+        p, argv, t0 = start(out)
+        time.sleep(max(0.0, t0 + rng.uniform(0, span) - time.time()))
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        now = _codebook_files(out) if out.exists() else None
+        assert now in (base, whole) or (now is None and (out.parent / f".{out.name}.old").is_dir()), n
+        states.append("old" if now == base else "new" if now == whole else "aside")
+        assert codebook_cli.main(argv) == 0, n
+        capsys.readouterr()
+        assert _codebook_files(out) == whole, n
+        assert _beside(out) == [], n
+    assert "old" in states, states   # some kills did land while the build was at work
