@@ -147,6 +147,9 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
         from .entries import read_views
         for p in inputs.values():   # a broken or incomplete views index is refused before any work starts
             read_views(p)
+    else:   # the views' render settings, checked before anything is written
+        from gen import presets
+        presets.resolve(c["render_preset"], **c["render"])
     desc = descriptor_record(descriptor)
     cbindex.check_conf(c["index"], desc["feature_dim"])
     if c["executor"] == "ray":
@@ -206,6 +209,17 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
                   "inputs": {str(oid): src for oid, _, src in todo}, "replace": replace,
                   "base": sha256_file(output / mf.NAME) if base else None})
     staging, reused = open_staging(output, "codebook build", key)
+    try:
+        return _build_in(staging, reused, base, m, c, todo, output, desc, log)
+    except BaseException:
+        if staging.is_dir() and not (staging / mf.NAME).exists():   # nothing built yet: nothing left behind
+            shutil.rmtree(staging, ignore_errors=True)
+        raise   # (else it is kept: the same command continues where this one stopped)
+
+
+def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, todo: list, output: Path,
+              desc: dict, log) -> Path:
+    """Build the objects ``todo`` [(obj_id, path, source)] into ``staging`` and swap it in."""
     if reused and (staging / mf.NAME).is_file():
         m = mf.read(staging)
         m["config"] = c
@@ -233,15 +247,10 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
     if tasks:
         print(f"build: {len(tasks)} objects on {c['executor']}"
               + (f" ({workers} workers x {threads} threads)" if c["executor"] == "local" else ""), file=log)
-    try:
-        if c["executor"] == "ray":
-            executors.run_ray(tasks, c["address"], threads, on_result, log)
-        else:
-            executors.run_local(tasks, workers, on_result, log)
-    except BaseException:
-        if not (staging / mf.NAME).exists():   # nothing built yet: no staging folder left behind
-            shutil.rmtree(staging, ignore_errors=True)
-        raise   # (else it is kept: the same command continues where this one stopped)
+    if c["executor"] == "ray":
+        executors.run_ray(tasks, c["address"], threads, on_result, log)
+    else:
+        executors.run_local(tasks, workers, on_result, log)
     write_index(staging, m, log)
     if timings:   # timings vary from run to run, so they live beside the manifest, not in it
         atomic_write_bytes(staging / "build_log.json", json.dumps(
