@@ -205,7 +205,7 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
     if not todo and base is not None and index_current(output, m):
         print(f"build: {output} is up to date ({len(m['objects'])} objects)", file=log)
         return output
-    key = mf_key({"descriptor": desc, "config": {k: v for k, v in c.items() if k not in RUNTIME_KEYS},
+    key = staging_key({"descriptor": desc, "config": {k: v for k, v in c.items() if k not in RUNTIME_KEYS},
                   "inputs": {str(oid): src for oid, _, src in todo}, "replace": replace,
                   "base": sha256_file(output / mf.NAME) if base else None})
     staging, reused = open_staging(output, "codebook build", key)
@@ -264,7 +264,7 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
     return output
 
 
-def mf_key(rec: dict) -> str:
+def staging_key(rec: dict) -> str:
     """A digest of a JSON-able record (the staging key of a build)."""
     import hashlib
     return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()
