@@ -224,7 +224,8 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
         m = mf.read(staging)
         m["config"] = c
     elif base is not None:
-        carry(output, staging, [s["file"] for s in base["shards"]], base.get("index"))
+        carry(output, staging, [s["file"] for s in base["shards"]], base.get("index"),
+              skip_views=tuple(f"obj_{oid:06d}" for oid, _, _ in todo))   # --replace renders those afresh
     tasks = [_task(oid, path, src, c, output, staging, desc) for oid, path, src in todo
              if (m["objects"].get(str(oid)) or {}).get("source") != src]
     workers, threads = executors.check(c["executor"], c["workers"], c["threads"])

@@ -149,9 +149,11 @@ def _link(src: Path, dst: Path) -> None:
             shutil.copyfile(src, tmp)
 
 
-def carry(source: Path, staging: Path, shards: list[str], index: dict | None = None, views: bool = True) -> None:
+def carry(source: Path, staging: Path, shards: list[str], index: dict | None = None, views: bool = True,
+          skip_views: tuple = ()) -> None:
     """Link the unchanged parts of codebook ``source`` into ``staging``: the shard files named, the
-    index file of record ``index``, and (views) its ``views/`` tree (views rendered from meshes)."""
+    index file of record ``index``, and (views) its ``views/`` tree (views rendered from meshes)
+    but for the object folders named in ``skip_views`` (objects rendered again)."""
     for f in shards:
         _link(source / "shards" / f, staging / "shards" / f)
     if index and (source / index["file"]).is_file():
@@ -159,6 +161,8 @@ def carry(source: Path, staging: Path, shards: list[str], index: dict | None = N
     if views and (source / "views").is_dir():
         for d, _, files in os.walk(source / "views"):
             rel = Path(d).relative_to(source)
+            if len(rel.parts) > 1 and rel.parts[1] in skip_views:
+                continue
             (staging / rel).mkdir(parents=True, exist_ok=True)
             for f in files:
                 if f != ".lock" and not f.startswith(".tmp"):
