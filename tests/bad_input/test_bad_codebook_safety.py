@@ -18,6 +18,7 @@ import socket
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import assert_nothing_trusted, cli_error, synthetic_views, write
 
@@ -551,3 +552,27 @@ def test_ray_with_an_unreachable_address_fails_quickly(vroot, tmp_path, capsys, 
     assert time.time() - t0 < 45
     assert not (tmp_path / "cb").exists() and beside(tmp_path / "cb") == []
 
+
+
+@pytest.mark.blender
+def test_render_views_records_the_object_id_that_build_reads(tmp_path, capsys):
+    """gen render-views --obj-id N (or a BOP file name) writes the id into model_info.json, and
+    codebook build takes it from there, whatever the folder is called."""
+    from conftest import ascii_ply
+    small = ["--level", "0", "--width", "160", "--height", "120", "--K", "200", "200", "79.5", "59.5",
+             "--radii", "400"]
+    m = write(tmp_path / "tetra.ply", ascii_ply())
+    assert gen_cli.main(["render-views", "--model", str(m), "--out", str(tmp_path / "v2_views"), "--obj-id", "7",
+                         *small]) == 0
+    bop = write(tmp_path / "obj_000004.ply", ascii_ply(verts=np.array([[0, 0, 0], [50, 0, 0], [0, 70, 0], [0, 0, 40]],
+                                                                       float)))   # another mesh
+    assert gen_cli.main(["render-views", "--model", str(bop), "--out", str(tmp_path / "lvl0_b"), *small]) == 0
+    capsys.readouterr()
+    a = json.loads((tmp_path / "v2_views" / "model_info.json").read_text())
+    b = json.loads((tmp_path / "lvl0_b" / "model_info.json").read_text())
+    assert (a["obj_id"], a["obj_id_from"]) == (7, "--obj-id")
+    assert (b["obj_id"], b["obj_id_from"]) == (4, "BOP file name obj_000004.ply")
+    assert codebook_cli.main(["build", "--views", str(tmp_path / "v2_views"), str(tmp_path / "lvl0_b"), "--out",
+                              str(tmp_path / "cb"), "--threads", "1"]) == 0
+    assert Codebook.open(tmp_path / "cb", log=None).objects == [4, 7]
+    capsys.readouterr()
