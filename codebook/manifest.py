@@ -50,12 +50,14 @@ def empty(descriptor: dict, config: dict) -> dict:
 
 
 def object_record(source: dict, views, centre, diameter: float, views_used: int, entries: int,
-                  shards: list[str]) -> dict:
+                  shards: list[str], hashed=None) -> dict:
     """The manifest record of one built object (the one place it is made). source: {kind, path,
     sha256} of what it was built from; views: the views folder its entries were cut from ('' or
     None: none kept); centre (3,) mm; diameter mm; shards: its shard file names. Records the sha256
-    of the folder's ``views.json`` and ``model.npz`` (None where absent) as they are now."""
-    views_sha, model_sha = views_checksums(views)
+    of the folder's ``views.json`` and ``model.npz`` (None where absent) as they are now, read from
+    ``hashed`` when the files are elsewhere while the record is made (views a build renders into its
+    staging folder, recorded where they will be after the swap)."""
+    views_sha, model_sha = views_checksums(views if hashed is None else hashed)
     return {"source": dict(source), "views": str(views or ""), "views_sha256": views_sha, "model_sha256": model_sha,
             "centre": [float(x) for x in centre], "diameter": float(diameter), "views_used": int(views_used),
             "entries": int(entries), "shards": list(shards)}
