@@ -227,7 +227,8 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
         carry(output, staging, [s["file"] for s in base["shards"]], base.get("index"),
               skip_views=tuple(f"obj_{oid:06d}" for oid, _, _ in todo))   # --replace renders those afresh
     tasks = [_task(oid, path, src, c, output, staging, desc) for oid, path, src in todo
-             if (m["objects"].get(str(oid)) or {}).get("source") != src]
+             if not _built(m["objects"].get(str(oid)), src, path if c["inputs"] == "views"
+                           else staging / "views" / f"obj_{oid:06d}")]
     workers, threads = executors.check(c["executor"], c["workers"], c["threads"])
     t0 = time.time()
     done = [0]
@@ -263,6 +264,15 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
           f"{bytes_per_entry(desc['feature_dim'], c['feature_dtype'])} bytes/entry, index "
           f"{c['index']['type']}; {time.time() - t0:.1f} s", file=log)
     return output
+
+
+def _built(rec: dict | None, src: dict, views) -> bool:
+    """Whether object record ``rec`` (of the staging manifest) was built from ``src`` and the views
+    folder ``views`` as it is now (its views.json and model.npz): a resumed build skips it. An
+    object carried from the old codebook that ``--replace`` rebuilds from the same source but a
+    changed mesh is not built."""
+    return rec is not None and rec.get("source") == src and \
+        mf.views_checksums(views) == (rec.get("views_sha256"), rec.get("model_sha256"))
 
 
 def staging_key(rec: dict) -> str:

@@ -176,12 +176,23 @@ def scene(tmp_path):
     return d
 
 
+def box_model(folder, size=(60.0, 50.0, 20.0)):
+    """Write ``folder/model.npz``: a box of ``size`` (mm) centred at the origin, as the renderer's
+    prepared model (the mesh the detector verifies with)."""
+    import trimesh
+
+    from gen.models import Model, save_prepared
+    box = trimesh.creation.box(size)
+    save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), Path(folder) / "model.npz")
+
+
 def synthetic_views(folder, seed: int = 0, obj_id=None, mesh: str | None = None):
     """A complete views folder (level 0, 160x120) whose views show a 60x50 px card through the
     look-at point, facing the camera, with random colours; xyz = R^T (P - t) exactly. With
     ``obj_id`` and/or ``mesh`` (a tag standing for the mesh's content), a minimal
     ``model_info.json`` records the id (as ``gen render-views --obj-id``) and the mesh's sha256
-    (``made_from``)."""
+    (``made_from``); with ``mesh``, ``model.npz`` is a box (:func:`box_model`) of a height that the
+    tag decides."""
     folder.mkdir(parents=True)
     p = views_index()
     K = np.asarray(p["K"])
@@ -201,9 +212,11 @@ def synthetic_views(folder, seed: int = 0, obj_id=None, mesh: str | None = None)
     info = {}
     if obj_id is not None:
         info.update(obj_id=obj_id, obj_id_from="--obj-id")
-    if mesh is not None:
+    if mesh is not None:   # a box mesh (model.npz) whose height depends on the tag: one tag, one mesh
         import hashlib
-        info["made_from"] = {"path": f"{mesh}.ply", "sha256": hashlib.sha256(mesh.encode()).hexdigest()}
+        sha = hashlib.sha256(mesh.encode()).hexdigest()
+        info["made_from"] = {"path": f"{mesh}.ply", "sha256": sha}
+        box_model(folder, (60.0, 50.0, 21.0 + int(sha[:6], 16) % 4000 / 100))
     if info:
         (folder / "model_info.json").write_text(json.dumps(info))
     return folder

@@ -21,15 +21,8 @@ from gen.errors import ConfError, FormatError, InputError, OutputError
 def two_views(tmp_path_factory):
     """Two synthetic views folders, each with a box mesh as its model.npz (the mesh the detector
     verifies with; a codebook whose objects have none is not sound)."""
-    import trimesh
-
-    from gen.models import Model, save_prepared
     root = tmp_path_factory.mktemp("cbviews")
-    views = {1: synthetic_views(root / "obj_000001", 1, obj_id=1), 2: synthetic_views(root / "obj_000002", 2, obj_id=2)}
-    for oid, v in views.items():   # two meshes: one mesh under two ids is refused
-        box = trimesh.creation.box((60.0, 50.0, 20.0 + oid))
-        save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), v / "model.npz")
-    return views
+    return {oid: synthetic_views(root / f"obj_{oid:06d}", oid, obj_id=oid, mesh=f"m{oid}") for oid in (1, 2)}
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import cli_error, synthetic_views
+from conftest import box_model, cli_error, synthetic_views
 
 from codebook import build
 from codebook import cli as codebook_cli
@@ -28,20 +28,12 @@ from codebook.shard import read_shard, shard_bytes
 from gen.errors import FormatError, InputError
 
 
-def box_model(folder, size=(60.0, 50.0, 20.0)):
-    import trimesh
-
-    from gen.models import Model, save_prepared
-    box = trimesh.creation.box(size)
-    save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), folder / "model.npz")
-
-
 @pytest.fixture(scope="module")
 def two_views(tmp_path_factory):
     root = tmp_path_factory.mktemp("chainviews")
     views = {1: synthetic_views(root / "obj_000001", 1), 2: synthetic_views(root / "obj_000002", 2)}
-    for v in views.values():
-        box_model(v)
+    for oid, v in views.items():   # two meshes (one mesh under two ids is refused); object 1's is 60 x 50 x 20 mm
+        box_model(v, (60.0, 50.0, 20.0 + 2 * (oid - 1)))
     return views
 
 

@@ -23,8 +23,8 @@ import pytest
 from conftest import assert_nothing_trusted, cli_error, synthetic_views, write
 
 from codebook import build, maintain
-from codebook import cli as codebook_cli
 from codebook import manifest as mf
+from codebook import cli as codebook_cli
 from codebook.search import Codebook
 from gen import cli as gen_cli
 from gen import views as gviews
@@ -358,11 +358,14 @@ def test_remove_never_deletes_another_objects_shard(cb, capsys, tamper):
     else:
         m["shards"].append(dict(next(s for s in m["shards"] if s["file"] == two), file="obj_000001-x.safetensors",
                                 obj_id=1))
+        m["shards"].sort(key=lambda s: (s["obj_id"], s["file"]))   # in the order a manifest keeps them
+    m["digest"] = mf.digest(m)   # a consistent digest: the records themselves must be refused
     (cb / "manifest.json").write_text(json.dumps(m))
     before = snapshot(cb)
     line = cli_error(capsys, codebook_cli.main, ["remove", cb, "--objects", "1"], "codebook remove",
-                     cb / "manifest.json", "nothing removed")
+                     cb / "manifest.json")
     assert (two in line) or ("obj_000001-x" in line)
+    assert "rebuild the codebook" in line
     assert snapshot(cb) == before and beside(cb) == []
 
 
@@ -396,6 +399,7 @@ def test_merge_with_a_bad_source_writes_nothing(cb, third, tmp_path, capsys, dam
         shard.write_bytes(data)
         m = json.loads((third / "manifest.json").read_text())
         m["shards"][0].update(sha256=hashlib.sha256(data).hexdigest(), bytes=len(data))
+        m["digest"] = mf.digest(m)
         (third / "manifest.json").write_text(json.dumps(m))
     else:
         (third / "manifest.json").unlink()

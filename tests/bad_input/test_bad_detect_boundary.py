@@ -176,8 +176,14 @@ def test_detect_run_refuses_an_impossible_setting_before_any_frame(cb, scene, tm
 def test_a_detector_on_an_emptied_codebook_names_the_folder(tmp_path, scene, capsys):
     from codebook.cli import main as codebook_cli
     from detect.pipeline import Detector
+    from codebook import manifest as mf
     folder = _build(tmp_path / "e", (1,))
-    assert codebook_cli(["remove", str(folder), "--objects", "1"]) == 0
+    # 'codebook remove' refuses to remove the last object; a codebook emptied otherwise (its manifest
+    # rewritten without objects, as an older remove left it) is what the detector must refuse
+    assert codebook_cli(["remove", str(folder), "--objects", "1"]) == 2
+    m = mf.read(folder)
+    m.update(objects={}, shards=[], index=None)
+    mf.write(folder, m)
     capsys.readouterr()
     with pytest.raises(InputError) as e:
         Detector(folder)
