@@ -62,12 +62,15 @@ def read_targets(path) -> dict:
     return out
 
 
-def load_dataset(dataset) -> dict:
+def load_dataset(dataset, run: dict | None = None) -> dict:
     """What the BOP protocol reads of a dataset: {'root', 'models_dir', 'info' (models_info),
     'scenes' {scene_id: BopScene}, 'gt' {(scene_id, im_id): [{'obj_id', 'R', 't', 'visib_fract'}]}}.
-    Meshes are read later, for the objects with targets only (:func:`load_models`)."""
+    Meshes are read later, for the objects with targets only (:func:`load_models`). The scenes: those
+    of ``run``'s split (:func:`detect.eval.dataset_scenes`; two scenes of one id are refused)."""
     from gen.formats import bop
-    from gen.formats.bopscene import BopScene, find_scenes
+    from gen.formats.bopscene import BopScene
+
+    from .eval import dataset_scenes
 
     dataset = Path(dataset).resolve()
     root = next((p for p in [dataset, *dataset.parents] if (p / "models" / "models_info.json").is_file()
@@ -77,8 +80,8 @@ def load_dataset(dataset) -> dict:
                          f"the BOP protocol needs each object's diameter and symmetries from it, and its meshes")
     mdir = root / ("models_eval" if (root / "models_eval" / "models_info.json").is_file() else "models")
     gt, scenes = {}, {}
-    for s in find_scenes(dataset):
-        sc = scenes[int(s.name)] = BopScene(s)
+    for sid, s in sorted(dataset_scenes(dataset, run).items()):
+        sc = scenes[sid] = BopScene(s)
         gi_path = s / "scene_gt_info.json"
         if sc.gt and not gi_path.is_file():
             raise InputError(f"{gi_path}: missing; the BOP protocol needs each instance's visib_fract "
@@ -89,7 +92,7 @@ def load_dataset(dataset) -> dict:
             if len(vis) != len(insts) or any("visib_fract" not in v for v in vis):
                 raise FormatError(f"{gi_path}: image {im} has {len(vis)} entries with visib_fract for its "
                                   f"{len(insts)} ground-truth instances; write scene_gt_info.json again")
-            gt[(int(s.name), im)] = [{**e, "visib_fract": float(v["visib_fract"])} for e, v in zip(insts, vis)]
+            gt[(sid, im)] = [{**e, "visib_fract": float(v["visib_fract"])} for e, v in zip(insts, vis)]
     return {"root": root, "models_dir": mdir, "info": bop.read_models_info(mdir / "models_info.json"),
             "scenes": scenes, "gt": gt}
 
@@ -224,7 +227,7 @@ def _summary(tp: dict, n: int) -> dict:
 
 
 def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: float = MIN_VISIB,
-             select=None) -> dict:
+             select=None, run: dict | None = None) -> dict:
     """The BOP 2019 report of result rows (:func:`detect.eval.read_results`) on ``dataset``.
 
     targets: a ``test_targets_bop19.json`` path (only its image / object pairs, inst_count
@@ -233,7 +236,7 @@ def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: f
     run evaluated, :func:`detect.eval.evaluated_frames`), every frame without it. Returns {'protocol': 'bop', 'frames', 'targets', 'estimates', 'AR_VSD', 'AR_MSSD',
     'AR_MSPD', 'AR', 'recall': {'vsd' (taus x thresholds), 'mssd', 'mspd'}, 'per_object':
     {obj_id str: the same per object}, 'settings', 'targets_file', 'models', 'results'}."""
-    ds = load_dataset(dataset)
+    ds = load_dataset(dataset, run)
     gt = ds["gt"]
     extra = sorted({(r["scene_id"], r["im_id"]) for r in rows} - set(gt))
     if extra:
@@ -299,8 +302,10 @@ def _rows(rep: dict):
 
 def _caption(rep: dict) -> str:
     src = "targets file" if rep["targets_file"] else f"visib_fract >= {rep['settings']['min_visib']:g}"
+    miss = rep.get("missing_frames")
     return (f"BOP 2019 protocol, {rep['frames']} frames, {rep['targets']} targets ({src}), "
-            f"{rep['estimates']} estimates scored, models {Path(rep['models']).name}")
+            f"{rep['estimates']} estimates scored, models {Path(rep['models']).name}"
+            + (f", {miss} frames missing or unreadable (their targets count as missed)" if miss else ""))
 
 
 def table(rep: dict) -> str:

@@ -15,7 +15,16 @@
   thresholds, per object and overall (:mod:`detect.bop_score`, :mod:`detect.bop_metrics`).
 
 Conventions: mm; ``x_cam = R @ x_model + t``. Results rows are BOP 2019 CSV
-(``scene_id,im_id,obj_id,score,R,t,time``: R row-major, t mm).
+(``scene_id,im_id,obj_id,score,R,t,time``: R row-major, t mm; every number finite).
+
+Which frames and which ground truth: a CSV written by ``detect run`` belongs to one split of its
+run (the run's ``conf.json`` names the split and its scene folders, :mod:`detect.runfolder`); its
+ground truth is that split's scenes below ``dataset`` (a dataset root with two splits holding the
+same scene id is refused for a CSV from elsewhere: give the split folder), and the frames scored
+are the run's frame records of that split, those it could not read (missing or unreadable images)
+included: their ground truth counts as missed, and their number is the report's
+``missing_frames``. Flags are checked first: km finite in (0, 1], min_visib in [0, 1], top a
+positive integer, ``symmetric`` and every row's obj_id objects of the dataset's models_info.
 """
 from __future__ import annotations
 
@@ -24,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.errors import FormatError, InputError
+from gen.errors import ConfError, FormatError, InputError
 
 COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
@@ -64,10 +73,17 @@ def read_results(path) -> list[dict]:
                 R = np.array([float(x) for x in row["R"].split()]).reshape(3, 3)
                 t = np.array([float(x) for x in row["t"].split()])
                 rec = {"scene_id": int(row["scene_id"]), "im_id": int(row["im_id"]), "obj_id": int(row["obj_id"]),
-                       "score": float(row["score"]), "R": R, "t": t.reshape(3), "time": float(row["time"])}
-            except (ValueError, TypeError) as exc:
+                       "score": float(row["score"]), "R": R, "t": t.reshape(3), "time": float(row["time"]), "line": n}
+            except (ValueError, TypeError, AttributeError) as exc:
                 raise FormatError(f"{path}: line {n}: not a BOP result row ({exc}); R is 9 numbers and t 3, "
                                   f"separated by spaces") from None
+            for col in ("R", "t", "score", "time"):
+                if not np.all(np.isfinite(rec[col])):
+                    raise FormatError(f"{path}: line {n}: column {col}: {row[col]!r} is not finite (NaN or inf); "
+                                      f"every number of a result row must be finite")
+            for col in ("scene_id", "im_id"):
+                if rec[col] < 0:
+                    raise FormatError(f"{path}: line {n}: column {col}: {rec[col]} is negative; ids are >= 0")
             if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
                 raise FormatError(f"{path}: line {n}: R is not a rotation (R R^T != I or det < 0)")
             rows.append(rec)
@@ -87,6 +103,75 @@ def write_results(path, rows: list[dict]) -> Path:
     return Path(path)
 
 
+def check_flags(km: float, min_visib: float, top) -> None:
+    """ConfError naming the flag unless km is finite in (0, 1], min_visib in [0, 1] and top None or
+    a positive integer."""
+    import math
+    if isinstance(km, bool) or not isinstance(km, (int, float)) or not math.isfinite(km) or not 0 < km <= 1:
+        raise ConfError(f"--km {km}: expected a finite share of the object's diameter in (0, 1] (0.1 in the "
+                        f"LineMOD protocol, 0.15 in the paper's)")
+    if isinstance(min_visib, bool) or not isinstance(min_visib, (int, float)) or not 0 <= min_visib <= 1:
+        raise ConfError(f"--min-visib {min_visib}: expected a visible fraction in [0, 1] (default 0.1)")
+    if top is not None and (isinstance(top, bool) or not isinstance(top, int) or top < 1):
+        raise ConfError(f"--top {top}: expected a positive number of detections per frame (the paper's 5)")
+
+
+def check_objects(rows: list[dict], symmetric, objects: set, results, models) -> None:
+    """InputError naming the id (and the results line) of a ``symmetric`` id or a row's obj_id that
+    is not an object of the dataset (``objects``: the ids of its models_info ``models``)."""
+    for o in symmetric or ():
+        if o not in objects:
+            raise InputError(f"--symmetric {o}: not an object of the dataset ({models} lists {sorted(objects)})")
+    for r in rows:
+        if r["obj_id"] not in objects:
+            raise InputError(f"{results}: line {r.get('line', '?')}: obj_id {r['obj_id']} is not an object of the "
+                             f"dataset ({models} lists {sorted(objects)}); evaluate against the dataset the results "
+                             f"came from")
+
+
+def run_of(results) -> dict | None:
+    """The detection run a results CSV belongs to: {'split', 'scenes' [folders], 'frames'
+    {(scene_id, im_id): status}} from the run's ``conf.json`` and frame records beside the CSV
+    (:mod:`detect.runfolder`; FormatError naming a corrupt frame record); None for a CSV that no
+    run record names."""
+    from .runfolder import read_frame_record, read_run_record
+
+    folder, name = Path(results).resolve().parent, Path(results).name
+    rec = read_run_record(folder)
+    splits = rec.get("splits") if rec is not None else None
+    if not isinstance(splits, dict):
+        return None
+    split = next((k for k, v in splits.items() if isinstance(v, dict) and v.get("results") == name), None)
+    if split is None:
+        return None
+    scenes = splits[split].get("scenes")
+    fdir = folder / "frames" / split
+    frames = {}
+    for f in sorted(fdir.glob("*_*.json")) if fdir.is_dir() else ():
+        fr = read_frame_record(f)
+        if fr["split"] != split:
+            raise FormatError(f"{f}: a frame record of split {fr['split']!r} among those of split {split!r}; run "
+                              f"the detection again")
+        frames[(fr["scene_id"], fr["im_id"])] = fr["status"]
+    return {"split": split, "scenes": [str(x) for x in scenes] if isinstance(scenes, list) else [], "frames": frames}
+
+
+def dataset_scenes(dataset, run: dict | None = None) -> dict:
+    """{scene_id: folder} of the scenes of ``dataset`` that ``run``'s results are scored on (its
+    recorded scene folders, else the scenes of its split below ``dataset``), every scene without a
+    run; two scenes of one id are refused (:func:`gen.formats.bopscene.scenes_by_id`)."""
+    from gen.formats.bopscene import scenes_by_id
+
+    if run is not None:
+        rec = {str(Path(p).resolve()) for p in run["scenes"]}
+        sel = scenes_by_id(dataset, keep=lambda s: str(s.resolve()) in rec)
+        if not sel and run["split"]:
+            sel = scenes_by_id(dataset, split=run["split"])
+        if sel:
+            return sel
+    return scenes_by_id(dataset)
+
+
 def _error_fn(obj_id, symmetric):
     return adi_error if obj_id in symmetric else add_error
 
@@ -102,13 +187,22 @@ def best_per_object(rows: list[dict]) -> dict:
     return best
 
 
-def evaluated_frames(results, rows: list[dict], gt: dict) -> dict:
-    """The part of ``gt`` a run's results are scored on: the frames the run processed (its frames/
-    folder beside the CSV: a frame without detections has no row), else every frame of the scenes
-    the rows name."""
+def evaluated_frames(results, rows: list[dict], gt: dict, run: dict | None = None) -> dict:
+    """The part of ``gt`` a run's results are scored on: the frames the run processed (its frame
+    records of the CSV's split, :func:`run_of`, missing and unreadable frames included: a frame
+    without detections has no row), else (a CSV of no recorded run) the frames of the frames/
+    folder beside the CSV, else every frame of the scenes the rows name."""
+    run = run_of(results) if run is None else run
+    if run is not None:
+        return {k: v for k, v in gt.items() if k in run["frames"]}
     run_frames = Path(results).resolve().parent / "frames"
     if run_frames.is_dir():
-        frames = {tuple(int(x) for x in f.stem.split("_")) for f in run_frames.glob("*_*.json")}
+        frames = set()
+        for f in run_frames.glob("*_*.json"):
+            try:
+                frames.add(tuple(int(x) for x in f.stem.split("_")))
+            except ValueError:
+                continue
         return {k: v for k, v in gt.items() if k in frames}
     scenes = {r["scene_id"] for r in rows}
     return {k: v for k, v in gt.items() if k[0] in scenes}
@@ -184,12 +278,13 @@ def instances(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetr
     return {"per_object": per, **tot}
 
 
-def ground_truth(dataset) -> tuple[dict, dict, dict, set]:
+def ground_truth(dataset, run: dict | None = None) -> tuple[dict, dict, dict, set]:
     """(gt {(scene_id, im_id): [{'obj_id', 'R', 't', 'visib_fract'}]}, model points {obj_id: (n, 3)},
     diameters {obj_id: mm}, symmetric obj_ids from models_info's ``symmetries_*``) of a BOP dataset:
-    its scenes below ``dataset``, its models in ``<root>/models`` (root: ``dataset`` or an ancestor)."""
+    its scenes below ``dataset`` (those of ``run``'s split, :func:`dataset_scenes`), its models in
+    ``<root>/models`` (root: ``dataset`` or an ancestor)."""
     from gen.formats import bop
-    from gen.formats.bopscene import BopScene, find_scenes
+    from gen.formats.bopscene import BopScene
     from gen.formats.ply import read_ply
 
     dataset = Path(dataset).resolve()
@@ -199,13 +294,13 @@ def ground_truth(dataset) -> tuple[dict, dict, dict, set]:
                          f"models")
     info = bop.read_models_info(root / "models" / "models_info.json")
     gt: dict = {}
-    for s in find_scenes(dataset):
+    for sid, s in sorted(dataset_scenes(dataset, run).items()):
         sc = BopScene(s)
         gi_path = s / "scene_gt_info.json"
         gi = bop.read_scene_gt_info(gi_path) if gi_path.is_file() else {}
         for im, insts in sc.gt.items():
             vis = gi.get(im, [])
-            gt[(int(s.name), im)] = [{"obj_id": e["obj_id"], "R": e["R"], "t": e["t"],
+            gt[(sid, im)] = [{"obj_id": e["obj_id"], "R": e["R"], "t": e["t"],
                                       "visib_fract": vis[j]["visib_fract"] if j < len(vis) else 1.0}
                                      for j, e in enumerate(insts)]
     points, diameters, symmetric = {}, {}, set()
@@ -226,30 +321,51 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
     """Score a results CSV against the dataset's ground truth; returns (and with ``json_out`` /
     ``markdown_out`` writes) the report. symmetric: obj_ids scored with ADI (default: models_info's
     symmetries). targets: a BOP 2019 targets JSON (``protocol='bop'`` only)."""
+    check_flags(km, min_visib, top)
     rows = read_results(results)
+    run = run_of(results)
+    missing = sum(st != "detected" for st in run["frames"].values()) if run is not None else 0
+    objects, models = object_ids(dataset)
+    check_objects(rows, symmetric, objects, results, models)
     if protocol == "bop":
         from .bop_score import evaluate
-        rep = evaluate(rows, dataset, results, targets, min_visib, select=lambda gt: evaluated_frames(results, rows, gt))
-        return _write(rep, json_out, markdown_out)
+        rep = evaluate(rows, dataset, results, targets, min_visib,
+                       select=lambda gt: evaluated_frames(results, rows, gt, run), run=run)
+        return _write(dict(rep, missing_frames=missing), json_out, markdown_out)
     if targets is not None:
         raise InputError(f"targets {targets}: a BOP 2019 targets file is read by protocol 'bop' only")
-    gt, points, diameters, sym = ground_truth(dataset)
+    if protocol not in ("linemod", "instances"):
+        raise InputError(f"protocol {protocol!r}: expected 'linemod', 'instances' or 'bop'")
+    gt, points, diameters, sym = ground_truth(dataset, run)
     sym = set(symmetric) if symmetric is not None else sym
     extra = sorted({(r["scene_id"], r["im_id"]) for r in rows} - set(gt))
     if extra:
         raise InputError(f"{results}: {len(extra)} frames are not in {dataset}'s ground truth (first: scene "
                          f"{extra[0][0]} image {extra[0][1]}); evaluate against the dataset the results came from")
-    gt = evaluated_frames(results, rows, gt)
+    gt = evaluated_frames(results, rows, gt, run)
     if protocol == "linemod":
         rep = linemod(rows, gt, points, diameters, sym, km)
-    elif protocol == "instances":
-        rep = instances(rows, gt, points, diameters, sym, km, min_visib, top)
     else:
-        raise InputError(f"protocol {protocol!r}: expected 'linemod', 'instances' or 'bop'")
+        rep = instances(rows, gt, points, diameters, sym, km, min_visib, top)
     rep = {"protocol": protocol, "km": km, "min_visib": min_visib, "symmetric": sorted(sym), "frames": len(gt),
+           "missing_frames": missing, "split": run["split"] if run is not None else None,
            "results": str(Path(results).resolve()), **rep}
     rep["per_object"] = {str(k): v for k, v in sorted(rep["per_object"].items())}
     return _write(rep, json_out, markdown_out)
+
+
+def object_ids(dataset) -> tuple[set, Path]:
+    """(the object ids of the dataset's models_info.json, that file): ``models_eval`` or ``models`` at
+    or above ``dataset``; InputError where there is none."""
+    from gen.formats import bop
+
+    dataset = Path(dataset).resolve()
+    for p in [dataset, *dataset.parents]:
+        for m in ("models", "models_eval"):
+            if (p / m / "models_info.json").is_file():
+                return set(bop.read_models_info(p / m / "models_info.json")), p / m / "models_info.json"
+    raise InputError(f"{dataset}: no models/models_info.json (or models_eval/models_info.json) at or above it; "
+                     f"evaluation needs each object's diameter and symmetries from it, and its meshes")
 
 
 def _write(rep: dict, json_out, markdown_out) -> dict:
@@ -281,7 +397,9 @@ def table(rep: dict) -> str:
         from .bop_score import table as bop_table
         return bop_table(rep)
     lines = [f"{rep['protocol']} protocol, {rep['frames']} frames, km = {rep['km']}"
-             + (f", ADI for {rep['symmetric']}" if rep["symmetric"] else "")]
+             + (f", ADI for {rep['symmetric']}" if rep["symmetric"] else "")
+             + (f", {rep['missing_frames']} frames missing or unreadable (their ground truth counts as missed)"
+                if rep.get("missing_frames") else "")]
     if rep["protocol"] == "linemod":
         lines.append(f"{'obj':>5s} {'targets':>8s} {'correct':>8s} {'rate':>7s}")
         for k, p in rep["per_object"].items():

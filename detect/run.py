@@ -5,20 +5,41 @@ inputs: {'dataset': BOP root or split folder (scene folders below it), 'codebook
 'objects': [ids] or None, 'protocol': 'all' (look for every object) or 'linemod' (look only for
 the frame's annotated objects, the LineMOD protocol)}.
 
-Writes, in ``output``: ``conf.json`` (the resolved configuration and inputs), one
-``frames/<scene>_<image>.json`` per frame (every hypothesis with its support, verification
-scores and pose, the detections, per-stage timings), ``results.csv`` (BOP 2019: one row per
-detection, ``time`` the frame's seconds) rebuilt from the frame files at the end, and with
-``pictures`` the frame's pictures (:mod:`detect.pictures`). A frame already on disk is skipped,
-so a stopped run resumes, while ``conf.json`` is the same: it also records a sha256 of each
-scene's ``scene_camera.json`` and ``scene_gt.json`` and of the codebook's ``manifest.json``
-(:func:`fingerprints`), so a dataset or codebook made again in the same folder is not mistaken for
-the one detected before; a frame that cannot be read is reported and skipped. :func:`linemod`
-writes the same for the LINEMOD baseline (:mod:`detect.linemod`), :func:`run_frames` for both.
+A frame is (split, scene_id, im_id): split is the folder above the scene folder relative to the
+dataset (``'test'``; ``''`` for a split or scene folder given directly), so two splits holding the
+same scene id are two sets of frames. Writes, in ``output`` (layout: :mod:`detect.runfolder`):
+``conf.json`` (the resolved configuration and inputs, the fingerprints, the splits), one frame
+record per frame (every hypothesis with its support, verification scores and pose, the
+detections, per-stage timings; or status 'missing' / 'unreadable' and the reason), per split a
+BOP 2019 ``results.csv`` (``results_<split>.csv`` for several splits; ``time`` the frame's seconds)
+rebuilt from the frame records at the end, and with ``pictures`` the frame's pictures.
+
+Order: validate, then write, then swap. Every input is checked before the output is touched
+(the dataset's frames, the codebook, the Detector, the conf, the first readable frame's
+plausibility, ``Detector.check_frame``): a problem that would affect every frame is one error,
+exit 2, nothing written. A frame whose rgb or depth file is missing or cannot be read is reported
+in one line, recorded (so that ``detect eval`` scores its ground truth as missed) and counted in
+the summary; when no frame could be detected the run is an error.
+
+Resume and fingerprints: a frame record is reused (the frame not detected again) only when
+``conf.json`` is the same (the conf, the inputs, and the sha256 of each scene's
+``scene_camera.json`` and ``scene_gt.json`` and of the codebook's ``manifest.json``:
+:func:`fingerprints`), the frame's objects are the same, and its rgb and depth files are those it
+was made from: the record keeps their size, mtime_ns and sha256 (hashed once, from the bytes read
+for detection); a file of another size or mtime is hashed again and the record still reused while
+its sha256 is equal. A dataset made again in place (other images, byte-identical JSON) is
+detected again; a missing frame whose file is back is detected. A corrupt frame record is
+reported and the frame detected again. A conf.json of another configuration or inputs is refused
+unless ``overwrite``: then the new run is written into ``<parent>/.<name>.staging`` and swapped in
+only when complete, so a failed or killed run leaves the old results; the same command again
+resumes it. A folder holding files but no run record is refused, with ``overwrite`` too.
+:func:`linemod` writes the same for the LINEMOD baseline (:mod:`detect.linemod`) in place,
+:func:`run_frames` for both.
 """
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -30,13 +51,16 @@ from gen.formats.fileio import atomic_write_bytes
 from gen.formats.lock import output_lock
 
 from . import pipeline
+from . import runfolder as rf
 from .eval import write_results
+from .runfolder import read_frame_record  # noqa: F401  (public: detect.run.read_frame_record)
 
 
 def frames_of(inputs: dict) -> list[tuple]:
-    """[(scene (:class:`gen.formats.bopscene.BopScene`, its JSON read once), scene_id, im_id, objects to
-    look for or None)] in order."""
-    from gen.formats.bopscene import BopScene, find_scenes
+    """[(scene (:class:`gen.formats.bopscene.BopScene`, its JSON read once), split, scene_id, im_id,
+    objects to look for or None)] in order: every frame ``scene_camera.json`` lists (its images
+    present or not), narrowed by 'scenes', 'images' and 'targets'."""
+    from gen.formats.bopscene import BopScene, find_scenes, split_of
 
     root = Path(inputs["dataset"])
     scenes = find_scenes(root)
@@ -63,8 +87,8 @@ def frames_of(inputs: dict) -> list[tuple]:
             raise InputError(f"{s}: a BOP scene folder is named by its id (e.g. 000002)") from None
         if want_s is not None and sid not in want_s:
             continue
-        sc = BopScene(s)
-        for im in sc.image_ids():
+        sc, split = BopScene(s), split_of(s, root)
+        for im in sc.frame_ids():
             if want_i is not None and im not in want_i:
                 continue
             objs = inputs.get("objects")
@@ -75,7 +99,7 @@ def frames_of(inputs: dict) -> list[tuple]:
             elif inputs.get("protocol") == "linemod":
                 gt = sorted({g["obj_id"] for g in sc.gt.get(im, [])})
                 objs = sorted(set(gt) & set(objs)) if objs else gt
-            out.append((sc, sid, im, objs))
+            out.append((sc, split, sid, im, objs))
     if not out:
         raise InputError(f"{root}: no frame matches the scenes, images or targets given")
     return out
@@ -89,9 +113,36 @@ def _jsonable(x):
     raise TypeError(type(x))
 
 
+def _where(split: str, sid: int, im: int) -> str:
+    return f"frame {split + '/' if split else ''}{sid}/{im}"
+
+
+def first_frame(det, frames: list) -> dict:
+    """{(split, scene_id, im_id): frame} of the first frame that reads, checked by
+    ``det.check_frame(rgb, depth, K)`` where the detector has it. InputError when no frame reads, or
+    when the check refuses it (a problem of the run: the same camera and depth units hold for all)."""
+    reasons = []
+    for sc, split, sid, im, _ in frames:
+        try:
+            f = sc.frame(im)
+        except (FormatError, OSError, ValueError) as exc:
+            reasons.append(f"{_where(split, sid, im)}: {exc}")
+            continue
+        check = getattr(det, "check_frame", None)
+        if check is not None:
+            try:
+                check(f["rgb"], f["depth"], f["K"])
+            except InputError as exc:
+                raise InputError(f"{sc.dir} image {im} (the first frame, checked before any is detected): {exc}") \
+                    from None
+        return {(split, sid, im): f}
+    raise InputError(f"none of the {len(frames)} frames can be read (first: {reasons[0]}); nothing detected")
+
+
 def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default", pictures: bool = True,
          log=None) -> Path:
-    """Detect in every selected frame; returns ``output/results.csv`` (module docstring)."""
+    """Detect in every selected frame; returns ``output/results.csv`` (the first split's CSV where
+    the run covers several) (module docstring)."""
     log = sys.stderr if log is None else log
     c = pipeline.resolve(preset, **(conf or {}))
     output = Path(output).resolve()
@@ -99,15 +150,40 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
     frames = frames_of(inputs)
     det = pipeline.Detector(inputs["codebook"], conf=c)
     det.codebook.check_objects(inputs.get("objects") or (), "--objects")
+    first = first_frame(det, frames)
     record = json.loads(json.dumps({"conf": c, "preset": preset, "inputs": inputs}))
-    with output_lock(output, "detect", log=log):
-        return run_frames(det, frames, record, output, overwrite, pictures, log)
+    with output_lock(output, "detect", is_file=True, log=log):
+        rf.recover(output, log)
+        kind, old = rf.classify(output)
+        target, full = output, run_record(record, frames)
+        if kind == "run" and old != full:
+            if not overwrite:
+                raise OutputError(f"{output} holds detections made with another configuration or inputs; pass "
+                                  f"--overwrite to replace them or choose another --out")
+            target = rf.staging_of(output)
+            if target.exists() and rf.read_run_record(target) != full:
+                shutil.rmtree(target)       # a staging run of another command: ours, stale
+        path = run_frames(det, frames, record, target, True, pictures, log, first)
+        if target != output:
+            rf.swap(target, output)
+            path = output / path.name
+        return path
+
+
+def run_record(record: dict, frames: list) -> dict:
+    """``record`` with the fingerprints (:func:`fingerprints`) and the splits ({split: {'results':
+    CSV name, 'scenes': [scene folders]}}): the conf.json of a run over ``frames``."""
+    names = rf.results_names(fr[1] for fr in frames)
+    splits = {s: {"results": n, "scenes": sorted({str(fr[0].dir.resolve()) for fr in frames if fr[1] == s})}
+              for s, n in names.items()}
+    return json.loads(json.dumps(dict(record, fingerprints=fingerprints(frames, record.get("inputs", {}).get("codebook")),
+                                      splits=splits)))
 
 
 def fingerprints(frames: list, codebook=None) -> dict:
     """{'scenes': {scene folder: sha256 of its scene_camera.json + scene_gt.json (when present)},
     'codebook': sha256 of ``codebook``/manifest.json or None}: what the frames' detections depend on
-    besides the configuration (the manifest lists every shard's checksum)."""
+    besides the configuration and the frames' own images (kept in their records)."""
     import hashlib
 
     from gen.formats.fileio import sha256_file
@@ -125,65 +201,122 @@ def fingerprints(frames: list, codebook=None) -> dict:
     return {"scenes": out, "codebook": sha256_file(man) if man is not None and man.is_file() else None}
 
 
-def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, pictures: bool, log) -> Path:
+def _reusable(path: Path, sc, split: str, sid: int, im: int, objs, log) -> dict | None:
+    """The frame's record when it can be reused (module docstring), else None."""
+    from gen.formats.bopscene import same_file
+
+    if not path.exists():
+        return None
+    try:
+        rec = read_frame_record(path)
+    except FormatError as exc:
+        print(f"detect: {_where(split, sid, im)}: detected again: {exc}", file=log)
+        return None
+    files = rec.get("files")
+    if (rec["split"], rec["scene_id"], rec["im_id"]) != (split, sid, im) or rec.get("objects") != objs \
+            or files is None or not all(same_file(sc.path(k, im), files[k]) for k in ("rgb", "depth")):
+        return None
+    return rec
+
+
+def _failed(sc, split, sid, im, objs, status: str, reason: str) -> dict:
+    from gen.formats.bopscene import file_fingerprint
+    return {"split": split, "scene_id": sid, "im_id": im, "objects": objs, "status": status, "reason": reason,
+            "files": {k: file_fingerprint(sc.path(k, im)) for k in ("rgb", "depth")}, "detections": []}
+
+
+def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, pictures: bool, log,
+               first: dict | None = None) -> Path:
     """The frames (:func:`frames_of`) through ``det`` (called as :class:`detect.pipeline.Detector`,
     filling ``info`` with 'timings' and 'hypotheses', and what of 'samples', 'votes', 'modes' and
-    'matches' it has, recorded as counts), under ``output``'s lock: ``conf.json`` (``record``),
-    the frame files and ``results.csv`` (module docstring)."""
-    record = dict(record, fingerprints=fingerprints(frames, record.get("inputs", {}).get("codebook")))
-    rec_path = output / "conf.json"
-    if rec_path.exists():
-        old = json.loads(rec_path.read_text())
-        if old != record:
-            if not overwrite:
-                raise OutputError(f"{output} holds detections made with another configuration or inputs; pass "
-                                  f"--overwrite to replace them or choose another --out")
-            for f in (output / "frames").glob("*.json"):
-                f.unlink()
-    atomic_write_bytes(rec_path, json.dumps(record, indent=1).encode())
-    (output / "frames").mkdir(exist_ok=True)
-    t_all, done = time.time(), 0
-    for n, (sc, sid, im, objs) in enumerate(frames, 1):
-        path = output / "frames" / f"{sid:06d}_{im:06d}.json"
-        if path.exists():
-            continue
+    'matches' it has, recorded as counts) into run folder ``output`` (the caller holds its lock):
+    ``conf.json`` (``record`` with :func:`run_record`'s additions), the frame records and the
+    results CSVs (module docstring); with ``overwrite``, a run of another record there is cleared
+    first. first: frames already read ({(split, scene_id, im_id): frame}, :func:`first_frame`).
+    Returns the first split's CSV; InputError when no frame could be detected."""
+    record = run_record(record, frames)
+    output = Path(output)
+    kind, old = rf.classify(output)
+    if kind == "run" and old != record:
+        if not overwrite:
+            raise OutputError(f"{output} holds detections made with another configuration or inputs; pass "
+                              f"--overwrite to replace them or choose another --out")
+        rf.clear_ours(output)
+    output.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(output / "conf.json", json.dumps(record, indent=1).encode())
+    first = dict(first or {})
+    t_all, done, failed, recs = time.time(), 0, [], {}
+    for n, (sc, split, sid, im, objs) in enumerate(frames, 1):
+        path = rf.frame_path(output, split, sid, im)
+        rec = _reusable(path, sc, split, sid, im, objs, log)
+        if rec is None:
+            rec = _detect(det, sc, split, sid, im, objs, output, pictures, log, first.pop((split, sid, im), None))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(path, json.dumps(rec, default=_jsonable).encode())
+            if rec["status"] == "detected":
+                done += 1
+                el = time.time() - t_all
+                print(f"detect: [{n}/{len(frames)}] scene {sid} image {im}: {len(rec['detections'])} detections "
+                      f"({', '.join(str(d['obj_id']) for d in rec['detections']) or 'none'}), "
+                      f"{1000 * rec['seconds']:.0f} ms; {el / done:.1f} s/frame", file=log, flush=True)
+        recs[(split, sid, im)] = rec
+        if rec["status"] != "detected":
+            failed.append(f"{_where(split, sid, im)} ({rec['status']})")
+    ok = len(frames) - len(failed)
+    print(f"detect: {ok} frames detected, {len(failed)} missing or unreadable"
+          + (f": {', '.join(failed[:10])}{' ...' if len(failed) > 10 else ''}" if failed else ""), file=log, flush=True)
+    if not ok:
+        raise InputError(f"{record['inputs'].get('dataset')}: none of the {len(frames)} frames could be detected "
+                         f"(first: {failed[0]}: {recs[frames[0][1:4]]['reason']}); fix the dataset and run the same "
+                         f"command again")
+    paths = []
+    for split, info in record["splits"].items():
+        rows = []
+        for _, s, sid, im, _ in frames:
+            if s == split:
+                rec = recs[(s, sid, im)]
+                rows += [{"scene_id": sid, "im_id": im, "obj_id": d["obj_id"], "score": d["score"], "R": d["R"],
+                          "t": d["t"], "time": rec["seconds"]} for d in rec["detections"]]
+        paths.append(write_results(output / info["results"], rows))
+    if len(paths) > 1:
+        print(f"detect: one results CSV per split: {', '.join(p.name for p in paths)}", file=log)
+    return paths[0]
+
+
+def _detect(det, sc, split, sid, im, objs, output, pictures, log, f=None) -> dict:
+    """The record of one frame, detected now (its pictures written, stale ones removed)."""
+    where = _where(split, sid, im)
+    pic = rf.picture_dir(output, split, sid, im)
+    if pic.exists():
+        shutil.rmtree(pic)
+    if f is None:
+        missing = [str(sc.path(k, im)) for k in ("rgb", "depth") if not sc.path(k, im).is_file()]
+        if missing:
+            print(f"detect: {where}: missing: {', '.join(missing)}", file=log)
+            return _failed(sc, split, sid, im, objs, "missing", f"{', '.join(missing)}: missing")
         try:
             f = sc.frame(im)
         except (FormatError, OSError, ValueError) as exc:
-            print(f"detect: frame {sid}/{im}: skipped, cannot be read: {exc}", file=log)
-            continue
-        info: dict = {}
-        t0 = time.perf_counter()
-        try:
-            found = det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
-        except InputError as exc:      # this frame's data, not the run's: the others go on
-            print(f"detect: frame {sid}/{im}: skipped: {exc}", file=log)
-            continue
-        secs = time.perf_counter() - t0
-        rec = {"scene_id": sid, "im_id": im, "objects": objs, "seconds": secs, "timings_ms": info["timings"],
-               **{k: int(len(info[k])) for k in ("samples", "votes", "modes", "matches") if k in info},
-               "hypotheses": info["hypotheses"],
-               "detections": [{"obj_id": d.obj_id, "score": d.score, "support": d.support, "visible": d.visible,
-                               "R": d.R, "t": d.t} for d in found]}
-        if pictures:
-            from . import pictures as pics
-            pics.frame_pictures(output / "pictures" / f"{sid:06d}_{im:06d}", f["rgb"], f["depth"], f["K"],
-                                info, found, det)
-        atomic_write_bytes(path, json.dumps(rec, default=_jsonable).encode())
-        done += 1
-        el = time.time() - t_all
-        print(f"detect: [{n}/{len(frames)}] scene {sid} image {im}: {len(found)} detections "
-              f"({', '.join(str(d.obj_id) for d in found) or 'none'}), {1000 * secs:.0f} ms; "
-              f"{el / done:.1f} s/frame", file=log, flush=True)
-    rows = []
-    for _, sid, im, _ in frames:
-        path = output / "frames" / f"{sid:06d}_{im:06d}.json"
-        if not path.exists():
-            continue
-        rec = json.loads(path.read_text())
-        rows += [{"scene_id": sid, "im_id": im, "obj_id": d["obj_id"], "score": d["score"], "R": d["R"],
-                  "t": d["t"], "time": rec["seconds"]} for d in rec["detections"]]
-    return write_results(output / "results.csv", rows)
+            print(f"detect: {where}: skipped, cannot be read: {exc}", file=log)
+            return _failed(sc, split, sid, im, objs, "unreadable", str(exc))
+    info: dict = {}
+    t0 = time.perf_counter()
+    try:
+        found = det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
+    except InputError as exc:      # this frame's data, not the run's: the others go on
+        print(f"detect: {where}: skipped: {exc}", file=log)
+        return _failed(sc, split, sid, im, objs, "unreadable", str(exc))
+    secs = time.perf_counter() - t0
+    rec = {"split": split, "scene_id": sid, "im_id": im, "status": "detected", "objects": objs,
+           "files": f.get("files"), "seconds": secs, "timings_ms": info["timings"],
+           **{k: int(len(info[k])) for k in ("samples", "votes", "modes", "matches") if k in info},
+           "hypotheses": info["hypotheses"],
+           "detections": [{"obj_id": d.obj_id, "score": d.score, "support": d.support, "visible": d.visible,
+                           "R": d.R, "t": d.t} for d in found]}
+    if pictures:
+        from . import pictures as pics
+        pics.frame_pictures(pic, f["rgb"], f["depth"], f["K"], info, found, det)
+    return rec
 
 
 def linemod(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default", log=None) -> Path:
@@ -209,9 +342,10 @@ def linemod(conf: dict, inputs: dict, output, overwrite: bool = False, preset: s
     frames = frames_of(inputs)
     record = json.loads(json.dumps({"method": "linemod", "conf": c, "train": train_conf, "preset": preset,
                                     "inputs": inputs}))
-    with output_lock(output, "detect", log=log):
+    with output_lock(output, "detect", is_file=True, log=log):
+        rf.classify(output)           # a foreign folder is refused before anything is trained into it
         det = lmod.LinemodDetector(lmod.trained(views, train_conf, model_dir, overwrite, log), c)
-        return run_frames(det, frames, record, output, overwrite, False, log)
+        return run_frames(det, frames, record, output, overwrite, False, log, first_frame(det, frames))
 
 
 def single(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default",

@@ -460,19 +460,25 @@ def test_detect_demo_runs_from_nothing_and_resumes(tmp_path):
 
 
 def test_a_dataset_made_again_in_place_is_not_taken_for_the_one_detected(tmp_path):
-    """run_frames resumes from the frame files only while the scenes' camera and ground truth (and
-    the codebook's manifest) are those it detected on: their sha256 is part of conf.json."""
+    """run_frames resumes from the frame records only while the scenes' camera and ground truth (and
+    the codebook's manifest) are those it detected on (their sha256 is part of conf.json) and the
+    frame's own images are (their size, mtime and sha256 are in the frame's record)."""
     import json
 
     from detect import run as drun
     from gen.errors import OutputError
+    from gen.formats.bopscene import file_fingerprint
 
-    class Scene:  # what run_frames reads of a BopScene: its folder and its frames
+    class Scene:  # what run_frames reads of a BopScene: its folder, its files and its frames
         def __init__(self, d):
             self.dir = d
 
+        def path(self, kind, im):
+            return self.dir / kind / f"{im:06d}.png"
+
         def frame(self, im):
-            return {"rgb": np.zeros((4, 4, 3), np.uint8), "depth": np.zeros((4, 4), np.float32), "K": np.eye(3)}
+            return {"rgb": np.zeros((4, 4, 3), np.uint8), "depth": np.zeros((4, 4), np.float32), "K": np.eye(3),
+                    "files": {k: file_fingerprint(self.path(k, im)) for k in ("rgb", "depth")}}
 
     calls = []
 
@@ -482,10 +488,12 @@ def test_a_dataset_made_again_in_place_is_not_taken_for_the_one_detected(tmp_pat
         return []
 
     d = tmp_path / "ds" / "000001"
-    d.mkdir(parents=True)
+    for k in ("rgb", "depth"):
+        (d / k).mkdir(parents=True)
+        (d / k / "000000.png").write_bytes(b"image " + k.encode())
     (d / "scene_camera.json").write_text("{}")
     (d / "scene_gt.json").write_text('{"0": []}')
-    frames = [(Scene(d), 1, 0, [1])]
+    frames = [(Scene(d), "", 1, 0, [1])]
     out = tmp_path / "out"
     out.mkdir()
     record = {"conf": {}, "inputs": {"dataset": str(d.parent), "codebook": None}}
@@ -494,8 +502,14 @@ def test_a_dataset_made_again_in_place_is_not_taken_for_the_one_detected(tmp_pat
     assert len(calls) == 1                                   # resumed: the frame is on disk
     fp = json.loads((out / "conf.json").read_text())["fingerprints"]["scenes"]
     assert list(fp) == [str(d.resolve())] and len(fp[str(d.resolve())]) == 64
+    (d / "rgb" / "000000.png").write_bytes(b"image RGB")     # another image, the JSON byte-identical
+    drun.run_frames(det, frames, record, out, False, False, io.StringIO())
+    assert len(calls) == 2                                   # detected again
+    os.utime(d / "rgb" / "000000.png", ns=(1, 1))            # touched, the same bytes: reused
+    drun.run_frames(det, frames, record, out, False, False, io.StringIO())
+    assert len(calls) == 2
     (d / "scene_gt.json").write_text('{"0": [{"obj_id": 1}]}')  # the same folder, made again
     with pytest.raises(OutputError, match="another configuration or inputs"):
         drun.run_frames(det, frames, record, out, False, False, io.StringIO())
     drun.run_frames(det, frames, record, out, True, False, io.StringIO())
-    assert len(calls) == 2                                   # with overwrite: detected again
+    assert len(calls) == 3                                   # with overwrite: detected again

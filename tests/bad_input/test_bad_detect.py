@@ -139,7 +139,11 @@ def test_an_unreadable_frame_is_reported_and_the_others_go_on(card_codebook, sce
                             "--no-pictures"]) == 0
     err = capsys.readouterr().err
     assert "frame 0/0: skipped" in err and str(scene / "rgb" / "000000.png") in err
-    assert sorted(p.name for p in (out / "frames").iterdir()) == ["000000_000001.json"]
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["000000_000000.json", "000000_000001.json"]
+    from detect.run import read_frame_record        # recorded as unreadable (issue 24), so eval counts it missed
+    assert read_frame_record(out / "frames" / "000000_000000.json")["status"] == "unreadable"
+    assert read_frame_record(out / "frames" / "000000_000001.json")["status"] == "detected"
+    assert "1 frames detected, 1 missing or unreadable" in err
     assert (out / "results.csv").is_file()
 
 
