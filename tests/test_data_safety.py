@@ -430,3 +430,96 @@ def test_a_killed_process_not_yet_reaped_is_not_alive():
     finally:
         p.wait()
     assert not process_alive(p.pid)
+
+
+# --- issue 24: detect run killed and resumed ---
+def _detect_inputs(root: Path):
+    """(codebook, dataset) for the kill test: a one-object codebook of synthetic card views (the
+    bad-input suite's) and one BOP scene of 4 frames, 160x120."""
+    import importlib.util
+
+    import trimesh
+
+    from codebook import build
+    from gen.formats.bopwrite import SceneWriter
+    spec = importlib.util.spec_from_file_location("_bad_input_fixtures", REPO / "tests" / "bad_input" / "conftest.py")
+    fx = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fx)
+    views = fx.synthetic_views(root / "obj_000001", 1)
+    box = trimesh.creation.box((60.0, 50.0, 20.0))
+    from gen.models import save_prepared
+    save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), views / "model.npz")
+    cb = build.main({"step": 8, "threads": 1}, {1: views}, root / "cb", log=io.StringIO())
+    rng = np.random.default_rng(24)
+    R = np.array(fx.R90, float).reshape(3, 3)
+    with SceneWriter(root / "ds" / "test" / "000000", fx.K, 160, 120) as w:
+        for j in range(4):
+            depth = np.full((120, 160), 800.0, np.float32)
+            mask = np.zeros((120, 160), bool)
+            mask[30 + 3 * j:80, 50:100 + 2 * j] = True
+            depth[mask] = 700.0
+            w.add_frame(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), depth,
+                        [{"obj_id": 1, "R": R, "t": [0, 0, 700.0], "mask": mask}], mask.astype(np.int32))
+    return cb, root / "ds"
+
+
+def _detect_cmd(cb, ds, out, *extra):
+    return [sys.executable, "-m", "detect.cli", "run", "--codebook", str(cb), "--dataset", str(ds), "--out", str(out),
+            "--no-pictures", *extra]
+
+
+def _no_leftovers(out: Path):
+    """No staging or old run beside ``out``, no temp file below it, no lock."""
+    assert not list(out.parent.glob(f".{out.name}.*")), list(out.parent.glob(f".{out.name}.*"))
+    assert not [p for p in out.rglob("*") if p.name.startswith(".tmp") or p.name.endswith(".tmp")]
+    assert not Path(f"{out}.lock").exists() and not (out / ".lock").exists()
+
+
+def _untimed(path: Path) -> list[str]:
+    """A results CSV's lines, byte for byte, without the last column (``time``, wall-clock seconds)."""
+    return [line.rsplit(",", 1)[0] for line in path.read_bytes().decode().splitlines()]
+
+
+@pytest.mark.slow
+def test_detect_run_killed_at_random_points_then_run_again_gives_the_same_results(tmp_path):
+    """``detect run`` (CLI subprocess, --no-pictures) killed with SIGKILL at 10 seeded random
+    points over the measured duration of an uninterrupted run, then the same command again:
+    results.csv equals the uninterrupted run's in every column but ``time`` (the frame's wall-clock
+    seconds, which differ between any two runs by nature), byte for byte and in the same row order;
+    no staging folder, temp file or lock is left. Every other trial is an ``--overwrite`` of a
+    finished run of other inputs (the new run goes through the staging sibling and the swap); its
+    old results must be the old run's until the new one is complete."""
+    import shutil
+
+    cb, ds = _detect_inputs(tmp_path)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    ref = tmp_path / "ref"
+    t0 = time.time()
+    r = subprocess.run(_detect_cmd(cb, ds, ref), env=env, capture_output=True, text=True, timeout=120)
+    duration = time.time() - t0
+    assert r.returncode == 0, r.stderr
+    want = _untimed(ref / "results.csv")
+    assert len(want) > 1                                       # some detections to compare
+    old = tmp_path / "old"
+    r = subprocess.run(_detect_cmd(cb, ds, old, "--images", "0"), env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    old_csv = (old / "results.csv").read_bytes()
+    points = np.random.default_rng(2024).uniform(0.0, duration, 10)
+    for n, when in enumerate(points):
+        out = tmp_path / f"run{n}"
+        extra = ["--overwrite"] if n % 2 else []
+        if extra:
+            shutil.copytree(old, out)
+        p = subprocess.Popen(_detect_cmd(cb, ds, out, *extra), env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, start_new_session=True)
+        time.sleep(when)
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+        if extra:                          # the old run's results until the new one is swapped in complete
+            got = (out / "results.csv").read_bytes()
+            assert got == old_csv or _untimed(out / "results.csv") == want, f"trial {n}: the old results were lost"
+        r = subprocess.run(_detect_cmd(cb, ds, out, *extra), env=env, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, (n, when, r.stderr)
+        assert _untimed(out / "results.csv") == want, (n, when)
+        _no_leftovers(out)
