@@ -143,7 +143,10 @@ def frame_stats(results: Path) -> dict:
     """Per-stage median ms and the median seconds per frame of a detection folder."""
     import numpy as np
 
-    recs = [json.loads(p.read_text()) for p in sorted((results.parent / "frames").glob("*.json"))]
+    from detect.run import read_frame_record
+
+    recs = [r for r in map(read_frame_record, sorted((results.parent / "frames").rglob("*.json")))
+            if r["status"] == "detected"]     # frames/<split>/ (issue 24); missing frames have no timings
     if not recs:
         return {"frames": 0}
     stages = sorted({k for r in recs for k in r["timings_ms"]})

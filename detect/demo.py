@@ -74,7 +74,7 @@ def main(conf: dict | None, inputs: dict | None, output, overwrite: bool = False
     rows = pose_errors(results, scene_root)
     report = {"conf": c, "codebook": str(cb), "scene": str(scene_root), "results": str(results),
               "found": sum(r["correct"] for r in rows), "targets": len(rows), "rows": rows,
-              "pictures": sorted(str(p) for p in (out / "detections" / "pictures").glob("*/detections.png"))}
+              "pictures": sorted(str(p) for p in (out / "detections" / "pictures").rglob("detections.png"))}
     path = out / "report.json"
     atomic_write_bytes(path, json.dumps(report, indent=1).encode())
     print(table(report), file=log)

@@ -423,7 +423,7 @@ def test_detect_finds_the_built_in_objects_in_a_generated_scene(tmp_path):
                             "--out", str(out)]) == 0
     rep = ev.main(out / "results.csv", tmp_path / "ds", protocol="linemod")
     assert rep["targets"] == len(models) and rep["rate"] == 1.0, ev.table(rep)
-    pics = next((out / "pictures").iterdir())
+    pics = next((out / "pictures" / "test").iterdir())                 # pictures/<split>/<frame>/
     assert {"samples.png", "votes.png", "detections.png", "segmentation.png"} <= {p.name for p in pics.iterdir()}
 
 
@@ -451,7 +451,7 @@ def test_detect_demo_runs_from_nothing_and_resumes(tmp_path):
     for r in rep["rows"]:
         if r["found"]:
             assert 0 <= r["add"] and 0 <= r["adi"] <= r["add"] + 1e-9 and 0 <= r["R_err_deg"] <= 180
-    frame = next((tmp_path / "demo" / "detections" / "frames").glob("*.json"))
+    frame = next((tmp_path / "demo" / "detections" / "frames").rglob("*.json"))      # frames/<split>/
     stamp = frame.stat().st_mtime_ns
     log2 = io.StringIO()
     again = json.loads(demo.main(conf, None, tmp_path / "demo", log=log2).read_text())

@@ -156,7 +156,7 @@ def test_detect_linemod_writes_what_detect_eval_scores(scene, tmp_path):
     rec = json.loads((out / "conf.json").read_text())
     assert rec["method"] == "linemod" and rec["train"]["distances_mm"] == TRAIN["distances_mm"]
     assert rec["conf"]["verification"] == linemod.pipeline.DEFAULTS["verification"]
-    frame = json.loads((out / "frames" / "000001_000000.json").read_text())
+    frame = json.loads((out / "frames" / "test" / "000001_000000.json").read_text())   # frames/<split>/
     assert {"matching", "pose", "verification", "total"} <= set(frame["timings_ms"]) and frame["matches"] > 0
     assert (out / "model" / "linemod.json").is_file()
     rep = ev.main(out / "results.csv", ds, protocol="linemod")
