@@ -16,6 +16,11 @@
 verification; :mod:`detect.linemod`, ``pip install -e '.[linemod]'``), written as ``detect run``
 writes, so that ``detect eval`` scores it unchanged; ``--set train.KEY=VALUE`` sets its training.
 
+``detect run`` writes ``results.csv`` (``results_<split>.csv`` each when the dataset holds several
+splits), and ``detect eval`` scores a CSV on the split it was made from (:mod:`detect.run`,
+:mod:`detect.eval`): --km in (0, 1], --min-visib in [0, 1], --top >= 1, --symmetric ids of the
+dataset's objects.
+
 Each subcommand only maps its flags onto a stage function (:mod:`detect.run`,
 :mod:`detect.eval`, :mod:`detect.demo`); errors are one line ``detect <stage>: error: ...`` and exit 2.
 """
