@@ -190,19 +190,20 @@ def best_per_object(rows: list[dict]) -> dict:
 def evaluated_frames(results, rows: list[dict], gt: dict, run: dict | None = None) -> dict:
     """The part of ``gt`` a run's results are scored on: the frames the run processed (its frame
     records of the CSV's split, :func:`run_of`, missing and unreadable frames included: a frame
-    without detections has no row), else (a CSV of no recorded run) the frames of the frames/
-    folder beside the CSV, else every frame of the scenes the rows name."""
+    without detections has no row), else (a CSV of no recorded run) the frame files of a frames/
+    folder beside the CSV (as runs before issue 24 wrote them), else every frame of the scenes the
+    rows name."""
     run = run_of(results) if run is None else run
     if run is not None:
         return {k: v for k, v in gt.items() if k in run["frames"]}
     run_frames = Path(results).resolve().parent / "frames"
-    if run_frames.is_dir():
-        frames = set()
-        for f in run_frames.glob("*_*.json"):
-            try:
-                frames.add(tuple(int(x) for x in f.stem.split("_")))
-            except ValueError:
-                continue
+    frames = set()
+    for f in run_frames.glob("*_*.json") if run_frames.is_dir() else ():     # a run of before issue 24
+        try:
+            frames.add(tuple(int(x) for x in f.stem.split("_")))
+        except ValueError:
+            continue
+    if frames:
         return {k: v for k, v in gt.items() if k in frames}
     scenes = {r["scene_id"] for r in rows}
     return {k: v for k, v in gt.items() if k[0] in scenes}

@@ -155,7 +155,7 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
     with output_lock(output, "detect", is_file=True, log=log):
         rf.recover(output, log)
         kind, old = rf.classify(output)
-        target, full = output, run_record(record, frames)
+        target, full, fresh = output, run_record(record, frames), not output.exists()
         if kind == "run" and old != full:
             if not overwrite:
                 raise OutputError(f"{output} holds detections made with another configuration or inputs; pass "
@@ -163,7 +163,12 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
             target = rf.staging_of(output)
             if target.exists() and rf.read_run_record(target) != full:
                 shutil.rmtree(target)       # a staging run of another command: ours, stale
-        path = run_frames(det, frames, record, target, True, pictures, log, first)
+        try:
+            path = run_frames(det, frames, record, target, True, pictures, log, first)
+        except InputError:
+            if target != output or fresh:      # no frame detected: what this run made holds nothing
+                shutil.rmtree(target, ignore_errors=True)
+            raise
         if target != output:
             rf.swap(target, output)
             path = output / path.name
@@ -219,10 +224,11 @@ def _reusable(path: Path, sc, split: str, sid: int, im: int, objs, log) -> dict 
     return rec
 
 
-def _failed(sc, split, sid, im, objs, status: str, reason: str) -> dict:
+def _failed(sc, split, sid, im, objs, status: str, reason: str, files=None) -> dict:
     from gen.formats.bopscene import file_fingerprint
+    files = files or {k: file_fingerprint(sc.path(k, im)) for k in ("rgb", "depth")}
     return {"split": split, "scene_id": sid, "im_id": im, "objects": objs, "status": status, "reason": reason,
-            "files": {k: file_fingerprint(sc.path(k, im)) for k in ("rgb", "depth")}, "detections": []}
+            "files": files, "detections": []}
 
 
 def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, pictures: bool, log,
@@ -305,7 +311,7 @@ def _detect(det, sc, split, sid, im, objs, output, pictures, log, f=None) -> dic
         found = det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
     except InputError as exc:      # this frame's data, not the run's: the others go on
         print(f"detect: {where}: skipped: {exc}", file=log)
-        return _failed(sc, split, sid, im, objs, "unreadable", str(exc))
+        return _failed(sc, split, sid, im, objs, "unreadable", str(exc), f.get("files"))
     secs = time.perf_counter() - t0
     rec = {"split": split, "scene_id": sid, "im_id": im, "status": "detected", "objects": objs,
            "files": f.get("files"), "seconds": secs, "timings_ms": info["timings"],

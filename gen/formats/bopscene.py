@@ -161,10 +161,14 @@ def _read_hashed(path: Path):
 def split_of(scene, root) -> str:
     """The split of scene folder ``scene`` found below ``root``: the path of its parent relative to
     ``root`` ('test', 'val', 'lm/test'; '' when ``root`` is the scene or its parent), '/'-separated."""
-    scene, root = Path(scene).resolve(), Path(root).resolve()
-    if scene == root or scene.parent == root:
-        return ""
-    return scene.parent.relative_to(root).as_posix()
+    for a, b in ((Path(scene).absolute(), Path(root).absolute()), (Path(scene).resolve(), Path(root).resolve())):
+        if a == b or a.parent == b:
+            return ""
+        try:
+            return a.parent.relative_to(b).as_posix()
+        except ValueError:       # found through a link: compare the resolved paths
+            continue
+    raise bop.BopError(f"{scene}: not below {root}; give the dataset folder the scene was found in")
 
 
 def scenes_by_id(root, split: str | None = None, keep=None) -> dict:

@@ -255,14 +255,22 @@ def test_an_8bit_depth_png_is_refused_by_the_frame_reader(ds):
 
 
 # --- run-level errors: before anything is written ------------------------------------------------
-@pytest.mark.parametrize("case", ["check_frame", "no codebook", "unknown object", "unknown preset"])
+@pytest.mark.parametrize("case", ["check_frame", "no codebook", "unknown object", "unknown preset",
+                                  "every frame refused"])
 def test_a_run_level_problem_is_one_error_before_any_frame(cb, ds, tmp_path, capsys, monkeypatch, case):
+    """... or, when the detector refuses every frame, one line per frame and the error: nothing
+    left in the new output folder."""
     from detect import pipeline
     from gen.errors import InputError
     out = tmp_path / "o"
-    extra, words = [], []
+    extra, words, progress = [], [], None
     codebook = cb
-    if case == "check_frame":
+    if case == "every frame refused":
+        def refuse(self, rgb, depth, K, objects=None, info=None):
+            raise InputError("depth looks scaled")
+        monkeypatch.setattr(pipeline.Detector, "__call__", refuse)
+        words, progress = ["none of the 2 frames could be detected", "frame test/0/0 (unreadable)"], "detect: "
+    elif case == "check_frame":
         def check(self, rgb, depth, K):
             raise InputError("depth median 80 mm is far outside the codebook's view distances")
         monkeypatch.setattr(pipeline.Detector, "check_frame", check, raising=False)
@@ -275,8 +283,8 @@ def test_a_run_level_problem_is_one_error_before_any_frame(cb, ds, tmp_path, cap
     else:
         extra, words = ["--preset", "slowest"], ["--preset"]
     cli_error(capsys, detect_cli.main, ["run", "--codebook", codebook, "--dataset", ds, "--out", out, "--no-pictures",
-                                        *extra], "detect run", *words)
-    assert not out.exists() and leftovers(tmp_path) == []
+                                        *extra], "detect run", *words, progress=progress)
+    assert not out.exists() and leftovers(tmp_path) == [] and not (tmp_path / "o.lock").exists()
 
 
 # --- --overwrite ---------------------------------------------------------------------------------
@@ -318,7 +326,7 @@ def _old_run(capsys, cb, ds, out):
 
 
 @pytest.mark.parametrize("case", ["every frame missing", "unknown object", "bad --set", "no codebook",
-                                  "check_frame"])
+                                  "check_frame", "every frame refused"])
 def test_overwrite_with_a_failing_new_run_keeps_the_old_results(cb, ds, tmp_path, capsys, monkeypatch, case):
     from detect import pipeline
     from gen.errors import InputError
@@ -339,10 +347,14 @@ def test_overwrite_with_a_failing_new_run_keeps_the_old_results(cb, ds, tmp_path
     elif case == "no codebook":
         args[2] = tmp_path / "gone"
         words = [tmp_path / "gone"]
-    else:
+    elif case == "check_frame":
         monkeypatch.setattr(pipeline.Detector, "check_frame", lambda self, *a: (_ for _ in ()).throw(
             InputError("K does not fit")), raising=False)
         words = ["K does not fit"]
+    else:
+        monkeypatch.setattr(pipeline.Detector, "__call__", lambda self, *a, **k: (_ for _ in ()).throw(
+            InputError("depth looks scaled")))
+        words, progress = ["none of the 2 frames could be detected"], "detect: "
     cli_error(capsys, detect_cli.main, args, "detect run", *words, progress=progress)
     assert digest(out) == old
     assert not list(tmp_path.glob(".o.*")) and leftovers(tmp_path) == []
