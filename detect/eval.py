@@ -57,36 +57,46 @@ def adi_error(R_e, t_e, R_g, t_g, pts) -> float:
 def read_results(path) -> list[dict]:
     """Rows of a BOP 2019 results CSV: {'scene_id', 'im_id', 'obj_id' int, 'score' float, 'R' (3, 3),
     't' (3,) mm, 'time' float}. FormatError naming the file, the line and what is wrong."""
+    import io
+
     path = Path(path)
     try:
-        fh = open(path, newline="")
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise InputError(f"{path}: cannot read the results ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise FormatError(f"{path}: not a text file ({exc}); expected a BOP 2019 results CSV") from None
+    try:
+        return _rows_of(path, csv.DictReader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise FormatError(f"{path}: not a CSV file ({exc}); expected a BOP 2019 results CSV") from None
+
+
+def _rows_of(path: Path, r: csv.DictReader) -> list[dict]:
+    """The rows of :func:`read_results` from the CSV reader ``r`` of file ``path``."""
     rows = []
-    with fh:
-        r = csv.DictReader(fh)
-        missing = [c for c in COLUMNS if c not in (r.fieldnames or [])]
-        if missing:
-            raise FormatError(f"{path}: missing columns {missing}; expected the BOP 2019 header {','.join(COLUMNS)}")
-        for n, row in enumerate(r, start=2):
-            try:
-                R = np.array([float(x) for x in row["R"].split()]).reshape(3, 3)
-                t = np.array([float(x) for x in row["t"].split()])
-                rec = {"scene_id": int(row["scene_id"]), "im_id": int(row["im_id"]), "obj_id": int(row["obj_id"]),
-                       "score": float(row["score"]), "R": R, "t": t.reshape(3), "time": float(row["time"]), "line": n}
-            except (ValueError, TypeError, AttributeError) as exc:
-                raise FormatError(f"{path}: line {n}: not a BOP result row ({exc}); R is 9 numbers and t 3, "
-                                  f"separated by spaces") from None
-            for col in ("R", "t", "score", "time"):
-                if not np.all(np.isfinite(rec[col])):
-                    raise FormatError(f"{path}: line {n}: column {col}: {row[col]!r} is not finite (NaN or inf); "
-                                      f"every number of a result row must be finite")
-            for col in ("scene_id", "im_id"):
-                if rec[col] < 0:
-                    raise FormatError(f"{path}: line {n}: column {col}: {rec[col]} is negative; ids are >= 0")
-            if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
-                raise FormatError(f"{path}: line {n}: R is not a rotation (R R^T != I or det < 0)")
-            rows.append(rec)
+    missing = [c for c in COLUMNS if c not in (r.fieldnames or [])]
+    if missing:
+        raise FormatError(f"{path}: missing columns {missing}; expected the BOP 2019 header {','.join(COLUMNS)}")
+    for n, row in enumerate(r, start=2):
+        try:
+            R = np.array([float(x) for x in row["R"].split()]).reshape(3, 3)
+            t = np.array([float(x) for x in row["t"].split()])
+            rec = {"scene_id": int(row["scene_id"]), "im_id": int(row["im_id"]), "obj_id": int(row["obj_id"]),
+                   "score": float(row["score"]), "R": R, "t": t.reshape(3), "time": float(row["time"]), "line": n}
+        except (ValueError, TypeError, AttributeError) as exc:
+            raise FormatError(f"{path}: line {n}: not a BOP result row ({exc}); R is 9 numbers and t 3, "
+                              f"separated by spaces") from None
+        for col in ("R", "t", "score", "time"):
+            if not np.all(np.isfinite(rec[col])):
+                raise FormatError(f"{path}: line {n}: column {col}: {row[col]!r} is not finite (NaN or inf); "
+                                  f"every number of a result row must be finite")
+        for col in ("scene_id", "im_id"):
+            if rec[col] < 0:
+                raise FormatError(f"{path}: line {n}: column {col}: {rec[col]} is negative; ids are >= 0")
+        if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
+            raise FormatError(f"{path}: line {n}: R is not a rotation (R R^T != I or det < 0)")
+        rows.append(rec)
     return rows
 
 

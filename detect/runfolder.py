@@ -71,7 +71,9 @@ def read_run_record(folder) -> dict | None:
 
 
 def _finite(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    return isinstance(x, int) or math.isfinite(x)        # an int of any size is finite (and not a float)
 
 
 def _numbers(x, n: int) -> bool:

@@ -211,6 +211,18 @@ def test_a_missing_or_unreadable_frame_is_reported_counted_and_scored_as_missed(
     assert table == 0 and "1 frames missing or unreadable" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("protocol", ["linemod", "bop"])
+def test_every_protocol_counts_a_missing_frames_ground_truth(cb, ds, tmp_path, capsys, protocol):
+    _break(ds / "test" / "000000", "missing depth")
+    out = tmp_path / "o"
+    assert run(capsys, cb, ds, out)[0] == 0
+    rep = evaluate(capsys, out / "results.csv", ds, "--protocol", protocol)
+    assert rep["missing_frames"] == 1 and rep["targets"] == 2 and rep["frames"] == 2, rep
+    assert detect_cli.main(["eval", "--results", str(out / "results.csv"), "--dataset", str(ds), "--protocol",
+                            protocol]) == 0
+    assert "1 frames missing or unreadable" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("case", ["missing rgb", "missing depth", "truncated depth"])
 def test_a_frame_whose_file_is_back_is_detected_on_resume(cb, ds, tmp_path, capsys, case):
     sc = ds / "test" / "000000"
