@@ -479,6 +479,17 @@ def test_eval_refuses_unknown_object_ids_in_results(ds, tmp_path, capsys, obj):
     assert not (tmp_path / "r.json").exists()
 
 
+@pytest.mark.parametrize("data,words", [
+    ((HEAD + "0,0,1,0.5,1 0 0 0 1 0 0 0 1,0 0 700,0.1\n").encode("utf-16"), "not a text file"),
+    ((HEAD + "0,0,1,0.5,\xe9,0 0 700,0.1\n").encode("latin-1"), "not a text file"),
+    ((HEAD + "0,0,1,0.5,1 0 0\x00 0 1 0 0 0 1,0 0 700,0.1\n").encode(), "line 2: not a BOP result row"),
+])
+def test_eval_refuses_a_results_file_that_is_no_csv_text(ds, tmp_path, capsys, data, words):
+    f = tmp_path / "results.csv"
+    f.write_bytes(data)
+    cli_error(capsys, detect_cli.main, ["eval", "--results", f, "--dataset", ds], "detect eval", f, words)
+
+
 @pytest.mark.parametrize("col", ["scene_id", "im_id"])
 def test_eval_refuses_negative_frame_ids(ds, tmp_path, capsys, col):
     f = tmp_path / "results.csv"
