@@ -37,12 +37,18 @@ def _header(path, data: bytes):
         if tok[0] == "format":
             fmt = tok[1] if len(tok) > 1 else None
         elif tok[0] == "element":
-            if len(tok) != 3 or not tok[2].isdigit():
+            if len(tok) != 3 or not (tok[2].isascii() and tok[2].isdigit()):
                 raise PlyError(f"{path}: bad header line {line.strip()!r}; expected 'element NAME COUNT'")
+            if len(tok[2]) > 18 or int(tok[2]) > len(data):
+                raise PlyError(f"{path}: element {tok[1]!r} declares {tok[2][:30]} rows, more than the "
+                               f"{len(data)}-byte file can hold; {_FIX}")
             elements.append({"name": tok[1], "count": int(tok[2]), "props": []})
         elif tok[0] == "property":
             if not elements:
                 raise PlyError(f"{path}: property before any element")
+            if len(tok) >= 3 and tok[-1] in [p[0] for p in elements[-1]["props"]]:
+                raise PlyError(f"{path}: element {elements[-1]['name']!r} declares property {tok[-1]!r} twice; "
+                               f"{_FIX}")
             if len(tok) == 5 and tok[1] == "list" and tok[2] in _TYPES and tok[3] in _TYPES:
                 elements[-1]["props"].append((tok[4], "list", _TYPES[tok[2]], _TYPES[tok[3]]))
             elif len(tok) == 3 and tok[1] in _TYPES:
@@ -75,7 +81,7 @@ def _parse_ascii(path, body: bytes, elements) -> dict:
         try:
             if any(p[1] == "list" for p in el["props"]):
                 for r, row in enumerate(rows):
-                    if n == 1 and not (row[0].isdigit() and len(row) == 1 + int(row[0])):
+                    if n == 1 and not (row[0].isascii() and row[0].isdigit() and len(row) == 1 + int(row[0])):
                         raise PlyError(f"{path}: line {r} of element {el['name']!r} is {' '.join(row)!r}, not "
                                        f"a count followed by that many values; {_FIX}")
                 parsed[el["name"]] = [np.array(r, np.float64) for r in rows]
@@ -130,6 +136,9 @@ def _parse_binary(path, body: bytes, elements, order: str) -> dict:
             need(ct_dt.itemsize, el)
             n = int(np.frombuffer(body, ct_dt, 1, pos)[0])
             pos += ct_dt.itemsize
+            if n < 0:
+                raise PlyError(f"{path}: element {el['name']!r} has a list of {n} values at offset "
+                               f"{pos - ct_dt.itemsize} of the data; {_FIX}")
             need(it_dt.itemsize * n, el)
             rows.append(np.frombuffer(body, it_dt, n, pos).astype(np.int64))
             pos += it_dt.itemsize * n
