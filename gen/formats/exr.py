@@ -56,17 +56,20 @@ def _unpredict(d: np.ndarray) -> bytes:
     return out.tobytes()
 
 
-def _zip_decode(data: bytes, expected: int) -> bytes:
-    d = np.frombuffer(zlib.decompress(data), np.uint8)
+def _zip_decode(data: bytes, expected: int, where: str = "ZIP block") -> bytes:
+    try:   # at most expected + 1 bytes: a block that inflates further is refused, not inflated
+        d = np.frombuffer(zlib.decompressobj().decompress(data, expected + 1), np.uint8)
+    except zlib.error as exc:
+        raise ExrError(f"{where} does not decompress ({exc})") from None
     if d.size != expected:
-        raise ExrError(f"ZIP block decodes to {d.size} bytes, expected {expected}")
+        raise ExrError(f"{where} decodes to {d.size}{'+' if d.size > expected else ''} bytes, expected {expected}")
     return _unpredict(d)
 
 
-def _rle_decode(data: bytes, expected: int) -> bytes:
+def _rle_decode(data: bytes, expected: int, where: str = "RLE block") -> bytes:
     out = bytearray()
     i, n = 0, len(data)
-    while i < n:
+    while i < n and len(out) <= expected:
         c = struct.unpack_from("b", data, i)[0]
         i += 1
         if c < 0:
@@ -77,14 +80,20 @@ def _rle_decode(data: bytes, expected: int) -> bytes:
             i += 1
     t = np.frombuffer(bytes(out), np.uint8)
     if t.size != expected:
-        raise ExrError(f"RLE block decodes to {t.size} bytes, expected {expected}")
+        raise ExrError(f"{where} decodes to {t.size}{'+' if t.size > expected else ''} bytes, expected {expected}")
     return _unpredict(t)
 
 
 # --------------------------------------------------------------------------- header
 def _read_cstr(buf: bytes, pos: int) -> tuple[str, int]:
-    end = buf.index(b"\0", pos)
+    end = buf.find(b"\0", pos)
+    if end < 0:
+        raise ExrError("a name runs to the end of the data (no terminating NUL)")
     return buf[pos:end].decode("latin-1"), end + 1
+
+
+_ATTR_SIZES = {"compression": 1, "box2i": 16, "float": 4, "int": 4}   # fixed-size attribute types
+_REQUIRED = {"channels": "chlist", "compression": "compression", "dataWindow": "box2i", "displayWindow": "box2i"}
 
 
 def _parse_header(buf: bytes, path) -> tuple[dict, int]:
@@ -98,9 +107,11 @@ def _parse_header(buf: bytes, path) -> tuple[dict, int]:
     pos = 8
     if flags & 0x1000:
         parts = []
-        while buf[pos] != 0:
+        while pos < len(buf) and buf[pos] != 0:
             attrs, pos = _parse_attrs(buf, pos, path)
             parts.append(attrs)
+        if pos >= len(buf) or not parts:
+            raise ExrError(f"{path}: truncated header (the multi-part header list does not end)")
         return parts, pos + 1
     attrs, pos = _parse_attrs(buf, pos, path)
     return [attrs], pos
@@ -114,16 +125,29 @@ def _parse_attrs(buf: bytes, pos: int, path) -> tuple[dict, int]:
         if buf[pos] == 0:
             pos += 1
             break
-        name, pos = _read_cstr(buf, pos)
-        typ, pos = _read_cstr(buf, pos)
-        size = struct.unpack_from("<i", buf, pos)[0]
+        try:
+            name, pos = _read_cstr(buf, pos)
+            typ, pos = _read_cstr(buf, pos)
+        except ExrError as exc:
+            raise ExrError(f"{path}: truncated header ({exc})") from None
+        size = struct.unpack_from("<i", buf, pos)[0] if pos + 4 <= len(buf) else -1
+        if size < 0 or pos + 4 + size > len(buf) or _ATTR_SIZES.get(typ, size) != size:
+            raise ExrError(f"{path}: header attribute {name!r} of type {typ!r} has a bad size "
+                           f"({size} bytes at offset {pos} of a {len(buf)}-byte file); the file is corrupt")
         pos += 4
         val = buf[pos:pos + size]
         pos += size
+        if _REQUIRED.get(name, typ) != typ:
+            raise ExrError(f"{path}: header attribute {name!r} has type {typ!r}, expected {_REQUIRED[name]!r}")
         if typ == "chlist":
             chans, p = [], 0
-            while val[p] != 0:
-                cname, p = _read_cstr(val, p)
+            while p < len(val) and val[p] != 0:
+                try:
+                    cname, p = _read_cstr(val, p)
+                except ExrError:
+                    p = len(val)
+                if p + 16 > len(val):
+                    raise ExrError(f"{path}: channel list of attribute {name!r} is cut short; the file is corrupt")
                 ptype, _plin, xs, ys = struct.unpack_from("<iB3xii", val, p)
                 p += 16
                 if ptype not in PIXEL_TYPES:
@@ -131,6 +155,8 @@ def _parse_attrs(buf: bytes, pos: int, path) -> tuple[dict, int]:
                 if xs != 1 or ys != 1:
                     raise ExrError(f"{path}: channel {cname!r} is subsampled, which is not supported")
                 chans.append((cname, PIXEL_TYPES[ptype][0]))
+            if p >= len(val):
+                raise ExrError(f"{path}: channel list of attribute {name!r} does not end; the file is corrupt")
             attrs[name] = chans
         elif typ == "compression":
             attrs[name] = COMPRESSIONS.get(val[0], f"unknown({val[0]})")
@@ -164,15 +190,18 @@ def read_exr(path) -> tuple[dict, dict]:
     multi = len(parts) > 1 or "chunkCount" in parts[0]
     tables = []
     for part in parts:
-        n = part.get("chunkCount")
-        if n is None:
-            comp = part["compression"]
-            if comp not in LINES_PER_BLOCK:
-                raise ExrError(f"{path}: compression {comp} is not supported (expected one of NONE, RLE, ZIPS, ZIP)")
-            x0, y0, x1, y1 = part["dataWindow"]
-            n = (y1 - y0 + 1 + LINES_PER_BLOCK[comp] - 1) // LINES_PER_BLOCK[comp]
+        comp = part["compression"]
+        if comp not in LINES_PER_BLOCK:
+            raise ExrError(f"{path}: compression {comp} is not supported (expected one of NONE, RLE, ZIPS, ZIP)")
+        x0, y0, x1, y1 = part["dataWindow"]
+        if x1 < x0 or y1 < y0:
+            raise ExrError(f"{path}: data window {part['dataWindow']} is empty or inverted; the file is corrupt")
+        n = part.get("chunkCount", (y1 - y0 + LINES_PER_BLOCK[comp]) // LINES_PER_BLOCK[comp])
         if part.get("type", "scanlineimage") not in ("scanlineimage",):
             raise ExrError(f"{path}: part type {part.get('type')!r} is not supported (expected scanlineimage)")
+        if not isinstance(n, int) or n < 0 or pos + 8 * n > len(buf):
+            raise ExrError(f"{path}: a chunk table of {n} entries at offset {pos} does not fit the "
+                           f"{len(buf)}-byte file; the file is truncated or corrupt")
         tables.append(struct.unpack_from(f"<{n}Q", buf, pos))
         pos += 8 * n
     header = dict(parts[0])
@@ -195,29 +224,46 @@ def _read_part(buf: bytes, header: dict, offsets, path, skip: int) -> dict:
     x0, y0, x1, y1 = header["dataWindow"]
     w, h = x1 - x0 + 1, y1 - y0 + 1
     chans = header["channels"]
+    if not chans:
+        raise ExrError(f"{path}: the channel list is empty; the file holds no image")
     dtypes = [PIXEL_TYPES[TYPE_CODES[t]][1] for _, t in chans]
     row_bytes = [w * dt.itemsize for dt in dtypes]
     line_bytes = sum(row_bytes)
     lpb = LINES_PER_BLOCK[comp]
+    if h * line_bytes > (1 if comp == "NONE" else 1100) * len(buf):   # zlib inflates at most ~1032x
+        raise ExrError(f"{path}: data window {w}x{h} of {len(chans)} channels ({h * line_bytes} bytes) is "
+                       f"more than the {len(buf)}-byte file can hold; the file is corrupt")
     out = [np.empty((h, w), dt) for dt in dtypes]
+    filled = np.zeros(h, bool)
     for off in offsets:
         off += skip
         if off + 8 > len(buf):
             raise ExrError(f"{path}: truncated file (a scanline block lies past the end)")
         y, size = struct.unpack_from("<ii", buf, off)
+        if not y0 <= y <= y1:
+            raise ExrError(f"{path}: a block at offset {off} starts at line {y}, outside the data window "
+                           f"{y0}..{y1}; the file is corrupt")
         nlines = min(lpb, y1 - y + 1)
         expected = nlines * line_bytes
         data = buf[off + 8: off + 8 + size]
-        if len(data) != size:
+        if size < 0 or len(data) != size:
             raise ExrError(f"{path}: truncated file (block at line {y} is cut short)")
+        if size > expected or (size < expected and comp == "NONE"):
+            raise ExrError(f"{path}: block at line {y} holds {size} bytes, expected "
+                           f"{'' if comp == 'NONE' else 'at most '}{expected}; the file is corrupt")
         if size < expected:
-            data = _zip_decode(data, expected) if comp in ("ZIP", "ZIPS") else _rle_decode(data, expected)
+            where = f"{path}: {comp} block at line {y}"
+            data = _zip_decode(data, expected, where) if comp in ("ZIP", "ZIPS") else _rle_decode(data, expected, where)
         p = 0
         for j in range(nlines):
             r = y - y0 + j
             for c, dt in enumerate(dtypes):
                 out[c][r] = np.frombuffer(data, dt, w, p)
                 p += row_bytes[c]
+        filled[y - y0:y - y0 + nlines] = True
+    if not filled.all():
+        raise ExrError(f"{path}: no block holds line {y0 + int(np.argmin(filled))} of the data window; the file "
+                       f"is truncated or corrupt")
     return {name: arr for (name, _), arr in zip(chans, out)}
 
 
