@@ -28,10 +28,10 @@ def _load(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise BopError(f"{path}: file not found")
-    try:
+    try:   # ValueError: also a number of over 4300 digits; RecursionError: lists nested too deep
         return json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise BopError(f"{path}: not valid JSON ({exc}); write the file again") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise BopError(f"{path}: not valid JSON ({str(exc)[:200]}); write the file again") from None
 
 
 def _kind(v) -> str:
@@ -45,7 +45,13 @@ def _obj(path, where: str, value) -> dict:
 
 
 def _is_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    """A finite JSON number that fits a float64 (an integer of 400 digits does not)."""
+    if not isinstance(x, (int, float)) or isinstance(x, bool):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
 
 
 def _number(path, key: str, value, lo: float | None = None, integer: bool = False) -> float:
