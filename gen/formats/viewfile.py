@@ -45,13 +45,22 @@ class ViewsIndexError(FormatError):
     """A ``views.json`` that is not a views index; the message names the file, the view and the key."""
 
 
+def _finite(x) -> bool:
+    """A finite JSON number that fits a float64 (an integer of 400 digits does not)."""
+    if not isinstance(x, (int, float)) or isinstance(x, bool):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
 def _numbers(where: str, value, n: int) -> np.ndarray:
     """value as (n,) float64 of finite numbers, else ViewsIndexError naming ``where``."""
     flat = value if isinstance(value, list) else None
     if flat is not None and n == 9 and len(flat) == 3 and all(isinstance(r, list) for r in flat):
         flat = [x for r in flat for x in r]
-    if (flat is None or len(flat) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                  and math.isfinite(x) for x in flat)):
+    if flat is None or len(flat) != n or not all(_finite(x) for x in flat):
         raise ViewsIndexError(f"{where}: expected {n} finite numbers, got {json.dumps(value)[:80]}; {_REDO}")
     return np.asarray(flat, np.float64)
 
@@ -71,10 +80,10 @@ def read_views_index(folder) -> dict:
     if not path.is_file():
         raise ViewsIndexError(f"{path}: not found; {Path(folder)} is not a views folder (render one with "
                               f"gen render-views)")
-    try:
+    try:   # ValueError: also a number of over 4300 digits; RecursionError: lists nested too deep
         p = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ViewsIndexError(f"{path}: not valid JSON ({exc}); {_REDO}") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ViewsIndexError(f"{path}: not valid JSON ({str(exc)[:200]}); {_REDO}") from None
     if not isinstance(p, dict):
         raise ViewsIndexError(f"{path}: expected a JSON object with K, width, height and views, "
                               f"got a {type(p).__name__}; {_REDO}")
