@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import struct
 from pathlib import Path
 
@@ -57,7 +58,7 @@ def _check(arrays: dict, where: str) -> int:
     extra = sorted(set(arrays) - set(ARRAYS))
     if missing or extra:
         raise FormatError(f"{where}: shard arrays missing {missing}, unexpected {extra}; expected {sorted(ARRAYS)}")
-    n = len(arrays["features"])
+    n = arrays["features"].shape[0] if arrays["features"].ndim else 0   # a 0-d features fails its shape below
     for name, (tail, dtypes) in ARRAYS.items():
         a = arrays[name]
         if a.dtype.name not in dtypes:
@@ -120,13 +121,14 @@ def read_shard(path, sha256: str | None = None) -> tuple[dict, dict]:
         (hlen,) = struct.unpack("<Q", head)
         if hlen > min(size - 8, 1 << 24):
             raise FormatError(f"{path}: header length {hlen} does not fit a {size}-byte file; not a shard")
-        try:
+        try:   # ValueError: also a number of over 4300 digits; RecursionError: lists nested too deep
             header = json.loads(fh.read(hlen))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise FormatError(f"{path}: header is not JSON ({exc}); not a codebook shard") from exc
-    meta = header.pop("__metadata__", {}) if isinstance(header, dict) else {}
-    if meta.get("format") != FORMAT:
-        raise FormatError(f"{path}: not a codebook shard (format {meta.get('format')!r}, expected {FORMAT!r})")
+        except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+            raise FormatError(f"{path}: header is not JSON ({str(exc)[:200]}); not a codebook shard") from None
+    meta = header.pop("__metadata__", None) if isinstance(header, dict) else None
+    fmt = meta.get("format") if isinstance(meta, dict) else None
+    if fmt != FORMAT:
+        raise FormatError(f"{path}: not a codebook shard (format {fmt!r}, expected {FORMAT!r})")
     if meta.get("format_version") != str(FORMAT_VERSION):
         raise FormatError(f"{path}: shard format version {meta.get('format_version')!r}; this patchvote reads "
                           f"version {FORMAT_VERSION}: rebuild the codebook")
@@ -134,13 +136,14 @@ def read_shard(path, sha256: str | None = None) -> tuple[dict, dict]:
     for name, rec in header.items():
         try:
             dtype = np.dtype(_NP_DTYPES[rec["dtype"]]).newbyteorder("<")
-            shape = tuple(int(s) for s in rec["shape"])
-            a, b = (int(x) for x in rec["data_offsets"])
+            shape, (a, b) = tuple(rec["shape"]), rec["data_offsets"]
+            if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in (*shape, a, b)):
+                raise ValueError("shape and data_offsets must be non-negative integers")
         except (KeyError, TypeError, ValueError) as exc:
-            raise FormatError(f"{path}: malformed header entry {name!r}: {rec!r}") from exc
-        if b - a != int(np.prod(shape)) * dtype.itemsize or 8 + hlen + b > size:
+            raise FormatError(f"{path}: malformed header entry {name!r}: {str(rec)[:200]} ({exc})") from None
+        if b - a != math.prod(shape) * dtype.itemsize or 8 + hlen + b > size:
             raise FormatError(f"{path}: array {name!r} ({shape}) does not fit the file ({size} bytes): truncated")
-        if int(np.prod(shape)) == 0:
+        if math.prod(shape) == 0:
             arrays[name] = np.zeros(shape, dtype)
         else:
             arrays[name] = np.memmap(path, dtype=dtype, mode="r", offset=8 + hlen + a, shape=shape)
