@@ -160,7 +160,11 @@ def load(path, sha256: str, conf: dict):
     if got != sha256:
         raise FormatError(f"{path}: checksum {got[:12]}... differs from the manifest's {sha256[:12]}...; "
                           f"rebuild the index with 'codebook build' on the same folder")
-    index = faiss.deserialize_index(np.frombuffer(data, np.uint8))
+    try:   # faiss raises RuntimeError for a file it cannot parse, MemoryError when a size in it is huge
+        index = faiss.deserialize_index(np.frombuffer(data, np.uint8))
+    except (RuntimeError, MemoryError) as exc:
+        raise FormatError(f"{path}: not a faiss index faiss can read ({str(exc).splitlines()[0][:200]}); rebuild "
+                          f"the index with 'codebook build' on the same folder") from None
     set_search_params(index, conf)
     return index
 

@@ -17,6 +17,7 @@ which hypothesis shrinks to a minimal list of edits.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -522,6 +523,24 @@ def shard_target() -> Target:
                   ci_examples=250)
 
 
+@contextlib.contextmanager
+def address_space_limit(extra: int):
+    """Limit the process's address space to what it uses now plus ``extra`` bytes while inside
+    (Linux; elsewhere no limit): an allocation over it fails as MemoryError / std::bad_alloc."""
+    try:
+        import resource
+        used = int(Path("/proc/self/statm").read_text().split()[0]) * resource.getpagesize()
+        old = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, OSError):
+        yield
+        return
+    resource.setrlimit(resource.RLIMIT_AS, (used + extra, old[1]))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, old)
+
+
 INDEX_CONFS = [{"type": "flat"}, {"type": "ivf", "nlist": 2}, {"type": "hnsw", "M": 4}]
 
 
@@ -544,7 +563,8 @@ def index_target() -> Target:
 
     def read(path):
         data = Path(path).read_bytes()
-        return cbindex.load(path, hashlib.sha256(data).hexdigest(), {"type": "flat"})
+        with address_space_limit(1 << 30):   # a huge size in the file fails in faiss, not the machine
+            return cbindex.load(path, hashlib.sha256(data).hexdigest(), {"type": "flat"})
 
     def check(index, path):
         assert index.d >= 1 and index.ntotal >= 0
