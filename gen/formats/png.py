@@ -165,6 +165,8 @@ def read_png(path) -> np.ndarray:
             raise PngError(f"{path}: chunk {kind.decode('latin-1')} fails its CRC check (corrupt file)")
         pos += 12 + n
         if kind == b"IHDR":
+            if n != 13:
+                raise PngError(f"{path}: IHDR chunk holds {n} bytes, expected 13 (corrupt file)")
             ihdr = struct.unpack(">IIBBBBB", data)
         elif kind == b"IDAT":
             idat.append(data)
@@ -177,6 +179,8 @@ def read_png(path) -> np.ndarray:
     if ihdr is None:
         raise PngError(f"{path}: no IHDR chunk")
     w, h, depth, ctype, comp, filt, interlace = ihdr
+    if w == 0 or h == 0:
+        raise PngError(f"{path}: image size {w}x{h} is empty (corrupt file)")
     if ctype not in CHANNELS:
         what = "palette PNGs are" if ctype == 3 else f"colour type {ctype} is"
         raise PngError(f"{path}: {what} not supported (expected grey, grey+alpha, RGB or RGBA)")
@@ -188,10 +192,13 @@ def read_png(path) -> np.ndarray:
         raise PngError(f"{path}: unknown compression/filter method {comp}/{filt}")
     nch, nbytes = CHANNELS[ctype], depth // 8
     row = w * nch * nbytes
-    try:
-        raw = zlib.decompress(b"".join(idat))
+    z = zlib.decompressobj()
+    try:   # at most one byte more than the image needs: data that inflates further is not inflated
+        raw = z.decompress(b"".join(idat), h * (row + 1) + 1)
     except zlib.error as exc:
         raise PngError(f"{path}: image data does not decompress ({exc})") from exc
+    if not z.eof and len(raw) <= h * (row + 1):
+        raise PngError(f"{path}: image data is a truncated zlib stream (corrupt file)")
     if len(raw) < h * (row + 1):
         raise PngError(f"{path}: image data holds {len(raw)} bytes, expected {h * (row + 1)}")
     lines = np.frombuffer(raw, np.uint8, h * (row + 1)).reshape(h, row + 1)
