@@ -57,10 +57,13 @@ def _unpredict(d: np.ndarray) -> bytes:
 
 
 def _zip_decode(data: bytes, expected: int, where: str = "ZIP block") -> bytes:
+    z = zlib.decompressobj()
     try:   # at most expected + 1 bytes: a block that inflates further is refused, not inflated
-        d = np.frombuffer(zlib.decompressobj().decompress(data, expected + 1), np.uint8)
+        d = np.frombuffer(z.decompress(data, expected + 1), np.uint8)
     except zlib.error as exc:
         raise ExrError(f"{where} does not decompress ({exc})") from None
+    if not z.eof and d.size <= expected:
+        raise ExrError(f"{where} is a truncated zlib stream")
     if d.size != expected:
         raise ExrError(f"{where} decodes to {d.size}{'+' if d.size > expected else ''} bytes, expected {expected}")
     return _unpredict(d)
