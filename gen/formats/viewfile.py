@@ -37,6 +37,7 @@ CHANNELS = {"R": "HALF", "G": "HALF", "B": "HALF", "depth.Z": "FLOAT", "xyz.X": 
             "xyz.Y": "FLOAT", "xyz.Z": "FLOAT", "mask.Y": "HALF"}
 
 
+MAX_PIXELS = 1 << 26   # the largest display window read_view expands a view to (8192 x 8192)
 INDEX = "views.json"
 _REDO = "render the folder again (gen render-views ... --overwrite)"
 
@@ -182,6 +183,8 @@ def read_view(path, crop: bool = False) -> dict:
         raise ExrError(f"{path}: cannot be read as OpenEXR ({exc}); the file is truncated or corrupt: "
                        f"run the same render-views command again, which renders views that do not read back") from exc
     fmt = hdr.get("patchvote.format")
+    if not isinstance(fmt, str):   # a string that is not UTF-8 comes as an OpaqueAttribute, whose str() raises
+        fmt = None if fmt is None else f"<unreadable {type(fmt).__name__}>"
     if fmt != FORMAT:
         raise ExrError(f"{path}: not a patchvote view file (patchvote.format={fmt!r}, expected {FORMAT!r})")
     want = {"HALF": np.float16, "FLOAT": np.float32}
@@ -209,6 +212,9 @@ def read_view(path, crop: bool = False) -> dict:
             raise ExrError(f"{path}: {int((~np.isfinite(a)).sum())} values of channel {name} are NaN or infinite "
                            f"(depth is 0 where the object is absent, colour in [0, 1]); re-render the view")
     out = {"box": [x0, y0, x1, y1], "size": (W, H)}
+    if not (W >= 1 and H >= 1 and W * H <= MAX_PIXELS):
+        raise ExrError(f"{path}: display window {W}x{H} is not an image size patchvote renders (1 to "
+                       f"{MAX_PIXELS} pixels); the file is corrupt: re-render the view")
     if crop:
         out.update(rgb=rgb, depth=depth, xyz=xyz, mask=mask)
         return out
