@@ -24,18 +24,24 @@ import _fuzz  # noqa: E402
 
 
 def _quiet(fn):
-    """fn() with file descriptor 2 sent to /dev/null: the OpenEXR library writes a line to stderr
-    for every corrupt file it refuses (the refusals are counted, not printed)."""
+    """fn() with file descriptors 1 and 2 sent to /dev/null: the OpenEXR library writes lines for
+    every corrupt file it refuses (the refusals are counted, not printed; failures are printed
+    after the run from hypothesis's notes)."""
+    sys.stdout.flush()
     sys.stderr.flush()
-    keep = os.dup(2)
+    keep = [os.dup(1), os.dup(2)]
     null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
     os.dup2(null, 2)
     try:
         return fn()
     finally:
-        os.dup2(keep, 2)
-        os.close(null)
-        os.close(keep)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(keep[0], 1)
+        os.dup2(keep[1], 2)
+        for fd in (null, *keep):
+            os.close(fd)
 
 
 def main(argv=None) -> int:

@@ -210,6 +210,9 @@ class Outcome:
     failure: BaseException | None = None
 
 
+MEMORY_LIMIT = 2 << 30   # bytes a read may allocate beyond what the process holds
+
+
 def run(target: Target, examples: int, seed: int | None = None, deadline_ms: float | None = None) -> Outcome:
     """Run ``target``'s property on ``examples`` examples: derandomised when ``seed`` is None, else
     seeded. Returns the counts; ``failure`` holds what hypothesis raised (the minimal failing
@@ -229,8 +232,9 @@ def run(target: Target, examples: int, seed: int | None = None, deadline_ms: flo
             path = d / target.filename
             path.write_bytes(data)
             arg = d if target.folder else path
-            try:
-                result = target.read(arg)
+            try:   # a huge size read from the file fails as MemoryError here, not on the machine
+                with address_space_limit(MEMORY_LIMIT):
+                    result = target.read(arg)
             except PatchvoteError as exc:
                 assert path.name in str(exc) or str(d) in str(exc), f"the error does not name the file: {exc}"
                 out.refused += 1
@@ -563,8 +567,7 @@ def index_target() -> Target:
 
     def read(path):
         data = Path(path).read_bytes()
-        with address_space_limit(1 << 30):   # a huge size in the file fails in faiss, not the machine
-            return cbindex.load(path, hashlib.sha256(data).hexdigest(), {"type": "flat"})
+        return cbindex.load(path, hashlib.sha256(data).hexdigest(), {"type": "flat"})
 
     def check(index, path):
         assert index.d >= 1 and index.ntotal >= 0
