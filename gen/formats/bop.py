@@ -20,6 +20,9 @@ from ..conventions import check_intrinsics
 from .fileio import atomic_write_bytes
 
 
+MAX_SIDE = 1 << 31   # an image side in pixels is below this (a larger one is a corrupt file)
+
+
 class BopError(FormatError):
     """A BOP file with missing or malformed content; the message names the file and the field."""
 
@@ -125,6 +128,9 @@ def read_camera(path) -> dict:
             raise BopError(f"{path}: missing field {k!r}")
     fx, fy, cx, cy = (_number(path, k, d[k]) for k in ("fx", "fy", "cx", "cy"))
     W, H = (_number(path, k, d[k], 0, integer=True) for k in ("width", "height"))
+    if not (W < MAX_SIDE and H < MAX_SIDE):
+        raise BopError(f"{path}: image size {W:g}x{H:g} pixels is not a camera's; width and height must be "
+                       f"below {MAX_SIDE}")
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     try:
         check_intrinsics(K, W, H)

@@ -92,8 +92,9 @@ def read_views_index(folder) -> dict:
     if missing:
         raise ViewsIndexError(f"{path}: missing keys {missing}; {_REDO}")
     for k in ("width", "height"):
-        if not isinstance(p[k], int) or isinstance(p[k], bool) or p[k] < 1:
-            raise ViewsIndexError(f"{path}: {k} must be a positive integer, got {p[k]!r}; {_REDO}")
+        if not isinstance(p[k], int) or isinstance(p[k], bool) or not 1 <= p[k] < 1 << 31:
+            raise ViewsIndexError(f"{path}: {k} must be a positive integer below 2^31, got {str(p[k])[:40]}; "
+                                  f"{_REDO}")
     K = _numbers(f"{path}: K", p["K"], 9).reshape(3, 3)
     try:
         check_intrinsics(K, p["width"], p["height"])
