@@ -192,16 +192,20 @@ def read_png(path) -> np.ndarray:
         raise PngError(f"{path}: unknown compression/filter method {comp}/{filt}")
     nch, nbytes = CHANNELS[ctype], depth // 8
     row = w * nch * nbytes
+    packed, need = b"".join(idat), h * (row + 1)
+    if need > 1100 * len(packed) + 64:   # zlib inflates at most ~1032x
+        raise PngError(f"{path}: a {w}x{h} image needs {need} bytes of data, more than its {len(packed)} "
+                       f"compressed bytes can hold (corrupt header)")
     z = zlib.decompressobj()
     try:   # at most one byte more than the image needs: data that inflates further is not inflated
-        raw = z.decompress(b"".join(idat), h * (row + 1) + 1)
+        raw = z.decompress(packed, need + 1)
     except zlib.error as exc:
         raise PngError(f"{path}: image data does not decompress ({exc})") from exc
-    if not z.eof and len(raw) <= h * (row + 1):
+    if not z.eof and len(raw) <= need:
         raise PngError(f"{path}: image data is a truncated zlib stream (corrupt file)")
-    if len(raw) < h * (row + 1):
-        raise PngError(f"{path}: image data holds {len(raw)} bytes, expected {h * (row + 1)}")
-    lines = np.frombuffer(raw, np.uint8, h * (row + 1)).reshape(h, row + 1)
+    if len(raw) < need:
+        raise PngError(f"{path}: image data holds {len(raw)} bytes, expected {need}")
+    lines = np.frombuffer(raw, np.uint8, need).reshape(h, row + 1)
     px = _unfilter(lines, nch * nbytes, path)
     if depth == 16:
         img = px.view(">u2").astype(np.uint16)
