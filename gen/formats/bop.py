@@ -20,6 +20,9 @@ from ..conventions import check_intrinsics
 from .fileio import atomic_write_bytes
 
 
+MAX_SIDE = 1 << 31   # an image side in pixels is below this (a larger one is a corrupt file)
+
+
 class BopError(FormatError):
     """A BOP file with missing or malformed content; the message names the file and the field."""
 
@@ -28,10 +31,10 @@ def _load(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise BopError(f"{path}: file not found")
-    try:
+    try:   # ValueError: also a number of over 4300 digits; RecursionError: lists nested too deep
         return json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise BopError(f"{path}: not valid JSON ({exc}); write the file again") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise BopError(f"{path}: not valid JSON ({str(exc)[:200]}); write the file again") from None
 
 
 def _kind(v) -> str:
@@ -45,7 +48,13 @@ def _obj(path, where: str, value) -> dict:
 
 
 def _is_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    """A finite JSON number that fits a float64 (an integer of 400 digits does not)."""
+    if not isinstance(x, (int, float)) or isinstance(x, bool):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
 
 
 def _number(path, key: str, value, lo: float | None = None, integer: bool = False) -> float:
@@ -119,6 +128,9 @@ def read_camera(path) -> dict:
             raise BopError(f"{path}: missing field {k!r}")
     fx, fy, cx, cy = (_number(path, k, d[k]) for k in ("fx", "fy", "cx", "cy"))
     W, H = (_number(path, k, d[k], 0, integer=True) for k in ("width", "height"))
+    if not (W < MAX_SIDE and H < MAX_SIDE):
+        raise BopError(f"{path}: image size {W:g}x{H:g} pixels is not a camera's; width and height must be "
+                       f"below {MAX_SIDE}")
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     try:
         check_intrinsics(K, W, H)

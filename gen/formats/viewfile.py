@@ -37,6 +37,7 @@ CHANNELS = {"R": "HALF", "G": "HALF", "B": "HALF", "depth.Z": "FLOAT", "xyz.X": 
             "xyz.Y": "FLOAT", "xyz.Z": "FLOAT", "mask.Y": "HALF"}
 
 
+MAX_PIXELS = 1 << 26   # the largest display window read_view expands a view to (8192 x 8192)
 INDEX = "views.json"
 _REDO = "render the folder again (gen render-views ... --overwrite)"
 
@@ -45,13 +46,22 @@ class ViewsIndexError(FormatError):
     """A ``views.json`` that is not a views index; the message names the file, the view and the key."""
 
 
+def _finite(x) -> bool:
+    """A finite JSON number that fits a float64 (an integer of 400 digits does not)."""
+    if not isinstance(x, (int, float)) or isinstance(x, bool):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
 def _numbers(where: str, value, n: int) -> np.ndarray:
     """value as (n,) float64 of finite numbers, else ViewsIndexError naming ``where``."""
     flat = value if isinstance(value, list) else None
     if flat is not None and n == 9 and len(flat) == 3 and all(isinstance(r, list) for r in flat):
         flat = [x for r in flat for x in r]
-    if (flat is None or len(flat) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                  and math.isfinite(x) for x in flat)):
+    if flat is None or len(flat) != n or not all(_finite(x) for x in flat):
         raise ViewsIndexError(f"{where}: expected {n} finite numbers, got {json.dumps(value)[:80]}; {_REDO}")
     return np.asarray(flat, np.float64)
 
@@ -71,10 +81,10 @@ def read_views_index(folder) -> dict:
     if not path.is_file():
         raise ViewsIndexError(f"{path}: not found; {Path(folder)} is not a views folder (render one with "
                               f"gen render-views)")
-    try:
+    try:   # ValueError: also a number of over 4300 digits; RecursionError: lists nested too deep
         p = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ViewsIndexError(f"{path}: not valid JSON ({exc}); {_REDO}") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ViewsIndexError(f"{path}: not valid JSON ({str(exc)[:200]}); {_REDO}") from None
     if not isinstance(p, dict):
         raise ViewsIndexError(f"{path}: expected a JSON object with K, width, height and views, "
                               f"got a {type(p).__name__}; {_REDO}")
@@ -82,8 +92,9 @@ def read_views_index(folder) -> dict:
     if missing:
         raise ViewsIndexError(f"{path}: missing keys {missing}; {_REDO}")
     for k in ("width", "height"):
-        if not isinstance(p[k], int) or isinstance(p[k], bool) or p[k] < 1:
-            raise ViewsIndexError(f"{path}: {k} must be a positive integer, got {p[k]!r}; {_REDO}")
+        if not isinstance(p[k], int) or isinstance(p[k], bool) or not 1 <= p[k] < 1 << 31:
+            raise ViewsIndexError(f"{path}: {k} must be a positive integer below 2^31, got {str(p[k])[:40]}; "
+                                  f"{_REDO}")
     K = _numbers(f"{path}: K", p["K"], 9).reshape(3, 3)
     try:
         check_intrinsics(K, p["width"], p["height"])
@@ -173,6 +184,8 @@ def read_view(path, crop: bool = False) -> dict:
         raise ExrError(f"{path}: cannot be read as OpenEXR ({exc}); the file is truncated or corrupt: "
                        f"run the same render-views command again, which renders views that do not read back") from exc
     fmt = hdr.get("patchvote.format")
+    if not isinstance(fmt, str):   # a string that is not UTF-8 comes as an OpaqueAttribute, whose str() raises
+        fmt = None if fmt is None else f"<unreadable {type(fmt).__name__}>"
     if fmt != FORMAT:
         raise ExrError(f"{path}: not a patchvote view file (patchvote.format={fmt!r}, expected {FORMAT!r})")
     want = {"HALF": np.float16, "FLOAT": np.float32}
@@ -200,6 +213,9 @@ def read_view(path, crop: bool = False) -> dict:
             raise ExrError(f"{path}: {int((~np.isfinite(a)).sum())} values of channel {name} are NaN or infinite "
                            f"(depth is 0 where the object is absent, colour in [0, 1]); re-render the view")
     out = {"box": [x0, y0, x1, y1], "size": (W, H)}
+    if not (W >= 1 and H >= 1 and W * H <= MAX_PIXELS):
+        raise ExrError(f"{path}: display window {W}x{H} is not an image size patchvote renders (1 to "
+                       f"{MAX_PIXELS} pixels); the file is corrupt: re-render the view")
     if crop:
         out.update(rgb=rgb, depth=depth, xyz=xyz, mask=mask)
         return out
