@@ -66,11 +66,11 @@ def load_dataset(dataset, run: dict | None = None) -> dict:
     """What the BOP protocol reads of a dataset: {'root', 'models_dir', 'info' (models_info),
     'scenes' {scene_id: BopScene}, 'gt' {(scene_id, im_id): [{'obj_id', 'R', 't', 'visib_fract'}]}}.
     Meshes are read later, for the objects with targets only (:func:`load_models`). The scenes: those
-    of ``run``'s split (:func:`detect.eval.dataset_scenes`; two scenes of one id are refused)."""
+    of ``run``'s split (:func:`detect.evalframes.dataset_scenes`; two scenes of one id are refused)."""
     from gen.formats import bop
     from gen.formats.bopscene import BopScene
 
-    from .eval import dataset_scenes
+    from .evalframes import dataset_scenes
 
     dataset = Path(dataset).resolve()
     root = next((p for p in [dataset, *dataset.parents] if (p / "models" / "models_info.json").is_file()
@@ -233,7 +233,7 @@ def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: f
     targets: a ``test_targets_bop19.json`` path (only its image / object pairs, inst_count
     instances each), or None: every instance with visib_fract >= ``min_visib`` of the frames
     ``select(gt)`` keeps ({(scene_id, im_id): instances} -> the same, narrowed; e.g. the frames the
-    run evaluated, :func:`detect.eval.evaluated_frames`), every frame without it. Returns {'protocol': 'bop', 'frames', 'targets', 'estimates', 'AR_VSD', 'AR_MSSD',
+    run evaluated, :func:`detect.evalframes.evaluated_frames`), every frame without it. Returns {'protocol': 'bop', 'frames', 'targets', 'estimates', 'AR_VSD', 'AR_MSSD',
     'AR_MSPD', 'AR', 'recall': {'vsd' (taus x thresholds), 'mssd', 'mspd'}, 'per_object':
     {obj_id str: the same per object}, 'settings', 'targets_file', 'models', 'results'}."""
     ds = load_dataset(dataset, run)

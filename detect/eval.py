@@ -35,6 +35,8 @@ import numpy as np
 
 from gen.errors import ConfError, FormatError, InputError
 
+from .evalframes import dataset_scenes, evaluated_frames, run_of  # noqa: F401  (the frames scored; public here)
+
 COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
 
@@ -139,49 +141,6 @@ def check_objects(rows: list[dict], symmetric, objects: set, results, models) ->
                              f"came from")
 
 
-def run_of(results) -> dict | None:
-    """The detection run a results CSV belongs to: {'split', 'scenes' [folders], 'frames'
-    {(scene_id, im_id): status}} from the run's ``conf.json`` and frame records beside the CSV
-    (:mod:`detect.runfolder`; FormatError naming a corrupt frame record); None for a CSV that no
-    run record names."""
-    from .runfolder import read_frame_record, read_run_record
-
-    folder, name = Path(results).resolve().parent, Path(results).name
-    rec = read_run_record(folder)
-    splits = rec.get("splits") if rec is not None else None
-    if not isinstance(splits, dict):
-        return None
-    split = next((k for k, v in splits.items() if isinstance(v, dict) and v.get("results") == name), None)
-    if split is None:
-        return None
-    scenes = splits[split].get("scenes")
-    fdir = folder / "frames" / split
-    frames = {}
-    for f in sorted(fdir.glob("*_*.json")) if fdir.is_dir() else ():
-        fr = read_frame_record(f)
-        if fr["split"] != split:
-            raise FormatError(f"{f}: a frame record of split {fr['split']!r} among those of split {split!r}; run "
-                              f"the detection again")
-        frames[(fr["scene_id"], fr["im_id"])] = fr["status"]
-    return {"split": split, "scenes": [str(x) for x in scenes] if isinstance(scenes, list) else [], "frames": frames}
-
-
-def dataset_scenes(dataset, run: dict | None = None) -> dict:
-    """{scene_id: folder} of the scenes of ``dataset`` that ``run``'s results are scored on (its
-    recorded scene folders, else the scenes of its split below ``dataset``), every scene without a
-    run; two scenes of one id are refused (:func:`gen.formats.bopscene.scenes_by_id`)."""
-    from gen.formats.bopscene import scenes_by_id
-
-    if run is not None:
-        rec = {str(Path(p).resolve()) for p in run["scenes"]}
-        sel = scenes_by_id(dataset, keep=lambda s: str(s.resolve()) in rec)
-        if not sel and run["split"]:
-            sel = scenes_by_id(dataset, split=run["split"])
-        if sel:
-            return sel
-    return scenes_by_id(dataset)
-
-
 def _error_fn(obj_id, symmetric):
     return adi_error if obj_id in symmetric else add_error
 
@@ -195,28 +154,6 @@ def best_per_object(rows: list[dict]) -> dict:
         if key not in best or r["score"] > best[key]["score"]:
             best[key] = r
     return best
-
-
-def evaluated_frames(results, rows: list[dict], gt: dict, run: dict | None = None) -> dict:
-    """The part of ``gt`` a run's results are scored on: the frames the run processed (its frame
-    records of the CSV's split, :func:`run_of`, missing and unreadable frames included: a frame
-    without detections has no row), else (a CSV of no recorded run) the frame files of a frames/
-    folder beside the CSV (as runs before issue 24 wrote them), else every frame of the scenes the
-    rows name."""
-    run = run_of(results) if run is None else run
-    if run is not None:
-        return {k: v for k, v in gt.items() if k in run["frames"]}
-    run_frames = Path(results).resolve().parent / "frames"
-    frames = set()
-    for f in run_frames.glob("*_*.json") if run_frames.is_dir() else ():     # a run of before issue 24
-        try:
-            frames.add(tuple(int(x) for x in f.stem.split("_")))
-        except ValueError:
-            continue
-    if frames:
-        return {k: v for k, v in gt.items() if k in frames}
-    scenes = {r["scene_id"] for r in rows}
-    return {k: v for k, v in gt.items() if k[0] in scenes}
 
 
 def linemod(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
