@@ -110,9 +110,11 @@ def frame_pictures(folder, rgb, depth, K, info: dict, found: list, det) -> Path:
 
 def patch_comparison(path, rgb, depth, K, info: dict, detection, det) -> Path:
     """The scene patch of the sample nearest ``detection``'s projected centre beside its k
-    retrieved synthetic patches (cut again from their views)."""
+    retrieved synthetic patches (cut again from the views they were built from: a views folder whose
+    views.json is not the one the codebook recorded is not shown)."""
     from codebook.patches import extract_patches
     from codebook.picture import patch_tile
+    from gen.formats.fileio import sha256_file
     from gen.formats.viewfile import read_view, read_views_index
     from gen.preview import save_png
 
@@ -129,10 +131,11 @@ def patch_comparison(path, rgb, depth, K, info: dict, detection, det) -> Path:
         if e < 0:
             continue
         rec = det.codebook.entry(int(e))
-        views = Path(det.codebook.manifest["objects"][str(rec["obj_id"])]["source"]["path"])
-        if not (views / "views.json").is_file():
-            views = det.codebook.folder / "views" / f"obj_{rec['obj_id']:06d}"
-        try:
+        obj = det.codebook.manifest["objects"][str(rec["obj_id"])]
+        views = Path(obj["views"]) if obj.get("views") else None
+        try:   # only the views the entries were cut from (views.json as at the build), never others
+            if views is None or sha256_file(views / "views.json") != obj.get("views_sha256"):
+                continue
             idx = read_views_index(views)
             vw = read_view(views / f"{rec['view_id']:06d}.exr")
         except (OSError, ValueError):

@@ -652,3 +652,35 @@ def test_the_advised_replace_rebuilds_an_object_whose_mesh_changed(own_views, ca
     rec = mf.read(own_views)["objects"]["1"]
     assert rec["model_sha256"] == mf.views_checksums(v)[1] and abs(rec["diameter"] - math.sqrt(9300)) < 1e-3
     assert codebook_cli.main(["verify", str(own_views)]) == 0, capsys.readouterr().err
+
+
+def test_the_patch_picture_shows_only_the_views_the_entries_were_cut_from(own_views, tmp_path):
+    """detect's picture of retrieved patches cuts them again from the views folder the codebook
+    recorded; once that folder's views.json is not the one built from (re-rendered), the retrieved
+    patches are left out rather than cut from other views (the scene patch alone is shown)."""
+    from types import SimpleNamespace
+
+    from PIL import Image
+
+    from detect.pictures import patch_comparison
+    from detect.pipeline import Detector
+    from gen.formats.viewfile import read_view
+    v = Path(mf.read(own_views)["objects"]["1"]["views"])
+    idx = json.loads((v / "views.json").read_text())
+    view = read_view(v / idx["views"][0]["file"])
+    rgb = np.rint(np.clip(view["rgb"], 0, 1) * 255).astype(np.uint8)
+    depth, K = view["depth"].astype(np.float32), np.asarray(idx["K"], np.float64)
+    z = float(depth[60, 80])
+    found = SimpleNamespace(obj_id=1, t=np.array([(80 - K[0, 2]) * z / K[0, 0], (60 - K[1, 2]) * z / K[1, 1], z]))
+    info = {"samples": np.array([[80.0, 60.0]])}
+    det = Detector(own_views)
+
+    def width(name):
+        return Image.open(patch_comparison(tmp_path / name, rgb, depth, K, info, found, det)).size[0]
+
+    tile = width("probe.png")
+    assert tile > 0
+    idx["views"] = idx["views"][:-1]                    # the views re-rendered in place after the build
+    (v / "views.json").write_text(json.dumps(idx))
+    alone = width("after.png")
+    assert alone < tile and alone * (det.conf["k"] + 1) < tile + 12 * det.conf["k"] + 1, (alone, tile)
