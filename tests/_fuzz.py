@@ -315,7 +315,7 @@ def ply_target() -> Target:
         assert c is None or (c.dtype == np.float32 and c.shape == v.shape and c.min() >= 0 and c.max() <= 1)
 
     from gen.formats.ply import read_ply
-    return Target("ply", ply_seeds, read_ply, check, "mesh.ply", edits=edits, make=make, ci_examples=250)
+    return Target("ply", ply_seeds, read_ply, check, "mesh.ply", edits=edits, make=make, ci_examples=1000)
 
 
 def _view_layers(h=5, w=6, seed=0):
@@ -388,7 +388,7 @@ def exr_target() -> Target:
             assert a.shape == (y1 - y0 + 1, x1 - x0 + 1), (name, a.shape, header["dataWindow"])
             assert a.dtype in (np.uint32, np.float16, np.float32), a.dtype
     return bytes_target(exr_fields, name="exr", seeds=exr_seeds, read=read_exr, check=check, filename="000007.exr",
-                        ci_examples=250)
+                        ci_examples=1000)
 
 
 def view_target() -> Target:
@@ -402,7 +402,7 @@ def view_target() -> Target:
         assert v["xyz"].shape == (H, W, 3) and v["mask"].shape == (H, W) and v["mask"].dtype == bool
         assert np.isfinite(v["rgb"]).all() and np.isfinite(v["depth"]).all()
     return bytes_target(exr_fields, name="view", seeds=lambda: exr_seeds()[:2], read=read_view, check=check,
-                        filename="000007.exr", ci_examples=100)
+                        filename="000007.exr", ci_examples=400)
 
 
 def views_index_seeds() -> list:
@@ -424,7 +424,7 @@ def views_index_target() -> Target:
         for v in p["views"]:
             assert isinstance(v["id"], int) and isinstance(v["file"], str)
     return json_target(name="views_json", seeds=views_index_seeds, read=read_views_index, check=check,
-                       filename="views.json", folder=True, ci_examples=250)
+                       filename="views.json", folder=True, ci_examples=600)
 
 
 # BOP JSON: one target per reader of gen/formats/bop.py
@@ -471,7 +471,7 @@ def bop_target(kind: str) -> Target:
             else:
                 assert isinstance(v, dict) and math.isfinite(v["diameter"]) and v["diameter"] > 0
     return json_target(name=f"bop_{kind}", seeds=BOP_SEEDS[kind], read=read, check=check,
-                       filename=f"{kind}.json", ci_examples=150)
+                       filename=f"{kind}.json", ci_examples=600)
 
 
 # codebook files
@@ -524,7 +524,7 @@ def shard_target() -> Target:
             assert a.dtype.name in dtypes and a.shape[0] == n and a.ndim == 1 + len(tail), (name, a.shape)
             np.asarray(a).sum()   # every byte of the array lies in the file
     return Target("shard", shard_seeds, read_shard, check, "obj_000001.safetensors", edits=edits, make=make,
-                  ci_examples=250)
+                  ci_examples=800)
 
 
 @contextlib.contextmanager
@@ -572,7 +572,14 @@ def index_target() -> Target:
     def check(index, path):
         assert index.d >= 1 and index.ntotal >= 0
     return bytes_target(name="index", seeds=index_seeds, read=read, check=check, filename="index.faiss",
-                        ci_examples=150)
+                        ci_examples=600)
+
+
+def _finite_number(x) -> bool:
+    try:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    except OverflowError:
+        return False
 
 
 def manifest_seeds() -> list:
@@ -595,10 +602,23 @@ def manifest_seeds() -> list:
 def manifest_target() -> Target:
     from codebook import manifest
 
+    def count(x) -> bool:
+        return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
     def check(m, path):
+        """What a caller of manifest.read relies on (issue 24 item 2: every value finite, in range)."""
         assert isinstance(m, dict) and isinstance(m["objects"], dict) and isinstance(m["shards"], list)
+        for s in m["shards"]:
+            assert isinstance(s["file"], str) and isinstance(s["sha256"], str), s
+            assert count(s["obj_id"]) and count(s["entries"]) and count(s["bytes"]), s
+        for oid, o in m["objects"].items():
+            assert isinstance(o, dict), (oid, o)
+            if "centre" in o:
+                assert len(o["centre"]) == 3 and all(_finite_number(x) for x in o["centre"]), (oid, o["centre"])
+            if "diameter" in o:
+                assert _finite_number(o["diameter"]) and o["diameter"] > 0, (oid, o["diameter"])
     return json_target(name="manifest", seeds=manifest_seeds, read=manifest.read, check=check,
-                       filename="manifest.json", folder=True, ci_examples=200)
+                       filename="manifest.json", folder=True, ci_examples=600)
 
 
 def results_seeds() -> list[bytes]:
@@ -623,7 +643,7 @@ def results_target() -> Target:
                                                                        b'"', b" ", b"\x00", b"\xff", b"9" * 30]))
     edits = st.lists(st.one_of(BYTE_EDIT, field_tokens), min_size=1, max_size=4)
     return Target("results_csv", results_seeds, read_results, check, "results.csv", edits=edits,
-                  make=lambda s, e: apply_bytes(s, e), ci_examples=200)
+                  make=lambda s, e: apply_bytes(s, e), ci_examples=800)
 
 
 def frame_seeds() -> list:
@@ -653,7 +673,7 @@ def frame_target() -> Target:
     def check(rec, path):
         assert isinstance(rec, dict)
     return json_target(name="frame_json", seeds=frame_seeds, read=read_frame_record, check=check,
-                       filename="000002_000007.json", ci_examples=150)
+                       filename="000002_000007.json", ci_examples=600)
 
 
 def png_seeds() -> list[bytes]:
@@ -704,7 +724,7 @@ def png_target() -> Target:
     def check(img, path):
         assert img.dtype in (np.uint8, np.uint16) and img.ndim in (2, 3)
         assert img.ndim == 2 or img.shape[2] in (2, 3, 4)
-    base.make, base.check, base.ci_examples = make, check, 200
+    base.make, base.check, base.ci_examples = make, check, 800
     return base
 
 
