@@ -39,6 +39,8 @@ def _header(path, data: bytes):
         elif tok[0] == "element":
             if len(tok) != 3 or not (tok[2].isascii() and tok[2].isdigit()):
                 raise PlyError(f"{path}: bad header line {line.strip()!r}; expected 'element NAME COUNT'")
+            if tok[1] in [e["name"] for e in elements]:
+                raise PlyError(f"{path}: element {tok[1]!r} is declared twice; {_FIX}")
             if len(tok[2]) > 18 or int(tok[2]) > len(data):
                 raise PlyError(f"{path}: element {tok[1]!r} declares {tok[2][:30]} rows, more than the "
                                f"{len(data)}-byte file can hold; {_FIX}")
