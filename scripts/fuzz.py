@@ -2,7 +2,7 @@
 
     python scripts/fuzz.py --examples 20000 [--reader NAME ...] [--seed 1] [--deadline-ms 5000]
 
-Runs the properties of ``tests/test_fuzz.py`` (defined in ``tests/_fuzz.py``) with many more
+Runs the properties of ``tests/test_fuzz.py`` (defined in ``tests/_fuzz*.py``) with many more
 examples, seeded (``--seed``; the CI run is derandomised), and prints per reader the examples
 run, how many files were read and how many refused with the project's error, and each failure:
 the exception escaping the reader and hypothesis's minimal list of edits (printed above it).

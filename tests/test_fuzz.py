@@ -2,12 +2,15 @@
 files its own writers make, either reads them into well-formed results or refuses them with the
 project's error naming the file; no other exception escapes. Derandomised and bounded here
 (each target's ``ci_examples``, the whole file about a minute); ``scripts/fuzz.py`` runs the same
-properties longer. The targets, edits and property: ``tests/_fuzz.py``."""
+properties longer. The edits and property: ``tests/_fuzz.py``; the targets: ``tests/_fuzz_media.py``
+(PLY, EXR, view files, PNG) and ``tests/_fuzz_records.py`` (views.json, BOP JSON, shards, index,
+manifest, results.csv, frame records)."""
 from __future__ import annotations
 
 import pytest
 
 import _fuzz
+import _fuzz_records
 
 TARGETS = _fuzz.targets()
 
@@ -25,7 +28,7 @@ def test_reader_fuzz(name):
 
 def test_fuzz_finds_an_escape():
     """The property fails on a reader that lets a non-project exception escape (the fuzzer can fail)."""
-    t = _fuzz.bop_target("scene_gt")
+    t = _fuzz_records.bop_target("scene_gt")
     broken = _fuzz.Target("broken", t.seeds, lambda p: int(p.read_bytes()[:1]), lambda r, p: None,
                           "x.json", edits=t.edits, make=t.make)
     out = _fuzz.run(broken, 20)
