@@ -137,8 +137,8 @@ def read_shard(path, sha256: str | None = None) -> tuple[dict, dict]:
         try:
             dtype = np.dtype(_NP_DTYPES[rec["dtype"]]).newbyteorder("<")
             shape, (a, b) = tuple(rec["shape"]), rec["data_offsets"]
-            if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in (*shape, a, b)):
-                raise ValueError("shape and data_offsets must be non-negative integers")
+            if not all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x < 1 << 40 for x in (*shape, a, b)):
+                raise ValueError("shape and data_offsets must be integers in 0..2^40")
         except (KeyError, TypeError, ValueError) as exc:
             raise FormatError(f"{path}: malformed header entry {name!r}: {str(rec)[:200]} ({exc})") from None
         if b - a != math.prod(shape) * dtype.itemsize or 8 + hlen + b > size:
