@@ -119,7 +119,8 @@ def _parse_binary(path, body: bytes, elements, order: str) -> dict:
             need(dt.itemsize * el["count"], el)
             arr = np.frombuffer(body, dt, el["count"], pos)
             pos += dt.itemsize * el["count"]
-            parsed[el["name"]] = {p[0]: arr[p[0]].astype(np.float64) for p in el["props"]}
+            with np.errstate(invalid="ignore"):   # a signalling NaN stays NaN, without a warning
+                parsed[el["name"]] = {p[0]: arr[p[0]].astype(np.float64) for p in el["props"]}
             continue
         if len(el["props"]) != 1:
             raise PlyError(f"{path}: element {el['name']!r} mixes lists and scalars, which is not supported")
@@ -199,7 +200,9 @@ def read_ply(path) -> dict:
         raise PlyError(f"{path}: element 'face' has no list property of vertex indices")
     if isinstance(faces, list):
         tris = []
-        for row in faces:
+        for r, row in enumerate(faces):
+            if fmt == "ascii" and not (np.isfinite(row).all() and (row == np.round(row)).all()):
+                raise PlyError(f"{path}: face {r} holds {row[1:].tolist()[:8]}, not whole vertex indices; {_FIX}")
             idx = row[1:].astype(np.int64) if fmt == "ascii" else row
             for k in range(1, len(idx) - 1):
                 tris.append((idx[0], idx[k], idx[k + 1]))
