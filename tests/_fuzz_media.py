@@ -107,6 +107,8 @@ def exr_fields(buf: bytes) -> list[tuple[int, str]]:
             typ = buf[name_end + 1:typ_end]
             size_at = typ_end + 1
             (size,) = struct.unpack_from("<i", buf, size_at)
+            if size < 0:   # an edited size; the fields after it are not found
+                break
             out.append((size_at, "<i"))
             val = size_at + 4
             if typ == b"box2i":
@@ -122,7 +124,7 @@ def exr_fields(buf: bytes) -> list[tuple[int, str]]:
             pos = val + size
         pos += 1
         first = struct.unpack_from("<Q", buf, pos)[0]
-        n = (first - pos) // 8
+        n = min((first - pos) // 8, (len(buf) - pos) // 8, 64)   # an edited first offset can be anything
         for i in range(n):
             out.append((pos + 8 * i, "<Q"))
             off = struct.unpack_from("<Q", buf, pos + 8 * i)[0]
