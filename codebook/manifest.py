@@ -33,7 +33,7 @@ import json
 from pathlib import Path
 
 from gen.errors import FormatError
-from gen.formats.fileio import atomic_write_bytes, sha256_file
+from gen.formats.fileio import atomic_write_bytes, parse_json, sha256_file
 
 from .manifest_check import check, shards_digest  # noqa: F401  (shards_digest: part of this module's API)
 
@@ -89,8 +89,8 @@ def recognised(folder) -> int | None:
     further), None when there is none or it is foreign: what ``--overwrite`` may remove (a version-1
     codebook too, as the refusal of one advises)."""
     try:
-        m = json.loads((Path(folder) / NAME).read_bytes().decode("utf-8"))
-    except (OSError, ValueError, RecursionError):
+        m = parse_json((Path(folder) / NAME).read_bytes())
+    except (OSError, ValueError):
         return None
     if not isinstance(m, dict) or m.get("format") != FORMAT:
         return None
@@ -106,8 +106,8 @@ def read(folder) -> dict:
     if not path.is_file():
         raise FormatError(f"{path}: no codebook manifest; expected a folder made by 'codebook build'")
     try:
-        m = json.loads(path.read_bytes().decode("utf-8"))
-    except (ValueError, RecursionError) as exc:   # not UTF-8, not JSON, an integer of > 4300 digits, too deep
+        m = parse_json(path.read_bytes())
+    except ValueError as exc:   # not UTF-8, not JSON, an integer of > 4300 digits, too deep
         raise FormatError(f"{path}: not valid JSON ({exc}); the manifest is corrupt: rebuild the codebook") from None
     except OSError as exc:
         raise FormatError(f"{path}: cannot be read ({exc})") from None

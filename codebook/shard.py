@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.errors import FormatError
-from gen.formats.fileio import atomic_write_bytes, sha256_file
+from gen.formats.fileio import atomic_write_bytes, parse_json, sha256_file
 
 FORMAT = "patchvote-codebook-shard"
 FORMAT_VERSION = 1
@@ -121,9 +121,9 @@ def read_shard(path, sha256: str | None = None) -> tuple[dict, dict]:
         (hlen,) = struct.unpack("<Q", head)
         if hlen > min(size - 8, 1 << 24):
             raise FormatError(f"{path}: header length {hlen} does not fit a {size}-byte file; not a shard")
-        try:   # ValueError: also a number of over 4300 digits; RecursionError: lists nested too deep
-            header = json.loads(fh.read(hlen))
-        except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        try:
+            header = parse_json(fh.read(hlen))
+        except ValueError as exc:
             raise FormatError(f"{path}: header is not JSON ({str(exc)[:200]}); not a codebook shard") from None
     meta = header.pop("__metadata__", None) if isinstance(header, dict) else None
     fmt = meta.get("format") if isinstance(meta, dict) else None

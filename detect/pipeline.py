@@ -22,7 +22,6 @@ fit the image): :mod:`detect.checks`.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np

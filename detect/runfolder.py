@@ -18,13 +18,13 @@ undoes a swap that was interrupted. A folder that holds files but no run record 
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
 from pathlib import Path
 
 from gen.errors import FormatError, OutputError
+from gen.formats.fileio import parse_json
 
 STATUSES = ("detected", "missing", "unreadable")
 
@@ -64,8 +64,8 @@ def is_run_record(rec) -> bool:
 def read_run_record(folder) -> dict | None:
     """The run record of ``folder/conf.json``; None where there is none or it is not a run's."""
     try:
-        rec = json.loads((Path(folder) / "conf.json").read_text())
-    except (OSError, UnicodeDecodeError, ValueError):
+        rec = parse_json((Path(folder) / "conf.json").read_bytes())
+    except (OSError, ValueError):
         return None
     return rec if is_run_record(rec) else None
 
@@ -100,10 +100,10 @@ def read_frame_record(path) -> dict:
                            f"again to detect the frame again")
 
     try:
-        rec = json.loads(path.read_bytes().decode("utf-8"))
+        rec = parse_json(path.read_bytes())
     except OSError as exc:
         raise FormatError(f"{path}: cannot read the frame record ({exc.strerror})") from None
-    except (UnicodeDecodeError, ValueError) as exc:
+    except ValueError as exc:
         raise bad(f"not valid JSON: {exc}") from None
     if not isinstance(rec, dict):
         raise bad(f"a JSON {type(rec).__name__}, expected an object")

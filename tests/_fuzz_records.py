@@ -177,20 +177,31 @@ def _finite_number(x) -> bool:
 
 
 def manifest_seeds() -> list:
-    """A manifest of two objects with the structure of :mod:`codebook.manifest`'s docstring."""
-    shards = [{"file": f"obj_{o:06d}_000.safetensors", "obj_id": o, "entries": 120, "bytes": 9000 + o,
-               "sha256": hashlib.sha256(bytes([o])).hexdigest()} for o in (1, 5)]
-    return [{"format": "patchvote-codebook", "format_version": 1,
-             "descriptor": {"architecture": "cae", "feature_dim": 128,
-                            "patch": {"metric_mm": 50.0, "size": 32, "channels": 4, "normalisation": "unit"},
-                            "features": "unit", "feature_dtype": "float32",
-                            "sha256": hashlib.sha256(b"weights").hexdigest(), "weights": "weights/cae.safetensors"},
-             "config": {"stride_px": 8, "index": {"type": "flat"}},
-             "objects": {str(o): {"views": f"/data/views/obj_{o:06d}", "centre": [0.5, -1.0, 2.0],
-                                  "diameter": 102.0, "views_used": 3, "entries": 120,
-                                  "shards": [f"obj_{o:06d}_000.safetensors"]} for o in (1, 5)},
-             "shards": shards,
-             "index": {"type": "flat", "params": {}, "file": "index.faiss", "sha256": "0" * 64, "shards": "1" * 64}}]
+    """A format-2 manifest of two objects as ``codebook build`` writes it (records made by
+    :func:`codebook.manifest.object_record`, the digest by :func:`codebook.manifest.digest`); no
+    shard files are needed, since ``manifest.read`` checks the manifest alone."""
+    from codebook import build
+    from codebook import manifest as mf
+
+    desc = dict(build.descriptor_record(None), feature_dtype="float32")
+    m = mf.empty(desc, build.resolve({}))
+    for o in (1, 5):
+        name = f"obj_{o:06d}.safetensors"
+        m["shards"].append({"file": name, "obj_id": o, "entries": 120, "bytes": 68_000 + o,
+                            "sha256": hashlib.sha256(bytes([o])).hexdigest()})
+        rec = mf.object_record({"kind": "views", "path": f"/data/views/obj_{o:06d}",
+                                "sha256": hashlib.sha256(b"views" + bytes([o])).hexdigest()},
+                               "", [0.5, -1.0, 2.0], 102.0 + o, 3, 120, [name])
+        rec.update(views=f"/data/views/obj_{o:06d}", views_sha256=rec["source"]["sha256"],
+                   model_sha256=hashlib.sha256(b"model" + bytes([o])).hexdigest())
+        m["objects"][str(o)] = rec
+    m["index"] = {"type": "flat", "params": build.cbindex.check_conf(m["config"]["index"]), "file": "index.faiss",
+                  "bytes": 123_000, "sha256": "0" * 64, "shards": mf.shards_digest(m["shards"]), "entries": 240}
+    m["digest"] = mf.digest(m)
+    with tempfile.TemporaryDirectory() as d:   # the seed is a manifest the reader takes
+        (Path(d) / mf.NAME).write_text(json.dumps(m))
+        mf.read(d)
+    return [m]
 
 
 def manifest_target() -> Target:
@@ -207,12 +218,20 @@ def manifest_target() -> Target:
             assert count(s["obj_id"]) and count(s["entries"]) and count(s["bytes"]), s
         for oid, o in m["objects"].items():
             assert isinstance(o, dict), (oid, o)
-            if "centre" in o:
-                assert len(o["centre"]) == 3 and all(_finite_number(x) for x in o["centre"]), (oid, o["centre"])
-            if "diameter" in o:
-                assert _finite_number(o["diameter"]) and o["diameter"] > 0, (oid, o["diameter"])
-    return json_target(name="manifest", seeds=manifest_seeds, read=manifest.read, check=check,
-                       filename="manifest.json", folder=True, ci_examples=600)
+            assert len(o["centre"]) == 3 and all(_finite_number(x) for x in o["centre"]), (oid, o["centre"])
+            assert _finite_number(o["diameter"]) and o["diameter"] > 0, (oid, o["diameter"])
+
+    def make(doc, e):
+        """The structure edits, then (when ``e[2]``) the digest made to agree, as a crafted rather
+        than a hand-edited manifest (else every edit stops at the digest), then the byte edits."""
+        d = apply_json(doc, e[0])
+        if e[2] and isinstance(d, dict):
+            d["digest"] = manifest.digest(d)
+        return apply_bytes(dumps(d), e[1])
+
+    edits = st.tuples(st.lists(JSON_EDIT, max_size=4), st.lists(BYTE_EDIT, max_size=2), st.booleans())
+    return Target("manifest", manifest_seeds, manifest.read, check, "manifest.json", edits=edits, make=make,
+                  folder=True, ci_examples=600)
 
 
 def results_seeds() -> list[bytes]:
@@ -241,14 +260,19 @@ def results_target() -> Target:
 
 
 def frame_seeds() -> list:
-    """A frame record as ``detect.run.run_frames`` writes ``frames/<scene>_<image>.json``."""
+    """Frame records as ``detect.run.run_frames`` writes ``frames/<split>/<scene>_<image>.json``:
+    a detected frame and a missing one."""
     det = {"obj_id": 1, "score": 0.81, "support": 34, "visible": 0.7, "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
            "t": [10.0, -4.0, 650.0]}
-    return [{"scene_id": 2, "im_id": 7, "objects": [1, 5], "seconds": 1.25,
-             "timings_ms": {"sampling": 3.0, "search": 20.5, "voting": 4.0, "verification": 30.0},
+    files = {k: {"size": 1000 + i, "mtime_ns": 1_700_000_000_000_000_000, "sha256": hashlib.sha256(k.encode()).hexdigest()}
+             for i, k in enumerate(("rgb", "depth"))}
+    return [{"split": "test", "scene_id": 2, "im_id": 7, "status": "detected", "objects": [1, 5], "files": files,
+             "seconds": 1.25, "timings_ms": {"sampling": 3.0, "search": 20.5, "voting": 4.0, "verification": 30.0},
              "samples": 400, "votes": 1200, "modes": 12, "matches": 3,
              "hypotheses": [{"obj_id": 1, "votes": 30.5, "R": det["R"], "t": det["t"], "scores": {"depth": 0.8}}],
-             "detections": [det, dict(det, obj_id=5, score=0.4)]}]
+             "detections": [det, dict(det, obj_id=5, score=0.4)]},
+            {"split": "test", "scene_id": 2, "im_id": 8, "objects": None, "status": "missing",
+             "reason": "rgb/000008.png: missing", "files": None, "detections": []}]
 
 
 def read_frame_record(path):
@@ -265,6 +289,11 @@ def read_frame_record(path):
 
 def frame_target() -> Target:
     def check(rec, path):
-        assert isinstance(rec, dict)
+        """What rebuilding results.csv and eval rely on (detect.runfolder.read_frame_record)."""
+        assert isinstance(rec, dict) and rec["status"] in ("detected", "missing", "unreadable")
+        assert all(isinstance(rec[k], int) and rec[k] >= 0 for k in ("scene_id", "im_id"))
+        for d in rec["detections"]:
+            assert isinstance(d["obj_id"], int) and math.isfinite(d["score"])
+            assert np.isfinite(np.asarray(d["R"], float)).all() and np.asarray(d["t"], float).shape == (3,)
     return json_target(name="frame_json", seeds=frame_seeds, read=read_frame_record, check=check,
                        filename="000002_000007.json", ci_examples=600)

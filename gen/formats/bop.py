@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import FormatError
 
 from ..conventions import check_intrinsics
-from .fileio import atomic_write_bytes
+from .fileio import atomic_write_bytes, parse_json
 
 
 MAX_SIDE = 1 << 31   # an image side in pixels is below this (a larger one is a corrupt file)
@@ -31,9 +31,9 @@ def _load(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise BopError(f"{path}: file not found")
-    try:   # ValueError: also a number of over 4300 digits; RecursionError: lists nested too deep
-        return json.loads(path.read_text())
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+    try:
+        return parse_json(path.read_bytes())
+    except ValueError as exc:
         raise BopError(f"{path}: not valid JSON ({str(exc)[:200]}); write the file again") from None
 
 

@@ -31,6 +31,7 @@ import numpy as np
 from ..conventions import linear_to_srgb
 from ..errors import FormatError
 from .exr import ExrError, read_exr, write_exr
+from .fileio import parse_json
 
 FORMAT = "views-exr/1"
 CHANNELS = {"R": "HALF", "G": "HALF", "B": "HALF", "depth.Z": "FLOAT", "xyz.X": "FLOAT",
@@ -81,9 +82,9 @@ def read_views_index(folder) -> dict:
     if not path.is_file():
         raise ViewsIndexError(f"{path}: not found; {Path(folder)} is not a views folder (render one with "
                               f"gen render-views)")
-    try:   # ValueError: also a number of over 4300 digits; RecursionError: lists nested too deep
-        p = json.loads(path.read_text())
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+    try:
+        p = parse_json(path.read_bytes())
+    except ValueError as exc:
         raise ViewsIndexError(f"{path}: not valid JSON ({str(exc)[:200]}); {_REDO}") from None
     if not isinstance(p, dict):
         raise ViewsIndexError(f"{path}: expected a JSON object with K, width, height and views, "
