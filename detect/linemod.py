@@ -65,8 +65,11 @@ def resolve(preset: str = "default", **overrides) -> dict:
     """DEFAULTS, then the shared keys of our detector's preset (:data:`detect.pipeline.PRESETS`), then overrides."""
     if preset not in pipeline.PRESETS:
         raise ConfError(f"preset {preset!r} is unknown; expected one of {sorted(pipeline.PRESETS)}")
+    from .checks import check_conf
+
     shared = {k: v for k, v in pipeline.PRESETS[preset].items() if k in SHARED}
-    return merge(merge(DEFAULTS, shared, "detect linemod"), overrides, "detect linemod")
+    # the settings shared with our detector are checked by its rules (detect.checks.RULES)
+    return check_conf(merge(merge(DEFAULTS, shared, "detect linemod"), overrides, "detect linemod"), "detect linemod")
 
 
 

@@ -403,3 +403,19 @@ def test_the_module_check_frame_returns_the_frame_as_the_detector_reads_it():
     rgb, depth, K = _frame()
     r, d, k = check_frame(rgb, depth.astype(np.float64) * 10, K.tolist())   # no codebook: no view distances
     assert r is rgb and d.dtype == np.float32 and k.dtype == np.float64 and math.isclose(float(d.max()), 8000)
+
+
+@pytest.mark.parametrize("key,value", [("hypotheses", 0), ("nms_fraction", 1.5), ("verification.icp_iterations", -1)])
+def test_the_linemod_baseline_checks_the_settings_it_shares(key, value):
+    """detect linemod takes the detector's verification settings: the same rules refuse them."""
+    from detect import linemod
+
+    node: dict = {}
+    cur = node
+    *parents, last = key.split(".")
+    for p in parents:
+        cur = cur.setdefault(p, {})
+    cur[last] = value
+    with pytest.raises(ConfError, match=f"detect linemod: {key}={value}"):
+        linemod.resolve("default", **node)
+    linemod.resolve("default")   # the defaults pass
