@@ -33,7 +33,8 @@ import json
 from pathlib import Path
 
 from gen.errors import FormatError
-from gen.formats.fileio import atomic_write_bytes, parse_json, sha256_file
+from gen.formats.fileio import atomic_write_bytes, sha256_file
+from gen.formats.jsonfile import parse_json
 
 from .manifest_check import check, shards_digest  # noqa: F401  (shards_digest: part of this module's API)
 

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import re
 
 from gen.errors import ConfError, FormatError
+from gen.formats.jsonfile import finite_number
 
 MAX_ID = 2 ** 31 - 1
 MAX_ENTRIES = 2 ** 40
@@ -59,7 +59,7 @@ class _Where:
         return v
 
     def num(self, v, key: str, lo: float, hi: float, lo_open: bool = False) -> float:
-        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi
+        ok = finite_number(v) and lo <= v <= hi   # (an int too large for a float64 is not finite)
         if not ok or (lo_open and v <= lo):
             self.fail(key, v, f"a finite number {'>' if lo_open else '>='} {lo:g} and <= {hi:g}")
         return float(v)

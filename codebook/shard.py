@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from gen.errors import FormatError
-from gen.formats.fileio import atomic_write_bytes, parse_json, sha256_file
+from gen.formats.fileio import atomic_write_bytes, sha256_file
+from gen.formats.jsonfile import parse_json
 
 FORMAT = "patchvote-codebook-shard"
 FORMAT_VERSION = 1

@@ -18,13 +18,14 @@ undoes a swap that was interrupted. A folder that holds files but no run record 
 """
 from __future__ import annotations
 
-import math
 import os
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from gen.errors import FormatError, OutputError
-from gen.formats.fileio import parse_json
+from gen.formats.jsonfile import finite_number, parse_json
 
 STATUSES = ("detected", "missing", "unreadable")
 
@@ -70,15 +71,18 @@ def read_run_record(folder) -> dict | None:
     return rec if is_run_record(rec) else None
 
 
-def _finite(x) -> bool:
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
+def _numbers(x, *shapes) -> bool:
+    """Whether ``x`` is a list of finite numbers (no bools) of one of ``shapes`` (R: (3, 3) as a run
+    writes it, or 9 flat; t: (3,))."""
+    flat = x
+    while isinstance(flat, list) and flat and all(isinstance(v, list) for v in flat):
+        flat = [v for row in flat for v in row]
+    if not isinstance(flat, list) or not all(finite_number(v) for v in flat):
         return False
-    return isinstance(x, int) or math.isfinite(x)        # an int of any size is finite (and not a float)
-
-
-def _numbers(x, n: int) -> bool:
-    flat = [v for row in x for v in (row if isinstance(row, list) else [row])] if isinstance(x, list) else None
-    return flat is not None and len(flat) == n and all(_finite(v) for v in flat)
+    try:
+        return np.asarray(x, np.float64).shape in shapes
+    except ValueError:   # rows of unequal length
+        return False
 
 
 def _fingerprint_ok(fp) -> bool:
@@ -129,16 +133,16 @@ def read_frame_record(path) -> dict:
     dets = rec.get("detections")
     if not isinstance(dets, list):
         raise bad("detections: expected a list")
-    if rec["status"] == "detected" and not (_finite(rec.get("seconds")) and rec["seconds"] >= 0):
+    if rec["status"] == "detected" and not (finite_number(rec.get("seconds")) and rec["seconds"] >= 0):
         raise bad(f"seconds {rec.get('seconds')!r}: expected a finite number >= 0")
     for j, d in enumerate(dets):
         if not isinstance(d, dict):
             raise bad(f"detection {j}: expected an object")
         if not (isinstance(d.get("obj_id"), int) and not isinstance(d.get("obj_id"), bool)):
             raise bad(f"detection {j}: obj_id {d.get('obj_id')!r}: expected an integer")
-        if not _finite(d.get("score")):
+        if not finite_number(d.get("score")):
             raise bad(f"detection {j}: score {d.get('score')!r}: expected a finite number")
-        if not _numbers(d.get("R"), 9) or not _numbers(d.get("t"), 3):
+        if not _numbers(d.get("R"), (3, 3), (9,)) or not _numbers(d.get("t"), (3,)):
             raise bad(f"detection {j}: R must be 3x3 and t 3 finite numbers")
     return rec
 

@@ -9,7 +9,6 @@ and plain integers (as strings) in JSON keys; boxes are (x, y, width, height) in
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,8 @@ import numpy as np
 from ..errors import FormatError
 
 from ..conventions import check_intrinsics
-from .fileio import atomic_write_bytes, parse_json
+from .fileio import atomic_write_bytes
+from .jsonfile import finite_number, parse_json
 
 
 MAX_SIDE = 1 << 31   # an image side in pixels is below this (a larger one is a corrupt file)
@@ -47,19 +47,9 @@ def _obj(path, where: str, value) -> dict:
     return value
 
 
-def _is_number(x) -> bool:
-    """A finite JSON number that fits a float64 (an integer of 400 digits does not)."""
-    if not isinstance(x, (int, float)) or isinstance(x, bool):
-        return False
-    try:
-        return math.isfinite(x)
-    except OverflowError:
-        return False
-
-
 def _number(path, key: str, value, lo: float | None = None, integer: bool = False) -> float:
     """A finite JSON number (an int if ``integer``), > ``lo`` when given; else BopError naming the key."""
-    if not _is_number(value) or (integer and not (isinstance(value, int) or float(value).is_integer())):
+    if not finite_number(value) or (integer and not (isinstance(value, int) or float(value).is_integer())):
         raise BopError(f"{path}: {key} must be a finite {'integer' if integer else 'number'}, "
                        f"got {json.dumps(value)[:60]}")
     if lo is not None and not value > lo:
@@ -72,7 +62,7 @@ def _matrix(path, key, value, shape) -> np.ndarray:
     flat = value
     while isinstance(flat, list) and flat and all(isinstance(r, list) for r in flat):
         flat = [x for r in flat for x in r]
-    if not isinstance(flat, list) or not all(_is_number(x) for x in flat):
+    if not isinstance(flat, list) or not all(finite_number(x) for x in flat):
         raise BopError(f"{path}: {key} must be a list of {n} finite numbers, got {json.dumps(value)[:80]}")
     if len(flat) != n:
         raise BopError(f"{path}: {key} has {len(flat)} values, expected {n}")

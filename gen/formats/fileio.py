@@ -63,17 +63,6 @@ def atomic_write_bytes(path, data: bytes) -> None:
             fh.write(data)
 
 
-def parse_json(data):
-    """The JSON value of ``data`` (bytes or str). Anything that is not JSON raises ValueError with
-    what is wrong: bytes that are not UTF-8, a syntax error, a number of over 4,300 digits (Python's
-    limit) and arrays or objects nested too deep (json's RecursionError), so a reader catches one type."""
-    import json
-    try:
-        return json.loads(data)
-    except RecursionError:
-        raise ValueError("arrays or objects nested too deep") from None
-
-
 def sha256_file(path, chunk: int = 1 << 20) -> str:
     """Hex sha256 of a file's content, read in chunks."""
     import hashlib

@@ -23,7 +23,6 @@ the object's tight box, so a view stores only the pixels around the object.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +30,7 @@ import numpy as np
 from ..conventions import linear_to_srgb
 from ..errors import FormatError
 from .exr import ExrError, read_exr, write_exr
-from .fileio import parse_json
+from .jsonfile import finite_number, parse_json
 
 FORMAT = "views-exr/1"
 CHANNELS = {"R": "HALF", "G": "HALF", "B": "HALF", "depth.Z": "FLOAT", "xyz.X": "FLOAT",
@@ -47,22 +46,12 @@ class ViewsIndexError(FormatError):
     """A ``views.json`` that is not a views index; the message names the file, the view and the key."""
 
 
-def _finite(x) -> bool:
-    """A finite JSON number that fits a float64 (an integer of 400 digits does not)."""
-    if not isinstance(x, (int, float)) or isinstance(x, bool):
-        return False
-    try:
-        return math.isfinite(x)
-    except OverflowError:
-        return False
-
-
 def _numbers(where: str, value, n: int) -> np.ndarray:
     """value as (n,) float64 of finite numbers, else ViewsIndexError naming ``where``."""
     flat = value if isinstance(value, list) else None
     if flat is not None and n == 9 and len(flat) == 3 and all(isinstance(r, list) for r in flat):
         flat = [x for r in flat for x in r]
-    if flat is None or len(flat) != n or not all(_finite(x) for x in flat):
+    if flat is None or len(flat) != n or not all(finite_number(x) for x in flat):
         raise ViewsIndexError(f"{where}: expected {n} finite numbers, got {json.dumps(value)[:80]}; {_REDO}")
     return np.asarray(flat, np.float64)
 
