@@ -11,12 +11,12 @@ Ids are positive integers (not bools). One mesh under two ids, or one id given t
 """
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
 from gen.errors import ConfError, FormatError, InputError
 from gen.formats.fileio import sha256_file
+from gen.formats.jsonfile import parse_json
 
 BOP_NAME = re.compile(r"obj_(\d{6})\.ply")
 
@@ -41,20 +41,28 @@ def model_info(folder) -> dict:
     if not path.is_file():
         return {}
     try:
-        rec = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FormatError(f"{path}: not valid JSON ({exc}); render the views again") from exc
+        rec = parse_json(path.read_bytes())
+    except (OSError, ValueError) as exc:
+        raise FormatError(f"{path}: not valid JSON ({str(exc)[:200]}); render the views again") from None
     if not isinstance(rec, dict):
         raise FormatError(f"{path}: expected a JSON object, got {type(rec).__name__}; render the views again")
     return rec
 
 
 def recorded_id(folder) -> int | None:
-    """The object id a views folder's ``model_info.json`` records (None: none recorded)."""
+    """The object id a views folder records (None: none recorded): its ``model_info.json``'s
+    ``obj_id`` (``gen render-views``), else the BOP file name ``obj_NNNNNN.ply`` of the mesh its
+    ``views.json`` says it was rendered from (views rendered straight in Blender,
+    ``gen/render_views.py``, have no model_info.json)."""
     rec = model_info(folder)
-    if "obj_id" not in rec:
-        return None
-    return check_id(rec["obj_id"], str(Path(folder) / "model_info.json"))
+    if "obj_id" in rec:
+        return check_id(rec["obj_id"], str(Path(folder) / "model_info.json"))
+    try:
+        model = parse_json((Path(folder) / "views.json").read_bytes()).get("model")
+    except (OSError, ValueError, AttributeError):
+        return None   # (an unreadable views.json is refused, naming it, when the build checks the views)
+    path = model.get("path") if isinstance(model, dict) else None
+    return bop_id(path) if isinstance(path, str) else None
 
 
 def object_ids(paths: list, ids: list | None, kind: str = "views") -> dict:

@@ -580,3 +580,21 @@ def test_render_views_records_the_object_id_that_build_reads(tmp_path, capsys):
                               str(tmp_path / "cb"), "--threads", "1"]) == 0
     assert Codebook.open(tmp_path / "cb", log=None).objects == [4, 7]
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("mesh,want", [("/data/models/obj_000007.ply", 7), ("/data/lvl0_obj_000007.ply", None),
+                                       ("/data/v2_obj_000007.ply", None), ("/data/obj_7.ply", None), (None, None)])
+def test_views_rendered_straight_in_blender_take_the_bop_name_of_their_mesh(tmp_path, capsys, mesh, want):
+    """Views rendered by ``blender -b -P gen/render_views.py`` have no model_info.json: their id is
+    the BOP file name of the mesh views.json says they show, never digits of another name."""
+    from codebook.inputs import object_ids
+    d = synthetic_views(tmp_path / "obj_000003", 3)
+    idx = json.loads((d / "views.json").read_text())
+    if mesh is not None:
+        idx["model"] = {"path": mesh, "sha256": "0" * 64}
+    (d / "views.json").write_text(json.dumps(idx))
+    if want is not None:
+        assert {k: str(v) for k, v in object_ids([d], None).items()} == {want: str(d)}
+    else:
+        with pytest.raises(ConfError, match="--ids"):
+            object_ids([d], None)
