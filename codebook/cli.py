@@ -40,7 +40,8 @@ def _build(argv, prog):
     g.add_argument("--views", nargs="+", help="views folders (gen render-views), one per object")
     g.add_argument("--models", nargs="+", help="mesh files: their views are rendered first")
     ap.add_argument("--ids", type=int, nargs="+", help="object ids, one per input (default: each views folder's "
-                    "model_info.json obj_id, or a mesh's BOP file name obj_NNNNNN.ply)")
+                    "model_info.json obj_id, else the BOP file name obj_NNNNNN.ply of the mesh its views.json "
+                    "names; a mesh's own BOP file name)")
     ap.add_argument("--out", required=True, help="codebook folder")
     ap.add_argument("--descriptor", help="weights file (default: the shipped CAE-128)")
     ap.add_argument("--step", type=int, help=f"pixels between patch centres (default {build.DEFAULTS['step']})")

@@ -122,7 +122,8 @@ def _linemod(argv, prog):
     from . import run as stage
     ap = ArgumentParser(prog=prog, description=STAGES["linemod"])
     ap.add_argument("--views", nargs="+", required=True, help="views folders (gen render-views), one per object")
-    ap.add_argument("--ids", type=int, nargs="+", help="object ids (default: each folder's model_info.json obj_id)")
+    ap.add_argument("--ids", type=int, nargs="+", help="object ids (default: each folder's model_info.json obj_id, else "
+                                                                   "the BOP name of the mesh its views.json names)")
     ap.add_argument("--model", help="folder of the trained templates (default OUT/model; trained on first use)")
     ap.add_argument("--dataset", required=True)
     ap.add_argument("--scenes", type=int, nargs="+")
