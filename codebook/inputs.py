@@ -11,27 +11,18 @@ Ids are positive integers (not bools). One mesh under two ids, or one id given t
 """
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 from gen.errors import ConfError, FormatError, InputError
+from gen.formats.bop import model_file_id as bop_id
 from gen.formats.fileio import sha256_file
 from gen.formats.jsonfile import parse_json
-
-BOP_NAME = re.compile(r"obj_(\d{6})\.ply")
-
 
 def check_id(value, what: str) -> int:
     """``value`` as a positive integer object id; ConfError naming ``what`` otherwise."""
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ConfError(f"{what}: object id {value!r}; expected a positive integer (1, 2, ...)")
     return int(value)
-
-
-def bop_id(path) -> int | None:
-    """The id in a mesh file name that is exactly BOP's ``obj_NNNNNN.ply`` (6 digits), else None."""
-    m = BOP_NAME.fullmatch(Path(path).name)
-    return int(m.group(1)) if m and int(m.group(1)) > 0 else None
 
 
 def model_info(folder) -> dict:

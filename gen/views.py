@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 import sys
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 from .launcher import run_script
 from .conventions import backproject
 from .errors import ConfError, ModelError, OutputError, RenderError
+from .formats.bop import model_file_id
 from .formats.fileio import atomic_write_bytes, ensure_writable_dir, sha256_file
 from .formats.lock import output_lock
 from .models import Model, load_model, model_info, repair, save_prepared
@@ -90,9 +90,6 @@ def _views_readable(output: Path, index: dict) -> bool:
     return all(verify_view(output / v["file"], v["id"], size) is None for v in index["views"])
 
 
-BOP_NAME = re.compile(r"obj_(\d{6})\.ply")
-
-
 def object_id(model, obj_id=None) -> tuple[int, str] | None:
     """(id, where it came from) of the object a views folder shows: ``obj_id`` (a positive
     integer, ConfError otherwise) or, without one, the id in a mesh file named exactly BOP's
@@ -101,10 +98,8 @@ def object_id(model, obj_id=None) -> tuple[int, str] | None:
         if isinstance(obj_id, bool) or not isinstance(obj_id, int) or obj_id < 1:
             raise ConfError(f"--obj-id {obj_id!r}: expected a positive integer (the object's id)")
         return int(obj_id), "--obj-id"
-    m = None if isinstance(model, Model) else BOP_NAME.fullmatch(Path(model).name)
-    if m and int(m.group(1)) > 0:
-        return int(m.group(1)), f"BOP file name {Path(model).name}"
-    return None
+    oid = None if isinstance(model, Model) else model_file_id(model)
+    return None if oid is None else (oid, f"BOP file name {Path(model).name}")
 
 
 def _record_id(output: Path, oid: tuple[int, str] | None, overwrite: bool, check_only: bool) -> None:

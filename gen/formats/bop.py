@@ -9,6 +9,7 @@ and plain integers (as strings) in JSON keys; boxes are (x, y, width, height) in
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,16 @@ MAX_SIDE = 1 << 31   # an image side in pixels is below this (a larger one is a 
 
 class BopError(FormatError):
     """A BOP file with missing or malformed content; the message names the file and the field."""
+
+
+MODEL_NAME = re.compile(r"obj_(\d{6})\.ply")   # BOP's model file name: models/obj_NNNNNN.ply
+
+
+def model_file_id(path) -> int | None:
+    """The object id of a mesh file named exactly as BOP names its models, ``obj_NNNNNN.ply`` (6
+    digits, id > 0); None for any other name (no digits are taken from other names)."""
+    m = MODEL_NAME.fullmatch(Path(path).name)
+    return int(m.group(1)) if m and int(m.group(1)) > 0 else None
 
 
 def _load(path) -> dict:
