@@ -6,6 +6,10 @@
     gen check-views DIR                             back-projection check of a views folder
     gen render-scenes --out DATASET [--models M ... --ids I ...] [--preset occlusion] [--frames N] ...
     gen semireal --scene SCENE --models DIR --out DATASET [--split train|eval|all] [--frames N] [--seed S]
+
+Each stage's parser is built by a function of :data:`PARSERS` (``fn(prog) -> ArgumentParser``);
+``--set KEY=VALUE`` sets keys of the stage's configuration (:mod:`gen.presets`,
+:data:`gen.semireal.DEFAULTS`) under its flags.
 """
 from __future__ import annotations
 
@@ -14,18 +18,28 @@ import sys
 from pathlib import Path
 
 from . import presets
-from .command import ArgumentParser, run
+from .command import ArgumentParser, add_set, run_stage
+from .conf import overlay, parse_sets
 from .errors import RenderError
 
+STAGES = {"demo": "render the views of the built-in objects, check them, draw contact sheets",
+          "prepare": "load, check units, optionally repair, and describe a model",
+          "render-views": "render the views of one model", "check-views": "check a views folder's geometry",
+          "render-scenes": "render a synthetic BOP test scene",
+          "semireal": "complete a BOP scene of real RGB and poses with rendered depth"}
+EXAMPLE = """gen render-views --model ../shared/data/lmo/models/obj_000005.ply --out out/views/obj_000005 --preset fast
+gen render-scenes --models ../shared/data/lmo/models/obj_000005.ply --out out/scenes --frames 2"""
+UNITS_HELP = ("the model file's length unit: auto decides from the model's extent, or mm, cm, m as given "
+              "(default auto)")
+BLENDER_HELP = "Blender executable or a Python with bpy (default: $BLENDER, else blender on PATH)"
+VIEWS_SET = ("the view rendering (gen.presets.RENDER_VIEWS: centre, ambient, diffuse, grey, crop, crop_margin, "
+             "exr_level, seed, ...)", "views.json's config")
 
-def _add_render_flags(ap):
-    presets.add_view_flags(ap)
-    ap.add_argument("--blender", help="Blender executable or a Python with bpy (default: $BLENDER, PATH)")
 
-
-def _conf(a) -> dict:
-    return presets.resolve(a.preset, level=a.level, radii=a.radii, inplane=a.inplane, hemisphere=a.hemisphere,
-                           width=a.width, height=a.height, K=presets.K_from_flags(a.K), threads=a.threads)
+def _view_conf(a) -> dict:
+    flags = {"level": a.level, "radii": a.radii, "inplane": a.inplane, "hemisphere": a.hemisphere, "width": a.width,
+             "height": a.height, "K": presets.K_from_flags(a.K), "threads": a.threads}
+    return presets.resolve(a.preset, **overlay(parse_sets(a.set), flags))
 
 
 def _paths(a, *names):
@@ -39,18 +53,104 @@ def _paths(a, *names):
             setattr(a, n, str(Path(v).resolve()))
 
 
-def cmd_prepare(a):
+def demo_parser(prog: str = "gen demo") -> ArgumentParser:
+    ap = ArgumentParser(prog=prog, description=STAGES["demo"], example="gen demo --out out/demo --preset fast")
+    ap.add_argument("--out", default="out/demo", help="output folder: one views folder and one contact sheet "
+                                                      "(PNG) per object (default out/demo)")
+    presets.add_view_flags(ap)
+    ap.add_argument("--blender", help=BLENDER_HELP)
+    add_set(ap, *VIEWS_SET, "ambient=0.5")
+    return ap
+
+
+def prepare_parser(prog: str = "gen prepare") -> ArgumentParser:
+    ap = ArgumentParser(prog=prog, description=STAGES["prepare"], example=(
+        "gen prepare ../shared/data/lmo/models/obj_000005.ply --out out/prepared/obj_000005"))
+    ap.add_argument("model", help="mesh file (.ply, .obj, .stl, .off, .glb, .gltf; required)")
+    ap.add_argument("--out", required=True, help="output folder for model.npz (mm) and model_info.json (required)")
+    ap.add_argument("--units", default="auto", choices=["auto", "mm", "cm", "m"], help=UNITS_HELP)
+    ap.add_argument("--repair", action="store_true", help="merge vertices closer than 0.001 mm, drop degenerate "
+                    "and duplicate faces, orient faces outward (pymeshlab; default: off)")
+    return ap
+
+
+def render_views_parser(prog: str = "gen render-views") -> ArgumentParser:
+    ap = ArgumentParser(prog=prog, description=STAGES["render-views"], example=(
+        "gen render-views --model ../shared/data/lmo/models/obj_000005.ply --out out/views/obj_000005 --preset fast\n"
+        "gen render-views --model ../shared/data/lmo/models/obj_000001.ply --out out/views/ape --radii 600 900"))
+    ap.add_argument("--model", required=True, help="mesh file (.ply, .obj, .stl, .off, .glb, .gltf) or a .npz "
+                                                   "from gen prepare (required)")
+    ap.add_argument("--out", required=True, help="views folder to write: views.json and one EXR per view (required)")
+    ap.add_argument("--units", default="auto", choices=["auto", "mm", "cm", "m"], help=UNITS_HELP)
+    ap.add_argument("--repair", action="store_true", help="repair the mesh first, as gen prepare --repair "
+                                                          "(default: off)")
+    ap.add_argument("--obj-id", type=int, help="the object's id, recorded in model_info.json for codebook build "
+                                              "(default: the number of a BOP file name obj_NNNNNN.ply)")
+    presets.add_view_flags(ap)
+    ap.add_argument("--blender", help=BLENDER_HELP)
+    add_set(ap, *VIEWS_SET, "crop_margin=4")
+    return ap
+
+
+def check_views_parser(prog: str = "gen check-views") -> ArgumentParser:
+    ap = ArgumentParser(prog=prog, description=STAGES["check-views"] + ": back-project every view's depth and "
+                        "compare with its object coordinates (passes: median < 0.5 mm, p99 < 2 mm)",
+                        example="gen check-views out/views/obj_000005")
+    ap.add_argument("dir", help="views folder written by gen render-views (required)")
+    return ap
+
+
+def render_scenes_parser(prog: str = "gen render-scenes") -> ArgumentParser:
+    ap = ArgumentParser(prog=prog, description=STAGES["render-scenes"], example=(
+        "gen render-scenes --models ../shared/data/lmo/models/obj_000001.ply ../shared/data/lmo/models/obj_000005.ply "
+        "--ids 1 5 --out out/scenes --frames 2\n"
+        "gen render-scenes --out out/scenes_lm --preset lm --scene-id 1 --frames 5 --set layout.clutter=2"))
+    ap.add_argument("--models", nargs="+", help="mesh files of the annotated objects (default: the built-in "
+                                                "objects block, can, lamp with ids 1-3)")
+    presets.add_scene_flags(ap)
+    ap.add_argument("--blender", help=BLENDER_HELP)
+    add_set(ap, "the scene rendering (gen.presets.RENDER_SCENES: layout.*, domain.*, samples, bounces, light_scale, "
+                "depth_scale, ...)", "the scene's scene_meta.json config", "layout.clutter=2")
+    return ap
+
+
+def semireal_parser(prog: str = "gen semireal") -> ArgumentParser:
+    from .semireal import DEFAULTS
+    ap = ArgumentParser(prog=prog, description=STAGES["semireal"], example=(
+        "gen semireal --scene ../shared/data/lmo/test/000002 --models ../shared/data/lmo/models "
+        "--out out/data/lmo_real_eval --frames 5"))
+    ap.add_argument("--scene", required=True, help="BOP scene folder: rgb/, scene_camera.json, scene_gt.json "
+                                                   "(required)")
+    ap.add_argument("--models", required=True, help="folder of the scene's obj_NNNNNN.ply models, mm (required)")
+    ap.add_argument("--out", required=True, help="BOP dataset to write: OUT/test/<scene id>, OUT/models (required)")
+    ap.add_argument("--split", choices=["train", "eval", "all"],
+                    help="frames by sorted image id: train the first half, eval the rest, all every frame "
+                         f"(default {DEFAULTS['split']})")
+    ap.add_argument("--frames", type=int, help="only the split's first N frames (default: all of them)")
+    ap.add_argument("--seed", type=int, help=f"seed of the depth sensor model's noise (default {DEFAULTS['seed']})")
+    ap.add_argument("--max-depth", type=float, help="the table plane is cut off beyond this depth, mm "
+                                                    f"(default {DEFAULTS['max_depth_mm']:g})")
+    ap.add_argument("--overwrite", action="store_true", help="write the scene afresh (default: resume it, "
+                                                             "finished frames kept)")
+    add_set(ap, "gen.semireal.DEFAULTS (split, seed, max_depth_mm, frames)", "the scene's scene_meta.json semireal",
+            "max_depth_mm=2000")
+    return ap
+
+
+def cmd_prepare(argv, prog):
     from .views import prepare
+    a = prepare_parser(prog).parse_args(argv)
     _paths(a, "model", "out")
     p = prepare(a.model, Path(a.out), a.units, a.repair)
     print(json.dumps(json.loads((Path(a.out) / "model_info.json").read_text())["models_info"], indent=1))
     print(f"wrote {p}")
 
 
-def cmd_render(a):
+def cmd_render(argv, prog):
     from . import views
+    a = render_views_parser(prog).parse_args(argv)
     _paths(a, "model", "out")
-    out = views.main(_conf(a), a.model, a.out, overwrite=a.overwrite, units=a.units, do_repair=a.repair,
+    out = views.main(_view_conf(a), a.model, a.out, overwrite=a.overwrite, units=a.units, do_repair=a.repair,
                      blender=a.blender, obj_id=a.obj_id)
     r = views.check(out)
     print(json.dumps(r, indent=1))
@@ -59,8 +159,9 @@ def cmd_render(a):
                           f"--overwrite, and check the model's units and faces")
 
 
-def cmd_check(a):
+def cmd_check(argv, prog):
     from . import views
+    a = check_views_parser(prog).parse_args(argv)
     _paths(a, "dir")
     r = views.check(a.dir)
     print(json.dumps(r, indent=1))
@@ -68,12 +169,13 @@ def cmd_check(a):
         raise RenderError(f"{a.dir} fails the back-projection check ({views.describe(r)})")
 
 
-def cmd_demo(a):
+def cmd_demo(argv, prog):
     from . import procedural, views
     from .preview import contact_sheet
+    a = demo_parser(prog).parse_args(argv)
     _paths(a, "out")
     out = Path(a.out)
-    conf = _conf(a)
+    conf = _view_conf(a)
     for name in procedural.BUILTIN:
         d = views.main(conf, procedural.make(name), out / name, overwrite=a.overwrite, blender=a.blender)
         r = views.check(d)
@@ -82,11 +184,12 @@ def cmd_demo(a):
               f"p99 {r['p99_mm']:.5f} mm; {r['mean_bytes'] / 1e3:.0f} kB/view; sheet {sheet}")
 
 
-def cmd_scenes(a):
+def cmd_scenes(argv, prog):
     from . import scenes
+    a = render_scenes_parser(prog).parse_args(argv)
     _paths(a, "models", "out", "distractor_models")
     overrides, mode = presets.scene_overrides(a)
-    conf = scenes.resolve(**overrides)
+    conf = scenes.resolve(**overlay(parse_sets(a.set), overrides))
     if a.models:
         models = presets.scene_models(a.models, a.ids)
     else:
@@ -95,56 +198,23 @@ def cmd_scenes(a):
     print(f"scene written to {d}")
 
 
-def cmd_semireal(a):
+def cmd_semireal(argv, prog):
     from . import semireal
-    conf = {"split": a.split, "seed": a.seed, "max_depth_mm": a.max_depth, "frames": a.frames}
-    d = semireal.main(conf, a.scene, a.models, a.out, overwrite=a.overwrite)
+    a = semireal_parser(prog).parse_args(argv)
+    flags = {"split": a.split, "seed": a.seed, "max_depth_mm": a.max_depth, "frames": a.frames}
+    d = semireal.main(overlay(parse_sets(a.set), flags), a.scene, a.models, a.out, overwrite=a.overwrite)
     print(f"scene written to {d}")
 
 
+PARSERS = {"demo": demo_parser, "prepare": prepare_parser, "render-views": render_views_parser,
+           "check-views": check_views_parser, "render-scenes": render_scenes_parser, "semireal": semireal_parser}
+HANDLERS = {"demo": cmd_demo, "prepare": cmd_prepare, "render-views": cmd_render, "check-views": cmd_check,
+            "render-scenes": cmd_scenes, "semireal": cmd_semireal}
+
+
 def main(argv=None) -> int:
-    ap = ArgumentParser(prog="gen", description="patchvote generation stages")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("demo", help="render the views of the built-in objects")
-    p.add_argument("--out", default="out/demo")
-    _add_render_flags(p)
-    p.set_defaults(func=cmd_demo)
-    p = sub.add_parser("prepare", help="load, check units, optionally repair, and describe a model")
-    p.add_argument("model")
-    p.add_argument("--out", required=True)
-    p.add_argument("--units", default="auto", choices=["auto", "mm", "cm", "m"])
-    p.add_argument("--repair", action="store_true")
-    p.set_defaults(func=cmd_prepare)
-    p = sub.add_parser("render-views", help="render the views of one model")
-    p.add_argument("--model", required=True)
-    p.add_argument("--out", required=True)
-    p.add_argument("--units", default="auto", choices=["auto", "mm", "cm", "m"])
-    p.add_argument("--repair", action="store_true")
-    p.add_argument("--obj-id", type=int, help="the object's id, recorded in model_info.json for codebook build "
-                                              "(default: the number of a BOP file name obj_NNNNNN.ply)")
-    _add_render_flags(p)
-    p.set_defaults(func=cmd_render)
-    p = sub.add_parser("render-scenes", help="render a synthetic BOP test scene")
-    p.add_argument("--models", nargs="+", help="mesh files (default: the built-in objects, ids 1-3)")
-    presets.add_scene_flags(p)
-    p.add_argument("--blender")
-    p.set_defaults(func=cmd_scenes)
-    p = sub.add_parser("semireal", help="complete a BOP scene of real RGB and poses with rendered depth")
-    p.add_argument("--scene", required=True, help="BOP scene folder: rgb/, scene_camera.json, scene_gt.json")
-    p.add_argument("--models", required=True, help="folder of the scene's obj_XXXXXX.ply models")
-    p.add_argument("--out", required=True, help="BOP dataset to write (out/test/<scene id>, out/models)")
-    p.add_argument("--split", default="eval", choices=["train", "eval", "all"],
-                   help="frames by sorted id: first half train, the rest eval (default eval)")
-    p.add_argument("--frames", type=int, help="only the split's first N frames")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-depth", type=float, default=2500.0, help="the table plane is cut off beyond this (mm)")
-    p.add_argument("--overwrite", action="store_true")
-    p.set_defaults(func=cmd_semireal)
-    p = sub.add_parser("check-views", help="check a views folder's geometry")
-    p.add_argument("dir")
-    p.set_defaults(func=cmd_check)
-    a = ap.parse_args(argv)
-    return run(f"gen {a.cmd}", a.func, a)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return run_stage("gen", __doc__, STAGES, HANDLERS, argv, EXAMPLE)
 
 
 if __name__ == "__main__":

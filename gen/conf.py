@@ -74,3 +74,18 @@ def parse_sets(items) -> dict:
                 raise ConfError(f"--set {kv!r}: {p!r} is set both as a value and as a group")
         node[parts[-1]] = value
     return conf
+
+
+def overlay(first: dict | None, then: dict | None) -> dict:
+    """Two partial configurations as one, ``then`` over ``first`` (``--set`` values under a stage's
+    flags): nested dicts are combined key by key, a None in ``then`` means "not given" and keeps
+    ``first``'s value. Neither is checked here: :func:`resolve` names unknown keys."""
+    out = copy.deepcopy(first) if first else {}
+    for k, v in (then or {}).items():
+        if v is None:
+            continue
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = overlay(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out

@@ -208,42 +208,69 @@ def K_from_flags(fx_fy_cx_cy):
     return [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]
 
 
+def _K_text(K) -> str:
+    return " ".join(str(v) for v in (K[0][0], K[1][1], K[0][2], K[1][2]))
+
+
 def add_view_flags(ap):
-    """The view-rendering flags shared by ``gen`` and ``gen/render_views.py`` (argparse parser)."""
-    ap.add_argument("--preset", default="default", choices=sorted(PRESETS))
-    ap.add_argument("--level", type=int, help="icosahedron level (12, 42, 162, 642 views for 0..3)")
-    ap.add_argument("--radii", type=float, nargs="+", help="camera distances, mm")
-    ap.add_argument("--inplane", type=float, nargs="+", help="in-plane rotations, degrees")
-    ap.add_argument("--hemisphere", action="store_true", default=None, help="upper hemisphere only (model +z)")
-    ap.add_argument("--width", type=int)
-    ap.add_argument("--height", type=int)
-    ap.add_argument("--K", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"))
-    ap.add_argument("--threads", type=int)
-    ap.add_argument("--overwrite", action="store_true")
+    """The view-rendering flags shared by ``gen`` and ``gen/render_views.py`` (argparse parser);
+    each left out takes :data:`RENDER_VIEWS`, updated by the preset."""
+    d = RENDER_VIEWS
+    ap.add_argument("--preset", default="default", choices=sorted(PRESETS),
+                    help="named settings over gen.presets.RENDER_VIEWS: paper (level 3, upper hemisphere), fast "
+                         "(level 1) (default default)")
+    ap.add_argument("--level", type=int, help="icosahedron refinement 0-7: 12, 42, 162, 642 view directions for "
+                    f"0..3 (default {d['level']}; preset paper {PRESETS['paper']['level']}, fast "
+                    f"{PRESETS['fast']['level']})")
+    ap.add_argument("--radii", type=float, nargs="+", help="camera distances from the look-at point, mm, one view "
+                    f"sphere each (default {' '.join(f'{r:g}' for r in d['radii'])})")
+    ap.add_argument("--inplane", type=float, nargs="+", help="rotations about the optical axis per view "
+                    f"direction, degrees (default {' '.join(f'{r:g}' for r in d['inplane'])})")
+    ap.add_argument("--hemisphere", action="store_true", default=None, help="only views from the upper "
+                    "hemisphere, z >= 0 in the model frame (default: the whole sphere; preset paper: on)")
+    ap.add_argument("--width", type=int, help=f"image width, px (default {d['width']})")
+    ap.add_argument("--height", type=int, help=f"image height, px (default {d['height']})")
+    ap.add_argument("--K", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
+                    help=f"camera intrinsics, px, OpenCV convention (default LineMOD's Kinect: {_K_text(d['K'])})")
+    ap.add_argument("--threads", type=int, help=f"Blender render threads (default {d['threads']}: all cores)")
+    ap.add_argument("--overwrite", action="store_true", help="render every view afresh, replacing views of other "
+                    "settings or another model (default: finished views kept, other settings refused)")
 
 
 def add_scene_flags(ap):
     """The scene-rendering flags shared by ``gen render-scenes`` and ``gen/render_scenes.py``
-    (argparse parser); :func:`scene_overrides` maps them onto :func:`resolve_scenes`."""
+    (argparse parser); :func:`scene_overrides` maps them onto :func:`resolve_scenes`. Each left
+    out takes :data:`RENDER_SCENES`, updated by the preset."""
+    d = RENDER_SCENES
     ap.add_argument("--ids", type=int, nargs="+", help="BOP object ids of --models (default 1, 2, ...)")
-    ap.add_argument("--out", required=True, help="BOP dataset root")
-    ap.add_argument("--preset", choices=sorted(SCENE_PRESETS), help="scene preset (default occlusion)")
-    ap.add_argument("--frames", type=int)
-    ap.add_argument("--scene-id", type=int)
-    ap.add_argument("--seed", type=int)
-    ap.add_argument("--samples", type=int, help="Cycles samples of the colour pass")
-    ap.add_argument("--width", type=int)
-    ap.add_argument("--height", type=int)
-    ap.add_argument("--K", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"))
-    ap.add_argument("--no-sensor", action="store_true", help="write clean depth and colour")
+    ap.add_argument("--out", required=True, help="BOP dataset root: OUT/models, OUT/camera.json, "
+                    "OUT/test/<scene id> (required)")
+    ap.add_argument("--preset", choices=sorted(SCENE_PRESETS), help="scene layout: lm (one target, low "
+                    "occlusion), tejani (4 instances of one object), occlusion (8 targets, heavy occlusion) "
+                    f"(default {d['preset']})")
+    ap.add_argument("--frames", type=int, help=f"frames to render (default {d['frames']})")
+    ap.add_argument("--scene-id", type=int, help=f"BOP scene id, 0-999999: the folder OUT/test/NNNNNN "
+                    f"(default {d['scene_id']})")
+    ap.add_argument("--seed", type=int, help="frame i is drawn from numpy.random.default_rng([seed, scene id, i]) "
+                    f"(default {d['seed']})")
+    ap.add_argument("--samples", type=int, help=f"Cycles samples per pixel of the colour pass (default {d['samples']})")
+    ap.add_argument("--width", type=int, help=f"image width, px (default {d['width']})")
+    ap.add_argument("--height", type=int, help=f"image height, px (default {d['height']})")
+    ap.add_argument("--K", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
+                    help=f"camera intrinsics, px (default LineMOD's Kinect: {_K_text(d['K'])}, scaled to the "
+                         f"image when --width or --height is given)")
+    ap.add_argument("--no-sensor", action="store_true", help="write clean depth and colour (default: the "
+                    "Kinect-like sensor model of gen.sensor on both)")
     ap.add_argument("--randomise", action="store_true", help="domain randomisation: walls, markers, 10-30 "
-                    "distractors, varied exposure (gen.presets.DOMAIN)")
+                    "distractors, varied exposure (gen.presets.DOMAIN; default: off)")
     ap.add_argument("--distractor-models", nargs="+", metavar="MESH",
-                    help="unannotated meshes placed as distractors by --randomise")
+                    help="unannotated meshes placed as distractors by --randomise (default: none, primitives only)")
     ap.add_argument("--roll", type=float, nargs=2, metavar=("LOW", "HIGH"),
-                    help="with --randomise: the camera's turn about its optical axis, degrees (default -25 25)")
+                    help="with --randomise: the camera's turn about its optical axis, degrees (default "
+                         f"{DOMAIN['roll'][0]:g} {DOMAIN['roll'][1]:g})")
     g = ap.add_mutually_exclusive_group()
-    g.add_argument("--overwrite", action="store_true")
+    g.add_argument("--overwrite", action="store_true", help="render the scene afresh (default: refuse an "
+                   "existing scene)")
     g.add_argument("--append", action="store_true", help="add --frames frames after the existing ones")
     g.add_argument("--resume", action="store_true", help="finish an interrupted run of the same settings")
 

@@ -117,10 +117,11 @@ def _load_models(oids, models_dir: Path, scene: Path, out: Path) -> tuple[dict, 
 def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=None) -> Path:
     """Write the semi-real scene of ``scene`` (a BOP scene folder with rgb/, scene_camera.json and
     scene_gt.json) into the BOP dataset ``output`` (``output/test/<scene id>``); returns that
-    scene folder. conf: :data:`DEFAULTS` keys."""
+    scene folder. conf: :data:`DEFAULTS` keys (an unknown one is a ConfError naming it)."""
     from detect.rendering import render_many
 
     from . import sensor
+    from .conf import merge
     from .conventions import backproject, check_intrinsics
     from .formats import bop
     from .formats.bopwrite import SceneWriter
@@ -128,7 +129,7 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
     from .formats.png import read_png
 
     log = sys.stderr if log is None else log
-    c = dict(DEFAULTS, **(conf or {}))
+    c = merge(DEFAULTS, conf, "semireal")
     scene, models_dir, out = Path(scene), Path(models_dir), Path(output)
     for f in ("scene_camera.json", "scene_gt.json"):
         if not (scene / f).is_file():

@@ -202,7 +202,6 @@ def _codebook(argv):
     (gen_cli.main, ["render-views", "--model", "m.ply", "--out", "x", "--radii", "far"], "gen render-views",
      "--radii: invalid float"),
     (gen_cli.main, ["prepare", "m.ply"], "gen prepare", "required: --out"),
-    (gen_cli.main, ["bogus"], "gen", "invalid choice: 'bogus'"),
     (_codebook, ["pool", "--out", "p.npy"], "codebook pool", "required: --inputs"),
     (_codebook, ["train", "--inputs", "p.npy", "--out", "o", "--max-steps", "ten"], "codebook train",
      "--max-steps: invalid int"),
@@ -219,8 +218,9 @@ def test_unparsable_flags_are_one_line(main, argv, prog, words, capsys):
     assert lines[0].startswith(f"{prog}: error: ") and words in lines[0] and "--help" in lines[0]
 
 
+@pytest.mark.parametrize("tool", ["gen", "codebook"])
 @pytest.mark.parametrize("argv, words", [(["bogus"], "unknown stage 'bogus'"), ([], "no stage given")])
-def test_codebook_without_a_stage_is_one_line(argv, words, capsys):
-    assert _codebook(argv) == 2
+def test_a_tool_without_a_stage_is_one_line(tool, argv, words, capsys):
+    assert {"gen": gen_cli.main, "codebook": _codebook}[tool](argv) == 2
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("codebook: error: ") and words in lines[0]
+    assert len(lines) == 1 and lines[0].startswith(f"{tool}: error: ") and words in lines[0]
