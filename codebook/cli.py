@@ -16,12 +16,13 @@ Each subcommand only maps its flags onto a stage function (:mod:`codebook.pool`,
 codebook.pool`` and ``python3 -m codebook.train`` are the same commands. ``--set`` values are JSON (``lr=0.001``,
 ``widths=[8,16,32]``, ``device='"cuda"'``); a value that is not JSON is taken as a string
 (``init_weights=out/w/descriptor.safetensors``). Object ids of ``build``: :mod:`codebook.inputs`.
+Each stage's parser is built by a function of :data:`PARSERS` (``fn(prog) -> ArgumentParser``).
 """
 from __future__ import annotations
 
 import sys
 
-from gen.command import ArgumentParser, run_stage
+from gen.command import ArgumentParser, add_set, run_stage
 from gen.conf import parse_sets
 
 from . import index as cbindex
@@ -32,29 +33,50 @@ STAGES = {"pool": "cut random training patches from RGB-D frames", "train": "tra
           "merge": "join codebooks of one descriptor", "remove": "remove objects from a codebook"}
 
 
-def _build(argv, prog):
+EXAMPLE = """codebook build --models ../shared/data/lmo/models/obj_000001.ply ../shared/data/lmo/models/obj_000005.ply --out out/cb
+codebook info out/cb"""
+
+
+def build_parser(prog: str = "codebook build"):
     from codebook import build
-    from codebook.inputs import object_ids
-    ap = ArgumentParser(prog=prog, description=STAGES["build"])
+    d = build.DEFAULTS
+    ap = ArgumentParser(prog=prog, description=STAGES["build"], example=(
+        "codebook build --models ../shared/data/lmo/models/obj_000001.ply ../shared/data/lmo/models/obj_000005.ply "
+        "--out out/cb\n"
+        "codebook build --views out/views/obj_000005 --out out/cb --index ivffs --set render.level=1"))
     g = ap.add_mutually_exclusive_group(required=True)
-    g.add_argument("--views", nargs="+", help="views folders (gen render-views), one per object")
-    g.add_argument("--models", nargs="+", help="mesh files: their views are rendered first")
+    g.add_argument("--views", nargs="+", help="views folders (gen render-views), one per object (this or --models "
+                                              "is required)")
+    g.add_argument("--models", nargs="+", help="mesh files (units from their extent, as gen render-views "
+                    "--units auto): their views are rendered first, with render_preset and render.* of --set")
     ap.add_argument("--ids", type=int, nargs="+", help="object ids, one per input (default: each views folder's "
                     "model_info.json obj_id, else the BOP file name obj_NNNNNN.ply of the mesh its views.json "
                     "names; a mesh's own BOP file name)")
-    ap.add_argument("--out", required=True, help="codebook folder")
-    ap.add_argument("--descriptor", help="weights file (default: the shipped CAE-128)")
-    ap.add_argument("--step", type=int, help=f"pixels between patch centres (default {build.DEFAULTS['step']})")
-    ap.add_argument("--index", choices=list(cbindex.TYPES), help="faiss index type (default flat)")
-    ap.add_argument("--executor", choices=["local", "ray"])
-    ap.add_argument("--address", help="Ray cluster address (default: a local Ray instance)")
-    ap.add_argument("--workers", type=int)
-    ap.add_argument("--threads", type=int)
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                    help="build conf keys (JSON values; index.nprobe=16, render.level=1, feature_dtype=float16)")
-    ap.add_argument("--replace", action="store_true", help="rebuild objects already in the codebook")
-    ap.add_argument("--overwrite", action="store_true", help="start the codebook afresh")
-    a = ap.parse_args(argv)
+    ap.add_argument("--out", required=True, help="codebook folder: created, or extended by the objects not yet in "
+                                                 "it (required)")
+    ap.add_argument("--descriptor", help="weights file of the patch descriptor, .safetensors from codebook train "
+                                         "(default: the shipped CAE-128)")
+    ap.add_argument("--step", type=int, help=f"pixels between patch centres on each view (default {d['step']})")
+    ap.add_argument("--index", choices=list(cbindex.TYPES), help="faiss index type: flat is exact, the others "
+                    f"approximate and smaller or faster (default {d['index']['type']})")
+    ap.add_argument("--executor", choices=["local", "ray"], help="where objects are encoded: local worker "
+                    f"processes or a Ray cluster (default {d['executor']})")
+    ap.add_argument("--address", help="Ray cluster address, --executor ray (default: a local Ray instance)")
+    ap.add_argument("--workers", type=int, help=f"worker processes (default {d['workers']})")
+    ap.add_argument("--threads", type=int, help=f"torch threads per worker (default {d['threads']}: the machine's "
+                                                "cores / workers)")
+    add_set(ap, "the build (codebook.build.DEFAULTS: feature_dtype, shard_entries, index.*, render.*, "
+                "render_preset, blender)", "the codebook's manifest.json config", "index.nprobe=16")
+    ap.add_argument("--replace", action="store_true", help="rebuild objects already in the codebook from the "
+                    "inputs given (default: one built from the same input is skipped, from another refused)")
+    ap.add_argument("--overwrite", action="store_true", help="start the codebook afresh (default: extend it)")
+    return ap
+
+
+def _build(argv, prog):
+    from codebook import build
+    from codebook.inputs import object_ids
+    a = build_parser(prog).parse_args(argv)
     conf = parse_sets(a.set)
     for k in ("step", "executor", "address", "workers", "threads"):
         if getattr(a, k) is not None:
@@ -66,18 +88,32 @@ def _build(argv, prog):
     build.main(conf, inputs, a.out, overwrite=a.overwrite, replace=a.replace, descriptor=a.descriptor)
 
 
+def _codebook_arg(ap, what: str) -> None:
+    ap.add_argument("codebook", help=f"codebook folder (codebook build) to {what} (required)")
+
+
+def info_parser(prog: str = "codebook info"):
+    ap = ArgumentParser(prog=prog, description=STAGES["info"] + ": objects, entries, bytes, index, descriptor "
+                        "(JSON on stdout)", example="codebook info out/cb")
+    _codebook_arg(ap, "describe")
+    return ap
+
+
 def _info(argv, prog):
     from codebook import build
-    ap = ArgumentParser(prog=prog, description=STAGES["info"])
-    ap.add_argument("codebook")
-    print(build.dumps(build.info(ap.parse_args(argv).codebook)))
+    print(build.dumps(build.info(info_parser(prog).parse_args(argv).codebook)))
+
+
+def verify_parser(prog: str = "codebook verify"):
+    ap = ArgumentParser(prog=prog, description=STAGES["verify"] + ": shards, values, views, meshes, index",
+                        example="codebook verify out/cb")
+    _codebook_arg(ap, "check")
+    return ap
 
 
 def _verify(argv, prog) -> int:
     from codebook import maintain
-    ap = ArgumentParser(prog=prog, description=STAGES["verify"])
-    ap.add_argument("codebook")
-    a = ap.parse_args(argv)
+    a = verify_parser(prog).parse_args(argv)
     problems = maintain.verify(a.codebook)
     for line in problems:
         print(f"{prog}: {line}", file=sys.stderr)
@@ -86,22 +122,43 @@ def _verify(argv, prog) -> int:
     return 1 if problems else 0
 
 
+def merge_parser(prog: str = "codebook merge"):
+    ap = ArgumentParser(prog=prog, description=STAGES["merge"] + " and patch settings into a new codebook",
+                        example="codebook merge out/cb out/cb_other --out out/cb_all")
+    ap.add_argument("codebooks", nargs="+", help="codebook folders of one descriptor, no object in two (required)")
+    ap.add_argument("--out", required=True, help="the new codebook folder (required)")
+    return ap
+
+
 def _merge(argv, prog):
     from codebook import maintain
-    ap = ArgumentParser(prog=prog, description=STAGES["merge"])
-    ap.add_argument("codebooks", nargs="+")
-    ap.add_argument("--out", required=True)
-    a = ap.parse_args(argv)
+    a = merge_parser(prog).parse_args(argv)
     maintain.merge(a.codebooks, a.out)
+
+
+def remove_parser(prog: str = "codebook remove"):
+    ap = ArgumentParser(prog=prog, description=STAGES["remove"] + " (in place; its index rebuilt)",
+                        example="codebook remove out/cb --objects 5")
+    _codebook_arg(ap, "remove objects from")
+    ap.add_argument("--objects", type=int, nargs="+", required=True, help="ids of the objects to remove "
+                                                                          "(required)")
+    return ap
 
 
 def _remove(argv, prog):
     from codebook import maintain
-    ap = ArgumentParser(prog=prog, description=STAGES["remove"])
-    ap.add_argument("codebook")
-    ap.add_argument("--objects", type=int, nargs="+", required=True)
-    a = ap.parse_args(argv)
+    a = remove_parser(prog).parse_args(argv)
     maintain.remove(a.codebook, a.objects)
+
+
+def pool_parser(prog: str = "codebook pool"):
+    from codebook.pool import parser
+    return parser(prog)
+
+
+def train_parser(prog: str = "codebook train"):
+    from codebook.train import parser
+    return parser(prog)
 
 
 def _pool(argv, prog):
@@ -114,10 +171,15 @@ def _train(argv, prog):
     return cli(argv, prog)
 
 
+PARSERS = {"pool": pool_parser, "train": train_parser, "build": build_parser, "info": info_parser,
+           "verify": verify_parser, "merge": merge_parser, "remove": remove_parser}
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     return run_stage("codebook", __doc__, STAGES, {"pool": _pool, "train": _train, "build": _build, "info": _info,
-                                                   "verify": _verify, "merge": _merge, "remove": _remove}, argv)
+                                                   "verify": _verify, "merge": _merge, "remove": _remove}, argv,
+                     EXAMPLE)
 
 
 if __name__ == "__main__":

@@ -453,18 +453,30 @@ def _finish(model, weights: Path, rec_path: Path, record: dict, training, log, a
     return weights
 
 
+def parser(prog: str = "python3 -m codebook.train"):
+    """The ``codebook train`` command line (:class:`gen.command.ArgumentParser`)."""
+    from gen.command import ArgumentParser, add_set
+    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0], example=(
+        "codebook train --inputs out/pool.npy --out out/cae128 --set iterations=20000 --max-steps 1000\n"
+        "codebook train --inputs out/pool.npy --out out/pca128 --set architecture=pca"))
+    ap.add_argument("--inputs", nargs="+", required=True, help=".npy files of (N, 4, 32, 32) float32 patches in "
+                                                               "[-1, 1], as codebook pool cuts them (required)")
+    ap.add_argument("--out", required=True, help="output folder: descriptor.safetensors, checkpoint, train.json, "
+                                                 "reconstruction.png (required)")
+    ap.add_argument("--conf", help="JSON file of conf keys (codebook.train.DEFAULTS), under --set (default: none)")
+    add_set(ap, "the training (codebook.train.DEFAULTS: architecture, feature_dim, iterations, batch_size, lr, "
+                "device, init_weights, ...)", "OUT/train.json", "lr=0.001")
+    ap.add_argument("--overwrite", action="store_true", help="train afresh in --out (default: resume the run of "
+                                                             "the same conf and inputs, refuse another)")
+    ap.add_argument("--max-steps", type=int, help="stop after this many steps of this call; the same command "
+                                                  "again resumes (default: run to the conf's iterations)")
+    return ap
+
+
 def cli(argv=None, prog: str = "python3 -m codebook.train") -> int:
     """``codebook train --inputs a.npy [b.npy ...] --out DIR [--conf conf.json] [--set k=v ...]``."""
-    from gen.command import ArgumentParser
     from gen.conf import parse_sets
-    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
-    ap.add_argument("--inputs", nargs="+", required=True, help=".npy files of (N, 4, 32, 32) float32 patches")
-    ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--conf", help="JSON file with conf keys (see DEFAULTS)")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override conf keys (JSON values)")
-    ap.add_argument("--overwrite", action="store_true")
-    ap.add_argument("--max-steps", type=int, help="stop after this many steps (resume later)")
-    a = ap.parse_args(argv)
+    a = parser(prog).parse_args(argv)
     conf = {}
     if a.conf:
         try:
