@@ -106,7 +106,7 @@ class Inputs:
         return build(None, self.view_folders(objects), out, descriptor=descriptor, log=self.log)
 
 
-def detect(inp: Inputs, name: str, tag: str, conf=None, objects=None, protocol="linemod", images=None,
+def detect(inp: Inputs, name: str, tag: str, conf=None, objects=None, protocol="single", images=None,
            codebook=None, preset="default") -> Path:
     """Our detector on set ``name`` into ``work/detect/<tag>``; returns its results.csv. objects: the
     ones looked for (default the set's; ``"all"``: every object of the codebook, none named); preset:
@@ -129,7 +129,7 @@ def linemod(inp: Inputs, name: str, tag: str, preset: str = "default") -> Path:
     rec = inp.record(name)
     objs = list(rec.get("objects") or LMO_IDS)
     inputs = {"dataset": str(inp.set_root(name)), "views": inp.view_folders(ALL_IDS), "objects": objs,
-              "model": str(inp.work / "linemod_model"), "protocol": "linemod", "images": inp.images(name, inp.frames)}
+              "model": str(inp.work / "linemod_model"), "protocol": "single", "images": inp.images(name, inp.frames)}
     return run({}, inputs, inp.work / "detect" / tag, overwrite=True, preset=preset, log=inp.log)
 
 
@@ -169,7 +169,7 @@ def part_lm13(inp: Inputs) -> dict:
     for method, res in (("ours", detect(inp, "lm13", "lm13_ours" + tag, preset=LM13_PRESET)),
                         ("linemod", linemod(inp, "lm13", "lm13_linemod" + tag, preset=LM13_PRESET)),
                         ("ours_paper", detect(inp, "lm13", "lm13_ours_" + PAPER_LM_PRESET, preset=PAPER_LM_PRESET))):
-        rate = score(res, root, "linemod", KM_LINEMOD)
+        rate = score(res, root, "single", KM_LINEMOD)
         f1 = score(res, root, "instances", KM_TEJANI)
         out[method] = {"rate": rate["rate"], "targets": rate["targets"], "frames": rate["frames"],
                        "per_object": _per_object(rate, ("targets", "correct", "rate")),
@@ -203,7 +203,7 @@ def part_bop(inp: Inputs) -> dict:
         root = inp.set_root(name)
         for setting, tag, kw in (("known", "ours", {"objects": LMO_IDS}),
                                  ("open", "open", {"objects": "all", "codebook": inp.book(LMO_IDS, tag="cb8")})):
-            res = detect(inp, name, f"{name}_{tag}", protocol="all", **kw)
+            res = detect(inp, name, f"{name}_{tag}", protocol="instances", **kw)
             bop = score(res, root, "bop", KM_LINEMOD)
             inst = score(res, root, "instances", KM_LINEMOD)
             out.setdefault(name, {})[setting] = {

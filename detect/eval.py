@@ -3,15 +3,18 @@
 * ADD (Hinterstoisser et al.): mean distance of the model's points under the estimated and the
   true pose; ADI (for symmetric objects): mean distance of each estimated point to the nearest
   true one. A pose is correct when the error is below ``km`` times the object's diameter.
-* LineMOD protocol: per frame and target object (the first ground-truth instance of each object
-  in the frame, or ``targets``), the top-scoring detection of that object; success rate per
-  object, km = 0.1.
-* Tejani / BOP-style instance protocol: every ground-truth instance with visib_fract at least
-  ``min_visib``; each frame's detections, best first, are matched greedily to an unmatched instance
-  of their object with error below km d (km = 0.15 in the paper, 0.1 here by default); precision,
-  recall and F1 per object and overall. Instances below ``min_visib`` are neither counted as
+
+Protocols (:mod:`detect.protocols` names them; the old names are accepted):
+
+* ``single``, the LineMOD protocol: per frame and target object (the first ground-truth
+  instance of each object in the frame, or ``targets``), the top-scoring detection of that
+  object; success rate per object, km = 0.1.
+* ``instances``, the Tejani / BOP-style instance protocol: every ground-truth instance with
+  visib_fract at least ``min_visib``; each frame's detections, best first, are matched greedily
+  to an unmatched instance of their object with error below km d (km = 0.15 in the paper, 0.1
+  here by default); precision, recall and F1 per object and overall. Instances below ``min_visib`` are neither counted as
   misses nor allowed to make their matches false positives.
-* BOP 2019 protocol (``protocol='bop'``): average recall of VSD, MSSD and MSPD over their
+* ``bop``, the BOP 2019 protocol: average recall of VSD, MSSD and MSPD over their
   thresholds, per object and overall (:mod:`detect.bop_score`, :mod:`detect.bop_metrics`).
 
 Conventions: mm; ``x_cam = R @ x_model + t``. Results rows are BOP 2019 CSV
@@ -36,7 +39,9 @@ import numpy as np
 from gen.errors import ConfError, FormatError, InputError
 
 from .evalframes import dataset_scenes, evaluated_frames, run_of  # noqa: F401  (the frames scored; public here)
+from .protocols import canonical
 
+CAPTIONS = {"single": "single (LineMOD) protocol", "instances": "instances protocol"}   # a table's first words
 COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
 
@@ -268,7 +273,9 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
          top: int | None = None, symmetric=None, json_out=None, targets=None, markdown_out=None) -> dict:
     """Score a results CSV against the dataset's ground truth; returns (and with ``json_out`` /
     ``markdown_out`` writes) the report. symmetric: obj_ids scored with ADI (default: models_info's
-    symmetries). targets: a BOP 2019 targets JSON (``protocol='bop'`` only)."""
+    symmetries). protocol: 'single', 'instances' or 'bop' (or an old name, :func:`detect.protocols.canonical`;
+    the report records the new one). targets: a BOP 2019 targets JSON (``protocol='bop'`` only)."""
+    protocol = canonical(protocol)
     check_flags(km, min_visib, top)
     rows = read_results(results)
     run = run_of(results)
@@ -282,8 +289,6 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
         return _write(dict(rep, missing_frames=missing), json_out, markdown_out)
     if targets is not None:
         raise InputError(f"targets {targets}: a BOP 2019 targets file is read by protocol 'bop' only")
-    if protocol not in ("linemod", "instances"):
-        raise InputError(f"protocol {protocol!r}: expected 'linemod', 'instances' or 'bop'")
     gt, points, diameters, sym = ground_truth(dataset, run)
     sym = set(symmetric) if symmetric is not None else sym
     extra = sorted({(r["scene_id"], r["im_id"]) for r in rows} - set(gt))
@@ -291,7 +296,7 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
         raise InputError(f"{results}: {len(extra)} frames are not in {dataset}'s ground truth (first: scene "
                          f"{extra[0][0]} image {extra[0][1]}); evaluate against the dataset the results came from")
     gt = evaluated_frames(results, rows, gt, run)
-    if protocol == "linemod":
+    if protocol == "single":
         rep = linemod(rows, gt, points, diameters, sym, km)
     else:
         rep = instances(rows, gt, points, diameters, sym, km, min_visib, top)
@@ -330,7 +335,7 @@ def _write(rep: dict, json_out, markdown_out) -> dict:
 
 def markdown(rep: dict) -> str:
     """The report as Markdown: the table's caption line, then its columns as a Markdown table."""
-    if rep["protocol"] == "bop":
+    if canonical(rep["protocol"]) == "bop":
         from .bop_score import markdown as bop_markdown
         return bop_markdown(rep)
     from gen.formats.markdown import md_table
@@ -340,15 +345,16 @@ def markdown(rep: dict) -> str:
 
 
 def table(rep: dict) -> str:
-    """The report as a terminal table."""
-    if rep["protocol"] == "bop":
+    """The report as a terminal table (a report recorded under an old protocol name too)."""
+    protocol = canonical(rep["protocol"])
+    if protocol == "bop":
         from .bop_score import table as bop_table
         return bop_table(rep)
-    lines = [f"{rep['protocol']} protocol, {rep['frames']} frames, km = {rep['km']}"
+    lines = [f"{CAPTIONS[protocol]}, {rep['frames']} frames, km = {rep['km']}"
              + (f", ADI for {rep['symmetric']}" if rep["symmetric"] else "")
              + (f", {rep['missing_frames']} frames missing or unreadable (their ground truth counts as missed)"
                 if rep.get("missing_frames") else "")]
-    if rep["protocol"] == "linemod":
+    if protocol == "single":
         lines.append(f"{'obj':>5s} {'targets':>8s} {'correct':>8s} {'rate':>7s}")
         for k, p in rep["per_object"].items():
             lines.append(f"{k:>5s} {p['targets']:8d} {p['correct']:8d} {100 * p['rate']:6.1f}%")

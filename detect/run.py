@@ -2,8 +2,11 @@
 
 inputs: {'dataset': BOP root or split folder (scene folders below it), 'codebook': folder,
 'scenes': [ids] or None, 'images': [ids] or None, 'targets': test_targets_bop19.json or None,
-'objects': [ids] or None, 'protocol': 'all' (look for every object) or 'linemod' (look only for
-the frame's annotated objects, the LineMOD protocol)}.
+'objects': [ids] or None, 'protocol': what is looked for in a frame (:mod:`detect.protocols`):
+'instances' (every object, the default), 'single' (only the frame's annotated objects, the
+LineMOD protocol) or 'bop' (the objects the targets file names for the frame; needs 'targets');
+the old names 'all' and 'linemod' are accepted and recorded as the new ones}. A targets file
+narrows the frames and objects under every protocol.
 
 A frame is (split, scene_id, im_id): split is the folder above the scene folder relative to the
 dataset (``'test'``; ``''`` for a split or scene folder given directly), so two splits holding the
@@ -46,13 +49,14 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.errors import FormatError, InputError, OutputError
+from gen.errors import ConfError, FormatError, InputError, OutputError
 from gen.formats.fileio import atomic_write_bytes
 from gen.formats.lock import output_lock
 
 from . import pipeline
 from . import runfolder as rf
 from .eval import write_results
+from .protocols import canonical
 from .runfolder import read_frame_record  # noqa: F401  (public: detect.run.read_frame_record)
 
 
@@ -62,6 +66,10 @@ def frames_of(inputs: dict) -> list[tuple]:
     present or not), narrowed by 'scenes', 'images' and 'targets'."""
     from gen.formats.bopscene import BopScene, find_scenes, split_of
 
+    protocol = canonical(inputs.get("protocol"))
+    if protocol == "bop" and not inputs.get("targets"):
+        raise ConfError("protocol 'bop' looks for the objects of a BOP 2019 targets file: give --targets "
+                        "test_targets_bop19.json, or choose --protocol instances or single")
     root = Path(inputs["dataset"])
     scenes = find_scenes(root)
     if not scenes:
@@ -96,7 +104,7 @@ def frames_of(inputs: dict) -> list[tuple]:
                 if (sid, im) not in targets:
                     continue
                 objs = sorted(set(targets[(sid, im)]) & set(objs)) if objs else sorted(set(targets[(sid, im)]))
-            elif inputs.get("protocol") == "linemod":
+            elif protocol == "single":
                 gt = sorted({g["obj_id"] for g in sc.gt.get(im, [])})
                 objs = sorted(set(gt) & set(objs)) if objs else gt
             out.append((sc, split, sid, im, objs))
@@ -146,7 +154,8 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
     log = sys.stderr if log is None else log
     c = pipeline.resolve(preset, **(conf or {}))
     output = Path(output).resolve()
-    inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).resolve()), codebook=str(Path(inputs["codebook"]).resolve()))
+    inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).resolve()),
+                  codebook=str(Path(inputs["codebook"]).resolve()), protocol=canonical(inputs.get("protocol")))
     frames = frames_of(inputs)
     det = pipeline.Detector(inputs["codebook"], conf=c)
     det.codebook.check_objects(inputs.get("objects") or (), "--objects")
@@ -341,7 +350,7 @@ def linemod(conf: dict, inputs: dict, output, overwrite: bool = False, preset: s
     views = lmod.check_views(inputs["views"])
     model_dir = Path(inputs.get("model") or output / "model").resolve()
     inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).resolve()), model=str(model_dir),
-                  views={str(o): str(d) for o, d in sorted(views.items())})
+                  views={str(o): str(d) for o, d in sorted(views.items())}, protocol=canonical(inputs.get("protocol")))
     unknown = sorted(set(inputs.get("objects") or ()) - set(views))
     if unknown:
         raise InputError(f"--objects {unknown} have no views folder (given for {sorted(views)})")

@@ -27,6 +27,8 @@ import numpy as np
 from gen.errors import FormatError, OutputError
 from gen.formats.jsonfile import finite_number, parse_json
 
+from .protocols import canonical_record
+
 STATUSES = ("detected", "missing", "unreadable")
 
 
@@ -63,12 +65,14 @@ def is_run_record(rec) -> bool:
 
 
 def read_run_record(folder) -> dict | None:
-    """The run record of ``folder/conf.json``; None where there is none or it is not a run's."""
+    """The run record of ``folder/conf.json``; None where there is none or it is not a run's. A
+    protocol recorded under an old name reads as the new one (:func:`detect.protocols.canonical_record`),
+    so a run made before the rename resumes."""
     try:
         rec = parse_json((Path(folder) / "conf.json").read_bytes())
     except (OSError, ValueError):
         return None
-    return rec if is_run_record(rec) else None
+    return canonical_record(rec) if is_run_record(rec) else None
 
 
 def _numbers(x, *shapes) -> bool:

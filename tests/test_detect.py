@@ -419,9 +419,9 @@ def test_detect_finds_the_built_in_objects_in_a_generated_scene(tmp_path):
     sc = scenes.resolve(preset="occlusion", frames=1, samples=4, seed=3)
     scenes.main(sc, models, tmp_path / "ds", log=io.StringIO())
     out = tmp_path / "det"
-    assert detect_cli.main(["run", "--codebook", str(cb), "--dataset", str(tmp_path / "ds"), "--protocol", "linemod",
+    assert detect_cli.main(["run", "--codebook", str(cb), "--dataset", str(tmp_path / "ds"), "--protocol", "single",
                             "--out", str(out)]) == 0
-    rep = ev.main(out / "results.csv", tmp_path / "ds", protocol="linemod")
+    rep = ev.main(out / "results.csv", tmp_path / "ds", protocol="single")
     assert rep["targets"] == len(models) and rep["rate"] == 1.0, ev.table(rep)
     pics = next((out / "pictures" / "test").iterdir())                 # pictures/<split>/<frame>/
     assert {"samples.png", "votes.png", "detections.png", "segmentation.png"} <= {p.name for p in pics.iterdir()}
@@ -445,7 +445,7 @@ def test_detect_demo_runs_from_nothing_and_resumes(tmp_path):
     rep = json.loads(path.read_text())
     assert rep["targets"] == 3 and {r["obj_id"] for r in rep["rows"]} == {1, 2, 3}
     assert all(Path(p).is_file() for p in rep["pictures"]) and len(rep["pictures"]) == 1
-    ev_rep = ev.main(Path(rep["results"]), Path(rep["scene"]), protocol="linemod")
+    ev_rep = ev.main(Path(rep["results"]), Path(rep["scene"]), protocol="single")
     assert sum(p["correct"] for p in ev_rep["per_object"].values()) == rep["found"]
     assert ev_rep["symmetric"] == [3]                      # the lamp's symmetry reached models_info.json
     for r in rep["rows"]:

@@ -153,14 +153,14 @@ def test_detect_linemod_writes_what_detect_eval_scores(scene, tmp_path):
     out = tmp_path / "det"
     argv = ["linemod", "--views", str(scene["views"]), "--dataset", str(ds),
             "--set", f"train.distances_mm={json.dumps(TRAIN['distances_mm'])}"]
-    assert cli.main(argv + ["--out", str(out), "--protocol", "linemod"]) == 0
+    assert cli.main(argv + ["--out", str(out), "--protocol", "single"]) == 0
     rec = json.loads((out / "conf.json").read_text())
     assert rec["method"] == "linemod" and rec["train"]["distances_mm"] == TRAIN["distances_mm"]
     assert rec["conf"]["verification"] == linemod.pipeline.DEFAULTS["verification"]
     frame = json.loads((out / "frames" / "test" / "000001_000000.json").read_text())   # frames/<split>/
     assert {"matching", "pose", "verification", "total"} <= set(frame["timings_ms"]) and frame["matches"] > 0
     assert (out / "model" / "linemod.json").is_file()
-    rep = ev.main(out / "results.csv", ds, protocol="linemod")
+    rep = ev.main(out / "results.csv", ds, protocol="single")
     assert rep["targets"] == 1 and rep["rate"] == 1.0, ev.table(rep)
     out2 = tmp_path / "det_all"
     assert cli.main(argv + ["--out", str(out2), "--model", str(out / "model")]) == 0

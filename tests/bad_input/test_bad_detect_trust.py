@@ -211,7 +211,7 @@ def test_a_missing_or_unreadable_frame_is_reported_counted_and_scored_as_missed(
     assert table == 0 and "1 frames missing or unreadable" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("protocol", ["linemod", "bop"])
+@pytest.mark.parametrize("protocol", ["single", "bop"])
 def test_every_protocol_counts_a_missing_frames_ground_truth(cb, ds, tmp_path, capsys, protocol):
     _break(ds / "test" / "000000", "missing depth")
     out = tmp_path / "o"
@@ -441,7 +441,7 @@ def test_eval_refuses_bad_flags(ds, results, tmp_path, capsys, flag, value):
     assert not rep.exists()
 
 
-@pytest.mark.parametrize("protocol", ["instances", "linemod"])
+@pytest.mark.parametrize("protocol", ["instances", "single"])
 def test_eval_accepts_the_edges_of_its_ranges(ds, results, tmp_path, capsys, protocol):
     rep = evaluate(capsys, results, ds, "--km", "1", "--min-visib", "0", "--top", "1", "--symmetric", "1",
                    "--protocol", protocol)
@@ -579,3 +579,39 @@ def test_eval_names_a_corrupt_frame_record(cb, ds, tmp_path, capsys, case):
     f.write_bytes(_corrupt(case))
     cli_error(capsys, detect_cli.main, ["eval", "--results", out / "results.csv", "--dataset", ds], "detect eval", f)
 
+
+
+# --- one protocol vocabulary: the old names are read, the new ones recorded ----------------------
+def test_a_run_recorded_under_an_old_protocol_name_resumes_and_records_the_new_one(cb, ds, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert run(capsys, cb, ds, out, "--protocol", "single")[0] == 0
+    conf = json.loads((out / "conf.json").read_text())
+    assert conf["inputs"]["protocol"] == "single"
+    conf["inputs"]["protocol"] = "linemod"                    # as a run made before the rename recorded it
+    (out / "conf.json").write_text(json.dumps(conf, indent=1))
+    frames = digest(out / "frames")
+    code, err = run(capsys, cb, ds, out, "--protocol", "linemod")
+    assert code == 0 and "another configuration" not in err, err
+    assert digest(out / "frames") == frames                    # resumed: no frame detected again
+    assert json.loads((out / "conf.json").read_text())["inputs"]["protocol"] == "single"
+
+
+@pytest.mark.parametrize("old, new", [("linemod", "single"), ("all", "instances")])
+def test_eval_scores_an_old_protocol_name_as_the_new_one(ds, results, capsys, old, new):
+    by_old, by_new = evaluate(capsys, results, ds, "--protocol", old), evaluate(capsys, results, ds, "--protocol", new)
+    assert by_old["protocol"] == by_new["protocol"] == new
+    assert {k: v for k, v in by_old.items() if k != "results"} == {k: v for k, v in by_new.items() if k != "results"}
+
+
+def test_run_under_the_bop_protocol_without_targets_is_one_line(cb, ds, tmp_path, capsys):
+    out = tmp_path / "o"
+    cli_error(capsys, detect_cli.main, ["run", "--codebook", cb, "--dataset", ds, "--out", out, "--protocol", "bop"],
+              "detect run", "protocol 'bop'", "--targets")
+    assert not out.exists()
+
+
+def test_an_unknown_protocol_given_to_a_stage_function_names_the_known_ones(ds, results):
+    from detect import eval as ev
+    from gen.errors import ConfError
+    with pytest.raises(ConfError, match=r"protocol 'tejani': expected one of \['single', 'instances', 'bop'\]"):
+        ev.main(results, ds, protocol="tejani")
