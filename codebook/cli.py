@@ -33,7 +33,7 @@ STAGES = {"pool": "cut random training patches from RGB-D frames", "train": "tra
           "merge": "join codebooks of one descriptor", "remove": "remove objects from a codebook"}
 
 
-EXAMPLE = """codebook build --models ../shared/data/lmo/models/obj_000001.ply ../shared/data/lmo/models/obj_000005.ply --out out/cb
+EXAMPLE = """codebook build --models ../shared/data/lmo/models/obj_000005.ply --out out/cb
 codebook info out/cb"""
 
 

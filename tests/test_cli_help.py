@@ -1,0 +1,131 @@
+"""Every command's ``--help`` (gen, codebook, detect, each stage): each flag says what it is and
+names its default, the help ends with an example whose command lines parse; ``detect run``,
+``detect linemod`` and ``detect eval`` take one protocol vocabulary."""
+from __future__ import annotations
+
+import argparse
+import shlex
+
+import pytest
+
+from codebook import cli as codebook_cli
+from detect import cli as detect_cli
+from gen import cli as gen_cli
+
+TOOLS = {"gen": gen_cli, "codebook": codebook_cli, "detect": detect_cli}
+STAGES = [(tool, stage) for tool, mod in TOOLS.items() for stage in mod.STAGES]
+
+
+def _names(value) -> list[str]:
+    """How a default may be written in a help text: 1.0 as '1.0' or '1', a list as its items."""
+    if isinstance(value, (list, tuple)):
+        return [" ".join(n[-1] for n in map(_names, value))]
+    if isinstance(value, float):
+        return [str(value), f"{value:g}"]
+    return [str(value)]
+
+
+def help_problems(ap: argparse.ArgumentParser) -> list[str]:
+    """What is wrong with the help of each of ``ap``'s arguments (all but -h): no help, or only the
+    flag's own name; a default (other than None, False or an empty list) the help does not name
+    after the word 'default'; a required flag or argument whose help does not say 'required'."""
+    problems = []
+    for act in ap._actions:
+        if isinstance(act, argparse._HelpAction):
+            continue
+        name = act.option_strings[-1] if act.option_strings else act.dest
+        text = " ".join((act.help or "").split())
+        bare = {name, name.lstrip("-"), act.dest, act.dest.replace("_", " "), (act.metavar or "")}
+        if not text or text.strip(" .").lower() in {b.lower() for b in bare if isinstance(b, str)}:
+            problems.append(f"{name}: no help")
+            continue
+        d = act.default
+        if d not in (None, False, [], argparse.SUPPRESS):
+            at = text.find("default")
+            if at < 0 or not any(n in text[at:] for n in _names(d)):
+                problems.append(f"{name}: its default {d!r} is not named in {text!r}")
+        if act.required and "required" not in text:
+            problems.append(f"{name}: required, and its help does not say so")
+    return problems
+
+
+def examples(text: str) -> list[str]:
+    """The command lines of the ``example:`` section a help text ends with ([] when it has none)."""
+    lines = text.rstrip().splitlines()
+    if "example:" not in lines:
+        return []
+    tail = lines[len(lines) - lines[::-1].index("example:"):]
+    return [line.strip() for line in tail] if all(line.startswith("  ") and line.strip() for line in tail) else []
+
+
+def _parser(tool: str, stage: str) -> argparse.ArgumentParser:
+    return TOOLS[tool].PARSERS[stage](f"{tool} {stage}")
+
+
+def _parses(tool: str, line: str) -> None:
+    """``line`` (``tool stage flags ...``) is accepted by that stage's parser."""
+    words = shlex.split(line)
+    assert words[0] == tool and words[1] in TOOLS[tool].STAGES, line
+    _parser(tool, words[1]).parse_args(words[2:])
+
+
+def test_every_stage_has_a_parser_function():
+    for tool, mod in TOOLS.items():
+        assert set(mod.PARSERS) == set(mod.STAGES), tool
+
+
+@pytest.mark.parametrize("tool, stage", STAGES)
+def test_every_flag_says_what_it_is_and_names_its_default(tool, stage):
+    assert help_problems(_parser(tool, stage)) == []
+
+
+@pytest.mark.parametrize("tool, stage", STAGES)
+def test_a_stage_help_ends_with_an_example_that_parses(tool, stage):
+    ap = _parser(tool, stage)
+    lines = examples(ap.format_help())
+    assert lines, ap.format_help()[-400:]
+    for line in lines:
+        assert line.startswith(f"{tool} {stage} "), line
+        _parses(tool, line)
+
+
+@pytest.mark.parametrize("tool", TOOLS)
+def test_a_tool_help_lists_its_stages_and_ends_with_an_example(tool, capsys):
+    assert TOOLS[tool].main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(f"  {stage}  " in out for stage in TOOLS[tool].STAGES), out
+    lines = examples(out)
+    assert lines, out
+    for line in lines:
+        _parses(tool, line)
+
+
+def test_the_help_check_finds_a_missing_help_and_an_unnamed_default():
+    ap = _parser("detect", "eval")
+    km = next(a for a in ap._actions if a.dest == "km")
+    km.help = "the error factor (default 0.2)"                # names another value than its default 0.1
+    top = next(a for a in ap._actions if a.dest == "top")
+    top.help = None
+    res = next(a for a in ap._actions if a.dest == "results")
+    res.help = "--results"
+    assert help_problems(ap) == ["--results: no help", "--km: its default 0.1 is not named in "
+                                 "'the error factor (default 0.2)'", "--top: no help"]
+    ap.epilog = None
+    assert examples(ap.format_help()) == []
+
+
+def _protocol(stage: str) -> argparse.Action:
+    return next(a for a in _parser("detect", stage)._actions if a.dest == "protocol")
+
+
+def test_run_linemod_and_eval_take_one_protocol_vocabulary():
+    from detect.protocols import ALIASES, PROTOCOLS, canonical
+    run, lm, ev = _protocol("run"), _protocol("linemod"), _protocol("eval")
+    assert run.choices == lm.choices == ev.choices and set(run.choices) == set(PROTOCOLS) | set(ALIASES)
+    assert run.default == lm.default == ev.default == "instances"
+    assert _parser("detect", "run").parse_args(["--codebook", "cb", "--dataset", "d", "--out", "o", "--protocol",
+                                                "single"]).protocol == "single"
+    assert _parser("detect", "eval").parse_args(["--results", "r.csv", "--dataset", "d", "--protocol",
+                                                 "single"]).protocol == "single"
+    assert {old: canonical(old) for old in ("linemod", "all")} == {"linemod": "single", "all": "instances"}
+    assert [canonical(p) for p in PROTOCOLS] == list(PROTOCOLS) and canonical(None) == "instances"
