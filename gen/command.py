@@ -85,7 +85,7 @@ def stage_help(tool: str, doc: str, stages: dict, example: str) -> str:
             + example_text(example) + "\n")
 
 
-def run_stage(tool: str, doc: str, stages: dict, handlers: dict, argv: list, example: str = "") -> int:
+def run_stage(tool: str, doc: str, stages: dict, handlers: dict, argv: list, example: str) -> int:
     """Run the stage of a multi-stage command (``gen``, ``codebook``, ``detect``) that ``argv[0]`` names:
     ``run(f"{tool} {stage}", handlers[stage], argv[1:], f"{tool} {stage}")``. stages: {name: one-line
     help}; handlers: {name: fn(argv, prog)} (a handler imports what its stage needs, so the others'

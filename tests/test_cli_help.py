@@ -4,6 +4,7 @@ names its default, the help ends with an example whose command lines parse; ``de
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 
 import pytest
@@ -129,3 +130,36 @@ def test_run_linemod_and_eval_take_one_protocol_vocabulary():
                                                  "single"]).protocol == "single"
     assert {old: canonical(old) for old in ("linemod", "all")} == {"linemod": "single", "all": "instances"}
     assert [canonical(p) for p in PROTOCOLS] == list(PROTOCOLS) and canonical(None) == "instances"
+
+
+# --- --set on the gen stages: under the flags, recorded with the output -------------------------
+def test_gen_set_goes_under_the_view_flags():
+    a = _parser("gen", "render-views").parse_args(["--model", "m.ply", "--out", "v", "--set", "crop_margin=5",
+                                                    "level=3", "--level", "1"])
+    conf = gen_cli._view_conf(a)
+    assert (conf["crop_margin"], conf["level"]) == (5, 1)      # a flag given beside --set wins
+
+
+def test_gen_set_goes_under_the_scene_flags_key_by_key():
+    from gen import presets, scenes
+    from gen.conf import overlay, parse_sets
+    a = _parser("gen", "render-scenes").parse_args(["--out", "d", "--randomise", "--frames", "2", "--set",
+                                                     "frames=7", "domain.walls=[0,0]", "layout.clutter=1"])
+    flags, mode = presets.scene_overrides(a)
+    conf = scenes.resolve(**overlay(parse_sets(a.set), flags))
+    assert conf["frames"] == 2 and conf["domain"]["enabled"] is True and conf["domain"]["walls"] == [0, 0]
+    assert conf["layout"]["clutter"] == 1 and mode == "new"
+
+
+@pytest.mark.blender
+def test_gen_render_views_records_what_set_set(tmp_path):
+    from gen import procedural
+    from gen.models import save_ply
+    ply = tmp_path / "block.ply"
+    save_ply(procedural.make("block"), ply)
+    out = tmp_path / "v"
+    assert gen_cli.main(["render-views", "--model", str(ply), "--out", str(out), "--level", "0", "--width", "160",
+                         "--height", "120", "--K", "200", "200", "79.5", "59.5", "--set", "crop_margin=3",
+                         "ambient=0.5"]) == 0
+    conf = json.loads((out / "views.json").read_text())["config"]
+    assert (conf["crop_margin"], conf["ambient"], conf["level"], conf["width"]) == (3, 0.5, 0, 160)

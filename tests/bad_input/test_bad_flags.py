@@ -224,3 +224,21 @@ def test_a_tool_without_a_stage_is_one_line(tool, argv, words, capsys):
     assert {"gen": gen_cli.main, "codebook": _codebook}[tool](argv) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"{tool}: error: ") and words in lines[0]
+
+
+@pytest.mark.parametrize("stage, argv, words", [
+    ("render-views", ["--model", "{tmp}/m.ply", "--out", "{tmp}/v", "--set", "ambeint=0.5"], "'ambeint'"),
+    ("demo", ["--out", "{tmp}/demo", "--set", "levle=1"], "'levle'"),
+    ("render-scenes", ["--out", "{tmp}/ds", "--set", "layout.cluter=2"], "'layout.cluter'"),
+    ("render-scenes", ["--out", "{tmp}/ds", "--set", "layout=2"], "'layout'"),
+    ("render-views", ["--model", "{tmp}/m.ply", "--out", "{tmp}/v", "--set", "crop_margin=-1"], "crop_margin=-1"),
+    ("semireal", ["--scene", "{tmp}/s", "--models", "{tmp}/m", "--out", "{tmp}/o", "--set", "max_depth=9"],
+     "'max_depth'"),
+    ("render-scenes", ["--out", "{tmp}/ds", "--set", "frames"], "expected KEY=VALUE"),
+])
+def test_gen_set_refuses_an_unknown_key_or_a_bad_value_naming_it(stage, argv, words, tmp_path, capsys):
+    """``gen STAGE --set KEY=VALUE``: a key the stage's configuration lacks, or a value out of range,
+    is one line naming it before anything is written (the semireal scene does not even exist)."""
+    cli_error(capsys, gen_cli.main, [stage, *(a.replace("{tmp}", str(tmp_path)) for a in argv)], f"gen {stage}",
+              words)
+    assert list(tmp_path.iterdir()) == []
