@@ -325,13 +325,23 @@ def cli(argv=None) -> int:
     return run("render_scenes", _cli, argv)
 
 
-def _cli(argv) -> None:
-    ap = ArgumentParser(prog="render_scenes.py", description=__doc__.split("\n")[1])
-    ap.add_argument("--models", nargs="+", required=True, help="PLY or prepared .npz files")
+def parser(prog: str = "render_scenes.py") -> ArgumentParser:
+    """The script's command line (the arguments after ``--``)."""
+    ap = ArgumentParser(prog=prog, description=__doc__.split("\n")[0], example=(
+        "blender -b --factory-startup --python-exit-code 1 -P gen/render_scenes.py -- "
+        "--models obj_000001.ply obj_000005.ply --ids 1 5 --out DATASET --frames 2"))
+    ap.add_argument("--models", nargs="+", required=True, help="PLY or prepared .npz files (required)")
     presets.add_scene_flags(ap)
-    ap.add_argument("--config-json", help="a fully resolved configuration (as the 'gen' launcher passes it)")
-    ap.add_argument("--mode", choices=["new", "overwrite", "append", "resume"])
-    a = ap.parse_args(argv)
+    ap.add_argument("--config-json", help="a fully resolved configuration, as the 'gen' launcher passes it "
+                                          "(default: resolved from the flags)")
+    ap.add_argument("--mode", choices=["new", "overwrite", "append", "resume"], help="new refuses an existing "
+                    "scene, overwrite replaces it, append adds frames, resume finishes an interrupted run (default: "
+                    "from --overwrite, --append, --resume; else new)")
+    return ap
+
+
+def _cli(argv) -> None:
+    a = parser().parse_args(argv)
     models = presets.scene_models(a.models, a.ids)
     flags, flag_mode = presets.scene_overrides(a)
     given = json.loads(a.config_json) if a.config_json else {}

@@ -23,7 +23,6 @@ Blender-safe modules are imported here.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import runpy
@@ -200,17 +199,27 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
     return output
 
 
-def parse_args(argv):
-    ap = ArgumentParser(prog="render_views.py", description=__doc__.split("\n")[1],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", required=True, help="PLY, or .npz from 'gen prepare'")
-    ap.add_argument("--out", required=True, help="output folder for this object")
+def parser(prog: str = "render_views.py") -> ArgumentParser:
+    """The script's command line (the arguments after ``--``)."""
+    ap = ArgumentParser(prog=prog, description=__doc__.split("\n")[0], example=(
+        "blender -b --factory-startup --python-exit-code 1 -P gen/render_views.py -- "
+        "--model model.ply --out views/obj_000001 --level 1"))
+    ap.add_argument("--model", required=True, help="PLY, or .npz from 'gen prepare' (required)")
+    ap.add_argument("--out", required=True, help="output folder for this object (required)")
     presets.add_view_flags(ap)
-    ap.add_argument("--poses", help="JSON list of explicit poses [{'R': 9 floats, 't': 3 floats mm}] instead of the sphere")
-    ap.add_argument("--units", default="auto", choices=["auto", "mm", "cm", "m"])
-    ap.add_argument("--no-crop", action="store_true")
-    ap.add_argument("--config-json", help="a fully resolved configuration (as the 'gen' launcher passes it)")
-    return ap.parse_args(argv)
+    ap.add_argument("--poses", help="JSON file of explicit poses [{'R': 9 floats, 't': 3 floats mm}] instead of the "
+                                    "sphere (default: the sphere)")
+    ap.add_argument("--units", default="auto", choices=["auto", "mm", "cm", "m"],
+                    help="the model file's length unit: auto decides from the model's extent (default auto)")
+    ap.add_argument("--no-crop", action="store_true", help="render and store whole images (default: only the "
+                                                           "object's projected box)")
+    ap.add_argument("--config-json", help="a fully resolved configuration, as the 'gen' launcher passes it "
+                                          "(default: resolved from the flags)")
+    return ap
+
+
+def parse_args(argv):
+    return parser().parse_args(argv)
 
 
 def cli(argv=None) -> int:

@@ -163,3 +163,15 @@ def test_gen_render_views_records_what_set_set(tmp_path):
                          "ambient=0.5"]) == 0
     conf = json.loads((out / "views.json").read_text())["config"]
     assert (conf["crop_margin"], conf["ambient"], conf["level"], conf["width"]) == (3, 0.5, 0, 160)
+
+
+@pytest.mark.parametrize("script", ["render_views", "render_scenes"])
+def test_the_blender_scripts_help_as_the_commands_do(script):
+    """gen/render_views.py and gen/render_scenes.py, run in Blender, share gen's view and scene flags."""
+    import importlib
+    ap = importlib.import_module(f"gen.{script}").parser()
+    assert help_problems(ap) == []
+    lines = examples(ap.format_help())
+    assert lines and all(f"gen/{script}.py -- " in line for line in lines)
+    for line in lines:
+        ap.parse_args(shlex.split(line.split(" -- ", 1)[1]))
