@@ -44,21 +44,23 @@ EXAMPLE = """detect demo --out out/demo
 detect run --codebook out/demo/codebook --dataset out/demo/scene --protocol single --out out/det"""
 
 
-def _frame_flags(ap) -> None:
-    """The flags choosing the frames of a BOP dataset and what is looked for in them (run, linemod)."""
+def _frame_flags(ap, objects: str) -> None:
+    """The flags choosing the frames of a BOP dataset and what is looked for in them (run, linemod);
+    ``objects`` names where the objects come from."""
     from .protocols import CHOICES, DEFAULT, help_text
-    ap.add_argument("--scenes", type=int, nargs="+", help="only these scene ids (default: every scene)")
-    ap.add_argument("--images", type=int, nargs="+", help="only these image ids (default: every image)")
+    ap.add_argument("--scenes", type=int, nargs="+", metavar="ID", help="only these scene ids (default: every scene)")
+    ap.add_argument("--images", type=int, nargs="+", metavar="ID", help="only these image ids (default: every image)")
     ap.add_argument("--targets", help="BOP 2019 targets JSON (test_targets_bop19.json): only its frames and, per "
                                       "frame, its objects; required by --protocol bop (default: none)")
-    ap.add_argument("--objects", type=int, nargs="+", help="only look for these object ids (default: every object)")
+    ap.add_argument("--objects", type=int, nargs="+", metavar="ID", help="only look for these object ids (default: "
+                                                                         f"every object of {objects})")
     ap.add_argument("--protocol", choices=CHOICES, default=DEFAULT, help=help_text("run"))
 
 
-def _preset_flag(ap) -> None:
+def _preset_flag(ap, what: str) -> None:
     from . import pipeline
     ap.add_argument("--preset", default="default", choices=sorted(pipeline.PRESETS), help=(
-        "detector settings over detect.pipeline.DEFAULTS: paper (the paper's values), fast (coarser samples, fewer "
+        f"{what}: paper (the paper's values), fast (coarser samples, fewer "
         "hypotheses), linemod-protocol (the paper's procedure for the LineMOD protocol) (default default)"))
 
 
@@ -69,13 +71,13 @@ def run_parser(prog: str = "detect run") -> ArgumentParser:
     ap.add_argument("--codebook", required=True, help="codebook folder (codebook build) (required)")
     ap.add_argument("--dataset", help="BOP dataset root, split or scene folder: detects in every frame selected "
                                       "(this, or --rgb, --depth and --K, is required)")
-    _frame_flags(ap)
+    _frame_flags(ap, "the codebook")
     ap.add_argument("--rgb", help="one frame's colour PNG (with --depth and --K, instead of --dataset)")
     ap.add_argument("--depth", help="that frame's depth PNG, 16-bit, registered to the colour image, 0 = no depth")
     ap.add_argument("--K", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
                     help="that frame's camera intrinsics, px (OpenCV convention)")
     ap.add_argument("--depth-scale", type=float, default=1.0, help="mm per depth PNG unit (default 1)")
-    _preset_flag(ap)
+    _preset_flag(ap, "detector settings over detect.pipeline.DEFAULTS")
     ap.add_argument("--device", choices=["cpu", "cuda"], help="where the descriptor and the search run "
                                                               "(default cpu)")
     add_set(ap, "the detector (detect.pipeline.DEFAULTS: step, k, tau, hypotheses, verification.*, ...)",
@@ -126,8 +128,8 @@ def eval_parser(prog: str = "detect eval") -> ArgumentParser:
                     "visible than this fraction in [0, 1] are not counted (default 0.1)")
     ap.add_argument("--top", type=int, help="instances: at most this many detections per frame, best first "
                                             "(default: all)")
-    ap.add_argument("--symmetric", type=int, nargs="*", help="object ids scored with ADI (default: those with "
-                                                             "symmetries in models_info.json)")
+    ap.add_argument("--symmetric", type=int, nargs="*", metavar="ID", help="object ids scored with ADI (default: "
+                                                                           "those with symmetries in models_info.json)")
     ap.add_argument("--targets", help="BOP 2019 targets JSON (test_targets_bop19.json), --protocol bop only "
                                       "(default: every instance visible at least --min-visib)")
     ap.add_argument("--json", help="write the report as JSON to this file (default: none)")
@@ -149,7 +151,7 @@ def demo_parser(prog: str = "detect demo") -> ArgumentParser:
     ap = ArgumentParser(prog=prog, description=STAGES["demo"], example="detect demo --out out/demo")
     ap.add_argument("--out", default="out/demo", help="output folder: views/, codebook/, scene/, detections/, "
                                                       "report.json (default out/demo)")
-    ap.add_argument("--frames", type=int, help=f"test frames (default {demo.DEFAULTS['frames']})")
+    ap.add_argument("--frames", type=int, help=f"frames of the test scene (default {demo.DEFAULTS['frames']})")
     ap.add_argument("--level", type=int, help="icosahedron refinement of the objects' views, as gen render-views "
                                               f"--level (default {demo.DEFAULTS['level']}: 162 views per object)")
     add_set(ap, f"the demo (detect.demo.DEFAULTS: {', '.join(demo.DEFAULTS)})", "OUT/report.json", "seed=4")
@@ -180,8 +182,9 @@ def linemod_parser(prog: str = "detect linemod") -> ArgumentParser:
                                                                    "the BOP name of the mesh its views.json names)")
     ap.add_argument("--model", help="folder of the trained templates (default OUT/model; trained on first use)")
     ap.add_argument("--dataset", required=True, help="BOP dataset root, split or scene folder (required)")
-    _frame_flags(ap)
-    _preset_flag(ap)
+    _frame_flags(ap, "--views")
+    _preset_flag(ap, "the settings the baseline shares with the detector (detect.linemod.SHARED), as the detector's "
+                     "presets set them")
     add_set(ap, "the baseline (detect.linemod.DEFAULTS: linemod.*, verification.*, ...; train.* its training, "
                 "detect.linemod.TRAIN_DEFAULTS)", "OUT/conf.json", "linemod.threshold=70")
     ap.add_argument("--out", required=True, help="run folder, as detect run writes it (required)")

@@ -25,8 +25,8 @@ DEFAULT = "instances"                                 # of detect run, detect li
 
 _HELP = {
     "run": "what is looked for in a frame: single (the LineMOD protocol): only the objects annotated in it; "
-           "instances: every object of the codebook (or --objects), any number of instances; bop: the objects "
-           "the --targets file names for it",
+           "instances: every object (or those of --objects), any number of instances; bop: the objects the "
+           "--targets file names for it",
     "eval": "how detections are scored: single (the LineMOD protocol): the top detection of each target object, "
             "a success rate per object; instances: every instance visible at least --min-visib, precision, "
             "recall and F1; bop: BOP 2019 average recall of VSD, MSSD and MSPD (needs the depth images)",
