@@ -12,8 +12,8 @@ Protocols (:mod:`detect.protocols` names them; the old names are accepted):
 * ``instances``, the Tejani / BOP-style instance protocol: every ground-truth instance with
   visib_fract at least ``min_visib``; each frame's detections, best first, are matched greedily
   to an unmatched instance of their object with error below km d (km = 0.15 in the paper, 0.1
-  here by default); precision, recall and F1 per object and overall. Instances below ``min_visib`` are neither counted as
-  misses nor allowed to make their matches false positives.
+  here by default); precision, recall and F1 per object and overall. Instances below
+  ``min_visib`` are neither counted as misses nor allowed to make their matches false positives.
 * ``bop``, the BOP 2019 protocol: average recall of VSD, MSSD and MSPD over their
   thresholds, per object and overall (:mod:`detect.bop_score`, :mod:`detect.bop_metrics`).
 
