@@ -130,7 +130,7 @@ def section_lm13(r: dict, plots: Path) -> str:
             + (f"the column `{r['paper_preset']}` is ours with the paper's procedure for this protocol (each target's "
                "100 most confident votes verified beside its modes, k = 1, one answer per target), which was designed "
                "on 20 frames of `lm13` and did worse than the default on the validation frames `lm13-val` (44 against "
-               "47 of 52), so it is shown, not adopted (README, \"Detection\"). " if op else "")
+               "47 of 52), so it is shown, not adopted ([detection.md](detection.md)). " if op else "")
             + "Paper columns: Tables 4 and 5 (real LineMOD). "
             f"Median seconds per frame: ours {o['speed'].get('median_s', 0):.2f}, LINEMOD "
             f"{lm['speed'].get('median_s', 0):.2f}.\n\n"
