@@ -155,3 +155,10 @@ def test_no_issue_numbers_in_user_docs(doc):
     hits = [f"line {n}: {line.strip()}" for n, line in
             enumerate(doc.read_text(encoding="utf-8").splitlines(), 1) if ISSUE.search(line)]
     assert not hits, f"{doc.relative_to(ROOT)} names issue numbers; say what is meant instead:\n" + "\n".join(hits)
+
+
+def test_issue_number_check_finds_the_forms_used():
+    for text in ("since issue 12 the file", "targets (issue 13)", "Issue 24 added", "issues 10 and 11", "issue #9"):
+        assert ISSUE.search(text), text
+    for text in ("a known issue", "tissue 12 mm", "the 12 issues"):
+        assert not ISSUE.search(text), text
