@@ -1,4 +1,4 @@
-"""The paper's experiments regenerated on the project's benchmark sets (issue 13), into one
+"""The paper's experiments regenerated on the project's benchmark sets, into one
 Markdown report with PNG plots.
 
     .venv/bin/python benchmarks/paper_tables.py [--sets out/sets] [--views out/data/views]
@@ -130,7 +130,7 @@ def section_lm13(r: dict, plots: Path) -> str:
             + (f"the column `{r['paper_preset']}` is ours with the paper's procedure for this protocol (each target's "
                "100 most confident votes verified beside its modes, k = 1, one answer per target), which was designed "
                "on 20 frames of `lm13` and did worse than the default on the validation frames `lm13-val` (44 against "
-               "47 of 52), so it is shown, not adopted (README, \"Detection\"). " if op else "")
+               "47 of 52), so it is shown, not adopted ([detection.md](detection.md)). " if op else "")
             + "Paper columns: Tables 4 and 5 (real LineMOD). "
             f"Median seconds per frame: ours {o['speed'].get('median_s', 0):.2f}, LINEMOD "
             f"{lm['speed'].get('median_s', 0):.2f}.\n\n"
@@ -325,7 +325,7 @@ def targets(parts: dict) -> str:
     for m, label in (("open", "nothing named"), ("known", "objects named")):
         rows.append(target(f"lmo-semireal recall, ADD(-S) < 0.1 d, {label}", bop and bop["lmo-semireal"][m]["recall"],
                            0.5))
-    return md_table(["target (issue 13)", "measured", "goal", ""], rows)
+    return md_table(["target", "measured", "goal", ""], rows)
 
 
 SECTIONS = [("Retrieval: generated against real RGB", "retrieval", section_retrieval, True),
