@@ -132,9 +132,12 @@ def check_view_files(folder: Path) -> None:
 
 
 def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, replace: bool = False,
-         descriptor=None, log=None) -> Path:
-    """Build (or extend) the codebook in folder ``output``; returns it. See the module docstring."""
-    from .inputs import check_id, check_inputs
+         descriptor=None, log=None, names: dict | None = None, id_from: dict | None = None) -> Path:
+    """Build (or extend) the codebook in folder ``output``; returns it. See the module docstring.
+    names: {obj_id: name} recorded with each object (default: its mesh's file stem,
+    :func:`codebook.inputs.default_name`); id_from: {obj_id: where its id came from}, recorded
+    where given (the command line's :func:`codebook.inputs.object_ids_from`)."""
+    from .inputs import check_id, check_inputs, check_name, default_name, mesh_file_sha256
 
     log = sys.stderr if log is None else log
     c = resolve(conf)
@@ -143,6 +146,11 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
         raise ConfError("no objects given: pass --views folders or --models files")
     inputs = {check_id(k, f"input {v}"): Path(v).resolve() for k, v in inputs.items()}
     meshes = check_inputs(c["inputs"], inputs)
+    for oid, n in (names or {}).items():
+        check_name(n, f"names: {n!r} (object {oid})")
+    labels = {oid: {"name": (names or {}).get(oid) or default_name(c["inputs"], p),
+                    "obj_id_from": (id_from or {}).get(oid), "mesh_sha256": mesh_file_sha256(c["inputs"], p)}
+              for oid, p in inputs.items()}
     if c["inputs"] == "views":
         from .entries import read_views
         for p in inputs.values():   # a broken or incomplete views index is refused before any work starts
@@ -156,14 +164,14 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
         executors.check_address(c["address"])
     with output_lock(output, f"codebook build ({len(inputs)} objects)", is_file=True, log=log):
         recover(output, log)
-        return _build(c, inputs, meshes, output, overwrite, replace, desc, log)
+        return _build(c, inputs, meshes, output, overwrite, replace, desc, log, labels)
 
 
 RUNTIME_KEYS = ("executor", "address", "workers", "threads")   # settings that do not change the result
 
 
 def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, replace: bool, desc: dict,
-           log) -> Path:
+           log, labels: dict) -> Path:
     """The body of :func:`main`, run while holding the codebook's lock."""
     from .inputs import check_meshes, mesh_sha256
 
@@ -182,8 +190,11 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
         src = _source(c["inputs"], path)
         have = m["objects"].get(str(oid))
         if have is not None:
-            if have["source"] == src and mf.same_views(have):
-                print(f"build: object {oid} is already in {output}; skipping", file=log)
+            if _same_source(have["source"], src) and mf.views_checksums(
+                    path if c["inputs"] == "views" else have["views"]) == (have["views_sha256"], have["model_sha256"]):
+                moved = "" if have["source"]["path"] == src["path"] else \
+                    f" (note: it was built from {have['source']['path']}, the same content as {path})"
+                print(f"build: object {oid} is already in {output}; skipping{moved}", file=log)
                 continue
             if not replace:
                 raise OutputError(f"object {oid} is already in {output}, built from {have['source']['path']}; "
@@ -210,7 +221,7 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
                   "base": sha256_file(output / mf.NAME) if base else None})
     staging, reused = open_staging(output, "codebook build", key)
     try:
-        return _build_in(staging, reused, base, m, c, todo, output, desc, log)
+        return _build_in(staging, reused, base, m, c, todo, output, desc, log, labels)
     except BaseException:
         if staging.is_dir() and not (staging / mf.NAME).exists():   # nothing built yet: nothing left behind
             shutil.rmtree(staging, ignore_errors=True)
@@ -218,7 +229,7 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
 
 
 def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, todo: list, output: Path,
-              desc: dict, log) -> Path:
+              desc: dict, log, labels: dict) -> Path:
     """Build the objects ``todo`` [(obj_id, path, source)] into ``staging`` and swap it in."""
     if reused and (staging / mf.NAME).is_file():
         m = mf.read(staging)
@@ -235,7 +246,7 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
     timings = []
 
     def on_result(r: dict) -> None:
-        _write_object(staging, m, r, tasks)
+        _write_object(staging, m, r, tasks, labels.get(int(r["obj_id"]), {}))
         done[0] += 1
         timings.append({"obj_id": r["obj_id"], "entries": int(len(r["arrays"]["features"])),
                         "views": r["views_used"], "worker": r["worker"], **r["seconds"]})
@@ -271,8 +282,14 @@ def _built(rec: dict | None, src: dict, views) -> bool:
     folder ``views`` as it is now (its views.json and model.npz): a resumed build skips it. An
     object carried from the old codebook that ``--replace`` rebuilds from the same source but a
     changed mesh is not built."""
-    return rec is not None and rec.get("source") == src and \
+    return rec is not None and _same_source(rec.get("source"), src) and \
         mf.views_checksums(views) == (rec.get("views_sha256"), rec.get("model_sha256"))
+
+
+def _same_source(a: dict | None, b: dict) -> bool:
+    """Whether two source records ({kind, path, sha256}) name the same input: the same kind and
+    content (sha256); the path may differ (data that moved stays valid)."""
+    return a is not None and a.get("kind") == b["kind"] and a.get("sha256") == b["sha256"]
 
 
 def staging_key(rec: dict) -> str:
@@ -298,8 +315,9 @@ def _task(oid: int, path: Path, src: dict, c: dict, output: Path, staging: Path,
     return t
 
 
-def _write_object(output: Path, m: dict, r: dict, tasks: list[dict]) -> None:
-    """Write one object's shard and record it in the manifest (atomically, in that order)."""
+def _write_object(output: Path, m: dict, r: dict, tasks: list[dict], label: dict) -> None:
+    """Write one object's shard and record it in the manifest (atomically, in that order). label:
+    its name, obj_id_from and mesh_sha256 (:func:`codebook.manifest.object_record`)."""
     oid = int(r["obj_id"])
     task = next(t for t in tasks if t["obj_id"] == oid)
     arrays, views = r["arrays"], r["arrays"]["view_ids"]
@@ -313,7 +331,7 @@ def _write_object(output: Path, m: dict, r: dict, tasks: list[dict]) -> None:
                                 {"views": r["views"], "source": task["source"]}))
     m["shards"] = [s for s in m["shards"] if int(s["obj_id"]) != oid] + recs
     m["objects"][str(oid)] = mf.object_record(task["source"], r["views"], r["centre"], r["diameter"], r["views_used"],
-                                              int(len(views)), names, hashed=task.get("views_out"))
+                                              int(len(views)), names, hashed=task.get("views_out"), **label)
     m["index"] = None
     mf.write(output, m)
     for f in set(old) - set(names):   # a replaced object's shards that are no longer listed

@@ -3,7 +3,7 @@
     codebook pool   --inputs DIR [DIR ...] --out pool.npy [--set KEY=VALUE ...] [--overwrite]
     codebook train  --inputs pool.npy [...] --out DIR [--conf conf.json] [--set KEY=VALUE ...]
                     [--overwrite] [--max-steps N]
-    codebook build  (--views DIR ... | --models FILE ...) [--ids ID ...] --out CB [--descriptor W]
+    codebook build  (--views DIR ... | --models FILE ...) [--ids ID ...] [--names N ...] --out CB [--descriptor W]
                     [--step PX] [--index flat|ivf|hnsw|ivfpq|ivfsq|ivffs] [--executor local|ray] [--address A]
                     [--workers N] [--threads N] [--set KEY=VALUE ...] [--replace] [--overwrite]
     codebook info   CB
@@ -34,14 +34,16 @@ STAGES = {"pool": "cut random training patches from RGB-D frames", "train": "tra
 
 def _build(argv, prog):
     from codebook import build
-    from codebook.inputs import object_ids
+    from codebook.inputs import object_ids_from, object_names
+    from gen.formats.bop import ID_RULE
     ap = ArgumentParser(prog=prog, description=STAGES["build"])
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--views", nargs="+", help="views folders (gen render-views), one per object")
     g.add_argument("--models", nargs="+", help="mesh files: their views are rendered first")
-    ap.add_argument("--ids", type=int, nargs="+", help="object ids, one per input (default: each views folder's "
-                    "model_info.json obj_id, else the BOP file name obj_NNNNNN.ply of the mesh its views.json "
-                    "names; a mesh's own BOP file name)")
+    ap.add_argument("--ids", type=int, nargs="+", help=f"object ids, one per input, recorded in the manifest with "
+                    f"where each came from (default: {ID_RULE})")
+    ap.add_argument("--names", nargs="+", help="object names, one per input, recorded in the manifest and shown "
+                    "beside the ids in results (default: each mesh's file stem, e.g. obj_000005 or driller)")
     ap.add_argument("--out", required=True, help="codebook folder")
     ap.add_argument("--descriptor", help="weights file (default: the shipped CAE-128)")
     ap.add_argument("--step", type=int, help=f"pixels between patch centres (default {build.DEFAULTS['step']})")
@@ -62,8 +64,11 @@ def _build(argv, prog):
     if a.index:
         conf.setdefault("index", {})["type"] = a.index
     conf["inputs"] = "models" if a.models else "views"
-    inputs = object_ids(a.models or a.views, a.ids, conf["inputs"])
-    build.main(conf, inputs, a.out, overwrite=a.overwrite, replace=a.replace, descriptor=a.descriptor)
+    ids = object_ids_from(a.models or a.views, a.ids, conf["inputs"])
+    inputs = {oid: p for oid, (p, _) in ids.items()}
+    names = object_names(a.names, inputs, conf["inputs"]) if a.names is not None else None
+    build.main(conf, inputs, a.out, overwrite=a.overwrite, replace=a.replace, descriptor=a.descriptor, names=names,
+               id_from={oid: where for oid, (_, where) in ids.items()})
 
 
 def _info(argv, prog):

@@ -1,28 +1,25 @@
-"""The build's inputs and their object ids: from metadata, never from the digits of a name.
+"""The build's inputs: their object ids (the one rule of :func:`gen.formats.bop.object_ids`), names
+and mesh checksums.
 
-* A views folder (``gen render-views``) carries its id in ``model_info.json`` (``"obj_id"``,
-  written by ``gen render-views --obj-id N``, or taken from a BOP mesh name ``obj_NNNNNN.ply``);
-  ``--ids`` may give it too; when both are given they must agree.
-* A mesh file (``--models``) has its id from ``--ids`` or from its name when that is exactly BOP's
-  ``obj_NNNNNN.ply`` (the format's own metadata); any other name needs ``--ids``.
-
-Ids are positive integers (not bools). One mesh under two ids, or one id given twice, is refused
-(:func:`check_meshes` compares the mesh checksums of :func:`mesh_sha256`).
+Ids: ``--ids`` if given; else a views folder's recorded id (``model_info.json``'s ``"obj_id"``,
+written by ``gen render-views --obj-id N`` or taken from a BOP mesh name ``obj_NNNNNN.ply``; views
+rendered straight in Blender: the BOP file name of the mesh their ``views.json`` names); else a
+mesh file's BOP name ``obj_NNNNNN.ply``; else the position 1, 2, ... of the input. ``--ids`` that
+differ from a folder's recorded id, one id given twice, two inputs whose defaults are the same id,
+and inputs of which only some carry an id are refused. Names: ``--names``, else the stem of the
+mesh (:func:`default_name`). One mesh under two ids is refused too (:func:`check_meshes` compares
+the mesh checksums of :func:`mesh_sha256`).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 from gen.errors import ConfError, FormatError, InputError
+from gen.formats.bop import check_object_id as check_id  # noqa: F401  (public here: codebook.inputs.check_id)
 from gen.formats.bop import model_file_id as bop_id
+from gen.formats.bop import object_ids as id_rule
 from gen.formats.fileio import sha256_file
 from gen.formats.jsonfile import parse_json
-
-def check_id(value, what: str) -> int:
-    """``value`` as a positive integer object id; ConfError naming ``what`` otherwise."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ConfError(f"{what}: object id {value!r}; expected a positive integer (1, 2, ...)")
-    return int(value)
 
 
 def model_info(folder) -> dict:
@@ -40,53 +37,100 @@ def model_info(folder) -> dict:
     return rec
 
 
-def recorded_id(folder) -> int | None:
-    """The object id a views folder records (None: none recorded): its ``model_info.json``'s
-    ``obj_id`` (``gen render-views``), else the BOP file name ``obj_NNNNNN.ply`` of the mesh its
-    ``views.json`` says it was rendered from (views rendered straight in Blender,
-    ``gen/render_views.py``, have no model_info.json)."""
+def recorded(folder) -> tuple[int, str] | None:
+    """(object id, where it is recorded) of a views folder, None when none is: its
+    ``model_info.json``'s ``obj_id`` (``gen render-views``), else the BOP file name
+    ``obj_NNNNNN.ply`` of the mesh its ``views.json`` says it was rendered from (views rendered
+    straight in Blender, ``gen/render_views.py``, have no model_info.json)."""
     rec = model_info(folder)
     if "obj_id" in rec:
-        return check_id(rec["obj_id"], str(Path(folder) / "model_info.json"))
+        path = Path(folder) / "model_info.json"
+        how = rec.get("obj_id_from")
+        return check_id(rec["obj_id"], str(path)), f"{path}" + (f" ({how})" if isinstance(how, str) else "")
     try:
         model = parse_json((Path(folder) / "views.json").read_bytes()).get("model")
     except (OSError, ValueError, AttributeError):
         return None   # (an unreadable views.json is refused, naming it, when the build checks the views)
     path = model.get("path") if isinstance(model, dict) else None
-    return bop_id(path) if isinstance(path, str) else None
+    oid = bop_id(path) if isinstance(path, str) else None
+    return None if oid is None else (oid, f"BOP file name {Path(path).name} of the mesh its views.json names")
 
 
-def object_ids(paths: list, ids: list | None, kind: str = "views") -> dict:
-    """{obj_id: path} of the command line's inputs (``kind`` 'views' folders or 'models' files).
+def recorded_id(folder) -> int | None:
+    """The object id a views folder records (:func:`recorded`), None when none is."""
+    rec = recorded(folder)
+    return None if rec is None else rec[0]
 
-    ``ids`` (``--ids``) in order; else each views folder's recorded id, or each mesh's BOP file
-    name. ConfError for counts that differ, an id not positive, an id given twice, a recorded
-    id that differs from ``--ids``, or an input without an id."""
-    if ids is not None and len(ids) != len(paths):
-        raise ConfError(f"--ids: {len(paths)} inputs but {len(ids)} ids; give one id per input")
-    out: dict[int, str] = {}
-    for n, p in enumerate(paths):
-        given = check_id(ids[n], "--ids") if ids is not None else None
-        if kind == "views":
+
+def object_ids_from(paths: list, ids: list | None, kind: str = "views") -> dict[int, tuple[str, str]]:
+    """{obj_id: (path, where the id came from)} of the command line's inputs (``kind`` 'views'
+    folders or 'models' files), in input order, by the rule of :func:`gen.formats.bop.object_ids`.
+    ConfError for its refusals and for ``--ids`` that differ from a folder's recorded id;
+    FormatError for a views folder without ``views.json``."""
+    recs = None
+    if kind == "views":
+        recs = []
+        for p in paths:
             if not (Path(p) / "views.json").is_file():
                 raise FormatError(f"{Path(p) / 'views.json'}: missing; expected a views folder rendered by "
                                   f"'gen render-views'")
-            rec = recorded_id(p)
-            if given is not None and rec is not None and given != rec:
-                raise ConfError(f"--ids gives {p} id {given}, but its model_info.json records id {rec}; "
-                                f"give --ids {rec} or re-render the views with --obj-id {given}")
-            oid = given if given is not None else rec
-            if oid is None:
-                raise ConfError(f"{p}: no object id (its model_info.json records none); pass --ids, or "
-                                f"re-render the views with 'gen render-views --obj-id N'")
-        else:
-            oid = given if given is not None else bop_id(p)
-            if oid is None:
-                raise ConfError(f"{p}: no object id (only a BOP file name obj_NNNNNN.ply carries one); pass --ids")
-        if oid in out:
-            raise ConfError(f"object id {oid} is given twice ({out[oid]} and {p}); give each input its own id "
-                            f"with --ids")
-        out[oid] = p
+            recs.append(recorded(p))
+        if ids is not None and len(ids) == len(paths):
+            for p, i, rec in zip(paths, ids, recs):
+                if rec is not None and check_id(i, "--ids") != rec[0]:
+                    raise ConfError(f"--ids gives {p} id {i}, but its {rec[1]} records id {rec[0]}; give "
+                                    f"--ids {rec[0]} or re-render the views with --obj-id {i}")
+    return id_rule(paths, ids, recs, "--views" if kind == "views" else "--models")
+
+
+def object_ids(paths: list, ids: list | None, kind: str = "views") -> dict:
+    """{obj_id: path} of the command line's inputs (:func:`object_ids_from` without the where)."""
+    return {oid: p for oid, (p, _) in object_ids_from(paths, ids, kind).items()}
+
+
+def default_name(kind: str, path) -> str:
+    """An object's name when none is given: the stem of its mesh file (``obj_000005``,
+    ``driller``); for a views folder, of the mesh its ``model_info.json`` says it was made from,
+    else the folder's own name."""
+    path = Path(path)
+    if kind != "views":
+        return path.stem
+    try:
+        made = model_info(path).get("made_from")
+    except FormatError:
+        made = None
+    src = made.get("path") if isinstance(made, dict) else None
+    if isinstance(src, str) and src.startswith("builtin:"):   # a built-in object (gen.procedural): its name
+        return src.split(":", 1)[1] or path.name
+    return Path(src).stem if isinstance(src, str) and not src.startswith("<") and Path(src).stem else path.name
+
+
+def check_name(name, what: str) -> str:
+    """``name`` as an object's name: a non-empty string of at most 200 characters on one line;
+    ConfError starting with ``what`` otherwise."""
+    if not isinstance(name, str) or not name.strip() or any(c in name for c in "\r\n\t") or len(name) > 200:
+        raise ConfError(f"{what} is not a name; expected a non-empty word of at most 200 characters on one line")
+    return name
+
+
+def object_names(names: list | None, inputs: dict, kind: str = "views") -> dict[int, str]:
+    """{obj_id: name} of {obj_id: path} ``inputs`` (in input order): ``names`` (``--names``, one per
+    input) or :func:`default_name`. ConfError for a count that differs, an empty name, a name with
+    a line break, or one name given twice."""
+    if names is None:
+        return {oid: default_name(kind, p) for oid, p in inputs.items()}
+    names = list(names)
+    if len(names) != len(inputs):
+        raise ConfError(f"--names: {len(inputs)} inputs but {len(names)} names; give one name per input, in the "
+                        f"order of the inputs")
+    out: dict[int, str] = {}
+    for (oid, p), n in zip(inputs.items(), names):
+        check_name(n, f"--names: {n!r} (for {p}, object {oid})")
+        if n in out.values():
+            first = next(o for o, v in out.items() if v == n)
+            raise ConfError(f"--names: {n!r} is given twice (objects {first} and {oid}); give each object its "
+                            f"own name")
+        out[oid] = n
     return out
 
 
@@ -102,6 +146,20 @@ def mesh_sha256(kind: str, path) -> str | None:
     made = model_info(path).get("made_from")
     sha = made.get("sha256") if isinstance(made, dict) else None
     return sha if isinstance(sha, str) else None
+
+
+def mesh_file_sha256(kind: str, path) -> str | None:
+    """sha256 of the mesh file an input was made from: a mesh file's own; a views folder's
+    ``model_info.json`` ``made_from`` sha256 (None when it records none). What a dataset's
+    ``models/obj_NNNNNN.ply`` is compared with."""
+    if kind != "views":
+        return sha256_file(path)
+    try:
+        made = model_info(path).get("made_from")
+    except FormatError:
+        return None
+    sha = made.get("sha256") if isinstance(made, dict) else None
+    return sha if isinstance(sha, str) and len(sha) == 64 else None
 
 
 def check_inputs(kind: str, inputs: dict) -> dict:

@@ -11,7 +11,10 @@
                  "views_sha256": sha256 of its views.json, "model_sha256": sha256 of its model.npz
                  (None where there was none), "centre": [x, y, z] mm (model frame: the point the
                  votes point at), "diameter": mm, "views_used": n, "entries": n,
-                 "shards": [file, ...]}},
+                 "shards": [file, ...], and, in codebooks built since they were added: "name" (the
+                 object's name: --names or its mesh's file stem), "obj_id_from" (where its id came
+                 from: --ids, model_info.json, a BOP file name, a position), "mesh_sha256" (sha256
+                 of the mesh file it was made from, None where unknown)}},
      "shards": [{"file", "obj_id", "entries", "bytes", "sha256"}, ...]   (sorted by obj_id, file),
      "index": None or {"type", "params", "file", "bytes", "sha256", "entries",
                        "shards": digest of the shard records (:func:`shards_digest`)},
@@ -51,17 +54,37 @@ def empty(descriptor: dict, config: dict) -> dict:
 
 
 def object_record(source: dict, views, centre, diameter: float, views_used: int, entries: int,
-                  shards: list[str], hashed=None) -> dict:
+                  shards: list[str], hashed=None, name: str | None = None, obj_id_from: str | None = None,
+                  mesh_sha256: str | None = None) -> dict:
     """The manifest record of one built object (the one place it is made). source: {kind, path,
     sha256} of what it was built from; views: the views folder its entries were cut from ('' or
     None: none kept); centre (3,) mm; diameter mm; shards: its shard file names. Records the sha256
     of the folder's ``views.json`` and ``model.npz`` (None where absent) as they are now, read from
     ``hashed`` when the files are elsewhere while the record is made (views a build renders into its
-    staging folder, recorded where they will be after the swap)."""
+    staging folder, recorded where they will be after the swap). name, obj_id_from, mesh_sha256:
+    recorded where given (the module docstring)."""
     views_sha, model_sha = views_checksums(views if hashed is None else hashed)
-    return {"source": dict(source), "views": str(views or ""), "views_sha256": views_sha, "model_sha256": model_sha,
-            "centre": [float(x) for x in centre], "diameter": float(diameter), "views_used": int(views_used),
-            "entries": int(entries), "shards": list(shards)}
+    rec = {"source": dict(source), "views": str(views or ""), "views_sha256": views_sha, "model_sha256": model_sha,
+           "centre": [float(x) for x in centre], "diameter": float(diameter), "views_used": int(views_used),
+           "entries": int(entries), "shards": list(shards)}
+    extra = {"name": name, "obj_id_from": obj_id_from, "mesh_sha256": mesh_sha256}
+    return dict(rec, **{k: v for k, v in extra.items() if v is not None})
+
+
+def object_name(manifest: dict, oid: int) -> str:
+    """Object ``oid``'s name: the one its record holds, else (codebooks built before names were
+    recorded) the stem of its source (mesh file or views folder), else ``str(oid)``."""
+    rec = manifest["objects"][str(oid)]
+    if isinstance(rec.get("name"), str) and rec["name"]:
+        return rec["name"]
+    path = (rec.get("source") or {}).get("path")
+    stem = (Path(path).stem if rec["source"].get("kind") == "models" else Path(path).name) if path else ""
+    return stem or str(oid)
+
+
+def object_names(manifest: dict) -> dict[int, str]:
+    """{obj_id: name} of every object of ``manifest`` (:func:`object_name`)."""
+    return {int(o): object_name(manifest, int(o)) for o in sorted(manifest["objects"], key=int)}
 
 
 def views_checksums(views) -> tuple[str | None, str | None]:

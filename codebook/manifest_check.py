@@ -211,6 +211,13 @@ def _object(w: _Where, o, k: str) -> None:
                                            "has no entries)")
     for j, f in enumerate(o["shards"]):
         w.plain(f, f"{k}.shards[{j}]", ".safetensors")
+    if "name" in o and (not isinstance(o["name"], str) or not o["name"].strip() or len(o["name"]) > 200
+                        or any(c in o["name"] for c in "\r\n\t")):
+        w.fail(f"{k}.name", o["name"], "a non-empty name of at most 200 characters on one line")
+    if "obj_id_from" in o:
+        w.str_(o["obj_id_from"], f"{k}.obj_id_from")
+    if "mesh_sha256" in o:
+        w.sha(o["mesh_sha256"], f"{k}.mesh_sha256", none=True)
 
 
 def _index(w: _Where, rec, F: int) -> None:

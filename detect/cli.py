@@ -116,14 +116,15 @@ def _demo(argv, prog):
 
 
 def _linemod(argv, prog):
-    from codebook.inputs import object_ids
+    from codebook.inputs import object_ids_from
+    from gen.formats.bop import ID_RULE
 
     from . import pipeline
     from . import run as stage
     ap = ArgumentParser(prog=prog, description=STAGES["linemod"])
     ap.add_argument("--views", nargs="+", required=True, help="views folders (gen render-views), one per object")
-    ap.add_argument("--ids", type=int, nargs="+", help="object ids (default: each folder's model_info.json obj_id, else "
-                                                                   "the BOP name of the mesh its views.json names)")
+    ap.add_argument("--ids", type=int, nargs="+", help=f"object ids, one per views folder, recorded in the run's "
+                    f"conf.json with where each came from (default: {ID_RULE})")
     ap.add_argument("--model", help="folder of the trained templates (default OUT/model; trained on first use)")
     ap.add_argument("--dataset", required=True)
     ap.add_argument("--scenes", type=int, nargs="+")
@@ -136,7 +137,9 @@ def _linemod(argv, prog):
     ap.add_argument("--out", required=True)
     ap.add_argument("--overwrite", action="store_true")
     a = ap.parse_args(argv)
-    inputs = {"views": object_ids(a.views, a.ids), "model": a.model, "dataset": a.dataset, "scenes": a.scenes,
+    ids = object_ids_from(a.views, a.ids)
+    inputs = {"views": {k: p for k, (p, _) in ids.items()}, "ids_from": {k: w for k, (_, w) in ids.items()},
+              "model": a.model, "dataset": a.dataset, "scenes": a.scenes,
               "images": a.images, "targets": a.targets, "objects": a.objects, "protocol": a.protocol}
     out = stage.linemod(parse_sets(a.set), inputs, a.out, overwrite=a.overwrite, preset=a.preset)
     print(f"detect: wrote {out}")

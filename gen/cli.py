@@ -88,10 +88,12 @@ def cmd_scenes(a):
     overrides, mode = presets.scene_overrides(a)
     conf = scenes.resolve(**overrides)
     if a.models:
-        models = presets.scene_models(a.models, a.ids)
+        ids = presets.scene_ids(a.models, a.ids)
+        models, id_from = {k: p for k, (p, _) in ids.items()}, {k: w for k, (_, w) in ids.items()}
     else:
-        models = scenes.builtin_models()
-    d = scenes.main(conf, models, a.out, mode=mode, blender=a.blender, distractors=a.distractor_models or ())
+        models, id_from = scenes.builtin_models(), None
+    d = scenes.main(conf, models, a.out, mode=mode, blender=a.blender, distractors=a.distractor_models or (),
+                    id_from=id_from)
     print(f"scene written to {d}")
 
 

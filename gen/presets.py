@@ -12,6 +12,7 @@ import math
 
 from .conf import resolve as resolve_conf
 from .errors import ConfError
+from .formats.bop import ID_RULE, object_ids
 
 # LineMOD / LM-O Kinect intrinsics (BOP ``camera.json`` of lm and lmo).
 LINEMOD_K = [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]]
@@ -225,7 +226,8 @@ def add_view_flags(ap):
 def add_scene_flags(ap):
     """The scene-rendering flags shared by ``gen render-scenes`` and ``gen/render_scenes.py``
     (argparse parser); :func:`scene_overrides` maps them onto :func:`resolve_scenes`."""
-    ap.add_argument("--ids", type=int, nargs="+", help="BOP object ids of --models (default 1, 2, ...)")
+    ap.add_argument("--ids", type=int, nargs="+", help=f"BOP object ids of --models, one per model, recorded in "
+                    f"scene_meta.json with where each came from (default: {ID_RULE})")
     ap.add_argument("--out", required=True, help="BOP dataset root")
     ap.add_argument("--preset", choices=sorted(SCENE_PRESETS), help="scene preset (default occlusion)")
     ap.add_argument("--frames", type=int)
@@ -248,15 +250,17 @@ def add_scene_flags(ap):
     g.add_argument("--resume", action="store_true", help="finish an interrupted run of the same settings")
 
 
+def scene_ids(models: list, ids: list | None) -> dict[int, tuple[str, str]]:
+    """{BOP object id: (model file, where the id came from)} from ``--models`` and ``--ids``, by the
+    rule of every command (:func:`gen.formats.bop.object_ids`: ``--ids``, else a BOP file name
+    ``obj_NNNNNN.ply``, else the position 1, 2, ...); ConfError for its refusals (counts that
+    differ, an id given twice, default ids that clash, BOP-named and other files mixed)."""
+    return object_ids(models, list(ids) if ids else None, None, "--models")
+
+
 def scene_models(models: list, ids: list | None) -> dict:
-    """{BOP object id: model file} from ``--models`` and ``--ids`` (default 1, 2, ...); raises
-    ConfError when the counts differ or an id repeats."""
-    ids = list(ids) if ids else list(range(1, len(models) + 1))
-    if len(ids) != len(models):
-        raise ConfError(f"--ids: {len(models)} models but {len(ids)} ids; give one id per model")
-    if len(set(ids)) != len(ids):
-        raise ConfError(f"--ids {ids}: an id is given twice; each model needs its own BOP object id")
-    return dict(zip(ids, models))
+    """{BOP object id: model file} of :func:`scene_ids`."""
+    return {k: p for k, (p, _) in scene_ids(models, ids).items()}
 
 
 def scene_overrides(a) -> tuple[dict, str]:

@@ -190,14 +190,16 @@ def _kept_meshes(bs, tt, models: dict, name) -> dict:
     return out
 
 
-def main(conf: dict, model_paths: dict, output, mode: str = "new", log=None, distractors=()) -> Path:
+def main(conf: dict, model_paths: dict, output, mode: str = "new", log=None, distractors=(),
+         objects: dict | None = None) -> Path:
     """Render ``conf['frames']`` frames of scene ``conf['scene_id']`` into the BOP dataset ``output``.
 
     model_paths: {obj_id: PLY or prepared .npz}. mode: 'new' (refuse an existing scene),
     'overwrite', 'append' (add frames after the existing ones) or 'resume' (finish an interrupted
     run of the same configuration). distractors: PLY or .npz meshes the domain randomisation places
-    unannotated (keyed by file stem). The dataset root is locked for the run
-    (:mod:`gen.formats.lock`). Returns the scene folder.
+    unannotated (keyed by file stem). objects: {obj_id: {'name', 'source', 'sha256', 'obj_id_from'}},
+    recorded as ``scene_meta.json``'s ``"objects"`` (what each object is and where its id came
+    from). The dataset root is locked for the run (:mod:`gen.formats.lock`). Returns the scene folder.
     """
     log = sys.stderr if log is None else log
     output = Path(output).resolve()
@@ -210,10 +212,11 @@ def main(conf: dict, model_paths: dict, output, mode: str = "new", log=None, dis
                          "add --randomise")
     ensure_writable_dir(output)
     with output_lock(output, "render_scenes.py", log=log):
-        return _render(conf, model_paths, output, mode, log, distractors)
+        return _render(conf, model_paths, output, mode, log, distractors, objects)
 
 
-def _render(conf: dict, model_paths: dict, output: Path, mode: str, log, distractors: list) -> Path:
+def _render(conf: dict, model_paths: dict, output: Path, mode: str, log, distractors: list,
+            objects: dict | None) -> Path:
     from gen.blender import scene as bs
     from gen.blender import tabletop as tt
     from gen import sensor
@@ -241,6 +244,8 @@ def _render(conf: dict, model_paths: dict, output: Path, mode: str, log, distrac
     sens = sensor.resolved(conf["sensor_params"].get("depth"), conf["sensor_params"].get("color"))
     meta = {"format": "patchvote-scene/1", "config": conf, "sensor": sens if conf["sensor"] else None,
             "blender": None, "frames": dict(old_meta.get("frames", {})) if old_meta and wmode == "append" else {}}
+    if objects:
+        meta["objects"] = {str(k): dict(v) for k, v in sorted(objects.items(), key=lambda kv: int(kv[0]))}
     cam = {"K": K, "width": W, "height": H, "depth_scale": conf["depth_scale"]}
     mdir = output / "models"
     missing = {k: m for k, m in models.items() if not (mdir / f"obj_{k:06d}.ply").exists()}
@@ -331,13 +336,18 @@ def _cli(argv) -> None:
     presets.add_scene_flags(ap)
     ap.add_argument("--config-json", help="a fully resolved configuration (as the 'gen' launcher passes it)")
     ap.add_argument("--mode", choices=["new", "overwrite", "append", "resume"])
+    ap.add_argument("--objects-json", help="{obj_id: {name, source, sha256, obj_id_from}} of the models, recorded "
+                    "in scene_meta.json (as the 'gen' launcher passes it; default: the --models files)")
     a = ap.parse_args(argv)
-    models = presets.scene_models(a.models, a.ids)
+    ids = presets.scene_ids(a.models, a.ids)
     flags, flag_mode = presets.scene_overrides(a)
     given = json.loads(a.config_json) if a.config_json else {}
     given.update(flags)
     conf = presets.resolve_scenes(**given)
-    main(conf, models, a.out, a.mode or flag_mode, distractors=a.distractor_models or ())
+    objects = json.loads(a.objects_json) if a.objects_json else {
+        str(k): {"name": Path(p).stem, "source": str(Path(p).resolve()), "obj_id_from": w} for k, (p, w) in ids.items()}
+    main(conf, {k: p for k, (p, _) in ids.items()}, a.out, a.mode or flag_mode, distractors=a.distractor_models or (),
+         objects=objects)
 
 
 if __name__ == "__main__":

@@ -71,20 +71,39 @@ def prepare_models(models: dict, root: Path, log=None) -> dict:
     return npz
 
 
+def objects_record(models: dict, id_from: dict | None = None) -> dict:
+    """{obj_id: {'name', 'source', 'sha256', 'obj_id_from'}} of {obj_id: mesh file or Model}: what
+    ``scene_meta.json`` records of each object (name: the file stem, or a built-in object's name;
+    sha256: of the file, None for a Model; obj_id_from: ``id_from``'s, else 'given')."""
+    from .formats.fileio import sha256_file
+
+    out = {}
+    for oid, m in sorted(models.items()):
+        src = m.source if isinstance(m, Model) else str(Path(m).resolve())
+        name = src.split(":", 1)[1] if src.startswith("builtin:") else Path(src).stem or str(oid)
+        out[int(oid)] = {"name": name, "source": src, "sha256": None if isinstance(m, Model) else sha256_file(src),
+                         "obj_id_from": (id_from or {}).get(oid) or ("built-in object" if src.startswith("builtin:")
+                                                                    else "given")}
+    return out
+
+
 def main(conf: dict, models: dict, output, mode: str = "new", blender: str | None = None, log=None,
-         distractors=()) -> Path:
+         distractors=(), id_from: dict | None = None) -> Path:
     """Render one scene of ``conf['frames']`` frames. mode: 'new' (refuse an existing scene),
     'overwrite', 'append' (add frames) or 'resume' (finish an interrupted run). distractors: mesh
     files the domain randomisation (``conf['domain']``) places unannotated, e.g. the other LineMOD
     objects. Paths are resolved against the working folder; the dataset root is locked for the run
-    (:mod:`gen.formats.lock`). Returns the scene folder."""
+    (:mod:`gen.formats.lock`). id_from: {obj_id: where its id came from}, recorded with each
+    object's name and source in ``scene_meta.json`` (:func:`objects_record`). Returns the scene folder."""
     log = sys.stderr if log is None else log
     if mode not in ("new", "overwrite", "append", "resume"):
         raise InputError(f"mode must be 'new', 'overwrite', 'append' or 'resume', got {mode!r}")
     if not models:
         raise InputError("no models given: pass at least one object")
     # every model is loaded before the dataset folder is made: a refused model leaves nothing behind
+    given = models
     models = {k: (m if isinstance(m, Model) else load_model(Path(m).resolve())) for k, m in sorted(models.items())}
+    record = objects_record(given, id_from)
     extra = [(Path(p).resolve(), load_model(Path(p).resolve())) for p in distractors]
     if extra and not conf.get("domain", {}).get("enabled"):
         raise InputError("distractor models are placed by the domain randomisation only; pass --randomise "
@@ -94,6 +113,7 @@ def main(conf: dict, models: dict, output, mode: str = "new", blender: str | Non
         npz = prepare_models(models, root, log)
         args = ["--out", root, "--config-json", json.dumps(conf), "--mode", mode, "--models"]
         args += [str(p) for p in npz.values()] + ["--ids"] + [str(i) for i in npz]
+        args += ["--objects-json", json.dumps(record)]
         if extra:
             names = [f"{k:02d}_{p.stem}" for k, (p, _) in enumerate(extra)]
             args += ["--distractor-models"] + [str(save_prepared(m, root / ".distractors" / f"{n}.npz"))

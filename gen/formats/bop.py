@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FormatError
+from ..errors import ConfError, FormatError
 
 from ..conventions import check_intrinsics
 from .fileio import atomic_write_bytes
@@ -36,6 +36,62 @@ def model_file_id(path) -> int | None:
     digits, id > 0); None for any other name (no digits are taken from other names)."""
     m = MODEL_NAME.fullmatch(Path(path).name)
     return int(m.group(1)) if m and int(m.group(1)) > 0 else None
+
+
+ID_RULE = ("--ids if given; else each views folder's recorded obj_id (model_info.json); else the number "
+           "of a BOP model file name obj_NNNNNN.ply; else the position 1, 2, ...")
+"""The object-id rule of every command that takes meshes or views folders, as ``--help`` states it."""
+
+
+def check_object_id(value, what: str) -> int:
+    """``value`` as a positive integer object id; ConfError naming ``what`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfError(f"{what}: object id {value!r}; expected a positive integer (1, 2, ...)")
+    return int(value)
+
+
+def object_ids(paths: list, ids: list | None = None, recorded: list | None = None,
+               flag: str = "--models") -> dict[int, tuple[str, str]]:
+    """The object ids of a command's inputs (mesh files or views folders), by :data:`ID_RULE`.
+
+    paths: the inputs in command-line order; ids: ``--ids`` (one per input) or None; recorded:
+    per input, (id, where it is recorded) or None (a views folder's ``model_info.json``; None for
+    mesh files); flag: the command's flag of the inputs, for the messages. Returns {obj_id:
+    (path, where the id came from)} in input order, e.g. {5: ('obj_000005.ply', 'BOP file name
+    obj_000005.ply')}, {1: ('driller.ply', 'position 1 of --models')}. ConfError naming the inputs
+    (and asking for ``--ids``) for counts that differ, an id not positive, an id given twice, two
+    inputs whose default ids are the same, and inputs of which some carry an id (recorded or a
+    BOP name) and others none (numbering those by position would be a guess)."""
+    paths = [str(p) for p in paths]
+    if ids is not None:
+        if len(ids) != len(paths):
+            raise ConfError(f"--ids: {len(paths)} inputs but {len(ids)} ids; give one id per input")
+        got = [(check_object_id(i, "--ids"), "--ids") for i in ids]
+    else:
+        recorded = list(recorded) if recorded is not None else [None] * len(paths)
+        got = []
+        for p, rec in zip(paths, recorded):
+            oid = model_file_id(p) if rec is None else None
+            got.append(rec if rec is not None else (oid, f"BOP file name {Path(p).name}") if oid else None)
+        bare = [p for p, g in zip(paths, got) if g is None]
+        if bare and len(bare) < len(paths):
+            named = next((p, g) for p, g in zip(paths, got) if g is not None)
+            raise ConfError(f"{named[0]} has object id {named[1][0]} ({named[1][1]}) but {', '.join(bare)} "
+                            f"{'has' if len(bare) == 1 else 'have'} none (no recorded id, not a BOP model name "
+                            f"obj_NNNNNN.ply), so numbering {'it' if len(bare) == 1 else 'them'} by position would "
+                            f"be a guess; pass --ids, one id per input")
+        if bare:
+            got = [(n, f"position {n} of {flag}") for n in range(1, len(paths) + 1)]
+    out: dict[int, tuple[str, str]] = {}
+    for p, (oid, where) in zip(paths, got):
+        if oid in out:
+            if where == "--ids":
+                raise ConfError(f"object id {oid} is given twice ({out[oid][0]} and {p}); give each input its own "
+                                f"id with --ids")
+            raise ConfError(f"{out[oid][0]} ({out[oid][1]}) and {p} ({where}) would both be object {oid}; give each "
+                            f"input its own id with --ids")
+        out[oid] = (p, where)
+    return out
 
 
 def _load(path) -> dict:

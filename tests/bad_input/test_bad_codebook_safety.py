@@ -218,12 +218,9 @@ def _ids_case(case: str, vroot: Path, tmp: Path):
     """(views, extra flags, culprits) of a build whose ids are refused."""
     def plain(name, seed=4, **kw):
         return synthetic_views(tmp / name, seed, **kw)
-    if case in ("lvl0_obj_000005", "v2_obj_000005", "views_block", "obj_000005"):
-        d = plain(case)   # no model_info.json: the digits of the name are never taken for an id
-        return [d], [], [d, "no object id", "--ids", "--obj-id"]
-    if case == "one_of_two_without_id":
+    if case == "one_of_two_without_id":   # numbering the one without an id by position would be a guess
         d = plain("lamp")
-        return [vroot / "obj_000003", d], [], [d, "no object id"]
+        return [vroot / "obj_000003", d], [], [vroot / "obj_000003", d, "has none", "--ids"]
     if case in ("ids_zero", "ids_negative"):
         v = "0" if case == "ids_zero" else "-3"
         return [plain("a")], ["--ids", v], [f"object id {v}"]
@@ -239,7 +236,7 @@ def _ids_case(case: str, vroot: Path, tmp: Path):
     if case == "two_folders_record_one_id":
         d = plain("again_3", mesh="another")
         (d / "model_info.json").write_text(json.dumps({"obj_id": 3, "made_from": {"sha256": "ab" * 32}}))
-        return [vroot / "obj_000003", d], [], ["object id 3 is given twice", vroot / "obj_000003", d]
+        return [vroot / "obj_000003", d], [], ["would both be object 3", vroot / "obj_000003", d, "--ids"]
     if case == "one_mesh_two_ids":
         return [vroot / "obj_000003", vroot / "m3_again"], ["--ids", "3", "4"], [vroot / "m3_again", "same mesh"]
     if case == "one_folder_two_ids":
@@ -248,7 +245,7 @@ def _ids_case(case: str, vroot: Path, tmp: Path):
     raise AssertionError(case)
 
 
-IDS = ["lvl0_obj_000005", "v2_obj_000005", "views_block", "obj_000005", "one_of_two_without_id", "ids_zero",
+IDS = ["one_of_two_without_id", "ids_zero",
        "ids_negative", "ids_count", "ids_vs_model_info", "recorded_zero", "recorded_string", "recorded_bool",
        "recorded_negative", "two_folders_record_one_id", "one_mesh_two_ids", "one_folder_two_ids"]
 
@@ -272,16 +269,39 @@ def test_a_recorded_id_is_used_and_agreeing_ids_pass(vroot, tmp_path, capsys):
     capsys.readouterr()
 
 
-@pytest.mark.parametrize("name,ids,culprit", [
-    ("mesh.ply", None, "no object id"), ("obj_5.ply", None, "no object id"), ("obj_000000.ply", None, "no object id"),
-    ("lvl0_obj_000005.ply", None, "no object id"), ("obj_0000050.ply", None, "no object id"),
-    ("mesh.ply", ["0"], "object id 0"), ("mesh.ply", ["-3"], "object id -3")])
-def test_mesh_ids_come_from_bop_names_or_ids(tmp_path, capsys, name, ids, culprit):
+@pytest.mark.parametrize("name", ["lvl0_obj_000005", "v2_obj_000005", "views_block", "obj_000005"])
+def test_a_views_folder_without_a_recorded_id_is_numbered_by_position(tmp_path, name):
+    """No model_info.json: the digits of the folder's name are never taken for an id; a lone
+    folder is object 1, its position (the one rule of every command), and says so."""
+    from codebook.inputs import object_ids_from
+    d = synthetic_views(tmp_path / name, 4)
+    assert object_ids_from([d], None, "views") == {1: (str(d), "position 1 of --views")}
+
+
+@pytest.mark.parametrize("name", ["mesh.ply", "obj_5.ply", "obj_000000.ply", "lvl0_obj_000005.ply",
+                                  "obj_0000050.ply"])
+def test_a_mesh_without_a_bop_name_is_numbered_by_position(tmp_path, name):
+    """Only a BOP model name obj_NNNNNN.ply (id > 0) carries an id; any other is its position."""
+    from codebook.inputs import object_ids_from
     from conftest import ascii_ply
     m = write(tmp_path / name, ascii_ply())
-    argv = ["build", "--models", m, "--out", tmp_path / "cb", *(["--ids", *ids] if ids else [])]
-    cli_error(capsys, codebook_cli.main, argv, "codebook build", culprit)
+    assert object_ids_from([m], None, "models") == {1: (str(m), "position 1 of --models")}
+
+
+@pytest.mark.parametrize("names,ids,culprits", [
+    (["mesh.ply"], ["0"], ["object id 0"]), (["mesh.ply"], ["-3"], ["object id -3"]),
+    (["obj_000005.ply", "mesh.ply"], None, ["obj_000005.ply", "mesh.ply", "has none", "--ids"]),
+    (["a/obj_000005.ply", "b/obj_000005.ply"], None, ["a/obj_000005.ply", "b/obj_000005.ply",
+                                                      "would both be object 5", "--ids"])])
+def test_mesh_ids_that_would_be_a_guess_are_refused(tmp_path, capsys, names, ids, culprits):
+    from conftest import ascii_ply
+    ms = [write(tmp_path / n, ascii_ply(verts=np.asarray(VERTS_OF[k]))) for k, n in enumerate(names)]
+    argv = ["build", "--models", *ms, "--out", tmp_path / "cb", *(["--ids", *ids] if ids else [])]
+    cli_error(capsys, codebook_cli.main, argv, "codebook build", *culprits)
     assert not (tmp_path / "cb").exists() and beside(tmp_path / "cb") == []
+
+
+VERTS_OF = [[[0, 0, 0], [40, 0, 0], [0, 40, 0], [0, 0, 40]], [[0, 0, 0], [50, 0, 0], [0, 70, 0], [0, 0, 40]]]
 
 
 def test_one_mesh_file_under_two_ids(tmp_path, capsys):
@@ -586,15 +606,12 @@ def test_render_views_records_the_object_id_that_build_reads(tmp_path, capsys):
                                        ("/data/v2_obj_000007.ply", None), ("/data/obj_7.ply", None), (None, None)])
 def test_views_rendered_straight_in_blender_take_the_bop_name_of_their_mesh(tmp_path, capsys, mesh, want):
     """Views rendered by ``blender -b -P gen/render_views.py`` have no model_info.json: their id is
-    the BOP file name of the mesh views.json says they show, never digits of another name."""
+    the BOP file name of the mesh views.json says they show, never digits of another name (then
+    their position, 1)."""
     from codebook.inputs import object_ids
     d = synthetic_views(tmp_path / "obj_000003", 3)
     idx = json.loads((d / "views.json").read_text())
     if mesh is not None:
         idx["model"] = {"path": mesh, "sha256": "0" * 64}
     (d / "views.json").write_text(json.dumps(idx))
-    if want is not None:
-        assert {k: str(v) for k, v in object_ids([d], None).items()} == {want: str(d)}
-    else:
-        with pytest.raises(ConfError, match="--ids"):
-            object_ids([d], None)
+    assert {k: str(v) for k, v in object_ids([d], None).items()} == {want or 1: str(d)}
