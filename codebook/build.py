@@ -390,8 +390,8 @@ def info(folder) -> dict:
     m = mf.read(folder)
     return {"folder": str(Path(folder).resolve()), "descriptor": {k: m["descriptor"][k] for k in
             ("architecture", "feature_dim", "features", "feature_dtype", "sha256")} | {"patch": m["descriptor"]["patch"]},
-            "objects": {k: {"entries": v["entries"], "views": v["views"]} for k, v in sorted(m["objects"].items(),
-                                                                                         key=lambda kv: int(kv[0]))},
+            "objects": {k: {"name": mf.object_name(m, int(k)), "entries": v["entries"], "views": v["views"]}
+                        for k, v in sorted(m["objects"].items(), key=lambda kv: int(kv[0]))},
             "entries": sum(int(s["entries"]) for s in m["shards"]), "shard_bytes": sum(int(s["bytes"]) for s in m["shards"]),
             "bytes_per_entry": bytes_per_entry(m["descriptor"]["feature_dim"], m["descriptor"]["feature_dtype"]),
             "index": m.get("index"), "config": {k: m["config"][k] for k in ("step", "feature_dtype")}}

@@ -296,8 +296,9 @@ _COLS = ("AR_VSD", "AR_MSSD", "AR_MSPD", "AR")
 
 
 def _rows(rep: dict):
+    names = rep.get("names") or {}
     for k, p in list(rep["per_object"].items()) + [("all", rep)]:
-        yield [k, str(p["targets"])] + [f"{p[c]:.3f}" for c in _COLS]
+        yield [k, names.get(k, k) if k != "all" else "", str(p["targets"])] + [f"{p[c]:.3f}" for c in _COLS]
 
 
 def _caption(rep: dict) -> str:
@@ -310,9 +311,11 @@ def _caption(rep: dict) -> str:
 
 def table(rep: dict) -> str:
     """The BOP report as a terminal table: per object and all, targets and AR_VSD, AR_MSSD, AR_MSPD, AR."""
-    lines = [_caption(rep), f"{'obj':>5s} {'targets':>8s} " + " ".join(f"{c:>8s}" for c in _COLS)]
-    for r in _rows(rep):
-        lines.append(f"{r[0]:>5s} {r[1]:>8s} " + " ".join(f"{x:>8s}" for x in r[2:]))
+    rows = list(_rows(rep))
+    w = max([4] + [len(r[1]) for r in rows])
+    lines = [_caption(rep), f"{'obj':>5s} {'name':<{w}s} {'targets':>8s} " + " ".join(f"{c:>8s}" for c in _COLS)]
+    for r in rows:
+        lines.append(f"{r[0]:>5s} {r[1]:<{w}s} {r[2]:>8s} " + " ".join(f"{x:>8s}" for x in r[3:]))
     return "\n".join(lines)
 
 
@@ -320,4 +323,4 @@ def markdown(rep: dict) -> str:
     """The BOP report as a Markdown table (caption line, then obj | targets | AR_VSD | ... | AR)."""
     from gen.formats.markdown import md_table
 
-    return _caption(rep) + "\n\n" + md_table(["obj", "targets", *_COLS], list(_rows(rep)), align="---:")
+    return _caption(rep) + "\n\n" + md_table(["obj", "name", "targets", *_COLS], list(_rows(rep)), align="---:")

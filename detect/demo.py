@@ -113,16 +113,28 @@ def pose_errors(results, dataset) -> list[dict]:
 
 
 def table(report: dict) -> str:
-    """The report's rows as a terminal table, then the pictures."""
-    lines = [f"{'frame':>6s} {'obj':>4s} {'score':>6s} {'t err mm':>9s} {'R err deg':>10s} {'ADD/d':>6s} "
-             f"{'ADI/d':>6s}  correct"]
+    """The report's rows as a terminal table (each object's id and name: the report's 'names', else
+    those its codebook records), then the pictures."""
+    from codebook import manifest as mf
+
+    names = {int(k): v for k, v in (report.get("names") or {}).items()}
+    if not names and report.get("codebook"):
+        try:
+            names = mf.object_names(mf.read(report["codebook"]))
+        except (OSError, ValueError):   # (FormatError is a ValueError) a codebook gone since: ids alone
+            names = {}
+    label = {r["obj_id"]: str(names.get(r["obj_id"], r["obj_id"])) for r in report["rows"]}
+    w = max([4] + [len(v) for v in label.values()])
+    lines = [f"{'frame':>6s} {'obj':>4s} {'name':<{w}s} {'score':>6s} {'t err mm':>9s} {'R err deg':>10s} "
+             f"{'ADD/d':>6s} {'ADI/d':>6s}  correct"]
     for r in report["rows"]:
         if r["found"]:
-            lines.append(f"{r['im_id']:6d} {r['obj_id']:4d} {r['score']:6.2f} {r['t_err_mm']:9.1f} "
-                         f"{r['R_err_deg']:10.1f} {r['add']:6.2f} {r['adi']:6.2f}  {'yes' if r['correct'] else 'no'}")
+            lines.append(f"{r['im_id']:6d} {r['obj_id']:4d} {label[r['obj_id']]:<{w}s} {r['score']:6.2f} "
+                         f"{r['t_err_mm']:9.1f} {r['R_err_deg']:10.1f} {r['add']:6.2f} {r['adi']:6.2f}  "
+                         f"{'yes' if r['correct'] else 'no'}")
         else:
-            lines.append(f"{r['im_id']:6d} {r['obj_id']:4d} {'-':>6s} {'-':>9s} {'-':>10s} {'-':>6s} {'-':>6s}  "
-                         f"not found")
+            lines.append(f"{r['im_id']:6d} {r['obj_id']:4d} {label[r['obj_id']]:<{w}s} {'-':>6s} {'-':>9s} "
+                         f"{'-':>10s} {'-':>6s} {'-':>6s}  not found")
     adi = sorted({r["obj_id"] for r in report["rows"] if r["metric"] == "ADI"})
     rule = f"ADI for the symmetric {adi}, ADD for the others" if adi else "ADD"
     lines.append(f"{report['found']} of {report['targets']} objects within 0.1 of their diameter ({rule})")

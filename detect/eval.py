@@ -29,11 +29,12 @@ positive integer, ``symmetric`` and every row's obj_id objects of the dataset's 
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
 
-from gen.errors import ConfError, FormatError, InputError
+from gen.errors import ConfError, FormatError, InputError, PatchvoteError
 
 from .evalframes import dataset_scenes, evaluated_frames, run_of  # noqa: F401  (the frames scored; public here)
 
@@ -279,7 +280,9 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
         from .bop_score import evaluate
         rep = evaluate(rows, dataset, results, targets, min_visib,
                        select=lambda gt: evaluated_frames(results, rows, gt, run), run=run)
-        return _write(dict(rep, missing_frames=missing), json_out, markdown_out)
+        rep = dict(rep, missing_frames=missing)
+        rep["names"] = object_names(results, dataset, rep["per_object"])
+        return _write(rep, json_out, markdown_out)
     if targets is not None:
         raise InputError(f"targets {targets}: a BOP 2019 targets file is read by protocol 'bop' only")
     if protocol not in ("linemod", "instances"):
@@ -299,6 +302,7 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
            "missing_frames": missing, "split": run["split"] if run is not None else None,
            "results": str(Path(results).resolve()), **rep}
     rep["per_object"] = {str(k): v for k, v in sorted(rep["per_object"].items())}
+    rep["names"] = object_names(results, dataset, rep["per_object"])
     return _write(rep, json_out, markdown_out)
 
 
@@ -335,28 +339,83 @@ def markdown(rep: dict) -> str:
         return bop_markdown(rep)
     from gen.formats.markdown import md_table
 
-    cap, head, *body = table(rep).splitlines()
-    return cap + "\n\n" + md_table(head.split(), [b.split() for b in body], align="---:")
+    head, rows = _columns(rep)
+    return _caption(rep) + "\n\n" + md_table(head, rows, align="---:")
+
+
+def _caption(rep: dict) -> str:
+    return (f"{rep['protocol']} protocol, {rep['frames']} frames, km = {rep['km']}"
+            + (f", ADI for {rep['symmetric']}" if rep["symmetric"] else "")
+            + (f", {rep['missing_frames']} frames missing or unreadable (their ground truth counts as missed)"
+               if rep.get("missing_frames") else ""))
+
+
+def _columns(rep: dict) -> tuple[list[str], list[list[str]]]:
+    """(header, rows of cells) of a linemod or instances report: per object (its id and name) and all."""
+    names = rep.get("names") or {}
+    if rep["protocol"] == "linemod":
+        head = ["obj", "name", "targets", "correct", "rate"]
+        rows = [[k, names.get(k, k), str(p["targets"]), str(p["correct"]), f"{100 * p['rate']:.1f}%"]
+                for k, p in rep["per_object"].items()]
+        rows.append(["all", "", str(rep["targets"]), str(sum(p["correct"] for p in rep["per_object"].values())),
+                     f"{100 * rep['rate']:.1f}%"])
+        return head, rows
+    head = ["obj", "name", "tp", "fp", "fn", "precision", "recall", "F1"]
+    rows = [[k, names.get(k, k) if k != "all" else "", str(p["tp"]), str(p["fp"]), str(p["fn"]),
+             f"{p['precision']:.3f}", f"{p['recall']:.3f}", f"{p['f1']:.3f}"]
+            for k, p in list(rep["per_object"].items()) + [("all", rep)]]
+    return head, rows
 
 
 def table(rep: dict) -> str:
-    """The report as a terminal table."""
+    """The report as a terminal table: per object its id and name, then all objects."""
     if rep["protocol"] == "bop":
         from .bop_score import table as bop_table
         return bop_table(rep)
-    lines = [f"{rep['protocol']} protocol, {rep['frames']} frames, km = {rep['km']}"
-             + (f", ADI for {rep['symmetric']}" if rep["symmetric"] else "")
-             + (f", {rep['missing_frames']} frames missing or unreadable (their ground truth counts as missed)"
-                if rep.get("missing_frames") else "")]
-    if rep["protocol"] == "linemod":
-        lines.append(f"{'obj':>5s} {'targets':>8s} {'correct':>8s} {'rate':>7s}")
-        for k, p in rep["per_object"].items():
-            lines.append(f"{k:>5s} {p['targets']:8d} {p['correct']:8d} {100 * p['rate']:6.1f}%")
-        lines.append(f"{'all':>5s} {rep['targets']:8d} {sum(p['correct'] for p in rep['per_object'].values()):8d} "
-                     f"{100 * rep['rate']:6.1f}%")
-    else:
-        lines.append(f"{'obj':>5s} {'tp':>5s} {'fp':>5s} {'fn':>5s} {'precision':>10s} {'recall':>7s} {'F1':>6s}")
-        for k, p in list(rep["per_object"].items()) + [("all", rep)]:
-            lines.append(f"{k:>5s} {p['tp']:5d} {p['fp']:5d} {p['fn']:5d} {p['precision']:10.3f} {p['recall']:7.3f} "
-                         f"{p['f1']:6.3f}")
-    return "\n".join(lines)
+    head, rows = _columns(rep)
+    width = max([len(head[1])] + [len(r[1]) for r in rows])
+    fmt = lambda r: " ".join([f"{r[0]:>5s}", f"{r[1]:<{width}s}"] + [f"{c:>{max(7, len(h))}s}" for c, h in
+                                                                       zip(r[2:], head[2:])])
+    return "\n".join([_caption(rep), fmt(head)] + [fmt(r) for r in rows])
+
+
+def object_names(results, dataset, oids) -> dict[str, str]:
+    """{obj_id (str): name} of the objects ``oids`` of a report: the names the codebook of the run
+    the results belong to records (the run's ``conf.json`` names it), else those the dataset's
+    ``scene_meta.json`` files record (``gen render-scenes``), else the stem of the dataset's
+    model file (``obj_000005``), else the id."""
+    from codebook import manifest as mf
+    from gen.formats.bopscene import find_scenes
+
+    from .runfolder import read_run_record
+
+    names: dict[int, str] = {}
+    try:
+        rec = read_run_record(Path(results).resolve().parent) or {}
+        cb = (rec.get("inputs") or {}).get("codebook")
+        if isinstance(cb, str):
+            names = mf.object_names(mf.read(cb))
+    except (PatchvoteError, OSError, ValueError):
+        names = {}   # a codebook moved, removed or changed since the run: the dataset's names
+    want = {int(o) for o in oids} - set(names)
+    if want:
+        try:
+            scenes = find_scenes(dataset)
+        except OSError:
+            scenes = []
+        for s in scenes:
+            try:
+                objs = json.loads((s / "scene_meta.json").read_text()).get("objects") or {}
+                for k, v in objs.items():
+                    if int(k) in want and isinstance(v, dict) and isinstance(v.get("name"), str) and v["name"]:
+                        names.setdefault(int(k), v["name"])
+            except (OSError, ValueError, AttributeError, TypeError):
+                continue
+    for o in sorted({int(o) for o in oids} - set(names)):
+        names[o] = f"obj_{o:06d}" if _model_file(dataset, o) else str(o)
+    return {str(o): names[int(o)] for o in sorted({int(o) for o in oids})}
+
+
+def _model_file(dataset, oid: int) -> bool:
+    dataset = Path(dataset).absolute()
+    return any((p / "models" / f"obj_{oid:06d}.ply").is_file() for p in [dataset, *dataset.parents][:3])

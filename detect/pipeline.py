@@ -121,7 +121,8 @@ class Detector:
     mesh is not found or cannot be loaded (every object's model is loaded here), a descriptor
     other than the codebook's, a device that is not there. ``view_range`` (nearest, farthest) mm:
     the distances of the codebook's patch centres in their views, against which a frame's depth
-    is checked (:meth:`check_frame`)."""
+    is checked (:meth:`check_frame`). ``names`` {obj_id: name}: each object's name as the codebook
+    records it (``codebook build --names``, else its mesh's file stem)."""
 
     def __init__(self, codebook, descriptor=None, conf: dict | None = None, preset: str = "default"):
         from codebook import manifest as mf
@@ -158,6 +159,8 @@ class Detector:
         self._blas = None          # numpy's BLAS controller (threadpoolctl), made at the first frame
         # every object's model now: a mesh moved away or changed is one error before the first frame
         self.models: dict = {int(o): object_model(self.codebook, int(o)) for o in sorted(objs, key=int)}
+        # {obj_id: name}: the codebook's record (its mesh's file stem or codebook build --names)
+        self.names: dict[int, str] = mf.object_names(self.codebook.manifest)
         # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);
         # the manifest's where it records them, else the models'
         self.largest_diameter = max(float(r["diameter"]) if "diameter" in r else self.models[int(o)].diameter

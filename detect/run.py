@@ -50,7 +50,7 @@ from gen.errors import FormatError, InputError, OutputError
 from gen.formats.fileio import atomic_write_bytes
 from gen.formats.lock import output_lock
 
-from . import pipeline
+from . import datasetmodels, pipeline
 from . import runfolder as rf
 from .eval import write_results
 from .runfolder import read_frame_record  # noqa: F401  (public: detect.run.read_frame_record)
@@ -113,6 +113,11 @@ def _jsonable(x):
     raise TypeError(type(x))
 
 
+def _name(det, oid: int) -> str:
+    """Object ``oid``'s name as the detector knows it (``det.names``), else its id as text."""
+    return str((getattr(det, "names", None) or {}).get(int(oid), oid))
+
+
 def _where(split: str, sid: int, im: int) -> str:
     return f"frame {split + '/' if split else ''}{sid}/{im}"
 
@@ -150,6 +155,7 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
     frames = frames_of(inputs)
     det = pipeline.Detector(inputs["codebook"], conf=c)
     det.codebook.check_objects(inputs.get("objects") or (), "--objects")
+    notes = datasetmodels.check(det.codebook, inputs["dataset"], sorted({str(fr[0].dir) for fr in frames}))
     first = first_frame(det, frames)
     record = json.loads(json.dumps({"conf": c, "preset": preset, "inputs": inputs}))
     with output_lock(output, "detect", is_file=True, log=log):
@@ -163,6 +169,8 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
             target = rf.staging_of(output)
             if target.exists() and rf.read_run_record(target) != full:
                 shutil.rmtree(target)       # a staging run of another command: ours, stale
+        for line in notes:   # (once every check has passed: a refusal stays one line)
+            print(f"detect: {line}", file=log)
         try:
             path = run_frames(det, frames, record, target, True, pictures, log, first)
         except InputError:
@@ -317,8 +325,8 @@ def _detect(det, sc, split, sid, im, objs, output, pictures, log, f=None) -> dic
            "files": f.get("files"), "seconds": secs, "timings_ms": info["timings"],
            **{k: int(len(info[k])) for k in ("samples", "votes", "modes", "matches") if k in info},
            "hypotheses": info["hypotheses"],
-           "detections": [{"obj_id": d.obj_id, "score": d.score, "support": d.support, "visible": d.visible,
-                           "R": d.R, "t": d.t} for d in found]}
+           "detections": [{"obj_id": d.obj_id, "name": _name(det, d.obj_id), "score": d.score, "support": d.support,
+                           "visible": d.visible, "R": d.R, "t": d.t} for d in found]}
     if pictures:
         from . import pictures as pics
         pics.frame_pictures(pic, f["rgb"], f["depth"], f["K"], info, found, det)
@@ -385,7 +393,7 @@ def single(conf: dict, inputs: dict, output, overwrite: bool = False, preset: st
             from . import pictures as pics
             pics.frame_pictures(output / "pictures", rgb, raw * float(inputs["depth_scale"]), K, info, found, det)
         rec = {"inputs": {k: str(v) for k, v in inputs.items()}, "timings_ms": info["timings"],
-               "detections": [{"obj_id": d.obj_id, "score": d.score, "support": d.support, "visible": d.visible,
-                               "R": d.R, "t": d.t} for d in found]}
+               "detections": [{"obj_id": d.obj_id, "name": _name(det, d.obj_id), "score": d.score,
+                               "support": d.support, "visible": d.visible, "R": d.R, "t": d.t} for d in found]}
         atomic_write_bytes(path, json.dumps(rec, default=_jsonable, indent=1).encode())
     return path

@@ -94,8 +94,9 @@ def _fingerprint_ok(fp) -> bool:
 def read_frame_record(path) -> dict:
     """A frame record: {'split' str, 'scene_id', 'im_id' int >= 0, 'status' ('detected', 'missing'
     or 'unreadable'), 'reason' (str, not detected), 'files' {'rgb', 'depth': fingerprint or None}
-    (absent in records of older runs), 'seconds' float >= 0, 'detections' [{'obj_id' int, 'score'
-    finite, 'R' 3x3, 't' 3 mm finite}, ...], and what else the run recorded}. FormatError naming the
+    (absent in records of older runs), 'seconds' float >= 0, 'detections' [{'obj_id' int, 'name' str
+    (absent in records of older runs), 'score' finite, 'R' 3x3, 't' 3 mm finite}, ...], and what else
+    the run recorded}. FormatError naming the
     file and what is wrong (the frame is then detected again, or the problem reported)."""
     path = Path(path)
 
@@ -140,6 +141,8 @@ def read_frame_record(path) -> dict:
             raise bad(f"detection {j}: expected an object")
         if not (isinstance(d.get("obj_id"), int) and not isinstance(d.get("obj_id"), bool)):
             raise bad(f"detection {j}: obj_id {d.get('obj_id')!r}: expected an integer")
+        if "name" in d and not isinstance(d["name"], str):
+            raise bad(f"detection {j}: name {d['name']!r}: expected a string")
         if not finite_number(d.get("score")):
             raise bad(f"detection {j}: score {d.get('score')!r}: expected a finite number")
         if not _numbers(d.get("R"), (3, 3), (9,)) or not _numbers(d.get("t"), (3,)):

@@ -12,7 +12,8 @@ or with the ``bpy`` wheel: ``python gen/render_scenes.py -- ...``. The host laun
 ``DATASET/models/models_info.json`` and the scene folder ``DATASET/test/<scene_id:06d>/``
 (``rgb/``, ``depth/``, ``mask/``, ``mask_visib/``, ``xyz/``, ``scene_gt.json``,
 ``scene_camera.json``, ``scene_gt_info.json``, and ``scene_meta.json`` with the resolved
-configuration, the sensor parameters and each frame's layout). ``--randomise`` adds the domain
+configuration, the sensor parameters, each frame's layout and, under ``"objects"``, each object's
+name, source mesh (path, sha256) and where its id came from). ``--randomise`` adds the domain
 randomisation of :mod:`gen.domain` (walls, markers, 10-30 distractors, exposure, saturation and
 contrast per frame). Frame i is drawn from
 ``numpy.random.default_rng([seed, scene_id, i])``: reproducible, and resumable frame by frame.

@@ -2,8 +2,8 @@
 
 ``main(conf, model, output, overwrite=False) -> Path`` (hloc style) skips work
 already on disk: finished views that read back whole are kept, and the prepared model is
-reused while ``model_info.json`` records that it was made from the same file (path and sha256
-of its content) with the same units and repair setting.
+reused while ``model_info.json`` records that it was made from the same content (sha256 of the
+file; a file that moved is the same model, with a note) with the same units and repair setting.
 Layout of ``output`` (one folder per object): ``model.npz`` (prepared mesh, mm),
 ``models_info.json`` entry in ``model_info.json``, ``views.json`` and
 ``<id:06d>.exr`` (see :mod:`gen.formats.viewfile`). ``model_info.json`` also records the object id
@@ -82,7 +82,9 @@ def prepare(model, output: Path, units: str = "auto", do_repair: bool = False, l
 
 
 def _same_source(a: dict | None, b: dict) -> bool:
-    return a is not None and all(a.get(k) == b[k] for k in ("path", "sha256", "units", "repair"))
+    """Whether two source records name the same model: its content (sha256) and the settings it was
+    prepared with; the path may differ (data that moved stays valid)."""
+    return a is not None and all(a.get(k) == b[k] for k in ("sha256", "units", "repair"))
 
 
 def _views_readable(output: Path, index: dict) -> bool:
@@ -155,6 +157,9 @@ def _render(conf: dict, model, output: Path, overwrite: bool, units: str, do_rep
             and (done.get("model") or {}).get("sha256") == old["prepared_sha256"] and _views_readable(output, done):
         print(f"views: {output} is complete; skipping", file=log)
         return
+    if old is not None and _same_source(old, rec) and old.get("path") != rec["path"]:
+        print(f"views: note: {output} was made from {old.get('path')}; {rec['path']} has the same content "
+              f"(sha256 {rec['sha256'][:12]}), so its model and views stay valid", file=log)
     has_views = index.exists() or any(output.glob("*.exr"))
     if not _same_source(old, rec):
         if has_views and not overwrite:

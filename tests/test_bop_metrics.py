@@ -219,7 +219,9 @@ def test_average_recall_on_a_tiny_dataset(tmp_path):
     assert depth[240, 320] == 600 and depth[0, 0] == 1000
     assert (rep["AR"], rep["AR_VSD"], rep["AR_MSSD"], rep["AR_MSPD"]) == (1.0, 1.0, 1.0, 1.0), ev.table(rep)
     assert json.loads((tmp_path / "r.json").read_text())["AR"] == 1.0
-    assert "| all | 3 | 1.000 | 1.000 | 1.000 | 1.000 |" in (tmp_path / "r.md").read_text()
+    md = (tmp_path / "r.md").read_text()
+    assert "| all |  | 3 | 1.000 | 1.000 | 1.000 | 1.000 |" in md
+    assert "| 2 | obj_000002 | 1 |" in md   # each object's name beside its id (the dataset's model file stem)
     # plate 1 of image 0 20 mm (20 px at z = 600) to the right, and an exact estimate of it with a
     # lower score (beyond the top-1 of its single instance: not scored):
     # VSD = 2 * 20 / (100 + 20) = 1/3 for every tau: correct at 0.35..0.5, 4 of 10 thresholds;
@@ -236,7 +238,7 @@ def test_average_recall_on_a_tiny_dataset(tmp_path):
     # over all 3 targets: VSD (6 * 2/3 + 4) / 10, MSSD (2 * 2/3 + 8) / 10, MSPD (4 * 2/3 + 6) / 10
     assert rep["AR_VSD"] == pytest.approx(0.8) and rep["AR_MSSD"] == pytest.approx(2.8 / 3)
     assert rep["AR_MSPD"] == pytest.approx(2.6 / 3) and rep["AR"] == pytest.approx((0.8 + 2.8 / 3 + 2.6 / 3) / 3)
-    assert "    1        2    0.700    0.900    0.800    0.800" in ev.table(rep)
+    assert "    1 obj_000001        2    0.700    0.900    0.800    0.800" in ev.table(rep)
     # a targets file: only plate 1 of image 0
     tg = tmp_path / "test_targets_bop19.json"
     tg.write_text(json.dumps([{"im_id": 0, "inst_count": 1, "obj_id": 1, "scene_id": 1}]))
@@ -263,8 +265,8 @@ def test_the_command_line_writes_the_bop_tables(tmp_path, capsys):
     # the other protocols' tables as Markdown too
     assert cli.main(["eval", "--results", str(res), "--dataset", str(root), "--markdown", str(md)]) == 0
     text = md.read_text()
-    assert "| all | 3 | 0 | 0 | 1.000 | 1.000 | 1.000 |" in text
-    assert "| obj | tp | fp | fn | precision | recall | F1 |\n|---:|---:|---:|---:|---:|---:|---:|\n" in text
+    assert "| all |  | 3 | 0 | 0 | 1.000 | 1.000 | 1.000 |" in text
+    assert "| obj | name | tp | fp | fn | precision | recall | F1 |\n|---:|---:|---:|---:|---:|---:|---:|---:|\n" in text
 
 
 def test_markdown_tables_have_a_header_a_separator_per_column_and_one_line_per_row():

@@ -110,11 +110,23 @@ class BopScene:
 
 
 def find_scenes(root) -> list[Path]:
-    """The BOP scene folders at or below ``root`` (folders holding ``scene_camera.json``), sorted."""
+    """The BOP scene folders at or below ``root`` (folders holding ``scene_camera.json``), sorted.
+    Symbolic links to folders are followed (a dataset whose scene or split folders link elsewhere
+    is found; each real folder is walked once, so a link back up ends there), and the folders are
+    named by the path below ``root``, as found, not resolved."""
     root = Path(root)
     if (root / "scene_camera.json").is_file():
         return [root]
-    return sorted(p.parent for p in root.glob("**/scene_camera.json"))
+    out, seen = [], set()
+    for d, subs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(d)
+        if real in seen:
+            subs[:] = []
+            continue
+        seen.add(real)
+        if "scene_camera.json" in files:
+            out.append(Path(d))
+    return sorted(out)
 
 
 def file_fingerprint(path, stat: os.stat_result | None = None, data: bytes | None = None) -> dict | None:

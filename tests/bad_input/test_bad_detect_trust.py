@@ -42,9 +42,14 @@ def cb(tmp_path_factory):
 
 @pytest.fixture
 def ds(scene):
-    """The dataset root of conftest's two-frame scene (split 'test', scene 0), with its object's mesh."""
+    """The dataset root of conftest's two-frame scene (split 'test', scene 0), with its object's mesh:
+    the codebook's box (detect run refuses a dataset mesh of another shape under the same id)."""
+    import trimesh
+
+    from gen.formats.ply import write_ply
     root = scene.parents[1]
-    write(root / "models" / "obj_000001.ply", ascii_ply())
+    box = trimesh.creation.box((60.0, 50.0, 20.0))
+    write_ply(root / "models" / "obj_000001.ply", np.asarray(box.vertices), np.asarray(box.faces), None)
     return root
 
 

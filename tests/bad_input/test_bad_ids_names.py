@@ -1,0 +1,239 @@
+"""Object ids, names and data that moves: one id rule in every command, names beside ids, a
+dataset's meshes checked against the codebook's, content (not paths) deciding what is the same.
+
+No Blender (except where marked): the views are synthetic (conftest's ``synthetic_views``) and
+``gen render-scenes`` is followed up to the Blender run, whose arguments are checked.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ascii_ply, cli_error, synthetic_views, write
+
+from codebook import build
+from codebook import cli as codebook_cli
+from codebook import manifest as mf
+from detect import cli as detect_cli
+from gen import cli as gen_cli
+
+BOX = (60.0, 50.0, 20.0)
+
+
+def _box(path: Path, size=BOX) -> Path:
+    """A box mesh of ``size`` mm centred at the origin, as a PLY file."""
+    import trimesh
+
+    from gen.formats.ply import write_ply
+    b = trimesh.creation.box(size)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_ply(path, np.asarray(b.vertices), np.asarray(b.faces), None)
+    return path
+
+
+@pytest.fixture(scope="module")
+def cb(tmp_path_factory):
+    """A one-object codebook (id 1, named 'card') of synthetic card views with a box mesh."""
+    from gen.models import Model, save_prepared
+    import trimesh
+    root = tmp_path_factory.mktemp("idscb")
+    views = synthetic_views(root / "obj_000001", 1)
+    b = trimesh.creation.box(BOX)
+    save_prepared(Model(np.asarray(b.vertices), np.asarray(b.faces), None), views / "model.npz")
+    return build.main({"step": 8, "threads": 1}, {1: views}, root / "cb", log=io.StringIO(), names={1: "card"})
+
+
+def run(capsys, cb, dataset, out, *extra):
+    code = detect_cli.main([str(a) for a in ["run", "--codebook", cb, "--dataset", dataset, "--out", out,
+                                             "--no-pictures", *extra]])
+    return code, capsys.readouterr().err
+
+
+# --- one id rule: gen render-scenes and codebook build agree ---------------------------------------
+
+def test_a_scene_and_a_codebook_of_one_bop_mesh_agree_on_its_id(tmp_path, capsys, monkeypatch):
+    """``gen render-scenes --models obj_000005.ply`` and ``codebook build --models obj_000005.ply``
+    both make it object 5, and both record where the id came from."""
+    from gen import scenes
+    mesh = _box(tmp_path / "lmo" / "obj_000005.ply")
+    calls = []
+    monkeypatch.setattr(scenes, "run_script", lambda script, args, **kw: calls.append([str(a) for a in args]))
+    assert gen_cli.main(["render-scenes", "--models", str(mesh), "--out", str(tmp_path / "ds"), "--frames", "1"]) == 0
+    args = calls[0]
+    assert args[args.index("--ids") + 1] == "5"
+    assert (tmp_path / "ds" / "models" / "obj_000005.ply").is_file()
+    objects = json.loads(args[args.index("--objects-json") + 1])
+    assert objects == {"5": {"name": "obj_000005", "source": str(mesh), "sha256": objects["5"]["sha256"],
+                             "obj_id_from": "BOP file name obj_000005.ply"}}
+
+    got = {}
+    monkeypatch.setattr(build, "main", lambda conf, inputs, out, **kw: got.update(inputs=inputs, **kw))
+    assert codebook_cli.main(["build", "--models", str(mesh), "--out", str(tmp_path / "cb")]) == 0
+    assert got["inputs"] == {5: str(mesh)} and got["id_from"] == {5: "BOP file name obj_000005.ply"}
+    capsys.readouterr()
+
+
+def test_meshes_without_bop_names_are_numbered_alike_by_both_commands(tmp_path, capsys, monkeypatch):
+    from gen import scenes
+    a, b = _box(tmp_path / "driller.ply"), _box(tmp_path / "cat.ply", (40.0, 30.0, 20.0))
+    calls = []
+    monkeypatch.setattr(scenes, "run_script", lambda script, args, **kw: calls.append([str(x) for x in args]))
+    assert gen_cli.main(["render-scenes", "--models", str(a), str(b), "--out", str(tmp_path / "ds"), "--frames", "1"]) == 0
+    objects = json.loads(calls[0][calls[0].index("--objects-json") + 1])
+    assert {k: (v["name"], v["obj_id_from"]) for k, v in objects.items()} == {
+        "1": ("driller", "position 1 of --models"), "2": ("cat", "position 2 of --models")}
+    got = {}
+    monkeypatch.setattr(build, "main", lambda conf, inputs, out, **kw: got.update(inputs=inputs, **kw))
+    assert codebook_cli.main(["build", "--models", str(a), str(b), "--out", str(tmp_path / "cb")]) == 0
+    assert got["inputs"] == {1: str(a), 2: str(b)}
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("case", ["same_bop_name", "bop_and_other", "ids_twice"])
+def test_render_scenes_refuses_ids_that_would_be_a_guess(tmp_path, capsys, case):
+    a = _box(tmp_path / "a" / "obj_000005.ply")
+    b = {"same_bop_name": tmp_path / "b" / "obj_000005.ply", "bop_and_other": tmp_path / "driller.ply",
+         "ids_twice": tmp_path / "cat.ply"}[case]
+    _box(b, (40.0, 30.0, 20.0))
+    extra = ["--ids", "3", "3"] if case == "ids_twice" else []
+    culprits = {"same_bop_name": [a, b, "would both be object 5", "--ids"],
+                "bop_and_other": [a, b, "has none", "--ids"], "ids_twice": [a, b, "given twice"]}[case]
+    cli_error(capsys, gen_cli.main, ["render-scenes", "--models", a, b, "--out", tmp_path / "ds", *extra],
+              "gen render-scenes", *culprits)
+    assert not (tmp_path / "ds").exists()
+
+
+# --- names ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("names,culprits", [
+    (["card"], ["2 inputs but 1 names"]), (["card", "card"], ["'card' is given twice", "objects 1 and 2"]),
+    (["card", " "], ["' '", "not a name"]), (["a", "b", "c"], ["2 inputs but 3 names"])])
+def test_names_must_match_the_inputs(tmp_path, capsys, names, culprits):
+    v1 = synthetic_views(tmp_path / "v1", 1, obj_id=1, mesh="m1")
+    v2 = synthetic_views(tmp_path / "v2", 2, obj_id=2, mesh="m2")
+    cli_error(capsys, codebook_cli.main, ["build", "--views", v1, v2, "--names", *names, "--out", tmp_path / "cb"],
+              "codebook build", *culprits)
+    assert not (tmp_path / "cb").exists()
+
+
+def test_a_codebook_records_names_and_reads_those_without(tmp_path, capsys):
+    v1 = synthetic_views(tmp_path / "v1", 1, obj_id=1, mesh="m1")
+    v2 = synthetic_views(tmp_path / "v2", 2, obj_id=2, mesh="driller")
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--names", "ape", "--out", str(tmp_path / "x"),
+                              "--threads", "1"]) == 2   # (one name for two inputs)
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(tmp_path / "cb"), "--threads", "1"]) == 0
+    m = mf.read(tmp_path / "cb")
+    assert mf.object_names(m) == {1: "m1", 2: "driller"}   # the stem of the mesh each was made from
+    assert m["objects"]["1"]["obj_id_from"].endswith("model_info.json (--obj-id)")
+    # a codebook written before names were recorded: the name is its source's stem
+    for o in m["objects"].values():
+        del o["name"]
+    mf.write(tmp_path / "cb", m)
+    assert mf.object_names(mf.read(tmp_path / "cb")) == {1: "v1", 2: "v2"}
+    capsys.readouterr()
+
+
+def test_names_reach_the_frame_records_and_the_tables(cb, scene, tmp_path, capsys):
+    from detect import demo
+    from detect import eval as ev
+    from detect.pipeline import Detector
+    from detect.run import read_frame_record
+    assert Detector(cb).names == {1: "card"}
+    root = scene.parents[1]
+    _box(root / "models" / "obj_000001.ply")
+    code, err = run(capsys, cb, root, tmp_path / "o")
+    assert code == 0, err
+    recs = [read_frame_record(f) for f in sorted((tmp_path / "o" / "frames").rglob("*.json"))]
+    dets = [d for r in recs for d in r["detections"]]
+    assert dets and all(d["name"] == "card" for d in dets)
+    assert detect_cli.main(["eval", "--results", str(tmp_path / "o" / "results.csv"), "--dataset", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert any(line.split()[:2] == ["1", "card"] for line in out.splitlines()), out
+    rep = ev.main(tmp_path / "o" / "results.csv", root, protocol="linemod")
+    assert rep["names"] == {"1": "card"}
+    row = {"im_id": 0, "obj_id": 1, "found": False, "metric": "ADD", "correct": False}
+    text = demo.table({"codebook": str(cb), "rows": [row], "found": 0, "targets": 1, "pictures": []})
+    assert text.splitlines()[1].split()[:3] == ["0", "1", "card"]
+
+
+# --- a dataset's meshes against the codebook's ----------------------------------------------------
+
+def test_a_dataset_mesh_of_another_object_under_the_codebook_id_is_refused(cb, scene, tmp_path, capsys):
+    root = scene.parents[1]
+    ply = write(root / "models" / "obj_000001.ply", ascii_ply())   # a tetrahedron, not the codebook's box
+    cli_error(capsys, detect_cli.main, ["run", "--codebook", cb, "--dataset", root, "--out", tmp_path / "o",
+                                        "--no-pictures"],
+              "detect run", ply, "the dataset's object 1", f"codebook {cb}'s object 1", "card",
+              cb.parent / "obj_000001" / "model.npz", "--ids")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_same_shaped_copy_of_the_mesh_is_accepted_with_a_note(cb, scene, tmp_path, capsys):
+    root = scene.parents[1]
+    _box(root / "models" / "obj_000001.ply")
+    code, err = run(capsys, cb, root, tmp_path / "o")
+    assert code == 0 and "note:" in err and "has its shape" in err, err
+
+
+def test_a_dataset_without_the_codebook_object_mesh_is_not_checked(cb, scene, tmp_path, capsys):
+    root = scene.parents[1]
+    write(root / "models" / "obj_000002.ply", ascii_ply())   # another id: not the codebook's
+    code, err = run(capsys, cb, root, tmp_path / "o")
+    assert code == 0 and "note:" not in err, err
+
+
+# --- data that moves stays valid --------------------------------------------------------------------
+
+def test_a_symlinked_scene_folder_is_found(cb, scene, tmp_path, capsys):
+    from detect.run import frames_of
+    real = tmp_path / "elsewhere" / "000000"
+    real.parent.mkdir()
+    shutil.move(str(scene), real)
+    os.symlink(real, scene)
+    root = scene.parents[1]
+    assert [(f[1], f[2], f[3]) for f in frames_of({"dataset": str(root)})] == [("test", 0, 0), ("test", 0, 1)]
+    split = tmp_path / "ds2"
+    split.mkdir()
+    os.symlink(root / "test", split / "test")   # a linked split folder too
+    assert len(frames_of({"dataset": str(split)})) == 2
+    _box(root / "models" / "obj_000001.ply")
+    code, err = run(capsys, cb, root, tmp_path / "o")
+    assert code == 0, err
+    assert (tmp_path / "o" / "results.csv").read_text().count("\n") >= 1
+
+
+def test_a_views_folder_that_moved_is_the_same_object(tmp_path, capsys):
+    """A codebook object built from a views folder, given again from the folder's new place with
+    the same content: kept, with a note; not 'already in the codebook'."""
+    v = synthetic_views(tmp_path / "a" / "v", 1, obj_id=1, mesh="m1")
+    assert codebook_cli.main(["build", "--views", str(v), "--out", str(tmp_path / "cb"), "--threads", "1"]) == 0
+    before = (tmp_path / "cb" / "manifest.json").read_bytes()
+    moved = tmp_path / "b" / "v"
+    shutil.copytree(v, moved)
+    capsys.readouterr()
+    assert codebook_cli.main(["build", "--views", str(moved), "--out", str(tmp_path / "cb"), "--threads", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "skipping" in err and "note" in err and str(v) in err and str(moved) in err, err
+    assert (tmp_path / "cb" / "manifest.json").read_bytes() == before
+
+
+@pytest.mark.blender
+def test_render_views_from_a_moved_mesh_of_the_same_content_keeps_the_views(tmp_path, capsys):
+    small = ["--level", "0", "--width", "160", "--height", "120", "--K", "200", "200", "79.5", "59.5",
+             "--radii", "400"]
+    a = write(tmp_path / "shared" / "obj_000001.ply", ascii_ply())
+    assert gen_cli.main(["render-views", "--model", str(a), "--out", str(tmp_path / "v"), *small]) == 0
+    before = {p.name: p.read_bytes() for p in (tmp_path / "v").iterdir() if p.suffix in (".exr", ".npz")}
+    b = tmp_path / "elsewhere" / "obj_000001.ply"
+    b.parent.mkdir()
+    shutil.copy(a, b)
+    capsys.readouterr()
+    assert gen_cli.main(["render-views", "--model", str(b), "--out", str(tmp_path / "v"), *small]) == 0
+    err = capsys.readouterr().err
+    assert "note" in err and "same content" in err and "skipping" in err, err
+    assert {p.name: p.read_bytes() for p in (tmp_path / "v").iterdir() if p.suffix in (".exr", ".npz")} == before
