@@ -97,11 +97,6 @@ def views_checksums(views) -> tuple[str | None, str | None]:
     return sha("views.json"), sha("model.npz")
 
 
-def same_views(record: dict) -> bool:
-    """Whether an object record's views folder still holds the views.json and model.npz it was built from."""
-    return views_checksums(record["views"]) == (record["views_sha256"], record["model_sha256"])
-
-
 def digest(manifest: dict) -> str:
     """sha256 of the canonical JSON (sorted keys, no spaces) of ``manifest`` without its 'digest'."""
     body = {k: v for k, v in manifest.items() if k != "digest"}

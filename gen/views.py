@@ -150,6 +150,9 @@ def _render(conf: dict, model, output: Path, overwrite: bool, units: str, do_rep
     rec = source_record(model, units, do_repair)
     index, npz = output / "views.json", output / "model.npz"
     old = made_from(output)
+    if old is not None and _same_source(old, rec) and old.get("path") != rec["path"]:
+        print(f"views: note: {output} was made from {old.get('path')}; {rec['path']} has the same content "
+              f"(sha256 {rec['sha256'][:12]}), so its model and views stay valid", file=log)
     # a broken index is named (its reader says to --overwrite) unless it is being replaced anyway
     done = read_views_index(output) if index.exists() and not overwrite else None
     if done is not None and not overwrite and _same_source(old, rec) and done.get("complete") \
@@ -157,9 +160,6 @@ def _render(conf: dict, model, output: Path, overwrite: bool, units: str, do_rep
             and (done.get("model") or {}).get("sha256") == old["prepared_sha256"] and _views_readable(output, done):
         print(f"views: {output} is complete; skipping", file=log)
         return
-    if old is not None and _same_source(old, rec) and old.get("path") != rec["path"]:
-        print(f"views: note: {output} was made from {old.get('path')}; {rec['path']} has the same content "
-              f"(sha256 {rec['sha256'][:12]}), so its model and views stay valid", file=log)
     has_views = index.exists() or any(output.glob("*.exr"))
     if not _same_source(old, rec):
         if has_views and not overwrite:

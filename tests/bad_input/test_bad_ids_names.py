@@ -237,3 +237,27 @@ def test_render_views_from_a_moved_mesh_of_the_same_content_keeps_the_views(tmp_
     err = capsys.readouterr().err
     assert "note" in err and "same content" in err and "skipping" in err, err
     assert {p.name: p.read_bytes() for p in (tmp_path / "v").iterdir() if p.suffix in (".exr", ".npz")} == before
+
+
+@pytest.mark.blender
+def test_a_rendered_scene_and_a_built_codebook_of_one_bop_mesh_agree_on_its_id(tmp_path, capsys):
+    """The real commands, end to end: the scene's ground truth and the codebook both say object 5."""
+    from codebook.search import Codebook
+    from gen.formats import bop
+    mesh = _box(tmp_path / "lmo" / "obj_000005.ply")
+    assert gen_cli.main(["render-scenes", "--models", str(mesh), "--out", str(tmp_path / "ds"), "--frames", "1",
+                         "--width", "160", "--height", "120", "--K", "200", "200", "79.5", "59.5", "--samples", "1",
+                         "--no-sensor"]) == 0
+    scene = tmp_path / "ds" / "test" / "000000"
+    assert {g["obj_id"] for g in bop.read_scene_gt(scene / "scene_gt.json")[0]} == {5}
+    meta = json.loads((scene / "scene_meta.json").read_text())
+    assert meta["objects"]["5"]["obj_id_from"] == "BOP file name obj_000005.ply"
+    assert meta["objects"]["5"]["name"] == "obj_000005"
+    assert codebook_cli.main(["build", "--models", str(mesh), "--out", str(tmp_path / "cb"), "--threads", "1",
+                              "--set", "render.level=0", "render.width=160", "render.height=120",
+                              "render.K=[[200,0,79.5],[0,200,59.5],[0,0,1]]"]) == 0
+    cb = Codebook.open(tmp_path / "cb", log=None)
+    assert cb.objects == [5]
+    rec = cb.manifest["objects"]["5"]
+    assert (rec["name"], rec["obj_id_from"]) == ("obj_000005", "BOP file name obj_000005.ply")
+    capsys.readouterr()
