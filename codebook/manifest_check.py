@@ -27,6 +27,7 @@ _ID_KEY = re.compile(r"[1-9][0-9]{0,9}")
 SHARD_KEYS = ("file", "obj_id", "entries", "bytes", "sha256")
 OBJECT_KEYS = ("source", "views", "views_sha256", "model_sha256", "centre", "diameter", "views_used", "entries",
                "shards")
+OPTIONAL_OBJECT_KEYS = ("name", "obj_id_from", "mesh_sha256")   # recorded by builds since they were added
 INDEX_KEYS = ("type", "params", "file", "bytes", "sha256", "shards", "entries")
 FIX = "the manifest is damaged or was edited: rebuild the codebook (codebook build --overwrite)"
 

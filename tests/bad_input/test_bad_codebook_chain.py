@@ -22,7 +22,7 @@ from codebook import build
 from codebook import cli as codebook_cli
 from codebook import index as cbindex
 from codebook import manifest as mf
-from codebook.manifest_check import OBJECT_KEYS
+from codebook.manifest_check import OBJECT_KEYS, OPTIONAL_OBJECT_KEYS
 from codebook.search import Codebook
 from codebook.shard import read_shard, shard_bytes
 from gen.errors import FormatError, InputError
@@ -116,7 +116,8 @@ def test_the_sound_codebook_is_sound(codebook, capsys):
     assert m["index"]["shards"] == mf.shards_digest(m["shards"])   # obj_id is inside the digested records
     assert mf.shards_digest([dict(m["shards"][0], obj_id=3), m["shards"][1]]) != m["index"]["shards"]
     for oid, v in m["objects"].items():
-        assert set(v) == set(OBJECT_KEYS) and len(v["views_sha256"]) == 64 and len(v["model_sha256"]) == 64
+        assert set(OBJECT_KEYS) | {"name"} <= set(v) <= set(OBJECT_KEYS) | set(OPTIONAL_OBJECT_KEYS)
+        assert len(v["views_sha256"]) == 64 and len(v["model_sha256"]) == 64
 
 
 # --- numeric fields: text, bool, NaN, negative, huge ------------------------------------------------

@@ -138,6 +138,21 @@ def test_a_codebook_records_names_and_reads_those_without(tmp_path, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.parametrize("key,value,words", [
+    ("name", "", "objects.1.name = ''"), ("name", 5, "objects.1.name = 5"), ("name", "a\nb", "objects.1.name"),
+    ("obj_id_from", 3, "objects.1.obj_id_from = 3"), ("mesh_sha256", "abc", "objects.1.mesh_sha256 = 'abc'")])
+def test_a_manifest_with_a_bad_name_or_provenance_is_refused(cb, tmp_path, key, value, words):
+    from gen.errors import FormatError
+    out = tmp_path / "cb"
+    shutil.copytree(cb, out)
+    m = json.loads((out / "manifest.json").read_text())
+    m["objects"]["1"][key] = value
+    m["digest"] = mf.digest(m)
+    (out / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(FormatError, match=words.replace("\n", "")):
+        mf.read(out)
+
+
 def test_names_reach_the_frame_records_and_the_tables(cb, scene, tmp_path, capsys):
     from detect import demo
     from detect import eval as ev
