@@ -1,4 +1,4 @@
-"""A BOP dataset's meshes against a codebook's objects: one id is one object in both.
+"""A BOP dataset's objects and a codebook's: one id is one object in both, and its name.
 
 A dataset's ``models/obj_NNNNNN.ply`` and the codebook's object NNNNNN must be the same mesh, or
 every detection of it is scored against another object's ground truth. They are the same when
@@ -7,15 +7,17 @@ the file's sha256 is the one the codebook recorded of the mesh it was made from 
 the bytes differ (``gen render-scenes`` writes its own copy of each mesh, in mm), when the shapes
 agree: the same diameter (within :data:`codebook.verify.DIAMETER_TOLERANCE`) and the same
 bounding box (within that share of the diameter). Anything else is refused, naming both files
-and both ids. Objects the dataset has no mesh of are not checked.
+and both ids. Objects the dataset has no mesh of are not checked. :func:`object_names` gives the
+names a report shows beside the ids.
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-from gen.errors import InputError
+from gen.errors import InputError, PatchvoteError
 from gen.formats.fileio import sha256_file
 
 
@@ -87,3 +89,45 @@ def check(codebook, dataset, scene_dirs) -> list[str]:
                 f"objects differently: rebuild the codebook with the dataset's ids (codebook build --ids), or "
                 f"detect in a dataset of these objects")
     return notes
+
+
+def object_names(results, dataset, oids) -> dict[str, str]:
+    """{obj_id (str): name} of the objects ``oids`` of a report: the names the codebook of the run
+    the results belong to records (the run's ``conf.json`` names it), else those the dataset's
+    ``scene_meta.json`` files record (``gen render-scenes``), else the stem of the dataset's
+    model file (``obj_000005``), else the id."""
+    from codebook import manifest as mf
+    from gen.formats.bopscene import find_scenes
+
+    from .runfolder import read_run_record
+
+    names: dict[int, str] = {}
+    try:
+        rec = read_run_record(Path(results).resolve().parent) or {}
+        cb = (rec.get("inputs") or {}).get("codebook")
+        if isinstance(cb, str):
+            names = mf.object_names(mf.read(cb))
+    except (PatchvoteError, OSError, ValueError):
+        names = {}   # a codebook moved, removed or changed since the run: the dataset's names
+    want = {int(o) for o in oids} - set(names)
+    if want:
+        try:
+            scenes = find_scenes(dataset)
+        except OSError:
+            scenes = []
+        for s in scenes:
+            try:
+                objs = json.loads((s / "scene_meta.json").read_text()).get("objects") or {}
+                for k, v in objs.items():
+                    if int(k) in want and isinstance(v, dict) and isinstance(v.get("name"), str) and v["name"]:
+                        names.setdefault(int(k), v["name"])
+            except (OSError, ValueError, AttributeError, TypeError):
+                continue
+    for o in sorted({int(o) for o in oids} - set(names)):
+        names[o] = f"obj_{o:06d}" if _model_file(dataset, o) else str(o)
+    return {str(o): names[int(o)] for o in sorted({int(o) for o in oids})}
+
+
+def _model_file(dataset, oid: int) -> bool:
+    dataset = Path(dataset).absolute()
+    return any((p / "models" / f"obj_{oid:06d}.ply").is_file() for p in [dataset, *dataset.parents][:3])

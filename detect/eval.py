@@ -29,13 +29,13 @@ positive integer, ``symmetric`` and every row's obj_id objects of the dataset's 
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
 
-from gen.errors import ConfError, FormatError, InputError, PatchvoteError
+from gen.errors import ConfError, FormatError, InputError
 
+from .datasetmodels import object_names
 from .evalframes import dataset_scenes, evaluated_frames, run_of  # noqa: F401  (the frames scored; public here)
 
 COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
@@ -377,45 +377,3 @@ def table(rep: dict) -> str:
     fmt = lambda r: " ".join([f"{r[0]:>5s}", f"{r[1]:<{width}s}"] + [f"{c:>{max(7, len(h))}s}" for c, h in
                                                                        zip(r[2:], head[2:])])
     return "\n".join([_caption(rep), fmt(head)] + [fmt(r) for r in rows])
-
-
-def object_names(results, dataset, oids) -> dict[str, str]:
-    """{obj_id (str): name} of the objects ``oids`` of a report: the names the codebook of the run
-    the results belong to records (the run's ``conf.json`` names it), else those the dataset's
-    ``scene_meta.json`` files record (``gen render-scenes``), else the stem of the dataset's
-    model file (``obj_000005``), else the id."""
-    from codebook import manifest as mf
-    from gen.formats.bopscene import find_scenes
-
-    from .runfolder import read_run_record
-
-    names: dict[int, str] = {}
-    try:
-        rec = read_run_record(Path(results).resolve().parent) or {}
-        cb = (rec.get("inputs") or {}).get("codebook")
-        if isinstance(cb, str):
-            names = mf.object_names(mf.read(cb))
-    except (PatchvoteError, OSError, ValueError):
-        names = {}   # a codebook moved, removed or changed since the run: the dataset's names
-    want = {int(o) for o in oids} - set(names)
-    if want:
-        try:
-            scenes = find_scenes(dataset)
-        except OSError:
-            scenes = []
-        for s in scenes:
-            try:
-                objs = json.loads((s / "scene_meta.json").read_text()).get("objects") or {}
-                for k, v in objs.items():
-                    if int(k) in want and isinstance(v, dict) and isinstance(v.get("name"), str) and v["name"]:
-                        names.setdefault(int(k), v["name"])
-            except (OSError, ValueError, AttributeError, TypeError):
-                continue
-    for o in sorted({int(o) for o in oids} - set(names)):
-        names[o] = f"obj_{o:06d}" if _model_file(dataset, o) else str(o)
-    return {str(o): names[int(o)] for o in sorted({int(o) for o in oids})}
-
-
-def _model_file(dataset, oid: int) -> bool:
-    dataset = Path(dataset).absolute()
-    return any((p / "models" / f"obj_{oid:06d}.ply").is_file() for p in [dataset, *dataset.parents][:3])

@@ -5,6 +5,9 @@ BOP (bop.felk.cvut.cz) conventions: millimetres; ``cam_K`` is a row-major 3x3;
 OpenCV camera coordinates, x_cam = R @ x_model + t; depth PNGs are uint16 and
 ``depth * depth_scale`` gives mm; ids are zero-padded to 6 digits in file names
 and plain integers (as strings) in JSON keys; boxes are (x, y, width, height) in pixels.
+
+The object ids of every command that takes meshes or views folders follow one rule, built on
+BOP's model file names: :data:`ID_RULE`, :func:`object_ids`.
 """
 from __future__ import annotations
 
