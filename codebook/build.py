@@ -185,16 +185,20 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
                               f"build into another folder, or pass --overwrite to replace it")
     m = json.loads(json.dumps(base)) if base else mf.empty(dict(desc, feature_dtype=c["feature_dtype"]), c)
     m["config"] = c
-    todo = []
+    todo, moved = [], []
     for oid, path in sorted(inputs.items()):
         src = _source(c["inputs"], path)
         have = m["objects"].get(str(oid))
         if have is not None:
             if _same_source(have["source"], src) and mf.views_checksums(
                     path if c["inputs"] == "views" else have["views"]) == (have["views_sha256"], have["model_sha256"]):
-                moved = "" if have["source"]["path"] == src["path"] else \
-                    f" (note: it was built from {have['source']['path']}, the same content as {path})"
-                print(f"build: object {oid} is already in {output}; skipping{moved}", file=log)
+                if have["source"]["path"] != src["path"]:   # data that moved: the record follows it
+                    print(f"build: note: object {oid} was built from {have['source']['path']}; {path} has the same "
+                          f"content, so the codebook now refers to it", file=log)
+                    m["objects"][str(oid)] = dict(have, source=src, **({"views": str(path)} if c["inputs"] == "views"
+                                                                       else {}))
+                    moved.append(oid)
+                print(f"build: object {oid} is already in {output}; skipping", file=log)
                 continue
             if not replace:
                 raise OutputError(f"object {oid} is already in {output}, built from {have['source']['path']}; "
@@ -214,6 +218,8 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
         for _, path, _ in todo:
             check_view_files(path)
     if not todo and base is not None and index_current(output, m):
+        if moved:
+            mf.write(output, m)
         print(f"build: {output} is up to date ({len(m['objects'])} objects)", file=log)
         return output
     key = staging_key({"descriptor": desc, "config": {k: v for k, v in c.items() if k not in RUNTIME_KEYS},

@@ -224,17 +224,22 @@ def test_a_symlinked_scene_folder_is_found(cb, scene, tmp_path, capsys):
 
 def test_a_views_folder_that_moved_is_the_same_object(tmp_path, capsys):
     """A codebook object built from a views folder, given again from the folder's new place with
-    the same content: kept, with a note; not 'already in the codebook'."""
+    the same content: kept (its entries untouched), with a note, and the record follows the move,
+    so the codebook stays sound once the old folder is gone; not 'already in the codebook'."""
+    from codebook import maintain
     v = synthetic_views(tmp_path / "a" / "v", 1, obj_id=1, mesh="m1")
     assert codebook_cli.main(["build", "--views", str(v), "--out", str(tmp_path / "cb"), "--threads", "1"]) == 0
-    before = (tmp_path / "cb" / "manifest.json").read_bytes()
+    before = mf.read(tmp_path / "cb")
     moved = tmp_path / "b" / "v"
-    shutil.copytree(v, moved)
+    shutil.move(v, moved)
     capsys.readouterr()
     assert codebook_cli.main(["build", "--views", str(moved), "--out", str(tmp_path / "cb"), "--threads", "1"]) == 0
     err = capsys.readouterr().err
     assert "skipping" in err and "note" in err and str(v) in err and str(moved) in err, err
-    assert (tmp_path / "cb" / "manifest.json").read_bytes() == before
+    after = mf.read(tmp_path / "cb")
+    assert after["shards"] == before["shards"] and after["index"] == before["index"]
+    assert (after["objects"]["1"]["views"], after["objects"]["1"]["source"]["path"]) == (str(moved), str(moved))
+    assert maintain.verify(tmp_path / "cb") == []
 
 
 @pytest.mark.blender
