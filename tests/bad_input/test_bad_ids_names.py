@@ -220,6 +220,10 @@ def test_a_symlinked_scene_folder_is_found(cb, scene, tmp_path, capsys):
     code, err = run(capsys, cb, root, tmp_path / "o")
     assert code == 0, err
     assert (tmp_path / "o" / "results.csv").read_text().count("\n") >= 1
+    rep = tmp_path / "report.json"   # and scored through the link
+    assert detect_cli.main(["eval", "--results", str(tmp_path / "o" / "results.csv"), "--dataset", str(root),
+                            "--json", str(rep)]) == 0, capsys.readouterr().err
+    assert json.loads(rep.read_text())["frames"] == 2
 
 
 def test_a_views_folder_that_moved_is_the_same_object(tmp_path, capsys):
