@@ -41,9 +41,11 @@ def model_file_id(path) -> int | None:
     return int(m.group(1)) if m and int(m.group(1)) > 0 else None
 
 
-ID_RULE = ("--ids if given; else each views folder's recorded obj_id (model_info.json); else the number "
-           "of a BOP model file name obj_NNNNNN.ply; else the position 1, 2, ...")
-"""The object-id rule of every command that takes meshes or views folders, as ``--help`` states it."""
+ID_RULE = ("a views folder's recorded obj_id (model_info.json), else the number of a BOP model file name "
+           "obj_NNNNNN.ply, else the position 1, 2, ...; refused, asking for --ids, where two inputs would get "
+           "one id or only some inputs carry one")
+"""The default object ids of every command that takes meshes or views folders (after ``--ids``,
+which comes first), as each ``--ids`` help states it."""
 
 
 def check_object_id(value, what: str) -> int:
