@@ -245,8 +245,10 @@ def _render(conf: dict, model_paths: dict, output: Path, mode: str, log, distrac
     sens = sensor.resolved(conf["sensor_params"].get("depth"), conf["sensor_params"].get("color"))
     meta = {"format": "patchvote-scene/1", "config": conf, "sensor": sens if conf["sensor"] else None,
             "blender": None, "frames": dict(old_meta.get("frames", {})) if old_meta and wmode == "append" else {}}
-    if objects:
-        meta["objects"] = {str(k): dict(v) for k, v in sorted(objects.items(), key=lambda kv: int(kv[0]))}
+    objs = dict(old_meta.get("objects") or {}) if old_meta and wmode == "append" else {}   # (appended frames: both)
+    objs.update({str(k): dict(v) for k, v in (objects or {}).items()})
+    if objs:
+        meta["objects"] = dict(sorted(objs.items(), key=lambda kv: int(kv[0])))
     cam = {"K": K, "width": W, "height": H, "depth_scale": conf["depth_scale"]}
     mdir = output / "models"
     missing = {k: m for k, m in models.items() if not (mdir / f"obj_{k:06d}.ply").exists()}
