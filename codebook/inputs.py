@@ -78,8 +78,8 @@ def object_ids_from(paths: list, ids: list | None, kind: str = "views") -> dict[
         if ids is not None and len(ids) == len(paths):
             for p, i, rec in zip(paths, ids, recs):
                 if rec is not None and check_id(i, "--ids") != rec[0]:
-                    raise ConfError(f"--ids gives {p} id {i}, but its {rec[1]} records id {rec[0]}; give "
-                                    f"--ids {rec[0]} or re-render the views with --obj-id {i}")
+                    raise ConfError(f"--ids gives {p} id {i}, but the folder records id {rec[0]} ({rec[1]}); "
+                                    f"give --ids {rec[0]} or re-render the views with --obj-id {i}")
     return id_rule(paths, ids, recs, "--views" if kind == "views" else "--models")
 
 
