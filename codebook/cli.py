@@ -3,7 +3,7 @@
     codebook pool   --inputs DIR [DIR ...] --out pool.npy [--set KEY=VALUE ...] [--overwrite]
     codebook train  --inputs pool.npy [...] --out DIR [--conf conf.json] [--set KEY=VALUE ...]
                     [--overwrite] [--max-steps N]
-    codebook build  (--views DIR ... | --models FILE ...) [--ids ID ...] --out CB [--descriptor W]
+    codebook build  (--views DIR ... | --models FILE ...) [--ids ID ...] [--names N ...] --out CB [--descriptor W]
                     [--step PX] [--index flat|ivf|hnsw|ivfpq|ivfsq|ivffs] [--executor local|ray] [--address A]
                     [--workers N] [--threads N] [--set KEY=VALUE ...] [--replace] [--overwrite]
     codebook info   CB
@@ -49,9 +49,10 @@ def build_parser(prog: str = "codebook build"):
                                               "is required)")
     g.add_argument("--models", nargs="+", help="mesh files (units from their extent, as gen render-views "
                     "--units auto): their views are rendered first, with render_preset and render.* of --set")
-    ap.add_argument("--ids", type=int, nargs="+", help="object ids, one per input (default: each views folder's "
-                    "model_info.json obj_id, else the BOP file name obj_NNNNNN.ply of the mesh its views.json "
-                    "names; a mesh's own BOP file name)")
+    ap.add_argument("--ids", type=int, nargs="+", help=f"object ids, one per input, recorded in the manifest with "
+                    f"where each came from (default: {ID_RULE})")
+    ap.add_argument("--names", nargs="+", help="object names, one per input, recorded in the manifest and shown "
+                    "beside the ids in results (default: each mesh's file stem, e.g. obj_000005 or driller)")
     ap.add_argument("--out", required=True, help="codebook folder: created, or extended by the objects not yet in "
                                                  "it (required)")
     ap.add_argument("--descriptor", help="weights file of the patch descriptor, .safetensors from codebook train "
@@ -75,7 +76,7 @@ def build_parser(prog: str = "codebook build"):
 
 def _build(argv, prog):
     from codebook import build
-    from codebook.inputs import object_ids
+    from codebook.inputs import object_ids_from, object_names
     a = build_parser(prog).parse_args(argv)
     conf = parse_sets(a.set)
     for k in ("step", "executor", "address", "workers", "threads"):
@@ -84,8 +85,11 @@ def _build(argv, prog):
     if a.index:
         conf.setdefault("index", {})["type"] = a.index
     conf["inputs"] = "models" if a.models else "views"
-    inputs = object_ids(a.models or a.views, a.ids, conf["inputs"])
-    build.main(conf, inputs, a.out, overwrite=a.overwrite, replace=a.replace, descriptor=a.descriptor)
+    ids = object_ids_from(a.models or a.views, a.ids, conf["inputs"])
+    inputs = {oid: p for oid, (p, _) in ids.items()}
+    names = object_names(a.names, inputs, conf["inputs"]) if a.names is not None else None
+    build.main(conf, inputs, a.out, overwrite=a.overwrite, replace=a.replace, descriptor=a.descriptor, names=names,
+               id_from={oid: where for oid, (_, where) in ids.items()})
 
 
 def _codebook_arg(ap, what: str) -> None:
