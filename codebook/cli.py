@@ -39,6 +39,7 @@ codebook info out/cb"""
 
 def build_parser(prog: str = "codebook build"):
     from codebook import build
+    from gen.formats.bop import ID_RULE
     d = build.DEFAULTS
     ap = ArgumentParser(prog=prog, description=STAGES["build"], example=(
         "codebook build --models ../shared/data/lmo/models/obj_000001.ply ../shared/data/lmo/models/obj_000005.ply "
