@@ -8,7 +8,8 @@ Stages, each skipped when its output is complete on disk (so an interrupted demo
    :mod:`gen.procedural`) rendered from the views of a refined icosahedron (:mod:`gen.views`);
 2. ``codebook/``: their codebook (:mod:`codebook.build`, the shipped CAE-128);
 3. ``scene/``: a cluttered test scene with known poses, BOP format, sensor model on
-   (:mod:`gen.scenes`, preset ``occlusion``: the three objects together, touching and occluding);
+   (:mod:`gen.scenes`, preset ``occlusion``: the three objects together, touching and occluding;
+   the camera 500-620 mm away, so that they fill the frame);
 4. ``detections/``: ``detect run`` under the LineMOD protocol (each frame's objects looked for;
    :mod:`detect.run`), with ``results.csv``, one JSON per frame and the pictures;
 5. ``report.json`` and a table on the terminal: per frame and object, the detection's score,
@@ -34,6 +35,10 @@ DEFAULTS = {
     "level": 2,                 # icosahedron refinement of the views: 162 views per object
     "frames": 3,                # test frames
     "scene_preset": "occlusion",
+    # the scene preset's layout updated by this: the camera near enough that the objects fill the
+    # frame (the preset's 750-1200 mm leave them a fifth of its width) and high enough that the table,
+    # not the empty space behind it, is the background; distances mm, elevations degrees
+    "layout": {"distance": [500.0, 620.0], "elevation": [30.0, 45.0]},
     "seed": 3,
     "samples": 8,               # Cycles samples of the scene's colour pass
     "detect_preset": "default",
@@ -64,7 +69,7 @@ def main(conf: dict | None, inputs: dict | None, output, overwrite: bool = False
     cb = build.main({"threads": int(c["threads"])}, folders, out / "codebook", overwrite=overwrite, log=log)
     print("demo: [3/4] test scene", file=log, flush=True)
     sconf = scenes.resolve(preset=c["scene_preset"], frames=int(c["frames"]), samples=int(c["samples"]),
-                           seed=int(c["seed"]))
+                           seed=int(c["seed"]), layout=c["layout"])
     scene_root = out / "scene"
     mode = "overwrite" if overwrite else ("resume" if (scene_root / "test").exists() else "new")
     scenes.main(sconf, models, scene_root, mode=mode, blender=blender, log=io.StringIO())

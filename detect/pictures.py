@@ -3,19 +3,23 @@
 For a frame, into a folder: ``samples.png`` (the grid samples on the RGB; skipped ones, without
 depth or patch, in red, those on the dominant plane in blue), ``votes.png`` (every vote's projected centroid, coloured by weight, dark
 to bright), ``filtered.png`` (the filtered vote map of the strongest object, with its modes),
-``detections.png`` (each detection's silhouette outline in its object's colour, labelled with its
-id and score) and ``segmentation.png`` (per pixel the detection whose silhouette covers it, from
-the supporting votes' synthetic foreground: the union of the silhouette and the supporting
-samples); ``patches.png`` shows, for the sample nearest the best detection's centre, the scene
-patch beside its k retrieved synthetic patches.
+``detections.png`` (:func:`detections_picture`: the frame with each detection outlined and
+labelled with its number, name and score, the ground truth, where the dataset has it, outlined
+dashed in another colour, a legend below, and beside the frame one zoomed crop per detection with
+its pose error) and ``segmentation.png`` (per pixel the best detection whose silhouette covers
+it, in its object's colour); ``patches.png`` shows, for the sample nearest the best detection's
+centre, the scene patch beside its k retrieved synthetic patches.
 
 Conventions: images (H, W, 3) uint8; K (3, 3) pixels.
 """
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
+
+from . import drawing
 
 PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
                     [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128],
@@ -37,27 +41,10 @@ def _dots(img, uv, col, r: int = 1):
     return img
 
 
-def outline(mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool: the mask's boundary pixels (2 px wide)."""
-    m = mask.astype(bool)
-    inner = m.copy()
-    for a in (1, 2):
-        inner[a:] &= m[:-a]
-        inner[:-a] &= m[a:]
-        inner[:, a:] &= m[:, :-a]
-        inner[:, :-a] &= m[:, a:]
-    return m & ~inner
-
-
-def _label(img, text: str, xy, col):
-    from PIL import Image, ImageDraw
-    im = Image.fromarray(img)
-    ImageDraw.Draw(im).text((int(xy[0]), int(xy[1])), text, fill=tuple(int(c) for c in col))
-    img[...] = np.asarray(im)
-
-
-def frame_pictures(folder, rgb, depth, K, info: dict, found: list, det) -> Path:
-    """Write the pictures of one frame into ``folder`` (module docstring); returns it."""
+def frame_pictures(folder, rgb, depth, K, info: dict, found: list, det, gt=None) -> Path:
+    """Write the pictures of one frame into ``folder`` (module docstring); returns it. gt: the
+    frame's ground truth ([{'obj_id', 'R' (3, 3), 't' (3,) mm}], a BOP scene_gt.json entry) or None
+    where it is not known."""
     from gen.preview import save_png
 
     from .filtering import project
@@ -92,16 +79,11 @@ def frame_pictures(folder, rgb, depth, K, info: dict, found: list, det) -> Path:
             if m.obj_id == best:
                 img = _dots(img, project(m.centroid[None], K), colour(best), r=2)
         save_png(folder / "filtered.png", img)
-    img = rgb.copy()
     seg = np.zeros_like(rgb)
     for d in found:
-        col = colour(d.obj_id)
-        img[outline(d.mask)] = col
-        seg[d.mask & (seg.sum(2) == 0)] = col
-        ys, xs = np.nonzero(d.mask)
-        if len(ys):
-            _label(img, f"{d.obj_id} ({d.score:.2f})", (xs.min(), max(ys.min() - 12, 0)), col)
-    save_png(folder / "detections.png", img)
+        seg[d.mask & (seg.sum(2) == 0)] = colour(d.obj_id)
+    models = getattr(det, "models", {})
+    save_png(folder / "detections.png", detections_picture(rgb, K, found, getattr(det, "names", {}), gt, models).image)
     save_png(folder / "segmentation.png", seg)
     if found and len(info["samples"]):
         patch_comparison(folder / "patches.png", rgb, depth, K, info, found[0], det)
@@ -147,3 +129,169 @@ def patch_comparison(path, rgb, depth, K, info: dict, detection, det) -> Path:
     sep = np.full((tiles[0].shape[0], 4, 3), 255, np.uint8)
     row = np.concatenate(sum([[t, sep] for t in tiles], [])[:-1], 1)
     return save_png(path, np.kron(row, np.ones((3, 3, 1), np.uint8)))
+
+
+ESTIMATE = np.array([255, 150, 30], np.uint8)      # the detections' outlines and labels (orange)
+TRUTH = np.array([40, 200, 255], np.uint8)         # the ground truth's outlines, dashed (sky blue)
+BACKGROUND = (32, 32, 32)                          # the canvas around the frame and the crops
+TILE = 180                                         # pixels: a crop's side in the panel
+GAP = 6                                            # pixels between the panel's tiles
+
+
+class DetectionsPicture(NamedTuple):
+    """:func:`detections_picture`'s result. image (H', W', 3) uint8; labels: the box (x0, y0, x1,
+    y1) px of each label on the frame, detections first, then the missed ground truth instances;
+    tiles: the box of each detection's crop in the panel, in the order of the detections."""
+    image: np.ndarray
+    labels: list
+    tiles: list
+
+
+def _name(names: dict, oid: int) -> str:
+    return str(names.get(int(oid), f"object {int(oid)}"))
+
+
+def _rotation_deg(Ra, Rb) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1) / 2, -1, 1))))
+
+
+def match_truth(found: list, gt) -> list:
+    """For each detection (in order) the index into ``gt`` of the ground truth instance of its
+    object nearest its translation that no earlier detection took, or None (none left, or ``gt``
+    None)."""
+    taken, out = set(), []
+    for d in found:
+        cand = [j for j, g in enumerate(gt or ()) if int(g["obj_id"]) == int(d.obj_id) and j not in taken]
+        j = min(cand, key=lambda j: float(np.linalg.norm(np.asarray(gt[j]["t"]) - d.t))) if cand else None
+        if j is not None:
+            taken.add(j)
+        out.append(j)
+    return out
+
+
+def _dashed(line: np.ndarray, period: int = 8) -> np.ndarray:
+    yy, xx = np.indices(line.shape)
+    return line & (((xx + yy) // (period // 2)) % 2 == 0)
+
+
+def _truth_masks(gt, models, K, shape) -> list:
+    """The silhouette (H, W) bool of each ground truth instance, None for an object without a model."""
+    from .rendering import silhouettes
+
+    have = [j for j, g in enumerate(gt or ()) if int(g["obj_id"]) in models]
+    masks = [None] * len(gt or ())
+    if have:
+        ms = [models[int(gt[j]["obj_id"])] for j in have]
+        sil = silhouettes([(m.vertices, m.faces) for m in ms], [np.asarray(gt[j]["R"]) for j in have],
+                          [np.asarray(gt[j]["t"], np.float64).reshape(3) for j in have], K, shape)
+        for j, s in zip(have, sil):
+            masks[j] = s
+    return masks
+
+
+def _draw_pair(img, est, truth, width: int = 2):
+    """Outlines on ``img`` in place: the estimate's solid, the ground truth's dashed over it (where
+    they coincide both show), each with a dark edge."""
+    lines = [None if m is None else drawing.outline(m, width) for m in (est, truth)]
+    if lines[1] is not None:
+        img[drawing.grow(lines[1], 1)] = drawing.DARK
+    if est is not None:
+        drawing.draw_outline(img, est, ESTIMATE, width)
+    if lines[1] is not None:
+        img[_dashed(lines[1])] = TRUTH
+
+
+def pose_notes(found: list, gt, match: list) -> list[str]:
+    """Per detection what its crop says of its pose: ``t X mm, R Y°`` (translation and rotation
+    error) against its ground truth instance (``match``: :func:`match_truth`), else why there is
+    none: the ground truth not known, its object's instances matched to better detections
+    (``ground truth matched to #k``), or no instance of its object in the frame."""
+    out = []
+    for d, j in zip(found, match):
+        if j is not None:
+            out.append(f"t {np.linalg.norm(np.asarray(gt[j]['t'], np.float64).reshape(3) - d.t):.1f} mm, "
+                       f"R {_rotation_deg(d.R, gt[j]['R']):.1f}°")
+        elif gt is None:
+            out.append("ground truth not known")
+        else:
+            owner = [n for n, (e, i) in enumerate(zip(found, match), 1)
+                     if i is not None and int(gt[i]["obj_id"]) == int(d.obj_id)]
+            out.append(f"ground truth matched to #{owner[0]}" if owner else "not in the ground truth")
+    return out
+
+
+def _tile(rgb, d, k: int, names: dict, truth_mask, note: str) -> np.ndarray:
+    """(TILE + caption, TILE, 3) uint8: detection ``d`` (number ``k``) cut from the frame around its
+    and its ground truth's silhouettes, both outlined, with its name, id, score and ``note``."""
+    boxes = [b for b in (drawing.box_of(d.mask), None if truth_mask is None else drawing.box_of(truth_mask)) if b]
+    if boxes:
+        box = drawing.square_around((min(b[0] for b in boxes), min(b[1] for b in boxes), max(b[2] for b in boxes),
+                                     max(b[3] for b in boxes)), rgb.shape[:2])
+    else:
+        box = (0, 0, max(rgb.shape[:2]), max(rgb.shape[:2]))
+    img = drawing.crop(rgb, box, TILE).copy()
+    _draw_pair(img, drawing.crop(d.mask, box, TILE), None if truth_mask is None else drawing.crop(truth_mask, box, TILE))
+    lines = [f"#{k} {_name(names, d.obj_id)} (id {d.obj_id})", f"score {d.score:.2f}", note]
+    lh = drawing.text_size("Ag")[1]
+    cap = np.empty((len(lines) * lh + 4, TILE, 3), np.uint8)
+    cap[:] = BACKGROUND
+    cap[:2] = ESTIMATE
+    for n, text in enumerate(lines):
+        drawing.draw_text(cap, text, (0, 3 + n * lh), (235, 235, 235))
+    return np.concatenate([img, cap], 0)
+
+
+def detections_picture(rgb, K, found: list, names: dict | None = None, gt=None, models=None) -> DetectionsPicture:
+    """The frame with each detection's silhouette outlined (solid, :data:`ESTIMATE`) and labelled
+    ``#k name score``, each ground truth instance's outlined (dashed, :data:`TRUTH`; those no
+    detection matched labelled ``not found``), the labels placed apart, a legend below, and to the
+    right one crop per detection (:func:`_tile`). rgb (H, W, 3) uint8; K (3, 3) px; found:
+    detections (obj_id, R, t mm, score, mask (H, W) bool), best first; names {obj_id: name} (an
+    object without one is ``object <id>``); gt: [{'obj_id', 'R', 't' mm}] or None (not known);
+    models {obj_id: mesh with vertices (V, 3) mm, faces (F, 3)}: the ground truth of an object
+    without one is not drawn."""
+    names, models = dict(names or {}), dict(models or {})
+    h, w = rgb.shape[:2]
+    truth = _truth_masks(gt, models, K, (h, w))
+    match = match_truth(found, gt)
+    frame = rgb.copy()
+    for j, m in enumerate(truth):
+        if m is not None and j not in match:
+            _draw_pair(frame, None, m)
+    for d, j in zip(found, match):
+        _draw_pair(frame, d.mask, None if j is None else truth[j])
+    missed = [j for j, m in enumerate(truth) if m is not None and j not in match]
+    texts = [f"#{k} {_name(names, d.obj_id)} {d.score:.2f}" for k, d in enumerate(found, 1)]
+    texts += [f"not found: {_name(names, gt[j]['obj_id'])}" for j in missed]
+    boxes = [drawing.box_of(d.mask) for d in found] + [drawing.box_of(truth[j]) for j in missed]
+    labels = drawing.place_labels([drawing.text_size(t) for t in texts], boxes, (h, w))
+    for n, (text, lab, box) in enumerate(zip(texts, labels, boxes)):
+        col = ESTIMATE if n < len(found) else TRUTH
+        seg = None if box is None else drawing.leader(lab, box)
+        if seg is not None:
+            drawing.draw_line(frame, *seg, col)
+        drawing.draw_text(frame, text, lab[:2], drawing.DARK, col)
+    items = [(ESTIMATE, "estimate: #number name score (crops at the right)" if found else "estimate")]
+    if gt is not None:
+        items.append((TRUTH, "ground truth (dashed)"))
+    note = "" if found else "no detections"
+    if gt is None:
+        note = (note + "; " if note else "") + "ground truth not known"
+    left = np.concatenate([frame, drawing.legend(w, items, note)], 0)
+    tiles = [_tile(rgb, d, k, names, None if j is None else truth[j], txt)
+             for k, (d, j, txt) in enumerate(zip(found, match, pose_notes(found, gt, match)), 1)]
+    if not tiles:
+        return DetectionsPicture(left, labels, [])
+    th = tiles[0].shape[0]
+    rows = min(max(1, (left.shape[0] - GAP) // (th + GAP)), len(tiles))   # as many as the frame's height holds
+    cols = -(-len(tiles) // rows)
+    rows = -(-len(tiles) // cols)
+    canvas = np.empty((max(left.shape[0], rows * (th + GAP) + GAP), w + cols * (TILE + GAP) + GAP, 3), np.uint8)
+    canvas[:] = BACKGROUND
+    canvas[: left.shape[0], :w] = left
+    boxes = []
+    for n, t in enumerate(tiles):            # read left to right, then down
+        x, y = w + GAP + (n % cols) * (TILE + GAP), GAP + (n // cols) * (th + GAP)
+        canvas[y: y + th, x: x + TILE] = t
+        boxes.append((x, y, x + TILE, y + th))
+    return DetectionsPicture(canvas, labels, boxes)

@@ -321,7 +321,7 @@ def _detect(det, sc, split, sid, im, objs, output, pictures, log, f=None) -> dic
                            "R": d.R, "t": d.t} for d in found]}
     if pictures:
         from . import pictures as pics
-        pics.frame_pictures(pic, f["rgb"], f["depth"], f["K"], info, found, det)
+        pics.frame_pictures(pic, f["rgb"], f["depth"], f["K"], info, found, det, gt=f["gt"] if sc.gt else None)
     return rec
 
 

@@ -1,0 +1,194 @@
+"""Drawing for the pictures a person reads: outlines with a dark edge, text in boxes, labels placed
+apart from each other, a legend strip, crops scaled to a tile.
+
+Conventions: images (H, W, 3) uint8, drawn on in place where a function says so; masks (H, W)
+bool; boxes (x0, y0, x1, y1) int pixels, x1 and y1 exclusive; colours (3,) uint8-valued RGB. Text
+uses PIL's built-in scalable font, so no font file has to be installed.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+TEXT_PX = 13      # font size of labels and captions, pixels
+PAD = 2           # pixels between a label's text and its box's edge
+DARK = (0, 0, 0)  # the edge drawn around outlines and the text colour on a coloured box
+
+
+@lru_cache(maxsize=8)
+def font(size: int = TEXT_PX):
+    from PIL import ImageFont
+    return ImageFont.load_default(size=size)
+
+
+def text_size(text: str, size: int = TEXT_PX) -> tuple[int, int]:
+    """(width, height) pixels of ``text``'s box (the text and :data:`PAD` around it)."""
+    x0, y0, x1, y1 = font(size).getbbox(text)
+    return int(x1) + 2 * PAD, int(max(y1, size)) + 2 * PAD
+
+
+def outline(mask: np.ndarray, width: int = 2) -> np.ndarray:
+    """(H, W) bool: the mask's boundary pixels, ``width`` px wide, inside the mask."""
+    m = np.asarray(mask, bool)
+    inner = m.copy()
+    for a in range(1, width + 1):
+        inner[a:] &= m[:-a]
+        inner[:-a] &= m[a:]
+        inner[:, a:] &= m[:, :-a]
+        inner[:, :-a] &= m[:, a:]
+    return m & ~inner
+
+
+def grow(mask: np.ndarray, px: int = 1) -> np.ndarray:
+    """(H, W) bool: ``mask`` dilated by ``px`` pixels (a square neighbourhood)."""
+    m = np.asarray(mask, bool)
+    out = m.copy()
+    for a in range(1, px + 1):
+        out[a:] |= m[:-a]
+        out[:-a] |= m[a:]
+        out[:, a:] |= m[:, :-a]
+        out[:, :-a] |= m[:, a:]
+    return out
+
+
+def draw_outline(img: np.ndarray, mask: np.ndarray, col, width: int = 2) -> np.ndarray:
+    """Draw ``mask``'s outline (``width`` px) in ``col`` on ``img`` in place, with a 1 px dark edge
+    on both sides so that it reads on light and dark backgrounds alike. Returns ``img``."""
+    line = outline(mask, width)
+    if line.any():
+        img[grow(line, 1)] = DARK
+        img[line] = col
+    return img
+
+
+def box_of(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """The bounding box of the mask's pixels, None for an empty mask."""
+    ys, xs = np.nonzero(mask)
+    if not len(ys):
+        return None
+    return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
+
+
+def _overlap(a, b) -> int:
+    return max(0, min(a[2], b[2]) - max(a[0], b[0])) * max(0, min(a[3], b[3]) - max(a[1], b[1]))
+
+
+def _hits(rects: np.ndarray, others) -> np.ndarray:
+    """(n,) bool: which of the boxes ``rects`` (n, 4) overlap any of ``others`` (boxes)."""
+    if not len(others):
+        return np.zeros(len(rects), bool)
+    o = np.asarray(others, np.int64)[None]
+    r = rects[:, None]
+    return ((np.minimum(r[..., 2], o[..., 2]) > np.maximum(r[..., 0], o[..., 0]))
+            & (np.minimum(r[..., 3], o[..., 3]) > np.maximum(r[..., 1], o[..., 1]))).any(1)
+
+
+def place_labels(sizes, boxes, shape: tuple[int, int]) -> list[tuple[int, int, int, int]]:
+    """A box for each label, inside the image, none overlapping another, each as near its object as
+    the others allow. sizes: (w, h) per label; boxes: the object box each label belongs to (None:
+    no object, placed top left); shape (H, W). Tried in turn: just above the object, just below it,
+    inside its top, left and right of it, above and below each label placed before, then every place on a grid of a quarter of a label's
+    width by 2 px, nearest the object first; the first place that overlaps no placed label and no
+    other object's box wins, else the first that overlaps no placed label (labels are placed in the
+    order given: put the most important first; only when the image has no free place left does a
+    label overlap another)."""
+    h, w = shape
+    placed: list[tuple[int, int, int, int]] = []
+    for i, ((lw, lh), b) in enumerate(zip(sizes, boxes)):
+        b = b or (0, 0, 0, 0)
+        x0, y0, x1, y1 = b
+        near = [(x0, y0 - lh - 1), (x0, y1 + 1), (x0, y0), (x0 - lw - 1, y0), (x1 + 1, y0)]
+        near += [xy for p in placed for xy in ((p[0], p[1] - lh - 1), (p[0], p[3] + 1))]   # stacked on another
+        near = np.array(near, np.int64)
+        gy, gx = np.mgrid[0: max(h - lh, 0) + 1: 2, 0: max(w - lw, 0) + 1: max(lw // 4, 1)]
+        grid = np.stack([gx.ravel(), gy.ravel()], 1)
+        gap = np.maximum.reduce([b[0] - grid[:, 0] - lw, grid[:, 0] - b[2], b[1] - grid[:, 1] - lh, grid[:, 1] - b[3],
+                                 np.zeros(len(grid), np.int64)])
+        xy = np.concatenate([near, grid[np.argsort(gap, kind="stable")]])
+        xy = np.stack([np.clip(xy[:, 0], 0, max(w - lw, 0)), np.clip(xy[:, 1], 0, max(h - lh, 0))], 1)
+        rects = np.concatenate([xy, xy + [lw, lh]], 1)
+        free = ~_hits(rects, placed)
+        clear = free & ~_hits(rects, [o for j, o in enumerate(boxes) if o is not None and j != i])
+        pick = np.flatnonzero(clear)[:1].tolist() or np.flatnonzero(free)[:1].tolist() or [0]
+        placed.append(tuple(int(v) for v in rects[pick[0]]))
+    return placed
+
+
+def draw_text(img: np.ndarray, text: str, xy, fg, bg=None, size: int = TEXT_PX) -> tuple[int, int, int, int]:
+    """Write ``text`` on ``img`` in place with its top left at ``xy``, on a filled ``bg`` box when
+    given. Returns the box (x0, y0, x1, y1)."""
+    from PIL import Image, ImageDraw
+
+    w, h = text_size(text, size)
+    x, y = int(xy[0]), int(xy[1])
+    im = Image.fromarray(img)
+    d = ImageDraw.Draw(im)
+    if bg is not None:
+        d.rectangle((x, y, x + w - 1, y + h - 1), fill=tuple(int(c) for c in bg))
+    d.text((x + PAD, y + PAD), text, fill=tuple(int(c) for c in fg), font=font(size))
+    img[...] = np.asarray(im)
+    return x, y, x + w, y + h
+
+
+def draw_line(img: np.ndarray, a, b, col, width: int = 1) -> np.ndarray:
+    """A straight line from ``a`` to ``b`` (x, y) on ``img`` in place. Returns ``img``."""
+    from PIL import Image, ImageDraw
+
+    im = Image.fromarray(img)
+    ImageDraw.Draw(im).line([tuple(map(int, a)), tuple(map(int, b))], fill=tuple(int(c) for c in col), width=width)
+    img[...] = np.asarray(im)
+    return img
+
+
+def leader(label, box) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """The segment joining a label's box to its object's box at their nearest points, None when
+    they touch or overlap (no line needed)."""
+    ax = min(max((box[0] + box[2]) // 2, label[0]), label[2] - 1)
+    ay = min(max((box[1] + box[3]) // 2, label[1]), label[3] - 1)
+    bx, by = min(max(ax, box[0]), box[2] - 1), min(max(ay, box[1]), box[3] - 1)
+    if abs(ax - bx) + abs(ay - by) <= 2:
+        return None
+    return (ax, ay), (bx, by)
+
+
+def legend(width: int, items, note: str = "", size: int = TEXT_PX, background=(32, 32, 32)) -> np.ndarray:
+    """(h, width, 3) uint8: a strip with a colour swatch and its meaning per item ((colour, text)),
+    then ``note`` in grey."""
+    h = text_size("Ag", size)[1] + 6
+    img = np.empty((h, width, 3), np.uint8)
+    img[:] = background
+    x = 6
+    for col, text in items:
+        img[h // 2 - 2: h // 2 + 2, x: x + 22] = col
+        x += 28
+        x = draw_text(img, text, (x, 3), (235, 235, 235), size=size)[2] + 12
+    if note:
+        draw_text(img, note, (x, 3), (170, 170, 170), size=size)
+    return img
+
+
+def square_around(box, shape: tuple[int, int], margin: float = 0.25, least: int = 32) -> tuple[int, int, int, int]:
+    """A square box around ``box``, ``margin`` of its longer side added on every side, at least
+    ``least`` px wide; it may reach past the image (:func:`crop` pads)."""
+    x0, y0, x1, y1 = box
+    side = max(int(round(max(x1 - x0, y1 - y0) * (1 + 2 * margin))), least)
+    cx, cy = (x0 + x1) // 2, (y0 + y1) // 2
+    return cx - side // 2, cy - side // 2, cx - side // 2 + side, cy - side // 2 + side
+
+
+def crop(img: np.ndarray, box, side: int, nearest: bool = False) -> np.ndarray:
+    """``img`` (H, W, 3) uint8 or (H, W) bool cut to ``box`` (zeros past the image) and scaled to
+    (side, side): bilinear for colour, nearest for masks (``nearest``)."""
+    from PIL import Image
+
+    x0, y0, x1, y1 = box
+    h, w = img.shape[:2]
+    out = np.zeros((y1 - y0, x1 - x0) + img.shape[2:], img.dtype)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if sx1 > sx0 and sy1 > sy0:
+        out[sy0 - y0: sy1 - y0, sx0 - x0: sx1 - x0] = img[sy0:sy1, sx0:sx1]
+    if out.dtype == bool:
+        im = Image.fromarray(out.astype(np.uint8) * 255).resize((side, side), Image.NEAREST)
+        return np.asarray(im) > 127
+    return np.asarray(Image.fromarray(out).resize((side, side), Image.NEAREST if nearest else Image.BILINEAR))
