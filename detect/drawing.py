@@ -84,34 +84,48 @@ def _hits(rects: np.ndarray, others) -> np.ndarray:
             & (np.minimum(r[..., 3], o[..., 3]) > np.maximum(r[..., 1], o[..., 1]))).any(1)
 
 
-def place_labels(sizes, boxes, shape: tuple[int, int]) -> list[tuple[int, int, int, int]]:
+def _covered(rects: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """(n,) int: the pixels of ``mask`` (H, W) bool under each of the boxes ``rects`` (n, 4) (a
+    summed-area table: one lookup per box); zeros without a mask."""
+    if mask is None:
+        return np.zeros(len(rects), np.int64)
+    sat = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), np.int64)
+    sat[1:, 1:] = np.cumsum(np.cumsum(mask, 0), 1)
+    x0, y0, x1, y1 = (np.clip(rects[:, k], 0, mask.shape[1 - k % 2]) for k in range(4))
+    return sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]
+
+
+def place_labels(sizes, boxes, shape: tuple[int, int], masks=None) -> list[tuple[int, int, int, int]]:
     """A box for each label, inside the image, none overlapping another, each as near its object as
     the others allow. sizes: (w, h) per label; boxes: the object box each label belongs to (None:
-    no object, placed top left); shape (H, W). Tried in turn: just above the object, just below it,
-    inside its top, left and right of it, above and below each label placed before, then every place on a grid of a quarter of a label's
-    width by 2 px, nearest the object first; the first place that overlaps no placed label and no
-    other object's box wins, else the first that overlaps no placed label (labels are placed in the
-    order given: put the most important first; only when the image has no free place left does a
-    label overlap another)."""
+    no object, placed top left); shape (H, W); masks: (H, W) bool, the pixels labels should leave
+    visible (the objects), or None. The places tried: centred above the object, below it, left and
+    right of it, above and below each label placed before, and every place on a grid of a quarter
+    of a label's width by 2 px. Of those overlapping no placed label wins the one covering least
+    of ``masks`` (counted in twentieths of the label's area), then the one whose centre is nearest
+    that of the place centred above the object, then the first tried. Labels are placed in the order given (put the most
+    important first); only when the image has no free place left does a label overlap another."""
     h, w = shape
     placed: list[tuple[int, int, int, int]] = []
-    for i, ((lw, lh), b) in enumerate(zip(sizes, boxes)):
+    for (lw, lh), b in zip(sizes, boxes):
         b = b or (0, 0, 0, 0)
         x0, y0, x1, y1 = b
-        near = [(x0, y0 - lh - 1), (x0, y1 + 1), (x0, y0), (x0 - lw - 1, y0), (x1 + 1, y0)]
+        near = [((x0 + x1 - lw) // 2, y0 - lh - 1), ((x0 + x1 - lw) // 2, y1 + 1), (x0 - lw - 1, y0), (x1 + 1, y0)]
         near += [xy for p in placed for xy in ((p[0], p[1] - lh - 1), (p[0], p[3] + 1))]   # stacked on another
-        near = np.array(near, np.int64)
         gy, gx = np.mgrid[0: max(h - lh, 0) + 1: 2, 0: max(w - lw, 0) + 1: max(lw // 4, 1)]
-        grid = np.stack([gx.ravel(), gy.ravel()], 1)
-        gap = np.maximum.reduce([b[0] - grid[:, 0] - lw, grid[:, 0] - b[2], b[1] - grid[:, 1] - lh, grid[:, 1] - b[3],
-                                 np.zeros(len(grid), np.int64)])
-        xy = np.concatenate([near, grid[np.argsort(gap, kind="stable")]])
+        xy = np.concatenate([np.array(near, np.int64), np.stack([gx.ravel(), gy.ravel()], 1)])
         xy = np.stack([np.clip(xy[:, 0], 0, max(w - lw, 0)), np.clip(xy[:, 1], 0, max(h - lh, 0))], 1)
         rects = np.concatenate([xy, xy + [lw, lh]], 1)
-        free = ~_hits(rects, placed)
-        clear = free & ~_hits(rects, [o for j, o in enumerate(boxes) if o is not None and j != i])
-        pick = np.flatnonzero(clear)[:1].tolist() or np.flatnonzero(free)[:1].tolist() or [0]
-        placed.append(tuple(int(v) for v in rects[pick[0]]))
+        free = np.flatnonzero(~_hits(rects, placed))
+        if not len(free):
+            placed.append(tuple(int(v) for v in rects[0]))
+            continue
+        r = rects[free]
+        # the distance of the label's centre from where it would best be: centred just above the object
+        gap = np.hypot((r[:, 0] + r[:, 2]) / 2 - (x0 + x1) / 2, (r[:, 1] + r[:, 3]) / 2 - (y0 - lh / 2 - 1))
+        cover = _covered(r, masks) // max(lw * lh // 20, 1)     # in twentieths of the label: a corner's few pixels are none
+        best = np.lexsort((np.arange(len(r)), gap, cover))[0]    # least covered, then nearest, then first
+        placed.append(tuple(int(v) for v in r[best]))
     return placed
 
 
@@ -141,15 +155,18 @@ def draw_line(img: np.ndarray, a, b, col, width: int = 1) -> np.ndarray:
     return img
 
 
-def leader(label, box) -> tuple[tuple[int, int], tuple[int, int]] | None:
-    """The segment joining a label's box to its object's box at their nearest points, None when
-    they touch or overlap (no line needed)."""
-    ax = min(max((box[0] + box[2]) // 2, label[0]), label[2] - 1)
-    ay = min(max((box[1] + box[3]) // 2, label[1]), label[3] - 1)
-    bx, by = min(max(ax, box[0]), box[2] - 1), min(max(ay, box[1]), box[3] - 1)
-    if abs(ax - bx) + abs(ay - by) <= 2:
+def leader(label, mask: np.ndarray) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """The segment from a label's box (x0, y0, x1, y1) to the nearest pixel of its object's
+    ``mask`` (H, W) bool, from the box's point nearest that pixel; None when the label touches the
+    object or the mask is empty (no line needed)."""
+    ys, xs = np.nonzero(outline(mask, 1))
+    if not len(ys):
         return None
-    return (ax, ay), (bx, by)
+    cx, cy = np.clip(xs, label[0], label[2] - 1), np.clip(ys, label[1], label[3] - 1)
+    i = int(np.argmin((xs - cx) ** 2 + (ys - cy) ** 2))
+    if abs(int(xs[i]) - int(cx[i])) + abs(int(ys[i]) - int(cy[i])) <= 2:
+        return None
+    return (int(cx[i]), int(cy[i])), (int(xs[i]), int(ys[i]))
 
 
 def legend(width: int, items, note: str = "", size: int = TEXT_PX, background=(32, 32, 32)) -> np.ndarray:

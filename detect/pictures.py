@@ -264,13 +264,17 @@ def detections_picture(rgb, K, found: list, names: dict | None = None, gt=None, 
     texts = [f"#{k} {_name(names, d.obj_id)} {d.score:.2f}" for k, d in enumerate(found, 1)]
     texts += [f"not found: {_name(names, gt[j]['obj_id'])}" for j in missed]
     boxes = [drawing.box_of(d.mask) for d in found] + [drawing.box_of(truth[j]) for j in missed]
-    labels = drawing.place_labels([drawing.text_size(t) for t in texts], boxes, (h, w))
-    for n, (text, lab, box) in enumerate(zip(texts, labels, boxes)):
-        col = ESTIMATE if n < len(found) else TRUTH
-        seg = None if box is None else drawing.leader(lab, box)
+    objects = np.zeros((h, w), bool)
+    for m in [d.mask for d in found] + [m for m in truth if m is not None]:
+        objects |= m
+    labels = drawing.place_labels([drawing.text_size(t) for t in texts], boxes, (h, w), objects)
+    segs = [drawing.leader(lab, m) for lab, m in zip(labels, [d.mask for d in found] + [truth[j] for j in missed])]
+    for n, seg in enumerate(segs):            # every line first: no line crosses a label
         if seg is not None:
-            drawing.draw_line(frame, *seg, col)
-        drawing.draw_text(frame, text, lab[:2], drawing.DARK, col)
+            drawing.draw_line(frame, *seg, drawing.DARK, 3)
+            drawing.draw_line(frame, *seg, ESTIMATE if n < len(found) else TRUTH, 1)
+    for n, (text, lab) in enumerate(zip(texts, labels)):
+        drawing.draw_text(frame, text, lab[:2], drawing.DARK, ESTIMATE if n < len(found) else TRUTH)
     items = [(ESTIMATE, "estimate: #number name score (crops at the right)" if found else "estimate")]
     if gt is not None:
         items.append((TRUTH, "ground truth (dashed)"))

@@ -112,7 +112,7 @@ def test_labels_say_name_and_score_lie_in_the_frame_and_do_not_overlap():
     labs = pic.labels
     assert all(drawing._overlap(a, b) == 0 for i, a in enumerate(labs) for b in labs[i + 1:])
     gaps = [max(140 - x1, x0 - 180, 100 - y1, y0 - 140, 0) for x0, y0, x1, y1 in labs]
-    assert max(gaps) <= 3 * (labs[0][3] - labs[0][1] + 1), gaps   # stacked around the object, not strewn
+    assert max(gaps) <= 5 * (labs[0][3] - labs[0][1] + 1), gaps   # stacked around the object, not strewn
 
 
 def test_an_object_without_a_name_is_labelled_by_its_id():
