@@ -173,3 +173,33 @@ def test_pose_notes_give_the_error_against_the_matched_instance_or_say_why_there
     notes = pics.pose_notes(found, gt, pics.match_truth(found, gt))
     assert notes == ["t 5.0 mm, R 90.0°", "ground truth matched to #1", "not in the ground truth"]
     assert pics.pose_notes(found[:1], None, [None]) == ["ground truth not known"]
+
+
+def test_detect_run_hands_the_pictures_the_scenes_ground_truth_or_none(tmp_path, monkeypatch):
+    """``detect run`` on a BOP scene gives the frame's scene_gt.json entry to the pictures, and None
+    (not known, rather than "nothing there") for a scene without scene_gt.json."""
+    import io
+
+    from detect import run
+    from gen.formats.bopscene import BopScene
+    from gen.formats.bopwrite import SceneWriter
+
+    d = tmp_path / "ds" / "test" / "000000"
+    mask = square(60, 40, 100, 80)
+    depth = np.where(mask, 700.0, 800.0).astype(np.float32)
+    with SceneWriter(d, K, W, H) as wr:
+        wr.add_frame(frame(), depth, [{"obj_id": 1, "R": np.eye(3), "t": [0, 0, 700.0], "mask": mask}],
+                     mask.astype(np.int32))
+    seen = []
+    monkeypatch.setattr(pics, "frame_pictures", lambda *a, gt=None, **k: seen.append(gt))
+
+    class Found:                         # a detector that finds nothing and reports what run records
+        def __call__(self, rgb, depth, K, objects=None, info=None):
+            info.update(timings={"total": 0.0}, hypotheses=[])
+            return []
+
+    run._detect(Found(), BopScene(d), "test", 0, 0, [1], tmp_path / "out", True, io.StringIO())
+    assert len(seen) == 1 and [g["obj_id"] for g in seen[0]] == [1] and np.allclose(seen[0][0]["t"], [0, 0, 700])
+    (d / "scene_gt.json").unlink()
+    run._detect(Found(), BopScene(d), "test", 0, 0, [1], tmp_path / "out2", True, io.StringIO())
+    assert seen[1] is None
