@@ -18,6 +18,7 @@ DARK = (0, 0, 0)  # the edge drawn around outlines and the text colour on a colo
 
 @lru_cache(maxsize=8)
 def font(size: int = TEXT_PX):
+    """PIL's built-in scalable font at ``size`` pixels (Pillow >= 10.1), made once per size."""
     from PIL import ImageFont
     return ImageFont.load_default(size=size)
 
@@ -123,7 +124,7 @@ def place_labels(sizes, boxes, shape: tuple[int, int], masks=None) -> list[tuple
         r = rects[free]
         # the distance of the label's centre from where it would best be: centred just above the object
         gap = np.hypot((r[:, 0] + r[:, 2]) / 2 - (x0 + x1) / 2, (r[:, 1] + r[:, 3]) / 2 - (y0 - lh / 2 - 1))
-        cover = _covered(r, masks) // max(lw * lh // 20, 1)     # in twentieths of the label: a corner's few pixels are none
+        cover = _covered(r, masks) // max(lw * lh // 20, 1)      # in twentieths of a label: a corner's pixels are none
         best = np.lexsort((np.arange(len(r)), gap, cover))[0]    # least covered, then nearest, then first
         placed.append(tuple(int(v) for v in r[best]))
     return placed

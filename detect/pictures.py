@@ -1,14 +1,15 @@
 """Pictures of one detection run, like the paper's figures (PNG, written atomically).
 
 For a frame, into a folder: ``samples.png`` (the grid samples on the RGB; skipped ones, without
-depth or patch, in red, those on the dominant plane in blue), ``votes.png`` (every vote's projected centroid, coloured by weight, dark
-to bright), ``filtered.png`` (the filtered vote map of the strongest object, with its modes),
-``detections.png`` (:func:`detections_picture`: the frame with each detection outlined and
-labelled with its number, name and score, the ground truth, where the dataset has it, outlined
-dashed in another colour, a legend below, and beside the frame one zoomed crop per detection with
-its pose error) and ``segmentation.png`` (per pixel the best detection whose silhouette covers
-it, in its object's colour); ``patches.png`` shows, for the sample nearest the best detection's
-centre, the scene patch beside its k retrieved synthetic patches.
+depth or patch, in red, those on the dominant plane in blue), ``votes.png`` (every vote's
+projected centroid, coloured by weight, dark to bright), ``filtered.png`` (the filtered vote map
+of the strongest object, with its modes), ``detections.png`` (:func:`detections_picture`: the
+frame with each detection outlined and labelled with its number, name and score, the ground
+truth, where the dataset has it, outlined dashed in another colour, a legend below, and beside
+the frame one zoomed crop per detection with its pose error) and ``segmentation.png`` (per pixel
+the best detection whose silhouette covers it, in its object's colour); ``patches.png`` shows,
+for the sample nearest the best detection's centre, the scene patch beside its k retrieved
+synthetic patches.
 
 Conventions: images (H, W, 3) uint8; K (3, 3) pixels.
 """
@@ -230,7 +231,8 @@ def _tile(rgb, d, k: int, names: dict, truth_mask, note: str) -> np.ndarray:
     else:
         box = (0, 0, max(rgb.shape[:2]), max(rgb.shape[:2]))
     img = drawing.crop(rgb, box, TILE).copy()
-    _draw_pair(img, drawing.crop(d.mask, box, TILE), None if truth_mask is None else drawing.crop(truth_mask, box, TILE))
+    truth_crop = None if truth_mask is None else drawing.crop(truth_mask, box, TILE)
+    _draw_pair(img, drawing.crop(d.mask, box, TILE), truth_crop)
     lines = [f"#{k} {_name(names, d.obj_id)} (id {d.obj_id})", f"score {d.score:.2f}", note]
     lh = drawing.text_size("Ag")[1]
     cap = np.empty((len(lines) * lh + 4, TILE, 3), np.uint8)
