@@ -71,10 +71,6 @@ def box_of(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
 
 
-def _overlap(a, b) -> int:
-    return max(0, min(a[2], b[2]) - max(a[0], b[0])) * max(0, min(a[3], b[3]) - max(a[1], b[1]))
-
-
 def _hits(rects: np.ndarray, others) -> np.ndarray:
     """(n,) bool: which of the boxes ``rects`` (n, 4) overlap any of ``others`` (boxes)."""
     if not len(others):
@@ -104,8 +100,9 @@ def place_labels(sizes, boxes, shape: tuple[int, int], masks=None) -> list[tuple
     right of it, above and below each label placed before, and every place on a grid of a quarter
     of a label's width by 2 px. Of those overlapping no placed label wins the one covering least
     of ``masks`` (counted in twentieths of the label's area), then the one whose centre is nearest
-    that of the place centred above the object, then the first tried. Labels are placed in the order given (put the most
-    important first); only when the image has no free place left does a label overlap another."""
+    that of the place centred above the object, then the first tried. Labels are placed in the
+    order given (put the most important first); only when the image has no free place left does a
+    label overlap another."""
     h, w = shape
     placed: list[tuple[int, int, int, int]] = []
     for (lw, lh), b in zip(sizes, boxes):
@@ -171,22 +168,33 @@ def leader(label, mask: np.ndarray) -> tuple[tuple[int, int], tuple[int, int]] |
 
 
 def legend(width: int, items, note: str = "", size: int = TEXT_PX, background=(32, 32, 32)) -> np.ndarray:
-    """(h, width, 3) uint8: a strip with a colour swatch and its meaning per item ((colour, text)),
-    then ``note`` in grey."""
-    h = text_size("Ag", size)[1] + 6
-    img = np.empty((h, width, 3), np.uint8)
+    """(h, width, 3) uint8: a strip with, per item (colour, text, dashed), a swatch of the line
+    (solid, or dashed on the dark edge) and its meaning, then ``note`` in grey; an item that does
+    not fit on the line goes on the next one."""
+    lh = text_size("Ag", size)[1] + 4
+    parts = [(col, text, dashed) for col, text, dashed in items] + ([(None, note, False)] if note else [])
+    spots, x, y = [], 6, 0
+    for col, text, _ in parts:
+        need = (30 if col is not None else 0) + text_size(text, size)[0]
+        if x > 6 and x + need > width:
+            x, y = 6, y + lh
+        spots.append((x, y))
+        x += need + 12
+    img = np.empty((y + lh + 2, width, 3), np.uint8)
     img[:] = background
-    x = 6
-    for col, text in items:
-        img[h // 2 - 2: h // 2 + 2, x: x + 22] = col
-        x += 28
-        x = draw_text(img, text, (x, 3), (235, 235, 235), size=size)[2] + 12
-    if note:
-        draw_text(img, note, (x, 3), (170, 170, 170), size=size)
+    for (col, text, dashed), (x, y) in zip(parts, spots):
+        if col is None:
+            draw_text(img, text, (x, y + 2), (170, 170, 170), size=size)
+            continue
+        c = y + 2 + lh // 2
+        img[c - 3: c + 3, x: x + 24] = DARK
+        for a in range(x, x + 24, 8 if dashed else 24):
+            img[c - 2: c + 2, a: a + (4 if dashed else 24)] = col
+        draw_text(img, text, (x + 30, y + 2), (235, 235, 235), size=size)
     return img
 
 
-def square_around(box, shape: tuple[int, int], margin: float = 0.25, least: int = 32) -> tuple[int, int, int, int]:
+def square_around(box, margin: float = 0.25, least: int = 32) -> tuple[int, int, int, int]:
     """A square box around ``box``, ``margin`` of its longer side added on every side, at least
     ``least`` px wide; it may reach past the image (:func:`crop` pads)."""
     x0, y0, x1, y1 = box
@@ -195,9 +203,9 @@ def square_around(box, shape: tuple[int, int], margin: float = 0.25, least: int 
     return cx - side // 2, cy - side // 2, cx - side // 2 + side, cy - side // 2 + side
 
 
-def crop(img: np.ndarray, box, side: int, nearest: bool = False) -> np.ndarray:
+def crop(img: np.ndarray, box, side: int) -> np.ndarray:
     """``img`` (H, W, 3) uint8 or (H, W) bool cut to ``box`` (zeros past the image) and scaled to
-    (side, side): bilinear for colour, nearest for masks (``nearest``)."""
+    (side, side): bilinear for colour, nearest for masks."""
     from PIL import Image
 
     x0, y0, x1, y1 = box
@@ -209,4 +217,4 @@ def crop(img: np.ndarray, box, side: int, nearest: bool = False) -> np.ndarray:
     if out.dtype == bool:
         im = Image.fromarray(out.astype(np.uint8) * 255).resize((side, side), Image.NEAREST)
         return np.asarray(im) > 127
-    return np.asarray(Image.fromarray(out).resize((side, side), Image.NEAREST if nearest else Image.BILINEAR))
+    return np.asarray(Image.fromarray(out).resize((side, side), Image.BILINEAR))

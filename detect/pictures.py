@@ -227,7 +227,7 @@ def _tile(rgb, d, k: int, names: dict, truth_mask, note: str) -> np.ndarray:
     boxes = [b for b in (drawing.box_of(d.mask), None if truth_mask is None else drawing.box_of(truth_mask)) if b]
     if boxes:
         box = drawing.square_around((min(b[0] for b in boxes), min(b[1] for b in boxes), max(b[2] for b in boxes),
-                                     max(b[3] for b in boxes)), rgb.shape[:2])
+                                     max(b[3] for b in boxes)))
     else:
         box = (0, 0, max(rgb.shape[:2]), max(rgb.shape[:2]))
     img = drawing.crop(rgb, box, TILE).copy()
@@ -277,9 +277,9 @@ def detections_picture(rgb, K, found: list, names: dict | None = None, gt=None, 
             drawing.draw_line(frame, *seg, ESTIMATE if n < len(found) else TRUTH, 1)
     for n, (text, lab) in enumerate(zip(texts, labels)):
         drawing.draw_text(frame, text, lab[:2], drawing.DARK, ESTIMATE if n < len(found) else TRUTH)
-    items = [(ESTIMATE, "estimate: #number name score (crops at the right)" if found else "estimate")]
+    items = [(ESTIMATE, "estimate: #number name score (crops at the right)" if found else "estimate", False)]
     if gt is not None:
-        items.append((TRUTH, "ground truth (dashed)"))
+        items.append((TRUTH, "ground truth", True))
     note = "" if found else "no detections"
     if gt is None:
         note = (note + "; " if note else "") + "ground truth not known"

@@ -33,6 +33,11 @@ def detection(obj_id, t, mask, score=0.9):
     return SimpleNamespace(obj_id=obj_id, R=np.eye(3), t=np.asarray(t, np.float64), score=score, mask=mask)
 
 
+def overlap(a, b) -> int:
+    """Pixels two boxes (x0, y0, x1, y1) share."""
+    return max(0, min(a[2], b[2]) - max(a[0], b[0])) * max(0, min(a[3], b[3]) - max(a[1], b[1]))
+
+
 def frame():
     return np.full((H, W, 3), 128, np.uint8)
 
@@ -54,6 +59,8 @@ def test_estimate_and_truth_are_drawn_on_their_own_outlines_in_their_own_colours
     pic = pics.detections_picture(frame(), K, [detection(8, [60.0, 0, 400], est)], {8: "driller"}, gt,
                                   {8: cube()})
     img = pic.image[:H, :W]
+    strip = pic.image[H:, :W]                        # the legend: a swatch of each line under the frame
+    assert colour_at(strip, pics.TRUTH).any() and colour_at(strip, pics.ESTIMATE).any()
     sil = truth_silhouette(t_gt)
     assert sil.sum() > 100
     blue, orange = colour_at(img, pics.TRUTH), colour_at(img, pics.ESTIMATE)
@@ -87,7 +94,7 @@ def test_one_crop_per_detection_beside_the_frame_and_the_picture_holds_them():
         tile = pic.image[y0:y1, x0:x1]
         assert colour_at(tile[: pics.TILE], pics.ESTIMATE).any()     # the crop shows the outline
     boxes = pic.tiles
-    assert all(drawing._overlap(a, b) == 0 for i, a in enumerate(boxes) for b in boxes[i + 1:])
+    assert all(overlap(a, b) == 0 for i, a in enumerate(boxes) for b in boxes[i + 1:])
     assert pic.image.shape[1] == W + pics.GAP + len({b[0] for b in boxes}) * (pics.TILE + pics.GAP)
 
 
@@ -110,7 +117,7 @@ def test_labels_say_name_and_score_lie_in_the_frame_and_do_not_overlap():
         box = pic.image[y0:y1, x0:x1]
         assert (box == 0).all(2).sum() > 10 and colour_at(box, pics.ESTIMATE).sum() > box.size // 6   # text on the box
     labs = pic.labels
-    assert all(drawing._overlap(a, b) == 0 for i, a in enumerate(labs) for b in labs[i + 1:])
+    assert all(overlap(a, b) == 0 for i, a in enumerate(labs) for b in labs[i + 1:])
     gaps = [max(140 - x1, x0 - 180, 100 - y1, y0 - 140, 0) for x0, y0, x1, y1 in labs]
     assert max(gaps) <= 5 * (labs[0][3] - labs[0][1] + 1), gaps   # stacked around the object, not strewn
 
@@ -152,12 +159,12 @@ def test_place_labels_keeps_every_label_inside_and_apart(n):
     boxes = [(150, 110, 160, 120)] * n                 # all at the bottom right corner
     placed = drawing.place_labels([(40, 15)] * n, boxes, (H, W))
     assert all(0 <= x0 and x1 <= W and 0 <= y0 and y1 <= H for x0, y0, x1, y1 in placed)
-    assert all(drawing._overlap(a, b) == 0 for i, a in enumerate(placed) for b in placed[i + 1:])
+    assert all(overlap(a, b) == 0 for i, a in enumerate(placed) for b in placed[i + 1:])
 
 
 def test_crop_pads_past_the_image_and_scales_masks_by_nearest():
     img = np.arange(H * W * 3, dtype=np.uint8).reshape(H, W, 3)
-    box = drawing.square_around((0, 0, 20, 20), (H, W))
+    box = drawing.square_around((0, 0, 20, 20))
     assert box[0] < 0 and box[2] - box[0] == box[3] - box[1]
     out = drawing.crop(img, box, 50)
     assert out.shape == (50, 50, 3) and (out[0, 0] == 0).all()      # past the image: black
