@@ -153,6 +153,7 @@ def _name(names: dict, oid: int) -> str:
 
 
 def _rotation_deg(Ra, Rb) -> float:
+    """The angle (degrees) of the rotation between two rotations (3, 3)."""
     return float(np.degrees(np.arccos(np.clip((np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1) / 2, -1, 1))))
 
 
@@ -163,7 +164,8 @@ def match_truth(found: list, gt) -> list:
     taken, out = set(), []
     for d in found:
         cand = [j for j, g in enumerate(gt or ()) if int(g["obj_id"]) == int(d.obj_id) and j not in taken]
-        j = min(cand, key=lambda j: float(np.linalg.norm(np.asarray(gt[j]["t"]) - d.t))) if cand else None
+        dist = [float(np.linalg.norm(np.asarray(gt[j]["t"], np.float64).reshape(3) - d.t)) for j in cand]
+        j = cand[int(np.argmin(dist))] if cand else None
         if j is not None:
             taken.add(j)
         out.append(j)
