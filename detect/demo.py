@@ -74,7 +74,7 @@ def main(conf: dict | None, inputs: dict | None, output, overwrite: bool = False
     mode = "overwrite" if overwrite else ("resume" if (scene_root / "test").exists() else "new")
     scenes.main(sconf, models, scene_root, mode=mode, blender=blender, log=io.StringIO())
     print("demo: [4/4] detection", file=log, flush=True)
-    results = detect_run.main({}, {"dataset": str(scene_root), "codebook": str(cb), "protocol": "linemod"},
+    results = detect_run.main({}, {"dataset": str(scene_root), "codebook": str(cb), "protocol": "single"},
                               out / "detections", overwrite=True, preset=c["detect_preset"], log=log)
     rows = pose_errors(results, scene_root)
     report = {"conf": c, "codebook": str(cb), "scene": str(scene_root), "results": str(results),
