@@ -196,7 +196,7 @@ def distance_image(depth, K) -> np.ndarray:
 
 def _mesh(model) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (V, 3) float64 mm, faces (F, 3) int64) of a model given as an object with
-    ``vertices``/``faces`` (e.g. :class:`detect.surface.SurfaceModel`), a dict with those keys
+    ``vertices``/``faces`` (e.g. :class:`gen.surface.SurfaceModel`), a dict with those keys
     (:func:`gen.formats.ply.read_ply`) or a (vertices, faces) pair."""
     if isinstance(model, dict):
         v, f = model["vertices"], model["faces"]
@@ -248,9 +248,9 @@ def vsd(R_e, t_e, R_g, t_g, depth_test, K, delta=VSD_DELTA, taus=VSD_TAUS, model
     R_e, R_g (3, 3); t_e, t_g (3,) mm; depth_test (H, W) float planar depth of the test frame, mm,
     0 = no measurement; K (3, 3); delta mm (visibility tolerance); taus: fractions of ``diameter``
     (mm) when ``normalized_by_diameter``, else mm; model: the mesh (see :func:`_mesh`), rendered at
-    both poses with :mod:`detect.rendering`'s z-buffer at the test frame's size. See
+    both poses with :mod:`gen.raster`'s z-buffer at the test frame's size. See
     :func:`vsd_from_distances` for the rest."""
-    from .rendering import render_many
+    from gen.raster import render_many
 
     if model is None:
         raise InputError("vsd needs the model mesh (vertices (V, 3) mm, faces (F, 3))")

@@ -184,7 +184,7 @@ def _frame_errors(sc, im, insts, valid, counts, ests, models):
     """{obj_id: ([mssd (e, g), mspd (e, g), vsd (e, g, taus)], valid (g,) bool, e)} of one frame's
     target objects: e estimates (best score first, at most the object's target count) against its
     g instances, normalised as BOP thresholds them (MSSD / diameter, MSPD * 640 / image width)."""
-    from .rendering import rasterise
+    from gen.raster import rasterise
 
     out = {}
     depth = K = dist_t = ray = None

@@ -80,11 +80,11 @@ class LinemodModel:
     _surfaces: dict = field(default_factory=dict, repr=False)
 
     def surface(self, oid: int):
-        """The object's :class:`detect.surface.SurfaceModel` from its views folder's model.npz (loaded once)."""
+        """The object's :class:`gen.surface.SurfaceModel` from its views folder's model.npz (loaded once)."""
         if oid not in self._surfaces:
             from gen.viewplan import load_model
 
-            from .surface import sample_surface
+            from gen.surface import sample_surface
             p = Path(self.objects[oid]["views"]) / "model.npz"
             if not p.is_file():
                 raise InputError(f"object {oid}: {p} is not found; the views folder the LINEMOD model was trained "

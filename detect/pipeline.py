@@ -28,10 +28,10 @@ import numpy as np
 
 from gen.conf import merge
 from gen.errors import InputError
+from gen.raster import silhouettes
+from gen.surface import SurfaceModel, sample_surface
 
 from . import checks, filtering, sampling, verification
-from .rendering import silhouettes
-from .surface import SurfaceModel, sample_surface
 from .voting import cast_votes
 
 DEFAULTS = {
@@ -280,7 +280,7 @@ def verify(model, chosen: list, starts: list, frame, objects, c: dict) -> tuple[
     visible share at least ``verification.min_score`` / ``min_visible``; with ``objects`` and
     ``best_per_target`` each target's best-verified pose even if rejected), duplicates suppressed,
     at most ``max_detections``, each with its full-resolution silhouette. ``model``: obj_id ->
-    :class:`detect.surface.SurfaceModel`. Returns (detections best first, one dict per hypothesis)."""
+    :class:`gen.surface.SurfaceModel`. Returns (detections best first, one dict per hypothesis)."""
     models = [model(m.obj_id) for m in chosen]
     refined = verification.icp_many(models, [m.R for m in chosen], starts, frame, c["verification"])
     checks = verification.check_many(models, [r[0] for r in refined], [r[1] for r in refined], frame,

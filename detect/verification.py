@@ -4,7 +4,7 @@ the hypothesis's visible surface (paper, section 3.5, with a rendered-surface te
 A frame's hypotheses are verified together (:func:`icp_many`, :func:`check_many`): their points and
 pixels are concatenated and each step runs once over all of them (numpy's per-call cost, not the
 arithmetic, dominated when they went one by one). ICP aligns an area-uniform sample of the model's
-surface (:mod:`detect.surface`); the check renders its decimated mesh (:mod:`detect.rendering`). Per
+surface (:mod:`gen.surface`); the check renders its decimated mesh (:mod:`gen.raster`). Per
 pixel of the rendered silhouette with scene depth, the scene either *agrees* (depth within
 ``depth_tol_mm`` and normals within ``normal_tol_deg``), is *nearer* (an occluder: allowed,
 counted neither way), or is *farther or disagreeing* (the model would hide what the camera sees:
@@ -20,10 +20,10 @@ from typing import NamedTuple
 import numpy as np
 
 from gen.conventions import backproject
+from gen.raster import cross, key_order, nearest_per_key, rasterise
+from gen.surface import SurfaceModel
 
 from . import checks
-from .rendering import cross, key_order, nearest_per_key, rasterise
-from .surface import SurfaceModel
 
 EDGE_MM = 15.0    # a central difference spanning more depth than this crosses a depth edge
 DEFAULTS = {"icp_iterations": 6, "icp_max_mm": 20.0, "icp_points": 600, "icp_revisit": 6, "depth_tol_mm": 10.0,

@@ -5,7 +5,7 @@
         --out out/data/lmo_real_eval --split eval [--frames N] [--seed 0] [--overwrite]
 
 Per frame: the real RGB (re-encoded, unchanged); depth of the annotated objects at their poses
-from the detector's z-buffer rasteriser (:mod:`detect.rendering`, equal to Blender's depth in the
+from the detector's z-buffer rasteriser (:mod:`gen.raster`, equal to Blender's depth in the
 tests), nearest surface per pixel; where no object is, the supporting plane under them
 (:func:`table_plane`: its normal is the direction along which the objects' lowest points lie at
 the most equal height, least median absolute deviation over a coarse-to-fine search of
@@ -90,12 +90,12 @@ def _camera_size(scene: Path) -> tuple[int, int] | None:
 def _load_models(oids, models_dir: Path, scene: Path, out: Path) -> tuple[dict, dict]:
     """({obj_id: (vertices, faces) of the mesh the depth is rendered from}, {obj_id: its convex hull's
     vertices (n, 3) mm}); copies the models and writes models_info.json into ``out/models``."""
-    from detect.surface import fine_mesh
     from scipy.spatial import ConvexHull
 
     from .formats import bop
     from .models import load_model
     from .scenes import symmetries_of
+    from .surface import fine_mesh
 
     models, hulls, infos = {}, {}, {}
     (out / "models").mkdir(parents=True, exist_ok=True)
@@ -118,14 +118,13 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
     """Write the semi-real scene of ``scene`` (a BOP scene folder with rgb/, scene_camera.json and
     scene_gt.json) into the BOP dataset ``output`` (``output/test/<scene id>``); returns that
     scene folder. conf: :data:`DEFAULTS` keys."""
-    from detect.rendering import render_many
-
     from . import sensor
     from .conventions import backproject, check_intrinsics
     from .formats import bop
     from .formats.bopwrite import SceneWriter
     from .formats.fileio import atomic_write_bytes
     from .formats.png import read_png
+    from .raster import render_many
 
     log = sys.stderr if log is None else log
     c = dict(DEFAULTS, **(conf or {}))

@@ -11,7 +11,7 @@ import pytest
 from detect import bop_metrics as bm
 from detect import bop_score as bs
 from detect import eval as ev
-from detect.rendering import render_many
+from gen.raster import render_many
 from gen.errors import FormatError, InputError
 
 F = 600.0

@@ -13,8 +13,9 @@ import pytest
 from codebook.search import Hits
 from codebook.votes import quat_from_matrix
 from detect import eval as ev
-from detect import filtering, rendering, sampling, surface, verification
+from detect import filtering, sampling, verification
 from detect.voting import cast_votes, ray_rotations
+from gen import raster, surface
 from gen.errors import FormatError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -176,7 +177,7 @@ def test_check_accepts_the_true_pose_refuses_a_shifted_one_and_a_pose_flush_on_t
     table = np.full((480, 640), 0, np.float32)
     rows = np.arange(480)[:, None].repeat(640, 1)
     table[:] = 650 + 0.4 * (rows - 240)              # a tilted plane behind the object
-    d, _ = rendering.render(model, R, t, K, (480, 640))
+    d, _ = raster.render(model, R, t, K, (480, 640))
     scene = np.where(d > 0, d, table).astype(np.float32)
     frame = verification.prepare_frame(scene, K)
     conf = dict(verification.DEFAULTS)
@@ -205,8 +206,8 @@ def test_batched_verification_equals_one_hypothesis_at_a_time():
     ball = surface.sample_surface(np.asarray(s.vertices), np.asarray(s.faces), spacing_mm=1.0)
     R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 600])
     rows = np.arange(480)[:, None].repeat(640, 1)
-    d, _ = rendering.render(box, R, t, K, (480, 640))
-    ds, _ = rendering.render(ball, np.eye(3), np.array([-120.0, 40, 560]), K, (480, 640))
+    d, _ = raster.render(box, R, t, K, (480, 640))
+    ds, _ = raster.render(ball, np.eye(3), np.array([-120.0, 40, 560]), K, (480, 640))
     scene = np.where(d > 0, d, 650 + 0.4 * (rows - 240)).astype(np.float32)
     scene = np.where((ds > 0) & ((ds < scene) | (scene == 0)), ds, scene).astype(np.float32)
     frame = verification.prepare_frame(scene, K)
@@ -226,10 +227,10 @@ def test_batched_verification_equals_one_hypothesis_at_a_time():
         one = verification.check(m, r[0], r[1], frame, conf)
         assert c[:6] == one[:6] and np.array_equal(c.mask, one.mask)
     assert checks[0].score > 0.95 and checks[1].score > 0.95 and checks[2].score < 0.6
-    dd, nn = rendering.render_many([(box.vertices, box.faces), (ball.vertices, ball.faces)], [R, np.eye(3)],
+    dd, nn = raster.render_many([(box.vertices, box.faces), (ball.vertices, ball.faces)], [R, np.eye(3)],
                                    [t, [-120.0, 40, 560]], K, (480, 640))
     assert np.array_equal(dd[0], d) and np.array_equal(dd[1], ds)
-    assert np.array_equal(nn[0], rendering.render(box, R, t, K, (480, 640))[1])
+    assert np.array_equal(nn[0], raster.render(box, R, t, K, (480, 640))[1])
 
 
 def test_back_face_culling_only_where_it_changes_nothing():
@@ -239,16 +240,16 @@ def test_back_face_culling_only_where_it_changes_nothing():
     b = trimesh.creation.box(extents=(80.0, 60.0, 40.0))
     v, f = np.asarray(b.vertices), np.asarray(b.faces)
     R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 600])
-    full, nf = rendering.render_many([(v, f)], [R], [t], K, (480, 640))
+    full, nf = raster.render_many([(v, f)], [R], [t], K, (480, 640))
     for faces in (f, f[:, ::-1]):
         planes = surface.face_planes(v, faces)
         assert planes is not None and planes.shape == (len(faces), 4)
-        got, ng = rendering.render_many([(v, faces)], [R], [t], K, (480, 640), [planes])
+        got, ng = raster.render_many([(v, faces)], [R], [t], K, (480, 640), [planes])
         assert np.array_equal(got, full) and np.array_equal(ng, nf)
     mixed = f.copy()
     mixed[::2] = mixed[::2, ::-1]
     assert surface.face_planes(v, f[:6]) is None and surface.face_planes(v, mixed) is None
-    sil = rendering.silhouettes([(v, f)], [R], [t], K, (480, 640))
+    sil = raster.silhouettes([(v, f)], [R], [t], K, (480, 640))
     assert np.array_equal(sil[0], full[0] > 0)
 
 
@@ -258,11 +259,11 @@ def test_the_z_buffer_keeps_the_nearest_candidate_per_pixel():
     rng = np.random.default_rng(3)
     key = rng.integers(0, 500, 4000)
     z = rng.random(4000) * 900 + 300
-    got = rendering.nearest_per_key(key, z)
+    got = raster.nearest_per_key(key, z)
     order = np.lexsort((z, key))
     first = np.r_[True, key[order][1:] != key[order][:-1]]
     assert np.array_equal(got, order[first])
-    assert len(rendering.nearest_per_key(np.zeros(0, np.int64), np.zeros(0))) == 0
+    assert len(raster.nearest_per_key(np.zeros(0, np.int64), np.zeros(0))) == 0
     g = np.sort(rng.integers(0, 6, 301))
     vals = rng.random(301)
     med = verification._group_median(vals, g, 7)
@@ -285,7 +286,7 @@ def test_sampling_skips_the_dominant_plane_and_keeps_the_object():
     ray = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones_like(cols, float)], -1)
     table = (650.0 / -(ray @ n)).astype(np.float32)                # planar depth of the plane per pixel
     table += np.random.default_rng(0).normal(0, 1.0, table.shape).astype(np.float32)   # 1 mm noise
-    d, _ = rendering.render(model, R, t, K, (480, 640))
+    d, _ = raster.render(model, R, t, K, (480, 640))
     scene = np.where(d > 0, d, table).astype(np.float32)
     s = sampling.sample(scene, K, 8, min_extent_mm=model.diameter)
     assert s.plane is not None
@@ -319,8 +320,8 @@ def test_the_decimated_check_mesh_renders_like_the_full_mesh(shared_data):
     Ks[:2] /= 2
     for s in range(4):
         R = Rotation.random(random_state=s).as_matrix()
-        a, _ = rendering.render(sm, R, [30, -20, 900.0], Ks, (240, 320))
-        b, _ = rendering.render(sm.coarse(), R, [30, -20, 900.0], Ks, (240, 320))
+        a, _ = raster.render(sm, R, [30, -20, 900.0], Ks, (240, 320))
+        b, _ = raster.render(sm.coarse(), R, [30, -20, 900.0], Ks, (240, 320))
         both = (a > 0) & (b > 0)
         assert np.median(np.abs(a[both] - b[both])) < 0.2
         assert both.sum() / ((a > 0) | (b > 0)).sum() > 0.99
@@ -343,7 +344,7 @@ def test_the_verification_renderer_agrees_with_blender(tmp_path):
     model = surface.sample_surface(m.vertices, m.faces, spacing_mm=0.7)
     for v in idx["views"][:6]:
         ref = read_view(out / v["file"])["depth"]
-        got, _ = rendering.render(model, np.reshape(v["R"], (3, 3)), np.asarray(v["t"]), Kv, ref.shape)
+        got, _ = raster.render(model, np.reshape(v["R"], (3, 3)), np.asarray(v["t"]), Kv, ref.shape)
         a, b = ref > 0, got > 0
         iou = (a & b).sum() / (a | b).sum()
         diff = np.abs(ref - got)[a & b]

@@ -357,7 +357,7 @@ def _lmo_depth(root, sc, im, models):
     """A plausible depth of a real LM-O frame (the release has none): its annotated objects' evaluation
     meshes at their ground-truth poses, in front of the table they stand on (the plane below their
     lowest points, normal their models' z axis), as the Kinect sees it out to 4 m."""
-    from detect.rendering import render_many
+    from gen.raster import render_many
     from gen.models import load_model
     gt = sc.gt[im]
     for g in gt:

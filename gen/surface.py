@@ -101,7 +101,7 @@ def face_planes(vertices, faces, views: int = 12, size: int = 160) -> np.ndarray
     (faces wound either way round); a winding is taken when at least 99.5 % of the silhouette
     pixels keep their depth (within 0.01 mm) and at most 0.5 % of the silhouette changes."""
     from gen.viewsampling import look_at
-    from .rendering import render_many
+    from .raster import render_many
 
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)

@@ -64,7 +64,7 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
     K (3, 3); shape (H, W). planes: None, or per mesh None or its faces' planes (F, 4) float64 in
     the model frame, (n, -n . a) with n pointing out of a closed mesh: a face whose plane does not
     have the camera on its positive side is a back face, never seen, and is not rasterised (half
-    the work; :func:`detect.surface.face_planes` gives them where that is safe)."""
+    the work; :func:`gen.surface.face_planes` gives them where that is safe)."""
     h, w = shape
     K = np.asarray(K, np.float64)
     none = Fragments(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)))
@@ -160,6 +160,6 @@ def silhouettes(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> np.nd
 
 def render(model, R, t, K, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 mm and normals (H, W, 3) float32 of one mesh at pose (R (3, 3), t (3,)
-    mm); ``model`` has ``vertices`` (V, 3) mm and ``faces`` (F, 3) (a :class:`detect.surface.SurfaceModel`)."""
+    mm); ``model`` has ``vertices`` (V, 3) mm and ``faces`` (F, 3) (a :class:`gen.surface.SurfaceModel`)."""
     d, nrm = render_many([(model.vertices, model.faces)], [R], [t], K, shape)
     return d[0], nrm[0]
