@@ -73,24 +73,6 @@ DEFAULTS = {
 ENTRY_KEYS = ("step", "feature_dtype", "shard_entries")
 
 
-def descriptor_record(weights) -> dict:
-    """The manifest's descriptor record of a weights file (None: the shipped CAE-128)."""
-    from .descriptors import DEFAULT_WEIGHTS, load_descriptor
-
-    path = Path(weights) if weights else DEFAULT_WEIGHTS
-    model = load_descriptor(path)
-    if model.feature_mean is None:
-        raise FormatError(f"{path}: the weights carry no feature mean, so their unit features are undefined; "
-                          f"re-finish the training run (codebook train) to add it")
-    return describe(model, path)
-
-
-def describe(model, path) -> dict:
-    """The descriptor record (manifest keys) of a loaded descriptor ``model`` read from ``path``."""
-    return {"architecture": model.architecture, "feature_dim": int(model.feature_dim), "patch": model.patch,
-            "features": "unit", "sha256": sha256_file(path), "weights": str(Path(path).resolve())}
-
-
 def resolve(conf: dict | None) -> dict:
     """DEFAULTS updated by conf (one conf merge), with the values checked."""
     c = merge(DEFAULTS, conf or {}, "build")
@@ -150,6 +132,7 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
     else:   # the views' render settings, checked before anything is written
         from gen import presets
         presets.resolve(c["render_preset"], **c["render"])
+    from .descriptors import descriptor_record   # torch, only once the inputs are checked
     desc = descriptor_record(descriptor)
     cbindex.check_conf(c["index"], desc["feature_dim"])
     if c["executor"] == "ray":

@@ -27,13 +27,13 @@ from codebook.descriptor_base import PATCH_SHAPE, RANGE_TOLERANCE, Descriptor, a
 from codebook.patches import PATCH_SIZE
 from codebook.pca import PCA
 from gen.conventions import check_shape
-from gen.formats.fileio import atomic_path
-from gen.errors import DescriptorError
+from gen.errors import DescriptorError, FormatError
+from gen.formats.fileio import atomic_path, sha256_file
 
 # the interface (codebook.descriptor_base) is re-exported: users import it from here
 __all__ = ["PATCH_SHAPE", "RANGE_TOLERANCE", "Descriptor", "as_patches", "count_macs", "FORMAT", "FORMAT_VERSION",
            "FEATURE_DIMS", "DEFAULT_WEIGHTS", "architectures", "make_descriptor", "save_descriptor",
-           "save_safetensors_atomic", "read_descriptor_metadata", "load_descriptor"]
+           "save_safetensors_atomic", "read_descriptor_metadata", "load_descriptor", "descriptor_record", "describe"]
 
 FORMAT = "patchvote-descriptor"
 FORMAT_VERSION = 1
@@ -208,3 +208,21 @@ def load_descriptor(path=None, architecture: str | None = None, feature_dim: int
                              f"got shape {mean.shape}" + ("" if np.isfinite(mean).all() else " with non-finite values"))
         model.feature_mean = mean
     return model.eval()
+
+
+def descriptor_record(weights) -> dict:
+    """The codebook manifest's descriptor record of a weights file (None: the shipped CAE-128):
+    :func:`describe` of it, after checking that it carries the feature mean unit features need."""
+    path = Path(weights) if weights else DEFAULT_WEIGHTS
+    model = load_descriptor(path)
+    if model.feature_mean is None:
+        raise FormatError(f"{path}: the weights carry no feature mean, so their unit features are undefined; "
+                          f"re-finish the training run (codebook train) to add it")
+    return describe(model, path)
+
+
+def describe(model: Descriptor, path) -> dict:
+    """The descriptor record (codebook manifest keys: architecture, feature_dim, patch, features,
+    sha256, weights) of a loaded descriptor ``model`` read from ``path``."""
+    return {"architecture": model.architecture, "feature_dim": int(model.feature_dim), "patch": model.patch,
+            "features": "unit", "sha256": sha256_file(path), "weights": str(Path(path).resolve())}

@@ -125,8 +125,7 @@ class Detector:
 
     def __init__(self, codebook, descriptor=None, conf: dict | None = None, preset: str = "default"):
         from codebook import manifest as mf
-        from codebook.build import describe
-        from codebook.descriptors import load_descriptor
+        from codebook.descriptors import describe, load_descriptor
         from codebook.search import Codebook
 
         self.conf = resolve(preset, **(conf or {}))

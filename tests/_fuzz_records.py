@@ -182,8 +182,9 @@ def manifest_seeds() -> list:
     shard files are needed, since ``manifest.read`` checks the manifest alone."""
     from codebook import build
     from codebook import manifest as mf
+    from codebook.descriptors import descriptor_record
 
-    desc = dict(build.descriptor_record(None), feature_dtype="float32")
+    desc = dict(descriptor_record(None), feature_dtype="float32")
     m = mf.empty(desc, build.resolve({}))
     for o in (1, 5):
         name = f"obj_{o:06d}.safetensors"
