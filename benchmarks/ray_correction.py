@@ -22,6 +22,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._machine import describe  # noqa: E402
+from gen.conventions import project  # noqa: E402
+from gen.rotations import angle_deg  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 BINS = (0, 50, 100, 150, 1000)
@@ -50,7 +52,7 @@ def main(argv=None) -> int:
                 o = g["obj_id"]
                 centre = np.asarray(cb.manifest["objects"][str(o)]["centre"], np.float64)
                 c_true = g["R"] @ centre + g["t"]
-                uv = K[:2, :2] @ (c_true[:2] / c_true[2]) + K[:2, 2]
+                uv = project(c_true[None], K)[0]
                 r_px = float(np.linalg.norm(uv - K[:2, 2]))
                 info: dict = {}
                 det(f["rgb"], f["depth"], K, objects=[o], info=info)
@@ -58,8 +60,7 @@ def main(argv=None) -> int:
                 err = None
                 if near:
                     m = max(near, key=lambda m: m.support)
-                    cosang = (np.trace(m.R.T @ g["R"]) - 1) / 2
-                    err = float(np.degrees(np.arccos(np.clip(cosang, -1, 1))))
+                    err = float(angle_deg(m.R, g["R"]))
                 rows[corr].append((r_px, err))
     print(f"scene {a.scene} of {a.dataset}: {len(rows[True])} targets; the target's strongest mode within 20 mm")
     print(f"{'distance from centre':>22s} {'targets':>8s} | {'with correction: mode, median deg, <7 deg':>44s} | "

@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from detect.voting import ray_rotations  # noqa: E402
 from gen.formats import bop  # noqa: E402
 from gen.formats.bopscene import find_scenes  # noqa: E402
+from gen.rotations import angle_deg  # noqa: E402
 
 
 def axis_poses(scenes, split: str | None) -> dict:
@@ -48,8 +49,7 @@ def axis_poses(scenes, split: str | None) -> dict:
 
 def nearest_view(Rs, Rv) -> tuple[np.ndarray, np.ndarray]:
     """For rotations Rs (n, 3, 3) and views Rv (m, 3, 3): (n,) degrees to the nearest view, (n,) its index."""
-    tr = np.einsum("nij,mij->nm", Rs, Rv)           # trace(Rs_i @ Rv_j^T)
-    ang = np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+    ang = angle_deg(Rs[:, None], Rv[None])           # (n, m)
     j = ang.argmin(1)
     return ang[np.arange(len(Rs)), j], j
 

@@ -27,9 +27,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gen.conventions import check_shape
 from codebook.patches import centre_points
+from gen.conventions import check_shape
 from gen.errors import InputError
+from gen.rotations import ROTATION_TOL, is_rotation
 
 
 class ViewVotes(NamedTuple):
@@ -106,8 +107,8 @@ def view_votes(depth, K, R, t, centres, obj_coords=None, model_centre=None,
     """
     R = check_shape("R", R, (3, 3), np.float64)
     t = check_shape("t", np.reshape(np.asarray(t, np.float64), -1), (3,), np.float64)
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
-        raise InputError("R: not a rotation matrix (R^T R != I or det < 0)")
+    if not is_rotation(R):
+        raise InputError(f"R: not a rotation matrix (|R R^T - I| > {ROTATION_TOL} or det <= 0)")
     points, kept = centre_points(depth, K, centres)
     if obj_coords is not None:
         d = np.asarray(depth)

@@ -39,7 +39,9 @@ import math
 
 import numpy as np
 
+from gen.conventions import project
 from gen.errors import FormatError, InputError
+from gen.rotations import is_rotation, rodrigues
 
 VSD_DELTA = 15.0                                     # mm (bop_toolkit: 15 for every dataset but ITODD, 5)
 VSD_TAUS = np.arange(0.05, 0.51, 0.05)               # fractions of the diameter
@@ -48,14 +50,6 @@ MSSD_THRESHOLDS = np.arange(0.05, 0.51, 0.05)        # fractions of the diameter
 MSPD_THRESHOLDS = np.arange(5, 51, 5).astype(float)  # px at an image width of 640
 MAX_SYM_DISC_STEP = 0.01
 _CHUNK = 2_000_000                                   # (point, symmetry) pairs MSSD / MSPD evaluate at once
-
-
-def _rodrigues(axis, angles) -> np.ndarray:
-    """Rotations (n, 3, 3) by ``angles`` (n,) rad about the unit ``axis`` (3,)."""
-    a = np.asarray(axis, np.float64)
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
 def symmetry_transformations(info_entry: dict, max_sym_disc_step: float = MAX_SYM_DISC_STEP,
@@ -80,7 +74,7 @@ def symmetry_transformations(info_entry: dict, max_sym_disc_step: float = MAX_SY
             raise FormatError(f"{name}: symmetries_discrete[{j}] must be 16 numbers (a 4x4 row-major matrix, "
                               f"t in mm)") from None
         R = m[:3, :3]
-        if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
+        if not is_rotation(R):
             raise FormatError(f"{name}: symmetries_discrete[{j}] is not a rigid transformation (its 3x3 part "
                               f"is not a rotation)")
         disc.append((R, m[:3, 3].copy()))
@@ -95,7 +89,7 @@ def symmetry_transformations(info_entry: dict, max_sym_disc_step: float = MAX_SY
                               f"numbers (mm)}}") from None
         if not np.linalg.norm(axis) > 0:
             raise FormatError(f"{name}: symmetries_continuous[{j}] has a zero axis")
-        Rs = _rodrigues(axis / np.linalg.norm(axis), 2.0 * np.pi * np.arange(n) / n)
+        Rs = rodrigues((axis / np.linalg.norm(axis)) * (2.0 * np.pi * np.arange(n) / n)[:, None])
         cont += [(R, offset - R @ offset) for R in Rs]
     if not cont:
         return disc
@@ -157,14 +151,6 @@ def mssd(R_e, t_e, R_g, t_g, pts, syms=None) -> float:
     return _min_max(sq, len(pts), len(Rs))
 
 
-def project(P, K) -> np.ndarray:
-    """Pixel coordinates (..., 2) float64 of camera-frame points P (..., 3) mm under K (3, 3)."""
-    K = np.asarray(K, np.float64)
-    P = np.asarray(P, np.float64)
-    h = P @ K.T
-    return h[..., :2] / h[..., 2:3]
-
-
 def mspd(R_e, t_e, R_g, t_g, K, pts, syms=None) -> float:
     """Maximum Symmetry-aware Projection Distance, px (float). Poses, pts and syms as in
     :func:`mssd`; K (3, 3). The error before BOP's scaling by 640 / image width."""
@@ -173,7 +159,7 @@ def mspd(R_e, t_e, R_g, t_g, K, pts, syms=None) -> float:
     K = np.asarray(K, np.float64)
     pts = np.asarray(pts, np.float64).reshape(-1, 3)
     Rs, ts = _stack(syms)
-    pe = project(pts @ R_e.T + t_e, K)
+    pe = project(pts @ R_e.T + t_e, K, min_z=None)   # as the bop_toolkit: no depth check
     # K times the camera coordinates under the true pose after each symmetry (R_g R_s, R_g t_s + t_g)
     A, b = np.matmul(K @ R_g, Rs), ts @ (K @ R_g).T + K @ t_g
 

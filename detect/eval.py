@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.errors import ConfError, FormatError, InputError
+from gen.rotations import ROTATION_TOL, is_rotation
 
 from .evalframes import dataset_scenes, evaluated_frames, run_of  # noqa: F401  (the frames scored; public here)
 
@@ -96,8 +97,8 @@ def _rows_of(path: Path, r: csv.DictReader) -> list[dict]:
         for col in ("scene_id", "im_id"):
             if rec[col] < 0:
                 raise FormatError(f"{path}: line {n}: column {col}: {rec[col]} is negative; ids are >= 0")
-        if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
-            raise FormatError(f"{path}: line {n}: R is not a rotation (R R^T != I or det < 0)")
+        if not is_rotation(R):
+            raise FormatError(f"{path}: line {n}: R is not a rotation (|R R^T - I| > {ROTATION_TOL} or det <= 0)")
         rows.append(rec)
     return rows
 

@@ -20,6 +20,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gen.conventions import project
+from gen.rotations import angle_deg
+
 from . import checks
 from .voting import Votes
 
@@ -37,13 +40,6 @@ class Mode(NamedTuple):
     support: float
     votes: np.ndarray
     peak: float
-
-
-def project(points, K) -> np.ndarray:
-    """(N, 2) float64 pixel coordinates (u, v) of (N, 3) camera-frame points (z > 0)."""
-    p = np.asarray(points, np.float64)
-    z = np.where(p[:, 2] > 1e-6, p[:, 2], np.nan)
-    return np.stack([K[0, 0] * p[:, 0] / z + K[0, 2], K[1, 1] * p[:, 1] / z + K[1, 2]], 1)
 
 
 def _tent(a: np.ndarray) -> np.ndarray:
@@ -177,7 +173,6 @@ def top_votes(votes: Votes, obj_id: int, n: int, taken: list, shift_mm: float, s
     near-duplicate ICP would take to the same pose); at most ``n``."""
     idx = np.flatnonzero(votes.obj_ids == obj_id)
     idx = idx[np.argsort(-votes.weights[idx], kind="stable")]
-    cos_max = np.cos(np.radians(shift_deg))
     # the poses kept so far (the modes', then the votes'), in arrays filled as they grow
     kept_c = np.empty((len(taken) + n, 3))
     kept_R = np.empty((len(taken) + n, 3, 3))
@@ -190,8 +185,7 @@ def top_votes(votes: Votes, obj_id: int, n: int, taken: list, shift_mm: float, s
             break
         c, R = votes.centroids[i], votes.rotations[i]
         near = np.linalg.norm(kept_c[:k] - c, axis=1) <= shift_mm
-        # the angle between two rotations: trace(Ra^T Rb) = 1 + 2 cos(angle)
-        if near.any() and ((np.einsum("kij,ij->k", kept_R[:k][near], R) - 1.0) / 2.0 >= cos_max).any():
+        if near.any() and (angle_deg(kept_R[:k][near], R) <= shift_deg).any():
             continue
         kept_c[k], kept_R[k] = c, R
         k += 1

@@ -34,6 +34,7 @@ import numpy as np
 
 from gen.conf import merge
 from gen.errors import ConfError, InputError
+from gen.rotations import angle_deg
 
 from . import pipeline, verification
 from .filtering import Mode
@@ -138,8 +139,7 @@ def hypotheses(model: LinemodModel, arr, obj_ids, depth, K, objects, per_object:
                 if pl is None:
                     places.append((P[j], [R[j]]))
                 elif (L["per_place"] is None or len(pl[1]) < int(L["per_place"])) and all(
-                        np.arccos(np.clip((np.trace(q.T @ R[j]) - 1) / 2, -1, 1)) > np.radians(L["distinct_deg"])
-                        for q in pl[1]):
+                        angle_deg(q, R[j]) > L["distinct_deg"] for q in pl[1]):
                     pl[1].append(R[j])
                 else:
                     continue

@@ -60,7 +60,7 @@ def frame_pictures(folder, rgb, depth, K, info: dict, found: list, det) -> Path:
     """Write the pictures of one frame into ``folder`` (module docstring); returns it."""
     from gen.preview import save_png
 
-    from .filtering import project
+    from gen.conventions import project
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -118,7 +118,7 @@ def patch_comparison(path, rgb, depth, K, info: dict, detection, det) -> Path:
     from gen.formats.viewfile import read_view, read_views_index
     from gen.preview import save_png
 
-    from .filtering import project
+    from gen.conventions import project
 
     c = project(np.asarray(detection.t, np.float64)[None], K)[0]
     s = info["samples"][np.argmin(np.linalg.norm(info["samples"] - c, axis=1))]

@@ -19,8 +19,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gen.conventions import backproject
+from gen.conventions import backproject, project
 from gen.raster import cross, key_order, nearest_per_key, rasterise
+from gen.rotations import rodrigues
 from gen.surface import SurfaceModel
 
 from . import checks
@@ -78,10 +79,8 @@ def _front(P: np.ndarray, group: np.ndarray, K: np.ndarray, h: int, w: int, cell
     ``cell`` pixel block and inside the (h, w) image, separately for each ``group`` (n,) int >= 0
     (a hypothesis): the visible front surface of a dense sample. Ordered by group, then block."""
     z = P[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.rint(K[0, 0] * P[:, 0] / z + K[0, 2])
-        v = np.rint(K[1, 1] * P[:, 1] / z + K[1, 2])
-    ok = np.flatnonzero((z > 1) & (u >= 0) & (u < w) & (v >= 0) & (v < h))
+    u, v = np.rint(project(P, K, min_z=1.0)).T   # NaN at z <= 1 mm: never inside
+    ok = np.flatnonzero((u >= 0) & (u < w) & (v >= 0) & (v < h))
     cells = (h // cell + 1) * (w // cell + 1)
     key = group[ok] * cells + (v[ok].astype(np.int64) // cell) * (w // cell + 1) + u[ok].astype(np.int64) // cell
     return ok[nearest_per_key(key, z[ok])]
@@ -98,19 +97,6 @@ def _group_median(values: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
     lo = start[has] + (count[has] - 1) // 2
     hi = start[has] + count[has] // 2
     out[has] = 0.5 * (srt[lo] + srt[hi])
-    return out
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotations of the rotation vectors (n, 3) rad."""
-    ang = np.sqrt(np.einsum("ni,ni->n", w, w))
-    kx = np.zeros((len(w), 3, 3))
-    safe = np.where(ang > 1e-12, ang, 1.0)
-    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -w[:, 2] / safe, w[:, 1] / safe, -w[:, 0] / safe
-    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = -kx[:, 0, 1], -kx[:, 0, 2], -kx[:, 1, 2]
-    s, c = np.sin(ang)[:, None, None], (1 - np.cos(ang))[:, None, None]
-    out = np.eye(3) + s * kx + c * kx @ kx
-    out[ang <= 1e-12] = np.eye(3)
     return out
 
 
@@ -159,11 +145,8 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
         on = active[grp]
         sub, grp = sub[on], grp[on]
         P = np.einsum("nij,nj->ni", R[grp], sub) + t[grp]
-        z = P[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.rint(K[0, 0] * P[:, 0] / z + K[0, 2])
-            v = np.rint(K[1, 1] * P[:, 1] / z + K[1, 2])
-        ok = (z > 1) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        u, v = np.rint(project(P, K, min_z=1.0)).T   # NaN at z <= 1 mm: never inside
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         P, g, u, v = P[ok], grp[ok], u[ok].astype(np.int64), v[ok].astype(np.int64)
         Q = np.take(flat, v * w + u, axis=0)
         N = scene_normals(frame.points, v, u, conf.get("icp_normal_px", 1))
@@ -193,7 +176,7 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
         Atd = np.add.reduceat(A * d[:, None], start, axis=0)
         x = np.linalg.solve(AtA + 1e-9 * np.eye(6), -Atd[:, :, None])[:, :, 0]
         rms[hyp] = np.sqrt(np.add.reduceat(d * d, start) / cnt)
-        dR = _rodrigues(x[:, :3])
+        dR = rodrigues(x[:, :3])
         R[hyp] = dR @ R[hyp]
         t[hyp] = np.einsum("nij,nj->ni", dR, t[hyp] - c) + c + x[:, 3:]
         dmax[hyp] = np.maximum(conf["depth_tol_mm"], dmax[hyp] * 0.7)

@@ -9,6 +9,6 @@ can use them inside Blender's own Python. Everything else is host-side (trimesh,
 OpenEXR, Pillow, scipy). This file stays import-free.
 """
 
-BLENDER_SAFE = ("conventions", "viewsampling", "presets", "sensor", "scene_layout", "viewplan", "errors", "conf",
+BLENDER_SAFE = ("conventions", "rotations", "viewsampling", "presets", "sensor", "scene_layout", "viewplan", "errors", "conf",
                 "command", "formats")
 """Modules and packages (walked) that the bpy scripts may import inside Blender's Python."""

@@ -130,16 +130,26 @@ def blender_intrinsics(K, width: int, height: int, sensor_width_mm: float = 36.0
     }
 
 
-def project(points, K, R=None, t=None) -> np.ndarray:
-    """Project points to pixels. points: (N, 3) mm in model frame (or camera frame if R is None).
+def project(points, K, R=None, t=None, min_z: float | None = 0.0) -> np.ndarray:
+    """Project points to pixels: the one pinhole projection, ``u = fx x / z + cx``, ``v = fy y / z + cy``.
 
-    Returns (N, 2) float64 pixel coordinates (u = column, v = row), OpenCV convention.
+    points: (..., 3) float mm, camera frame; or model frame when ``R`` (3, 3) and ``t`` (3,) mm are
+    given (``x_cam = R @ x_model + t``). K: (3, 3) without skew (:func:`check_intrinsics`).
+    min_z: points at or nearer than this depth (mm) project to NaN (they have no pixel); None: every
+    point is divided by its own z, also behind the camera (as the bop_toolkit does).
+    Returns (..., 2) float64 pixel coordinates (u = column, v = row), OpenCV convention.
     """
-    P = check_shape("points", points, (None, 3), np.float64)
+    P = np.asarray(points, np.float64)
+    if P.shape[-1:] != (3,):
+        raise InputError(f"points: expected shape (..., 3), got {tuple(P.shape)}")
+    K = np.asarray(K, np.float64)
     if R is not None:
-        P = P @ np.asarray(R, np.float64).T + np.reshape(t, (1, 3))
-    uvw = P @ np.asarray(K, np.float64).T
-    return uvw[:, :2] / uvw[:, 2:3]
+        P = P @ np.asarray(R, np.float64).T + np.reshape(np.asarray(t, np.float64), 3)
+    z = P[..., 2]
+    if min_z is not None:
+        z = np.where(z > min_z, z, np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.stack([K[0, 0] * P[..., 0] / z + K[0, 2], K[1, 1] * P[..., 1] / z + K[1, 2]], -1)
 
 
 def backproject(depth, K, offset=(0, 0)) -> np.ndarray:

@@ -14,6 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .conventions import project
+
 
 def key_order(key: np.ndarray, z: np.ndarray) -> np.ndarray:
     """The permutation sorting (n,) entries by ``key`` int >= 0, then by ``z`` float within a key: one
@@ -90,8 +92,8 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
     # an axis of length 3 is several times slower in numpy)
     front = (z[F[:, 0]] > 1.0) & (z[F[:, 1]] > 1.0) & (z[F[:, 2]] > 1.0)   # behind or at the camera: dropped
     F, img = F[front], img[front]
-    zs = np.where(z > 1.0, z, np.nan)
-    u, v = K[0, 0] * P[:, 0] / zs + K[0, 2], K[1, 1] * P[:, 1] / zs + K[1, 2]
+    uv = project(P, K, min_z=1.0)
+    u, v = uv[:, 0], uv[:, 1]
     fu = [u[F[:, i]] for i in range(3)]
     fv = [v[F[:, i]] for i in range(3)]
     x0 = np.clip(np.ceil(np.minimum(np.minimum(fu[0], fu[1]), fu[2])), 0, w).astype(np.int64)

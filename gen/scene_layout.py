@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from . import domain
-from .conventions import rot_z
+from .conventions import project, rot_z
 from .errors import PatchvoteError
 from .viewsampling import look_at
 
@@ -109,6 +109,16 @@ def sample_camera(centre: np.ndarray, rng: np.random.Generator, distance=(500.0,
     return R, -R @ eye
 
 
+def _discs(spheres: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The image discs of bounding spheres (n, 4) (centre xyz camera frame mm, radius mm): (u, v, radius)
+    each (n,) float64 px, the radius 0.75 of the sphere's (the sphere bounds the object; its silhouette
+    is smaller). Centres nearer than 1e-6 mm are taken at 1e-6 mm."""
+    c = np.array(spheres[:, :3], np.float64)
+    c[:, 2] = np.maximum(c[:, 2], 1e-6)
+    uv = project(c, K, min_z=None)
+    return uv[:, 0], uv[:, 1], K[0, 0] * spheres[:, 3] / c[:, 2] * 0.75
+
+
 def visibility_estimate(spheres_cam: np.ndarray, K: np.ndarray, width: int, height: int) -> np.ndarray:
     """Rough visible fraction of each object from its bounding sphere: discs drawn far to near
     on a coarse grid. spheres_cam: (N, 4) centre xyz (camera frame, mm) and radius (mm).
@@ -120,11 +130,9 @@ def visibility_estimate(spheres_cam: np.ndarray, K: np.ndarray, width: int, heig
     yy, xx = np.mgrid[0:H, 0:W] * s
     order = np.argsort(-spheres_cam[:, 2])
     for i in order:
-        x, y, z, r = spheres_cam[i]
-        if z <= r:
+        if spheres_cam[i, 2] <= spheres_cam[i, 3]:
             continue
-        u, v = K[0, 0] * x / z + K[0, 2], K[1, 1] * y / z + K[1, 2]
-        rad = K[0, 0] * r / z * 0.75  # the sphere bounds the object; its silhouette is smaller
+        (u,), (v,), (rad,) = _discs(spheres_cam[i:i + 1], K)
         disc = (xx - u) ** 2 + (yy - v) ** 2 <= rad ** 2
         total[i] = max(1.0, math.pi * (rad / s) ** 2)
         owner[disc] = i
@@ -136,11 +144,8 @@ def disc_cover(front: np.ndarray, back: np.ndarray, K: np.ndarray) -> np.ndarray
     """How much of each ``back`` object's projected disc each ``front`` object's disc covers, where
     the front one is nearer. front (F, 4), back (B, 4): bounding spheres, centre xyz (camera frame,
     mm) and radius (mm), drawn as in :func:`visibility_estimate`. Returns (F, B) float in [0, 1]."""
-    def disc(s):
-        z = np.maximum(s[:, 2], 1e-6)
-        return s[:, 0] / z * K[0, 0] + K[0, 2], s[:, 1] / z * K[1, 1] + K[1, 2], K[0, 0] * s[:, 3] / z * 0.75
-    uf, vf, rf = disc(front)
-    ub, vb, rb = disc(back)
+    uf, vf, rf = _discs(front, K)
+    ub, vb, rb = _discs(back, K)
     d = np.hypot(uf[:, None] - ub[None], vf[:, None] - vb[None])
     r1, r2 = np.broadcast_to(rf[:, None], d.shape), np.broadcast_to(rb[None], d.shape)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -13,6 +13,7 @@ import numpy as np
 
 from . import conventions, viewsampling
 from .errors import InputError
+from .rotations import is_rotation
 
 VIEWS_FORMAT = "patchvote-views/1"
 
@@ -75,7 +76,7 @@ def plan(conf: dict, model: dict) -> dict:
             if Rin.size != 9 or tin.size != 3 or not (np.isfinite(Rin).all() and np.isfinite(tin).all()):
                 raise InputError(f"poses[{i}]: R must hold 9 finite numbers and t 3 (mm), got {str(ps)[:80]}")
             R = conventions.check_shape(f"poses[{i}].R", Rin.reshape(3, 3), (3, 3), np.float64)
-            if not np.allclose(R @ R.T, np.eye(3), atol=1e-2) or np.linalg.det(R) < 0:
+            if not is_rotation(R):
                 raise InputError(f"poses[{i}].R is not a rotation matrix: {R.tolist()}")
             # annotations store rotations to a few digits: render the nearest rotation (SVD)
             u, _, vt = np.linalg.svd(R)

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FormatError
-
 from ..conventions import check_intrinsics
+from ..errors import FormatError
+from ..rotations import ROTATION_TOL, is_rotation
 from .fileio import atomic_write_bytes
 from .jsonfile import finite_number, parse_json
 
@@ -81,10 +81,10 @@ def _matrix(path, key, value, shape) -> np.ndarray:
 
 
 def _rotation(path, key, value) -> np.ndarray:
-    """A row-major 3x3 rotation (annotations keep a few digits: |R R^T - I| <= 0.02, det > 0)."""
+    """A row-major 3x3 rotation (:func:`gen.rotations.is_rotation`: annotations keep a few digits)."""
     R = _matrix(path, key, value, (3, 3))
-    if not np.allclose(R @ R.T, np.eye(3), atol=0.02) or np.linalg.det(R) <= 0:
-        raise BopError(f"{path}: {key} is not a rotation matrix (R R^T != I or det <= 0: "
+    if not is_rotation(R):
+        raise BopError(f"{path}: {key} is not a rotation matrix (|R R^T - I| > {ROTATION_TOL} or det <= 0: "
                        f"{np.round(R, 4).tolist()}); fix the annotation")
     return R
 

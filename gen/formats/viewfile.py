@@ -29,6 +29,7 @@ import numpy as np
 
 from ..conventions import linear_to_srgb
 from ..errors import FormatError
+from ..rotations import ROTATION_TOL, is_rotation
 from .exr import ExrError, read_exr, write_exr
 from .jsonfile import finite_number, parse_json
 
@@ -106,8 +107,8 @@ def read_views_index(folder) -> dict:
         if not isinstance(f, str) or not f.endswith(".exr") or Path(f).name != f:
             raise ViewsIndexError(f"{where}: file must be a plain file name ending in .exr, got {f!r}; {_REDO}")
         R = _numbers(f"{where} R", v["R"], 9).reshape(3, 3)
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-            raise ViewsIndexError(f"{where}: R is not a rotation matrix (R R^T != I or det < 0: "
+        if not is_rotation(R):
+            raise ViewsIndexError(f"{where}: R is not a rotation matrix (|R R^T - I| > {ROTATION_TOL} or det <= 0: "
                                   f"{np.round(R, 4).tolist()}); {_REDO}")
         _numbers(f"{where} t", v["t"], 3)
     return p
