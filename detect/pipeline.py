@@ -1,7 +1,7 @@
 """The detector: one RGB-D frame and a codebook in, detections with 6D poses out.
 
-    from codebook.search import Codebook
-    from detect.pipeline import Detector
+    from codebook import Codebook
+    from detect import Detector, detect
     det = Detector(Codebook.open("out/cb"))              # loads the descriptor and the models once
     found = det(rgb, depth, K, objects=None)             # list[Detection], best first
     found = detect(rgb, depth, K, "out/cb", objects=[5], preset="paper")
@@ -77,10 +77,10 @@ PRESETS = {
 
 
 class Detection(NamedTuple):
-    """One detected object. obj_id int; R (3, 3) float64; t (3,) float64 mm; score float in [0, 1]
-    (verification); support float (summed vote weight of its mode); visible float (share of its
-    silhouette the scene sees); mask (H, W) bool (its rendered silhouette); votes (n,) int64
-    (indices of the supporting votes, into ``info['votes']``)."""
+    """One detected object, its pose ``x_cam = R @ x_model + t``. obj_id int; R (3, 3) float64; t (3,)
+    float64 mm; score float in [0, 1] (verification); support float (summed vote weight of its mode);
+    visible float (share of its silhouette the scene sees); mask (H, W) bool (its rendered
+    silhouette); votes (n,) int64 (indices of the supporting votes, into ``info['votes']``)."""
     obj_id: int
     R: np.ndarray
     t: np.ndarray
@@ -115,6 +115,16 @@ def object_model(codebook, oid: int) -> SurfaceModel:
 
 class Detector:
     """The descriptor, the codebook and the object models, loaded once for many frames.
+
+    ``Detector(codebook, descriptor=None, conf=None, preset="default")``: codebook a
+    :class:`codebook.search.Codebook` or its folder (str or Path); descriptor a weights file (None:
+    the one the codebook records); conf overrides of :data:`DEFAULTS` (nested dicts), applied over
+    the preset (a key of :data:`PRESETS`). ``det(rgb, depth, K, objects=None, info=None)`` detects in
+    one frame: rgb (H, W, 3) uint8; depth (H, W) float32 (or float64) mm, 0 = no depth; K (3, 3)
+    float pixels, no skew; objects None (look for every object of the codebook) or a list of obj_ids
+    (look only for those, the LineMOD protocol); info None or a dict that receives what the stages
+    saw (:func:`run`). Returns list[:class:`Detection`], best first (poses ``x_cam = R @ x_model + t``,
+    t mm).
 
     Whatever would fail every frame fails here, once (InputError or ConfError): a configuration
     value out of range (:func:`resolve`), a codebook without objects or entries, an object whose
@@ -181,6 +191,8 @@ class Detector:
         checks.check_frame(rgb, depth, K, self.view_range)
 
     def __call__(self, rgb, depth, K, objects=None, info: dict | None = None) -> list[Detection]:
+        """Detections in one frame, best first (arguments in the class docstring; InputError for a
+        frame :meth:`check_frame` refuses)."""
         # numpy's BLAS on one thread while detecting: the frame's numpy matrix products are small,
         # and its idle BLAS threads spin after each, taking the cores from torch's encoder (measured:
         # patches + descriptor ~150 -> ~80 ms a frame on 2 cores). faiss keeps its own BLAS threads
@@ -354,5 +366,13 @@ def suppress(found: list[Detection], diameters: dict, fraction: float) -> list[D
 
 def detect(rgb, depth, K, codebook, objects=None, preset: str = "default", descriptor=None, info=None,
            **conf) -> list[Detection]:
-    """One frame through a fresh :class:`Detector` (for many frames make one Detector and call it)."""
+    """Detections in one frame, best first, through a fresh :class:`Detector` (for many frames make one
+    Detector and call it: loading the descriptor and the models is most of one call's time).
+
+    rgb (H, W, 3) uint8; depth (H, W) float32 mm, 0 = no depth; K (3, 3) float pixels, no skew;
+    codebook a :class:`codebook.search.Codebook` or its folder; objects None (every object) or a list
+    of obj_ids to look for; preset a key of :data:`PRESETS`; descriptor a weights file (None: the
+    codebook's); info None or a dict receiving what the stages saw (:func:`run`); ``**conf``
+    overrides of :data:`DEFAULTS`. Returns list[:class:`Detection`] (R (3, 3) float64, t (3,) float64
+    mm, ``x_cam = R @ x_model + t``)."""
     return Detector(codebook, descriptor, conf, preset)(rgb, depth, K, objects, info)
