@@ -105,6 +105,18 @@ def test_check_shape_names_argument():
         cv.check_shape("depth", np.zeros(3), (None, None))
 
 
+def test_project_maps_any_leading_shape_and_gives_nan_behind_the_camera():
+    P = np.array([[10.0, -20.0, 500.0], [0.0, 0.0, 0.0], [5.0, 5.0, -400.0]])
+    uv = cv.project(P, K)
+    assert np.allclose(uv[0], [K[0, 0] * 10 / 500 + K[0, 2], K[1, 1] * -20 / 500 + K[1, 2]])
+    assert np.isnan(uv[1:]).all()                          # no pixel at or behind z = 0
+    assert np.isnan(cv.project(P[:1], K, min_z=600.0)).all()
+    assert np.isfinite(cv.project(P[2:], K, min_z=None)).all()   # divided by its own z, as bop_toolkit
+    assert cv.project(np.tile(P[:1], (2, 4, 1)), K).shape == (2, 4, 2)
+    with pytest.raises(cv.InputError, match=r"points: expected shape \(\.\.\., 3\), got \(5, 2\)"):
+        cv.project(np.zeros((5, 2)), K)
+
+
 def test_backproject_projects_back():
     rng = np.random.default_rng(1)
     depth = rng.uniform(500, 900, (6, 7)).astype(np.float32)
