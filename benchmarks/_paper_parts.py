@@ -362,8 +362,8 @@ def part_runtime(inp: Inputs, n: int = 20) -> dict:
     """Per-stage medians (ms) of ours and LINEMOD, back to back in one process on the first ``n``
     frames of tejani (all 8 objects looked for, and each frame's object) and of lm13 (LineMOD
     protocol; left out, and named in 'missing', where that set is not made), after a warm-up frame and
-    with the object models loaded (as benchmarks/detect.py)."""
-    from benchmarks.detect import timings
+    with the object models loaded (as benchmarks/runtime.py)."""
+    from benchmarks.runtime import timings
     from codebook.search import Codebook
     from detect import linemod as lmod
     from detect.pipeline import Detector

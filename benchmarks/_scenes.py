@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-MAKE = ("make the inputs first: .venv/bin/python benchmarks/codebook.py (the codebook) and "
+MAKE = ("make the inputs first: .venv/bin/python benchmarks/codebook_size.py (the codebook) and "
         "bash scripts/make_detect_sets.sh (the scenes)")
 
 

@@ -6,7 +6,7 @@
 
 ``--set NAME=DATASET``: a BOP dataset or scene (any number); ``--views DIR``: a folder of rendered
 view folders (``obj_*``, the codebook side; their object pixels only). For every set it prints
-the statistics of :mod:`gen.colourstats` (medians over frames, with the 10th and 90th percentiles)
+the statistics of :mod:`benchmarks._colourstats` (medians over frames, with the 10th and 90th percentiles)
 over two regions: ``frame`` (every pixel) and ``objects`` (the union of the annotated objects'
 visible masks, ``mask_visib``). These are the figures the training's colour augmentation and the
 sensor's colour model are matched to. ``--picture``: a PNG with one row of 4 frames per set (at
@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._machine import describe  # noqa: E402
-from gen.colourstats import DESCRIPTIONS, KEYS, MIN_PIXELS, frame_stats, summarise  # noqa: E402
+from benchmarks._colourstats import DESCRIPTIONS, KEYS, MIN_PIXELS, frame_stats, summarise  # noqa: E402
 from gen.formats.bopscene import BopScene, find_scenes  # noqa: E402
 from gen.formats.viewfile import read_view, read_views_index  # noqa: E402
 from gen.preview import save_png  # noqa: E402

@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._machine import describe  # noqa: E402
 from gen.preview import overlay, save_png  # noqa: E402
-from gen.silhouettes import render_scene_gt  # noqa: E402
+from benchmarks._silhouettes import render_scene_gt  # noqa: E402
 from gen.formats.viewfile import read_view  # noqa: E402
 
 LMO = Path(__file__).resolve().parents[2] / "shared" / "data" / "lmo"

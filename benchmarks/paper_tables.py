@@ -153,7 +153,7 @@ def section_tejani(r: dict) -> str:
 
 
 def section_runtime(parts: dict) -> str:
-    from benchmarks.detect import LABELS, PAPER_MS, STAGES
+    from benchmarks.runtime import LABELS, PAPER_MS, STAGES
 
     rt = parts.get("runtime", {}).get("result")
     if rt:

@@ -4,7 +4,7 @@ modes with and without it, by the object's distance from the image centre.
     .venv/bin/python benchmarks/ray_correction.py [--codebook CB] [--dataset DIR] [--scene 92]
 
 Per frame of a generated ``lm`` scene (default: scene 92 of ``scripts/make_detect_sets.sh``,
-8-object codebook of ``benchmarks/codebook.py``), the detector runs up to its modes under the
+8-object codebook of ``benchmarks/codebook_size.py``), the detector runs up to its modes under the
 LineMOD protocol (the target object only, no verification), once with and once without the
 correction. The target's mode is its strongest mode whose centroid lies within 20 mm of the true
 one; its rotation error (degrees) against the ground truth is binned by the distance (px) of the

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
+from benchmarks._silhouettes import box_iou
 from gen.formats import bop
-from gen.silhouettes import box_iou
 
 
 def test_reads_real_lmo_files(shared_data):

@@ -1,13 +1,13 @@
-"""Colour: the frame statistics real and generated frames are compared by (gen.colourstats), the
+"""Colour: the frame statistics real and generated frames are compared by (benchmarks._colourstats), the
 descriptor's colour weight, and the training's colour jitter (issue 12)."""
 import numpy as np
 import pytest
 import torch
 
+from benchmarks._colourstats import KEYS, frame_stats, summarise
 from codebook import train
 from codebook.descriptors import load_descriptor, make_descriptor, save_descriptor
 from codebook.patches import patch_params
-from gen.colourstats import KEYS, frame_stats, summarise
 from gen.errors import DescriptorError, InputError
 from gen.sensor import gaussian_blur
 

@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
+from benchmarks._silhouettes import render_scene_gt
 from gen import presets, procedural, views
-from gen.launcher import BlenderError, find_blender
-from gen.silhouettes import render_scene_gt
 from gen.formats.viewfile import read_view
+from gen.launcher import BlenderError, find_blender
 
 from _halfsteps import half_steps
 

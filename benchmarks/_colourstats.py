@@ -27,8 +27,8 @@ import math
 
 import numpy as np
 
-from .conventions import check_shape
-from .errors import InputError
+from gen.conventions import check_shape
+from gen.errors import InputError
 
 LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 KEYS = ("brightness", "contrast", "saturation", "wb_r", "wb_b", "noise_dn", "sharpness")

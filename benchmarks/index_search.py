@@ -1,6 +1,6 @@
 """Codebook search across all objects: speed and quality of exact and approximate faiss indices.
 
-    python benchmarks/search.py [--weights codebook/weights/cae128.safetensors] [--data out/data]
+    .venv/bin/python -m benchmarks.index_search [--weights codebook/weights/cae128.safetensors] [--data out/data]
 
 A planning figure for the codebook and the detector: the view patches of the 8 LM-O objects
 (out/data/views, 162 views each, step 8) are encoded with ``encode(..., unit=True)`` into one

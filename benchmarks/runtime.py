@@ -1,16 +1,16 @@
 """The paper's runtime table (section 4, Table 3): the detector's per-stage times on 640 x 480
 frames, medians over the frames, beside the paper's (Titan X GPU).
 
-    .venv/bin/python benchmarks/detect.py [--codebook CB] [--dataset DIR] [--frames 24] [--preset default]
+    .venv/bin/python -m benchmarks.runtime [--codebook CB] [--dataset DIR] [--frames 24] [--preset default]
 
-Defaults: the 8-object LM-O codebook of ``benchmarks/codebook.py`` (benchmarks/out/codebook/cb8)
+Defaults: the 8-object LM-O codebook of ``benchmarks/codebook_size.py`` (benchmarks/out/codebook/cb8)
 and the generated sets of ``scripts/make_detect_sets.sh`` (out/data/detect): scene 93
 (``occlusion``: the 8 objects together) searched for all objects, exactly (the codebook's own
 index when it is flat, else a flat one built in memory), through IVF (nprobe 32) and through the two fixed-cell indices (``ivfsq``,
 ``ivffs`` with their defaults: cells of 300, nprobe 12, exact re-ranking), built in memory; scene 92 (``lm``) under the LineMOD
 protocol (each frame's one target object, exact search over its entries). The object models are
 loaded before timing (a detector loads them once), and one frame is run first to warm up.
-Make the inputs first: ``.venv/bin/python benchmarks/codebook.py`` and ``bash scripts/make_detect_sets.sh``.
+Make the inputs first: ``.venv/bin/python benchmarks/codebook_size.py`` and ``bash scripts/make_detect_sets.sh``.
 """
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ LABELS = {"sampling": "sampling", "patches_and_descriptor": "patches + descripto
 def frames(dataset: Path, scene: int, n: int, linemod: bool, codebook) -> list:
     from benchmarks._scenes import detect_inputs
 
-    sc, _ = detect_inputs("benchmarks/detect.py", dataset, scene, codebook)
+    sc, _ = detect_inputs("benchmarks/runtime.py", dataset, scene, codebook)
     out = []
     for im in sc.image_ids()[:n]:
         objs = sorted({g["obj_id"] for g in sc.gt.get(im, [])}) if linemod else None

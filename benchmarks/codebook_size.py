@@ -1,8 +1,8 @@
 """Codebook build, size and search figures (issue 10).
 
-    .venv/bin/python benchmarks/codebook.py [--data out/data] [--work benchmarks/out/codebook]
-                                            [--parts build search retrieval] [--no-ray]
-                                            [--steps 4 6 8 12 16] [--queries 5000] [--reuse]
+    .venv/bin/python -m benchmarks.codebook_size [--data out/data] [--work benchmarks/out/codebook]
+                                                 [--parts build search retrieval] [--no-ray]
+                                                 [--steps 4 6 8 12 16] [--queries 5000] [--reuse]
 
 Objects: the 8 LM-O meshes (``../shared/data/lmo/models``) and the 6 of
 ``../shared/data/lm_extra_models``. Queries: patches of the generated test scenes 90-91

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import presets, views
-from .formats import bop
-from .formats.bop import mask_bbox
-from .formats.viewfile import read_view
-from .errors import InputError
+from gen import presets, views
+from gen.errors import InputError
+from gen.formats import bop
+from gen.formats.bop import mask_bbox
+from gen.formats.viewfile import read_view
 
 
 def box_iou(a, b) -> float:
