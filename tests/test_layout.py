@@ -1,5 +1,7 @@
-"""The modules the bpy scripts import must not need anything Blender's Python lacks, and only
-``gen.blender`` may import bpy."""
+"""The layout: the modules the bpy scripts import need nothing Blender's Python lacks, only
+``gen.blender`` imports bpy, the public names import lazily, and imports point one way between the
+packages (gen <- codebook <- detect; benchmarks and scripts above them all), with no cycle and no
+command-line module imported by a library module."""
 import pkgutil
 import re
 import subprocess
@@ -42,17 +44,47 @@ def test_blender_safe_modules_import_with_host_packages_blocked():
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
 
 
-def test_only_gen_blender_imports_bpy_and_init_files_are_import_free():
+# the __init__.py files Blender's Python imports (the bpy scripts and the template builder): no import
+# at module level, so that importing the safe modules imports nothing else
+IMPORT_FREE_INITS = ("gen", "gen/formats", "gen/blender", "blend_templates")
+
+
+def test_only_gen_blender_imports_bpy_and_blender_side_init_files_are_import_free():
     pat = re.compile(r"^\s*(import bpy|from bpy|import mathutils|from mathutils)", re.M)
     for f in ROOT.parent.glob("*/**/*.py"):
         rel = f.relative_to(ROOT.parent).as_posix()
         if rel.startswith((".venv", "gen/blender/", "blend_templates/")):
             continue
         assert not pat.search(f.read_text()), f"{rel} imports bpy; only gen/blender/ may"
-    for pkg in ("gen", "gen/formats", "gen/blender", "codebook", "detect", "blend_templates"):
+    for pkg in IMPORT_FREE_INITS:
         text = (ROOT.parent / pkg / "__init__.py").read_text()
         assert not re.search(r"^\s*(import|from) ", text, re.M), f"{pkg}/__init__.py imports something"
 
+
+def test_public_names_import_and_the_packages_alone_import_nothing_heavy():
+    """``from detect import Detector, Detection, detect`` and ``from codebook import Codebook, build``
+    work; ``import detect`` and ``import codebook`` alone import neither torch nor faiss (the names
+    are imported on first use)."""
+    code = ("import sys\n"
+            "import detect, codebook\n"
+            "heavy = sorted(m for m in ('torch', 'faiss', 'detect.pipeline', 'codebook.search') if m in sys.modules)\n"
+            "assert not heavy, f'import detect, codebook imported {heavy}'\n"
+            "from detect import Detector, Detection, detect\n"
+            "from codebook import Codebook, build\n"
+            "import detect.pipeline, codebook.search, codebook.build\n"
+            "assert Detector is detect.pipeline.Detector and Detection is detect.pipeline.Detection\n"
+            "assert Codebook is codebook.search.Codebook and build is codebook.build\n"
+            "import detect as d\n"
+            "assert d.detect is d.pipeline.detect and callable(build.main)\n"
+            "print('ok')\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT.parent)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+    r = subprocess.run([sys.executable, "-c", "from detect import Detecter"], capture_output=True, text=True,
+                       cwd=ROOT.parent)
+    assert r.returncode != 0 and "cannot import name 'Detecter' from 'detect'" in r.stderr, r.stderr
+
+
+PACKAGES = ("gen", "codebook", "detect", "blend_templates", "benchmarks", "scripts")
 
 
 def _import_graph() -> dict:
@@ -60,7 +92,7 @@ def _import_graph() -> dict:
     import ast
     repo = ROOT.parent
     mods = {}
-    for pkg in ("gen", "codebook", "detect", "blend_templates"):
+    for pkg in PACKAGES:
         for f in (repo / pkg).rglob("*.py"):
             parts = list(f.relative_to(repo).with_suffix("").parts)
             if parts[-1] == "__init__":
@@ -119,3 +151,43 @@ def test_no_import_cycles():
         if v not in index:
             visit(v)
     assert not cycles, f"import cycles: {cycles}"
+
+
+# which packages each package may import (itself always): the floors point one way, and nothing
+# imports benchmarks or scripts but themselves
+ALLOWED = {"gen": set(), "codebook": {"gen"}, "detect": {"codebook", "gen"}, "blend_templates": {"gen"},
+           "benchmarks": set(PACKAGES) - {"scripts"}, "scripts": set(PACKAGES)}
+
+
+def wrong_arrows(graph: dict) -> list[str]:
+    """Every import from one package to another that :data:`ALLOWED` does not allow."""
+    return sorted(f"{m} imports {d}" for m, deps in graph.items() for d in deps
+                  if d.split(".")[0] != m.split(".")[0] and d.split(".")[0] not in ALLOWED[m.split(".")[0]])
+
+
+def cli_imports(graph: dict) -> list[str]:
+    """Every import of a command-line module (named ``cli``) by a module that is not one."""
+    def is_cli(m):
+        return m.rpartition(".")[2] == "cli"
+    return sorted(f"{m} imports {d}" for m, deps in graph.items() if not is_cli(m) for d in deps if is_cli(d))
+
+
+def test_imports_point_one_way_between_packages():
+    graph = _import_graph()
+    assert set(ALLOWED) == set(PACKAGES) and "benchmarks.runtime" in graph and "scripts.fuzz" in graph
+    assert "gen.semireal" in graph and "gen.raster" in graph["gen.semireal"]
+    assert not wrong_arrows(graph), "imports against the layout (gen <- codebook <- detect; nothing imports " \
+                                    f"benchmarks or scripts): {wrong_arrows(graph)}"
+    # a wrong arrow is caught, whichever package it leaves from
+    for bad in ({"gen.semireal": {"detect.pipeline"}}, {"codebook.build": {"detect.run"}},
+                {"detect.run": {"benchmarks._machine"}}, {"gen.views": {"codebook.patches"}}):
+        assert wrong_arrows(bad) == [f"{m} imports {d}" for m, ds in bad.items() for d in ds]
+    assert not wrong_arrows({"detect.run": {"codebook.search", "gen.conf"}, "benchmarks.runtime": {"detect.run"}})
+
+
+def test_no_library_module_imports_a_command_line_module():
+    graph = _import_graph()
+    assert "detect.cli" in graph and "codebook.cli" in graph
+    assert not cli_imports(graph), f"command-line modules imported by library modules: {cli_imports(graph)}"
+    assert cli_imports({"detect.pipeline": {"codebook.cli"}, "detect.cli": {"codebook.cli", "gen.cli"}}) == [
+        "detect.pipeline imports codebook.cli"]
