@@ -1,7 +1,4 @@
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import OpenEXR
@@ -203,16 +200,3 @@ def test_dataset_info(tmp_path):
     np.testing.assert_array_equal(m["faces"], fc)
     assert np.allclose(m["colors"], 128 / 255)
     assert bop.read_models_info(root / "models" / "models_info.json")[1]["diameter"] == info[1]["diameter"]
-
-
-def test_writer_modules_are_blender_safe():
-    code = (
-        "import sys\n"
-        "blocked = ('scipy', 'PIL', 'OpenEXR', 'torch', 'cv2', 'trimesh', 'imageio')\n"
-        "for m in blocked: sys.modules[m] = None\n"
-        "before = set(sys.modules)\n"
-        "import gen.sensor, gen.formats.png, gen.formats.bopwrite\n"
-        "new = {n.split('.')[0] for n in set(sys.modules) - before}\n"
-        "bad = sorted(n for n in new - set(sys.stdlib_module_names) - {'numpy', 'gen'} if not n.startswith('_'))\n"
-        "assert not bad, bad\n")
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])

@@ -26,6 +26,8 @@ def _safe_modules() -> list[str]:
 
 
 def test_blender_safe_modules_import_with_host_packages_blocked():
+    """The Blender-safe modules and the bpy scripts import with the host packages blocked, and
+    nothing but numpy and the standard library besides gen."""
     mods = _safe_modules()
     assert "gen.formats.exr" in mods and "gen.formats.bopwrite" in mods
     code = (
@@ -36,9 +38,13 @@ def test_blender_safe_modules_import_with_host_packages_blocked():
         "        if name.split('.')[0] in BLOCK:\n"
         "            raise ImportError(f'{name} is not available inside Blender')\n"
         "sys.meta_path.insert(0, Block())\n"
+        "before = set(sys.modules)\n"
         f"for m in {mods!r}:\n"
         "    importlib.import_module(m)\n"
         "import gen.render_views, gen.render_scenes  # the bpy scripts (bpy comes in through gen.blender, lazily)\n"
+        "new = {n.split('.')[0] for n in set(sys.modules) - before}\n"
+        "other = sorted(n for n in new - set(sys.stdlib_module_names) - {'numpy', 'gen'} if not n.startswith('_'))\n"
+        "assert not other, f'the Blender-safe modules imported {other}, which is neither numpy nor the standard library'\n"
         "print('ok')\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr

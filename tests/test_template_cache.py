@@ -41,11 +41,35 @@ def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     assert runtime.cache_dir() == tmp_path / "home" / ".cache" / "patchvote"
 
 
-def test_template_key_follows_its_sources():
-    key = runtime.template_key()
-    assert len(key) == 12 and int(key, 16) >= 0
+def test_template_key_follows_its_sources(tmp_path, monkeypatch):
+    """The cached template's name changes when its description or the code that builds it changes,
+    and only then (so a changed source never loads a stale template, and an unchanged one is reused)."""
     assert runtime.SPEC.is_file() and all(s.is_file() for s in runtime.TEMPLATE_SOURCES)
     assert runtime.template_spec()["format"].startswith("patchvote-blend-template/")
+    key = runtime.template_key()
+    assert len(key) == 12 and key == runtime.template_key()
+    copies = []
+    for i, src in enumerate(runtime.TEMPLATE_SOURCES):
+        copies.append(tmp_path / f"{i}_{src.name}")
+        copies[-1].write_bytes(src.read_bytes())
+    monkeypatch.setattr(runtime, "TEMPLATE_SOURCES", tuple(copies))
+    monkeypatch.setenv("PATCHVOTE_CACHE", str(tmp_path / "cache"))
+
+    class Blender:   # what template_path asks of the running Blender
+        @staticmethod
+        def version():
+            return (5, 0, 1)
+    assert runtime.template_key() == key                 # the same bytes elsewhere: the same key
+    assert runtime.template_path(Blender).name == f"views_5.0-{key}.blend"
+    seen = {key}
+    for c in copies:
+        text = c.read_bytes()
+        c.write_bytes(text + b"\n")                      # one byte more in one source
+        changed = runtime.template_key()
+        assert changed not in seen and runtime.template_path(Blender).name == f"views_5.0-{changed}.blend"
+        seen.add(changed)
+        c.write_bytes(text)
+        assert runtime.template_key() == key             # put back: the key is back
 
 
 @pytest.mark.blender

@@ -141,11 +141,38 @@ def test_resolve_scenes_api_refuses(overrides, words):
     assert words in str(e.value)
 
 
-def test_every_preset_resolves():
-    for p in presets.PRESETS:
-        presets.resolve(p)
-    for p in presets.SCENE_PRESETS:
-        presets.resolve_scenes(p, width=160, height=120, frames=1)
+def _leaves(d: dict, path: tuple = ()) -> dict:
+    """{(key, subkey, ...): value} of every non-dict value of a nested conf."""
+    out = {}
+    for k, v in d.items():
+        out.update(_leaves(v, path + (k,)) if isinstance(v, dict) and v else {path + (k,): v})
+    return out
+
+
+# views each view preset renders (gen.viewsampling.sample_views of its level and hemisphere)
+PRESET_VIEWS = {"default": 162, "fast": 42, "paper": 337}
+
+
+@pytest.mark.parametrize("name", sorted(presets.PRESETS))
+def test_every_view_preset_resolves_to_the_defaults_with_its_own_values(name):
+    from gen.viewsampling import sample_views
+
+    c = presets.resolve(name)
+    assert _leaves(c) == {**_leaves(presets.RENDER_VIEWS), **_leaves(presets.PRESETS[name])}
+    assert len(sample_views(level=c["level"], hemisphere=c["hemisphere"])["R"]) == PRESET_VIEWS[name]
+    assert set(PRESET_VIEWS) == set(presets.PRESETS)
+
+
+@pytest.mark.parametrize("name", sorted(presets.SCENE_PRESETS))
+def test_every_scene_preset_resolves_to_the_defaults_with_its_values_and_the_flags(name):
+    c = presets.resolve_scenes(name, width=160, height=120, frames=1)
+    want = {**_leaves(presets.RENDER_SCENES), **_leaves(presets.SCENE_PRESETS[name])}
+    want.update({("width",): 160, ("height",): 120, ("frames",): 1})
+    K = c.pop("K")
+    assert _leaves(c) == {k: v for k, v in want.items() if k != ("K",)} and c["preset"] == name
+    # a quarter of the image without --K: the default camera's intrinsics scaled with it
+    (fx, _, cx), (_, fy, cy), _ = presets.LINEMOD_K
+    assert sum(K, []) == pytest.approx([fx / 4, 0, (cx + 0.5) / 4 - 0.5, 0, fy / 4, (cy + 0.5) / 4 - 0.5, 0, 0, 1])
 
 
 @pytest.mark.parametrize("poses, words", [
