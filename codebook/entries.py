@@ -109,8 +109,8 @@ def object_diameter(views_dir: Path, seen: np.ndarray) -> float:
 
     model = views_dir / "model.npz"
     if model.is_file():
-        from gen.viewplan import load_model
-        return round(float(diameter(load_model(model)["vertices"])), 4)
+        from gen.viewplan import read_mesh
+        return round(float(diameter(read_mesh(model)["vertices"])), 4)
     seen = np.asarray(seen, np.float64)
     return round(float(diameter(seen[np.isfinite(seen).all(1)])), 4)
 

@@ -152,8 +152,8 @@ def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     renderer reads it) or a mesh file."""
     p = Path(path)
     if p.suffix == ".npz":
-        from gen.viewplan import load_model as read_prepared
-        m = read_prepared(p)
+        from gen.viewplan import read_mesh
+        m = read_mesh(p)
         return m["vertices"], m["faces"]
     from gen.models import load_model
     m = load_model(p)

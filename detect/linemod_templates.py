@@ -82,14 +82,13 @@ class LinemodModel:
     def surface(self, oid: int):
         """The object's :class:`gen.surface.SurfaceModel` from its views folder's model.npz (loaded once)."""
         if oid not in self._surfaces:
-            from gen.viewplan import load_model
-
             from gen.surface import sample_surface
+            from gen.viewplan import read_mesh
             p = Path(self.objects[oid]["views"]) / "model.npz"
             if not p.is_file():
                 raise InputError(f"object {oid}: {p} is not found; the views folder the LINEMOD model was trained "
                                  f"on must stay where it was (its mesh is what verification renders)")
-            m = load_model(p)
+            m = read_mesh(p)
             self._surfaces[oid] = sample_surface(m["vertices"], m["faces"])
         return self._surfaces[oid]
 

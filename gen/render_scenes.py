@@ -40,7 +40,7 @@ from gen.errors import InputError, RenderError  # noqa: E402
 from gen.formats.fileio import ensure_writable_dir  # noqa: E402
 from gen.formats.lock import output_lock  # noqa: E402
 from gen.scene_layout import frame_spec, m2c  # noqa: E402
-from gen.viewplan import crop_box, load_model  # noqa: E402
+from gen.viewplan import crop_box, read_mesh  # noqa: E402
 
 def _render_raw(bs, scene, path: str, box=None, size=None) -> dict:
     W, H = size
@@ -220,8 +220,8 @@ def _render(conf: dict, model_paths: dict, output: Path, mode: str, log, distrac
     from gen.blender.runtime import open_template
     from gen.formats import bopwrite
 
-    models = {int(k): load_model(p) for k, p in model_paths.items()}
-    extra = {p.stem: load_model(p) for p in distractors}
+    models = {int(k): read_mesh(p) for k, p in model_paths.items()}
+    extra = {p.stem: read_mesh(p) for p in distractors}
     if len(extra) != len(distractors):
         raise InputError(f"--distractor-models: two files share a name ({[p.name for p in distractors]}); "
                          f"give each distractor mesh its own file name")

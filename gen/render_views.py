@@ -44,7 +44,7 @@ from gen.formats.exr import read_exr  # noqa: E402
 from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir, sha256_file  # noqa: E402
 from gen.formats.lock import output_lock, process_alive  # noqa: E402
 from gen.formats.viewfile import read_views_index  # noqa: E402
-from gen.viewplan import crop_box, load_model, plan, same_plan  # noqa: E402
+from gen.viewplan import crop_box, plan, read_mesh, same_plan  # noqa: E402
 
 TMP_PREFIX = ".tmp-render-"  # scratch folder of a running render inside its output folder (no /dev/shm)
 SHM_PREFIX = "patchvote-render-"  # scratch folder in shared memory: /dev/shm/patchvote-render-<pid>
@@ -108,7 +108,7 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
     from gen.blender.runtime import open_template, quiet_stdout
     from gen.formats.viewfile import blender_layers, verify_view, write_view
 
-    model = load_model(model_path, units)
+    model = read_mesh(model_path, units)
     for w in model["warnings"]:
         print(f"warning: {w}", file=log)
     p = plan(conf, model)

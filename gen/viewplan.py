@@ -18,9 +18,11 @@ from .rotations import is_rotation
 VIEWS_FORMAT = "patchvote-views/1"
 
 
-def load_model(path, units: str = "auto") -> dict:
-    """Load a PLY or prepared NPZ. Returns vertices (N, 3) float64 mm, faces (M, 3) int64,
-    colors (N, 3) float32 sRGB or None, units (what was decided) and a warning list."""
+def read_mesh(path, units: str = "auto") -> dict:
+    """Read a PLY or prepared NPZ as the Blender renderers do, with numpy alone (the host-side loader,
+    :func:`gen.models.load_model`, gives a :class:`gen.models.Model`). Returns a dict: vertices (N, 3)
+    float64 mm, faces (M, 3) int64, colors (N, 3) float32 sRGB or None, units (what was decided) and
+    warnings (a list of str)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"model file not found: {path}")

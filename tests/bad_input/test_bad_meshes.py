@@ -61,7 +61,7 @@ def test_the_valid_mesh_reads(tmp_path):
         m = read_ply(write(tmp_path / name, content))
         assert np.array_equal(m["faces"], FACES) and np.allclose(m["vertices"], VERTS)
         assert np.allclose(m["colors"] * 255, COLORS, atol=0.5)
-        assert viewplan.load_model(tmp_path / name)["faces"].shape == (4, 3)
+        assert viewplan.read_mesh(tmp_path / name)["faces"].shape == (4, 3)
 
 
 def test_reader_refuses(bad_ply):
@@ -72,10 +72,10 @@ def test_reader_refuses(bad_ply):
 
 
 def test_renderer_loader_refuses(bad_ply):
-    """gen/render_views.py and gen/render_scenes.py load PLYs through gen.viewplan.load_model."""
+    """gen/render_views.py and gen/render_scenes.py load PLYs through gen.viewplan.read_mesh."""
     path, words = bad_ply
     with pytest.raises(PatchvoteError) as e:
-        viewplan.load_model(path)
+        viewplan.read_mesh(path)
     assert str(path) in str(e.value) and words in str(e.value)
 
 
@@ -156,7 +156,7 @@ def test_repair_of_an_unrepairable_mesh_cli(tmp_path, capsys):
 def test_renderer_loader_refuses_a_broken_prepared_model(content, tmp_path):
     path = write(tmp_path / "model.npz", content)
     with pytest.raises(PatchvoteError) as e:
-        viewplan.load_model(path)
+        viewplan.read_mesh(path)
     assert str(path) in str(e.value) and "gen prepare" in str(e.value)
 
 
@@ -164,7 +164,7 @@ def test_renderer_loader_refuses_a_prepared_model_without_faces(tmp_path):
     path = tmp_path / "model.npz"
     np.savez(path, vertices=VERTS.astype(np.float32))
     with pytest.raises(PatchvoteError, match="not a prepared model"):
-        viewplan.load_model(path)
+        viewplan.read_mesh(path)
 
 
 @pytest.mark.parametrize("case", ["vertex_count_too_big", "colour_above_255", "binary_truncated_in_faces"])
