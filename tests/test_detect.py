@@ -1,5 +1,5 @@
-"""The detector's pieces: votes with the viewing-ray correction, vote filtering and mean shift,
-the verification renderer against Blender, ICP, the depth/normal check, ADD/ADI and the BOP CSV."""
+"""The detector's pieces: votes with the viewing-ray correction, vote filtering and mean shift, ICP,
+the depth/normal check, plane sampling, ADD/ADI and the BOP CSV (its renderer: test_raster.py)."""
 from __future__ import annotations
 
 import io
@@ -17,20 +17,19 @@ from detect import filtering, sampling, verification
 from detect.voting import cast_votes, ray_rotations
 from gen import raster, surface
 from gen.errors import FormatError
+from gen.rotations import angle_deg, rodrigues
 
 REPO = Path(__file__).resolve().parents[1]
 K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
 
 
 def rot(axis, deg):
-    a = np.asarray(axis, float) / np.linalg.norm(axis)
-    x = np.radians(deg)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(x) * k + (1 - np.cos(x)) * k @ k
+    """(3, 3): a rotation by ``deg`` degrees about ``axis`` (any length)."""
+    return rodrigues(np.radians(deg) * np.asarray(axis, float) / np.linalg.norm(axis))
 
 
 def angle(R1, R2):
-    return np.degrees(np.arccos(np.clip((np.trace(R1.T @ R2) - 1) / 2, -1, 1)))
+    return float(angle_deg(R1, R2))
 
 
 def test_ray_rotations_take_a_onto_b_by_the_smallest_rotation():
@@ -233,26 +232,6 @@ def test_batched_verification_equals_one_hypothesis_at_a_time():
     assert np.array_equal(nn[0], raster.render(box, R, t, K, (480, 640))[1])
 
 
-def test_back_face_culling_only_where_it_changes_nothing():
-    """face_planes: a closed box wound outwards or inwards gets planes, and renders with them exactly
-    as without; an open box, or one wound both ways, gets none (culling would cut holes in it)."""
-    import trimesh
-    b = trimesh.creation.box(extents=(80.0, 60.0, 40.0))
-    v, f = np.asarray(b.vertices), np.asarray(b.faces)
-    R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 600])
-    full, nf = raster.render_many([(v, f)], [R], [t], K, (480, 640))
-    for faces in (f, f[:, ::-1]):
-        planes = surface.face_planes(v, faces)
-        assert planes is not None and planes.shape == (len(faces), 4)
-        got, ng = raster.render_many([(v, faces)], [R], [t], K, (480, 640), [planes])
-        assert np.array_equal(got, full) and np.array_equal(ng, nf)
-    mixed = f.copy()
-    mixed[::2] = mixed[::2, ::-1]
-    assert surface.face_planes(v, f[:6]) is None and surface.face_planes(v, mixed) is None
-    sil = raster.silhouettes([(v, f)], [R], [t], K, (480, 640))
-    assert np.array_equal(sil[0], full[0] > 0)
-
-
 def test_the_z_buffer_keeps_the_nearest_candidate_per_pixel():
     """nearest_per_key picks, per key, the smallest z (the reference: a two-key lexsort), ordered by
     key; a group median matches numpy's for odd and even group sizes."""
@@ -304,51 +283,6 @@ def test_sampling_skips_the_dominant_plane_and_keeps_the_object():
     assert sampling.sample(box, K, 8).plane is not None        # a face, without the extent rule
     off = sampling.sample(scene, K, 8, {"skip_plane": False}, model.diameter)
     assert off.plane is None and len(off.centres) == len(s.centres) + len(s.on_plane)
-
-
-def test_the_decimated_check_mesh_renders_like_the_full_mesh(shared_data):
-    """The per-hypothesis check renders a mesh decimated to at most COARSE_FACES faces at half
-    resolution: on an LM-O mesh (45,666 faces) its depth stays within 0.2 mm (median) of the full
-    mesh's inside the common silhouette, silhouette IoU at least 0.99, over random poses."""
-    from scipy.spatial.transform import Rotation
-
-    from gen.models import load_model
-    m = load_model(shared_data / "lmo" / "models" / "obj_000005.ply")
-    sm = surface.sample_surface(m.vertices, m.faces)
-    assert len(sm.coarse_faces) <= surface.COARSE_FACES < len(m.faces)
-    Ks = K.copy()
-    Ks[:2] /= 2
-    for s in range(4):
-        R = Rotation.random(random_state=s).as_matrix()
-        a, _ = raster.render(sm, R, [30, -20, 900.0], Ks, (240, 320))
-        b, _ = raster.render(sm.coarse(), R, [30, -20, 900.0], Ks, (240, 320))
-        both = (a > 0) & (b > 0)
-        assert np.median(np.abs(a[both] - b[both])) < 0.2
-        assert both.sum() / ((a > 0) | (b > 0)).sum() > 0.99
-
-
-def test_the_verification_renderer_agrees_with_blender(tmp_path):
-    """Depth of the surface-sample renderer against Blender's for the same poses: median |difference|
-    under 0.5 mm inside the silhouettes and silhouette IoU at least 0.98."""
-    from gen import presets, procedural
-    from gen import views as gviews
-    from gen.formats.viewfile import read_view, read_views_index
-    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("a Blender backend is required in CI")
-        pytest.skip("no Blender backend")
-    m = procedural.make("can")
-    out = gviews.main(presets.resolve("default", level=0), m, tmp_path / "v", log=io.StringIO())
-    idx = read_views_index(out)
-    Kv = np.asarray(idx["K"])
-    model = surface.sample_surface(m.vertices, m.faces, spacing_mm=0.7)
-    for v in idx["views"][:6]:
-        ref = read_view(out / v["file"])["depth"]
-        got, _ = raster.render(model, np.reshape(v["R"], (3, 3)), np.asarray(v["t"]), Kv, ref.shape)
-        a, b = ref > 0, got > 0
-        iou = (a & b).sum() / (a | b).sum()
-        diff = np.abs(ref - got)[a & b]
-        assert iou >= 0.98 and np.median(diff) < 0.5, (v["id"], iou, np.median(diff))
 
 
 def test_add_and_adi():

@@ -1,0 +1,87 @@
+"""gen.raster and gen.surface, the z-buffer rasteriser and the surface model verification and
+semi-real depth use: back-face culling, the decimated check mesh, and agreement with Blender."""
+from __future__ import annotations
+
+import io
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gen import raster, surface
+from gen.rotations import rodrigues
+
+REPO = Path(__file__).resolve().parents[1]
+K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+
+
+def rot(axis, deg):
+    """(3, 3): a rotation by ``deg`` degrees about ``axis`` (any length)."""
+    return rodrigues(np.radians(deg) * np.asarray(axis, float) / np.linalg.norm(axis))
+
+
+def test_back_face_culling_only_where_it_changes_nothing():
+    """face_planes: a closed box wound outwards or inwards gets planes, and renders with them exactly
+    as without; an open box, or one wound both ways, gets none (culling would cut holes in it)."""
+    import trimesh
+    b = trimesh.creation.box(extents=(80.0, 60.0, 40.0))
+    v, f = np.asarray(b.vertices), np.asarray(b.faces)
+    R, t = rot([1, 1, 0], 35), np.array([10.0, -5, 600])
+    full, nf = raster.render_many([(v, f)], [R], [t], K, (480, 640))
+    for faces in (f, f[:, ::-1]):
+        planes = surface.face_planes(v, faces)
+        assert planes is not None and planes.shape == (len(faces), 4)
+        got, ng = raster.render_many([(v, faces)], [R], [t], K, (480, 640), [planes])
+        assert np.array_equal(got, full) and np.array_equal(ng, nf)
+    mixed = f.copy()
+    mixed[::2] = mixed[::2, ::-1]
+    assert surface.face_planes(v, f[:6]) is None and surface.face_planes(v, mixed) is None
+    sil = raster.silhouettes([(v, f)], [R], [t], K, (480, 640))
+    assert np.array_equal(sil[0], full[0] > 0)
+
+
+def test_the_decimated_check_mesh_renders_like_the_full_mesh(shared_data):
+    """The per-hypothesis check renders a mesh decimated to at most COARSE_FACES faces at half
+    resolution: on an LM-O mesh (45,666 faces) its depth stays within 0.2 mm (median) of the full
+    mesh's inside the common silhouette, silhouette IoU at least 0.99, over random poses."""
+    from scipy.spatial.transform import Rotation
+
+    from gen.models import load_model
+    m = load_model(shared_data / "lmo" / "models" / "obj_000005.ply")
+    sm = surface.sample_surface(m.vertices, m.faces)
+    assert len(sm.coarse_faces) <= surface.COARSE_FACES < len(m.faces)
+    Ks = K.copy()
+    Ks[:2] /= 2
+    for s in range(4):
+        R = Rotation.random(random_state=s).as_matrix()
+        a, _ = raster.render(sm, R, [30, -20, 900.0], Ks, (240, 320))
+        b, _ = raster.render(sm.coarse(), R, [30, -20, 900.0], Ks, (240, 320))
+        both = (a > 0) & (b > 0)
+        assert np.median(np.abs(a[both] - b[both])) < 0.2
+        assert both.sum() / ((a > 0) | (b > 0)).sum() > 0.99
+
+
+def test_the_verification_renderer_agrees_with_blender(tmp_path):
+    """Depth of the surface-sample renderer against Blender's for the same poses: median |difference|
+    under 0.5 mm inside the silhouettes and silhouette IoU at least 0.98."""
+    from gen import presets, procedural
+    from gen import views as gviews
+    from gen.formats.viewfile import read_view, read_views_index
+    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("a Blender backend is required in CI")
+        pytest.skip("no Blender backend")
+    m = procedural.make("can")
+    out = gviews.main(presets.resolve("default", level=0), m, tmp_path / "v", log=io.StringIO())
+    idx = read_views_index(out)
+    Kv = np.asarray(idx["K"])
+    model = surface.sample_surface(m.vertices, m.faces, spacing_mm=0.7)
+    for v in idx["views"][:6]:
+        ref = read_view(out / v["file"])["depth"]
+        got, _ = raster.render(model, np.reshape(v["R"], (3, 3)), np.asarray(v["t"]), Kv, ref.shape)
+        a, b = ref > 0, got > 0
+        iou = (a & b).sum() / (a | b).sum()
+        diff = np.abs(ref - got)[a & b]
+        assert iou >= 0.98 and np.median(diff) < 0.5, (v["id"], iou, np.median(diff))
