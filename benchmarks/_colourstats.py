@@ -1,4 +1,4 @@
-"""Colour statistics of RGB frames: how generated frames differ from real ones (issue 12).
+"""Colour statistics of RGB frames: how generated frames differ from real ones.
 
 Plain numpy (no bpy). Every statistic is computed on 8-bit sRGB code values scaled to [0, 1]
 (``uint8 / 255``; float input is taken as already in [0, 1]) over the pixels of a mask (default:

@@ -146,7 +146,7 @@ def frame_stats(results: Path) -> dict:
     from detect.run import read_frame_record
 
     recs = [r for r in map(read_frame_record, sorted((results.parent / "frames").rglob("*.json")))
-            if r["status"] == "detected"]     # frames/<split>/ (issue 24); missing frames have no timings
+            if r["status"] == "detected"]     # frames/<split>/; missing frames have no timings
     if not recs:
         return {"frames": 0}
     stages = sorted({k for r in recs for k in r["timings_ms"]})

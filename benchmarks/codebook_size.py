@@ -1,4 +1,4 @@
-"""Codebook build, size and search figures (issue 10).
+"""Codebook build, size and search figures.
 
     .venv/bin/python -m benchmarks.codebook_size [--data out/data] [--work benchmarks/out/codebook]
                                                  [--parts build search retrieval] [--no-ray]

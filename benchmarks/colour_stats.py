@@ -1,4 +1,4 @@
-"""Colour statistics of real, generated and rendered-view frames, side by side (issue 12).
+"""Colour statistics of real, generated and rendered-view frames, side by side.
 
     python benchmarks/colour_stats.py --set real=out/data/lmo_real_train \
         --set generated=out/data/test --views out/data/views [--frames 40] [--json OUT.json] \

@@ -1,4 +1,4 @@
-"""The paper's experiments regenerated on the project's benchmark sets (issue 13), into one
+"""The paper's experiments regenerated on the project's benchmark sets, into one
 Markdown report with PNG plots.
 
     .venv/bin/python benchmarks/paper_tables.py [--sets out/sets] [--views out/data/views]
@@ -325,7 +325,7 @@ def targets(parts: dict) -> str:
     for m, label in (("open", "nothing named"), ("known", "objects named")):
         rows.append(target(f"lmo-semireal recall, ADD(-S) < 0.1 d, {label}", bop and bop["lmo-semireal"][m]["recall"],
                            0.5))
-    return md_table(["target (issue 13)", "measured", "goal", ""], rows)
+    return md_table(["target", "measured", "goal", ""], rows)
 
 
 SECTIONS = [("Retrieval: generated against real RGB", "retrieval", section_retrieval, True),

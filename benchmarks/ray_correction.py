@@ -1,4 +1,4 @@
-"""What the viewing-ray correction of the votes buys (issue 11, item 3): the rotation error of the
+"""What the viewing-ray correction of the votes buys: the rotation error of the
 modes with and without it, by the object's distance from the image centre.
 
     .venv/bin/python benchmarks/ray_correction.py [--codebook CB] [--dataset DIR] [--scene 92]

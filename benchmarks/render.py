@@ -4,7 +4,7 @@
 
 Prints views per second (Blender's render loop, scene loaded once; also the whole
 command including Blender's start-up), bytes on disk per view, and the
-back-projection check. Targets (issue 2): >= 20 views/s on 2 CPU cores, < 1 MB/view.
+back-projection check. Targets: >= 20 views/s on 2 CPU cores, < 1 MB/view.
 """
 from __future__ import annotations
 

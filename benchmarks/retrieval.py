@@ -1,4 +1,4 @@
-"""Retrieval quality of the descriptors, the figure that matters downstream (issue 4).
+"""Retrieval quality of the descriptors, the figure that matters downstream.
 
     python benchmarks/retrieval.py [--weights out/weights] [--data out/data] [--view-step 8]
         [--scenes DATASET_OR_SCENE] [--views VIEWS_DIR] [--dims 128 ...] [--model NAME=WEIGHTS ...]

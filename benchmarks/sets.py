@@ -1,4 +1,4 @@
-"""The fixed benchmark sets (issue 13): made by this one script, with fixed seeds, never trained on.
+"""The fixed benchmark sets: made by this one script, with fixed seeds, never trained on.
 
     python benchmarks/sets.py --out out/sets [--sets lm13 tejani occlusion lmo-semireal] [--tiny]
         [--plain] [--blender PATH]

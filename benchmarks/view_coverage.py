@@ -1,4 +1,4 @@
-"""Do a codebook's views cover the object poses of a dataset? (issue 12: the real eggbox)
+"""Do a codebook's views cover the object poses of a dataset?
 
     python benchmarks/view_coverage.py --scenes ../shared/data/lmo/test/000002 --split eval \
         [--views out/data/views] [--level 2] [--inplane 0 ...]

@@ -60,14 +60,14 @@ def evaluated_frames(results, rows: list[dict], gt: dict, run: dict | None = Non
     """The part of ``gt`` a run's results are scored on: the frames the run processed (its frame
     records of the CSV's split, :func:`run_of`, missing and unreadable frames included: a frame
     without detections has no row), else (a CSV of no recorded run) the frame files of a frames/
-    folder beside the CSV (as runs before issue 24 wrote them), else every frame of the scenes the
+    folder beside the CSV (as older runs, without frame records, wrote them), else every frame of the scenes the
     rows name."""
     run = run_of(results) if run is None else run
     if run is not None:
         return {k: v for k, v in gt.items() if k in run["frames"]}
     run_frames = Path(results).resolve().parent / "frames"
     frames = set()
-    for f in run_frames.glob("*_*.json") if run_frames.is_dir() else ():     # a run of before issue 24
+    for f in run_frames.glob("*_*.json") if run_frames.is_dir() else ():     # an older run, without frame records
         try:
             frames.add(tuple(int(x) for x in f.stem.split("_")))
         except ValueError:

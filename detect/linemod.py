@@ -1,4 +1,4 @@
-"""The classical baseline (issue 13, item 3): OpenCV's LINEMOD (Hinterstoisser et al., ACCV 2012)
+"""The classical baseline: OpenCV's LINEMOD (Hinterstoisser et al., ACCV 2012)
 on the views our codebook is built from, its matches turned into poses and passed through our
 verification, so that it differs from our detector only in how the hypotheses are made.
 

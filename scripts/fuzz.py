@@ -1,4 +1,4 @@
-"""The long fuzz run of the project's file readers (issue 24, item 7).
+"""The long fuzz run of the project's file readers.
 
     python scripts/fuzz.py --examples 20000 [--reader NAME ...] [--seed 1] [--deadline-ms 5000]
 

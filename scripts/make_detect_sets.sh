@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Generated evaluation sets for the detector (issue 11), reproducibly, never used in training:
+# Generated evaluation sets for the detector, reproducibly, never used in training:
 # training data is scenes 10-13 drawn with seed 0 (scripts/make_training_data.sh); these are
 # other scene ids drawn with seed 2, in their own dataset root.
 #   out/data/detect/test/000092   lm preset, 56 frames, one target per frame (LineMOD protocol)

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Synthetic RGB-D training and evaluation data for the descriptors (issue 4), reproducibly.
+# Synthetic RGB-D training and evaluation data for the descriptors, reproducibly.
 #   out/data/train   scenes 10-13 (seed 0): what the descriptors are trained on
 #   out/data/test    scenes 90-91 (seed 1): never seen in training (retrieval, reconstruction)
 #   out/data/views   162 views of each LM-O mesh (codebook side of the retrieval benchmark)

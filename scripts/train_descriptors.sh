@@ -49,7 +49,7 @@ if [ "$TRAIN_ONLY" != 1 ] && [[ " $ARCHS " == *" cae "* ]]; then
       --set architecture='"cae"' feature_dim=128 feature_activation='"tanh"' iterations=30000 \
             batch_size=128 lr=0.0005 seed=1 threads=2 log_every=500 checkpoint_every=1000 \
             init_weights="\"${OUT}_default/cae128/descriptor.safetensors\""
-  # Issue 12, real colour: the same network re-issued with its colour channels weighted 0.25 before
+  # Real colour: the same network re-issued with its colour channels weighted 0.25 before
   # it reads a patch (0 steps: only the colour weight and the feature mean over the pool change;
   # README, "Real RGB"). Fine-tuning at that weight on real patches did worse, so nothing is trained.
   $PY -m codebook.train --inputs out/data/train_patches.npy --out ${OUT}_default/cae128_cw \

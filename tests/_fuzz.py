@@ -1,4 +1,4 @@
-"""Mutation fuzzing of the project's file readers (issue 24, item 7): the edits, the targets' form
+"""Mutation fuzzing of the project's file readers: the edits, the targets' form
 and the property, shared by ``tests/test_fuzz.py`` (a bounded, derandomised run in CI) and
 ``scripts/fuzz.py`` (the long run); the targets are in ``tests/_fuzz_media.py`` (PLY, EXR, view
 files, PNG) and ``tests/_fuzz_records.py`` (views.json, BOP JSON, shards, faiss index, manifest,

@@ -212,7 +212,7 @@ def manifest_target() -> Target:
         return isinstance(x, int) and not isinstance(x, bool) and x >= 0
 
     def check(m, path):
-        """What a caller of manifest.read relies on (issue 24 item 2: every value finite, in range)."""
+        """What a caller of manifest.read relies on (every value finite, in range)."""
         assert isinstance(m, dict) and isinstance(m["objects"], dict) and isinstance(m["shards"], list)
         for s in m["shards"]:
             assert isinstance(s["file"], str) and isinstance(s["sha256"], str), s
@@ -277,14 +277,14 @@ def frame_seeds() -> list:
 
 
 def read_frame_record(path):
-    """``detect.run.read_frame_record`` (added by issue 24's frame JSON reader), or an
+    """``detect.run.read_frame_record`` (the frame JSON reader), or an
     AttributeError saying that it does not exist yet."""
     import detect.run
 
     fn = getattr(detect.run, "read_frame_record", None)
     if fn is None:
-        raise AttributeError("detect.run.read_frame_record does not exist: the frame JSON reader of issue 24 "
-                             "item 7 is not on this branch yet")
+        raise AttributeError("detect.run.read_frame_record does not exist: the frame JSON reader "
+                             "is not on this branch yet")
     return fn(path)
 
 

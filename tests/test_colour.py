@@ -1,5 +1,5 @@
 """Colour: the frame statistics real and generated frames are compared by (benchmarks._colourstats), the
-descriptor's colour weight, and the training's colour jitter (issue 12)."""
+descriptor's colour weight, and the training's colour jitter."""
 import numpy as np
 import pytest
 import torch

@@ -1,4 +1,4 @@
-"""Issue 9, section 1: data is never destroyed, mixed or trusted wrongly.
+"""Data is never destroyed, mixed or trusted wrongly.
 
 Relative paths from another working folder, a views folder made from another model, concurrent
 and killed writers (the output lock), empty renders and failed checks, truncated views on resume,
@@ -432,7 +432,7 @@ def test_a_killed_process_not_yet_reaped_is_not_alive():
     assert not process_alive(p.pid)
 
 
-# --- issue 24: codebook build killed and resumed ---
+# --- codebook build killed and resumed ---
 
 def _synthetic_views():
     """conftest.synthetic_views of the bad-input suite (small card views, no Blender)."""
@@ -511,7 +511,7 @@ def test_a_codebook_build_killed_at_random_points_resumes_to_the_same_bytes(tmp_
     assert "old" in states, states   # some kills did land while the build was at work
 
 
-# --- issue 24: detect run killed and resumed ---
+# --- detect run killed and resumed ---
 def _detect_inputs(root: Path):
     """(codebook, dataset) for the kill test: a one-object codebook of synthetic card views (the
     bad-input suite's) and one BOP scene of 4 frames, 160x120."""

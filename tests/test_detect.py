@@ -331,7 +331,7 @@ def test_protocols_count_what_they_should():
 @pytest.mark.slow
 @pytest.mark.blender
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="issue 11 open: the detector finds 1 of the 3 built-in objects in this frame (the lamp) "
+                   reason="not yet reached: the detector finds 1 of the 3 built-in objects in this frame (the lamp) "
                           "with today's defaults (none before the descriptor weighed colour 0.25; the can with the "
                           "earlier tau 1.0 / weight 0.25); any other failure is an error")
 def test_detect_finds_the_built_in_objects_in_a_generated_scene(tmp_path):

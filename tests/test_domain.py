@@ -1,4 +1,4 @@
-"""Domain randomisation of the generated scenes (issue 12, item 4): geometry of walls, markers and
+"""Domain randomisation of the generated scenes: geometry of walls, markers and
 distractors (numpy), the photometric changes, the conf contract, and one rendered frame per Blender."""
 import io
 import json

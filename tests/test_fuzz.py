@@ -1,4 +1,4 @@
-"""Fuzz the readers (issue 24, item 7): every file reader of the project, fed mutated copies of
+"""Fuzz the readers: every file reader of the project, fed mutated copies of
 files its own writers make, either reads them into well-formed results or refuses them with the
 project's error naming the file; no other exception escapes. Derandomised and bounded here
 (each target's ``ci_examples``, the whole file about a minute); ``scripts/fuzz.py`` runs the same

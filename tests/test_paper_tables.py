@@ -1,4 +1,4 @@
-"""benchmarks/paper_tables.py (issue 13, item 4): the report names what is missing, and on the
+"""benchmarks/paper_tables.py: the report names what is missing, and on the
 tiny sets it measures every part, writes its tables and plots, and reuses what it measured."""
 import json
 import subprocess

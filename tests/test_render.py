@@ -108,7 +108,7 @@ def test_missing_blender_says_how_to_install(monkeypatch):
 
 @pytest.mark.slow
 def test_lmo_meshes_depth_matches_object_coordinates(tmp_path, blender_backend, shared_data):
-    """Issue 2: for every view (162 per mesh) of the 8 LM-O meshes, back-projected depth reproduces
+    """For every view (162 per mesh) of the 8 LM-O meshes, back-projected depth reproduces
     the object coordinates: median < 0.5 mm, p99 < 2 mm; mask == depth > 0."""
     for ply in sorted((shared_data / "lmo" / "models").glob("obj_*.ply")):
         out = views.main(presets.resolve("default"), ply, tmp_path / ply.stem, blender=blender_backend,
@@ -120,7 +120,7 @@ def test_lmo_meshes_depth_matches_object_coordinates(tmp_path, blender_backend, 
 
 @pytest.mark.slow
 def test_lmo_ground_truth_silhouettes_match_bop_boxes(tmp_path, blender_backend, shared_data):
-    """Issue 2: every annotated instance of LM-O scene 2 rendered at its GT pose with the real K
+    """Every annotated instance of LM-O scene 2 rendered at its GT pose with the real K
     gives a silhouette box with IoU >= 0.9 against bbox_obj of scene_gt_info.json."""
     recs = render_scene_gt(shared_data / "lmo" / "test" / "000002", shared_data / "lmo" / "models", tmp_path,
                            blender=blender_backend, log=io.StringIO())

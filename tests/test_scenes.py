@@ -1,4 +1,4 @@
-"""Synthetic BOP scenes (issue 3), rendered with every Blender backend on the built-in objects."""
+"""Synthetic BOP scenes, rendered with every Blender backend on the built-in objects."""
 import io
 import json
 

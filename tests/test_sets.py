@@ -1,4 +1,4 @@
-"""The fixed benchmark sets (issue 13, item 2): made by benchmarks/sets.py, refused by training."""
+"""The fixed benchmark sets: made by benchmarks/sets.py, refused by training."""
 import json
 import subprocess
 import sys

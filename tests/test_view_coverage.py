@@ -1,4 +1,4 @@
-"""benchmarks/view_coverage.py: how far the poses of a scene are from a view plan's views (issue 12)."""
+"""benchmarks/view_coverage.py: how far the poses of a scene are from a view plan's views."""
 from __future__ import annotations
 
 import json
