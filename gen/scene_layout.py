@@ -309,7 +309,7 @@ def frame_spec(conf: dict, models: dict, i: int, attempt: int = 0, extra: dict |
             for k in extra_idx[cover > float(conf["domain"]["max_cover"])]:
                 poses[k], sph[k] = None, [0.0, 0.0, -1.0, 1.0]
         vis = visibility_estimate(sph, K, conf["width"], conf["height"])[:len(target_list)]
-        uv = sph[:len(target_list), :2] / sph[:len(target_list), 2:3] * [K[0, 0], K[1, 1]] + K[:2, 2]
+        uv = project(sph[:len(target_list), :3], K)
         inside = ((uv > 0) & (uv < [conf["width"], conf["height"]])).all(1)
         if (vis >= lay["min_visib"]).all() and inside.all():
             break
