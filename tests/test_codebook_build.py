@@ -16,6 +16,7 @@ from codebook import manifest as mf
 from codebook.search import Codebook
 from codebook.votes import matrix_from_quat
 from gen.errors import ConfError, FormatError, InputError, OutputError
+from gen.rotations import angle_deg
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = {"level": 0, "width": 320, "height": 240}
@@ -55,8 +56,7 @@ def test_votes_recover_each_views_centroid_and_rotation(views, tmp_path):
             err = np.linalg.norm(a["points"][sel] + a["offsets"][sel] - centroid, axis=1)
             assert err.max() < 0.1, (oid, v["id"], err.max())
             Rq = matrix_from_quat(a["quaternions"][sel])
-            ang = np.degrees(np.arccos(np.clip((np.trace(np.swapaxes(Rq, 1, 2) @ R, axis1=1, axis2=2) - 1) / 2,
-                                               -1, 1)))
+            ang = angle_deg(Rq, R)
             assert ang.max() < 0.01
             # the stored patch size is m / z * fx of the centre pixel
             assert np.allclose(a["patch_px"][sel], 50.0 * index["K"][0][0] / a["points"][sel, 2], rtol=1e-5)

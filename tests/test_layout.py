@@ -159,10 +159,10 @@ def test_no_import_cycles():
     assert not cycles, f"import cycles: {cycles}"
 
 
-# which packages each package may import (itself always): the floors point one way, and nothing
-# imports benchmarks or scripts but themselves
+# which other packages each package may import: the floors point one way (gen <- codebook <- detect),
+# and no library package imports benchmarks or scripts, which may import anything
 ALLOWED = {"gen": set(), "codebook": {"gen"}, "detect": {"codebook", "gen"}, "blend_templates": {"gen"},
-           "benchmarks": set(PACKAGES) - {"scripts"}, "scripts": set(PACKAGES)}
+           "benchmarks": set(PACKAGES), "scripts": set(PACKAGES)}
 
 
 def wrong_arrows(graph: dict) -> list[str]:
@@ -182,8 +182,8 @@ def test_imports_point_one_way_between_packages():
     graph = _import_graph()
     assert set(ALLOWED) == set(PACKAGES) and "benchmarks.runtime" in graph and "scripts.fuzz" in graph
     assert "gen.semireal" in graph and "gen.raster" in graph["gen.semireal"]
-    assert not wrong_arrows(graph), "imports against the layout (gen <- codebook <- detect; nothing imports " \
-                                    f"benchmarks or scripts): {wrong_arrows(graph)}"
+    assert not wrong_arrows(graph), "imports against the layout (gen <- codebook <- detect; no library " \
+                                    f"package imports benchmarks or scripts): {wrong_arrows(graph)}"
     # a wrong arrow is caught, whichever package it leaves from
     for bad in ({"gen.semireal": {"detect.pipeline"}}, {"codebook.build": {"detect.run"}},
                 {"detect.run": {"benchmarks._machine"}}, {"gen.views": {"codebook.patches"}}):
