@@ -1,5 +1,6 @@
 """A vectorised CPU z-buffer rasteriser of triangle meshes, several poses in one pass (the
-verification of a frame's hypotheses renders them all at once: numpy's per-call cost is paid once).
+detector's verification of a frame's hypotheses renders them all at once: numpy's per-call cost is
+paid once; :mod:`gen.semireal` renders the depth of annotated objects with it).
 
 A pixel is covered when its centre lies in a projected triangle (as in Blender); depth is
 interpolated perspective-correctly; each pixel shows the nearest triangle. Triangles with a

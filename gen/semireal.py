@@ -5,8 +5,8 @@
         --out out/data/lmo_real_eval --split eval [--frames N] [--seed 0] [--overwrite]
 
 Per frame: the real RGB (re-encoded, unchanged); depth of the annotated objects at their poses
-from the detector's z-buffer rasteriser (:mod:`gen.raster`, equal to Blender's depth in the
-tests), nearest surface per pixel; where no object is, the supporting plane under them
+from the z-buffer rasteriser the detector verifies with (:mod:`gen.raster`, equal to Blender's depth
+in the tests), nearest surface per pixel; where no object is, the supporting plane under them
 (:func:`table_plane`: its normal is the direction along which the objects' lowest points lie at
 the most equal height, least median absolute deviation over a coarse-to-fine search of
 directions facing the camera; its offset the median of those heights; this assumes the objects

@@ -1,5 +1,6 @@
-"""What verification knows of an object: an area-uniform sample of its surface (ICP), its mesh
-subdivided to short edges (final silhouettes) and decimated (the per-hypothesis check).
+"""What the detector's verification knows of an object: an area-uniform sample of its surface (ICP),
+its mesh subdivided to short edges (final silhouettes) and decimated (the per-hypothesis check);
+:func:`fine_mesh` alone is what :mod:`gen.semireal` renders.
 
 Conventions: mm, the model's own frame.
 """
