@@ -72,16 +72,16 @@ def test_public_names_import_and_the_packages_alone_import_nothing_heavy():
     work; ``import detect`` and ``import codebook`` alone import neither torch nor faiss (the names
     are imported on first use)."""
     code = ("import sys\n"
-            "import detect, codebook\n"
+            "import codebook, detect as package\n"
             "heavy = sorted(m for m in ('torch', 'faiss', 'detect.pipeline', 'codebook.search') if m in sys.modules)\n"
             "assert not heavy, f'import detect, codebook imported {heavy}'\n"
             "from detect import Detector, Detection, detect\n"
             "from codebook import Codebook, build\n"
-            "import detect.pipeline, codebook.search, codebook.build\n"
-            "assert Detector is detect.pipeline.Detector and Detection is detect.pipeline.Detection\n"
-            "assert Codebook is codebook.search.Codebook and build is codebook.build\n"
-            "import detect as d\n"
-            "assert d.detect is d.pipeline.detect and callable(build.main)\n"
+            "from detect import pipeline\n"
+            "from codebook import search\n"
+            "assert (Detector, Detection, detect) == (pipeline.Detector, pipeline.Detection, pipeline.detect)\n"
+            "assert Codebook is search.Codebook and build is sys.modules['codebook.build'] and callable(build.main)\n"
+            "assert package.detect is detect and 'Detector' in dir(package)\n"
             "print('ok')\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT.parent)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
