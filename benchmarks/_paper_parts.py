@@ -146,7 +146,7 @@ def frame_stats(results: Path) -> dict:
     from detect.run import read_frame_record
 
     recs = [r for r in map(read_frame_record, sorted((results.parent / "frames").rglob("*.json")))
-            if r["status"] == "detected"]     # frames/<split>/ (issue 24); missing frames have no timings
+            if r["status"] == "detected"]     # frames/<split>/; missing frames have no timings
     if not recs:
         return {"frames": 0}
     stages = sorted({k for r in recs for k in r["timings_ms"]})
@@ -362,8 +362,8 @@ def part_runtime(inp: Inputs, n: int = 20) -> dict:
     """Per-stage medians (ms) of ours and LINEMOD, back to back in one process on the first ``n``
     frames of tejani (all 8 objects looked for, and each frame's object) and of lm13 (LineMOD
     protocol; left out, and named in 'missing', where that set is not made), after a warm-up frame and
-    with the object models loaded (as benchmarks/detect.py)."""
-    from benchmarks.detect import timings
+    with the object models loaded (as benchmarks/runtime.py)."""
+    from benchmarks.runtime import timings
     from codebook.search import Codebook
     from detect import linemod as lmod
     from detect.pipeline import Detector

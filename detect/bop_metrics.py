@@ -39,7 +39,9 @@ import math
 
 import numpy as np
 
+from gen.conventions import project
 from gen.errors import FormatError, InputError
+from gen.rotations import is_rotation, rodrigues
 
 VSD_DELTA = 15.0                                     # mm (bop_toolkit: 15 for every dataset but ITODD, 5)
 VSD_TAUS = np.arange(0.05, 0.51, 0.05)               # fractions of the diameter
@@ -48,14 +50,6 @@ MSSD_THRESHOLDS = np.arange(0.05, 0.51, 0.05)        # fractions of the diameter
 MSPD_THRESHOLDS = np.arange(5, 51, 5).astype(float)  # px at an image width of 640
 MAX_SYM_DISC_STEP = 0.01
 _CHUNK = 2_000_000                                   # (point, symmetry) pairs MSSD / MSPD evaluate at once
-
-
-def _rodrigues(axis, angles) -> np.ndarray:
-    """Rotations (n, 3, 3) by ``angles`` (n,) rad about the unit ``axis`` (3,)."""
-    a = np.asarray(axis, np.float64)
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
 def symmetry_transformations(info_entry: dict, max_sym_disc_step: float = MAX_SYM_DISC_STEP,
@@ -80,7 +74,7 @@ def symmetry_transformations(info_entry: dict, max_sym_disc_step: float = MAX_SY
             raise FormatError(f"{name}: symmetries_discrete[{j}] must be 16 numbers (a 4x4 row-major matrix, "
                               f"t in mm)") from None
         R = m[:3, :3]
-        if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
+        if not is_rotation(R):
             raise FormatError(f"{name}: symmetries_discrete[{j}] is not a rigid transformation (its 3x3 part "
                               f"is not a rotation)")
         disc.append((R, m[:3, 3].copy()))
@@ -95,7 +89,7 @@ def symmetry_transformations(info_entry: dict, max_sym_disc_step: float = MAX_SY
                               f"numbers (mm)}}") from None
         if not np.linalg.norm(axis) > 0:
             raise FormatError(f"{name}: symmetries_continuous[{j}] has a zero axis")
-        Rs = _rodrigues(axis / np.linalg.norm(axis), 2.0 * np.pi * np.arange(n) / n)
+        Rs = rodrigues((axis / np.linalg.norm(axis)) * (2.0 * np.pi * np.arange(n) / n)[:, None])
         cont += [(R, offset - R @ offset) for R in Rs]
     if not cont:
         return disc
@@ -157,14 +151,6 @@ def mssd(R_e, t_e, R_g, t_g, pts, syms=None) -> float:
     return _min_max(sq, len(pts), len(Rs))
 
 
-def project(P, K) -> np.ndarray:
-    """Pixel coordinates (..., 2) float64 of camera-frame points P (..., 3) mm under K (3, 3)."""
-    K = np.asarray(K, np.float64)
-    P = np.asarray(P, np.float64)
-    h = P @ K.T
-    return h[..., :2] / h[..., 2:3]
-
-
 def mspd(R_e, t_e, R_g, t_g, K, pts, syms=None) -> float:
     """Maximum Symmetry-aware Projection Distance, px (float). Poses, pts and syms as in
     :func:`mssd`; K (3, 3). The error before BOP's scaling by 640 / image width."""
@@ -173,7 +159,7 @@ def mspd(R_e, t_e, R_g, t_g, K, pts, syms=None) -> float:
     K = np.asarray(K, np.float64)
     pts = np.asarray(pts, np.float64).reshape(-1, 3)
     Rs, ts = _stack(syms)
-    pe = project(pts @ R_e.T + t_e, K)
+    pe = project(pts @ R_e.T + t_e, K, min_z=None)   # as the bop_toolkit: no depth check
     # K times the camera coordinates under the true pose after each symmetry (R_g R_s, R_g t_s + t_g)
     A, b = np.matmul(K @ R_g, Rs), ts @ (K @ R_g).T + K @ t_g
 
@@ -196,7 +182,7 @@ def distance_image(depth, K) -> np.ndarray:
 
 def _mesh(model) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (V, 3) float64 mm, faces (F, 3) int64) of a model given as an object with
-    ``vertices``/``faces`` (e.g. :class:`detect.surface.SurfaceModel`), a dict with those keys
+    ``vertices``/``faces`` (e.g. :class:`gen.surface.SurfaceModel`), a dict with those keys
     (:func:`gen.formats.ply.read_ply`) or a (vertices, faces) pair."""
     if isinstance(model, dict):
         v, f = model["vertices"], model["faces"]
@@ -248,9 +234,9 @@ def vsd(R_e, t_e, R_g, t_g, depth_test, K, delta=VSD_DELTA, taus=VSD_TAUS, model
     R_e, R_g (3, 3); t_e, t_g (3,) mm; depth_test (H, W) float planar depth of the test frame, mm,
     0 = no measurement; K (3, 3); delta mm (visibility tolerance); taus: fractions of ``diameter``
     (mm) when ``normalized_by_diameter``, else mm; model: the mesh (see :func:`_mesh`), rendered at
-    both poses with :mod:`detect.rendering`'s z-buffer at the test frame's size. See
+    both poses with :mod:`gen.raster`'s z-buffer at the test frame's size. See
     :func:`vsd_from_distances` for the rest."""
-    from .rendering import render_many
+    from gen.raster import render_many
 
     if model is None:
         raise InputError("vsd needs the model mesh (vertices (V, 3) mm, faces (F, 3))")

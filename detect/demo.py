@@ -30,6 +30,7 @@ import numpy as np
 
 from gen.conf import merge
 from gen.formats.fileio import atomic_write_bytes
+from gen.rotations import angle_deg
 
 DEFAULTS = {
     "level": 2,                 # icosahedron refinement of the views: 162 views per object
@@ -104,8 +105,7 @@ def pose_errors(results, dataset) -> list[dict]:
             rec = {"scene_id": sid, "im_id": im, "obj_id": oid, "found": d is not None,
                    "metric": "ADI" if oid in symmetric else "ADD"}
             if d is not None:
-                dR = np.asarray(d["R"]).T @ g["R"]
-                ang = float(np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))))
+                ang = float(angle_deg(d["R"], g["R"]))
                 add = ev.add_error(d["R"], d["t"], g["R"], g["t"], points[oid]) / diameters[oid]
                 adi = ev.adi_error(d["R"], d["t"], g["R"], g["t"], points[oid]) / diameters[oid]
                 rec.update(score=float(d["score"]), t_err_mm=float(np.linalg.norm(np.asarray(d["t"]) - g["t"])),

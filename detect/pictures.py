@@ -20,6 +20,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gen.rotations import angle_deg
+
 from . import drawing
 
 PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
@@ -48,7 +50,7 @@ def frame_pictures(folder, rgb, depth, K, info: dict, found: list, det, gt=None)
     where it is not known."""
     from gen.preview import save_png
 
-    from .filtering import project
+    from gen.conventions import project
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -101,7 +103,7 @@ def patch_comparison(path, rgb, depth, K, info: dict, detection, det) -> Path:
     from gen.formats.viewfile import read_view, read_views_index
     from gen.preview import save_png
 
-    from .filtering import project
+    from gen.conventions import project
 
     c = project(np.asarray(detection.t, np.float64)[None], K)[0]
     s = info["samples"][np.argmin(np.linalg.norm(info["samples"] - c, axis=1))]
@@ -152,11 +154,6 @@ def _name(names: dict, oid: int) -> str:
     return str(names.get(int(oid), f"object {int(oid)}"))
 
 
-def _rotation_deg(Ra, Rb) -> float:
-    """The angle (degrees) of the rotation between two rotations (3, 3)."""
-    return float(np.degrees(np.arccos(np.clip((np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1) / 2, -1, 1))))
-
-
 def match_truth(found: list, gt) -> list:
     """For each detection (in order) the index into ``gt`` of the ground truth instance of its
     object nearest its translation that no earlier detection took, or None (none left, or ``gt``
@@ -179,7 +176,7 @@ def _dashed(line: np.ndarray, period: int = 8) -> np.ndarray:
 
 def _truth_masks(gt, models, K, shape) -> list:
     """The silhouette (H, W) bool of each ground truth instance, None for an object without a model."""
-    from .rendering import silhouettes
+    from gen.raster import silhouettes
 
     have = [j for j, g in enumerate(gt or ()) if int(g["obj_id"]) in models]
     masks = [None] * len(gt or ())
@@ -213,7 +210,7 @@ def pose_notes(found: list, gt, match: list) -> list[str]:
     for d, j in zip(found, match):
         if j is not None:
             out.append(f"t {np.linalg.norm(np.asarray(gt[j]['t'], np.float64).reshape(3) - d.t):.1f} mm, "
-                       f"R {_rotation_deg(d.R, gt[j]['R']):.1f}°")
+                       f"R {float(angle_deg(d.R, gt[j]['R'])):.1f}°")
         elif gt is None:
             out.append("ground truth not known")
         else:

@@ -47,7 +47,7 @@ def colour_at(img, col):
 
 
 def truth_silhouette(t):
-    from detect.rendering import silhouettes
+    from gen.raster import silhouettes
     m = cube()
     return silhouettes([(m.vertices, m.faces)], [np.eye(3)], [np.asarray(t, np.float64)], K, (H, W))[0]
 

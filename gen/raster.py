@@ -1,5 +1,6 @@
 """A vectorised CPU z-buffer rasteriser of triangle meshes, several poses in one pass (the
-verification of a frame's hypotheses renders them all at once: numpy's per-call cost is paid once).
+detector's verification of a frame's hypotheses renders them all at once: numpy's per-call cost is
+paid once; :mod:`gen.semireal` renders the depth of annotated objects with it).
 
 A pixel is covered when its centre lies in a projected triangle (as in Blender); depth is
 interpolated perspective-correctly; each pixel shows the nearest triangle. Triangles with a
@@ -13,6 +14,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+
+from .conventions import project
 
 
 def key_order(key: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -64,7 +67,7 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
     K (3, 3); shape (H, W). planes: None, or per mesh None or its faces' planes (F, 4) float64 in
     the model frame, (n, -n . a) with n pointing out of a closed mesh: a face whose plane does not
     have the camera on its positive side is a back face, never seen, and is not rasterised (half
-    the work; :func:`detect.surface.face_planes` gives them where that is safe)."""
+    the work; :func:`gen.surface.face_planes` gives them where that is safe)."""
     h, w = shape
     K = np.asarray(K, np.float64)
     none = Fragments(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)))
@@ -90,8 +93,8 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
     # an axis of length 3 is several times slower in numpy)
     front = (z[F[:, 0]] > 1.0) & (z[F[:, 1]] > 1.0) & (z[F[:, 2]] > 1.0)   # behind or at the camera: dropped
     F, img = F[front], img[front]
-    zs = np.where(z > 1.0, z, np.nan)
-    u, v = K[0, 0] * P[:, 0] / zs + K[0, 2], K[1, 1] * P[:, 1] / zs + K[1, 2]
+    uv = project(P, K, min_z=1.0)
+    u, v = uv[:, 0], uv[:, 1]
     fu = [u[F[:, i]] for i in range(3)]
     fv = [v[F[:, i]] for i in range(3)]
     x0 = np.clip(np.ceil(np.minimum(np.minimum(fu[0], fu[1]), fu[2])), 0, w).astype(np.int64)
@@ -160,6 +163,6 @@ def silhouettes(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> np.nd
 
 def render(model, R, t, K, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 mm and normals (H, W, 3) float32 of one mesh at pose (R (3, 3), t (3,)
-    mm); ``model`` has ``vertices`` (V, 3) mm and ``faces`` (F, 3) (a :class:`detect.surface.SurfaceModel`)."""
+    mm); ``model`` has ``vertices`` (V, 3) mm and ``faces`` (F, 3) (a :class:`gen.surface.SurfaceModel`)."""
     d, nrm = render_many([(model.vertices, model.faces)], [R], [t], K, shape)
     return d[0], nrm[0]

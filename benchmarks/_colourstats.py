@@ -1,4 +1,4 @@
-"""Colour statistics of RGB frames: how generated frames differ from real ones (issue 12).
+"""Colour statistics of RGB frames: how generated frames differ from real ones.
 
 Plain numpy (no bpy). Every statistic is computed on 8-bit sRGB code values scaled to [0, 1]
 (``uint8 / 255``; float input is taken as already in [0, 1]) over the pixels of a mask (default:
@@ -27,8 +27,8 @@ import math
 
 import numpy as np
 
-from .conventions import check_shape
-from .errors import InputError
+from gen.conventions import check_shape
+from gen.errors import InputError
 
 LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 KEYS = ("brightness", "contrast", "saturation", "wb_r", "wb_b", "noise_dn", "sharpness")
