@@ -17,7 +17,7 @@ benchmark, so it can be wide without slowing the features down (None = the defau
 Default widths: encoder (8, 16, 32), about 1.56 M multiply-accumulates per patch, chosen so
 that it encodes well over 20,000 patches/s on two CPU cores (benchmarks/encode.py); decoder
 (64, 64, 32). The paper's exact widths are not given in its text. Measured on our training
-patches (README, "Descriptor figures"): with a narrow decoder (mirroring the encoder) or a
+patches (benchmarks/report/descriptors.md): with a narrow decoder (mirroring the encoder) or a
 third encoder layer of 16 the CAE stays for thousands of steps at a loss near 0.02, where it
 reconstructs luminance and depth but no chroma; the wide decoder and 32 channels before the
 bottleneck leave that plateau within a few hundred steps.

@@ -55,7 +55,7 @@ class Descriptor(nn.Module):
         channels times :attr:`colour_weight` (a copy; the input itself when the weight is 1).
         A weight below 1 lowers colour's share of the feature distance against depth's: measured,
         shading and white-balance differences between rendered views and real frames otherwise
-        outweigh the surface shape (README, "Real RGB")."""
+        outweigh the surface shape (benchmarks/report/real_rgb.md)."""
         if self.colour_weight == 1.0:
             return x
         y = x.clone() if isinstance(x, torch.Tensor) else np.array(x, np.float32, copy=True)

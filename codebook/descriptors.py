@@ -137,7 +137,7 @@ def _open(path: Path, read_tensors: bool):
 
 
 # The CAE-128 weights that ship with the project, as package data of codebook (trained by
-# scripts/train_descriptors.sh, see README).
+# scripts/train_descriptors.sh, see docs/descriptors.md).
 DEFAULT_WEIGHTS = resources.files("codebook") / "weights" / "cae128.safetensors"
 
 

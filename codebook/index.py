@@ -26,7 +26,7 @@ Types (``conf["type"]``) and their parameters (``DEFAULTS``):
   faiss's SIMD "fast scan" (``IndexIVFPQFastScan``, ``pq_m`` sub-quantisers of 4 bits: 64 bytes an
   entry for the default 128), re-ranked exactly like ``ivfsq`` (``refine`` default 8). Half the
   code bytes of ``ivfsq``, so its time grows least with the codebook; a little lower recall. The
-  recommended approximate index (README, "Codebook figures").
+  recommended approximate index (benchmarks/report/codebook.md).
 
 ``nprobe``, ``refine`` and ``pq_m`` None mean the type's own default (:data:`TYPE_DEFAULTS`, else
 :data:`FALLBACK`); a build's manifest keeps the configuration as given and records the resolved
@@ -48,7 +48,7 @@ from gen.formats.fileio import atomic_write_bytes
 TYPES = ("flat", "ivf", "hnsw", "ivfpq", "ivfsq", "ivffs")
 DEFAULTS = {"type": "flat", "nlist": None, "nprobe": None, "M": 32, "ef_construction": 40, "ef_search": 64,
             "pq_m": None, "pq_bits": 8, "cell_size": 300, "refine": None, "seed": 1234}
-# what the configuration leaves None, per type; ivfsq's and ivffs's: README, "Codebook figures"
+# what the configuration leaves None, per type; ivfsq's and ivffs's: benchmarks/report/codebook.md
 TYPE_DEFAULTS = {"nprobe": {"ivfsq": 12, "ivffs": 12}, "refine": {"ivffs": 8}, "pq_m": {"ivffs": 128}}
 FALLBACK = {"nprobe": 32, "refine": 3, "pq_m": 16}
 FIXED_CELLS = ("ivfsq", "ivffs")   # types whose nlist comes from cell_size

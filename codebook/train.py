@@ -8,7 +8,7 @@ they are memory-mapped, so they may be larger than memory.
 
 Adam with a linear warm-up and a cosine decay of the learning rate (``lr_schedule``) and
 gradient-norm clipping: a constant rate high enough to learn in few steps made long runs spike
-or diverge (measured: README, "Descriptor figures").
+or diverge (measured: benchmarks/report/descriptors.md).
 
 Each step draws a batch uniformly at random (with replacement) from all inputs and
 augments it as the paper does: random horizontal / vertical flips and a random
@@ -74,7 +74,7 @@ DEFAULTS = {
     # colour changes on the network's input only (the loss compares with the unchanged patch), so
     # that the features learn to ignore them; per patch: a brightness gain drawn log-uniformly in
     # [1 / gain, gain], per-channel white-balance gains with this relative sigma, a saturation
-    # factor log-uniform in [1 / saturation, saturation]; 1 / 0 / 1 = off. Ranges: README, "Real RGB".
+    # factor log-uniform in [1 / saturation, saturation]; 1 / 0 / 1 = off. Ranges: benchmarks/report/real_rgb.md.
     "colour_jitter": {"gain": 1.0, "white_balance": 0.0, "saturation": 1.0},
 }
 JITTER_OFF = dict(DEFAULTS["colour_jitter"])

@@ -38,11 +38,11 @@ DEFAULTS = {
     "step": 8,                 # px between samples
     "sampling": dict(sampling.DEFAULTS),  # the dominant plane's centres skipped (detect.sampling)
     "k": 3,                    # neighbours per sample
-    "tau": 1.4,                # votes only below this feature distance (unit features: [0, 2]; README's sweep)
-    "weight_scale": 0.5,       # vote weight exp(-d / weight_scale) (README's sweep)
+    "tau": 1.4,                # votes only below this feature distance (unit features: [0, 2]; benchmarks/report/detection.md)
+    "weight_scale": 0.5,       # vote weight exp(-d / weight_scale) (benchmarks/report/detection.md)
     "ray_correction": True,
     "hypotheses": 16,          # modes verified per frame, over all objects (the paper, Tejani protocol: N = 5)
-    "round_robin": True,       # ... taken by their rank within their object first, then by support (README)
+    "round_robin": True,       # ... taken by their rank within their object first, then by support (benchmarks/report/detection.md)
     "hypotheses_per_target": 10,  # with objects= (LineMOD protocol): modes verified per target object
     "best_per_target": True,   # with objects=: report each target's best-verified pose even if rejected
     # with objects=: also verify each target's N most confident votes, near-duplicates of the modes or
@@ -50,7 +50,7 @@ DEFAULTS = {
     "vote_hypotheses": 0,
     "vote_hypotheses_deg": 15.0,
     # max_candidates None: as many modes per object as the hypotheses can use (:func:`candidates`)
-    # modes_per_candidate 2: a second rotation at a candidate's place (LineMOD 49 -> 50 of 56, README)
+    # modes_per_candidate 2: a second rotation at a candidate's place (LineMOD 49 -> 50 of 56, benchmarks/report/detection.md)
     "filtering": dict(filtering.DEFAULTS, max_candidates=None, modes_per_candidate=2),
     "verification": dict(verification.DEFAULTS),
     "nms_fraction": 0.5,       # detections of one object closer than this share of its diameter: keep the best
@@ -70,7 +70,7 @@ PRESETS = {
     # the paper's LineMOD protocol (section 4.2: one known target per frame, the last filtering stage
     # left out and the 100 most confident votes taken as hypotheses): each target's 100 most confident
     # votes verified beside its modes, k = 1, and one answer per target, its best; on lm13-val 44 of 52
-    # right against the default's 47, so not the default (README, "Detection")
+    # right against the default's 47, so not the default (benchmarks/report/detection.md)
     "linemod-protocol": {"vote_hypotheses": 100, "k": 1, "max_per_object": 1},
     "fast": {"step": 12, "hypotheses": 8, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
 }

@@ -330,7 +330,7 @@ DOMAIN = {
     "max_cover": 0.25,        # one left out when, nearer than a target, it would cover more of its disc
     "overlap": [20.0, 80.0],  # mm the targets' bounding footprint circles may overlap (real objects touch, lean)
     # degrees the camera turns about its optical axis (plain frames: [-5, 5]); LM-O scene 2's hand-held
-    # camera: -23 to 15 degrees from 10th to 90th percentile, -50 to 39 at most (README, "Real RGB")
+    # camera: -23 to 15 degrees from 10th to 90th percentile, -50 to 39 at most (benchmarks/report/real_rgb.md)
     "roll": [-25.0, 25.0],
     "walls": [1, 2],          # vertical backdrop walls behind the table, procedural textures
     "wall_distance": [350.0, 1200.0],  # mm from the look-at point to a wall, away from the camera

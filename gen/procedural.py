@@ -1,6 +1,6 @@
 """Built-in procedural objects: coloured meshes the project makes itself (no third-party data).
 
-Used by the README's demo and by the fast tests. Each object is deterministic,
+Used by the demo (``detect demo``) and by the fast tests. Each object is deterministic,
 in millimetres, centred near the origin with +z up, and carries vertex colours
 with detail at the scale of a 5 cm patch (stripes, checkers, colour gradients).
 """

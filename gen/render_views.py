@@ -13,7 +13,7 @@ or with the ``bpy`` wheel (4.2 to 5.x) in its own environment::
 Writes ``<out>/views.json`` (K, image size, every view's pose, the resolved
 configuration, Blender's version) and one EXR per view, ``<out>/<id:06d>.exr``
 (format in :mod:`gen.formats.viewfile`). Reproducible (depth, coordinates and masks
-bit-identical; RGB within one half-float step with Blender 3.4, see the README); resumable:
+bit-identical; RGB within one half-float step with Blender 3.4, see docs/views.md); resumable:
 finished views that read back whole are skipped, and an output folder holding views of other
 settings or another model (its sha256) is refused unless ``--overwrite`` is given. The folder is
 locked while it is written (``gen/formats/lock.py``); empty views raise RenderError. Models: PLY (read in numpy) or the ``.npz``

@@ -30,7 +30,7 @@ for ARCH in $ARCHS; do
       $PY -m codebook.train --inputs out/data/train_patches.npy --out $OUT/pca$F \
           --set architecture='"pca"' feature_dim=$F pca_patches=100000 seed=0
     else
-      EXTRA=""  # the CAE's features go through tanh, like the AE's (README, "Descriptor figures")
+      EXTRA=""  # the CAE's features go through tanh, like the AE's (benchmarks/report/descriptors.md)
       [ "$ARCH" = cae ] && EXTRA="feature_activation=\"tanh\""
       $PY -m codebook.train --inputs out/data/train_patches.npy --out $OUT/$ARCH$F \
           --set architecture="\"$ARCH\"" feature_dim=$F iterations=$ITERS batch_size=128 lr=0.001 seed=0 \
@@ -51,7 +51,7 @@ if [ "$TRAIN_ONLY" != 1 ] && [[ " $ARCHS " == *" cae "* ]]; then
             init_weights="\"${OUT}_default/cae128/descriptor.safetensors\""
   # Real colour: the same network re-issued with its colour channels weighted 0.25 before
   # it reads a patch (0 steps: only the colour weight and the feature mean over the pool change;
-  # README, "Real RGB"). Fine-tuning at that weight on real patches did worse, so nothing is trained.
+  # benchmarks/report/real_rgb.md). Fine-tuning at that weight on real patches did worse, so nothing is trained.
   $PY -m codebook.train --inputs out/data/train_patches.npy --out ${OUT}_default/cae128_cw \
       --set architecture='"cae"' feature_dim=128 feature_activation='"tanh"' iterations=0 warmup=0 \
             colour_weight=0.25 threads=2 init_weights="\"${OUT}_default/cae128_ft/descriptor.safetensors\""

@@ -275,7 +275,7 @@ def test_ray_builds_the_same_codebook_as_the_local_executor(views, tmp_path, ray
     x, y = Codebook.open(m_local), Codebook.open(m_ray)
     for k in ("offsets", "quaternions", "points", "view_ids", "pixels", "patch_px"):
         assert np.array_equal(x.arrays[k], y.arrays[k]), k
-    # the colour of two renders may differ by a half-float step (see README), so the features by a little
+    # the colour of two renders may differ by a half-float step (see docs/views.md), so the features by a little
     assert np.abs(np.asarray(x.arrays["features"]) - np.asarray(y.arrays["features"])).max() < 0.05
 
 
