@@ -102,7 +102,7 @@ def _run(argv, prog):
                   "targets": a.targets, "objects": a.objects, "protocol": a.protocol}
         out = stage.main(conf, inputs, a.out, overwrite=a.overwrite, preset=a.preset, pictures=not a.no_pictures)
     elif a.rgb and a.depth and a.K:
-        out = stage.single(conf, {"rgb": a.rgb, "depth": a.depth, "K": a.K, "depth_scale": a.depth_scale,
+        out = stage.one_frame(conf, {"rgb": a.rgb, "depth": a.depth, "K": a.K, "depth_scale": a.depth_scale,
                                   "codebook": a.codebook, "objects": a.objects}, a.out, overwrite=a.overwrite,
                            preset=a.preset, pictures=not a.no_pictures)
     else:

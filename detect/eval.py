@@ -163,7 +163,7 @@ def best_per_object(rows: list[dict]) -> dict:
     return best
 
 
-def linemod(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
+def score_single(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
             targets: dict | None = None) -> dict:
     """LineMOD protocol. gt: {(scene_id, im_id): [{'obj_id', 'R', 't', 'visib_fract'?}, ...]};
     points/diameters: per obj_id. targets: {(scene_id, im_id): [obj_id, ...]} (default: each object
@@ -188,7 +188,7 @@ def linemod(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric
     return {"per_object": per, "rate": sum(p["correct"] for p in per.values()) / max(n, 1), "targets": n}
 
 
-def instances(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
+def score_instances(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
               min_visib: float = 0.1, top: int | None = None) -> dict:
     """Instance protocol (module docstring). top: at most this many detections per frame (the
     paper's N = 5). Returns per-object and overall {'tp', 'fp', 'fn', 'precision', 'recall', 'f1'}."""
@@ -301,9 +301,9 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
                          f"{extra[0][0]} image {extra[0][1]}); evaluate against the dataset the results came from")
     gt = evaluated_frames(results, rows, gt, run)
     if protocol == "single":
-        rep = linemod(rows, gt, points, diameters, sym, km)
+        rep = score_single(rows, gt, points, diameters, sym, km)
     else:
-        rep = instances(rows, gt, points, diameters, sym, km, min_visib, top)
+        rep = score_instances(rows, gt, points, diameters, sym, km, min_visib, top)
     rep = {"protocol": protocol, "km": km, "min_visib": min_visib, "symmetric": sorted(sym), "frames": len(gt),
            "missing_frames": missing, "split": run["split"] if run is not None else None,
            "results": str(Path(results).resolve()), **rep}

@@ -371,7 +371,7 @@ def linemod(conf: dict, inputs: dict, output, overwrite: bool = False, preset: s
         return run_frames(det, frames, record, output, overwrite, False, log, first_frame(det, frames))
 
 
-def single(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default",
+def one_frame(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default",
            pictures: bool = True, log=None) -> Path:
     """Detect in one frame given as files: inputs {'rgb': PNG, 'depth': PNG (uint16), 'K': [fx, fy,
     cx, cy], 'depth_scale': mm per unit, 'codebook', 'objects'}. Writes ``output/detections.json``

@@ -320,9 +320,9 @@ def test_protocols_count_what_they_should():
             {"scene_id": 1, "im_id": 0, "obj_id": 1, "score": 0.5, "R": R, "t": t + [60, 0, 0], "time": 0},
             {"scene_id": 1, "im_id": 0, "obj_id": 2, "score": 0.8, "R": R, "t": t + [100, 0, 0], "time": 0}]
     d = {1: 100.0, 2: 100.0}
-    lm = ev.linemod(rows, gt, {1: pts, 2: pts}, d)
+    lm = ev.score_single(rows, gt, {1: pts, 2: pts}, d)
     assert lm["per_object"][1]["correct"] == 1 and lm["per_object"][2]["correct"] == 1
-    inst = ev.instances(rows, gt, {1: pts, 2: pts}, d, min_visib=0.1)
+    inst = ev.score_instances(rows, gt, {1: pts, 2: pts}, d, min_visib=0.1)
     # obj 1: one right, one duplicate (false positive); obj 2 is below min_visib: neither counted
     assert inst["per_object"][1] == {**inst["per_object"][1], "tp": 1, "fp": 1, "fn": 0}
     assert inst["tp"] == 1 and inst["fp"] == 1 and inst["fn"] == 0
