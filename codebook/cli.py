@@ -12,8 +12,7 @@
     codebook remove CB --objects ID [...]
 
 Each subcommand only maps its flags onto a stage function (:mod:`codebook.pool`,
-:mod:`codebook.train`, :mod:`codebook.build`, :mod:`codebook.maintain`); ``python3 -m
-codebook.pool`` and ``python3 -m codebook.train`` are the same commands. ``--set`` values are JSON (``lr=0.001``,
+:mod:`codebook.train`, :mod:`codebook.build`, :mod:`codebook.maintain`). ``--set`` values are JSON (``lr=0.001``,
 ``widths=[8,16,32]``, ``device='"cuda"'``); a value that is not JSON is taken as a string
 (``init_weights=out/w/descriptor.safetensors``). Object ids of ``build``: :mod:`codebook.inputs`.
 Each stage's parser is built by a function of :data:`PARSERS` (``fn(prog) -> ArgumentParser``).
@@ -157,23 +156,61 @@ def _remove(argv, prog):
 
 
 def pool_parser(prog: str = "codebook pool"):
-    from codebook.pool import parser
-    return parser(prog)
+    from codebook.pool import DEFAULTS
+    ap = ArgumentParser(prog=prog, description=STAGES["pool"], example=(
+        "codebook pool --inputs out/scenes out/views/obj_000005 --out out/pool.npy --set patches_per_frame=2000"))
+    ap.add_argument("--inputs", nargs="+", required=True, help="BOP datasets, scene folders or views folders "
+                    "(gen render-scenes, gen render-views) to cut patches from (required)")
+    ap.add_argument("--out", required=True, help="the pool's .npy file, (N, 4, 32, 32) float32 in [-1, 1]; its "
+                                                 "record is written beside it as .json (required)")
+    add_set(ap, f"the pool (codebook.pool.DEFAULTS: {', '.join(DEFAULTS)})", "the .json beside the pool",
+            "patches_per_frame=2000")
+    ap.add_argument("--overwrite", action="store_true", help="cut the pool afresh (default: a pool of the same "
+                                                             "record is kept, another refused)")
+    return ap
 
 
 def train_parser(prog: str = "codebook train"):
-    from codebook.train import parser
-    return parser(prog)
+    ap = ArgumentParser(prog=prog, description=STAGES["train"], example=(
+        "codebook train --inputs out/pool.npy --out out/cae128 --set iterations=20000 --max-steps 1000\n"
+        "codebook train --inputs out/pool.npy --out out/pca128 --set architecture=pca"))
+    ap.add_argument("--inputs", nargs="+", required=True, help=".npy files of (N, 4, 32, 32) float32 patches in "
+                                                               "[-1, 1], as codebook pool cuts them (required)")
+    ap.add_argument("--out", required=True, help="output folder: descriptor.safetensors, checkpoint, train.json, "
+                                                 "reconstruction.png (required)")
+    ap.add_argument("--conf", help="JSON file of conf keys (codebook.train.DEFAULTS), under --set (default: none)")
+    add_set(ap, "the training (codebook.train.DEFAULTS: architecture, feature_dim, iterations, batch_size, lr, "
+                "device, init_weights, ...)", "OUT/train.json", "lr=0.001")
+    ap.add_argument("--overwrite", action="store_true", help="train afresh in --out (default: resume the run of "
+                                                             "the same conf and inputs, refuse another)")
+    ap.add_argument("--max-steps", type=int, help="stop after this many steps of this call; the same command "
+                    "again resumes (default: run to the conf's iterations)")
+    return ap
 
 
 def _pool(argv, prog):
-    from codebook.pool import cli
-    return cli(argv, prog)
+    from codebook import pool
+    a = pool_parser(prog).parse_args(argv)
+    pool.main(parse_sets(a.set), a.inputs, a.out, overwrite=a.overwrite)
 
 
 def _train(argv, prog):
-    from codebook.train import cli
-    return cli(argv, prog)
+    import json
+    from pathlib import Path
+
+    from codebook import train
+    from gen.errors import ConfError
+    a = train_parser(prog).parse_args(argv)
+    conf = {}
+    if a.conf:
+        try:
+            conf = json.loads(Path(a.conf).read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfError(f"--conf {a.conf}: not valid JSON ({exc}); give a JSON object of conf keys") from None
+        if not isinstance(conf, dict):
+            raise ConfError(f"--conf {a.conf}: expected a JSON object of conf keys, got {type(conf).__name__}")
+    conf.update(parse_sets(a.set))
+    train.main(conf, a.inputs, a.out, overwrite=a.overwrite, max_steps=a.max_steps)
 
 
 PARSERS = {"pool": pool_parser, "train": train_parser, "build": build_parser, "info": info_parser,

@@ -216,32 +216,3 @@ def _cut(c: dict, inputs: list, frames: list, output: Path, overwrite: bool, log
                 t.unlink()
     atomic_write_bytes(rec_path, json.dumps(dict(record, patches=pos, per_frame=counts), indent=1).encode())
     return output
-
-
-def parser(prog: str = "python3 -m codebook.pool"):
-    """The ``codebook pool`` command line (:class:`gen.command.ArgumentParser`)."""
-    from gen.command import ArgumentParser, add_set
-    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0], example=(
-        "codebook pool --inputs out/scenes out/views/obj_000005 --out out/pool.npy --set patches_per_frame=2000"))
-    ap.add_argument("--inputs", nargs="+", required=True, help="BOP datasets, scene folders or views folders "
-                    "(gen render-scenes, gen render-views) to cut patches from (required)")
-    ap.add_argument("--out", required=True, help="the pool's .npy file, (N, 4, 32, 32) float32 in [-1, 1]; its "
-                                                 "record is written beside it as .json (required)")
-    add_set(ap, f"the pool (codebook.pool.DEFAULTS: {', '.join(DEFAULTS)})", "the .json beside the pool",
-            "patches_per_frame=2000")
-    ap.add_argument("--overwrite", action="store_true", help="cut the pool afresh (default: a pool of the same "
-                                                             "record is kept, another refused)")
-    return ap
-
-
-def cli(argv=None, prog: str = "python3 -m codebook.pool") -> int:
-    """``codebook pool --inputs DIR [DIR ...] --out pool.npy [--set key=value ...] [--overwrite]``"""
-    from gen.conf import parse_sets
-    a = parser(prog).parse_args(argv)
-    main(parse_sets(a.set), a.inputs, a.out, overwrite=a.overwrite)
-    return 0
-
-
-if __name__ == "__main__":
-    from gen.command import run
-    sys.exit(run("codebook pool", cli))

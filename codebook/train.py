@@ -12,7 +12,7 @@ or diverge (measured: benchmarks/report/descriptors.md).
 
 Each step draws a batch uniformly at random (with replacement) from all inputs and
 augments it as the paper does: random horizontal / vertical flips and a random
-permutation of the three colour channels, per patch.
+permutation of the three colour channels, per patch (:mod:`codebook.augment`).
 
 Resumable: every ``checkpoint_every`` steps the model, the Adam state and the
 random generator state go to ``output/checkpoint.safetensors`` (atomically); a
@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from codebook.augment import JITTER_OFF, add_noise, colour_jitter, draw_batch
 from codebook.descriptor_base import check_colour_weight
 from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, read_descriptor_metadata,
                                   save_descriptor, save_safetensors_atomic)
@@ -75,9 +76,8 @@ DEFAULTS = {
     # that the features learn to ignore them; per patch: a brightness gain drawn log-uniformly in
     # [1 / gain, gain], per-channel white-balance gains with this relative sigma, a saturation
     # factor log-uniform in [1 / saturation, saturation]; 1 / 0 / 1 = off. Ranges: benchmarks/report/real_rgb.md.
-    "colour_jitter": {"gain": 1.0, "white_balance": 0.0, "saturation": 1.0},
+    "colour_jitter": dict(JITTER_OFF),
 }
-JITTER_OFF = dict(DEFAULTS["colour_jitter"])
 WEIGHTS, CHECKPOINT, RECORD = "descriptor.safetensors", "checkpoint.safetensors", "train.json"
 PICTURE = "reconstruction.png"  # 8 pool patches (top) and the model's reconstructions (bottom)
 STATS_PATCHES, STATS_SEED, PICTURE_SEED = 20_000, 54321, 12345  # feature mean and picture samples
@@ -232,68 +232,6 @@ def _differences(old: dict, new: dict) -> list[str]:
     if osha != nsha:
         out.append(f"init_weights (sha256 {str(osha)[:12]}... before, {str(nsha)[:12]}... now)")
     return out
-
-
-def add_noise(x: np.ndarray, rng: np.random.Generator, noise: dict | None) -> np.ndarray:
-    """Sensor-style noise on (N, 4, 32, 32) patches: Gaussian colour and depth noise and depth
-    holes (set to +1, "far", as :mod:`codebook.patches` encodes missing depth). Returns a copy."""
-    y = x.copy()
-    if not noise:
-        return y
-    if noise.get("color_sigma"):
-        y[:, :3] += rng.normal(0, noise["color_sigma"], y[:, :3].shape).astype(np.float32)
-    if noise.get("depth_sigma"):
-        y[:, 3] += rng.normal(0, noise["depth_sigma"], y[:, 3].shape).astype(np.float32)
-    if noise.get("holes"):
-        y[:, 3][rng.random(y[:, 3].shape) < noise["holes"]] = 1.0
-    return np.clip(y, -1.0, 1.0, out=y)
-
-
-_LUMA = np.array([0.299, 0.587, 0.114], np.float32).reshape(1, 3, 1, 1)
-
-
-def colour_jitter(x: np.ndarray, rng: np.random.Generator, jitter: dict | None) -> np.ndarray:
-    """Per-patch colour changes of (N, 4, 32, 32) patches in [-1, 1] (see DEFAULTS, "colour_jitter"),
-    on colour c = (x + 1) / 2 in [0, 1]: saturation about the luma (Rec. 601), then brightness gain
-    times white-balance gains, clipped to [0, 1]. Depth is untouched. Returns a copy, or ``x``
-    itself when every change is off, drawing nothing from ``rng`` then (so runs without jitter keep
-    their random streams and their one copy, :func:`add_noise`'s)."""
-    j = dict(JITTER_OFF, **(jitter or {}))
-    if j == JITTER_OFF:
-        return x
-    y = x.copy()
-    n = len(y)
-    c = (y[:, :3] + 1.0) * 0.5
-    if float(j["saturation"]) != 1.0:
-        ls = math.log(float(j["saturation"]))
-        s = np.exp(rng.uniform(-ls, ls, n)).astype(np.float32).reshape(n, 1, 1, 1)
-        lum = (c * _LUMA).sum(1, keepdims=True)
-        c = lum + s * (c - lum)
-    g = np.ones((n, 3), np.float32)
-    if float(j["gain"]) != 1.0:
-        lg = math.log(float(j["gain"]))
-        g *= np.exp(rng.uniform(-lg, lg, (n, 1))).astype(np.float32)
-    if float(j["white_balance"]):
-        g *= np.clip(1.0 + float(j["white_balance"]) * rng.standard_normal((n, 3)), 0.5, 1.5).astype(np.float32)
-    c = np.clip(c * g[:, :, None, None], 0.0, 1.0)
-    y[:, :3] = c * 2.0 - 1.0
-    return y
-
-
-def draw_batch(arrays, rng: np.random.Generator, n: int, augment: bool) -> np.ndarray:
-    """n random patches (N, 4, 32, 32) float32 from the inputs, augmented per patch."""
-    sizes = np.array([len(a) for a in arrays])
-    idx = np.sort(rng.integers(0, sizes.sum(), n))
-    which = np.searchsorted(np.cumsum(sizes), idx, side="right")
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    x = np.concatenate([arrays[k][idx[which == k] - starts[k]] for k in range(len(arrays))])
-    if augment:
-        fh, fv = rng.random(n) < 0.5, rng.random(n) < 0.5
-        x[fh] = x[fh, :, :, ::-1]
-        x[fv] = x[fv, :, ::-1, :]
-        perm = np.argsort(rng.random((n, 3)), axis=1)
-        x[:, :3] = np.take_along_axis(x[:, :3], perm[:, :, None, None], axis=1)
-    return np.ascontiguousarray(x, np.float32)
 
 
 def _save_checkpoint(path: Path, model, opt, rng, step: int) -> None:
@@ -451,45 +389,3 @@ def _finish(model, weights: Path, rec_path: Path, record: dict, training, log, a
     atomic_write_bytes(rec_path, json.dumps(dict(record, complete=True), indent=1).encode())
     print(f"train: wrote {weights}", file=log)
     return weights
-
-
-def parser(prog: str = "python3 -m codebook.train"):
-    """The ``codebook train`` command line (:class:`gen.command.ArgumentParser`)."""
-    from gen.command import ArgumentParser, add_set
-    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0], example=(
-        "codebook train --inputs out/pool.npy --out out/cae128 --set iterations=20000 --max-steps 1000\n"
-        "codebook train --inputs out/pool.npy --out out/pca128 --set architecture=pca"))
-    ap.add_argument("--inputs", nargs="+", required=True, help=".npy files of (N, 4, 32, 32) float32 patches in "
-                                                               "[-1, 1], as codebook pool cuts them (required)")
-    ap.add_argument("--out", required=True, help="output folder: descriptor.safetensors, checkpoint, train.json, "
-                                                 "reconstruction.png (required)")
-    ap.add_argument("--conf", help="JSON file of conf keys (codebook.train.DEFAULTS), under --set (default: none)")
-    add_set(ap, "the training (codebook.train.DEFAULTS: architecture, feature_dim, iterations, batch_size, lr, "
-                "device, init_weights, ...)", "OUT/train.json", "lr=0.001")
-    ap.add_argument("--overwrite", action="store_true", help="train afresh in --out (default: resume the run of "
-                                                             "the same conf and inputs, refuse another)")
-    ap.add_argument("--max-steps", type=int, help="stop after this many steps of this call; the same command "
-                                                  "again resumes (default: run to the conf's iterations)")
-    return ap
-
-
-def cli(argv=None, prog: str = "python3 -m codebook.train") -> int:
-    """``codebook train --inputs a.npy [b.npy ...] --out DIR [--conf conf.json] [--set k=v ...]``."""
-    from gen.conf import parse_sets
-    a = parser(prog).parse_args(argv)
-    conf = {}
-    if a.conf:
-        try:
-            conf = json.loads(Path(a.conf).read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ConfError(f"--conf {a.conf}: not valid JSON ({exc}); give a JSON object of conf keys") from None
-        if not isinstance(conf, dict):
-            raise ConfError(f"--conf {a.conf}: expected a JSON object of conf keys, got {type(conf).__name__}")
-    conf.update(parse_sets(a.set))
-    main(conf, a.inputs, a.out, overwrite=a.overwrite, max_steps=a.max_steps)
-    return 0
-
-
-if __name__ == "__main__":
-    from gen.command import run
-    sys.exit(run("codebook train", cli))

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from benchmarks._colourstats import KEYS, frame_stats, summarise
-from codebook import train
+from codebook import augment, train
 from codebook.descriptors import load_descriptor, make_descriptor, save_descriptor
 from codebook.patches import patch_params
 from gen.errors import DescriptorError, InputError
@@ -101,14 +101,14 @@ def test_colour_jitter_changes_colour_only_and_draws_nothing_when_off():
     x = rng.uniform(-0.5, 0.5, (64, 4, 32, 32)).astype(np.float32)
     state = np.random.default_rng(4)
     before = state.bit_generator.state
-    np.testing.assert_array_equal(train.colour_jitter(x, state, train.JITTER_OFF), x)
+    np.testing.assert_array_equal(augment.colour_jitter(x, state, augment.JITTER_OFF), x)
     assert state.bit_generator.state == before
-    y = train.colour_jitter(x, state, {"gain": 1.6, "white_balance": 0.1, "saturation": 1.4})
+    y = augment.colour_jitter(x, state, {"gain": 1.6, "white_balance": 0.1, "saturation": 1.4})
     np.testing.assert_array_equal(y[:, 3], x[:, 3])
     assert np.abs(y[:, :3]).max() <= 1.0 and not np.allclose(y[:, :3], x[:, :3])
     # a gain alone multiplies colour c = (x + 1) / 2 by one factor per patch, within [1/1.6, 1.6]
     dark = rng.uniform(-0.8, -0.3, x.shape).astype(np.float32)   # no value clips at a gain of 1.6
-    g = train.colour_jitter(dark, np.random.default_rng(5), {"gain": 1.6})
+    g = augment.colour_jitter(dark, np.random.default_rng(5), {"gain": 1.6})
     ratio = ((g[:, :3] + 1) / (dark[:, :3] + 1)).reshape(64, -1)
     np.testing.assert_allclose(ratio, np.broadcast_to(ratio[:, :1], ratio.shape), rtol=1e-5)
     assert ratio.min() >= 1 / 1.6 - 1e-6 and ratio.max() <= 1.6 + 1e-6

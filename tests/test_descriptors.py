@@ -251,7 +251,7 @@ def _write_inputs(tmp_path, n=(300, 200)):
 
 
 def test_draw_batch_augments_by_flips_and_colour_permutations():
-    from codebook.train import draw_batch
+    from codebook.augment import draw_batch
     a = random_patches(50)
     x = draw_batch([a[:20], a[20:]], np.random.default_rng(0), 64, augment=True)
     assert x.shape == (64, 4, 32, 32) and x.dtype == np.float32

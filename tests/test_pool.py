@@ -6,7 +6,7 @@ import pytest
 
 from codebook import pool
 from codebook.descriptors import DEFAULT_WEIGHTS, load_descriptor
-from codebook.train import add_noise
+from codebook.augment import add_noise
 from gen.formats.bopwrite import SceneWriter
 
 K = np.array([[500.0, 0, 79.5], [0, 500.0, 59.5], [0, 0, 1]])
