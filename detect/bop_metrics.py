@@ -163,7 +163,7 @@ def mspd(R_e, t_e, R_g, t_g, K, pts, syms=None) -> float:
     # K times the camera coordinates under the true pose after each symmetry (R_g R_s, R_g t_s + t_g)
     A, b = np.matmul(K @ R_g, Rs), ts @ (K @ R_g).T + K @ t_g
 
-    def sq(i, k):
+    def sq(i, k):   # gen.conventions.project with K folded into each symmetry's pose (A, b): u = x / z
         x, y, z = _apply(pts[i], A[k], b[k])
         return (pe[i, 0, None] - x / z) ** 2 + (pe[i, 1, None] - y / z) ** 2
     return _min_max(sq, len(pts), len(Rs))

@@ -131,10 +131,11 @@ def blender_intrinsics(K, width: int, height: int, sensor_width_mm: float = 36.0
 
 
 def project(points, K, R=None, t=None, min_z: float | None = 0.0) -> np.ndarray:
-    """Project points to pixels: the one pinhole projection, ``u = fx x / z + cx``, ``v = fy y / z + cy``.
+    """Project points to pixels: the one pinhole projection, ``u = (fx x + s y) / z + cx``, ``v = fy y / z + cy``.
 
     points: (..., 3) float mm, camera frame; or model frame when ``R`` (3, 3) and ``t`` (3,) mm are
-    given (``x_cam = R @ x_model + t``). K: (3, 3) without skew (:func:`check_intrinsics`).
+    given (``x_cam = R @ x_model + t``). K: (3, 3) upper triangular with K[2] = (0, 0, 1); its skew
+    s = K[0, 1] is honoured (0 for every camera :func:`check_intrinsics` accepts).
     min_z: points at or nearer than this depth (mm) project to NaN (they have no pixel); None: every
     point is divided by its own z, also behind the camera (as the bop_toolkit does).
     Returns (..., 2) float64 pixel coordinates (u = column, v = row), OpenCV convention.
@@ -149,7 +150,9 @@ def project(points, K, R=None, t=None, min_z: float | None = 0.0) -> np.ndarray:
     if min_z is not None:
         z = np.where(z > min_z, z, np.nan)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.stack([K[0, 0] * P[..., 0] / z + K[0, 2], K[1, 1] * P[..., 1] / z + K[1, 2]], -1)
+        x, y = P[..., 0] / z, P[..., 1] / z
+        u = K[0, 0] * x + K[0, 2] if K[0, 1] == 0 else K[0, 0] * x + K[0, 1] * y + K[0, 2]
+        return np.stack([u, K[1, 1] * y + K[1, 2]], -1)
 
 
 def backproject(depth, K, offset=(0, 0)) -> np.ndarray:

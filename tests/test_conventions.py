@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from gen import conventions as cv
+from gen.rotations import rodrigues
 from gen.viewsampling import icosahedron, inplane, look_at, sample_views
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
@@ -115,6 +116,18 @@ def test_project_maps_any_leading_shape_and_gives_nan_behind_the_camera():
     assert cv.project(np.tile(P[:1], (2, 4, 1)), K).shape == (2, 4, 2)
     with pytest.raises(cv.InputError, match=r"points: expected shape \(\.\.\., 3\), got \(5, 2\)"):
         cv.project(np.zeros((5, 2)), K)
+
+
+def test_project_equals_the_homogeneous_product_with_skew_and_a_pose():
+    rng = np.random.default_rng(0)
+    P = rng.uniform([-100, -100, 300], [100, 100, 900], (50, 3))
+    Ks = np.array([[600.0, 3.5, 320.0], [0.0, 610.0, 240.0], [0.0, 0.0, 1.0]])   # a skewed camera
+    h = P @ Ks.T
+    assert np.allclose(cv.project(P, Ks), h[:, :2] / h[:, 2:], atol=1e-9)
+    R = rodrigues(np.array([0.3, -0.5, 0.2]))
+    t = np.array([5.0, -7.0, 20.0])
+    h = (P @ R.T + t) @ Ks.T
+    assert np.allclose(cv.project(P, Ks, R, t), h[:, :2] / h[:, 2:], atol=1e-9)
 
 
 def test_backproject_projects_back():
