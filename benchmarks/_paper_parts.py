@@ -35,9 +35,9 @@ PAPER_TEJANI_F1 = {"ours": 0.747, "linemod": 0.740}
 KM_LINEMOD, KM_TEJANI = 0.1, 0.15   # the paper's error factors: LineMOD protocol, Tejani protocol
 TAU_INF = 2.0                        # unit features lie within distance 2 of each other: every vote kept
 # our detector's preset on lm13 (detect.pipeline.PRESETS), chosen on lm13-val (benchmarks/sets.py), never
-# on lm13: there "linemod-protocol" (the paper's 100 votes a target) got 44 of 52 right, "default" 47
+# on lm13: there "single-protocol" (the paper's 100 votes a target) got 44 of 52 right, "default" 47
 LM13_PRESET = "default"
-PAPER_LM_PRESET = "linemod-protocol"   # the paper's procedure for the LineMOD protocol, reported beside it
+PAPER_LM_PRESET = "single-protocol"   # the paper's procedure for the single (LineMOD) protocol, reported beside it
 SWEEPS = {"tau": [0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 2.0], "k": [1, 2, 3, 5, 8], "step": [4, 6, 8, 12, 16]}
 
 

@@ -2,15 +2,17 @@
 
     detect run   --codebook CB (--dataset DIR [--scenes ID ...] [--images ID ...] [--targets F]
                  | --rgb PNG --depth PNG --K fx fy cx cy [--depth-scale S]) --out OUT
-                 [--objects ID ...] [--protocol single|instances|bop] [--preset paper|default|fast]
-                 [--device cpu|cuda] [--set KEY=VALUE ...] [--no-pictures] [--overwrite]
+                 [--objects ID ...] [--protocol single|instances|bop]
+                 [--preset default|paper|fast|single-protocol] [--device cpu|cuda]
+                 [--set KEY=VALUE ...] [--no-pictures] [--overwrite]
     detect eval  --results OUT/results.csv --dataset DIR [--protocol single|instances|bop]
                  [--km 0.1] [--min-visib 0.1] [--top N] [--symmetric ID ...] [--targets F]
                  [--json F] [--markdown F]
     detect demo  --out DIR [--frames N] [--level L] [--set KEY=VALUE ...] [--overwrite]
     detect linemod --views DIR ... [--ids ID ...] [--model DIR] --dataset DIR [--scenes ID ...]
                  [--images ID ...] [--targets F] [--objects ID ...] [--protocol single|instances|bop]
-                 [--preset paper|default|fast] [--set KEY=VALUE ...] --out OUT [--overwrite]
+                 [--preset default|paper|fast|single-protocol] [--set KEY=VALUE ...] --out OUT
+                 [--overwrite]
 
 ``detect linemod`` is the classical baseline (OpenCV's LINEMOD on the views, through our
 verification; :mod:`detect.linemod`, ``pip install -e '.[linemod]'``), written as ``detect run``
@@ -23,7 +25,8 @@ dataset's objects.
 
 ``--protocol`` has one vocabulary in ``run``, ``linemod`` and ``eval`` (:mod:`detect.protocols`):
 ``single`` (the LineMOD protocol), ``instances`` (the default) and ``bop``; the old names
-``linemod`` (= single) and ``all`` (= instances) are accepted.
+``linemod`` (= single) and ``all`` (= instances) are accepted, not listed. So is the preset's old
+name ``linemod-protocol`` (= single-protocol).
 
 Each subcommand only maps its flags onto a stage function (:mod:`detect.run`,
 :mod:`detect.eval`, :mod:`detect.demo`); its parser is built by a function of :data:`PARSERS`
@@ -47,21 +50,21 @@ detect run --codebook out/demo/codebook --dataset out/demo/scene --protocol sing
 def _frame_flags(ap, objects: str) -> None:
     """The flags choosing the frames of a BOP dataset and what is looked for in them (run, linemod);
     ``objects`` names where the objects come from."""
-    from .protocols import CHOICES, DEFAULT, help_text
+    from .protocols import DEFAULT, PROTOCOLS, from_flag, help_text
     ap.add_argument("--scenes", type=int, nargs="+", metavar="ID", help="only these scene ids (default: every scene)")
     ap.add_argument("--images", type=int, nargs="+", metavar="ID", help="only these image ids (default: every image)")
     ap.add_argument("--targets", help="BOP 2019 targets JSON (test_targets_bop19.json): only its frames and, per "
                                       "frame, its objects; required by --protocol bop (default: none)")
     ap.add_argument("--objects", type=int, nargs="+", metavar="ID", help="only look for these object ids (default: "
                                                                          f"every object of {objects})")
-    ap.add_argument("--protocol", choices=CHOICES, default=DEFAULT, help=help_text("run"))
+    ap.add_argument("--protocol", type=from_flag, choices=PROTOCOLS, default=DEFAULT, help=help_text("run"))
 
 
 def _preset_flag(ap, what: str) -> None:
     from . import pipeline
-    ap.add_argument("--preset", default="default", choices=sorted(pipeline.PRESETS), help=(
-        f"{what}: paper (the paper's values), fast (coarser samples, fewer "
-        "hypotheses), linemod-protocol (the paper's procedure for the LineMOD protocol) (default default)"))
+    ap.add_argument("--preset", type=pipeline.preset_from_flag, default="default", choices=sorted(pipeline.PRESETS),
+                    help=f"{what}: paper (the paper's values), fast (coarser samples, fewer hypotheses), "
+                         "single-protocol (the paper's procedure for the single (LineMOD) protocol) (default default)")
 
 
 def run_parser(prog: str = "detect run") -> ArgumentParser:
@@ -112,7 +115,7 @@ def _run(argv, prog):
 
 
 def eval_parser(prog: str = "detect eval") -> ArgumentParser:
-    from .protocols import CHOICES, DEFAULT, help_text
+    from .protocols import DEFAULT, PROTOCOLS, from_flag, help_text
     ap = ArgumentParser(prog=prog, description=STAGES["eval"], example=(
         "detect eval --results out/det/results.csv --dataset out/demo/scene --protocol single\n"
         "detect eval --results out/det/results.csv --dataset out/demo/scene --km 0.15 --markdown out/det/f1.md"))
@@ -120,7 +123,7 @@ def eval_parser(prog: str = "detect eval") -> ArgumentParser:
                                                      "(required)")
     ap.add_argument("--dataset", required=True, help="the BOP dataset (root, split or scene folder) the results "
                                                      "were made on: its ground truth and models_info.json (required)")
-    ap.add_argument("--protocol", choices=CHOICES, default=DEFAULT, help=help_text("eval"))
+    ap.add_argument("--protocol", type=from_flag, choices=PROTOCOLS, default=DEFAULT, help=help_text("eval"))
     ap.add_argument("--km", type=float, default=0.1, help="single, instances: a pose is correct when its ADD (ADI "
                     "for symmetric objects) is below km times the object's diameter, a fraction in (0, 1] "
                     "(default 0.1; the paper's Tejani protocol: 0.15)")

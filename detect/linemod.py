@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from gen.conf import merge
-from gen.errors import ConfError, InputError
+from gen.errors import InputError
 from gen.rotations import angle_deg
 
 from . import pipeline, verification
@@ -64,11 +64,9 @@ DEFAULTS = {**{k: pipeline.DEFAULTS[k] for k in SHARED}, "linemod": {
 
 def resolve(preset: str = "default", **overrides) -> dict:
     """DEFAULTS, then the shared keys of our detector's preset (:data:`detect.pipeline.PRESETS`), then overrides."""
-    if preset not in pipeline.PRESETS:
-        raise ConfError(f"preset {preset!r} is unknown; expected one of {sorted(pipeline.PRESETS)}")
     from .checks import check_conf
 
-    shared = {k: v for k, v in pipeline.PRESETS[preset].items() if k in SHARED}
+    shared = {k: v for k, v in pipeline.PRESETS[pipeline.preset_name(preset)].items() if k in SHARED}
     # the settings shared with our detector are checked by its rules (detect.checks.RULES)
     return check_conf(merge(merge(DEFAULTS, shared, "detect linemod"), overrides, "detect linemod"), "detect linemod")
 

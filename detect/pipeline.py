@@ -67,13 +67,31 @@ PRESETS = {
               "sampling": {"skip_plane": False},
               "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0, "modes_per_candidate": 1}},
     "default": {},
-    # the paper's LineMOD protocol (section 4.2: one known target per frame, the last filtering stage
-    # left out and the 100 most confident votes taken as hypotheses): each target's 100 most confident
-    # votes verified beside its modes, k = 1, and one answer per target, its best; on lm13-val 44 of 52
-    # right against the default's 47, so not the default (benchmarks/report/detection.md)
-    "linemod-protocol": {"vote_hypotheses": 100, "k": 1, "max_per_object": 1},
+    # the paper's procedure for the single (LineMOD) protocol (section 4.2: one known target per frame,
+    # the last filtering stage left out and the 100 most confident votes taken as hypotheses): each
+    # target's 100 most confident votes verified beside its modes, k = 1, and one answer per target,
+    # its best; on lm13-val 44 of 52 right against the default's 47, so not the default
+    # (benchmarks/report/detection.md)
+    "single-protocol": {"vote_hypotheses": 100, "k": 1, "max_per_object": 1},
     "fast": {"step": 12, "hypotheses": 8, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
 }
+PRESET_ALIASES = {"linemod-protocol": "single-protocol"}   # old name -> preset, still accepted
+
+
+def preset_name(name: str) -> str:
+    """The preset ``name`` means: a key of :data:`PRESETS` (an old name of :data:`PRESET_ALIASES`
+    mapped); ConfError naming the value and the presets otherwise. What runs record is this name."""
+    name = PRESET_ALIASES.get(name, name)
+    if name not in PRESETS:
+        from gen.errors import ConfError
+        raise ConfError(f"preset {name!r} is unknown; expected one of {sorted(PRESETS)}")
+    return name
+
+
+def preset_from_flag(text: str) -> str:
+    """``--preset``'s ``type=``: an old name of :data:`PRESET_ALIASES` as its preset, anything else
+    unchanged (argparse then checks it against ``choices=PRESETS``, which lists the current names only)."""
+    return PRESET_ALIASES.get(text, text)
 
 
 class Detection(NamedTuple):
@@ -92,12 +110,9 @@ class Detection(NamedTuple):
 
 
 def resolve(preset: str = "default", **overrides) -> dict:
-    """DEFAULTS, then the preset, then the overrides (one merge: unknown keys are named), every value
+    """DEFAULTS, then the preset (:func:`preset_name`), then the overrides (one merge: unknown keys are named), every value
     checked against its rule (:data:`detect.checks.RULES`: ConfError naming the dotted key and value)."""
-    if preset not in PRESETS:
-        from gen.errors import ConfError
-        raise ConfError(f"preset {preset!r} is unknown; expected one of {sorted(PRESETS)}")
-    return checks.check_conf(merge(merge(DEFAULTS, PRESETS[preset], "detect"), overrides, "detect"))
+    return checks.check_conf(merge(merge(DEFAULTS, PRESETS[preset_name(preset)], "detect"), overrides, "detect"))
 
 
 def object_model(codebook, oid: int) -> SurfaceModel:

@@ -12,7 +12,8 @@
   of VSD, MSSD and MSPD.
 
 The names used before, ``linemod`` (now ``single``) and ``all`` (now ``instances``), are still
-accepted: :func:`canonical` maps them, and what runs and reports record is the new name.
+accepted: :func:`canonical` maps them (the command lines' ``--protocol`` maps them with
+:func:`from_flag` and lists only the new names), and what runs and reports record is the new name.
 """
 from __future__ import annotations
 
@@ -20,7 +21,6 @@ from gen.errors import ConfError
 
 PROTOCOLS = ("single", "instances", "bop")
 ALIASES = {"linemod": "single", "all": "instances"}   # old name -> protocol
-CHOICES = PROTOCOLS + tuple(ALIASES)                  # what the command lines accept
 DEFAULT = "instances"                                 # of detect run, detect linemod and detect eval
 
 _HELP = {
@@ -35,9 +35,15 @@ _HELP = {
 
 def help_text(stage: str) -> str:
     """The ``--protocol`` help of ``detect run`` / ``detect linemod`` (stage 'run') or ``detect eval``
-    ('eval'): the three protocols, the old names and the default."""
-    return (f"{_HELP[stage]}; the old names linemod (= single) and all (= instances) are accepted "
-            f"(default {DEFAULT})")
+    ('eval'): the three protocols and the default."""
+    return f"{_HELP[stage]} (default {DEFAULT})"
+
+
+def from_flag(text: str) -> str:
+    """``--protocol``'s ``type=``: an old name of :data:`ALIASES` as its protocol, anything else
+    unchanged (argparse applies the type before it checks ``choices=PROTOCOLS``, so an old name is
+    accepted without being listed, and an unknown one is refused naming the choices)."""
+    return ALIASES.get(text, text)
 
 
 def canonical(name: str | None) -> str:

@@ -157,6 +157,7 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
     """Detect in every selected frame; returns ``output/results.csv`` (the first split's CSV where
     the run covers several) (module docstring)."""
     log = sys.stderr if log is None else log
+    preset = pipeline.preset_name(preset)      # recorded under its current name
     c = pipeline.resolve(preset, **(conf or {}))
     output = Path(output).resolve()
     inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).resolve()),
@@ -353,6 +354,7 @@ def linemod(conf: dict, inputs: dict, output, overwrite: bool = False, preset: s
     log = sys.stderr if log is None else log
     conf = dict(conf or {})
     train_conf = lmod.resolve_train(**(conf.pop("train", None) or {}))
+    preset = pipeline.preset_name(preset)
     c = lmod.resolve(preset, **conf)
     output = Path(output).resolve()
     views = lmod.check_views(inputs["views"])

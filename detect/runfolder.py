@@ -27,6 +27,7 @@ import numpy as np
 from gen.errors import FormatError, OutputError
 from gen.formats.jsonfile import finite_number, parse_json
 
+from .pipeline import PRESET_ALIASES
 from .protocols import canonical_record
 
 STATUSES = ("detected", "missing", "unreadable")
@@ -66,13 +67,18 @@ def is_run_record(rec) -> bool:
 
 def read_run_record(folder) -> dict | None:
     """The run record of ``folder/conf.json``; None where there is none or it is not a run's. A
-    protocol recorded under an old name reads as the new one (:func:`detect.protocols.canonical_record`),
-    so a run made before the rename resumes."""
+    protocol or a preset recorded under an old name reads as the new one
+    (:func:`detect.protocols.canonical_record`, :data:`detect.pipeline.PRESET_ALIASES`), so a run
+    made before the rename resumes."""
     try:
         rec = parse_json((Path(folder) / "conf.json").read_bytes())
     except (OSError, ValueError):
         return None
-    return canonical_record(rec) if is_run_record(rec) else None
+    if not is_run_record(rec):
+        return None
+    if rec.get("preset") in PRESET_ALIASES:
+        rec = dict(rec, preset=PRESET_ALIASES[rec["preset"]])
+    return canonical_record(rec)
 
 
 def _numbers(x, *shapes) -> bool:

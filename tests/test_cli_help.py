@@ -120,16 +120,42 @@ def _protocol(stage: str) -> argparse.Action:
 
 
 def test_run_linemod_and_eval_take_one_protocol_vocabulary():
-    from detect.protocols import ALIASES, PROTOCOLS, canonical
+    from detect.protocols import PROTOCOLS, canonical
     run, lm, ev = _protocol("run"), _protocol("linemod"), _protocol("eval")
-    assert run.choices == lm.choices == ev.choices and set(run.choices) == set(PROTOCOLS) | set(ALIASES)
+    assert run.choices == lm.choices == ev.choices == PROTOCOLS
     assert run.default == lm.default == ev.default == "instances"
-    assert _parser("detect", "run").parse_args(["--codebook", "cb", "--dataset", "d", "--out", "o", "--protocol",
-                                                "single"]).protocol == "single"
-    assert _parser("detect", "eval").parse_args(["--results", "r.csv", "--dataset", "d", "--protocol",
-                                                 "single"]).protocol == "single"
     assert {old: canonical(old) for old in ("linemod", "all")} == {"linemod": "single", "all": "instances"}
     assert [canonical(p) for p in PROTOCOLS] == list(PROTOCOLS) and canonical(None) == "instances"
+
+
+RUN = ["--codebook", "cb", "--dataset", "d", "--out", "o"]
+EVAL = ["--results", "r.csv", "--dataset", "d"]
+LINEMOD = ["--views", "v", "--dataset", "d", "--out", "o"]
+
+
+@pytest.mark.parametrize("stage, argv", [("run", RUN), ("eval", EVAL), ("linemod", LINEMOD)])
+def test_old_protocol_names_are_accepted_as_the_new_ones_but_not_listed(stage, argv, capsys):
+    ap = _parser("detect", stage)
+    got = {name: ap.parse_args(argv + ["--protocol", name]).protocol
+           for name in ("single", "instances", "bop", "linemod", "all")}
+    assert got == {"single": "single", "instances": "instances", "bop": "bop", "linemod": "single",
+                   "all": "instances"}
+    assert "[--protocol {single,instances,bop}]" in " ".join(ap.format_usage().split())
+    words = set(_protocol(stage).help.replace(",", " ").replace(";", " ").split())
+    assert not words & {"linemod", "all"}, _protocol(stage).help
+    with pytest.raises(SystemExit):
+        ap.parse_args(argv + ["--protocol", "tejani"])
+    assert "invalid choice: 'tejani' (choose from 'single', 'instances', 'bop')" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("stage, argv", [("run", RUN), ("linemod", LINEMOD)])
+def test_the_old_preset_name_is_accepted_as_the_new_one_but_not_listed(stage, argv):
+    from detect.pipeline import PRESETS
+    ap = _parser("detect", stage)
+    assert ap.parse_args(argv + ["--preset", "linemod-protocol"]).preset == "single-protocol"
+    assert {p: ap.parse_args(argv + ["--preset", p]).preset for p in PRESETS} == {p: p for p in PRESETS}
+    assert "linemod-protocol" not in ap.format_help()
+    assert "single-protocol" in next(a for a in ap._actions if a.dest == "preset").help
 
 
 # --- --set on the gen stages: under the flags, recorded with the output -------------------------

@@ -149,7 +149,7 @@ def test_top_votes_are_the_most_confident_of_the_object_without_near_duplicates(
     assert [int(m.votes[0]) for m in filtering.top_votes(votes, 1, 10, [mode], 25.0, 15.0)] == [2, 3]
 
 
-def test_per_object_keeps_each_objects_best_in_order_and_the_linemod_protocol_preset_sets_it():
+def test_per_object_keeps_each_objects_best_in_order_and_the_single_protocol_preset_sets_it():
     from types import SimpleNamespace
 
     from detect import pipeline
@@ -158,8 +158,10 @@ def test_per_object_keeps_each_objects_best_in_order_and_the_linemod_protocol_pr
     assert [(d.obj_id, d.score) for d in pipeline.per_object(found, 2)] == [(5, 0.9), (1, 0.8), (5, 0.7), (1, 0.6),
                                                                               (2, 0.5)]
     assert pipeline.per_object(found, None) == found
-    c = pipeline.resolve("linemod-protocol")
+    c = pipeline.resolve("single-protocol")
     assert (c["vote_hypotheses"], c["k"], c["max_per_object"]) == (100, 1, 1)
+    assert pipeline.resolve("linemod-protocol") == c            # its old name, still accepted
+    assert pipeline.preset_name("linemod-protocol") == "single-protocol"
     assert pipeline.resolve()["vote_hypotheses"] == 0 and pipeline.resolve()["max_per_object"] is None
 
 

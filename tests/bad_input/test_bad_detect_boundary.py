@@ -117,7 +117,7 @@ def test_every_setting_has_a_rule_and_a_bad_case():
     assert sorted({k for k, _ in BAD}) == sorted(RULES)
 
 
-@pytest.mark.parametrize("preset", ["default", "paper", "fast", "linemod-protocol"])
+@pytest.mark.parametrize("preset", ["default", "paper", "fast", "single-protocol"])
 def test_every_preset_resolves_within_the_rules(preset):
     from detect.pipeline import resolve
     c = resolve(preset)

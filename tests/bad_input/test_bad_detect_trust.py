@@ -587,18 +587,23 @@ def test_eval_names_a_corrupt_frame_record(cb, ds, tmp_path, capsys, case):
 
 
 # --- one protocol vocabulary: the old names are read, the new ones recorded ----------------------
-def test_a_run_recorded_under_an_old_protocol_name_resumes_and_records_the_new_one(cb, ds, tmp_path, capsys):
+def test_a_run_recorded_under_old_protocol_and_preset_names_resumes_and_records_the_new_ones(cb, ds, tmp_path,
+                                                                                               capsys):
     out = tmp_path / "o"
-    assert run(capsys, cb, ds, out, "--protocol", "single")[0] == 0
+    assert run(capsys, cb, ds, out, "--protocol", "single", "--preset", "single-protocol")[0] == 0
     conf = json.loads((out / "conf.json").read_text())
-    assert conf["inputs"]["protocol"] == "single"
-    conf["inputs"]["protocol"] = "linemod"                    # as a run made before the rename recorded it
+    assert (conf["inputs"]["protocol"], conf["preset"]) == ("single", "single-protocol")
+    conf["inputs"]["protocol"] = "linemod"                    # as a run made before the renames recorded it
+    conf["preset"] = "linemod-protocol"
     (out / "conf.json").write_text(json.dumps(conf, indent=1))
     frames = digest(out / "frames")
-    code, err = run(capsys, cb, ds, out, "--protocol", "linemod")
+    code, err = run(capsys, cb, ds, out, "--protocol", "linemod", "--preset", "linemod-protocol")
     assert code == 0 and "another configuration" not in err, err
     assert digest(out / "frames") == frames                    # resumed: no frame detected again
-    assert json.loads((out / "conf.json").read_text())["inputs"]["protocol"] == "single"
+    conf = json.loads((out / "conf.json").read_text())
+    assert (conf["inputs"]["protocol"], conf["preset"]) == ("single", "single-protocol")
+    code, err = run(capsys, cb, ds, out, "--protocol", "single", "--preset", "default")
+    assert code == 2 and "another configuration" in err       # another preset is still another run
 
 
 @pytest.mark.parametrize("old, new", [("linemod", "single"), ("all", "instances")])
