@@ -76,7 +76,7 @@ def build_parser(prog: str = "codebook build"):
 
 def _build(argv, prog):
     from codebook import build
-    from codebook.inputs import object_ids_from, object_names
+    from codebook.inputs import names_from_flags, object_ids_from
     a = build_parser(prog).parse_args(argv)
     conf = parse_sets(a.set)
     for k in ("step", "executor", "address", "workers", "threads"):
@@ -87,7 +87,7 @@ def _build(argv, prog):
     conf["inputs"] = "models" if a.models else "views"
     ids = object_ids_from(a.models or a.views, a.ids, conf["inputs"])
     inputs = {oid: p for oid, (p, _) in ids.items()}
-    names = object_names(a.names, inputs, conf["inputs"]) if a.names is not None else None
+    names = names_from_flags(a.names, inputs, conf["inputs"]) if a.names is not None else None
     build.main(conf, inputs, a.out, overwrite=a.overwrite, replace=a.replace, descriptor=a.descriptor, names=names,
                id_from={oid: where for oid, (_, where) in ids.items()})
 

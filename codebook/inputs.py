@@ -7,22 +7,25 @@ rendered straight in Blender: the BOP file name of the mesh their ``views.json``
 mesh file's BOP name ``obj_NNNNNN.ply``; else the position 1, 2, ... of the input. ``--ids`` that
 differ from a folder's recorded id, one id given twice, two inputs whose defaults are the same id,
 and inputs of which only some carry an id are refused. Names: ``--names``, else the stem of the
-mesh (:func:`default_name`). One mesh under two ids is refused too (:func:`check_meshes` compares
-the mesh checksums of :func:`mesh_sha256`).
+mesh (:func:`names_from_flags`, :func:`default_name`). One mesh under two ids is refused too
+(:func:`check_meshes` compares the mesh checksums of :func:`mesh_sha256`).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 from gen.errors import ConfError, FormatError, InputError
-from gen.formats.bop import check_object_id as check_id  # noqa: F401  (public here: codebook.inputs.check_id)
+from gen.formats.bop import check_object_id
 from gen.formats.bop import model_file_id as bop_id
 from gen.formats.bop import object_ids as id_rule
 from gen.formats.fileio import sha256_file
 from gen.formats.jsonfile import parse_json
 
+# the old name, for codebook/build.py only: drop it once build.py imports gen.formats.bop.check_object_id
+check_id = check_object_id
 
-def model_info(folder) -> dict:
+
+def read_model_info(folder) -> dict:
     """A views folder's ``model_info.json`` as a dict ({} when there is none); FormatError naming
     the file when it is not a JSON object."""
     path = Path(folder) / "model_info.json"
@@ -42,11 +45,11 @@ def recorded(folder) -> tuple[int, str] | None:
     ``model_info.json``'s ``obj_id`` (``gen render-views``), else the BOP file name
     ``obj_NNNNNN.ply`` of the mesh its ``views.json`` says it was rendered from (views rendered
     straight in Blender, ``gen/render_views.py``, have no model_info.json)."""
-    rec = model_info(folder)
+    rec = read_model_info(folder)
     if "obj_id" in rec:
         path = Path(folder) / "model_info.json"
         how = rec.get("obj_id_from")
-        return check_id(rec["obj_id"], str(path)), f"{path}" + (f" ({how})" if isinstance(how, str) else "")
+        return check_object_id(rec["obj_id"], str(path)), f"{path}" + (f" ({how})" if isinstance(how, str) else "")
     try:
         model = parse_json((Path(folder) / "views.json").read_bytes()).get("model")
     except (OSError, ValueError, AttributeError):
@@ -77,15 +80,10 @@ def object_ids_from(paths: list, ids: list | None, kind: str = "views") -> dict[
             recs.append(recorded(p))
         if ids is not None and len(ids) == len(paths):
             for p, i, rec in zip(paths, ids, recs):
-                if rec is not None and check_id(i, "--ids") != rec[0]:
+                if rec is not None and check_object_id(i, "--ids") != rec[0]:
                     raise ConfError(f"--ids gives {p} id {i}, but the folder records id {rec[0]} ({rec[1]}); "
                                     f"give --ids {rec[0]} or re-render the views with --obj-id {i}")
     return id_rule(paths, ids, recs, "--views" if kind == "views" else "--models")
-
-
-def object_ids(paths: list, ids: list | None, kind: str = "views") -> dict:
-    """{obj_id: path} of the command line's inputs (:func:`object_ids_from` without the where)."""
-    return {oid: p for oid, (p, _) in object_ids_from(paths, ids, kind).items()}
 
 
 def default_name(kind: str, path) -> str:
@@ -96,7 +94,7 @@ def default_name(kind: str, path) -> str:
     if kind != "views":
         return path.stem
     try:
-        made = model_info(path).get("made_from")
+        made = read_model_info(path).get("made_from")
     except FormatError:
         made = None
     src = made.get("path") if isinstance(made, dict) else None
@@ -113,7 +111,7 @@ def check_name(name, what: str) -> str:
     return name
 
 
-def object_names(names: list | None, inputs: dict, kind: str = "views") -> dict[int, str]:
+def names_from_flags(names: list | None, inputs: dict, kind: str = "views") -> dict[int, str]:
     """{obj_id: name} of {obj_id: path} ``inputs`` (in input order): ``names`` (``--names``, one per
     input) or :func:`default_name`. ConfError for a count that differs, an empty name, a name with
     a line break, or one name given twice."""
@@ -143,7 +141,7 @@ def mesh_sha256(kind: str, path) -> str | None:
         return sha256_file(path)
     if (path / "model.npz").is_file():
         return sha256_file(path / "model.npz")
-    made = model_info(path).get("made_from")
+    made = read_model_info(path).get("made_from")
     sha = made.get("sha256") if isinstance(made, dict) else None
     return sha if isinstance(sha, str) else None
 
@@ -155,7 +153,7 @@ def mesh_file_sha256(kind: str, path) -> str | None:
     if kind != "views":
         return sha256_file(path)
     try:
-        made = model_info(path).get("made_from")
+        made = read_model_info(path).get("made_from")
     except FormatError:
         return None
     sha = made.get("sha256") if isinstance(made, dict) else None

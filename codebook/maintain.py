@@ -77,13 +77,13 @@ def remove(folder, objects: list[int], log=None) -> Path:
     Refuses an id given twice, an unknown id, removing every object, and a manifest whose record
     of a removed object names a shard that is not that object's (by the manifest's shard list
     and by the ``obj_id`` inside the shard)."""
-    from .inputs import check_id
+    from gen.formats.bop import check_object_id
 
     log = sys.stderr if log is None else log
     folder = Path(folder).resolve()
     seen = set()
     for o in objects:
-        check_id(o, "--objects")
+        check_object_id(o, "--objects")
         if o in seen:
             raise InputError(f"--objects: object {o} given twice; give each object once")
         seen.add(o)

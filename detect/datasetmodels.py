@@ -7,7 +7,7 @@ the file's sha256 is the one the codebook recorded of the mesh it was made from 
 the bytes differ (``gen render-scenes`` writes its own copy of each mesh, in mm), when the shapes
 agree: the same diameter (within :data:`codebook.verify.DIAMETER_TOLERANCE`) and the same
 bounding box (within that share of the diameter). Anything else is refused, naming both files
-and both ids. Objects the dataset has no mesh of are not checked. :func:`object_names` gives the
+and both ids. Objects the dataset has no mesh of are not checked. :func:`report_names` gives the
 names a report shows beside the ids.
 """
 from __future__ import annotations
@@ -91,7 +91,7 @@ def check(codebook, dataset, scene_dirs) -> list[str]:
     return notes
 
 
-def object_names(results, dataset, oids) -> dict[str, str]:
+def report_names(results, dataset, oids) -> dict[str, str]:
     """{obj_id (str): name} of the objects ``oids`` of a report: the names the codebook of the run
     the results belong to records (the run's ``conf.json`` names it), else those the dataset's
     ``scene_meta.json`` files record (``gen render-scenes``), else the stem of the dataset's

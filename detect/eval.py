@@ -39,7 +39,7 @@ import numpy as np
 from gen.errors import ConfError, FormatError, InputError
 from gen.rotations import ROTATION_TOL, is_rotation
 
-from .datasetmodels import object_names
+from .datasetmodels import report_names
 from .evalframes import dataset_scenes, evaluated_frames, run_of  # noqa: F401  (the frames scored; public here)
 from .protocols import canonical
 
@@ -282,14 +282,14 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
     rows = read_results(results)
     run = run_of(results)
     missing = sum(st != "detected" for st in run["frames"].values()) if run is not None else 0
-    objects, models = object_ids(dataset)
+    objects, models = models_info_ids(dataset)
     check_objects(rows, symmetric, objects, results, models)
     if protocol == "bop":
         from .bop_score import evaluate
         rep = evaluate(rows, dataset, results, targets, min_visib,
                        select=lambda gt: evaluated_frames(results, rows, gt, run), run=run)
         rep = dict(rep, missing_frames=missing)
-        rep["names"] = object_names(results, dataset, rep["per_object"])
+        rep["names"] = report_names(results, dataset, rep["per_object"])
         return _write(rep, json_out, markdown_out)
     if targets is not None:
         raise InputError(f"targets {targets}: a BOP 2019 targets file is read by protocol 'bop' only")
@@ -308,11 +308,11 @@ def main(results, dataset, protocol: str = "instances", km: float = 0.1, min_vis
            "missing_frames": missing, "split": run["split"] if run is not None else None,
            "results": str(Path(results).resolve()), **rep}
     rep["per_object"] = {str(k): v for k, v in sorted(rep["per_object"].items())}
-    rep["names"] = object_names(results, dataset, rep["per_object"])
+    rep["names"] = report_names(results, dataset, rep["per_object"])
     return _write(rep, json_out, markdown_out)
 
 
-def object_ids(dataset) -> tuple[set, Path]:
+def models_info_ids(dataset) -> tuple[set, Path]:
     """(the object ids of the dataset's models_info.json, that file): ``models_eval`` or ``models`` at
     or above ``dataset``; InputError where there is none."""
     from gen.formats import bop

@@ -608,10 +608,11 @@ def test_views_rendered_straight_in_blender_take_the_bop_name_of_their_mesh(tmp_
     """Views rendered by ``blender -b -P gen/render_views.py`` have no model_info.json: their id is
     the BOP file name of the mesh views.json says they show, never digits of another name (then
     their position, 1)."""
-    from codebook.inputs import object_ids
+    from codebook.inputs import object_ids_from
     d = synthetic_views(tmp_path / "obj_000003", 3)
     idx = json.loads((d / "views.json").read_text())
     if mesh is not None:
         idx["model"] = {"path": mesh, "sha256": "0" * 64}
     (d / "views.json").write_text(json.dumps(idx))
-    assert {k: str(v) for k, v in object_ids([d], None).items()} == {want or 1: str(d)}
+    where = "position 1 of --views" if want is None else "BOP file name obj_000007.ply of the mesh its views.json names"
+    assert object_ids_from([d], None) == {want or 1: (str(d), where)}
