@@ -14,7 +14,7 @@ a detection's pose maps model to camera, ``x_cam = R @ x_model + t``, t in mm.
   :mod:`detect.verification`; what is refused at the boundary in :mod:`detect.checks`.
 * :mod:`detect.run`: the detection stage over a BOP dataset or one RGB-D frame (``detect run``), its
   output folder in :mod:`detect.runfolder`, pictures of a frame in :mod:`detect.pictures`.
-* :mod:`detect.eval`: ADD / ADI scoring under the LineMOD and the instance protocols (``detect eval``);
+* :mod:`detect.eval`: ADD / ADI scoring under the single and instances protocols (``detect eval``);
   the BOP metrics (VSD, MSSD, MSPD) in :mod:`detect.bop_metrics` and :mod:`detect.bop_score`.
 * :mod:`detect.linemod`: the OpenCV LINEMOD baseline on the same views and verification.
 * :mod:`detect.demo`: the demo from procedural objects (``detect demo``); :mod:`detect.cli`: the commands.
