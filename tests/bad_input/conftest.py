@@ -1,5 +1,5 @@
-"""Shared pieces of the bad-input suite (issue 9, section 2): small valid inputs to break, and
-the checks every case makes.
+"""Shared pieces of the bad-input suite: small valid inputs to break, and the checks every case
+makes.
 
 Every case builds a bad input in ``tmp_path`` from a small valid one and asserts the exception
 type (API) or exit code 2 with exactly one stderr line ``prog: error: ...`` (CLI), that the

@@ -1,4 +1,4 @@
-"""The codebook's checksum chain (issue 24, item 2): damaged, crafted or stale manifests, shards,
+"""The codebook's checksum chain: damaged, crafted or stale manifests, shards,
 index files and views. Every case is refused by ``Codebook.open`` (FormatError, one line naming the
 file and the key) or listed by ``codebook verify`` (exit 1 naming it), or both; never a wrong
 result served silently. Crafted manifests carry a recomputed digest (what a hostile writer would

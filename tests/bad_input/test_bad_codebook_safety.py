@@ -1,4 +1,4 @@
-"""Issue 24: ``codebook build``, ``merge`` and ``remove`` never lose, mix or wrongly trust data.
+"""``codebook build``, ``merge`` and ``remove`` never lose, mix or wrongly trust data.
 
 Validate, then write, then swap: a refused command leaves the old codebook byte-identical (every
 file's sha256) and nothing beside it (no staging or aside folder, no lock); ``--overwrite`` never

@@ -140,7 +140,7 @@ def test_an_unreadable_frame_is_reported_and_the_others_go_on(card_codebook, sce
     err = capsys.readouterr().err
     assert "frame 0/0: skipped" in err and str(scene / "rgb" / "000000.png") in err
     assert sorted(p.name for p in (out / "frames").iterdir()) == ["000000_000000.json", "000000_000001.json"]
-    from detect.run import read_frame_record        # recorded as unreadable (issue 24), so eval counts it missed
+    from detect.run import read_frame_record        # recorded as unreadable, so eval counts it missed
     assert read_frame_record(out / "frames" / "000000_000000.json")["status"] == "unreadable"
     assert read_frame_record(out / "frames" / "000000_000001.json")["status"] == "detected"
     assert "1 frames detected, 1 missing or unreadable" in err
@@ -154,7 +154,8 @@ def test_an_unreadable_frame_is_reported_and_the_others_go_on(card_codebook, sce
     ('[{"scene_id": 0, "im_id": 0, "obj_id": 1}]', "inst_count"),
 ])
 def test_eval_bop_refuses_bad_targets(scene, tmp_path, capsys, targets, words):
-    """``detect eval --protocol bop --targets F`` (issue 13): one line naming the file and the entry; no report."""
+    """``detect eval --protocol bop --targets F``: a bad targets file is one line naming the file and the entry; no
+    report."""
     write(scene.parents[1] / "models" / "obj_000001.ply", ascii_ply())
     f = tmp_path / "results.csv"
     f.write_text(HEAD + ROW.replace("1,2,1", "0,0,1", 1))
@@ -169,7 +170,7 @@ def test_eval_bop_refuses_bad_targets(scene, tmp_path, capsys, targets, words):
 
 
 def test_linemod_names_a_missing_views_folder(scene, tmp_path, capsys):
-    """``detect linemod --views`` (issue 13): a views folder that is not there is named; nothing is trained."""
+    """``detect linemod --views``: a views folder that is not there is named; nothing is trained."""
     missing = tmp_path / "nowhere"
     cli_error(capsys, detect_cli.main, ["linemod", "--views", missing, "--dataset", scene.parents[1], "--out",
                                         tmp_path / "o"], "detect linemod", missing)

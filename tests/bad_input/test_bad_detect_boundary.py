@@ -1,4 +1,4 @@
-"""Plausibility checks at the detector's boundary (issue 24, items 5 and 6): an impossible setting,
+"""Plausibility checks at the detector's boundary: an impossible setting,
 an unusable codebook or a mesh moved away is one error before the first frame; a frame whose
 depth is scaled or 8-bit, or whose K does not fit the image, is refused with one line naming the
 value, instead of giving wrong or no detections without a word."""

@@ -1,4 +1,4 @@
-"""Bad detector inputs that used to lose, mix or wrongly trust data (issue 24): ``detect run``
+"""Bad detector inputs that could lose, mix or wrongly trust data: ``detect run``
 resume and fingerprints, splits, ``--overwrite``, missing and unreadable frames, ``detect eval``'s
 flags and results rows, frame records.
 

@@ -58,7 +58,7 @@ def test_render_scenes_script_refuses(case, good_ply, tmp_path, capsys):
 
 
 def test_distractor_models_need_randomise_and_must_exist(good_ply, tmp_path, capsys):
-    """--distractor-models (issue 12): refused without --randomise, a missing mesh named; no dataset made."""
+    """--distractor-models: refused without --randomise, a missing mesh named; no dataset made."""
     out = tmp_path / "ds"
     cli_error(capsys, gen_cli.main, ["render-scenes", "--out", out, "--distractor-models", good_ply],
               "gen render-scenes", "--distractor-models", "--randomise")

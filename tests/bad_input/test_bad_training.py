@@ -156,7 +156,7 @@ def test_train_refuses_starting_weights_with_nan(tmp_path, capsys):
     _refuses_start(tmp_path, capsys, m, "NaN")
 
 
-TRAIN_SETS = {   # conf values of the colour keys (issue 12) and of a zero-step run, with what the error names
+TRAIN_SETS = {   # conf values of the colour keys and of a zero-step run, with what the error names
     "colour_weight_zero": (["colour_weight=0"], "colour_weight must be a number in (0, 1]"),
     "colour_weight_above_one": (["colour_weight=1.5"], "colour_weight must be a number in (0, 1]"),
     "colour_weight_string": (["colour_weight=half"], "colour_weight must be a number in (0, 1]"),
