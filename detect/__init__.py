@@ -12,8 +12,9 @@ a detection's pose maps model to camera, ``x_cam = R @ x_model + t``, t in mm.
 * :mod:`detect.pipeline`: :class:`Detector`, :class:`Detection`, :func:`detect` (the names above),
   the presets; its stages in :mod:`detect.sampling`, :mod:`detect.voting`, :mod:`detect.filtering`,
   :mod:`detect.verification`; what is refused at the boundary in :mod:`detect.checks`.
-* :mod:`detect.run`: the detection stage over a BOP dataset or one RGB-D frame (``detect run``), its
-  output folder in :mod:`detect.runfolder`, pictures of a frame in :mod:`detect.pictures`.
+* :mod:`detect.run`: the detection stage over a BOP dataset (``detect run --dataset``), its output
+  folder in :mod:`detect.runfolder`; :mod:`detect.oneframe`: the stage on one RGB-D frame given as
+  files (``detect run --rgb --depth --K``); pictures of a frame in :mod:`detect.pictures`.
 * :mod:`detect.eval`: ADD / ADI scoring under the single and instances protocols (``detect eval``);
   the BOP metrics (VSD, MSSD, MSPD) in :mod:`detect.bop_metrics` and :mod:`detect.bop_score`.
 * :mod:`detect.linemod`: the OpenCV LINEMOD baseline on the same views and verification.

@@ -28,7 +28,7 @@ dataset's objects.
 ``linemod`` (= single) and ``all`` (= instances) are accepted, not listed. So is the preset's old
 name ``linemod-protocol`` (= single-protocol).
 
-Each subcommand only maps its flags onto a stage function (:mod:`detect.run`,
+Each subcommand only maps its flags onto a stage function (:mod:`detect.run`, :mod:`detect.oneframe`,
 :mod:`detect.eval`, :mod:`detect.demo`); its parser is built by a function of :data:`PARSERS`
 (``fn(prog) -> ArgumentParser``); errors are one line ``detect <stage>: error: ...`` and exit 2.
 """
@@ -95,6 +95,7 @@ def run_parser(prog: str = "detect run") -> ArgumentParser:
 
 
 def _run(argv, prog):
+    from . import oneframe
     from . import run as stage
     a = run_parser(prog).parse_args(argv)
     conf = parse_sets(a.set)
@@ -105,9 +106,9 @@ def _run(argv, prog):
                   "targets": a.targets, "objects": a.objects, "protocol": a.protocol}
         out = stage.main(conf, inputs, a.out, overwrite=a.overwrite, preset=a.preset, pictures=not a.no_pictures)
     elif a.rgb and a.depth and a.K:
-        out = stage.one_frame(conf, {"rgb": a.rgb, "depth": a.depth, "K": a.K, "depth_scale": a.depth_scale,
-                                  "codebook": a.codebook, "objects": a.objects}, a.out, overwrite=a.overwrite,
-                           preset=a.preset, pictures=not a.no_pictures)
+        out = oneframe.one_frame(conf, {"rgb": a.rgb, "depth": a.depth, "K": a.K, "depth_scale": a.depth_scale,
+                                        "codebook": a.codebook, "objects": a.objects}, a.out,
+                                 overwrite=a.overwrite, preset=a.preset, pictures=not a.no_pictures)
     else:
         from gen.errors import ConfError
         raise ConfError("give --dataset DIR, or --rgb, --depth and --K for one frame")

@@ -47,8 +47,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from gen.errors import ConfError, FormatError, InputError, OutputError
 from gen.formats.fileio import atomic_write_bytes
 from gen.formats.lock import output_lock
@@ -111,19 +109,6 @@ def frames_of(inputs: dict) -> list[tuple]:
     if not out:
         raise InputError(f"{root}: no frame matches the scenes, images or targets given")
     return out
-
-
-def _jsonable(x):
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    raise TypeError(type(x))
-
-
-def _name(det, oid: int) -> str:
-    """Object ``oid``'s name as the detector knows it (``det.names``), else its id as text."""
-    return str((getattr(det, "names", None) or {}).get(int(oid), oid))
 
 
 def _where(split: str, sid: int, im: int) -> str:
@@ -276,7 +261,7 @@ def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, p
         if rec is None:
             rec = _detect(det, sc, split, sid, im, objs, output, pictures, log, first.pop((split, sid, im), None))
             path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(path, json.dumps(rec, default=_jsonable).encode())
+            atomic_write_bytes(path, json.dumps(rec, default=rf.jsonable).encode())
             if rec["status"] == "detected":
                 done += 1
                 el = time.time() - t_all
@@ -335,8 +320,7 @@ def _detect(det, sc, split, sid, im, objs, output, pictures, log, f=None) -> dic
            "files": f.get("files"), "seconds": secs, "timings_ms": info["timings"],
            **{k: int(len(info[k])) for k in ("samples", "votes", "modes", "matches") if k in info},
            "hypotheses": info["hypotheses"],
-           "detections": [{"obj_id": d.obj_id, "name": _name(det, d.obj_id), "score": d.score, "support": d.support,
-                           "visible": d.visible, "R": d.R, "t": d.t} for d in found]}
+           "detections": [rf.detection_record(det, d) for d in found]}
     if pictures:
         from . import pictures as pics
         pics.frame_pictures(pic, f["rgb"], f["depth"], f["K"], info, found, det, gt=f["gt"] if sc.gt else None)
@@ -371,40 +355,3 @@ def linemod(conf: dict, inputs: dict, output, overwrite: bool = False, preset: s
         rf.classify(output)           # a foreign folder is refused before anything is trained into it
         det = lmod.LinemodDetector(lmod.trained(views, train_conf, model_dir, overwrite, log), c)
         return run_frames(det, frames, record, output, overwrite, False, log, first_frame(det, frames))
-
-
-def one_frame(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default",
-           pictures: bool = True, log=None) -> Path:
-    """Detect in one frame given as files: inputs {'rgb': PNG, 'depth': PNG (uint16), 'K': [fx, fy,
-    cx, cy], 'depth_scale': mm per unit, 'codebook', 'objects'}. Writes ``output/detections.json``
-    (and pictures); returns it."""
-    log = sys.stderr if log is None else log
-    from gen.formats.png import read_png
-
-    output = Path(output).resolve()
-    try:
-        rgb = read_png(inputs["rgb"])
-        raw = read_png(inputs["depth"])
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{exc}; give a colour PNG and a single-channel depth PNG") from None
-    rgb = np.repeat(rgb[..., None], 3, 2) if rgb.ndim == 2 else rgb[..., :3]
-    if raw.ndim != 2:
-        raise InputError(f"{inputs['depth']}: expected a single-channel depth PNG, got shape {raw.shape}")
-    fx, fy, cx, cy = inputs["K"]
-    K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], np.float64)
-    det = pipeline.Detector(inputs["codebook"], conf=pipeline.resolve(preset, **(conf or {})))
-    det.codebook.check_objects(inputs.get("objects") or (), "--objects")
-    info: dict = {}
-    with output_lock(output, "detect", log=log):
-        path = output / "detections.json"
-        if path.exists() and not overwrite:
-            raise OutputError(f"{path} exists; pass --overwrite or choose another --out")
-        found = det(rgb, raw.astype(np.float32) * float(inputs["depth_scale"]), K, inputs.get("objects"), info)
-        if pictures:
-            from . import pictures as pics
-            pics.frame_pictures(output / "pictures", rgb, raw * float(inputs["depth_scale"]), K, info, found, det)
-        rec = {"inputs": {k: str(v) for k, v in inputs.items()}, "timings_ms": info["timings"],
-               "detections": [{"obj_id": d.obj_id, "name": _name(det, d.obj_id), "score": d.score,
-                               "support": d.support, "visible": d.visible, "R": d.R, "t": d.t} for d in found]}
-        atomic_write_bytes(path, json.dumps(rec, default=_jsonable, indent=1).encode())
-    return path

@@ -4,8 +4,9 @@ Layout of a run folder (:mod:`detect.run` writes it):
 
 * ``conf.json``: the run's record (:func:`is_run_record`): 'conf', 'inputs', 'fingerprints',
   'splits' {split: {'results': CSV name, 'scenes': [scene folder, ...]}}.
-* ``frames/<split>/<scene>_<image>.json``: one record per frame (:func:`read_frame_record`); split
-  '' (a split or scene folder given as the dataset) puts them in ``frames/`` itself.
+* ``frames/<split>/<scene>_<image>.json``: one record per frame (:func:`read_frame_record`, each
+  detection as :func:`detection_record` makes it); split '' (a split or scene folder given as the
+  dataset) puts them in ``frames/`` itself.
 * ``pictures/<split>/<scene>_<image>/``: the frame's pictures (:mod:`detect.pictures`).
 * ``results.csv`` (one split) or ``results_<split>.csv`` (one per split, '/' as '-'): BOP 2019
   CSVs, which have no split column, so two splits are never mixed in one.
@@ -99,6 +100,24 @@ def _fingerprint_ok(fp) -> bool:
     return fp is None or (isinstance(fp, dict) and all(isinstance(fp.get(k), int) and not isinstance(fp.get(k), bool)
                                                        for k in ("size", "mtime_ns"))
                           and isinstance(fp.get("sha256"), str) and len(fp["sha256"]) == 64)
+
+
+def detection_record(det, d) -> dict:
+    """One detection as frame records and ``detections.json`` hold it: {'obj_id' int, 'name' str
+    (the object's name as ``det.names`` gives it, else its id as text), 'score', 'support',
+    'visible' float, 'R' (3, 3), 't' (3,) mm} (arrays as they are: :func:`jsonable` writes them)."""
+    name = str((getattr(det, "names", None) or {}).get(int(d.obj_id), d.obj_id))
+    return {"obj_id": d.obj_id, "name": name, "score": d.score, "support": d.support, "visible": d.visible,
+            "R": d.R, "t": d.t}
+
+
+def jsonable(x):
+    """``json.dumps``' ``default=`` for the records: numpy arrays as lists, numpy scalars as numbers."""
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    raise TypeError(type(x))
 
 
 def read_frame_record(path) -> dict:

@@ -339,6 +339,25 @@ def test_detect_run_on_one_frame_refuses_it_with_one_line(cb, tmp_path, capsys, 
     assert not (out / "detections.json").exists() and not (out / "pictures").exists()
 
 
+def test_detect_run_on_one_plausible_frame_writes_its_record_and_refuses_to_overwrite_it(cb, tmp_path, capsys):
+    import json
+    rgb_png, depth_png = _pngs(tmp_path, MM)
+    out = tmp_path / "out"
+    argv = ["run", "--codebook", cb, "--rgb", rgb_png, "--depth", depth_png, "--K", K_LMO[0, 0], K_LMO[1, 1],
+            K_LMO[0, 2], K_LMO[1, 2], "--out", out, "--no-pictures"]
+    assert detect_cli.main([str(a) for a in argv]) == 0
+    rec = json.loads((out / "detections.json").read_text())
+    assert rec["inputs"]["rgb"] == str(rgb_png) and rec["inputs"]["codebook"] == str(cb)
+    assert rec["timings_ms"] and isinstance(rec["detections"], list) and not (out / "pictures").exists()
+    for d in rec["detections"]:
+        assert set(d) == {"obj_id", "name", "score", "support", "visible", "R", "t"} and d["obj_id"] in (1, 2)
+        assert np.asarray(d["R"]).shape == (3, 3) and len(d["t"]) == 3
+    before = (out / "detections.json").read_bytes()
+    capsys.readouterr()
+    cli_error(capsys, detect_cli.main, argv, "detect run", out / "detections.json", "--overwrite")
+    assert (out / "detections.json").read_bytes() == before
+
+
 def test_a_conf_error_comes_before_the_codebook_is_opened(tmp_path):
     from detect.pipeline import Detector
     with pytest.raises(ConfError, match="k=0: expected"):
