@@ -110,8 +110,9 @@ class Detection(NamedTuple):
 
 
 def resolve(preset: str = "default", **overrides) -> dict:
-    """DEFAULTS, then the preset (:func:`preset_name`), then the overrides (one merge: unknown keys are named), every value
-    checked against its rule (:data:`detect.checks.RULES`: ConfError naming the dotted key and value)."""
+    """DEFAULTS, then the preset (:func:`preset_name`), then the overrides (one merge: unknown keys
+    are named), every value checked against its rule (:data:`detect.checks.RULES`: ConfError naming
+    the dotted key and value)."""
     return checks.check_conf(merge(merge(DEFAULTS, PRESETS[preset_name(preset)], "detect"), overrides, "detect"))
 
 
