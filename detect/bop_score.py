@@ -72,7 +72,7 @@ def load_dataset(dataset, run: dict | None = None) -> dict:
 
     from .evalframes import dataset_scenes
 
-    dataset = Path(dataset).resolve()
+    dataset = Path(dataset).absolute()   # (a linked scene folder: its root is above the link)
     root = next((p for p in [dataset, *dataset.parents] if (p / "models" / "models_info.json").is_file()
                  or (p / "models_eval" / "models_info.json").is_file()), None)
     if root is None:

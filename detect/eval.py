@@ -242,7 +242,7 @@ def ground_truth(dataset, run: dict | None = None) -> tuple[dict, dict, dict, se
     from gen.formats.bopscene import BopScene
     from gen.formats.ply import read_ply
 
-    dataset = Path(dataset).resolve()
+    dataset = Path(dataset).absolute()   # (a linked scene folder: its root is above the link)
     root = next((p for p in [dataset, *dataset.parents] if (p / "models" / "models_info.json").is_file()), None)
     if root is None:
         raise InputError(f"{dataset}: no models/models_info.json at or above it; evaluation needs the dataset's "
@@ -317,7 +317,7 @@ def object_ids(dataset) -> tuple[set, Path]:
     or above ``dataset``; InputError where there is none."""
     from gen.formats import bop
 
-    dataset = Path(dataset).resolve()
+    dataset = Path(dataset).absolute()   # (a linked scene folder: its root is above the link)
     for p in [dataset, *dataset.parents]:
         for m in ("models", "models_eval"):
             if (p / m / "models_info.json").is_file():

@@ -159,7 +159,7 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
     log = sys.stderr if log is None else log
     c = pipeline.resolve(preset, **(conf or {}))
     output = Path(output).resolve()
-    inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).resolve()),
+    inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).absolute()),   # (a link: its root is above it)
                   codebook=str(Path(inputs["codebook"]).resolve()), protocol=canonical(inputs.get("protocol")))
     frames = frames_of(inputs)
     det = pipeline.Detector(inputs["codebook"], conf=c)

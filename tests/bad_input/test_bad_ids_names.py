@@ -226,6 +226,34 @@ def test_a_symlinked_scene_folder_is_found(cb, scene, tmp_path, capsys):
     assert json.loads(rep.read_text())["frames"] == 2
 
 
+def test_a_symlinked_scene_folder_given_as_the_dataset_is_run_scored_and_checked(cb, scene, tmp_path, capsys):
+    """``--dataset root/test/000000`` where 000000 links to a folder elsewhere: the dataset's root
+    (and its models/) is looked for above the link, not above the folder it points to."""
+    real = tmp_path / "elsewhere" / "000000"
+    real.parent.mkdir()
+    shutil.move(str(scene), real)
+    os.symlink(real, scene)
+    root = scene.parents[1]
+    ply = write(root / "models" / "obj_000001.ply", ascii_ply())   # not the codebook's box: refused
+    cli_error(capsys, detect_cli.main, ["run", "--codebook", cb, "--dataset", scene, "--out", tmp_path / "bad",
+                                        "--no-pictures"], "detect run", ply, "the dataset's object 1")
+    _box(ply)
+    code, err = run(capsys, cb, scene, tmp_path / "o")
+    assert code == 0 and "has its shape" in err, err     # the mesh check ran, and passed with a note
+    rep = tmp_path / "report.json"
+    assert detect_cli.main(["eval", "--results", str(tmp_path / "o" / "results.csv"), "--dataset", str(scene),
+                            "--json", str(rep)]) == 0, capsys.readouterr().err
+    assert json.loads(rep.read_text())["frames"] == 2
+    rep = tmp_path / "single.json"
+    assert detect_cli.main(["eval", "--results", str(tmp_path / "o" / "results.csv"), "--dataset", str(scene),
+                            "--protocol", "single", "--json", str(rep)]) == 0, capsys.readouterr().err
+    assert json.loads(rep.read_text())["frames"] == 2
+    targets = write(tmp_path / "targets.json", json.dumps([{"scene_id": 0, "im_id": i, "obj_id": 1, "inst_count": 1}
+                                                            for i in (0, 1)]))
+    assert detect_cli.main(["eval", "--results", str(tmp_path / "o" / "results.csv"), "--dataset", str(scene),
+                            "--protocol", "bop", "--targets", str(targets)]) == 0, capsys.readouterr().err
+
+
 def test_a_views_folder_that_moved_is_the_same_object(tmp_path, capsys):
     """A codebook object built from a views folder, given again from the folder's new place with
     the same content: kept (its entries untouched), with a note, and the record follows the move,
