@@ -43,7 +43,7 @@ from gen.formats.exr import read_exr  # noqa: E402
 from gen.formats.fileio import atomic_write_bytes, ensure_writable_dir, sha256_file  # noqa: E402
 from gen.formats.lock import output_lock, process_alive  # noqa: E402
 from gen.formats.viewfile import read_views_index  # noqa: E402
-from gen.viewplan import crop_box, plan, read_mesh, same_plan  # noqa: E402
+from gen.viewplan import crop_box, moved_note, plan, read_mesh, same_plan  # noqa: E402
 
 TMP_PREFIX = ".tmp-render-"  # scratch folder of a running render inside its output folder (no /dev/shm)
 SHM_PREFIX = "patchvote-render-"  # scratch folder in shared memory: /dev/shm/patchvote-render-<pid>
@@ -132,6 +132,8 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
                                       f"or choose another --out")
             for f in output.glob("*.exr"):
                 f.unlink()
+        elif moved_note(old, p):
+            print(f"render_views: {moved_note(old, p)}", file=log)
     ensure_writable_dir(output)
     _clear_stale_temps(output)
     p["blender"] = ".".join(str(x) for x in bs.version())

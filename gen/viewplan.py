@@ -112,6 +112,24 @@ def crop_box(vertices, K, R, t, width, height, margin):
     return x0, y0, x1, y1
 
 
+PLAN_KEYS = ("format", "K", "width", "height", "level", "centre", "config", "views")
+MODEL_CONTENT = ("sha256", "units_in_file", "vertices", "faces", "colored")   # a views.json 'model' record, less its path
+
+
 def same_plan(a: dict, b: dict) -> bool:
-    keys = ("format", "K", "width", "height", "level", "centre", "config", "views", "model")
-    return all(a.get(k) == b.get(k) for k in keys)
+    """Whether views plans ``a`` and ``b`` (views.json) render the same pixels: the same camera,
+    configuration and views, and a model of the same content (sha256, units, size, colour). Where
+    the model file lies (its path) does not count: a moved mesh or a moved views folder stays valid
+    (:func:`moved_note` says so)."""
+    ma, mb = a.get("model") or {}, b.get("model") or {}
+    return all(a.get(k) == b.get(k) for k in PLAN_KEYS) and all(ma.get(k) == mb.get(k) for k in MODEL_CONTENT)
+
+
+def moved_note(a: dict, b: dict) -> str | None:
+    """A note (one line) where plans ``a`` (the views folder's) and ``b`` (this run's) are the same
+    (:func:`same_plan`) but name the model by other paths; None otherwise."""
+    was, now = (a.get("model") or {}).get("path"), (b.get("model") or {}).get("path")
+    if not same_plan(a, b) or was == now:
+        return None
+    return (f"note: the views were made from {was}; {now} has the same content (sha256 "
+            f"{str(b['model'].get('sha256'))[:12]}), so they stay valid")

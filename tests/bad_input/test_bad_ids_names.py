@@ -291,6 +291,85 @@ def test_render_views_from_a_moved_mesh_of_the_same_content_keeps_the_views(tmp_
     assert {p.name: p.read_bytes() for p in (tmp_path / "v").iterdir() if p.suffix in (".exr", ".npz")} == before
 
 
+@pytest.mark.parametrize("change,same", [("path", True), ("sha256", False), ("units_in_file", False),
+                                          ("faces", False), ("width", False)])
+def test_a_views_plan_compares_the_model_by_content_not_path(change, same):
+    """What the render script decides a views folder holds (no Blender): a plan whose model lies
+    elsewhere with the same content is the same plan, with a note naming both paths."""
+    from conftest import views_index
+
+    from gen import viewplan
+    a = dict(views_index(), model={"path": "/old/m.ply", "sha256": "ab" * 32, "units_in_file": "mm", "vertices": 4,
+                                   "faces": 4, "colored": True})
+    b = json.loads(json.dumps(a))
+    new = {"path": "/new/m.ply", "sha256": "cd" * 32, "units_in_file": "m", "faces": 5, "width": 320}[change]
+    (b if change == "width" else b["model"])[change] = new
+    assert viewplan.same_plan(a, b) is same
+    note = viewplan.moved_note(a, b)
+    assert (note is not None and "/old/m.ply" in note and "/new/m.ply" in note) if same else note is None
+    assert viewplan.moved_note(a, a) is None
+
+
+SMALL_VIEWS = ["--level", "0", "--width", "160", "--height", "120", "--K", "200", "200", "79.5", "59.5",
+               "--radii", "400"]
+
+
+def _interrupt(folder: Path) -> dict:
+    """Make a complete views folder look like an interrupted render: its first view removed and
+    views.json marked incomplete; returns {file name: bytes} of the views left."""
+    idx = json.loads((folder / "views.json").read_text())
+    (folder / idx["views"][0]["file"]).unlink()
+    (folder / "views.json").write_text(json.dumps(dict(idx, complete=False)))
+    return {p.name: p.read_bytes() for p in folder.glob("*.exr")}
+
+
+@pytest.mark.blender
+def test_an_interrupted_views_folder_that_moved_resumes(tmp_path, capsys):
+    """A views folder moved part way (its views.json names the prepared model at the old place):
+    rendering into its new place keeps the views it holds, renders the missing one, with a note."""
+    a = write(tmp_path / "obj_000001.ply", ascii_ply())
+    assert gen_cli.main(["render-views", "--model", str(a), "--out", str(tmp_path / "old" / "v"), *SMALL_VIEWS]) == 0
+    kept = _interrupt(tmp_path / "old" / "v")
+    moved = tmp_path / "new" / "v"
+    moved.parent.mkdir()
+    shutil.move(tmp_path / "old" / "v", moved)
+    capsys.readouterr()
+    assert gen_cli.main(["render-views", "--model", str(a), "--out", str(moved), *SMALL_VIEWS]) == 0, \
+        capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "note" in err and str(tmp_path / "old" / "v" / "model.npz") in err and "same content" in err, err
+    idx = json.loads((moved / "views.json").read_text())
+    assert idx["complete"] and idx["model"]["path"] == str(moved / "model.npz")   # the record follows the move
+    after = {p.name: p.read_bytes() for p in moved.glob("*.exr")}
+    assert len(after) == len(idx["views"]) == len(kept) + 1
+    assert all(after[n] == b for n, b in kept.items())
+
+
+@pytest.mark.blender
+def test_the_render_script_resumes_from_a_moved_mesh_of_the_same_content(tmp_path):
+    """render_views.py given a mesh directly (not a prepared model): the same file at another path
+    resumes the folder, with a note; a mesh of other content is still refused, naming both."""
+    from gen.errors import BlenderError
+    from gen.launcher import run_script
+    a = write(tmp_path / "shared" / "m.ply", ascii_ply())
+    out = tmp_path / "v"
+    run_script("gen/render_views.py", ["--model", a, "--out", out, *SMALL_VIEWS], echo=None)
+    kept = _interrupt(out)
+    b = tmp_path / "elsewhere" / "m.ply"
+    b.parent.mkdir()
+    shutil.copy(a, b)
+    text = run_script("gen/render_views.py", ["--model", b, "--out", out, *SMALL_VIEWS], echo=None)
+    assert "note" in text and str(a) in text and str(b) in text, text
+    idx = json.loads((out / "views.json").read_text())
+    assert idx["complete"] and idx["model"]["path"] == str(b)
+    after = {p.name: p.read_bytes() for p in out.glob("*.exr")}
+    assert len(after) == len(kept) + 1 and all(after[n] == v for n, v in kept.items())
+    c = write(tmp_path / "other" / "m.ply", ascii_ply(verts=np.array([[0, 0, 0], [30, 0, 0], [0, 30, 0], [0, 0, 30]], float)))
+    with pytest.raises(BlenderError) as e:
+        run_script("gen/render_views.py", ["--model", c, "--out", out, *SMALL_VIEWS], echo=None)
+    assert str(b) in str(e.value) and str(c) in str(e.value) and "--overwrite" in str(e.value)
+
+
 @pytest.mark.blender
 def test_a_rendered_scene_and_a_built_codebook_of_one_bop_mesh_agree_on_its_id(tmp_path, capsys):
     """The real commands, end to end: the scene's ground truth and the codebook both say object 5."""
