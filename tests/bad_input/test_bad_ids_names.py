@@ -108,6 +108,15 @@ def test_render_scenes_refuses_ids_that_would_be_a_guess(tmp_path, capsys, case)
     assert not (tmp_path / "ds").exists()
 
 
+@pytest.mark.parametrize("recorded", [[None], [None, None, (3, "model_info.json")]])
+def test_the_id_rule_refuses_recorded_ids_of_another_count(recorded):
+    """One recorded id (or None) per input: a list of another length would drop inputs unnumbered."""
+    from gen.errors import ConfError
+    from gen.formats.bop import object_ids
+    with pytest.raises(ConfError, match=f"--views: 2 inputs but {len(recorded)} recorded ids"):
+        object_ids(["a", "b"], None, recorded, "--views")
+
+
 # --- names ----------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("names,culprits", [
