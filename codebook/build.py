@@ -10,8 +10,9 @@ For each object: patch centres on a grid of ``step`` pixels over every view's fo
 scale-invariant patches, local votes and unit features (:mod:`codebook.entries`), written as
 one shard (:mod:`codebook.shard`); then one faiss index over all shards (:mod:`codebook.index`).
 Building into an existing codebook adds the new objects and leaves the others untouched; an
-object already built from the same views is skipped, one built from other views is refused
-unless ``replace``.
+object already built from the same views (content, not path) is skipped, its record following
+an input that moved and taking a name given anew; one built from other views is refused unless
+``replace``.
 
 Validate, then write, then swap (the same for ``codebook merge`` and ``remove``,
 :mod:`codebook.maintain`):
@@ -53,7 +54,7 @@ from . import index as cbindex
 from . import manifest as mf
 from .staging import carry, existing, open_staging, recover, swap
 from .entries import check_step
-from .shard import bytes_per_entry, write_shard
+from .shard import bytes_per_entry, split_points, write_shard
 
 DEFAULTS = {
     "inputs": "views",          # 'views': inputs are views folders; 'models': mesh files rendered first
@@ -147,15 +148,16 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
         executors.check_address(c["address"])
     with output_lock(output, f"codebook build ({len(inputs)} objects)", is_file=True, log=log):
         recover(output, log)
-        return _build(c, inputs, meshes, output, overwrite, replace, desc, log, labels)
+        return _build(c, inputs, meshes, output, overwrite, replace, desc, log, labels, names or {})
 
 
 RUNTIME_KEYS = ("executor", "address", "workers", "threads")   # settings that do not change the result
 
 
 def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, replace: bool, desc: dict,
-           log, labels: dict) -> Path:
-    """The body of :func:`main`, run while holding the codebook's lock."""
+           log, labels: dict, names: dict) -> Path:
+    """The body of :func:`main`, run while holding the codebook's lock. An object already built from
+    the same content is skipped, its record following a move and taking a name given in ``names``."""
     from .inputs import check_meshes, mesh_sha256
 
     existing(output, "codebook build")
@@ -168,19 +170,20 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
                               f"build into another folder, or pass --overwrite to replace it")
     m = json.loads(json.dumps(base)) if base else mf.empty(dict(desc, feature_dtype=c["feature_dtype"]), c)
     m["config"] = c
-    todo, moved = [], []
+    todo, updates = [], {}   # updates: {obj_id: new record} of the skipped objects this run changes
     for oid, path in sorted(inputs.items()):
         src = _source(c["inputs"], path)
         have = m["objects"].get(str(oid))
         if have is not None:
             if _same_source(have["source"], src) and mf.views_checksums(
                     path if c["inputs"] == "views" else have["views"]) == (have["views_sha256"], have["model_sha256"]):
-                if have["source"]["path"] != src["path"]:   # data that moved: the record follows it
-                    print(f"build: note: object {oid} was built from {have['source']['path']}; {path} has the same "
-                          f"content, so the codebook now refers to it", file=log)
-                    m["objects"][str(oid)] = dict(have, source=src, **({"views": str(path)} if c["inputs"] == "views"
-                                                                       else {}))
-                    moved.append(oid)
+                upd = _follow(have, oid, src, path, c["inputs"], log)
+                was = mf.object_name(m, oid)
+                if names.get(oid) not in (None, was):
+                    print(f"build: note: object {oid} is now named {names[oid]!r} (was {was!r})", file=log)
+                    upd["name"] = names[oid]
+                if upd:
+                    m["objects"][str(oid)] = updates[oid] = dict(have, **upd)
                 print(f"build: object {oid} is already in {output}; skipping", file=log)
                 continue
             if not replace:
@@ -201,16 +204,16 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
         for _, path, _ in todo:
             check_view_files(path)
     if not todo and base is not None and index_current(output, m):
-        if moved:
+        if updates:
             mf.write(output, m)
         print(f"build: {output} is up to date ({len(m['objects'])} objects)", file=log)
         return output
     key = staging_key({"descriptor": desc, "config": {k: v for k, v in c.items() if k not in RUNTIME_KEYS},
-                  "inputs": {str(oid): src for oid, _, src in todo}, "replace": replace,
+                  "inputs": {str(oid): dict(src, path=None) for oid, _, src in todo}, "replace": replace,   # content
                   "base": sha256_file(output / mf.NAME) if base else None})
     staging, reused = open_staging(output, "codebook build", key)
     try:
-        return _build_in(staging, reused, base, m, c, todo, output, desc, log, labels)
+        return _build_in(staging, reused, base, m, c, todo, output, desc, log, labels, updates)
     except BaseException:
         if staging.is_dir() and not (staging / mf.NAME).exists():   # nothing built yet: nothing left behind
             shutil.rmtree(staging, ignore_errors=True)
@@ -218,17 +221,25 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
 
 
 def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, todo: list, output: Path,
-              desc: dict, log, labels: dict) -> Path:
-    """Build the objects ``todo`` [(obj_id, path, source)] into ``staging`` and swap it in."""
+              desc: dict, log, labels: dict, updates: dict) -> Path:
+    """Build the objects ``todo`` [(obj_id, path, source)] into ``staging`` and swap it in. A
+    resumed build's staged records take this run's ``updates`` ({obj_id: record}) and, for objects
+    it built before, this run's paths and ``labels``."""
     if reused and (staging / mf.NAME).is_file():
         m = mf.read(staging)
         m["config"] = c
+        m["objects"].update({str(oid): rec for oid, rec in updates.items() if str(oid) in m["objects"]})
     elif base is not None:
         carry(output, staging, [s["file"] for s in base["shards"]], base.get("index"),
               skip_views=tuple(f"obj_{oid:06d}" for oid, _, _ in todo))   # --replace renders those afresh
-    tasks = [_task(oid, path, src, c, output, staging, desc) for oid, path, src in todo
-             if not _built(m["objects"].get(str(oid)), src, path if c["inputs"] == "views"
-                           else staging / "views" / f"obj_{oid:06d}")]
+    tasks = []
+    for oid, path, src in todo:
+        rec = m["objects"].get(str(oid))
+        if _built(rec, src, path if c["inputs"] == "views" else staging / "views" / f"obj_{oid:06d}"):
+            label = {k: v for k, v in labels.get(oid, {}).items() if v is not None}
+            m["objects"][str(oid)] = dict(rec, **_follow(rec, oid, src, path, c["inputs"], log), **label)
+        else:
+            tasks.append(_task(oid, path, src, c, output, staging, desc))
     workers, threads = executors.check(c["executor"], c["workers"], c["threads"])
     t0 = time.time()
     done = [0]
@@ -273,6 +284,17 @@ def _built(rec: dict | None, src: dict, views) -> bool:
     changed mesh is not built."""
     return rec is not None and _same_source(rec.get("source"), src) and \
         mf.views_checksums(views) == (rec.get("views_sha256"), rec.get("model_sha256"))
+
+
+def _follow(rec: dict, oid: int, src: dict, path: Path, kind: str, log) -> dict:
+    """The fields of object record ``rec`` that change where its input of the same content
+    (``src``) is now at ``path`` (data that moved: the record follows it, with a note); {} where
+    it has not moved."""
+    if rec["source"]["path"] == src["path"]:
+        return {}
+    print(f"build: note: object {oid} was built from {rec['source']['path']}; {path} has the same content, so "
+          f"the codebook now refers to it", file=log)
+    return {"source": src, **({"views": str(path)} if kind == "views" else {})}
 
 
 def _same_source(a: dict | None, b: dict) -> bool:
@@ -325,23 +347,6 @@ def _write_object(output: Path, m: dict, r: dict, tasks: list[dict], label: dict
     mf.write(output, m)
     for f in set(old) - set(names):   # a replaced object's shards that are no longer listed
         (output / "shards" / f).unlink(missing_ok=True)
-
-
-def split_points(view_ids, most: int) -> list[int]:
-    """Row boundaries [0, ..., N] cutting an object's entries into shards of at most ``most``
-    entries, at view boundaries (a view larger than ``most`` is cut inside)."""
-    import numpy as np
-
-    v = np.asarray(view_ids)
-    starts = [0] + [int(i) for i in np.flatnonzero(v[1:] != v[:-1]) + 1] + [len(v)]
-    cuts = [0]
-    for a, b in zip(starts[:-1], starts[1:]):
-        while b - cuts[-1] > most:
-            cuts.append(a if a > cuts[-1] else cuts[-1] + most)
-            a = cuts[-1]
-    if cuts[-1] != len(v) or len(cuts) == 1:
-        cuts.append(len(v))
-    return cuts
 
 
 def index_current(output: Path, m: dict) -> bool:

@@ -150,3 +150,18 @@ def read_shard(path, sha256: str | None = None) -> tuple[dict, dict]:
             arrays[name] = np.memmap(path, dtype=dtype, mode="r", offset=8 + hlen + a, shape=shape)
     _check(arrays, str(path))
     return meta, arrays
+
+
+def split_points(view_ids, most: int) -> list[int]:
+    """Row boundaries [0, ..., N] cutting an object's entries into shards of at most ``most``
+    entries, at view boundaries (a view larger than ``most`` is cut inside)."""
+    v = np.asarray(view_ids)
+    starts = [0] + [int(i) for i in np.flatnonzero(v[1:] != v[:-1]) + 1] + [len(v)]
+    cuts = [0]
+    for a, b in zip(starts[:-1], starts[1:]):
+        while b - cuts[-1] > most:
+            cuts.append(a if a > cuts[-1] else cuts[-1] + most)
+            a = cuts[-1]
+    if cuts[-1] != len(v) or len(cuts) == 1:
+        cuts.append(len(v))
+    return cuts

@@ -300,6 +300,63 @@ def test_render_views_from_a_moved_mesh_of_the_same_content_keeps_the_views(tmp_
     assert {p.name: p.read_bytes() for p in (tmp_path / "v").iterdir() if p.suffix in (".exr", ".npz")} == before
 
 
+def test_a_move_and_new_names_survive_a_build_that_resumes_in_staging(tmp_path, capsys, monkeypatch):
+    """Extending a codebook is killed before its swap; the same command, rerun with both views
+    folders moved (the old object's and the one built in staging) and new --names, continues in
+    the staging folder without building again: the codebook then names the moved folders and the
+    new names, and verifies with the old folders gone."""
+    from codebook import maintain
+    v1 = synthetic_views(tmp_path / "a" / "v1", 1, obj_id=1, mesh="m1")
+    v2 = synthetic_views(tmp_path / "v2", 2, obj_id=2, mesh="m2")
+    out = tmp_path / "cb"
+    assert codebook_cli.main(["build", "--views", str(v1), "--out", str(out), "--threads", "1"]) == 0
+    real = build.write_index
+
+    def killed(*a, **kw):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(build, "write_index", killed)
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(out), "--threads", "1"]) == 130
+    assert (out.parent / ".cb.staging" / "manifest.json").is_file()   # object 2 built there, not swapped in
+    monkeypatch.setattr(build, "write_index", real)
+    moved, moved2 = tmp_path / "b" / "v1", tmp_path / "b" / "v2"
+    shutil.move(v1, moved)
+    shutil.move(v2, moved2)
+    capsys.readouterr()
+    assert codebook_cli.main(["build", "--views", str(moved), str(moved2), "--names", "cup", "bowl", "--out",
+                              str(out), "--threads", "1"]) == 0
+    err = capsys.readouterr().err
+    assert str(moved) in err and str(moved2) in err and "is now named 'cup' (was 'm1')" in err, err
+    assert "build: [1/" not in err, err   # object 2 was not built again
+    m = mf.read(out)
+    for oid, p in (("1", moved), ("2", moved2)):
+        assert (m["objects"][oid]["views"], m["objects"][oid]["source"]["path"]) == (str(p), str(p))
+    assert mf.object_names(m) == {1: "cup", 2: "bowl"}
+    assert maintain.verify(out) == []
+
+
+def test_new_names_on_a_rerun_rename_the_objects_already_built(tmp_path, capsys):
+    """--names on a rerun whose objects are all built: the names change (with a note each), the
+    entries and index stay; objects given no new name keep theirs."""
+    v1 = synthetic_views(tmp_path / "v1", 1, obj_id=1, mesh="m1")
+    v2 = synthetic_views(tmp_path / "v2", 2, obj_id=2, mesh="m2")
+    out = tmp_path / "cb"
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--names", "ape", "cat", "--out", str(out),
+                              "--threads", "1"]) == 0
+    before = mf.read(out)
+    capsys.readouterr()
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--names", "ape", "duck", "--out", str(out),
+                              "--threads", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "object 2 is now named 'duck' (was 'cat')" in err and "'ape'" not in err, err
+    after = mf.read(out)
+    assert mf.object_names(after) == {1: "ape", 2: "duck"}
+    assert after["shards"] == before["shards"] and after["index"] == before["index"]
+    capsys.readouterr()
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(out), "--threads", "1"]) == 0
+    assert mf.object_names(mf.read(out)) == {1: "ape", 2: "duck"}   # no --names: the names stay
+    capsys.readouterr()
+
+
 @pytest.mark.parametrize("change,same", [("path", True), ("sha256", False), ("units_in_file", False),
                                           ("faces", False), ("width", False)])
 def test_a_views_plan_compares_the_model_by_content_not_path(change, same):
