@@ -132,7 +132,7 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
                                       f"or choose another --out")
             for f in output.glob("*.exr"):
                 f.unlink()
-        elif moved_note(old, p):
+        elif moved_note(old, p) is not None:   # the same content at another path: resumed, with a note
             print(f"render_views: {moved_note(old, p)}", file=log)
     ensure_writable_dir(output)
     _clear_stale_temps(output)

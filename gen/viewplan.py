@@ -113,7 +113,7 @@ def crop_box(vertices, K, R, t, width, height, margin):
 
 
 PLAN_KEYS = ("format", "K", "width", "height", "level", "centre", "config", "views")
-MODEL_CONTENT = ("sha256", "units_in_file", "vertices", "faces", "colored")   # a views.json 'model' record, less its path
+MODEL_CONTENT = ("sha256", "units_in_file", "vertices", "faces", "colored")   # views.json's 'model', less 'path'
 
 
 def same_plan(a: dict, b: dict) -> bool:

@@ -64,9 +64,10 @@ def object_ids(paths: list, ids: list | None = None, recorded: list | None = Non
     mesh files); flag: the command's flag of the inputs, for the messages. Returns {obj_id:
     (path, where the id came from)} in input order, e.g. {5: ('obj_000005.ply', 'BOP file name
     obj_000005.ply')}, {1: ('driller.ply', 'position 1 of --models')}. ConfError naming the inputs
-    (and asking for ``--ids``) for counts that differ (``ids`` or ``recorded`` against ``paths``), an id not positive, an id given twice, two
-    inputs whose default ids are the same, and inputs of which some carry an id (recorded or a
-    BOP name) and others none (numbering those by position would be a guess)."""
+    (and asking for ``--ids``) for counts that differ (``ids`` or ``recorded`` against ``paths``),
+    an id not positive, an id given twice, two inputs whose default ids are the same, and inputs
+    of which some carry an id (recorded or a BOP name) and others none (numbering those by
+    position would be a guess)."""
     paths = [str(p) for p in paths]
     if ids is not None:
         if len(ids) != len(paths):
@@ -75,8 +76,8 @@ def object_ids(paths: list, ids: list | None = None, recorded: list | None = Non
     else:
         recorded = list(recorded) if recorded is not None else [None] * len(paths)
         if len(recorded) != len(paths):
-            raise ConfError(f"{flag}: {len(paths)} inputs but {len(recorded)} recorded ids (one entry, or None, "
-                            f"per input); read one record per input")
+            raise ConfError(f"{flag}: {len(paths)} inputs but {len(recorded)} recorded ids; pass one entry per input "
+                            f"(None where it records no id)")
         got = []
         for p, rec in zip(paths, recorded):
             oid = model_file_id(p) if rec is None else None

@@ -430,7 +430,8 @@ def test_the_render_script_resumes_from_a_moved_mesh_of_the_same_content(tmp_pat
     assert idx["complete"] and idx["model"]["path"] == str(b)
     after = {p.name: p.read_bytes() for p in out.glob("*.exr")}
     assert len(after) == len(kept) + 1 and all(after[n] == v for n, v in kept.items())
-    c = write(tmp_path / "other" / "m.ply", ascii_ply(verts=np.array([[0, 0, 0], [30, 0, 0], [0, 30, 0], [0, 0, 30]], float)))
+    small = np.array([[0, 0, 0], [30, 0, 0], [0, 30, 0], [0, 0, 30]], float)   # another tetrahedron
+    c = write(tmp_path / "other" / "m.ply", ascii_ply(verts=small))
     with pytest.raises(BlenderError) as e:
         run_script("gen/render_views.py", ["--model", c, "--out", out, *SMALL_VIEWS], echo=None)
     assert str(b) in str(e.value) and str(c) in str(e.value) and "--overwrite" in str(e.value)
