@@ -108,6 +108,15 @@ def test_render_scenes_refuses_ids_that_would_be_a_guess(tmp_path, capsys, case)
     assert not (tmp_path / "ds").exists()
 
 
+@pytest.mark.parametrize("recorded", [[None], [None, None, (3, "model_info.json")]])
+def test_the_id_rule_refuses_recorded_ids_of_another_count(recorded):
+    """One recorded id (or None) per input: a list of another length would drop inputs unnumbered."""
+    from gen.errors import ConfError
+    from gen.formats.bop import object_ids
+    with pytest.raises(ConfError, match=f"--views: 2 inputs but {len(recorded)} recorded ids"):
+        object_ids(["a", "b"], None, recorded, "--views")
+
+
 # --- names ----------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("names,culprits", [
@@ -226,6 +235,34 @@ def test_a_symlinked_scene_folder_is_found(cb, scene, tmp_path, capsys):
     assert json.loads(rep.read_text())["frames"] == 2
 
 
+def test_a_symlinked_scene_folder_given_as_the_dataset_is_run_scored_and_checked(cb, scene, tmp_path, capsys):
+    """``--dataset root/test/000000`` where 000000 links to a folder elsewhere: the dataset's root
+    (and its models/) is looked for above the link, not above the folder it points to."""
+    real = tmp_path / "elsewhere" / "000000"
+    real.parent.mkdir()
+    shutil.move(str(scene), real)
+    os.symlink(real, scene)
+    root = scene.parents[1]
+    ply = write(root / "models" / "obj_000001.ply", ascii_ply())   # not the codebook's box: refused
+    cli_error(capsys, detect_cli.main, ["run", "--codebook", cb, "--dataset", scene, "--out", tmp_path / "bad",
+                                        "--no-pictures"], "detect run", ply, "the dataset's object 1")
+    _box(ply)
+    code, err = run(capsys, cb, scene, tmp_path / "o")
+    assert code == 0 and "has its shape" in err, err     # the mesh check ran, and passed with a note
+    rep = tmp_path / "report.json"
+    assert detect_cli.main(["eval", "--results", str(tmp_path / "o" / "results.csv"), "--dataset", str(scene),
+                            "--json", str(rep)]) == 0, capsys.readouterr().err
+    assert json.loads(rep.read_text())["frames"] == 2
+    rep = tmp_path / "single.json"
+    assert detect_cli.main(["eval", "--results", str(tmp_path / "o" / "results.csv"), "--dataset", str(scene),
+                            "--protocol", "single", "--json", str(rep)]) == 0, capsys.readouterr().err
+    assert json.loads(rep.read_text())["frames"] == 2
+    targets = write(tmp_path / "targets.json", json.dumps([{"scene_id": 0, "im_id": i, "obj_id": 1, "inst_count": 1}
+                                                            for i in (0, 1)]))
+    assert detect_cli.main(["eval", "--results", str(tmp_path / "o" / "results.csv"), "--dataset", str(scene),
+                            "--protocol", "bop", "--targets", str(targets)]) == 0, capsys.readouterr().err
+
+
 def test_a_views_folder_that_moved_is_the_same_object(tmp_path, capsys):
     """A codebook object built from a views folder, given again from the folder's new place with
     the same content: kept (its entries untouched), with a note, and the record follows the move,
@@ -261,6 +298,143 @@ def test_render_views_from_a_moved_mesh_of_the_same_content_keeps_the_views(tmp_
     err = capsys.readouterr().err
     assert "note" in err and "same content" in err and "skipping" in err, err
     assert {p.name: p.read_bytes() for p in (tmp_path / "v").iterdir() if p.suffix in (".exr", ".npz")} == before
+
+
+def test_a_move_and_new_names_survive_a_build_that_resumes_in_staging(tmp_path, capsys, monkeypatch):
+    """Extending a codebook is killed before its swap; the same command, rerun with both views
+    folders moved (the old object's and the one built in staging) and new --names, continues in
+    the staging folder without building again: the codebook then names the moved folders and the
+    new names, and verifies with the old folders gone."""
+    from codebook import maintain
+    v1 = synthetic_views(tmp_path / "a" / "v1", 1, obj_id=1, mesh="m1")
+    v2 = synthetic_views(tmp_path / "v2", 2, obj_id=2, mesh="m2")
+    out = tmp_path / "cb"
+    assert codebook_cli.main(["build", "--views", str(v1), "--out", str(out), "--threads", "1"]) == 0
+    real = build.write_index
+
+    def killed(*a, **kw):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(build, "write_index", killed)
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(out), "--threads", "1"]) == 130
+    assert (out.parent / ".cb.staging" / "manifest.json").is_file()   # object 2 built there, not swapped in
+    monkeypatch.setattr(build, "write_index", real)
+    moved, moved2 = tmp_path / "b" / "v1", tmp_path / "b" / "v2"
+    shutil.move(v1, moved)
+    shutil.move(v2, moved2)
+    capsys.readouterr()
+    assert codebook_cli.main(["build", "--views", str(moved), str(moved2), "--names", "cup", "bowl", "--out",
+                              str(out), "--threads", "1"]) == 0
+    err = capsys.readouterr().err
+    assert str(moved) in err and str(moved2) in err and "is now named 'cup' (was 'm1')" in err, err
+    assert "build: [1/" not in err, err   # object 2 was not built again
+    m = mf.read(out)
+    for oid, p in (("1", moved), ("2", moved2)):
+        assert (m["objects"][oid]["views"], m["objects"][oid]["source"]["path"]) == (str(p), str(p))
+    assert mf.object_names(m) == {1: "cup", 2: "bowl"}
+    assert maintain.verify(out) == []
+
+
+def test_new_names_on_a_rerun_rename_the_objects_already_built(tmp_path, capsys):
+    """--names on a rerun whose objects are all built: the names change (with a note each), the
+    entries and index stay; objects given no new name keep theirs."""
+    v1 = synthetic_views(tmp_path / "v1", 1, obj_id=1, mesh="m1")
+    v2 = synthetic_views(tmp_path / "v2", 2, obj_id=2, mesh="m2")
+    out = tmp_path / "cb"
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--names", "ape", "cat", "--out", str(out),
+                              "--threads", "1"]) == 0
+    before = mf.read(out)
+    capsys.readouterr()
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--names", "ape", "duck", "--out", str(out),
+                              "--threads", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "object 2 is now named 'duck' (was 'cat')" in err and "'ape'" not in err, err
+    after = mf.read(out)
+    assert mf.object_names(after) == {1: "ape", 2: "duck"}
+    assert after["shards"] == before["shards"] and after["index"] == before["index"]
+    capsys.readouterr()
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(out), "--threads", "1"]) == 0
+    assert mf.object_names(mf.read(out)) == {1: "ape", 2: "duck"}   # no --names: the names stay
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("change,same", [("path", True), ("sha256", False), ("units_in_file", False),
+                                          ("faces", False), ("width", False)])
+def test_a_views_plan_compares_the_model_by_content_not_path(change, same):
+    """What the render script decides a views folder holds (no Blender): a plan whose model lies
+    elsewhere with the same content is the same plan, with a note naming both paths."""
+    from conftest import views_index
+
+    from gen import viewplan
+    a = dict(views_index(), model={"path": "/old/m.ply", "sha256": "ab" * 32, "units_in_file": "mm", "vertices": 4,
+                                   "faces": 4, "colored": True})
+    b = json.loads(json.dumps(a))
+    new = {"path": "/new/m.ply", "sha256": "cd" * 32, "units_in_file": "m", "faces": 5, "width": 320}[change]
+    (b if change == "width" else b["model"])[change] = new
+    assert viewplan.same_plan(a, b) is same
+    note = viewplan.moved_note(a, b)
+    assert (note is not None and "/old/m.ply" in note and "/new/m.ply" in note) if same else note is None
+    assert viewplan.moved_note(a, a) is None
+
+
+SMALL_VIEWS = ["--level", "0", "--width", "160", "--height", "120", "--K", "200", "200", "79.5", "59.5",
+               "--radii", "400"]
+
+
+def _interrupt(folder: Path) -> dict:
+    """Make a complete views folder look like an interrupted render: its first view removed and
+    views.json marked incomplete; returns {file name: bytes} of the views left."""
+    idx = json.loads((folder / "views.json").read_text())
+    (folder / idx["views"][0]["file"]).unlink()
+    (folder / "views.json").write_text(json.dumps(dict(idx, complete=False)))
+    return {p.name: p.read_bytes() for p in folder.glob("*.exr")}
+
+
+@pytest.mark.blender
+def test_an_interrupted_views_folder_that_moved_resumes(tmp_path, capsys):
+    """A views folder moved part way (its views.json names the prepared model at the old place):
+    rendering into its new place keeps the views it holds, renders the missing one, with a note."""
+    a = write(tmp_path / "obj_000001.ply", ascii_ply())
+    assert gen_cli.main(["render-views", "--model", str(a), "--out", str(tmp_path / "old" / "v"), *SMALL_VIEWS]) == 0
+    kept = _interrupt(tmp_path / "old" / "v")
+    moved = tmp_path / "new" / "v"
+    moved.parent.mkdir()
+    shutil.move(tmp_path / "old" / "v", moved)
+    capsys.readouterr()
+    assert gen_cli.main(["render-views", "--model", str(a), "--out", str(moved), *SMALL_VIEWS]) == 0, \
+        capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "note" in err and str(tmp_path / "old" / "v" / "model.npz") in err and "same content" in err, err
+    idx = json.loads((moved / "views.json").read_text())
+    assert idx["complete"] and idx["model"]["path"] == str(moved / "model.npz")   # the record follows the move
+    after = {p.name: p.read_bytes() for p in moved.glob("*.exr")}
+    assert len(after) == len(idx["views"]) == len(kept) + 1
+    assert all(after[n] == b for n, b in kept.items())
+
+
+@pytest.mark.blender
+def test_the_render_script_resumes_from_a_moved_mesh_of_the_same_content(tmp_path):
+    """render_views.py given a mesh directly (not a prepared model): the same file at another path
+    resumes the folder, with a note; a mesh of other content is still refused, naming both."""
+    from gen.errors import BlenderError
+    from gen.launcher import run_script
+    a = write(tmp_path / "shared" / "m.ply", ascii_ply())
+    out = tmp_path / "v"
+    run_script("gen/render_views.py", ["--model", a, "--out", out, *SMALL_VIEWS], echo=None)
+    kept = _interrupt(out)
+    b = tmp_path / "elsewhere" / "m.ply"
+    b.parent.mkdir()
+    shutil.copy(a, b)
+    text = run_script("gen/render_views.py", ["--model", b, "--out", out, *SMALL_VIEWS], echo=None)
+    assert "note" in text and str(a) in text and str(b) in text, text
+    idx = json.loads((out / "views.json").read_text())
+    assert idx["complete"] and idx["model"]["path"] == str(b)
+    after = {p.name: p.read_bytes() for p in out.glob("*.exr")}
+    assert len(after) == len(kept) + 1 and all(after[n] == v for n, v in kept.items())
+    small = np.array([[0, 0, 0], [30, 0, 0], [0, 30, 0], [0, 0, 30]], float)   # another tetrahedron
+    c = write(tmp_path / "other" / "m.ply", ascii_ply(verts=small))
+    with pytest.raises(BlenderError) as e:
+        run_script("gen/render_views.py", ["--model", c, "--out", out, *SMALL_VIEWS], echo=None)
+    assert str(b) in str(e.value) and str(c) in str(e.value) and "--overwrite" in str(e.value)
 
 
 @pytest.mark.blender
