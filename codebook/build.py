@@ -120,14 +120,16 @@ def main(conf: dict | None, inputs: dict, output, overwrite: bool = False, repla
     names: {obj_id: name} recorded with each object (default: its mesh's file stem,
     :func:`codebook.inputs.default_name`); id_from: {obj_id: where its id came from}, recorded
     where given (the command line's :func:`codebook.inputs.object_ids_from`)."""
-    from .inputs import check_id, check_inputs, check_name, default_name, mesh_file_sha256
+    from gen.formats.bop import check_object_id
+
+    from .inputs import check_inputs, check_name, default_name, mesh_file_sha256
 
     log = sys.stderr if log is None else log
     c = resolve(conf)
     output = Path(output).resolve()
     if not inputs:
         raise ConfError("no objects given: pass --views folders or --models files")
-    inputs = {check_id(k, f"input {v}"): Path(v).resolve() for k, v in inputs.items()}
+    inputs = {check_object_id(k, f"input {v}"): Path(v).resolve() for k, v in inputs.items()}
     meshes = check_inputs(c["inputs"], inputs)
     for oid, n in (names or {}).items():
         check_name(n, f"names: {n!r} (object {oid})")

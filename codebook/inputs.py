@@ -21,9 +21,6 @@ from gen.formats.bop import object_ids as id_rule
 from gen.formats.fileio import sha256_file
 from gen.formats.jsonfile import parse_json
 
-# the old name, for codebook/build.py only: drop it once build.py imports gen.formats.bop.check_object_id
-check_id = check_object_id
-
 
 def read_model_info(folder) -> dict:
     """A views folder's ``model_info.json`` as a dict ({} when there is none); FormatError naming

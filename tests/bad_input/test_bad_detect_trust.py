@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ascii_ply, cli_error, leftovers, synthetic_views, write
+from conftest import cli_error, leftovers, synthetic_views, write
 
 from detect import cli as detect_cli
 from detect.run import read_frame_record
