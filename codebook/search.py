@@ -115,7 +115,7 @@ class Codebook:
             if problems:
                 raise FormatError(problems[0])
         else:
-            if log is not None:
+            if log is not None and len(arrays["obj_ids"]):   # an empty codebook has nothing to index
                 print(f"codebook: {folder}: the index does not match the shards; rebuilding it in memory "
                       f"(run 'codebook build' on the folder to store it)", file=log)
             index = cbindex.build(np.asarray(arrays["features"], np.float32), conf)
