@@ -216,3 +216,7 @@ def _cut(c: dict, inputs: list, frames: list, output: Path, overwrite: bool, log
                 t.unlink()
     atomic_write_bytes(rec_path, json.dumps(dict(record, patches=pos, per_frame=counts), indent=1).encode())
     return output
+
+
+if __name__ == "__main__":   # the command line is codebook/cli.py's
+    sys.exit("python -m codebook.pool: run 'codebook pool' instead (codebook pool --help)")

@@ -389,3 +389,7 @@ def _finish(model, weights: Path, rec_path: Path, record: dict, training, log, a
     atomic_write_bytes(rec_path, json.dumps(dict(record, complete=True), indent=1).encode())
     print(f"train: wrote {weights}", file=log)
     return weights
+
+
+if __name__ == "__main__":   # the command line is codebook/cli.py's
+    sys.exit("python -m codebook.train: run 'codebook train' instead (codebook train --help)")

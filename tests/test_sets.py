@@ -33,10 +33,14 @@ def test_pool_command_names_the_benchmark_set(tmp_path):
     root = tmp_path / "lm13"
     root.mkdir()
     (root / "benchmark_set.json").write_text("{}")
-    r = subprocess.run([sys.executable, "-m", "codebook.pool", "--inputs", str(root), "--out", str(tmp_path / "p.npy")],
+    r = subprocess.run([sys.executable, "-m", "codebook.cli", "pool", "--inputs", str(root), "--out", str(tmp_path / "p.npy")],
                        capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 2 and "benchmark set" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "p.npy").exists()
+    # the old entry point says where the command went instead of doing nothing
+    r = subprocess.run([sys.executable, "-m", "codebook.pool", "--inputs", str(root), "--out", str(tmp_path / "p.npy")],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 1 and "run 'codebook pool' instead" in r.stderr
 
 
 @pytest.mark.slow
