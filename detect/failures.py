@@ -60,29 +60,27 @@ def symmetry_transforms(entry: dict, steps: int = 36) -> np.ndarray:
     return np.stack(out)
 
 
-def pose_gap(R, t, R_g, t_g, syms=None) -> tuple[float, float]:
-    """(translation mm, rotation degrees) from pose (R, t) to the nearest of the true pose's
-    symmetry equivalents ``(R_g S_R, t_g + R_g S_t)``, S over ``syms`` ((S, 4, 4); None: identity
-    only), nearest by rotation then translation normalised by the thresholds (:data:`NEAR_MM`,
-    :data:`NEAR_DEG`)."""
+def _gaps(R, t, R_g, t_g, syms) -> tuple[np.ndarray, np.ndarray]:
+    """(S,) translation gaps mm and (S,) rotation gaps degrees from (R, t) to each symmetry
+    equivalent ``(R_g S_R, t_g + R_g S_t)`` of the true pose, S over ``syms`` ((S, 4, 4); None: identity)."""
     syms = np.eye(4)[None] if syms is None else np.asarray(syms, np.float64)
     R_g, t_g = np.asarray(R_g, np.float64), np.asarray(t_g, np.float64).reshape(3)
-    Rs = R_g[None] @ syms[:, :3, :3]
-    ts = t_g[None] + syms[:, :3, 3] @ R_g.T
-    dt = np.linalg.norm(ts - np.asarray(t, np.float64).reshape(3), axis=1)
-    da = angle_deg(np.asarray(R, np.float64)[None], Rs)
+    dt = np.linalg.norm(t_g[None] + syms[:, :3, 3] @ R_g.T - np.asarray(t, np.float64).reshape(3), axis=1)
+    return dt, angle_deg(np.asarray(R, np.float64)[None], R_g[None] @ syms[:, :3, :3])
+
+
+def pose_gap(R, t, R_g, t_g, syms=None) -> tuple[float, float]:
+    """(translation mm, rotation degrees) from pose (R, t) to the nearest symmetry equivalent of the
+    true pose (:func:`_gaps`), nearest by the larger of the two gaps over :data:`NEAR_MM` and :data:`NEAR_DEG`."""
+    dt, da = _gaps(R, t, R_g, t_g, syms)
     i = int(np.argmin(np.maximum(dt / NEAR_MM, da / NEAR_DEG)))
     return float(dt[i]), float(da[i])
 
 
 def near(R, t, R_g, t_g, syms=None, near_mm: float = NEAR_MM, near_deg: float = NEAR_DEG) -> bool:
-    """Whether pose (R, t mm) is within ``near_mm`` and ``near_deg`` of one equivalent of the truth
-    (:func:`pose_gap` with the same thresholds)."""
-    syms = np.eye(4)[None] if syms is None else np.asarray(syms, np.float64)
-    R_g, t_g = np.asarray(R_g, np.float64), np.asarray(t_g, np.float64).reshape(3)
-    ts = t_g[None] + syms[:, :3, 3] @ R_g.T
-    dt = np.linalg.norm(ts - np.asarray(t, np.float64).reshape(3), axis=1)
-    da = angle_deg(np.asarray(R, np.float64)[None], R_g[None] @ syms[:, :3, :3])
+    """Whether pose (R, t mm) is within ``near_mm`` and ``near_deg`` of one symmetry equivalent of the
+    true pose (R_g, t_g mm; syms (S, 4, 4) or None: :func:`_gaps`)."""
+    dt, da = _gaps(R, t, R_g, t_g, syms)
     return bool(np.any((dt < near_mm) & (da < near_deg)))
 
 
