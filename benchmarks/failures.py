@@ -6,8 +6,8 @@
 Runs the detector on every frame (the instances protocol: nothing named), classifies each
 ground-truth instance with visib_fract >= 0.1 into found / no_mode / ranking / refused /
 wrong_pose, prints the table per object and the totals with the machine, and with ``--out``
-writes ``failures.json`` (the table, every instance's row and the command), ``failures.md`` and
-one picture per miss, ``misses/<scene>_<image>_<obj>_<stage>.png``: the frame cropped around the
+writes ``failures.json`` (the table, every instance's row, the detections and the command), ``failures.md`` and
+one picture per miss, ``misses/<scene>_<image>_obj<id>_gt<instance index>_<stage>.png``: the frame cropped around the
 truth, its outline dashed (sky blue) and the nearest mode / hypothesis's solid (orange),
 captioned with the object, the stage and why.
 """
@@ -91,9 +91,11 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
               and (not conf.get("images") or im in conf["images"])][: conf.get("frames")]
     if not frames:
         sys.exit(f"{inputs['dataset']}: no frames (scenes {conf.get('scenes')}, images {conf.get('images')})")
-    rows, times = [], []
+    rows, times, dets = [], [], []
     if out is not None:
         (out / "misses").mkdir(parents=True, exist_ok=True)
+        for old in (out / "misses").glob("*.png"):     # --overwrite: the pictures of an earlier run go
+            old.unlink()
     for n, (sid, sc, im) in enumerate(frames, 1):
         fr = sc.frame(im)
         gt = gt_all[(sid, im)]
@@ -102,13 +104,15 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
         t0 = time.perf_counter()
         found = det(fr["rgb"], fr["depth"], fr["K"], objects=None, info=info)
         times.append(time.perf_counter() - t0)
+        dets += [{"scene_id": sid, "im_id": im, "obj_id": int(d.obj_id), "score": float(d.score), "R": d.R.tolist(),
+                  "t": d.t.tolist()} for d in found]
         mine = failures.classify(known, info, found, centres, points, diameters, symmetric, syms,
                                  conf.get("km", 0.1), conf.get("min_visib", 0.1))
         for r in mine:
             r.update(scene_id=sid, im_id=im)
             if out is not None and r["stage"] != "found":
                 name = det.names.get(r["obj_id"], str(r["obj_id"]))
-                save_png(out / "misses" / f"{sid:06d}_{im:06d}_{r['obj_id']:02d}_{r['stage']}.png",
+                save_png(out / "misses" / f"{sid:06d}_{im:06d}_obj{r['obj_id']:02d}_gt{r['index']}_{r['stage']}.png",
                          miss_picture(fr["rgb"], fr["K"], known[r["index"]], r, det.model(r["obj_id"]), name))
         rows += mine
         print(f"[{n}/{len(frames)}] scene {sid} image {im}: " + ", ".join(
@@ -117,7 +121,7 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
     rep = {"command": " ".join(["python -m benchmarks.failures", *sys.argv[1:]]), "machine": describe(),
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "frames": len(frames),
            "preset": conf.get("preset", "default"), "km": conf.get("km", 0.1), "min_visib": conf.get("min_visib", 0.1),
-           "median_frame_s": float(np.median(times)), "table": tab,
+           "median_frame_s": float(np.median(times)), "table": tab, "detections": dets,
            "rows": [{k: v for k, v in r.items() if k != "nearest"} | (
                {"nearest": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r["nearest"].items()}}
                if r["nearest"] else {"nearest": None}) for r in rows]}
@@ -140,11 +144,11 @@ def cli(argv=None) -> int:
     ap.add_argument("--images", type=int, nargs="+", help="only these image ids")
     ap.add_argument("--frames", type=int, help="at most this many frames, in order")
     ap.add_argument("--descriptor", help="descriptor weights (default: the one the codebook records, where it is)")
-    ap.add_argument("--preset", default="default")
-    ap.add_argument("--km", type=float, default=0.1)
-    ap.add_argument("--min-visib", type=float, default=0.1)
+    ap.add_argument("--preset", default="default", help="detector preset (default: default)")
+    ap.add_argument("--km", type=float, default=0.1, help="a pose is right below km x diameter ADD(-S) (default 0.1)")
+    ap.add_argument("--min-visib", type=float, default=0.1, help="instances less visible are not counted (default 0.1)")
     ap.add_argument("--out", help="folder for failures.json, failures.md and misses/*.png")
-    ap.add_argument("--overwrite", action="store_true")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing failures.json in --out")
     a = ap.parse_args(argv)
     print(f"machine: {describe()}")
     main({"scenes": a.scenes, "images": a.images, "frames": a.frames, "preset": a.preset, "km": a.km,

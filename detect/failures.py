@@ -14,7 +14,8 @@ of these that holds (a pose is "near" the truth when some symmetry-equivalent tr
    times the object's diameter, as :func:`detect.eval.score_instances` matches them; a matched
    instance is found.
 2. ``no_mode``: no vote mode of the instance's object (``info['modes']``, pose ``R = mode.R``,
-   ``t = mode.centroid - R @ centre``) is near the truth: retrieval or the views lost it.
+   ``t = mode.centroid - R @ centre``) is near the truth: retrieval or the views lost it
+   (``placed`` when one is within ``near_mm`` of the true place but turned further than ``near_deg``).
 3. ``ranking``: a near mode exists, but no verified hypothesis (``info['hypotheses']``) of the
    object started near the truth (its start pose from ``mode_R`` and ``mode_centroid`` as above):
    the modes sent to verification were others.
@@ -122,6 +123,7 @@ def classify(gt: list, info: dict, found: list, centres: dict, points: dict, dia
     points {obj_id: (n, 3) mm}; diameters {obj_id: mm}; symmetric: obj_ids scored with ADI;
     symmetries {obj_id: (S, 4, 4)} (:func:`symmetry_transforms`; an object without one: identity).
     Returns [{'index' (into gt), 'obj_id', 'visib_fract', 'stage' (of :data:`STAGES`), 'detail' str,
+    'placed' (no_mode only: a mode of the object within ``near_mm`` of the true place, but turned),
     'nearest' {'kind': 'detection' | 'hypothesis' | 'mode', 'R', 't', 'gap_mm', 'gap_deg'} or None}]."""
     symmetries = symmetries or {}
     owner = match(found, gt, points, diameters, symmetric, km)
@@ -141,12 +143,15 @@ def classify(gt: list, info: dict, found: list, centres: dict, points: dict, dia
         hyps = [h for h in info.get("hypotheses", ()) if int(h["obj_id"]) == oid]
         right = [h for h in hyps if is_near(*mode_pose(h["mode_R"], h["mode_centroid"], centre))]
         err_fn = adi_error if oid in symmetric else add_error
+        placed = False
         if owner[j] is not None:
             d = found[owner[j]]
             stage, detail, best = "found", f"score {float(d.score):.2f}", ("detection", d.R, d.t)
         elif not any(is_near(*p) for p in modes):
-            stage, detail = "no_mode", f"{len(modes)} modes of the object, none near"
             best = _nearest([("mode",) + p for p in modes], g, syms)
+            placed = any(_gaps(*p, g["R"], g["t"], syms)[0].min() < near_mm for p in modes)
+            stage, detail = "no_mode", (f"{len(modes)} modes of the object, none near"
+                                        + ("; one at the right place, turned" if placed else ""))
         elif not right:
             stage, detail = "ranking", f"{len(hyps)} of its modes verified, none of the near ones"
             best = _nearest([("mode",) + p for p in modes if is_near(*p)], g, syms)
@@ -169,7 +174,7 @@ def classify(gt: list, info: dict, found: list, centres: dict, points: dict, dia
                 detail = (f"accepted, but ICP moved it off: ADD {e:.1f} mm" if e >= km * diameters[oid]
                           else f"right pose accepted (score {h['score']:.2f}), lost to another detection")
             best = ("hypothesis", h["R"], h["t"])
-        rows.append({"index": j, "obj_id": oid, "visib_fract": vis, "stage": stage, "detail": detail,
+        rows.append({"index": j, "obj_id": oid, "visib_fract": vis, "stage": stage, "detail": detail, "placed": placed,
                      "nearest": None if best is None else _describe(best, g, syms)})
     return rows
 
@@ -190,17 +195,20 @@ def _describe(best, g: dict, syms) -> dict:
 
 
 def tally(rows: list[dict], names: dict | None = None) -> dict:
-    """{'per_object': {obj_id: {'name', 'instances', stage: count, ..., 'recall'}}, 'total': {...}}
-    of :func:`classify` rows of many frames; recall = found / instances."""
+    """{'per_object': {obj_id: {'name', 'instances', stage: count, ..., 'no_mode_placed', 'recall'}},
+    'total': {...}} of :func:`classify` rows of many frames; recall = found / instances;
+    no_mode_placed: the no_mode instances with a mode of the object within ``near_mm`` of the truth's
+    place but turned (the views or the descriptor's rotation lost them, not the place)."""
     per: dict = {}
     for r in rows:
         p = per.setdefault(int(r["obj_id"]), dict({"name": str((names or {}).get(int(r["obj_id"]), r["obj_id"])),
-                                                   "instances": 0}, **{s: 0 for s in STAGES}))
+                                                   "instances": 0}, **{s: 0 for s in STAGES}, no_mode_placed=0))
         p["instances"] += 1
         p[r["stage"]] += 1
-    tot = dict({"name": "all", "instances": 0}, **{s: 0 for s in STAGES})
+        p["no_mode_placed"] += int(r["stage"] == "no_mode" and bool(r.get("placed")))
+    tot = dict({"name": "all", "instances": 0}, **{s: 0 for s in STAGES}, no_mode_placed=0)
     for p in per.values():
-        for k in ["instances", *STAGES]:
+        for k in ["instances", *STAGES, "no_mode_placed"]:
             tot[k] += p[k]
     for p in [*per.values(), tot]:
         p["recall"] = p["found"] / max(p["instances"], 1)
@@ -208,11 +216,12 @@ def tally(rows: list[dict], names: dict | None = None) -> dict:
 
 
 def markdown(tab: dict) -> str:
-    """The :func:`tally` as a Markdown table: one row per object, then the totals."""
-    head = ["object", "instances", *STAGES, "recall"]
+    """The :func:`tally` as a Markdown table: one row per object, then the totals; the no_mode
+    column as ``N (P)``, P of them with a mode at the right place but turned."""
+    head = ["object", "instances", *[s + " (placed)" if s == "no_mode" else s for s in STAGES], "recall"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for oid, p in [*tab["per_object"].items(), ("", tab["total"])]:
         name = f"{p['name']} ({oid})" if oid != "" else "**all**"
-        lines.append("| " + " | ".join([name, str(p["instances"]), *[str(p[s]) for s in STAGES],
-                                        f"{p['recall']:.3f}"]) + " |")
+        cells = [f"{p[s]} ({p['no_mode_placed']})" if s == "no_mode" else str(p[s]) for s in STAGES]
+        lines.append("| " + " | ".join([name, str(p["instances"]), *cells, f"{p['recall']:.3f}"]) + " |")
     return "\n".join(lines) + "\n"

@@ -50,7 +50,8 @@ def test_each_stage_by_construction():
     assert one({"modes": [RIGHT], "hypotheses": []}, [det(R_G, T_G)])["stage"] == "found"
     # no_mode: the object's only modes are 40 mm or 30 degrees away; another object's right mode does not count
     r = one({"modes": [WRONG, mode(R_G, OFF_T), mode(R_G, T_G, oid=OID + 1)], "hypotheses": []}, [])
-    assert r["stage"] == "no_mode" and r["nearest"]["kind"] == "mode"
+    assert r["stage"] == "no_mode" and r["nearest"]["kind"] == "mode" and r["placed"]      # WRONG: right place
+    assert not one({"modes": [mode(R_G, OFF_T)], "hypotheses": []}, [])["placed"]
     # ranking: the right mode is there, only the wrong one was verified
     r = one({"modes": [WRONG, RIGHT], "hypotheses": [hyp(WRONG, OFF_R, T_G, True)]}, [det(OFF_R, T_G)])
     assert r["stage"] == "ranking"
@@ -109,11 +110,56 @@ def test_found_is_the_instances_protocols_matching():
 
 
 def test_tally_counts_stages_per_object_and_the_table_lists_them():
-    rows = [{"obj_id": 1, "stage": "found"}, {"obj_id": 1, "stage": "ranking"}, {"obj_id": 2, "stage": "no_mode"}]
+    rows = [{"obj_id": 1, "stage": "found"}, {"obj_id": 1, "stage": "ranking"},
+            {"obj_id": 2, "stage": "no_mode", "placed": True}]
     tab = fl.tally(rows, {1: "ape"})
     assert tab["per_object"][1] == {"name": "ape", "instances": 2, "found": 1, "no_mode": 0, "ranking": 1,
-                                    "refused": 0, "wrong_pose": 0, "recall": 0.5}
+                                    "refused": 0, "wrong_pose": 0, "no_mode_placed": 0, "recall": 0.5}
     assert tab["total"]["instances"] == 3 and tab["total"]["recall"] == pytest.approx(1 / 3)
     md = fl.markdown(tab).splitlines()
-    assert md[0] == "| object | instances | found | no_mode | ranking | refused | wrong_pose | recall |"
-    assert md[2] == "| ape (1) | 2 | 1 | 0 | 1 | 0 | 0 | 0.500 |" and md[-1].startswith("| **all** | 3 | 1 | 1 | 1 |")
+    assert md[0] == "| object | instances | found | no_mode (placed) | ranking | refused | wrong_pose | recall |"
+    assert md[2] == "| ape (1) | 2 | 1 | 0 (0) | 1 | 0 | 0 | 0.500 |" and md[-1].startswith("| **all** | 3 | 1 | 1 (1) | 1 |")
+
+
+@pytest.mark.blender
+def test_the_benchmark_classifies_every_instance_of_a_generated_frame(tmp_path):
+    """End to end: views of the three built-in objects (level 1), a codebook, one generated
+    'occlusion' frame, ``benchmarks.failures``: one row per instance visible enough, its found
+    count the instances protocol's true positives on the detections it recorded, one picture
+    per miss, the table written."""
+    import io
+    import json
+    import os
+    import shutil
+    from pathlib import Path
+
+    from benchmarks import failures as bench
+    from codebook import build
+    from gen import presets, scenes
+    from gen import views as gviews
+    repo = Path(__file__).resolve().parents[1]
+    if shutil.which("blender") is None and not (repo / ".venv-bpy" / "bin" / "python").is_file():
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("a Blender backend is required in CI")
+        pytest.skip("no Blender backend")
+    models = scenes.builtin_models()
+    conf = presets.resolve("default", level=1)
+    views = {oid: gviews.main(conf, m, tmp_path / "views" / f"obj_{oid:06d}", log=io.StringIO())
+             for oid, m in models.items()}
+    cb = build.main({"threads": 2}, views, tmp_path / "cb", log=io.StringIO())
+    scenes.main(scenes.resolve(preset="occlusion", frames=1, samples=4, seed=3), models, tmp_path / "ds",
+                log=io.StringIO())
+    rep = bench.main({}, {"codebook": cb, "dataset": tmp_path / "ds"}, tmp_path / "out")
+    gt, points, diameters, symmetric = ev.ground_truth(tmp_path / "ds")
+    visible = [g for insts in gt.values() for g in insts if g["visib_fract"] >= 0.1]
+    assert len(rep["rows"]) == rep["table"]["total"]["instances"] == len(visible) > 0
+    assert all(r["stage"] in fl.STAGES for r in rep["rows"])
+    scored = ev.score_instances([dict(d, R=np.array(d["R"]), t=np.array(d["t"])) for d in rep["detections"]], gt,
+                                points, diameters, symmetric)
+    assert rep["table"]["total"]["found"] == scored["tp"]
+    misses = sorted(p.name for p in (tmp_path / "out" / "misses").iterdir())
+    assert len(misses) == len(visible) - scored["tp"]
+    assert all(any(n.endswith(f"_obj{r['obj_id']:02d}_gt{r['index']}_{r['stage']}.png") for n in misses)
+               for r in rep["rows"] if r["stage"] != "found")
+    assert json.loads((tmp_path / "out" / "failures.json").read_text())["table"]["total"] == rep["table"]["total"]
+    assert (tmp_path / "out" / "failures.md").read_text().splitlines()[-1].startswith("| **all** |")
