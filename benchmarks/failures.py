@@ -49,8 +49,9 @@ def miss_picture(rgb, K, g: dict, row: dict, model, name: str) -> np.ndarray:
     sil = silhouettes([(model.vertices, model.faces)] * len(poses), [p[0] for p in poses], [p[1] for p in poses],
                       K, rgb.shape[:2])
     boxes = [b for b in (drawing.box_of(s) for s in sil) if b]
+    side = max(rgb.shape[:2])
     box = (drawing.square_around((min(b[0] for b in boxes), min(b[1] for b in boxes), max(b[2] for b in boxes),
-                                  max(b[3] for b in boxes))) if boxes else (0, 0, max(rgb.shape[:2]), max(rgb.shape[:2])))
+                                  max(b[3] for b in boxes))) if boxes else (0, 0, side, side))
     img = drawing.crop(rgb, box, CROP).copy()
     truth = drawing.crop(sil[0], box, CROP)
     if len(sil) > 1:
@@ -70,7 +71,8 @@ def miss_picture(rgb, K, g: dict, row: dict, model, name: str) -> np.ndarray:
 
 def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict:
     """Classify every instance of ``inputs['dataset']``'s frames (``conf``: scenes, images, frames
-    (at most this many, in order), preset, km, min_visib) with the detector of ``inputs['codebook']``;
+    (at most this many, in order), preset, km, min_visib, command (recorded)) with the detector of
+    ``inputs['codebook']`` (and ``inputs['descriptor']``, None: the codebook's);
     with ``output``, write failures.json, failures.md and misses/*.png there (an existing
     failures.json refused unless ``overwrite``). Returns the report {'table', 'rows', 'frames', ...}."""
     from detect import Detector, failures
@@ -99,26 +101,26 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
     for n, (sid, sc, im) in enumerate(frames, 1):
         fr = sc.frame(im)
         gt = gt_all[(sid, im)]
-        known = [g for g in gt if int(g["obj_id"]) in centres]   # objects outside the codebook: not its misses
+        keep = [j for j, g in enumerate(gt) if int(g["obj_id"]) in centres]   # other objects: not its misses
         info: dict = {}
         t0 = time.perf_counter()
         found = det(fr["rgb"], fr["depth"], fr["K"], objects=None, info=info)
         times.append(time.perf_counter() - t0)
         dets += [{"scene_id": sid, "im_id": im, "obj_id": int(d.obj_id), "score": float(d.score), "R": d.R.tolist(),
                   "t": d.t.tolist()} for d in found]
-        mine = failures.classify(known, info, found, centres, points, diameters, symmetric, syms,
+        mine = failures.classify([gt[j] for j in keep], info, found, centres, points, diameters, symmetric, syms,
                                  conf.get("km", 0.1), conf.get("min_visib", 0.1))
         for r in mine:
-            r.update(scene_id=sid, im_id=im)
+            r.update(scene_id=sid, im_id=im, index=keep[r["index"]])     # the index into the frame's scene_gt
             if out is not None and r["stage"] != "found":
                 name = det.names.get(r["obj_id"], str(r["obj_id"]))
                 save_png(out / "misses" / f"{sid:06d}_{im:06d}_obj{r['obj_id']:02d}_gt{r['index']}_{r['stage']}.png",
-                         miss_picture(fr["rgb"], fr["K"], known[r["index"]], r, det.model(r["obj_id"]), name))
+                         miss_picture(fr["rgb"], fr["K"], gt[r["index"]], r, det.model(r["obj_id"]), name))
         rows += mine
         print(f"[{n}/{len(frames)}] scene {sid} image {im}: " + ", ".join(
             f"{det.names.get(r['obj_id'], r['obj_id'])} {r['stage']}" for r in mine), flush=True)
     tab = failures.tally(rows, det.names)
-    rep = {"command": " ".join(["python -m benchmarks.failures", *sys.argv[1:]]), "machine": describe(),
+    rep = {"command": conf.get("command"), "machine": describe(),
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "frames": len(frames),
            "preset": conf.get("preset", "default"), "km": conf.get("km", 0.1), "min_visib": conf.get("min_visib", 0.1),
            "median_frame_s": float(np.median(times)), "table": tab, "detections": dets,
@@ -152,7 +154,8 @@ def cli(argv=None) -> int:
     a = ap.parse_args(argv)
     print(f"machine: {describe()}")
     main({"scenes": a.scenes, "images": a.images, "frames": a.frames, "preset": a.preset, "km": a.km,
-          "min_visib": a.min_visib}, {"codebook": a.codebook, "dataset": a.dataset, "descriptor": a.descriptor}, a.out, a.overwrite)
+          "min_visib": a.min_visib, "command": " ".join(["python -m benchmarks.failures", *(argv or sys.argv[1:])])},
+         {"codebook": a.codebook, "dataset": a.dataset, "descriptor": a.descriptor}, a.out, a.overwrite)
     return 0
 
 

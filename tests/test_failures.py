@@ -66,7 +66,8 @@ def test_each_stage_by_construction():
     r = one({"modes": [RIGHT], "hypotheses": [hyp(RIGHT, R_G, OFF_T, True)]}, [det(R_G, OFF_T)])
     assert r["stage"] == "wrong_pose" and "ICP moved it off" in r["detail"]
     # wrong_pose: the right pose accepted but a better-scored wrong detection of the object is what came out
-    r = one({"modes": [RIGHT, WRONG], "hypotheses": [hyp(RIGHT, R_G, T_G, True, 0.6), hyp(WRONG, OFF_R, T_G, True, 0.9)]},
+    r = one({"modes": [RIGHT, WRONG],
+             "hypotheses": [hyp(RIGHT, R_G, T_G, True, 0.6), hyp(WRONG, OFF_R, T_G, True, 0.9)]},
             [det(OFF_R, T_G, 0.9)])
     assert r["stage"] == "wrong_pose" and "lost to another detection" in r["detail"]
 
@@ -118,7 +119,8 @@ def test_tally_counts_stages_per_object_and_the_table_lists_them():
     assert tab["total"]["instances"] == 3 and tab["total"]["recall"] == pytest.approx(1 / 3)
     md = fl.markdown(tab).splitlines()
     assert md[0] == "| object | instances | found | no_mode (placed) | ranking | refused | wrong_pose | recall |"
-    assert md[2] == "| ape (1) | 2 | 1 | 0 (0) | 1 | 0 | 0 | 0.500 |" and md[-1].startswith("| **all** | 3 | 1 | 1 (1) | 1 |")
+    assert md[2] == "| ape (1) | 2 | 1 | 0 (0) | 1 | 0 | 0 | 0.500 |"
+    assert md[-1].startswith("| **all** | 3 | 1 | 1 (1) | 1 |")
 
 
 @pytest.mark.blender
