@@ -59,7 +59,7 @@ def miss_picture(rgb, K, g: dict, row: dict, model, name: str) -> np.ndarray:
     line = drawing.outline(truth, 2)
     img[pictures._dashed(line)] = pictures.TRUTH
     n = row["nearest"]
-    lines = [f"{name} (id {row['obj_id']}), visib {row['visib_fract']:.2f}", f"stage: {row['stage']}", row["detail"],
+    lines = [f"{name} (id {row['obj_id']}), visib {row['visib_fract']:.2f}", f"stage: {row['stage']}", *row["detail"].split("; "),
              f"nearest {n['kind']}: {n['gap_mm']:.0f} mm, {n['gap_deg']:.0f} deg" if n else "no mode of the object"]
     lh = drawing.text_size("Ag")[1]
     cap = np.empty((len(lines) * lh + 4, CROP, 3), np.uint8)

@@ -150,8 +150,8 @@ def classify(gt: list, info: dict, found: list, centres: dict, points: dict, dia
         elif not any(is_near(*p) for p in modes):
             best = _nearest([("mode",) + p for p in modes], g, syms)
             placed = any(_gaps(*p, g["R"], g["t"], syms)[0].min() < near_mm for p in modes)
-            stage, detail = "no_mode", (f"{len(modes)} modes of the object, none near"
-                                        + ("; one at the right place, turned" if placed else ""))
+            detail = f"{len(modes)} modes of the object, none near" if modes else "no mode of the object"
+            stage, detail = "no_mode", detail + ("; one at the right place, turned" if placed else "")
         elif not right:
             stage, detail = "ranking", f"{len(hyps)} of its modes verified, none of the near ones"
             best = _nearest([("mode",) + p for p in modes if is_near(*p)], g, syms)
