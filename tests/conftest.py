@@ -4,6 +4,8 @@
 is absent on a user's machine and fail when ``CI=true``.
 ``blender_backend``: parametrised over the Blender backends found (Debian's Blender 3.x
 executable and a Python with the ``bpy`` wheel); in CI both must be present.
+``builtin_frame``: the built-in objects' views (level 1), their codebook and one generated
+'occlusion' frame, made once per session.
 """
 from __future__ import annotations
 
@@ -59,3 +61,27 @@ def tiny_sets(tmp_path_factory, shared_data) -> Path:
                        text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr[-2000:]
     return out
+
+
+@pytest.fixture(scope="session")
+def builtin_frame(tmp_path_factory) -> dict:
+    """Views of the three built-in objects (level 1), their codebook and a BOP dataset of one
+    generated 'occlusion' frame (4 samples, seed 3, sensor model on), made once per session; returns
+    {'models': {obj_id: model}, 'codebook': Path, 'dataset': Path}. Read them only."""
+    import io
+
+    from codebook import build
+    from gen import presets, scenes
+    from gen import views as gviews
+
+    if _backends()["blender-exe"] is None and _backends()["bpy-wheel"] is None:
+        _need("a Blender backend")
+    root = tmp_path_factory.mktemp("builtin_frame")
+    models = scenes.builtin_models()
+    conf = presets.resolve("default", level=1)
+    views = {oid: gviews.main(conf, m, root / "views" / f"obj_{oid:06d}", log=io.StringIO())
+             for oid, m in models.items()}
+    cb = build.main({"threads": 2}, views, root / "cb", log=io.StringIO())
+    scenes.main(scenes.resolve(preset="occlusion", frames=1, samples=4, seed=3), models, root / "ds",
+                log=io.StringIO())
+    return {"models": models, "codebook": cb, "dataset": root / "ds"}

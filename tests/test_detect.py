@@ -336,29 +336,16 @@ def test_protocols_count_what_they_should():
                    reason="not yet reached: the detector finds 1 of the 3 built-in objects in this frame (the lamp) "
                           "with today's defaults (none before the descriptor weighed colour 0.25; the can with the "
                           "earlier tau 1.0 / weight 0.25); any other failure is an error")
-def test_detect_finds_the_built_in_objects_in_a_generated_scene(tmp_path):
+def test_detect_finds_the_built_in_objects_in_a_generated_scene(tmp_path, builtin_frame):
     """End to end: views of the three built-in objects (level 1), a codebook, one generated
     'occlusion' frame (sensor model on), ``detect run`` under the LineMOD protocol, ``detect eval``:
     every target's pose within 0.1 of its diameter (ADD), and pictures written."""
-    from codebook import build
     from detect import cli as detect_cli
-    from gen import presets, scenes
-    from gen import views as gviews
-    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("a Blender backend is required in CI")
-        pytest.skip("no Blender backend")
-    models = scenes.builtin_models()
-    conf = presets.resolve("default", level=1)
-    views = {oid: gviews.main(conf, m, tmp_path / "views" / f"obj_{oid:06d}", log=io.StringIO())
-             for oid, m in models.items()}
-    cb = build.main({"threads": 2}, views, tmp_path / "cb", log=io.StringIO())
-    sc = scenes.resolve(preset="occlusion", frames=1, samples=4, seed=3)
-    scenes.main(sc, models, tmp_path / "ds", log=io.StringIO())
+    models, cb, ds = builtin_frame["models"], builtin_frame["codebook"], builtin_frame["dataset"]
     out = tmp_path / "det"
-    assert detect_cli.main(["run", "--codebook", str(cb), "--dataset", str(tmp_path / "ds"), "--protocol", "single",
+    assert detect_cli.main(["run", "--codebook", str(cb), "--dataset", str(ds), "--protocol", "single",
                             "--out", str(out)]) == 0
-    rep = ev.main(out / "results.csv", tmp_path / "ds", protocol="single")
+    rep = ev.main(out / "results.csv", ds, protocol="single")
     assert rep["targets"] == len(models) and rep["rate"] == 1.0, ev.table(rep)
     pics = next((out / "pictures" / "test").iterdir())                 # pictures/<split>/<frame>/
     assert {"samples.png", "votes.png", "detections.png", "segmentation.png"} <= {p.name for p in pics.iterdir()}

@@ -124,35 +124,17 @@ def test_tally_counts_stages_per_object_and_the_table_lists_them():
 
 
 @pytest.mark.blender
-def test_the_benchmark_classifies_every_instance_of_a_generated_frame(tmp_path):
+def test_the_benchmark_classifies_every_instance_of_a_generated_frame(tmp_path, builtin_frame):
     """End to end: views of the three built-in objects (level 1), a codebook, one generated
     'occlusion' frame, ``benchmarks.failures``: one row per instance visible enough, its found
     count the instances protocol's true positives on the detections it recorded, one picture
     per miss, the table written."""
-    import io
     import json
-    import os
-    import shutil
-    from pathlib import Path
 
     from benchmarks import failures as bench
-    from codebook import build
-    from gen import presets, scenes
-    from gen import views as gviews
-    repo = Path(__file__).resolve().parents[1]
-    if shutil.which("blender") is None and not (repo / ".venv-bpy" / "bin" / "python").is_file():
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("a Blender backend is required in CI")
-        pytest.skip("no Blender backend")
-    models = scenes.builtin_models()
-    conf = presets.resolve("default", level=1)
-    views = {oid: gviews.main(conf, m, tmp_path / "views" / f"obj_{oid:06d}", log=io.StringIO())
-             for oid, m in models.items()}
-    cb = build.main({"threads": 2}, views, tmp_path / "cb", log=io.StringIO())
-    scenes.main(scenes.resolve(preset="occlusion", frames=1, samples=4, seed=3), models, tmp_path / "ds",
-                log=io.StringIO())
-    rep = bench.main({}, {"codebook": cb, "dataset": tmp_path / "ds"}, tmp_path / "out")
-    gt, points, diameters, symmetric = ev.ground_truth(tmp_path / "ds")
+    ds = builtin_frame["dataset"]
+    rep = bench.main({}, {"codebook": builtin_frame["codebook"], "dataset": ds}, tmp_path / "out")
+    gt, points, diameters, symmetric = ev.ground_truth(ds)
     visible = [g for insts in gt.values() for g in insts if g["visib_fract"] >= 0.1]
     assert len(rep["rows"]) == rep["table"]["total"]["instances"] == len(visible) > 0
     assert all(r["stage"] in fl.STAGES for r in rep["rows"])
