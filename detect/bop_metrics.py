@@ -53,7 +53,8 @@ _CHUNK = 2_000_000                                   # (point, symmetry) pairs M
 
 
 def symmetry_transformations(info_entry: dict, max_sym_disc_step: float = MAX_SYM_DISC_STEP,
-                             name: str = "models_info entry") -> list[tuple[np.ndarray, np.ndarray]]:
+                             name: str = "models_info entry", angles: int | None = None
+                             ) -> list[tuple[np.ndarray, np.ndarray]]:
     """The symmetry transformations of an object: list of (R (3, 3) float64, t (3,) float64 mm), each
     mapping the model onto itself (x -> R x + t), the identity first.
 
@@ -63,9 +64,12 @@ def symmetry_transformations(info_entry: dict, max_sym_disc_step: float = MAX_SY
     2 pi i / n, i = 0..n-1 (so that a point at the model's radius, half the diameter, moves at most
     max_sym_disc_step of the diameter between neighbours; the diameter cancels: 315 angles at 0.01).
     As in the bop_toolkit, each discrete one is combined with each sampled continuous one (R_c R_d,
-    R_c t_d + t_c). name: how messages name the entry. FormatError for a malformed entry."""
-    if not max_sym_disc_step > 0:
+    R_c t_d + t_c). name: how messages name the entry. angles: the number n of sampled angles instead
+    (a positive int; then max_sym_disc_step is not used). FormatError for a malformed entry."""
+    if angles is None and not max_sym_disc_step > 0:
         raise InputError(f"max_sym_disc_step must be > 0 (a fraction of the diameter), got {max_sym_disc_step!r}")
+    if angles is not None and (isinstance(angles, bool) or not isinstance(angles, int) or angles < 1):
+        raise InputError(f"angles must be a positive number of samples, got {angles!r}")
     disc = [(np.eye(3), np.zeros(3))]
     for j, m in enumerate(info_entry.get("symmetries_discrete") or []):
         try:
@@ -79,7 +83,7 @@ def symmetry_transformations(info_entry: dict, max_sym_disc_step: float = MAX_SY
                               f"is not a rotation)")
         disc.append((R, m[:3, 3].copy()))
     cont = []
-    n = int(math.ceil(math.pi / max_sym_disc_step))
+    n = int(math.ceil(math.pi / max_sym_disc_step)) if angles is None else angles
     for j, s in enumerate(info_entry.get("symmetries_continuous") or []):
         try:
             axis = np.asarray(s["axis"], np.float64).reshape(3)

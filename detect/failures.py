@@ -41,24 +41,17 @@ NEAR_MM, NEAR_DEG = 20.0, 15.0
 
 
 def symmetry_transforms(entry: dict, steps: int = 36) -> np.ndarray:
-    """(S, 4, 4) float64 model-frame symmetries of one models_info entry, the identity first:
-    ``symmetries_discrete`` (row-major 4x4, translation mm) as given, each ``symmetries_continuous``
-    ({'axis', 'offset' mm}) sampled every 360 / ``steps`` degrees (and combined with the discrete ones)."""
-    out = [np.eye(4)] + [np.asarray(s, np.float64).reshape(4, 4) for s in entry.get("symmetries_discrete", ())]
-    for c in entry.get("symmetries_continuous", ()):
-        a = np.asarray(c["axis"], np.float64)
-        a = a / np.linalg.norm(a)
-        o = np.asarray(c.get("offset", (0, 0, 0)), np.float64)
-        cont = []
-        for k in range(1, steps):
-            th = 2 * np.pi * k / steps
-            A = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-            T = np.eye(4)
-            T[:3, :3] = np.eye(3) + np.sin(th) * A + (1 - np.cos(th)) * (A @ A)
-            T[:3, 3] = o - T[:3, :3] @ o
-            cont.append(T)
-        out += [c2 @ d for c2 in cont for d in out]
-    return np.stack(out)
+    """(S, 4, 4) float64 model-frame symmetries of one models_info entry, the identity first, as
+    :func:`detect.bop_metrics.symmetry_transformations` makes them (``symmetries_discrete`` as given,
+    each ``symmetries_continuous`` sampled every 360 / ``steps`` degrees and combined with the discrete
+    ones; FormatError for a malformed entry), as 4x4 matrices (translation mm)."""
+    from .bop_metrics import symmetry_transformations
+
+    syms = symmetry_transformations(entry, angles=steps)
+    out = np.tile(np.eye(4), (len(syms), 1, 1))
+    for T, (R, t) in zip(out, syms):
+        T[:3, :3], T[:3, 3] = R, t
+    return out
 
 
 def _gaps(R, t, R_g, t_g, syms) -> tuple[np.ndarray, np.ndarray]:

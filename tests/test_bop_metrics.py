@@ -89,6 +89,10 @@ def test_symmetry_sets_are_sampled_as_the_bop_toolkit_samples_them():
         bm.symmetry_transformations({"symmetries_discrete": [[1, 0, 0]]}, name="obj 3")
     with pytest.raises(FormatError, match=r"symmetries_continuous\[0\] must be"):
         bm.symmetry_transformations({"symmetries_continuous": [{"axis": [0, 0, 1]}]})
+    # a number of angles instead of a step: exactly that many, whatever the float division would give
+    assert len(bm.symmetry_transformations({**about([0, 0, 1])}, angles=61)) == 61
+    with pytest.raises(InputError, match=r"angles must be a positive number of samples, got 0"):
+        bm.symmetry_transformations({**about([0, 0, 1])}, angles=0)
 
 
 def test_a_symmetric_object_turned_by_its_symmetry_has_no_error():
