@@ -188,6 +188,30 @@ def score_single(rows: list[dict], gt: dict, points: dict, diameters: dict, symm
     return {"per_object": per, "rate": sum(p["correct"] for p in per.values()) / max(n, 1), "targets": n}
 
 
+def greedy_match(dets: list[dict], insts: list[dict], points: dict, diameters: dict, symmetric=(),
+                 km: float = 0.1) -> list:
+    """The instance protocol's matching in one frame: for each detection of ``dets`` (dicts with
+    obj_id, R (3, 3), t (3,) mm; best first, in the order given) the index into ``insts`` (the
+    frame's ground-truth instances, the same keys) of the instance it takes, or None: the first
+    instance of its object not yet taken with ADD (ADI for ``symmetric``) below ``km`` times the
+    object's diameter. Objects without ``points`` match nothing."""
+    used = [False] * len(insts)
+    out = []
+    for d in dets:
+        hit = None
+        for j, inst in enumerate(insts):
+            if used[j] or inst["obj_id"] != d["obj_id"] or d["obj_id"] not in points:
+                continue
+            err = _error_fn(d["obj_id"], symmetric)(d["R"], d["t"], inst["R"], inst["t"], points[d["obj_id"]])
+            if err < km * diameters[d["obj_id"]]:
+                hit = j
+                break
+        if hit is not None:
+            used[hit] = True
+        out.append(hit)
+    return out
+
+
 def score_instances(rows: list[dict], gt: dict, points: dict, diameters: dict, symmetric=(), km: float = 0.1,
               min_visib: float = 0.1, top: int | None = None) -> dict:
     """Instance protocol (module docstring). top: at most this many detections per frame (the
@@ -202,16 +226,9 @@ def score_instances(rows: list[dict], gt: dict, points: dict, diameters: dict, s
 
     for frame, insts in sorted(gt.items()):
         dets = sorted(by_frame.get(frame, []), key=lambda r: -r["score"])[:top]
+        hits = greedy_match(dets, insts, points, diameters, symmetric, km)
         used = [False] * len(insts)
-        for d in dets:
-            hit = None
-            for j, inst in enumerate(insts):
-                if used[j] or inst["obj_id"] != d["obj_id"] or d["obj_id"] not in points:
-                    continue
-                err = _error_fn(d["obj_id"], symmetric)(d["R"], d["t"], inst["R"], inst["t"], points[d["obj_id"]])
-                if err < km * diameters[d["obj_id"]]:
-                    hit = j
-                    break
+        for d, hit in zip(dets, hits):
             if hit is None:
                 acc(d["obj_id"])["fp"] += 1
             else:

@@ -34,7 +34,7 @@ import numpy as np
 
 from gen.rotations import angle_deg
 
-from .eval import add_error, adi_error
+from .eval import add_error, adi_error, greedy_match
 
 STAGES = ("found", "no_mode", "ranking", "refused", "wrong_pose")   # the order in which they are tried
 NEAR_MM, NEAR_DEG = 20.0, 15.0
@@ -89,19 +89,14 @@ def match(found: list, gt: list, points: dict, diameters: dict, symmetric=(), km
     """For each ground-truth instance (in order) the index into ``found`` of the detection matched to
     it, or None: detections (obj_id, R, t, score) best first, each to the first unmatched instance of
     its object with ADD (ADI for ``symmetric``) below ``km`` times its diameter (the instances
-    protocol's matching, :func:`detect.eval.score_instances`)."""
-    owner: list = [None] * len(gt)
+    protocol's matching, :func:`detect.eval.greedy_match`)."""
     order = sorted(range(len(found)), key=lambda i: -float(found[i].score))
-    for i in order:
-        d = found[i]
-        if int(d.obj_id) not in points:
-            continue
-        err_fn = adi_error if int(d.obj_id) in symmetric else add_error
-        for j, g in enumerate(gt):
-            if owner[j] is None and int(g["obj_id"]) == int(d.obj_id) and \
-                    err_fn(d.R, d.t, g["R"], g["t"], points[int(d.obj_id)]) < km * diameters[int(d.obj_id)]:
-                owner[j] = i
-                break
+    dets = [{"obj_id": int(found[i].obj_id), "R": found[i].R, "t": found[i].t} for i in order]
+    insts = [dict(g, obj_id=int(g["obj_id"])) for g in gt]
+    owner: list = [None] * len(gt)
+    for i, hit in zip(order, greedy_match(dets, insts, points, diameters, {int(o) for o in symmetric}, km)):
+        if hit is not None:
+            owner[hit] = i
     return owner
 
 
