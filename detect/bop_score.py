@@ -1,4 +1,4 @@
-"""BOP 2019 average recall (AR) of a results CSV: targets, matching and the VSD / MSSD / MSPD recalls.
+"""BOP 2019 average recall (AR) of a results CSV: targets, matching and the VSD / MSSD / MSPD recalls (and AP).
 
 The procedure of the BOP Challenge 2019/2020 (Hodan et al., ECCV 2018 and ECCVW 2020; checked
 against the bop_toolkit's ``scripts/eval_bop19_pose.py``, ``eval_calc_errors.py``,
@@ -15,6 +15,9 @@ against the bop_toolkit's ``scripts/eval_bop19_pose.py``, ``eval_calc_errors.py`
 * AR_VSD = mean recall over the 10 taus x 10 thresholds, AR_MSSD and AR_MSPD over their 10
   thresholds, AR = (AR_VSD + AR_MSSD + AR_MSPD) / 3. Per object: the same over its instances.
 
+Beside AR the report gives the BOP 2024 6D detection AP of the same rows (:mod:`detect.bop_ap`):
+every estimate, not the top n of a target; the score of a run where nothing is named.
+
 Shortcuts of the bop_toolkit kept (they save work and change no decision of note): MSSD is
 infinite where the bounding spheres at the two poses do not overlap, VSD 1 where their image
 discs do not. Models: ``<root>/models_eval`` where it exists (the BOP evaluation meshes, as the
@@ -29,6 +32,7 @@ import numpy as np
 
 from gen.errors import FormatError, InputError
 
+from . import bop_ap
 from . import bop_metrics as bm
 
 MIN_VISIB = 0.1
@@ -233,9 +237,13 @@ def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: f
     targets: a ``test_targets_bop19.json`` path (only its image / object pairs, inst_count
     instances each), or None: every instance with visib_fract >= ``min_visib`` of the frames
     ``select(gt)`` keeps ({(scene_id, im_id): instances} -> the same, narrowed; e.g. the frames the
-    run evaluated, :func:`detect.evalframes.evaluated_frames`), every frame without it. Returns {'protocol': 'bop', 'frames', 'targets', 'estimates', 'AR_VSD', 'AR_MSSD',
-    'AR_MSPD', 'AR', 'recall': {'vsd' (taus x thresholds), 'mssd', 'mspd'}, 'per_object':
-    {obj_id str: the same per object}, 'settings', 'targets_file', 'models', 'results'}."""
+    run evaluated, :func:`detect.evalframes.evaluated_frames`), every frame without it. Beside AR,
+    the BOP 2024 6D detection AP (:mod:`detect.bop_ap`) of every row on the same frames (those of
+    the targets file, else those ``select`` keeps), all their instances. Returns {'protocol': 'bop',
+    'frames', 'targets', 'estimates', 'AR_VSD', 'AR_MSSD', 'AR_MSPD', 'AR', 'AP_MSSD', 'AP_MSPD',
+    'AP', 'recall': {'vsd' (taus x thresholds), 'mssd', 'mspd'}, 'per_object': {obj_id str: the same
+    per object (AP keys None where it has no AP)}, 'ap' (:func:`detect.bop_ap.evaluate`'s report),
+    'settings', 'targets_file', 'models', 'results'}."""
     ds = load_dataset(dataset, run)
     gt = ds["gt"]
     extra = sorted({(r["scene_id"], r["im_id"]) for r in rows} - set(gt))
@@ -253,9 +261,13 @@ def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: f
             if absent:
                 raise InputError(f"{targets}: scene {s} image {im} has no ground-truth instance of object "
                                  f"{absent[0]}; use the targets file of this dataset")
+        scored = {f: gt[f] for f in tg}
     else:
-        tg = default_targets(select(gt) if select is not None else gt, min_visib)
-    models = load_models(ds, {o for c in tg.values() for o in c})
+        scored = select(gt) if select is not None else gt
+        tg = default_targets(scored, min_visib)
+    shown = {(r["scene_id"], r["im_id"], r["obj_id"]) for r in rows}     # AP: the objects with estimates where annotated
+    models = load_models(ds, {o for c in tg.values() for o in c}
+                         | {i["obj_id"] for f, v in scored.items() for i in v if (*f, i["obj_id"]) in shown})
     by: dict = {}
     for r in rows:
         by.setdefault((r["scene_id"], r["im_id"]), {}).setdefault(r["obj_id"], []).append(r)
@@ -287,30 +299,43 @@ def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: f
                 "mssd_thresholds": np.round(bm.MSSD_THRESHOLDS, 6).tolist(),
                 "mspd_thresholds": bm.MSPD_THRESHOLDS.tolist(), "mspd_reference_width": 640,
                 "max_sym_disc_step": bm.MAX_SYM_DISC_STEP, "min_visib": min_visib}
-    return {"protocol": "bop", "frames": len(tg), "estimates": n_est, **tot, "per_object": per,
-            "settings": settings, "targets_file": str(Path(targets).resolve()) if targets else None,
+    settings.update(ap_mssd_thresholds=np.round(bop_ap.MSSD_THRESHOLDS, 6).tolist(),
+                    ap_mspd_thresholds=bop_ap.MSPD_THRESHOLDS.tolist(), ap_recall_levels=len(bop_ap.RECALL_LEVELS),
+                    ap_max_per_image=bop_ap.MAX_PER_IMAGE)
+    ap = bop_ap.evaluate(rows, scored, ds["scenes"], models, min_visib)
+    for k, p in per.items():
+        p.update({c: ap["per_object"][k][c] for c in _AP} if k in ap["per_object"] else {c: None for c in _AP})
+    return {"protocol": "bop", "frames": len(tg), "estimates": n_est, **tot, **{c: ap[c] for c in _AP},
+            "per_object": per, "ap": ap, "settings": settings, "targets_file": str(Path(targets).resolve()) if targets else None,
             "models": str(ds["models_dir"]), "results": str(Path(results).resolve()) if results else None}
 
 
-_COLS = ("AR_VSD", "AR_MSSD", "AR_MSPD", "AR")
+_AP = ("AP_MSSD", "AP_MSPD", "AP")
+_COLS = ("AR_VSD", "AR_MSSD", "AR_MSPD", "AR") + _AP
 
 
 def _rows(rep: dict):
     names = rep.get("names") or {}
     for k, p in list(rep["per_object"].items()) + [("all", rep)]:
-        yield [k, names.get(k, k) if k != "all" else "", str(p["targets"])] + [f"{p[c]:.3f}" for c in _COLS]
+        yield [k, names.get(k, k) if k != "all" else "", str(p["targets"])] + [
+            "-" if p.get(c) is None else f"{p[c]:.3f}" for c in _COLS]
 
 
 def _caption(rep: dict) -> str:
     src = "targets file" if rep["targets_file"] else f"visib_fract >= {rep['settings']['min_visib']:g}"
     miss = rep.get("missing_frames")
+    ap = rep.get("ap")
     return (f"BOP 2019 protocol, {rep['frames']} frames, {rep['targets']} targets ({src}), "
             f"{rep['estimates']} estimates scored, models {Path(rep['models']).name}"
-            + (f", {miss} frames missing or unreadable (their targets count as missed)" if miss else ""))
+            + (f", {miss} frames missing or unreadable (their targets count as missed)" if miss else "")
+            + (f"; AP: BOP 2024 6D detection, {ap['instances']} instances, {ap['estimates']} estimates scored"
+               + (f", {ap['unscored']} of objects absent from their frame not scored" if ap["unscored"] else "")
+               + (f", {ap['dropped']} beyond {bop_ap.MAX_PER_IMAGE} a frame dropped" if ap["dropped"] else "") if ap else ""))
 
 
 def table(rep: dict) -> str:
-    """The BOP report as a terminal table: per object and all, targets and AR_VSD, AR_MSSD, AR_MSPD, AR."""
+    """The BOP report as a terminal table: per object and all, targets, AR_VSD, AR_MSSD, AR_MSPD, AR and
+    AP_MSSD, AP_MSPD, AP ('-' for an object without AP, or a report written before AP was)."""
     rows = list(_rows(rep))
     w = max([4] + [len(r[1]) for r in rows])
     lines = [_caption(rep), f"{'obj':>5s} {'name':<{w}s} {'targets':>8s} " + " ".join(f"{c:>8s}" for c in _COLS)]
@@ -320,7 +345,8 @@ def table(rep: dict) -> str:
 
 
 def markdown(rep: dict) -> str:
-    """The BOP report as a Markdown table (caption line, then obj | targets | AR_VSD | ... | AR)."""
+    """The BOP report as a Markdown table (caption line, then obj | targets | AR_VSD | ... | AR | AP_MSSD |
+    AP_MSPD | AP)."""
     from gen.formats.markdown import md_table
 
     return _caption(rep) + "\n\n" + md_table(["obj", "name", "targets", *_COLS], list(_rows(rep)), align="---:")
