@@ -15,7 +15,8 @@ Protocols (:mod:`detect.protocols` names them; the old names are accepted):
   here by default); precision, recall and F1 per object and overall. Instances below
   ``min_visib`` are neither counted as misses nor allowed to make their matches false positives.
 * ``bop``, the BOP 2019 protocol: average recall of VSD, MSSD and MSPD over their
-  thresholds, per object and overall (:mod:`detect.bop_score`, :mod:`detect.bop_metrics`).
+  thresholds, per object and overall (:mod:`detect.bop_score`, :mod:`detect.bop_metrics`), and
+  beside it the BOP 2024 6D detection average precision of MSSD and MSPD (:mod:`detect.bop_ap`).
 
 Conventions: mm; ``x_cam = R @ x_model + t``. Results rows are BOP 2019 CSV
 (``scene_id,im_id,obj_id,score,R,t,time``: R row-major, t mm; every number finite).

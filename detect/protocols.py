@@ -9,7 +9,8 @@
   frame's detections, best first, to the ground-truth instances: precision, recall and F1.
 * ``bop``: the BOP 2019 protocol. A run looks for the objects a targets file
   (``test_targets_bop19.json``) names in each of its frames; evaluation scores the average recall
-  of VSD, MSSD and MSPD.
+  of VSD, MSSD and MSPD, and beside it the BOP 2024 6D detection average precision of MSSD and
+  MSPD (every estimate, no targets: the measure of an ``instances`` run, where nothing is named).
 
 The names used before, ``linemod`` (now ``single``) and ``all`` (now ``instances``), are still
 accepted: :func:`canonical` maps them (the command lines' ``--protocol`` maps them with
@@ -29,7 +30,8 @@ _HELP = {
            "--targets file names for it",
     "eval": "how detections are scored: single (the LineMOD protocol): the top detection of each target object, "
             "a success rate per object; instances: every instance visible at least --min-visib, precision, "
-            "recall and F1; bop: BOP 2019 average recall of VSD, MSSD and MSPD (needs the depth images)",
+            "recall and F1; bop: BOP 2019 average recall of VSD, MSSD and MSPD (needs the depth images) and, "
+            "beside it, BOP 2024 6D detection average precision of MSSD and MSPD",
 }
 
 
