@@ -130,12 +130,13 @@ def errors(ests: list[dict], insts: list[dict], model: dict, K, width: int) -> t
     instances of one object ({'R' (3, 3), 't' (3,) mm} each) in one image; model as
     :func:`detect.bop_score.load_models` gives it; K (3, 3); width px."""
     E = np.full((2, len(ests), len(insts)), np.inf)
+    pts, syms, d = model["vertices"], model["syms"], model["diameter"]
     for a, e in enumerate(ests):
         for b, g in enumerate(insts):
-            if bm.spheres_overlap(e["t"], g["t"], model["diameter"]):
-                E[0, a, b] = bm.mssd(e["R"], e["t"], g["R"], g["t"], model["vertices"], model["syms"]) / model["diameter"]
+            if bm.spheres_overlap(e["t"], g["t"], d):
+                E[0, a, b] = bm.mssd(e["R"], e["t"], g["R"], g["t"], pts, syms) / d
             with np.errstate(divide="ignore", invalid="ignore"):
-                E[1, a, b] = bm.mspd(e["R"], e["t"], g["R"], g["t"], K, model["vertices"], model["syms"]) * 640.0 / width
+                E[1, a, b] = bm.mspd(e["R"], e["t"], g["R"], g["t"], K, pts, syms) * 640.0 / width
     return E[0], E[1]
 
 

@@ -241,9 +241,10 @@ def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: f
     the BOP 2024 6D detection AP (:mod:`detect.bop_ap`) of every row on the same frames (those of
     the targets file, else those ``select`` keeps), all their instances. Returns {'protocol': 'bop',
     'frames', 'targets', 'estimates', 'AR_VSD', 'AR_MSSD', 'AR_MSPD', 'AR', 'AP_MSSD', 'AP_MSPD',
-    'AP', 'recall': {'vsd' (taus x thresholds), 'mssd', 'mspd'}, 'per_object': {obj_id str: the same
-    per object (AP keys None where it has no AP)}, 'ap' (:func:`detect.bop_ap.evaluate`'s report),
-    'settings', 'targets_file', 'models', 'results'}."""
+    'AP' (None where no instance is visible enough), 'recall': {'vsd' (taus x thresholds), 'mssd',
+    'mspd'}, 'per_object': {obj_id str: the same per object (AP keys None where it has no AP)}, 'ap'
+    (:func:`detect.bop_ap.evaluate`'s report, or None), 'settings', 'targets_file', 'models',
+    'results'}."""
     ds = load_dataset(dataset, run)
     gt = ds["gt"]
     extra = sorted({(r["scene_id"], r["im_id"]) for r in rows} - set(gt))
@@ -265,7 +266,7 @@ def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: f
     else:
         scored = select(gt) if select is not None else gt
         tg = default_targets(scored, min_visib)
-    shown = {(r["scene_id"], r["im_id"], r["obj_id"]) for r in rows}     # AP: the objects with estimates where annotated
+    shown = {(r["scene_id"], r["im_id"], r["obj_id"]) for r in rows}     # AP: objects with estimates where annotated
     models = load_models(ds, {o for c in tg.values() for o in c}
                          | {i["obj_id"] for f, v in scored.items() for i in v if (*f, i["obj_id"]) in shown})
     by: dict = {}
@@ -302,11 +303,14 @@ def evaluate(rows: list[dict], dataset, results=None, targets=None, min_visib: f
     settings.update(ap_mssd_thresholds=np.round(bop_ap.MSSD_THRESHOLDS, 6).tolist(),
                     ap_mspd_thresholds=bop_ap.MSPD_THRESHOLDS.tolist(), ap_recall_levels=len(bop_ap.RECALL_LEVELS),
                     ap_max_per_image=bop_ap.MAX_PER_IMAGE)
-    ap = bop_ap.evaluate(rows, scored, ds["scenes"], models, min_visib)
+    # (a targets file may name only instances below min_visib: AR has targets, AP nothing to find)
+    seen = any(i["visib_fract"] >= min_visib for v in scored.values() for i in v)
+    ap = bop_ap.evaluate(rows, scored, ds["scenes"], models, min_visib) if seen else None
     for k, p in per.items():
-        p.update({c: ap["per_object"][k][c] for c in _AP} if k in ap["per_object"] else {c: None for c in _AP})
-    return {"protocol": "bop", "frames": len(tg), "estimates": n_est, **tot, **{c: ap[c] for c in _AP},
-            "per_object": per, "ap": ap, "settings": settings, "targets_file": str(Path(targets).resolve()) if targets else None,
+        p.update({c: ap["per_object"][k][c] if ap and k in ap["per_object"] else None for c in _AP})
+    return {"protocol": "bop", "frames": len(tg), "estimates": n_est, **tot,
+            **{c: ap[c] if ap else None for c in _AP}, "per_object": per, "ap": ap, "settings": settings,
+            "targets_file": str(Path(targets).resolve()) if targets else None,
             "models": str(ds["models_dir"]), "results": str(Path(results).resolve()) if results else None}
 
 
@@ -324,13 +328,18 @@ def _rows(rep: dict):
 def _caption(rep: dict) -> str:
     src = "targets file" if rep["targets_file"] else f"visib_fract >= {rep['settings']['min_visib']:g}"
     miss = rep.get("missing_frames")
-    ap = rep.get("ap")
     return (f"BOP 2019 protocol, {rep['frames']} frames, {rep['targets']} targets ({src}), "
             f"{rep['estimates']} estimates scored, models {Path(rep['models']).name}"
             + (f", {miss} frames missing or unreadable (their targets count as missed)" if miss else "")
-            + (f"; AP: BOP 2024 6D detection, {ap['instances']} instances, {ap['estimates']} estimates scored"
-               + (f", {ap['unscored']} of objects absent from their frame not scored" if ap["unscored"] else "")
-               + (f", {ap['dropped']} beyond {bop_ap.MAX_PER_IMAGE} a frame dropped" if ap["dropped"] else "") if ap else ""))
+            + _ap_caption(rep.get("ap")))
+
+
+def _ap_caption(ap: dict | None) -> str:
+    if not ap:
+        return ""
+    return (f"; AP: BOP 2024 6D detection, {ap['instances']} instances, {ap['estimates']} estimates scored"
+            + (f", {ap['unscored']} of objects absent from their frame not scored" if ap["unscored"] else "")
+            + (f", {ap['dropped']} beyond {bop_ap.MAX_PER_IMAGE} a frame dropped" if ap["dropped"] else ""))
 
 
 def table(rep: dict) -> str:

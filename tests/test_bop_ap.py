@@ -153,3 +153,18 @@ def test_the_image_width_is_read_from_the_frame_and_a_bad_file_is_named(tmp_path
     sc.path("depth", 0).write_bytes(b"not a png at all, but long enough")
     with pytest.raises(FormatError, match=r"depth/000000.png: not a PNG file"):
         ap.image_width(sc, 0)
+
+
+def test_targets_of_hidden_instances_only_give_ar_and_no_ap(tmp_path):
+    # image 1 with its plate 1 made 5 % visible: a targets file naming it has AR targets (the
+    # n most visible instances, whatever their visibility) but nothing for AP to find
+    root, poses = _dataset(tmp_path / "ds")
+    info = root / "test" / "000001" / "scene_gt_info.json"
+    data = json.loads(info.read_text())
+    data["1"][0]["visib_fract"] = 0.05
+    info.write_text(json.dumps(data))
+    tg = tmp_path / "test_targets_bop19.json"
+    tg.write_text(json.dumps([{"im_id": 1, "inst_count": 1, "obj_id": 1, "scene_id": 1}]))
+    rep = ev.main(ev.write_results(tmp_path / "r.csv", _perfect(poses)), root, protocol="bop", targets=tg)
+    assert rep["AR"] == 1.0 and rep["AP"] is None and rep["ap"] is None and rep["per_object"]["1"]["AP"] is None
+    assert "    1 obj_000001        1    1.000    1.000    1.000    1.000        -        -        -" in ev.table(rep)
