@@ -52,7 +52,9 @@ DEFAULTS = {
     # max_candidates None: as many modes per object as the hypotheses can use (:func:`candidates`)
     # modes_per_candidate 2: a second rotation at a candidate's place (LineMOD 49 -> 50 of 56, benchmarks/report/detection.md)
     "filtering": dict(filtering.DEFAULTS, max_candidates=None, modes_per_candidate=2),
-    "verification": dict(verification.DEFAULTS),
+    # appearance: a hypothesis whose hue agreement with the frame is below min_appearance is refused
+    # (detect.appearance; the threshold chosen on the semi-real train split, benchmarks/report/failures.md)
+    "verification": dict(verification.DEFAULTS, appearance="hue", min_appearance=0.1),
     "nms_fraction": 0.5,       # detections of one object closer than this share of its diameter: keep the best
     "max_detections": 20,
     "max_per_object": None,    # at most this many detections of one object, best first (None: no limit)
@@ -65,7 +67,8 @@ PRESETS = {
     "paper": {"step": 8, "k": 3, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
               "round_robin": False,
               "sampling": {"skip_plane": False},
-              "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0, "modes_per_candidate": 1}},
+              "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0, "modes_per_candidate": 1},
+              "verification": {"appearance": "off"}},   # the paper's verification looks at depth alone
     "default": {},
     # the paper's procedure for the single (LineMOD) protocol (section 4.2: one known target per frame,
     # the last filtering stage left out and the 100 most confident votes taken as hypotheses): each
@@ -154,6 +157,9 @@ class Detector:
         from codebook import manifest as mf
         from codebook.descriptors import describe, load_descriptor
         from codebook.search import Codebook
+        from codebook.verify import object_mesh
+
+        from .appearance import load_colours
 
         self.conf = resolve(preset, **(conf or {}))
         self.codebook = codebook if isinstance(codebook, Codebook) else Codebook.open(codebook)
@@ -184,6 +190,9 @@ class Detector:
         self._blas = None          # numpy's BLAS controller (threadpoolctl), made at the first frame
         # every object's model now: a mesh moved away or changed is one error before the first frame
         self.models: dict = {int(o): object_model(self.codebook, int(o)) for o in sorted(objs, key=int)}
+        # {obj_id: ModelColours or None}: the meshes' vertex colours, for the appearance check when it is on
+        self.colours: dict = {} if self.conf["verification"]["appearance"] == "off" else {
+            int(o): load_colours(object_mesh(folder, self.codebook.manifest, int(o))) for o in objs}
         # {obj_id: name}: the codebook's record (its mesh's file stem or codebook build --names)
         self.names: dict[int, str] = mf.object_names(self.codebook.manifest)
         # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);
@@ -268,7 +277,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
         c, len(objects) if objects else len(det.codebook.objects), bool(objects))))
     tm["filtering"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    frame = verification.prepare_frame(depth, K)
+    frame = verification.prepare_frame(depth, K, rgb)
     chosen = choose(modes, objects, c)
     if objects and c["vote_hypotheses"] > 0:
         chosen += [v for o in objects for v in filtering.top_votes(
@@ -276,7 +285,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
             c["vote_hypotheses_deg"])]
     starts = [m.centroid - m.R @ np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
               for m in chosen]
-    found, hyps = verify(det.model, chosen, starts, frame, objects, c)
+    found, hyps = verify(det.model, chosen, starts, frame, objects, c, getattr(det, "colours", {}).get)
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())
     if info is not None:
@@ -304,22 +313,28 @@ def choose(modes: list, objects, c: dict) -> list:
     return modes[: c["hypotheses"]]
 
 
-def verify(model, chosen: list, starts: list, frame, objects, c: dict) -> tuple[list[Detection], list[dict]]:
+def verify(model, chosen: list, starts: list, frame, objects, c: dict, colours=None
+           ) -> tuple[list[Detection], list[dict]]:
     """ICP of the ``chosen`` modes (:class:`detect.filtering.Mode`: obj_id, R, centroid, support, votes)
     from their start poses (R, ``starts`` t mm), their verification, the accepted ones (score and
-    visible share at least ``verification.min_score`` / ``min_visible``; with ``objects`` and
+    visible share at least ``verification.min_score`` / ``min_visible``, and unless
+    ``verification.appearance`` is off an appearance NaN or at least ``min_appearance``; with ``objects`` and
     ``best_per_target`` each target's best-verified pose even if rejected), duplicates suppressed,
     at most ``max_detections``, each with its full-resolution silhouette. ``model``: obj_id ->
-    :class:`gen.surface.SurfaceModel`. Returns (detections best first, one dict per hypothesis)."""
+    :class:`gen.surface.SurfaceModel`; ``colours``: None or obj_id -> :class:`detect.appearance.ModelColours`
+    or None. Returns (detections best first, one dict per hypothesis)."""
+    v = c["verification"]
     models = [model(m.obj_id) for m in chosen]
-    refined = verification.icp_many(models, [m.R for m in chosen], starts, frame, c["verification"])
-    checks = verification.check_many(models, [r[0] for r in refined], [r[1] for r in refined], frame,
-                                     c["verification"])
+    refined = verification.icp_many(models, [m.R for m in chosen], starts, frame, v)
+    look = None if v["appearance"] == "off" or colours is None else [colours(m.obj_id) for m in chosen]
+    checks = verification.check_many(models, [r[0] for r in refined], [r[1] for r in refined], frame, v, look)
     hyps, found = [], []
     for m, (R, t, rms), ch in zip(chosen, refined, checks):
-        ok = ch.score >= c["verification"]["min_score"] and ch.visible >= c["verification"]["min_visible"]
+        # an appearance of NaN (cannot tell, or not measured) refuses nothing
+        ok = ch.score >= v["min_score"] and ch.visible >= v["min_visible"] and not ch.appearance < v["min_appearance"]
         hyps.append({"obj_id": m.obj_id, "R": R, "t": t, "support": m.support, "icp_rms_mm": rms,
-                     "score": ch.score, "visible": ch.visible, "agree": ch.agree, "against": ch.against,
+                     "score": ch.score, "visible": ch.visible, "appearance": ch.appearance,
+                     "agree": ch.agree, "against": ch.against,
                      "occluded": ch.occluded, "silhouette": ch.silhouette, "accepted": bool(ok),
                      "mode_R": m.R, "mode_centroid": m.centroid})
         hyps[-1]["detection"] = Detection(m.obj_id, R, t, float(ch.score), m.support, float(ch.visible), None,

@@ -24,12 +24,12 @@ from gen.raster import cross, key_order, nearest_per_key, rasterise
 from gen.rotations import rodrigues
 from gen.surface import SurfaceModel
 
-from . import checks
+from . import appearance, checks
 
 EDGE_MM = 15.0    # a central difference spanning more depth than this crosses a depth edge
 DEFAULTS = {"icp_iterations": 6, "icp_max_mm": 20.0, "icp_points": 600, "icp_revisit": 6, "depth_tol_mm": 10.0,
             "icp_normal_px": 1, "normal_tol_deg": 35.0, "normal_px": 3, "min_score": 0.6, "min_visible": 0.15,
-            "stride": 2}
+            "stride": 2, **appearance.DEFAULTS}
 
 
 def scene_normals(points: np.ndarray, v: np.ndarray, u: np.ndarray, px: int = 1) -> np.ndarray:
@@ -62,16 +62,18 @@ def scene_normals(points: np.ndarray, v: np.ndarray, u: np.ndarray, px: int = 1)
 
 class Frame(NamedTuple):
     """A scene frame prepared once for all hypotheses: depth (H, W) float32 mm, K (3, 3),
-    points (H, W, 3) float64 mm (NaN where no depth); normals come from :func:`scene_normals`."""
+    points (H, W, 3) float64 mm (NaN where no depth); normals come from :func:`scene_normals`;
+    rgb (H, W, 3) uint8 or None (no colour: the appearance check cannot judge)."""
     depth: np.ndarray
     K: np.ndarray
     points: np.ndarray
+    rgb: np.ndarray | None = None
 
 
-def prepare_frame(depth, K) -> Frame:
+def prepare_frame(depth, K, rgb=None) -> Frame:
     depth = np.asarray(depth, np.float32)
     K = np.asarray(K, np.float64)
-    return Frame(depth, K, backproject(depth, K))
+    return Frame(depth, K, backproject(depth, K), None if rgb is None else np.asarray(rgb, np.uint8))
 
 
 def _front(P: np.ndarray, group: np.ndarray, K: np.ndarray, h: int, w: int, cell: int = 2) -> np.ndarray:
@@ -193,7 +195,9 @@ def icp(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> tuple[np.ndarray
 class Check(NamedTuple):
     """Verification of one pose: score (agree / (agree + against)), visible (share of the rendered
     silhouette the scene sees), agree, against, occluded, silhouette pixel counts (at ``stride``),
-    and the silhouette mask (ceil(H / stride), ceil(W / stride)) bool at that resolution."""
+    the silhouette mask (ceil(H / stride), ceil(W / stride)) bool at that resolution, and
+    appearance: the colour agreement over the agreeing pixels in [-1, 1], NaN where it cannot tell
+    or was not asked for (:func:`detect.appearance.agreement`)."""
     score: float
     visible: float
     agree: int
@@ -201,13 +205,16 @@ class Check(NamedTuple):
     occluded: int
     silhouette: int
     mask: np.ndarray
+    appearance: float = float("nan")
 
 
-def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> list[Check]:
+def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict, colours=None) -> list[Check]:
     """Depth and normal agreement of each model at its pose (Rs (n, 3, 3), ts (n, 3) mm) with the
     scene (module docstring), on every ``stride``-th pixel: the decimated meshes are rendered at
     that resolution (pixel (i, j) of it sees what full-resolution pixel (s i, s j) sees) and
-    compared with the scene there, all hypotheses in one pass."""
+    compared with the scene there, all hypotheses in one pass. With ``colours`` (n
+    :class:`detect.appearance.ModelColours` or None) and the frame's rgb, each check's appearance
+    is measured over its agreeing pixels too."""
     checks.check_part(conf, "verification")
     n = len(models)
     h, w = frame.depth.shape
@@ -236,8 +243,11 @@ def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> 
     sil = np.bincount(g, minlength=n)
     masks = np.zeros((n, hs, ws), bool)
     masks.reshape(-1)[g * (hs * ws) + fr.pixel] = True
+    look = np.full(n, np.nan)
+    if colours is not None and frame.rgb is not None:
+        look = appearance.agreement(colours, Rs, ts, fr, agree, frame.rgb, Ks, (hs, ws), s, conf)
     return [Check(int(a[i]) / max(int(a[i] + b[i]), 1), int(a[i] + b[i]) / max(int(sil[i]), 1), int(a[i]), int(b[i]),
-                  int(occ[i]), int(sil[i]), masks[i]) for i in range(n)]
+                  int(occ[i]), int(sil[i]), masks[i], float(look[i])) for i in range(n)]
 
 
 def check(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> Check:

@@ -1,0 +1,174 @@
+"""The appearance check of verification (:mod:`detect.appearance`): how well each measure tells
+right detections from wrong ones, and precision / recall at each threshold, on a BOP dataset.
+
+    python -m benchmarks.appearance --codebook CB --dataset DS [--descriptor W] [--frames N] \
+        [--preset default] [--thresholds -0.1 0 0.1 0.2 0.3] [--out DIR]
+
+Runs the detector once per frame with the appearance check off (nothing named), then measures
+every appearance (``hue``, ``colour``, ``edges``) of every verified hypothesis at its refined pose, and
+replays the acceptance as :func:`detect.pipeline.verify` does it (refused below the threshold, NaN
+never; then duplicate suppression and the per-frame limits) for each threshold: the detections a
+run with that ``verification.min_appearance`` gives, without running the detector again. Prints,
+per measure, the AUC of the accepted hypotheses' appearance (right ones, ADD(-S) < 0.1 d, against
+wrong ones) and the table of precision / recall per threshold, overall and per object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks._machine import describe
+from detect.appearance import MEASURES
+
+
+def auc(pos: np.ndarray, neg: np.ndarray) -> float:
+    """The probability that a random right hypothesis scores above a random wrong one (ties: half)."""
+    pos, neg = pos[np.isfinite(pos)], neg[np.isfinite(neg)]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    d = pos[:, None] - neg[None, :]
+    return float((d > 0).mean() + 0.5 * (d == 0).mean())
+
+
+def collect(det, dataset, frames: int | None) -> list[dict]:
+    """Per frame {'scene_id', 'im_id', 'hyps': [{obj_id, R, t, score, visible, accepted, colour, edges}]}."""
+    from detect import verification
+    from detect.appearance import load_colours
+    from codebook.verify import object_mesh
+    from gen.formats.bopscene import BopScene, find_scenes
+
+    colours = {int(o): load_colours(object_mesh(det.codebook.folder, det.codebook.manifest, int(o)))
+               for o in det.codebook.manifest["objects"]}
+    out = []
+    todo = [(int(sc.dir.name), sc, im) for sc in (BopScene(s) for s in find_scenes(dataset)) for im in sc.image_ids()]
+    for n, (sid, sc, im) in enumerate(todo[:frames], 1):
+        fr = sc.frame(im)
+        info: dict = {}
+        t0 = time.perf_counter()
+        det(fr["rgb"], fr["depth"], fr["K"], objects=None, info=info)
+        took = time.perf_counter() - t0
+        hyps = info["hypotheses"]
+        frame = verification.prepare_frame(fr["depth"], fr["K"], fr["rgb"])
+        models = [det.model(h["obj_id"]) for h in hyps]
+        look = [colours[h["obj_id"]] for h in hyps]
+        measured = {}
+        for m in MEASURES:
+            conf = dict(det.conf["verification"], appearance=m)
+            measured[m] = [c.appearance for c in verification.check_many(
+                models, [h["R"] for h in hyps], [h["t"] for h in hyps], frame, conf, look)]
+        out.append({"scene_id": sid, "im_id": im, "seconds": took, "hyps": [
+            {k: h[k] for k in ("obj_id", "R", "t", "score", "visible", "support", "accepted")}
+            | {m: float(measured[m][j]) for m in measured} for j, h in enumerate(hyps)]})
+        print(f"[{n}/{min(len(todo), frames or len(todo))}] scene {sid} image {im}: {len(hyps)} hypotheses, "
+              f"{took:.2f} s", flush=True)
+    return out
+
+
+def replay(frames: list[dict], conf: dict, measure: str, threshold: float | None, diameters: dict) -> list[dict]:
+    """The detections rows (scene_id, im_id, obj_id, score, R, t) of the collected ``frames`` with
+    hypotheses refused below ``threshold`` of ``measure`` (None: none refused), as
+    :func:`detect.pipeline.verify` accepts, suppresses and limits them."""
+    from detect.pipeline import Detection, per_object, suppress
+
+    rows = []
+    for f in frames:
+        found = [Detection(h["obj_id"], np.asarray(h["R"]), np.asarray(h["t"]), h["score"], h["support"],
+                           h["visible"], None, None) for h in f["hyps"]
+                 if h["accepted"] and not (threshold is not None and h[measure] < threshold)]
+        found = suppress(found, diameters, conf["nms_fraction"])
+        found = per_object(found, conf["max_per_object"])[: conf["max_detections"]]
+        rows += [{"scene_id": f["scene_id"], "im_id": f["im_id"], "obj_id": d.obj_id, "score": d.score, "R": d.R,
+                  "t": d.t} for d in found]
+    return rows
+
+
+def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict:
+    """Collect (:func:`collect`) ``conf['frames']`` frames of ``inputs['dataset']`` with the detector
+    of ``inputs['codebook']`` (``inputs['descriptor']``, ``conf['preset']``), then score every
+    measure at every ``conf['thresholds']``; with ``output``, write appearance.json there (an
+    existing one refused unless ``overwrite``). Returns the report."""
+    from detect import Detector
+    from detect.eval import greedy_match, ground_truth, score_instances
+
+    out = None if output is None else Path(output)
+    if out is not None and (out / "appearance.json").exists() and not overwrite:
+        sys.exit(f"{out / 'appearance.json'}: exists; give --overwrite or another --out")
+    det = Detector(inputs["codebook"], inputs.get("descriptor"), conf={"verification": {"appearance": "off"}},
+                   preset=conf.get("preset", "default"))
+    gt, points, diameters, symmetric = ground_truth(inputs["dataset"])
+    frames = collect(det, inputs["dataset"], conf.get("frames"))
+    rep = {"command": conf.get("command"), "machine": describe(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+           "frames": len(frames), "median_frame_s": float(np.median([f["seconds"] for f in frames])), "measures": {}}
+    gt = {k: v for k, v in gt.items() if k in {(f["scene_id"], f["im_id"]) for f in frames}}
+    base = replay(frames, det.conf, MEASURES[0], None, diameters)
+    for m in MEASURES:
+        # right and wrong among the accepted hypotheses, each matched alone against its frame's truth
+        right, wrong = [], []
+        for f in frames:
+            acc = [h for h in f["hyps"] if h["accepted"]]
+            for h in acc:
+                hit = greedy_match([h], gt.get((f["scene_id"], f["im_id"]), []), points, diameters, symmetric)[0]
+                (right if hit is not None else wrong).append(h[m])
+        row = {"auc": auc(np.array(right), np.array(wrong)), "right": len(right), "wrong": len(wrong),
+               "nan": int(np.isnan(right + wrong).sum()), "thresholds": {}}
+        for th in [None, *conf["thresholds"]]:
+            s = score_instances(replay(frames, det.conf, m, th, diameters) if th is not None else base, gt, points,
+                                diameters, symmetric)
+            row["thresholds"][str(th)] = {k: s[k] for k in ("tp", "fp", "fn", "precision", "recall")} | {
+                "per_object": {str(o): {k: p[k] for k in ("tp", "fp", "fn", "precision", "recall")}
+                               for o, p in sorted(s["per_object"].items())}}
+        rep["measures"][m] = row
+    print(markdown(rep, det.names))
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "appearance.json").write_text(json.dumps(rep, indent=1))
+        print(f"written: {out / 'appearance.json'}")
+    return rep
+
+
+def markdown(rep: dict, names: dict) -> str:
+    """The report as Markdown: per measure its AUC and the precision / recall per threshold (overall,
+    then per object recall and precision)."""
+    lines = [f"{rep['frames']} frames; {rep['machine']}; {rep['date']}; median detection {rep['median_frame_s']:.2f} s "
+             f"a frame (appearance off)", ""]
+    for m, row in rep["measures"].items():
+        lines += [f"**{m}**: AUC {row['auc']:.3f} over the accepted hypotheses ({row['right']} right, {row['wrong']} "
+                  f"wrong, {row['nan']} without a value)", ""]
+        objs = sorted({int(o) for t in row["thresholds"].values() for o in t["per_object"]})
+        lines += ["| min_appearance | P | R | tp | fp | " + " | ".join(
+            f"{names.get(o, o)} P/R" for o in objs) + " |", "|---" * (5 + len(objs)) + "|"]
+        for th, s in row["thresholds"].items():
+            per = [s["per_object"].get(str(o)) for o in objs]
+            lines.append(f"| {'off' if th == 'None' else th} | {s['precision']:.3f} | {s['recall']:.3f} | {s['tp']} | "
+                         f"{s['fp']} | " + " | ".join(f"{p['precision']:.2f}/{p['recall']:.2f}" if p else "-"
+                                                      for p in per) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def cli(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.appearance", description=__doc__.split("\n")[0])
+    ap.add_argument("--codebook", required=True, help="codebook folder")
+    ap.add_argument("--dataset", required=True, help="BOP dataset with ground truth and models")
+    ap.add_argument("--descriptor", help="descriptor weights (default: the one the codebook records)")
+    ap.add_argument("--frames", type=int, help="at most this many frames, in order")
+    ap.add_argument("--preset", default="default", help="detector preset (default: default)")
+    ap.add_argument("--thresholds", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
+                    help="values of verification.min_appearance to replay")
+    ap.add_argument("--out", help="folder for appearance.json")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing appearance.json in --out")
+    a = ap.parse_args(argv)
+    print(f"machine: {describe()}")
+    main({"frames": a.frames, "preset": a.preset, "thresholds": a.thresholds,
+          "command": " ".join(["python -m benchmarks.appearance", *(argv or sys.argv[1:])])},
+         {"codebook": a.codebook, "dataset": a.dataset, "descriptor": a.descriptor}, a.out, a.overwrite)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli())
