@@ -9,8 +9,10 @@ every appearance (``hue``, ``colour``, ``edges``) of every verified hypothesis a
 replays the acceptance as :func:`detect.pipeline.verify` does it (refused below the threshold, NaN
 never; then duplicate suppression and the per-frame limits) for each threshold: the detections a
 run with that ``verification.min_appearance`` gives, without running the detector again. Prints,
-per measure, the AUC of the accepted hypotheses' appearance (right ones, ADD(-S) < 0.1 d, against
-wrong ones) and the table of precision / recall per threshold, overall and per object.
+per measure, the AUC of its value over the detections the check-off run gives (right ones,
+matched with ADD(-S) < 0.1 d as ``detect eval`` matches, against wrong ones: the probability that
+a right one scores above a wrong one) and the table of precision / recall per threshold, overall
+and per object.
 """
 from __future__ import annotations
 
@@ -42,7 +44,7 @@ def collect(det, dataset, frames: int | None) -> list[dict]:
     from codebook.verify import object_mesh
     from gen.formats.bopscene import BopScene, find_scenes
 
-    colours = {int(o): load_colours(object_mesh(det.codebook.folder, det.codebook.manifest, int(o)))
+    colours = {int(o): load_colours(object_mesh(det.codebook.folder, det.codebook.manifest, int(o)), det.model(int(o)))
                for o in det.codebook.manifest["objects"]}
     out = []
     todo = [(int(sc.dir.name), sc, im) for sc in (BopScene(s) for s in find_scenes(dataset)) for im in sc.image_ids()]
@@ -70,20 +72,21 @@ def collect(det, dataset, frames: int | None) -> list[dict]:
 
 
 def replay(frames: list[dict], conf: dict, measure: str, threshold: float | None, diameters: dict) -> list[dict]:
-    """The detections rows (scene_id, im_id, obj_id, score, R, t) of the collected ``frames`` with
+    """The detections rows (scene_id, im_id, obj_id, score, R, t, and each measure's value) of the collected ``frames`` with
     hypotheses refused below ``threshold`` of ``measure`` (None: none refused), as
     :func:`detect.pipeline.verify` accepts, suppresses and limits them."""
     from detect.pipeline import Detection, per_object, suppress
 
     rows = []
     for f in frames:
+        kept = [h for h in f["hyps"] if h["accepted"] and not (threshold is not None and h[measure] < threshold)]
         found = [Detection(h["obj_id"], np.asarray(h["R"]), np.asarray(h["t"]), h["score"], h["support"],
-                           h["visible"], None, None) for h in f["hyps"]
-                 if h["accepted"] and not (threshold is not None and h[measure] < threshold)]
+                           h["visible"], None, None) for h in kept]
+        of = {id(d): h for d, h in zip(found, kept)}
         found = suppress(found, diameters, conf["nms_fraction"])
         found = per_object(found, conf["max_per_object"])[: conf["max_detections"]]
         rows += [{"scene_id": f["scene_id"], "im_id": f["im_id"], "obj_id": d.obj_id, "score": d.score, "R": d.R,
-                  "t": d.t} for d in found]
+                  "t": d.t} | {m: of[id(d)][m] for m in MEASURES} for d in found]
     return rows
 
 
@@ -106,16 +109,16 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
            "frames": len(frames), "median_frame_s": float(np.median([f["seconds"] for f in frames])), "measures": {}}
     gt = {k: v for k, v in gt.items() if k in {(f["scene_id"], f["im_id"]) for f in frames}}
     base = replay(frames, det.conf, MEASURES[0], None, diameters)
+    # right and wrong among the detections with the check off, matched as detect eval matches them
+    right = np.zeros(len(base), bool)
+    for key in {(r["scene_id"], r["im_id"]) for r in base}:
+        mine = sorted([i for i, r in enumerate(base) if (r["scene_id"], r["im_id"]) == key], key=lambda i: -base[i]["score"])
+        hits = greedy_match([base[i] for i in mine], gt.get(key, []), points, diameters, symmetric)
+        right[[i for i, hit in zip(mine, hits) if hit is not None]] = True
     for m in MEASURES:
-        # right and wrong among the accepted hypotheses, each matched alone against its frame's truth
-        right, wrong = [], []
-        for f in frames:
-            acc = [h for h in f["hyps"] if h["accepted"]]
-            for h in acc:
-                hit = greedy_match([h], gt.get((f["scene_id"], f["im_id"]), []), points, diameters, symmetric)[0]
-                (right if hit is not None else wrong).append(h[m])
-        row = {"auc": auc(np.array(right), np.array(wrong)), "right": len(right), "wrong": len(wrong),
-               "nan": int(np.isnan(right + wrong).sum()), "thresholds": {}}
+        value = np.array([r[m] for r in base], np.float64)
+        row = {"auc": auc(value[right], value[~right]), "right": int(right.sum()), "wrong": int((~right).sum()),
+               "nan": int(np.isnan(value).sum()), "thresholds": {}}
         for th in [None, *conf["thresholds"]]:
             s = score_instances(replay(frames, det.conf, m, th, diameters) if th is not None else base, gt, points,
                                 diameters, symmetric)
@@ -137,8 +140,8 @@ def markdown(rep: dict, names: dict) -> str:
     lines = [f"{rep['frames']} frames; {rep['machine']}; {rep['date']}; median detection {rep['median_frame_s']:.2f} s "
              f"a frame (appearance off)", ""]
     for m, row in rep["measures"].items():
-        lines += [f"**{m}**: AUC {row['auc']:.3f} over the accepted hypotheses ({row['right']} right, {row['wrong']} "
-                  f"wrong, {row['nan']} without a value)", ""]
+        lines += [f"**{m}**: AUC {row['auc']:.3f} over the detections with the check off ({row['right']} right, "
+                  f"{row['wrong']} wrong, {row['nan']} without a value)", ""]
         objs = sorted({int(o) for t in row["thresholds"].values() for o in t["per_object"]})
         lines += ["| min_appearance | P | R | tp | fp | " + " | ".join(
             f"{names.get(o, o)} P/R" for o in objs) + " |", "|---" * (5 + len(objs)) + "|"]

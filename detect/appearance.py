@@ -4,7 +4,7 @@ the model's colours fall on other colours of the frame, looks wrong in colour.
 
 Where verification's check finds the scene *agreeing* with the rendered model (the pixels of its
 silhouette the camera sees, occluders left out: :func:`detect.verification.check_many`), the
-model's colour there (its nearest vertex's) is compared with the frame's. Three measures
+model's colour there (the rendered face's: :class:`ModelColours`) is compared with the frame's. Three measures
 (``verification.appearance``; ``off``: not measured, the detector's check of depth alone):
 
 * ``hue`` (the default): the share, in [0, 1], of those pixels where both colours are grey
@@ -47,11 +47,16 @@ DEFAULTS = {"appearance": "off", "min_appearance": 0.1, "appearance_pixels": 50}
 
 
 class ModelColours(NamedTuple):
-    """An object's vertex colours for the appearance check: tree (a scipy cKDTree of its mesh's
-    vertices (V, 3) mm, model frame) and colours (V, 3) float32 linear RGB in [0, 1]. A rendered
-    surface point takes its nearest vertex's colour (LineMOD meshes: vertices ~2 mm apart)."""
-    tree: object
-    colours: np.ndarray
+    """An object's colours for the appearance check, one per face of the mesh verification renders
+    (the decimated mesh of :class:`gen.surface.SurfaceModel`): srgb (F', 3) float32 in [0, 1]
+    and linear (F', 3) float32 (light), the colour of the vertex of the full mesh nearest the
+    face's centre (a face of the decimated mesh covers about one pixel at ``stride``, LineMOD's
+    vertices lie ~2 mm apart); hue (F',) float32 degrees and chroma (F',) float32 of srgb
+    (:func:`hue_chroma`)."""
+    srgb: np.ndarray
+    linear: np.ndarray
+    hue: np.ndarray
+    chroma: np.ndarray
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
@@ -66,10 +71,11 @@ def linear_to_srgb(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
 
 
-def model_colours(vertices, colors) -> ModelColours | None:
-    """The :class:`ModelColours` of a mesh's vertices (V, 3) mm and vertex colours (V, 3) sRGB in
-    [0, 1] (as :func:`gen.viewplan.read_mesh` and :func:`gen.models.load_model` give them); None
-    when ``colors`` is None (a mesh without colours: the check cannot judge it)."""
+def model_colours(vertices, colors, model) -> ModelColours | None:
+    """The :class:`ModelColours` of ``model``'s decimated mesh (a :class:`gen.surface.SurfaceModel`)
+    from a mesh's vertices (V, 3) mm and vertex colours (V, 3) sRGB in [0, 1] (as
+    :func:`gen.viewplan.read_mesh` and :func:`gen.models.load_model` give them); None when
+    ``colors`` is None (a mesh without colours: the check cannot judge it)."""
     if colors is None:
         return None
     from scipy.spatial import cKDTree
@@ -78,37 +84,35 @@ def model_colours(vertices, colors) -> ModelColours | None:
     c = np.asarray(colors, np.float64)
     if c.shape != v.shape:
         raise ValueError(f"vertex colours {c.shape} do not match the vertices {v.shape}: expected one RGB per vertex")
-    return ModelColours(cKDTree(v), srgb_to_linear(np.clip(c, 0.0, 1.0)).astype(np.float32))
+    centres = np.asarray(model.coarse_vertices, np.float64)[np.asarray(model.coarse_faces)].mean(1)
+    _, nearest = cKDTree(v).query(centres)
+    srgb = np.clip(c[nearest], 0.0, 1.0)
+    hue, chroma = hue_chroma(srgb)
+    return ModelColours(srgb.astype(np.float32), srgb_to_linear(srgb).astype(np.float32), hue.astype(np.float32),
+                        chroma.astype(np.float32))
 
 
-def load_colours(path) -> ModelColours | None:
-    """:func:`model_colours` of a prepared ``model.npz`` or a mesh file (what the detector verifies
-    with: :func:`codebook.verify.object_mesh`); None when it has no vertex colours."""
+def load_colours(path, model) -> ModelColours | None:
+    """:func:`model_colours` of ``model`` from a prepared ``model.npz`` or a mesh file (the one the
+    detector verifies with: :func:`codebook.verify.object_mesh`); None when it has no vertex colours."""
     from pathlib import Path
 
     p = Path(path)
     if p.suffix == ".npz":
         from gen.viewplan import read_mesh
         m = read_mesh(p)
-        return model_colours(m["vertices"], m["colors"])
+        return model_colours(m["vertices"], m["colors"], model)
     from gen.models import load_model
     m = load_model(p)
-    return model_colours(m.vertices, m.colors)
+    return model_colours(m.vertices, m.colors, model)
 
 
-def albedo(colours: ModelColours, X: np.ndarray) -> np.ndarray:
-    """(m, 3) float64 sRGB in [0, 1]: the model's own colour at its surface points X (m, 3) mm, model frame."""
-    _, nearest = colours.tree.query(X)
-    return linear_to_srgb(colours.colours[nearest])
-
-
-def shaded(colours: ModelColours, X: np.ndarray, normal: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """(m, 3) float64 sRGB in [0, 1]: the model's colour at its surface points X (m, 3) mm, model
-    frame, lit as its views are, the normals (m, 3) unit and points P (m, 3) mm in the camera frame."""
-    _, nearest = colours.tree.query(X)
+def shaded(linear: np.ndarray, normal: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """(m, 3) float64 sRGB in [0, 1]: colours ``linear`` (m, 3) (light) lit as the views are, at
+    points P (m, 3) mm with normals (m, 3) unit, camera frame."""
     view = -P / (np.linalg.norm(P, axis=1, keepdims=True) + 1e-12)
     light = AMBIENT + DIFFUSE * np.maximum(0.0, np.einsum("ni,ni->n", normal, view))
-    return linear_to_srgb(colours.colours[nearest] * light[:, None])
+    return linear_to_srgb(linear * light[:, None])
 
 
 def hue_chroma(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,11 +125,12 @@ def hue_chroma(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.degrees(np.arctan2(b, a)), c.max(1) - c.min(1)
 
 
-def hue_agreement(model: np.ndarray, seen: np.ndarray, group: np.ndarray, n: int, least: int) -> np.ndarray:
+def hue_agreement(ha: np.ndarray, ca: np.ndarray, seen: np.ndarray, group: np.ndarray, n: int, least: int
+                  ) -> np.ndarray:
     """(n,) float64 in [0, 1] per ``group`` (m,) int in [0, n): the share of pixels whose model colour
-    and frame colour (m, 3) sRGB in [0, 1] are both grey or both coloured with hues within
-    :data:`HUE_DEG`; NaN where a group has fewer than ``least`` pixels."""
-    ha, ca = hue_chroma(model)
+    (hue ``ha`` (m,) degrees, chroma ``ca`` (m,): :func:`hue_chroma`) and frame colour ``seen``
+    (m, 3) sRGB in [0, 1] are both grey or both coloured with hues within :data:`HUE_DEG`; NaN where
+    a group has fewer than ``least`` pixels."""
     hb, cb = hue_chroma(seen)
     ga, gb = ca < GREY_CHROMA, cb < GREY_CHROMA
     near = np.abs((ha - hb + 180.0) % 360.0 - 180.0) <= HUE_DEG
@@ -160,13 +165,14 @@ def _ncc(a: np.ndarray, b: np.ndarray, group: np.ndarray, n: int, centre: bool, 
     return out
 
 
-def agreement(colours: list, Rs, ts, frags, agree: np.ndarray, rgb, Ks: np.ndarray, shape: tuple[int, int],
-              stride: int, conf: dict) -> np.ndarray:
-    """(n,) float64 (``hue``: in [0, 1]; else in [-1, 1]) or NaN: the appearance agreement (module docstring) of n hypotheses
-    (``colours``: n :class:`ModelColours` or None; Rs (n, 3, 3); ts (n, 3) mm) from verification's
-    fragments ``frags`` (:class:`gen.raster.Fragments` rendered with Ks (3, 3) at ``stride`` into
-    images of ``shape`` (h, w)) and their ``agree`` (m,) bool; rgb (H, W, 3) uint8 the full frame.
-    ``conf``: verification's (``appearance``, ``appearance_pixels``); all NaN when ``appearance`` is off."""
+def agreement(colours: list, frags, agree: np.ndarray, rgb, Ks: np.ndarray, shape: tuple[int, int], stride: int,
+              conf: dict) -> np.ndarray:
+    """(n,) float64 (``hue``: in [0, 1]; else in [-1, 1]) or NaN: the appearance agreement (module
+    docstring) of n hypotheses (``colours``: n :class:`ModelColours` or None) from verification's
+    fragments ``frags`` (:class:`gen.raster.Fragments` of the decimated meshes rendered with Ks
+    (3, 3) at ``stride`` into images of ``shape`` (h, w)) and their ``agree`` (m,) bool; rgb
+    (H, W, 3) uint8 the full frame. ``conf``: verification's (``appearance``,
+    ``appearance_pixels``); all NaN when ``appearance`` is off."""
     n = len(colours)
     out = np.full(n, np.nan)
     measure = conf.get("appearance", DEFAULTS["appearance"])
@@ -182,21 +188,23 @@ def agreement(colours: list, Rs, ts, frags, agree: np.ndarray, rgb, Ks: np.ndarr
     sel = np.flatnonzero(agree & has[frags.image])
     if len(sel) == 0:
         return out
-    g, pix, z, nrm = frags.image[sel], frags.pixel[sel], frags.depth[sel], frags.normal[sel]
+    g, pix, face = frags.image[sel], frags.pixel[sel], frags.face[sel]
     vv, uu = pix // ws, pix % ws
-    P = np.stack([(uu - Ks[0, 2]) / Ks[0, 0] * z, (vv - Ks[1, 2]) / Ks[1, 1] * z, z], 1)
-    R = np.asarray(Rs, np.float64).reshape(n, 3, 3)
-    t = np.asarray(ts, np.float64).reshape(n, 3)
-    X = np.einsum("nji,nj->ni", R[g], P - t[g])          # R^T (P - t): the model frame
-    ren = np.empty((len(sel), 3))
-    for i in np.flatnonzero(has):
-        mine = g == i
-        if mine.any():
-            ren[mine] = (albedo(colours[i], X[mine]) if measure == "hue" else
-                         shaded(colours[i], X[mine], nrm[mine], P[mine]))
     seen = rgb[s * vv, s * uu].astype(np.float64) / 255.0
+    start = np.searchsorted(g, np.arange(n + 1))          # fragments come ordered by image
     if measure == "hue":
-        return hue_agreement(ren, seen, g, n, least)
+        ha, ca = np.empty(len(sel)), np.empty(len(sel))
+        for i in np.flatnonzero(has):
+            part = slice(start[i], start[i + 1])
+            ha[part], ca[part] = colours[i].hue[face[part]], colours[i].chroma[face[part]]
+        return hue_agreement(ha, ca, seen, g, n, least)
+    z, nrm = frags.depth[sel], frags.normal[sel]
+    P = np.stack([(uu - Ks[0, 2]) / Ks[0, 0] * z, (vv - Ks[1, 2]) / Ks[1, 1] * z, z], 1)
+    lin = np.empty((len(sel), 3))
+    for i in np.flatnonzero(has):
+        part = slice(start[i], start[i + 1])
+        lin[part] = colours[i].linear[face[part]]
+    ren = shaded(lin, nrm, P)
     if measure == "colour":
         return _ncc(ren, seen, g, n, True, least)
     # edges: gradients of the grey images where a pixel and its 4 neighbours all agree

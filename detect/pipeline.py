@@ -192,7 +192,7 @@ class Detector:
         self.models: dict = {int(o): object_model(self.codebook, int(o)) for o in sorted(objs, key=int)}
         # {obj_id: ModelColours or None}: the meshes' vertex colours, for the appearance check when it is on
         self.colours: dict = {} if self.conf["verification"]["appearance"] == "off" else {
-            int(o): load_colours(object_mesh(folder, self.codebook.manifest, int(o))) for o in objs}
+            int(o): load_colours(object_mesh(folder, self.codebook.manifest, int(o)), self.models[int(o)]) for o in objs}
         # {obj_id: name}: the codebook's record (its mesh's file stem or codebook build --names)
         self.names: dict[int, str] = mf.object_names(self.codebook.manifest)
         # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);

@@ -245,7 +245,7 @@ def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict, col
     masks.reshape(-1)[g * (hs * ws) + fr.pixel] = True
     look = np.full(n, np.nan)
     if colours is not None and frame.rgb is not None:
-        look = appearance.agreement(colours, Rs, ts, fr, agree, frame.rgb, Ks, (hs, ws), s, conf)
+        look = appearance.agreement(colours, fr, agree, frame.rgb, Ks, (hs, ws), s, conf)
     return [Check(int(a[i]) / max(int(a[i] + b[i]), 1), int(a[i] + b[i]) / max(int(sil[i]), 1), int(a[i]), int(b[i]),
                   int(occ[i]), int(sil[i]), masks[i], float(look[i])) for i in range(n)]
 

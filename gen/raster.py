@@ -53,11 +53,13 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class Fragments(NamedTuple):
     """The visible surface of n rendered meshes: per covered pixel, ordered by image then pixel:
     image (m,) int64 in [0, n); pixel (m,) int64, row * W + column; depth (m,) float64 mm;
-    normal (m, 3) float64 unit, camera frame, towards the camera."""
+    normal (m, 3) float64 unit, camera frame, towards the camera; face (m,) int64, the index of the
+    triangle seen there among its own mesh's faces (what per-face data, a colour, is looked up by)."""
     image: np.ndarray
     pixel: np.ndarray
     depth: np.ndarray
     normal: np.ndarray
+    face: np.ndarray
 
 
 def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragments:
@@ -70,29 +72,33 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
     the work; :func:`gen.surface.face_planes` gives them where that is safe)."""
     h, w = shape
     K = np.asarray(K, np.float64)
-    none = Fragments(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)))
+    none = Fragments(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64))
     if len(meshes) == 0:
         return none
-    Ps, Fs, img = [], [], []
+    Ps, Fs, img, ids = [], [], [], []
     base = 0
     for i, ((verts, faces), R, t) in enumerate(zip(meshes, Rs, ts)):
         Pi = np.asarray(verts, np.float64) @ np.asarray(R, np.float64).T + np.asarray(t, np.float64).reshape(3)
         Fi = np.asarray(faces, np.int64)
+        idi = np.arange(len(Fi))
         if planes is not None and planes[i] is not None:
             cam = -np.asarray(R, np.float64).T @ np.asarray(t, np.float64).reshape(3)   # the camera, model frame
-            Fi = Fi[planes[i][:, :3] @ cam + planes[i][:, 3] > 0]
+            idi = np.flatnonzero(planes[i][:, :3] @ cam + planes[i][:, 3] > 0)
+            Fi = Fi[idi]
         Ps.append(Pi)
         Fs.append(Fi + base)
         img.append(np.full(len(Fi), i, np.int64))
+        ids.append(idi)
         base += len(Pi)
     P = np.concatenate(Ps)
     F = np.concatenate(Fs)
     img = np.concatenate(img)
+    fid = np.concatenate(ids)
     z = P[:, 2]
     # per-triangle minima and maxima as element-wise ops over the three corners (a reduction along
     # an axis of length 3 is several times slower in numpy)
     front = (z[F[:, 0]] > 1.0) & (z[F[:, 1]] > 1.0) & (z[F[:, 2]] > 1.0)   # behind or at the camera: dropped
-    F, img = F[front], img[front]
+    F, img, fid = F[front], img[front], fid[front]
     uv = project(P, K, min_z=1.0)
     u, v = uv[:, 0], uv[:, 1]
     fu = [u[F[:, i]] for i in range(3)]
@@ -105,7 +111,7 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
     idx = np.flatnonzero((bw > 0) & (bh > 0))   # only the triangles whose box holds a pixel centre go on
     if len(idx) == 0:
         return none
-    F, img, x0, y0, bw, bh = F[idx], img[idx], x0[idx], y0[idx], bw[idx], bh[idx]
+    F, img, fid, x0, y0, bw, bh = F[idx], img[idx], fid[idx], x0[idx], y0[idx], bw[idx], bh[idx]
     fu = np.stack([c[idx] for c in fu], 1)
     fv = np.stack([c[idx] for c in fv], 1)
     fz = z[F]
@@ -136,7 +142,7 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
     fn = cross(P[Fsel[:, 1]] - a, P[Fsel[:, 2]] - a)
     fn /= np.sqrt(np.einsum("ni,ni->n", fn, fn))[:, None] + 1e-12
     fn *= np.where(np.einsum("ni,ni->n", fn, a) > 0, -1.0, 1.0)[:, None]   # towards the camera
-    return Fragments(img[tri[sel]], py[sel] * w + px[sel], zz[sel], fn)
+    return Fragments(img[tri[sel]], py[sel] * w + px[sel], zz[sel], fn, fid[tri[sel]])
 
 
 def render_many(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> tuple[np.ndarray, np.ndarray]:

@@ -40,7 +40,7 @@ def cylinder():
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     v, f = surface.fine_mesh(v, f)                     # vertices every few mm: the colour follows the quarters
     model = surface.sample_surface(v, f, spacing_mm=1.0)
-    colours = appearance.model_colours(v, quarter_colour(v))
+    colours = appearance.model_colours(v, quarter_colour(v), model)
     R, t = rot([1, 0, 0], 90) @ rot([0, 0, 1], 20), np.array([5.0, 0, 600])
     d, _ = raster.render(model, R, t, K, SHAPE)
     rows = np.arange(SHAPE[0])[:, None].repeat(SHAPE[1], 1)
@@ -100,12 +100,12 @@ def test_where_it_cannot_tell_the_appearance_is_nan(cylinder, measure):
     assert off.silhouette == 0 and np.isnan(off.appearance)      # off the image: nothing to compare
     assert np.isnan(hidden.appearance)                          # fewer pixels than appearance_pixels
     assert np.isnan(plain.appearance)                           # a mesh without colours
-    assert appearance.model_colours(model.vertices, None) is None
+    assert appearance.model_colours(model.vertices, None, model) is None
 
 
-def test_colours_that_do_not_match_the_vertices_are_refused():
+def test_colours_that_do_not_match_the_vertices_are_refused(cylinder):
     with pytest.raises(ValueError, match=r"vertex colours \(5, 3\) do not match the vertices \(4, 3\)"):
-        appearance.model_colours(np.zeros((4, 3)), np.zeros((5, 3)))
+        appearance.model_colours(np.zeros((4, 3)), np.zeros((5, 3)), cylinder[0])
 
 
 def test_hue_and_chroma_of_primaries_and_grey():

@@ -85,3 +85,32 @@ def test_the_verification_renderer_agrees_with_blender(tmp_path):
         iou = (a & b).sum() / (a | b).sum()
         diff = np.abs(ref - got)[a & b]
         assert iou >= 0.98 and np.median(diff) < 0.5, (v["id"], iou, np.median(diff))
+
+
+def test_each_fragment_names_the_face_it_shows():
+    """Fragments.face: the index, among its own mesh's faces, of the triangle seen at each pixel
+    (back faces culled or not): the pixel's point lies on that face's plane, inside its triangle."""
+    import trimesh
+    box = trimesh.creation.box(extents=(80.0, 60.0, 40.0))
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=30.0)
+    meshes = [(np.asarray(box.vertices), np.asarray(box.faces)), (np.asarray(ball.vertices), np.asarray(ball.faces))]
+    K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+    Rs = [rodrigues(np.radians(35) * np.array([1.0, 1, 0]) / np.sqrt(2)), np.eye(3)]
+    ts = [np.array([10.0, -5, 600]), np.array([-120.0, 40, 560])]
+    planes = [surface.planes_of(*meshes[0]), None]
+    for pl in (None, planes):
+        fr = raster.rasterise(meshes, Rs, ts, K, (480, 640), pl)
+        assert len(fr.face) == len(fr.pixel) > 1000 and fr.face.dtype == np.int64
+        v, u = fr.pixel // 640, fr.pixel % 640
+        P = np.stack([(u - K[0, 2]) / K[0, 0] * fr.depth, (v - K[1, 2]) / K[1, 1] * fr.depth, fr.depth], 1)
+        for i, (verts, faces) in enumerate(meshes):
+            mine = fr.image == i
+            X = (P[mine] - ts[i]) @ Rs[i]                  # the model frame
+            a, b, c = (verts[faces[fr.face[mine], k]] for k in range(3))
+            n = np.cross(b - a, c - a)
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            assert np.abs(np.einsum("ni,ni->n", X - a, n)).max() < 1e-6
+            # barycentric coordinates of the point in its triangle: all >= 0 (a pixel centre on an edge: ~0)
+            area = np.einsum("ni,ni->n", np.cross(b - a, c - a), n)
+            bary = [np.einsum("ni,ni->n", np.cross(q - X, r - X), n) / area for q, r in ((b, c), (c, a), (a, b))]
+            assert min(float(x.min()) for x in bary) > -1e-6
