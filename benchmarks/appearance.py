@@ -2,17 +2,19 @@
 right detections from wrong ones, and precision / recall at each threshold, on a BOP dataset.
 
     python -m benchmarks.appearance --codebook CB --dataset DS [--descriptor W] [--frames N] \
-        [--preset default] [--thresholds -0.1 0 0.1 0.2 0.3] [--out DIR]
+        [--preset default] [--thresholds 0 0.1 0.2 0.3] [--out DIR]
 
 Runs the detector once per frame with the appearance check off (nothing named), then measures
-every appearance (``hue``, ``colour``, ``edges``) of every verified hypothesis at its refined pose, and
-replays the acceptance as :func:`detect.pipeline.verify` does it (refused below the threshold, NaN
+every appearance (``hue``, ``colour``, ``edges``) of every verified hypothesis at its refined pose
+(timing verification's check of the frame's hypotheses without and with each), and replays the acceptance as :func:`detect.pipeline.verify` does it (refused below the threshold, NaN
 never; then duplicate suppression and the per-frame limits) for each threshold: the detections a
 run with that ``verification.min_appearance`` gives, without running the detector again. Prints,
 per measure, the AUC of its value over the detections the check-off run gives (right ones,
 matched with ADD(-S) < 0.1 d as ``detect eval`` matches, against wrong ones: the probability that
 a right one scores above a wrong one) and the table of precision / recall per threshold, overall
-and per object.
+and per object. With ``--out``, also the replayed detections as BOP 2019 results CSVs,
+``results_off.csv`` and ``results_<measure>_<threshold>.csv``, for ``detect eval --protocol bop``
+(their time column: the frame's detection time with the check off).
 """
 from __future__ import annotations
 
@@ -38,7 +40,9 @@ def auc(pos: np.ndarray, neg: np.ndarray) -> float:
 
 
 def collect(det, dataset, frames: int | None) -> list[dict]:
-    """Per frame {'scene_id', 'im_id', 'hyps': [{obj_id, R, t, score, visible, accepted, colour, edges}]}."""
+    """Per frame {'scene_id', 'im_id', 'seconds' (detection, appearance off), 'check_ms' {measure or 'off':
+    ms of verification's check of the frame's hypotheses}, 'hyps': [{obj_id, R, t, score, visible, support,
+    accepted, and each measure's value}]}."""
     from detect import verification
     from detect.appearance import load_colours
     from codebook.verify import object_mesh
@@ -58,12 +62,15 @@ def collect(det, dataset, frames: int | None) -> list[dict]:
         frame = verification.prepare_frame(fr["depth"], fr["K"], fr["rgb"])
         models = [det.model(h["obj_id"]) for h in hyps]
         look = [colours[h["obj_id"]] for h in hyps]
-        measured = {}
-        for m in MEASURES:
+        measured, ms = {}, {}
+        for m in ("off", *MEASURES):
             conf = dict(det.conf["verification"], appearance=m)
+            t1 = time.perf_counter()
             measured[m] = [c.appearance for c in verification.check_many(
-                models, [h["R"] for h in hyps], [h["t"] for h in hyps], frame, conf, look)]
-        out.append({"scene_id": sid, "im_id": im, "seconds": took, "hyps": [
+                models, [h["R"] for h in hyps], [h["t"] for h in hyps], frame, conf, None if m == "off" else look)]
+            ms[m] = 1000 * (time.perf_counter() - t1)
+        del measured["off"]
+        out.append({"scene_id": sid, "im_id": im, "seconds": took, "check_ms": ms, "hyps": [
             {k: h[k] for k in ("obj_id", "R", "t", "score", "visible", "support", "accepted")}
             | {m: float(measured[m][j]) for m in measured} for j, h in enumerate(hyps)]})
         print(f"[{n}/{min(len(todo), frames or len(todo))}] scene {sid} image {im}: {len(hyps)} hypotheses, "
@@ -96,7 +103,7 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
     measure at every ``conf['thresholds']``; with ``output``, write appearance.json there (an
     existing one refused unless ``overwrite``). Returns the report."""
     from detect import Detector
-    from detect.eval import greedy_match, ground_truth, score_instances
+    from detect.eval import greedy_match, ground_truth, score_instances, write_results
 
     out = None if output is None else Path(output)
     if out is not None and (out / "appearance.json").exists() and not overwrite:
@@ -106,8 +113,13 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
     gt, points, diameters, symmetric = ground_truth(inputs["dataset"])
     frames = collect(det, inputs["dataset"], conf.get("frames"))
     rep = {"command": conf.get("command"), "machine": describe(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-           "frames": len(frames), "median_frame_s": float(np.median([f["seconds"] for f in frames])), "measures": {}}
+           "frames": len(frames), "median_frame_s": float(np.median([f["seconds"] for f in frames])),
+           "median_check_ms": {m: float(np.median([f["check_ms"][m] for f in frames])) for m in frames[0]["check_ms"]},
+           "measures": {}}
     gt = {k: v for k, v in gt.items() if k in {(f["scene_id"], f["im_id"]) for f in frames}}
+    took = {(f["scene_id"], f["im_id"]): f["seconds"] for f in frames}
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
     base = replay(frames, det.conf, MEASURES[0], None, diameters)
     # right and wrong among the detections with the check off, matched as detect eval matches them
     right = np.zeros(len(base), bool)
@@ -120,15 +132,17 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
         row = {"auc": auc(value[right], value[~right]), "right": int(right.sum()), "wrong": int((~right).sum()),
                "nan": int(np.isnan(value).sum()), "thresholds": {}}
         for th in [None, *conf["thresholds"]]:
-            s = score_instances(replay(frames, det.conf, m, th, diameters) if th is not None else base, gt, points,
-                                diameters, symmetric)
+            rows = replay(frames, det.conf, m, th, diameters) if th is not None else base
+            if out is not None:
+                write_results(out / (f"results_{m}_{th:g}.csv" if th is not None else "results_off.csv"),
+                              [r | {"time": took[(r["scene_id"], r["im_id"])]} for r in rows])
+            s = score_instances(rows, gt, points, diameters, symmetric)
             row["thresholds"][str(th)] = {k: s[k] for k in ("tp", "fp", "fn", "precision", "recall")} | {
                 "per_object": {str(o): {k: p[k] for k in ("tp", "fp", "fn", "precision", "recall")}
                                for o, p in sorted(s["per_object"].items())}}
         rep["measures"][m] = row
     print(markdown(rep, det.names))
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
         (out / "appearance.json").write_text(json.dumps(rep, indent=1))
         print(f"written: {out / 'appearance.json'}")
     return rep
@@ -138,7 +152,8 @@ def markdown(rep: dict, names: dict) -> str:
     """The report as Markdown: per measure its AUC and the precision / recall per threshold (overall,
     then per object recall and precision)."""
     lines = [f"{rep['frames']} frames; {rep['machine']}; {rep['date']}; median detection {rep['median_frame_s']:.2f} s "
-             f"a frame (appearance off)", ""]
+             f"a frame (appearance off); verification's check of a frame's hypotheses, median: " + ", ".join(
+                 f"{m} {v:.1f} ms" for m, v in rep["median_check_ms"].items()), ""]
     for m, row in rep["measures"].items():
         lines += [f"**{m}**: AUC {row['auc']:.3f} over the detections with the check off ({row['right']} right, "
                   f"{row['wrong']} wrong, {row['nan']} without a value)", ""]

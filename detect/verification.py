@@ -10,6 +10,8 @@ pixel of the rendered silhouette with scene depth, the scene either *agrees* (de
 counted neither way), or is *farther or disagreeing* (the model would hide what the camera sees:
 counted against). score = agree / (agree + against); visible = (agree + against) / silhouette
 pixels. A pose lying flush on a table is refused, since the table is seen behind where the model would be.
+Given the models' colours and the frame's, the agreeing pixels' colours are compared too
+(:mod:`detect.appearance`).
 
 Conventions: mm; scene camera (OpenCV); ``x_cam = R @ x_model + t``; depth planar, 0 = none.
 """
@@ -196,8 +198,9 @@ class Check(NamedTuple):
     """Verification of one pose: score (agree / (agree + against)), visible (share of the rendered
     silhouette the scene sees), agree, against, occluded, silhouette pixel counts (at ``stride``),
     the silhouette mask (ceil(H / stride), ceil(W / stride)) bool at that resolution, and
-    appearance: the colour agreement over the agreeing pixels in [-1, 1], NaN where it cannot tell
-    or was not asked for (:func:`detect.appearance.agreement`)."""
+    appearance: the colour agreement over the agreeing pixels (``hue``: a share in [0, 1], else a
+    correlation in [-1, 1]), NaN where it cannot tell or was not asked for
+    (:func:`detect.appearance.agreement`)."""
     score: float
     visible: float
     agree: int
@@ -250,6 +253,6 @@ def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict, col
                   int(occ[i]), int(sil[i]), masks[i], float(look[i])) for i in range(n)]
 
 
-def check(model: SurfaceModel, R, t, frame: Frame, conf: dict) -> Check:
-    """:func:`check_many` of one pose."""
-    return check_many([model], [R], [t], frame, conf)[0]
+def check(model: SurfaceModel, R, t, frame: Frame, conf: dict, colours=None) -> Check:
+    """:func:`check_many` of one pose (``colours``: its :class:`detect.appearance.ModelColours` or None)."""
+    return check_many([model], [R], [t], frame, conf, None if colours is None else [colours])[0]

@@ -79,7 +79,7 @@ def test_colour_and_hue_do_not_change_with_the_frames_brightness(cylinder):
     for m in ("hue", "colour"):
         c = dict(verification.DEFAULTS, appearance=m)
         a = verification.check(model, R, t, frame, c)
-        b = verification.check_many([model], [R], [t], darker, c, [colours])[0]
+        b = verification.check(model, R, t, darker, c, colours)
         full = verification.check_many([model], [R], [t], frame, c, [colours])[0]
         assert np.isnan(a.appearance)                          # no colours given: not measured
         assert abs(b.appearance - full.appearance) < 0.05, (m, b.appearance, full.appearance)
