@@ -6,9 +6,10 @@ right detections from wrong ones, and precision / recall at each threshold, on a
 
 Runs the detector once per frame with the appearance check off (nothing named), then measures
 every appearance (``hue``, ``colour``, ``edges``) of every verified hypothesis at its refined pose
-(timing verification's check of the frame's hypotheses without and with each), and replays the acceptance as :func:`detect.pipeline.verify` does it (refused below the threshold, NaN
-never; then duplicate suppression and the per-frame limits) for each threshold: the detections a
-run with that ``verification.min_appearance`` gives, without running the detector again. Prints,
+(timing verification's check of the frame's hypotheses without and with each), and replays the
+acceptance as :func:`detect.pipeline.verify` does it (refused below the threshold, NaN never;
+then duplicate suppression and the per-frame limits) for each threshold: the detections a run
+with that ``verification.min_appearance`` gives, without running the detector again. Prints,
 per measure, the AUC of its value over the detections the check-off run gives (right ones,
 matched with ADD(-S) < 0.1 d as ``detect eval`` matches, against wrong ones: the probability that
 a right one scores above a wrong one) and the table of precision / recall per threshold, overall
@@ -44,12 +45,10 @@ def collect(det, dataset, frames: int | None) -> list[dict]:
     ms of verification's check of the frame's hypotheses}, 'hyps': [{obj_id, R, t, score, visible, support,
     accepted, and each measure's value}]}."""
     from detect import verification
-    from detect.appearance import load_colours
-    from codebook.verify import object_mesh
+    from detect.appearance import object_colours
     from gen.formats.bopscene import BopScene, find_scenes
 
-    colours = {int(o): load_colours(object_mesh(det.codebook.folder, det.codebook.manifest, int(o)), det.model(int(o)))
-               for o in det.codebook.manifest["objects"]}
+    colours = {int(o): object_colours(det.codebook, int(o), det.model(int(o))) for o in det.codebook.manifest["objects"]}
     out = []
     todo = [(int(sc.dir.name), sc, im) for sc in (BopScene(s) for s in find_scenes(dataset)) for im in sc.image_ids()]
     for n, (sid, sc, im) in enumerate(todo[:frames], 1):
@@ -79,8 +78,8 @@ def collect(det, dataset, frames: int | None) -> list[dict]:
 
 
 def replay(frames: list[dict], conf: dict, measure: str, threshold: float | None, diameters: dict) -> list[dict]:
-    """The detections rows (scene_id, im_id, obj_id, score, R, t, and each measure's value) of the collected ``frames`` with
-    hypotheses refused below ``threshold`` of ``measure`` (None: none refused), as
+    """The detections rows (scene_id, im_id, obj_id, score, R, t, and each measure's value) of the
+    collected ``frames`` with hypotheses refused below ``threshold`` of ``measure`` (None: none refused), as
     :func:`detect.pipeline.verify` accepts, suppresses and limits them."""
     from detect.pipeline import Detection, per_object, suppress
 
@@ -112,7 +111,8 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
                    preset=conf.get("preset", "default"))
     gt, points, diameters, symmetric = ground_truth(inputs["dataset"])
     frames = collect(det, inputs["dataset"], conf.get("frames"))
-    rep = {"command": conf.get("command"), "machine": describe(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    rep = {"command": conf.get("command"), "machine": describe(),
+           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
            "frames": len(frames), "median_frame_s": float(np.median([f["seconds"] for f in frames])),
            "median_check_ms": {m: float(np.median([f["check_ms"][m] for f in frames])) for m in frames[0]["check_ms"]},
            "measures": {}}
@@ -124,7 +124,8 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
     # right and wrong among the detections with the check off, matched as detect eval matches them
     right = np.zeros(len(base), bool)
     for key in {(r["scene_id"], r["im_id"]) for r in base}:
-        mine = sorted([i for i, r in enumerate(base) if (r["scene_id"], r["im_id"]) == key], key=lambda i: -base[i]["score"])
+        mine = sorted([i for i, r in enumerate(base) if (r["scene_id"], r["im_id"]) == key],
+                      key=lambda i: -base[i]["score"])
         hits = greedy_match([base[i] for i in mine], gt.get(key, []), points, diameters, symmetric)
         right[[i for i, hit in zip(mine, hits) if hit is not None]] = True
     for m in MEASURES:

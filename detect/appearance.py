@@ -4,15 +4,13 @@ the model's colours fall on other colours of the frame, looks wrong in colour.
 
 Where verification's check finds the scene *agreeing* with the rendered model (the pixels of its
 silhouette the camera sees, occluders left out: :func:`detect.verification.check_many`), the
-model's colour there (the rendered face's: :class:`ModelColours`) is compared with the frame's. Three measures
-(``verification.appearance``; ``off``: not measured, the detector's check of depth alone):
+model's colour there (the rendered face's: :class:`ModelColours`) is compared with the frame's.
+Three measures (``verification.appearance``; ``off``: not measured, depth and normals alone):
 
 * ``hue`` (the default): the share, in [0, 1], of those pixels where both colours are grey
   (chroma, max - min of the sRGB channels, below :data:`GREY_CHROMA`: white, grey, black and dark
   pixels, whose hue is noise) or both coloured with hues within :data:`HUE_DEG` of each other.
-  Hue does not change with the light's brightness or the shading, and the real camera's colours
-  differ from the meshes' (captured by another sensor, under other light) mostly in brightness
-  and saturation, not in hue.
+  A surface's hue does not change with the brightness of the light on it, nor with its shading.
 * ``colour``: the normalised cross-correlation, in [-1, 1], of the model's colour shaded as its
   views are lit (docs/views.md, "How the views are lit": albedo * (0.35 + 0.65 max(0, n . v)),
   v towards the camera, in linear light) and the frame's colour, per channel (each channel's mean
@@ -105,6 +103,15 @@ def load_colours(path, model) -> ModelColours | None:
     from gen.models import load_model
     m = load_model(p)
     return model_colours(m.vertices, m.colors, model)
+
+
+def object_colours(codebook, oid: int, model) -> ModelColours | None:
+    """:func:`load_colours` of object ``oid`` of a :class:`codebook.search.Codebook`, from the mesh
+    its manifest records (:func:`codebook.verify.object_mesh`: InputError naming the object when
+    it is not found), for ``model``, the object's :class:`gen.surface.SurfaceModel`."""
+    from codebook.verify import object_mesh
+
+    return load_colours(object_mesh(codebook.folder, codebook.manifest, int(oid)), model)
 
 
 def shaded(linear: np.ndarray, normal: np.ndarray, P: np.ndarray) -> np.ndarray:

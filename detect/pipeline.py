@@ -31,7 +31,7 @@ from gen.errors import InputError
 from gen.raster import silhouettes
 from gen.surface import SurfaceModel, sample_surface
 
-from . import checks, filtering, sampling, verification
+from . import appearance, checks, filtering, sampling, verification
 from .voting import cast_votes
 
 DEFAULTS = {
@@ -157,9 +157,6 @@ class Detector:
         from codebook import manifest as mf
         from codebook.descriptors import describe, load_descriptor
         from codebook.search import Codebook
-        from codebook.verify import object_mesh
-
-        from .appearance import load_colours
 
         self.conf = resolve(preset, **(conf or {}))
         self.codebook = codebook if isinstance(codebook, Codebook) else Codebook.open(codebook)
@@ -192,7 +189,7 @@ class Detector:
         self.models: dict = {int(o): object_model(self.codebook, int(o)) for o in sorted(objs, key=int)}
         # {obj_id: ModelColours or None}: the meshes' vertex colours, for the appearance check when it is on
         self.colours: dict = {} if self.conf["verification"]["appearance"] == "off" else {
-            int(o): load_colours(object_mesh(folder, self.codebook.manifest, int(o)), self.models[int(o)]) for o in objs}
+            o: appearance.object_colours(self.codebook, o, m) for o, m in self.models.items()}
         # {obj_id: name}: the codebook's record (its mesh's file stem or codebook build --names)
         self.names: dict[int, str] = mf.object_names(self.codebook.manifest)
         # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);

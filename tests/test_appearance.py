@@ -96,7 +96,8 @@ def test_where_it_cannot_tell_the_appearance_is_nan(cylinder, measure):
     nocolour = frame._replace(rgb=None)
     assert np.isnan(verification.check_many([model], [R], [t], nocolour, c, [colours])[0].appearance)
     off, hidden, plain = verification.check_many(
-        [model] * 3, [R] * 3, [t + [2000, 0, 0], t, t], frame, dict(c, appearance_pixels=10 ** 6), [colours, colours, None])
+        [model] * 3, [R] * 3, [t + [2000, 0, 0], t, t], frame, dict(c, appearance_pixels=10 ** 6),
+        [colours, colours, None])
     assert off.silhouette == 0 and np.isnan(off.appearance)      # off the image: nothing to compare
     assert np.isnan(hidden.appearance)                          # fewer pixels than appearance_pixels
     assert np.isnan(plain.appearance)                           # a mesh without colours
