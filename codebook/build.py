@@ -54,11 +54,13 @@ from . import index as cbindex
 from . import manifest as mf
 from .staging import carry, existing, open_staging, recover, swap
 from .entries import check_step
+from .manifest_check import check_inplane
 from .shard import bytes_per_entry, split_points, write_shard
 
 DEFAULTS = {
     "inputs": "views",          # 'views': inputs are views folders; 'models': mesh files rendered first
     "step": 8,                  # pixels between patch centres on each view's foreground
+    "inplane": [0.0],           # in-plane angles (degrees) every view patch is also cut at (codebook.entries)
     "feature_dtype": "float32",  # or 'float16' (half the feature bytes)
     "executor": "local",        # 'local' (process pool) or 'ray'
     "address": None,            # Ray cluster address (None: a local Ray instance)
@@ -71,7 +73,15 @@ DEFAULTS = {
     "blender": None,            # Blender for 'models' (default: the launcher's search)
 }
 # Keys that change the entries of a shard: an object built with other values is another object.
-ENTRY_KEYS = ("step", "feature_dtype", "shard_entries")
+ENTRY_KEYS = ("step", "feature_dtype", "shard_entries", "inplane")
+# what a codebook built before a key existed was built with
+ENTRY_KEY_BEFORE = {"inplane": [0.0]}
+
+
+def entry_settings(config: dict) -> dict:
+    """A codebook configuration's :data:`ENTRY_KEYS` values, a key absent from an older codebook's
+    taken as what it was built with (:data:`ENTRY_KEY_BEFORE`)."""
+    return {k: config.get(k, ENTRY_KEY_BEFORE.get(k)) for k in ENTRY_KEYS}
 
 
 def resolve(conf: dict | None) -> dict:
@@ -82,6 +92,7 @@ def resolve(conf: dict | None) -> dict:
     if c["feature_dtype"] not in ("float32", "float16"):
         raise ConfError(f"feature_dtype={c['feature_dtype']!r}: expected 'float32' or 'float16'")
     check_step(c["step"])
+    c["inplane"] = list(check_inplane(c["inplane"]))
     if isinstance(c["shard_entries"], bool) or not isinstance(c["shard_entries"], int) or c["shard_entries"] < 1:
         raise ConfError(f"shard_entries={c['shard_entries']!r}: expected a positive integer")
     executors.check(c["executor"], c["workers"], c["threads"])
@@ -166,7 +177,8 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
     base = None if overwrite or not (output / mf.NAME).is_file() else mf.read(output)
     if base is not None:
         diff = mf.differences(base["descriptor"], dict(desc, feature_dtype=c["feature_dtype"]))
-        diff += [f"{k}: {base['config'].get(k)!r} vs {c[k]!r}" for k in ENTRY_KEYS if base["config"].get(k) != c[k]]
+        was = entry_settings(base["config"])
+        diff += [f"{k}: {was[k]!r} vs {c[k]!r}" for k in ENTRY_KEYS if was[k] != c[k]]
         if diff:
             raise OutputError(f"{output} holds a codebook of another descriptor or patch settings ({'; '.join(diff)}); "
                               f"build into another folder, or pass --overwrite to replace it")
@@ -312,7 +324,8 @@ def staging_key(rec: dict) -> str:
 
 
 def _task(oid: int, path: Path, src: dict, c: dict, output: Path, staging: Path, desc: dict) -> dict:
-    t = {"obj_id": oid, "source": src, "step": c["step"], "metric_size_mm": float(desc["patch"]["metric_size_mm"]),
+    t = {"obj_id": oid, "source": src, "step": c["step"], "inplane": list(c["inplane"]),
+         "metric_size_mm": float(desc["patch"]["metric_size_mm"]),
          "feature_dtype": c["feature_dtype"], "threads": c["threads"], "blender": c["blender"]}
     ray = c["executor"] == "ray"
     t["descriptor"] = {"data": Path(desc["weights"]).read_bytes()} if ray else {"path": desc["weights"]}

@@ -58,6 +58,10 @@ def build_parser(prog: str = "codebook build"):
     ap.add_argument("--descriptor", help="weights file of the patch descriptor, .safetensors from codebook train "
                                          "(default: the shipped CAE-128)")
     ap.add_argument("--step", type=int, help=f"pixels between patch centres on each view (default {d['step']})")
+    ap.add_argument("--inplane", type=float, nargs="+", help="in-plane angles, degrees: every view patch is also "
+                    "cut turned by each, with its vote turned alike, so the codebook covers cameras rolled about "
+                    f"their axis without rendering more views (entries x the count; default "
+                    f"{' '.join(f'{a:g}' for a in d['inplane'])})")
     ap.add_argument("--index", choices=list(cbindex.TYPES), help="faiss index type: flat is exact, the others "
                     f"approximate and smaller or faster (default {d['index']['type']})")
     ap.add_argument("--executor", choices=["local", "ray"], help="where objects are encoded: local worker "
@@ -79,7 +83,7 @@ def _build(argv, prog):
     from codebook.inputs import names_from_flags, object_ids_from
     a = build_parser(prog).parse_args(argv)
     conf = parse_sets(a.set)
-    for k in ("step", "executor", "address", "workers", "threads"):
+    for k in ("step", "inplane", "executor", "address", "workers", "threads"):
         if getattr(a, k) is not None:
             conf[k] = getattr(a, k)
     if a.index:

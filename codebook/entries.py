@@ -8,6 +8,13 @@ give bit-identical features (fixed chunking and batch size).
 Conventions (``gen/conventions.py``): mm; the view's OpenCV camera; ``x_cam = R @ x_model + t``.
 Votes point at the object's ``centre`` (model frame, mm): the look-at point of its views
 (``views.json`` ``centre``, the bounding-box centre by default).
+
+In-plane angles (``inplane``, degrees): every view patch is also cut turned by each angle ``a``
+(:func:`codebook.patches.extract_patches`), the entry the same view would give with its camera
+turned by ``a`` about its optical axis: offset, point and rotation all turned by ``Rz(a)``
+(:func:`codebook.patches.rz`), pixel and view id those of the source view. A view's entries are
+stored angle by angle in the order given, so one view's entries stay contiguous; an entry's angle
+is ``Rz(a) = R_entry @ R_view^T``. ``(0,)`` is the plain codebook.
 """
 from __future__ import annotations
 
@@ -18,7 +25,7 @@ import numpy as np
 
 from gen.errors import ConfError, FormatError, InputError
 
-from .patches import extract_patches, foreground_centres
+from .patches import extract_patches, foreground_centres, rz
 from .votes import quat_from_matrix, view_votes
 
 ENCODE_CHUNK = 4096     # patches per encode call: fixed, so features do not depend on the view count
@@ -41,11 +48,12 @@ def read_views(folder) -> dict:
 
 
 def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_dtype: str = "float32",
-               log=None) -> dict:
+               log=None, inplane=(0.0,)) -> dict:
     """Entries of one object from its views folder.
 
     descriptor: a loaded :class:`codebook.descriptors.Descriptor` (unit features are stored).
     step: grid spacing (pixels) of the patch centres on each view's foreground.
+    inplane: the in-plane angles (degrees) each patch is cut at (module docstring).
     Returns {'arrays': shard arrays (see :mod:`codebook.shard`), 'centre': (3,) list mm,
     'diameter': float mm (of the prepared ``model.npz`` beside the views, exactly; without one, of
     the object points the patch centres see, a lower bound within a few mm), 'views_used': int,
@@ -76,14 +84,16 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
         if not len(vv.kept):
             continue
         cc = c[vv.kept]
-        p, kept = extract_patches(r["rgb"], r["depth"], K, cc, metric_size_mm)
-        patches.append(p)
-        cols["offsets"].append(vv.offsets[kept].astype(np.float32))
-        cols["quaternions"].append(np.repeat(quat_from_matrix(R)[None].astype(np.float32), len(kept), 0))
-        cols["points"].append(vv.points[kept].astype(np.float32))
-        cols["view_ids"].append(np.full(len(kept), int(v["id"]), np.int32))
-        cols["pixels"].append(cc[kept].astype(np.int32))
-        cols["patch_px"].append((metric_size_mm * K[0, 0] / vv.points[kept, 2]).astype(np.float32))
+        for a in inplane:
+            p, kept = extract_patches(r["rgb"], r["depth"], K, cc, metric_size_mm, inplane_deg=float(a))
+            Ra = rz(a)
+            patches.append(p)
+            cols["offsets"].append((vv.offsets[kept] @ Ra.T).astype(np.float32))
+            cols["quaternions"].append(np.repeat(quat_from_matrix(Ra @ R)[None].astype(np.float32), len(kept), 0))
+            cols["points"].append((vv.points[kept] @ Ra.T).astype(np.float32))
+            cols["view_ids"].append(np.full(len(kept), int(v["id"]), np.int32))
+            cols["pixels"].append(cc[kept].astype(np.int32))
+            cols["patch_px"].append((metric_size_mm * K[0, 0] / vv.points[kept, 2]).astype(np.float32))
         seen.append(r["xyz"][cc[kept, 1], cc[kept, 0]])
         used += 1
     if not patches:

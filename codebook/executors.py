@@ -49,7 +49,8 @@ def run_task(task: dict) -> dict:
         if views is None:
             views = render_model(task, Path(tmp))
             render_s = time.time() - t0
-        out = cut_object(views, model, task["step"], task["metric_size_mm"], task["feature_dtype"])
+        out = cut_object(views, model, task["step"], task["metric_size_mm"], task["feature_dtype"],
+                         inplane=task.get("inplane", (0.0,)))
     out["obj_id"] = int(task["obj_id"])
     out["views"] = str(task.get("views") or task.get("views_record") or task.get("views_out") or "")
     out["seconds"]["render"] = round(render_s, 3)

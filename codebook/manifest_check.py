@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 
 from gen.errors import ConfError, FormatError
@@ -165,6 +166,19 @@ def _descriptor(w: _Where, d) -> int:
     return F
 
 
+def check_inplane(angles) -> tuple:
+    """The in-plane angles as a tuple of floats (degrees): a non-empty list of distinct finite
+    numbers in (-180, 180] (ConfError naming the value otherwise)."""
+    ok = isinstance(angles, (list, tuple)) and len(angles) > 0 and all(
+        isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) and -180 < a <= 180
+        for a in angles)
+    if not ok or len(set(float(a) for a in angles)) != len(angles):
+        raise ConfError(f"inplane={angles!r}: expected a non-empty list of distinct angles in degrees in "
+                        f"(-180, 180], e.g. [0] (plain views) or [-45, -30, -15, 0, 15, 30, 45]")
+    return tuple(float(a) for a in angles)
+
+
+
 def _config(w: _Where, c, F: int) -> None:
     from . import index as cbindex
 
@@ -173,6 +187,11 @@ def _config(w: _Where, c, F: int) -> None:
     w.int_(c["shard_entries"], "config.shard_entries", 1, MAX_ENTRIES)
     if c["feature_dtype"] not in ("float32", "float16"):
         w.fail("config.feature_dtype", c["feature_dtype"], "'float32' or 'float16'")
+    if "inplane" in c:   # absent in codebooks built before in-plane angles existed: [0]
+        try:
+            check_inplane(c["inplane"])
+        except ConfError:
+            w.fail("config.inplane", c["inplane"], "a non-empty list of distinct angles in degrees in (-180, 180]")
     _index_conf(w, c["index"], "config.index", F, cbindex)
 
 

@@ -31,6 +31,14 @@ two stay consistent.
 
 Centres with no depth (or outside the image) are skipped: the extraction returns
 the indices of the centres it kept.
+
+In-plane rotation. ``inplane_deg = a`` cuts the patch the same view would show if its camera
+were turned by ``a`` about its optical axis (``x_cam' = Rz(a) @ x_cam``, :func:`rz`): the metric
+sampling grid is turned by ``-a`` about the centre before it is mapped to pixels, so the patch's
+content appears turned by ``+a`` (image u right, v down; positive ``a`` turns image x towards
+image y). Exact for the patch at the principal point; elsewhere it neglects the change of the
+viewing ray, as the local votes do (:mod:`codebook.votes`). ``a = 0`` is the plain cut, bit for
+bit.
 """
 from __future__ import annotations
 
@@ -134,13 +142,22 @@ def _centre_points(d: np.ndarray, K: np.ndarray, c: np.ndarray):
     return np.stack([x, y, z], axis=1), kept
 
 
+def rz(angle_deg: float) -> np.ndarray:
+    """(3, 3) float64: the rotation by ``angle_deg`` degrees about the camera's optical axis (z),
+    ``[[c, -s, 0], [s, c, 0], [0, 0, 1]]``: x turns towards y (image u towards v)."""
+    a = np.deg2rad(float(angle_deg))
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def extract_patches(rgb, depth, K, centres, metric_size_mm: float = METRIC_SIZE_MM,
-                    size: int = PATCH_SIZE) -> tuple[np.ndarray, np.ndarray]:
+                    size: int = PATCH_SIZE, inplane_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Cut scale-invariant RGB-D patches around pixel centres (vectorised, no per-patch loop).
 
     rgb: (H, W, 3) uint8, or float in [0, 1]. depth: (H, W) float32, mm; 0 = invalid.
     K: (3, 3) intrinsics. centres: (N, 2) pixel coordinates (u = column, v = row).
-    metric_size_mm: window side m in mm. size: samples per side.
+    metric_size_mm: window side m in mm. size: samples per side. inplane_deg: the in-plane
+    rotation of the cut, degrees (module docstring; 0 = the plain patch).
     Returns (patches (M, 4, size, size) float32 in [-1, 1], channels R, G, B, D;
     kept (M,) int64 indices of the centres that had depth). See the module
     docstring for holes and borders. Raises ValueError for depth in metres and
@@ -150,12 +167,12 @@ def extract_patches(rgb, depth, K, centres, metric_size_mm: float = METRIC_SIZE_
     h, w = d.shape
     K = check_intrinsics(K, w, h)
     c = check_shape("centres", centres, (None, 2), np.float64)
-    patches, kept, _ = cut_checked(rgb, d, K, c, metric_size_mm, size)
+    patches, kept, _ = cut_checked(rgb, d, K, c, metric_size_mm, size, inplane_deg)
     return patches, kept
 
 
 def cut_checked(rgb, d: np.ndarray, K: np.ndarray, c: np.ndarray, metric_size_mm: float = METRIC_SIZE_MM,
-                size: int = PATCH_SIZE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                size: int = PATCH_SIZE, inplane_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`extract_patches` of a depth map and K already validated (by :func:`check_depth_mm`,
     ``check_intrinsics``: a detector checks its frame once) and centres (N, 2) float64; also returns
     the centres' 3D points. Returns (patches (M, 4, size, size) float32, kept (M,) int64,
@@ -167,6 +184,8 @@ def cut_checked(rgb, d: np.ndarray, K: np.ndarray, c: np.ndarray, metric_size_mm
     if int(size) < 1:
         raise InputError(f"size must be >= 1, got {size}")
     size = int(size)
+    if not np.isfinite(inplane_deg):
+        raise InputError(f"inplane_deg must be a finite angle in degrees, got {inplane_deg}")
     pts, kept = _centre_points(d, K, c)
     n = len(kept)
     img = torch.empty((1, 4, h, w), dtype=torch.float32)
@@ -175,11 +194,13 @@ def cut_checked(rgb, d: np.ndarray, K: np.ndarray, c: np.ndarray, metric_size_mm
     img[0, 3] = dt
     valid = (dt > 0).to(torch.float32)[None, None]
     if n <= _CHUNK:
-        return _sample(img, valid, K, c[kept], pts[:, 2], float(metric_size_mm), size).numpy(), kept, pts
+        return _sample(img, valid, K, c[kept], pts[:, 2], float(metric_size_mm), size,
+                       float(inplane_deg)).numpy(), kept, pts
     out = np.empty((n, 4, size, size), np.float32)
     for i in range(0, n, _CHUNK):
         j = min(n, i + _CHUNK)
-        out[i:j] = _sample(img, valid, K, c[kept[i:j]], pts[i:j, 2], float(metric_size_mm), size).numpy()
+        out[i:j] = _sample(img, valid, K, c[kept[i:j]], pts[i:j, 2], float(metric_size_mm), size,
+                           float(inplane_deg)).numpy()
     return out, kept, pts
 
 
@@ -187,17 +208,28 @@ def cut_checked(rgb, d: np.ndarray, K: np.ndarray, c: np.ndarray, metric_size_mm
 _CHUNK = 8192
 
 
-def _sample(img, valid, K, c, z, m: float, size: int) -> torch.Tensor:
+def _sample(img, valid, K, c, z, m: float, size: int, inplane_deg: float = 0.0) -> torch.Tensor:
     """Resample (n, 4, size, size) patches. img: (1, 4, H, W) [2c-1, depth mm]; valid: (1, 1, H, W)."""
     n, (h, w) = len(c), img.shape[2:]
     # Sample offsets at cell centres of the metric window, in pixels per patch.
     g = (np.arange(size) + 0.5) / size - 0.5
-    us = c[:, :1] + (m * K[0, 0] / z)[:, None] * g  # (n, S) columns
-    vs = c[:, 1:] + (m * K[1, 1] / z)[:, None] * g  # (n, S) rows
-    # grid_sample, align_corners=False: pixel centre u maps to (2u + 1) / W - 1.
-    gx = torch.from_numpy(((2.0 * us + 1.0) / w - 1.0).astype(np.float32))
-    gy = torch.from_numpy(((2.0 * vs + 1.0) / h - 1.0).astype(np.float32))
-    grid = torch.stack(torch.broadcast_tensors(gx[:, None, :], gy[:, :, None]), dim=-1)
+    if inplane_deg == 0.0:
+        us = c[:, :1] + (m * K[0, 0] / z)[:, None] * g  # (n, S) columns
+        vs = c[:, 1:] + (m * K[1, 1] / z)[:, None] * g  # (n, S) rows
+        # grid_sample, align_corners=False: pixel centre u maps to (2u + 1) / W - 1.
+        gx = torch.from_numpy(((2.0 * us + 1.0) / w - 1.0).astype(np.float32))
+        gy = torch.from_numpy(((2.0 * vs + 1.0) / h - 1.0).astype(np.float32))
+        grid = torch.stack(torch.broadcast_tensors(gx[:, None, :], gy[:, :, None]), dim=-1)
+    else:
+        # the metric grid (rows gy, columns gx) turned by -a, then mapped to pixels per patch
+        a = np.deg2rad(inplane_deg)
+        gxx, gyy = np.meshgrid(g, g)                                   # (S, S): [row, column]
+        rx = np.cos(a) * gxx + np.sin(a) * gyy
+        ry = -np.sin(a) * gxx + np.cos(a) * gyy
+        us = c[:, 0, None, None] + (m * K[0, 0] / z)[:, None, None] * rx   # (n, S, S)
+        vs = c[:, 1, None, None] + (m * K[1, 1] / z)[:, None, None] * ry
+        grid = torch.from_numpy(np.stack([(2.0 * us + 1.0) / w - 1.0, (2.0 * vs + 1.0) / h - 1.0],
+                                         axis=-1).astype(np.float32))
     with torch.no_grad():
         out = F.grid_sample(img.expand(n, 4, h, w), grid, mode="bilinear",
                             padding_mode="zeros", align_corners=False)

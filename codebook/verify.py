@@ -218,6 +218,48 @@ def _centre_problems(views_json: Path, o: dict, oid: str) -> list[str]:
     return []
 
 
+INPLANE_TOLERANCE_DEG = 0.1   # an entry's in-plane angle may differ from its plan's by this much (float32)
+
+
+def inplane_problems(views_json: Path, shards: list, plan, oid: str) -> list[str]:
+    """Object ``oid``'s entries against the in-plane plan the manifest records (``config.inplane``,
+    degrees): each entry's rotation must be ``Rz(a) @ R_view`` of its view in ``views_json`` for an
+    angle ``a`` of the plan (:mod:`codebook.entries`), within :data:`INPLANE_TOLERANCE_DEG`.
+    shards: [(file name, arrays)]. One line naming the shard and the angles found otherwise."""
+    import json
+
+    from .votes import matrix_from_quat
+
+    try:
+        R = {int(v["id"]): np.asarray(v["R"], np.float64).reshape(3, 3)
+             for v in json.loads(views_json.read_text())["views"]}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return [f"{views_json}: its views' rotations cannot be read ({exc}); re-render the views and rebuild the object"]
+    want = np.asarray(plan, np.float64)
+    out = []
+    for name, a in shards:
+        vid = np.asarray(a["view_ids"], np.int64)
+        missing = sorted(set(np.unique(vid).tolist()) - set(R))
+        if missing:
+            out.append(f"{name}: entries of object {oid} cut from views {missing[:5]} that {views_json} does not "
+                       f"list; rebuild the object (codebook build --replace)")
+            continue
+        Rv = np.stack([R[i] for i in vid.tolist()]) if len(vid) else np.zeros((0, 3, 3))
+        Rz = matrix_from_quat(np.asarray(a["quaternions"], np.float64)) @ np.transpose(Rv, (0, 2, 1))
+        ang = np.degrees(np.arctan2(Rz[:, 1, 0], Rz[:, 0, 0]))
+        off_axis = np.abs(Rz[:, 2, 2] - 1.0) > 1e-4
+        d = np.abs((ang[:, None] - want[None, :] + 180.0) % 360.0 - 180.0).min(axis=1) if len(ang) else ang
+        bad = off_axis | (d > INPLANE_TOLERANCE_DEG)
+        if bad.any():
+            found = np.unique(np.round(ang[bad], 1))
+            out.append(f"{name}: {int(bad.sum())} of {len(vid)} entries of object {oid} are not views of "
+                       f"{views_json} turned by an in-plane angle of the manifest's plan {list(plan)} (found "
+                       f"{'off-axis turns' if off_axis.any() else ''}{' and ' if off_axis.any() and len(found) else ''}"
+                       f"{'angles ' + str(found[:8].tolist()) if len(found) else ''}): the shards were cut with another "
+                       f"plan; rebuild the object (codebook build --replace with the plan you want)")
+    return out
+
+
 def verify(folder) -> list[str]:
     """Every problem of codebook ``folder``, one line each naming the file ([] = sound; see the
     module docstring)."""
@@ -226,7 +268,7 @@ def verify(folder) -> list[str]:
         m = mf.read(folder)
     except FormatError as exc:
         return [str(exc)]
-    problems = []
+    problems, shards = [], {}
     for s in m["shards"]:
         try:
             arrs = check_shard(folder, m, s, sha=True, values=False)
@@ -234,8 +276,14 @@ def verify(folder) -> list[str]:
             problems.append(str(exc))
             continue
         problems += shard_values(arrs, folder / "shards" / s["file"])
+        shards.setdefault(str(s["obj_id"]), []).append((s["file"], arrs))
+    plan = m["config"].get("inplane", [0.0])
     for oid in sorted(m["objects"], key=int):
-        problems += views_problems(folder, m, oid)
+        views = views_problems(folder, m, oid)
+        problems += views
+        if not views and m["objects"][oid]["views"]:
+            problems += inplane_problems(Path(m["objects"][oid]["views"]) / "views.json", shards.get(oid, []), plan,
+                                         oid)
     w = Path(m["descriptor"]["weights"])
     if w.is_file() and sha256_file(w) != m["descriptor"]["sha256"]:
         problems.append(f"{w}: the descriptor weights changed since the build (sha256 differs from the "

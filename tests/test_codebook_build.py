@@ -295,3 +295,50 @@ def test_detector_on_cuda_is_refused_without_a_gpu_and_encodes_like_the_cpu_with
         Detector(cb, conf={"device": "cuda"})
     with pytest.raises(ConfError, match="device='tpu': expected one of 'cpu', 'cuda'"):
         Detector(cb, conf={"device": "tpu"})
+
+
+def test_inplane_angles_turn_each_entry_and_verify_checks_the_plan(views, tmp_path):
+    """--inplane 0 30: twice the entries; the angle-0 ones are the plain codebook's bit for bit; each
+    30-degree entry votes for the view's centroid and rotation turned by Rz(30) about the optical
+    axis (0.1 mm, 0.01 degree); verify accepts the plan and names a shard whose entries do not
+    follow the manifest's plan."""
+    from codebook.patches import rz
+    from codebook.search import Codebook
+    plain = Codebook.open(_build({1: views[1]}, tmp_path / "plain"))
+    out = _build({1: views[1]}, tmp_path / "ip", inplane=[0, 30])
+    cb = Codebook.open(out)
+    assert cb.manifest["config"]["inplane"] == [0.0, 30.0]
+    a = {k: np.asarray(v, np.float64) for k, v in cb.arrays.items()}
+    p = {k: np.asarray(v, np.float64) for k, v in plain.arrays.items()}
+    assert len(a["features"]) == 2 * len(p["features"])
+    index = json.loads((views[1] / "views.json").read_text())
+    for v in index["views"]:
+        sel, psel = np.flatnonzero(a["view_ids"] == v["id"]), np.flatnonzero(p["view_ids"] == v["id"])
+        n = len(psel)
+        assert len(sel) == 2 * n and n > 0
+        first, second = sel[:n], sel[n:]
+        assert np.array_equal(a["features"][first], p["features"][psel])
+        R, t = np.reshape(v["R"], (3, 3)), np.asarray(v["t"])
+        centroid = rz(30) @ (R @ np.asarray(index["centre"]) + t)
+        err = np.linalg.norm(a["points"][second] + a["offsets"][second] - centroid, axis=1)
+        assert err.max() < 0.1, err.max()
+        assert angle_deg(matrix_from_quat(a["quaternions"][second]), rz(30) @ R).max() < 0.01
+        assert np.array_equal(a["pixels"][second], a["pixels"][first])
+        # a turned patch is another patch: its features differ from the plain ones
+        assert np.abs(a["features"][second] - a["features"][first]).max() > 0.1
+    assert maintain.verify(out) == []
+    m = mf.read(out)
+    m["config"]["inplane"] = [0.0, 45.0]
+    mf.write(out, m)
+    problems = maintain.verify(out)
+    assert len(problems) == 1, problems
+    assert ("obj_000001.safetensors" in problems[0] and "plan [0.0, 45.0]" in problems[0]
+            and "angles [30.0]" in problems[0]), problems[0]
+    # another plan is another codebook: extending, merging it with a plain one is refused
+    with pytest.raises(OutputError, match=r"inplane: \[0.0, 45.0\] vs \[0.0\]"):
+        build.main({"step": 4, "threads": 1}, {2: views[2]}, out, log=io.StringIO())
+    with pytest.raises(InputError, match=r"inplane: \[0.0\] vs \[0.0, 45.0\]"):
+        maintain.merge([tmp_path / "plain", out], tmp_path / "m", log=io.StringIO())
+    for bad in ([], [0, 0], [0, "30"], [float("nan")], [200]):
+        with pytest.raises(ConfError, match="inplane="):
+            build.resolve({"inplane": bad})
