@@ -84,16 +84,19 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
         if not len(vv.kept):
             continue
         cc = c[vv.kept]
-        for a in inplane:
-            p, kept = extract_patches(r["rgb"], r["depth"], K, cc, metric_size_mm, inplane_deg=float(a))
-            Ra = rz(a)
-            patches.append(p)
-            cols["offsets"].append((vv.offsets[kept] @ Ra.T).astype(np.float32))
-            cols["quaternions"].append(np.repeat(quat_from_matrix(Ra @ R)[None].astype(np.float32), len(kept), 0))
-            cols["points"].append((vv.points[kept] @ Ra.T).astype(np.float32))
-            cols["view_ids"].append(np.full(len(kept), int(v["id"]), np.int32))
-            cols["pixels"].append(cc[kept].astype(np.int32))
-            cols["patch_px"].append((metric_size_mm * K[0, 0] / vv.points[kept, 2]).astype(np.float32))
+        A = len(inplane)
+        p, kept = extract_patches(r["rgb"], r["depth"], K, np.tile(cc, (A, 1)), metric_size_mm,
+                                  inplane_deg=np.repeat(np.asarray(inplane, np.float64), len(cc)))
+        a_of, kept = kept // len(cc), kept % len(cc)      # the angle of each patch, its centre
+        Ra = np.stack([rz(a) for a in inplane])[a_of]      # (M, 3, 3)
+        patches.append(p)
+        cols["offsets"].append(np.einsum("nij,nj->ni", Ra, vv.offsets[kept]).astype(np.float32))
+        cols["quaternions"].append(quat_from_matrix(Ra @ R).astype(np.float32))
+        cols["points"].append(np.einsum("nij,nj->ni", Ra, vv.points[kept]).astype(np.float32))
+        cols["view_ids"].append(np.full(len(kept), int(v["id"]), np.int32))
+        cols["pixels"].append(cc[kept].astype(np.int32))
+        cols["patch_px"].append((metric_size_mm * K[0, 0] / vv.points[kept, 2]).astype(np.float32))
+        kept = kept[a_of == 0]
         seen.append(r["xyz"][cc[kept, 1], cc[kept, 0]])
         used += 1
     if not patches:

@@ -157,7 +157,8 @@ def extract_patches(rgb, depth, K, centres, metric_size_mm: float = METRIC_SIZE_
     rgb: (H, W, 3) uint8, or float in [0, 1]. depth: (H, W) float32, mm; 0 = invalid.
     K: (3, 3) intrinsics. centres: (N, 2) pixel coordinates (u = column, v = row).
     metric_size_mm: window side m in mm. size: samples per side. inplane_deg: the in-plane
-    rotation of the cut, degrees (module docstring; 0 = the plain patch).
+    rotation of the cut, degrees (module docstring; 0 = the plain patch): one angle, or (N,) float
+    one per centre.
     Returns (patches (M, 4, size, size) float32 in [-1, 1], channels R, G, B, D;
     kept (M,) int64 indices of the centres that had depth). See the module
     docstring for holes and borders. Raises ValueError for depth in metres and
@@ -184,9 +185,12 @@ def cut_checked(rgb, d: np.ndarray, K: np.ndarray, c: np.ndarray, metric_size_mm
     if int(size) < 1:
         raise InputError(f"size must be >= 1, got {size}")
     size = int(size)
-    if not np.isfinite(inplane_deg):
-        raise InputError(f"inplane_deg must be a finite angle in degrees, got {inplane_deg}")
+    ang = np.broadcast_to(np.asarray(inplane_deg, np.float64), (len(c),)) if np.ndim(inplane_deg) == 0 else \
+        check_shape("inplane_deg", inplane_deg, (len(c),), np.float64)
+    if not np.isfinite(ang).all():
+        raise InputError(f"inplane_deg must be finite angles in degrees, got {np.asarray(inplane_deg)[~np.isfinite(ang)][:3]}")
     pts, kept = _centre_points(d, K, c)
+    ang = None if not ang.any() else ang[kept]
     n = len(kept)
     img = torch.empty((1, 4, h, w), dtype=torch.float32)
     torch.sub(torch.from_numpy(col).permute(2, 0, 1), 0.5, out=img[0, :3]).mul_(2.0)  # 2c - 1
@@ -194,13 +198,12 @@ def cut_checked(rgb, d: np.ndarray, K: np.ndarray, c: np.ndarray, metric_size_mm
     img[0, 3] = dt
     valid = (dt > 0).to(torch.float32)[None, None]
     if n <= _CHUNK:
-        return _sample(img, valid, K, c[kept], pts[:, 2], float(metric_size_mm), size,
-                       float(inplane_deg)).numpy(), kept, pts
+        return _sample(img, valid, K, c[kept], pts[:, 2], float(metric_size_mm), size, ang).numpy(), kept, pts
     out = np.empty((n, 4, size, size), np.float32)
     for i in range(0, n, _CHUNK):
         j = min(n, i + _CHUNK)
         out[i:j] = _sample(img, valid, K, c[kept[i:j]], pts[i:j, 2], float(metric_size_mm), size,
-                           float(inplane_deg)).numpy()
+                           None if ang is None else ang[i:j]).numpy()
     return out, kept, pts
 
 
@@ -208,12 +211,13 @@ def cut_checked(rgb, d: np.ndarray, K: np.ndarray, c: np.ndarray, metric_size_mm
 _CHUNK = 8192
 
 
-def _sample(img, valid, K, c, z, m: float, size: int, inplane_deg: float = 0.0) -> torch.Tensor:
-    """Resample (n, 4, size, size) patches. img: (1, 4, H, W) [2c-1, depth mm]; valid: (1, 1, H, W)."""
+def _sample(img, valid, K, c, z, m: float, size: int, ang=None) -> torch.Tensor:
+    """Resample (n, 4, size, size) patches. img: (1, 4, H, W) [2c-1, depth mm]; valid: (1, 1, H, W);
+    ang: None (no turn) or (n,) float64 degrees, each patch's in-plane angle."""
     n, (h, w) = len(c), img.shape[2:]
     # Sample offsets at cell centres of the metric window, in pixels per patch.
     g = (np.arange(size) + 0.5) / size - 0.5
-    if inplane_deg == 0.0:
+    if ang is None:
         us = c[:, :1] + (m * K[0, 0] / z)[:, None] * g  # (n, S) columns
         vs = c[:, 1:] + (m * K[1, 1] / z)[:, None] * g  # (n, S) rows
         # grid_sample, align_corners=False: pixel centre u maps to (2u + 1) / W - 1.
@@ -222,11 +226,11 @@ def _sample(img, valid, K, c, z, m: float, size: int, inplane_deg: float = 0.0) 
         grid = torch.stack(torch.broadcast_tensors(gx[:, None, :], gy[:, :, None]), dim=-1)
     else:
         # the metric grid (rows gy, columns gx) turned by -a, then mapped to pixels per patch
-        a = np.deg2rad(inplane_deg)
+        a = np.deg2rad(ang)[:, None, None]
         gxx, gyy = np.meshgrid(g, g)                                   # (S, S): [row, column]
-        rx = np.cos(a) * gxx + np.sin(a) * gyy
+        rx = np.cos(a) * gxx + np.sin(a) * gyy                         # (n, S, S)
         ry = -np.sin(a) * gxx + np.cos(a) * gyy
-        us = c[:, 0, None, None] + (m * K[0, 0] / z)[:, None, None] * rx   # (n, S, S)
+        us = c[:, 0, None, None] + (m * K[0, 0] / z)[:, None, None] * rx
         vs = c[:, 1, None, None] + (m * K[1, 1] / z)[:, None, None] * ry
         grid = torch.from_numpy(np.stack([(2.0 * us + 1.0) / w - 1.0, (2.0 * vs + 1.0) / h - 1.0],
                                          axis=-1).astype(np.float32))

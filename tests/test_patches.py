@@ -303,3 +303,34 @@ def test_chunked_extraction_equals_one_call(monkeypatch):
     parts, k2 = extract_patches(rgb, depth, K, c)
     np.testing.assert_array_equal(k1, k2)
     np.testing.assert_array_equal(whole, parts)
+
+
+def test_an_inplane_turned_cut_is_the_plain_cut_of_the_turned_image():
+    """inplane_deg=90 at pixel p is the plain patch of the image turned by a camera roll of +90
+    degrees (x_cam' = Rz(90) x_cam: np.rot90(k=-1) with the principal point at the image centre),
+    at p's image there, to float32 rounding; 0 is the plain cut bit for bit; -90 is not the same
+    patch (the sign matters); per-centre angles give each centre's own cut."""
+    rng = np.random.default_rng(3)
+    n = 129
+    c = (n - 1) / 2
+    K2 = np.array([[500.0, 0, c], [0, 500.0, c], [0, 0, 1]])
+    yy, xx = np.mgrid[0:n, 0:n] / n
+    rgb = np.stack([0.5 + 0.4 * np.sin(6 * xx + 3 * yy + k) * np.cos(4 * yy - k) for k in range(3)], -1)
+    depth = (600 + 40 * np.sin(5 * xx) * np.cos(7 * yy) + rng.normal(0, 0.0, (n, n))).astype(np.float32)
+    rgb = rgb.astype(np.float32)
+    p = np.array([[70.0, 50.0], [64.0, 64.0], [40.0, 80.0]])
+    q = np.stack([c - (p[:, 1] - c), c + (p[:, 0] - c)], 1)   # (du, dv) -> (-dv, du)
+    turned, _ = extract_patches(rgb, depth, K2, p, inplane_deg=90.0)
+    plain_there, _ = extract_patches(np.rot90(rgb, -1).copy(), np.rot90(depth, -1).copy(), K2, q)
+    assert np.abs(turned - plain_there).max() < 1e-4
+    other, _ = extract_patches(rgb, depth, K2, p, inplane_deg=-90.0)
+    assert np.abs(other - plain_there).max() > 0.1
+    zero, _ = extract_patches(rgb, depth, K2, p, inplane_deg=0.0)
+    assert np.array_equal(zero, extract_patches(rgb, depth, K2, p)[0])
+    mixed, _ = extract_patches(rgb, depth, K2, p, inplane_deg=np.array([90.0, 0.0, -90.0]))
+    assert np.abs(mixed[0] - turned[0]).max() < 1e-6 and np.abs(mixed[1] - zero[1]).max() < 1e-6
+    assert np.abs(mixed[2] - other[2]).max() < 1e-6
+    with pytest.raises(ValueError, match="inplane_deg"):
+        extract_patches(rgb, depth, K2, p, inplane_deg=np.array([0.0, np.nan, 1.0]))
+    with pytest.raises(ValueError, match="inplane_deg"):
+        extract_patches(rgb, depth, K2, p, inplane_deg=np.zeros(2))
