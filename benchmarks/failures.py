@@ -1,7 +1,7 @@
 """Which detector stage lost each missed instance of a BOP dataset, per object (:mod:`detect.failures`).
 
     python -m benchmarks.failures --codebook CB --dataset DS [--scenes 2] [--images 3 7] [--frames 10] \
-        [--descriptor W] [--preset default] [--out DIR] [--overwrite]
+        [--descriptor W] [--preset default] [--set KEY=VALUE ...] [--out DIR] [--overwrite]
 
 Runs the detector on every frame (the instances protocol: nothing named), classifies each
 ground-truth instance with visib_fract >= 0.1 into found / no_mode / ranking / refused /
@@ -83,7 +83,8 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
     out = None if output is None else Path(output)
     if out is not None and (out / "failures.json").exists() and not overwrite:
         sys.exit(f"{out / 'failures.json'}: exists; give --overwrite or another --out")
-    det = Detector(inputs["codebook"], inputs.get("descriptor"), preset=conf.get("preset", "default"))
+    det = Detector(inputs["codebook"], inputs.get("descriptor"), conf=conf.get("detect") or None,
+                   preset=conf.get("preset", "default"))
     gt_all, points, diameters, symmetric = ground_truth(inputs["dataset"])
     syms = symmetries_of(inputs["dataset"])
     centres = {int(o): np.asarray(r["centre"], np.float64) for o, r in det.codebook.manifest["objects"].items()}
@@ -120,16 +121,21 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
         print(f"[{n}/{len(frames)}] scene {sid} image {im}: " + ", ".join(
             f"{det.names.get(r['obj_id'], r['obj_id'])} {r['stage']}" for r in mine), flush=True)
     tab = failures.tally(rows, det.names)
+    found = sum(r["stage"] == "found" for r in rows)
+    pr = {"detections": len(dets), "true_positives": found, "precision": found / len(dets) if dets else 0.0,
+          "recall": found / len(rows) if rows else 0.0}
     rep = {"command": conf.get("command"), "machine": describe(),
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "frames": len(frames),
-           "preset": conf.get("preset", "default"), "km": conf.get("km", 0.1), "min_visib": conf.get("min_visib", 0.1),
+           "preset": conf.get("preset", "default"), "detect": conf.get("detect") or {}, **pr, "km": conf.get("km", 0.1), "min_visib": conf.get("min_visib", 0.1),
            "median_frame_s": float(np.median(times)), "table": tab, "detections": dets,
            "rows": [{k: v for k, v in r.items() if k != "nearest"} | (
                {"nearest": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r["nearest"].items()}}
                if r["nearest"] else {"nearest": None}) for r in rows]}
     md = (f"{len(frames)} frames of {inputs['dataset']}, codebook {inputs['codebook']}, preset {rep['preset']}, "
           f"nothing named, ADD(-S) < {rep['km']} d, visib_fract >= {rep['min_visib']}; {rep['machine']}; "
-          f"{rep['date']}.\n\n" + failures.markdown(tab))
+          f"{rep['date']}.\n\n" + failures.markdown(tab) + f"\n\nPrecision {pr['precision']:.3f} ({found} of "
+          f"{len(dets)} detections right), recall {pr['recall']:.3f}; median detection {rep['median_frame_s']:.2f} s "
+          f"a frame.\n")
     print(md)
     if out is not None:
         (out / "failures.json").write_text(json.dumps(rep, indent=1, default=str))
@@ -147,13 +153,17 @@ def cli(argv=None) -> int:
     ap.add_argument("--frames", type=int, help="at most this many frames, in order")
     ap.add_argument("--descriptor", help="descriptor weights (default: the one the codebook records, where it is)")
     ap.add_argument("--preset", default="default", help="detector preset (default: default)")
+    ap.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="detector settings over the preset (detect.pipeline.DEFAULTS keys, JSON values), e.g. k=5")
     ap.add_argument("--km", type=float, default=0.1, help="a pose is right below km x diameter ADD(-S) (default 0.1)")
     ap.add_argument("--min-visib", type=float, default=0.1, help="instances less visible are not counted (default 0.1)")
     ap.add_argument("--out", help="folder for failures.json, failures.md and misses/*.png")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing failures.json in --out")
     a = ap.parse_args(argv)
     print(f"machine: {describe()}")
-    main({"scenes": a.scenes, "images": a.images, "frames": a.frames, "preset": a.preset, "km": a.km,
+    from gen.conf import parse_sets
+    main({"scenes": a.scenes, "images": a.images, "frames": a.frames, "preset": a.preset, "detect": parse_sets(a.set),
+          "km": a.km,
           "min_visib": a.min_visib, "command": " ".join(["python -m benchmarks.failures", *(argv or sys.argv[1:])])},
          {"codebook": a.codebook, "dataset": a.dataset, "descriptor": a.descriptor}, a.out, a.overwrite)
     return 0

@@ -60,7 +60,11 @@ from .shard import bytes_per_entry, split_points, write_shard
 DEFAULTS = {
     "inputs": "views",          # 'views': inputs are views folders; 'models': mesh files rendered first
     "step": 8,                  # pixels between patch centres on each view's foreground
-    "inplane": [0.0],           # in-plane angles (degrees) every view patch is also cut at (codebook.entries)
+    # in-plane angles (degrees) every view patch is also cut at (codebook.entries): real cameras roll
+    # (LM-O: -23 to +15 degrees from the 10th to the 90th percentile, up to +-50) and objects lean (its
+    # eggbox, 60 degrees), which views of one roll do not show (benchmarks/report/failures.md); [0.0]:
+    # the paper's plain codebook, 9x fewer entries
+    "inplane": [-60.0, -45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0, 60.0],
     "feature_dtype": "float32",  # or 'float16' (half the feature bytes)
     "executor": "local",        # 'local' (process pool) or 'ray'
     "address": None,            # Ray cluster address (None: a local Ray instance)
@@ -287,7 +291,7 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
     n = sum(int(s["entries"]) for s in m["shards"])
     print(f"build: {output}: {len(m['objects'])} objects, {n} entries, "
           f"{bytes_per_entry(desc['feature_dim'], c['feature_dtype'])} bytes/entry, index "
-          f"{c['index']['type']}; {time.time() - t0:.1f} s", file=log)
+          f"{(m.get('index') or {}).get('type', c['index']['type'])}; {time.time() - t0:.1f} s", file=log)
     return output
 
 
@@ -368,8 +372,9 @@ def index_current(output: Path, m: dict) -> bool:
     """Whether ``output``'s stored index was built from manifest ``m``'s shards with its settings."""
     digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
     rec = m.get("index")
+    total = sum(int(s["entries"]) for s in m["shards"])
     return bool(rec and rec.get("shards") == digest and (output / rec["file"]).is_file()
-                and cbindex.check_conf(rec.get("params") or {}) == cbindex.check_conf(m["config"]["index"]))
+                and cbindex.check_conf(rec.get("params") or {}) == cbindex.resolved(m["config"]["index"], total))
 
 
 def write_index(output: Path, m: dict, log=None) -> None:
@@ -385,9 +390,10 @@ def write_index(output: Path, m: dict, log=None) -> None:
     mf.write(output, m)   # shards sorted, index cleared: the codebook opens without an index
     cb = Codebook.open(output, log=None)
     t0 = time.time()
-    idx = cbindex.build(cb.arrays["features"], m["config"]["index"])
+    conf = cbindex.resolved(m["config"]["index"], len(cb.arrays["features"]))
+    idx = cbindex.build(cb.arrays["features"], conf)
     nbytes, sha = cbindex.save(idx, output / "index.faiss")
-    m["index"] = {"type": m["config"]["index"]["type"], "params": cbindex.check_conf(m["config"]["index"]),
+    m["index"] = {"type": conf["type"], "params": conf,
                   "file": "index.faiss",
                   "bytes": nbytes, "sha256": sha, "shards": digest, "entries": int(idx.ntotal)}
     mf.write(output, m)

@@ -4,7 +4,7 @@
     codebook train  --inputs pool.npy [...] --out DIR [--conf conf.json] [--set KEY=VALUE ...]
                     [--overwrite] [--max-steps N]
     codebook build  (--views DIR ... | --models FILE ...) [--ids ID ...] [--names N ...] --out CB [--descriptor W]
-                    [--step PX] [--index flat|ivf|hnsw|ivfpq|ivfsq|ivffs] [--executor local|ray] [--address A]
+                    [--step PX] [--index auto|flat|ivf|hnsw|ivfpq|ivfsq|ivffs] [--inplane A ...] [--executor local|ray] [--address A]
                     [--workers N] [--threads N] [--set KEY=VALUE ...] [--replace] [--overwrite]
     codebook info   CB
     codebook verify CB
@@ -62,8 +62,9 @@ def build_parser(prog: str = "codebook build"):
                     "cut turned by each, with its vote turned alike, so the codebook covers cameras rolled about "
                     f"their axis without rendering more views (entries x the count; default "
                     f"{' '.join(f'{a:g}' for a in d['inplane'])})")
-    ap.add_argument("--index", choices=list(cbindex.TYPES), help="faiss index type: flat is exact, the others "
-                    f"approximate and smaller or faster (default {d['index']['type']})")
+    ap.add_argument("--index", choices=list(cbindex.CONF_TYPES), help="faiss index type: flat is exact, the others "
+                    f"approximate and smaller or faster; auto is flat up to {cbindex.AUTO_FLAT_MAX:,} entries, ivffs "
+                    f"above (default {d['index']['type']})")
     ap.add_argument("--executor", choices=["local", "ray"], help="where objects are encoded: local worker "
                     f"processes or a Ray cluster (default {d['executor']})")
     ap.add_argument("--address", help="Ray cluster address, --executor ray (default: a local Ray instance)")

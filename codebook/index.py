@@ -28,6 +28,12 @@ Types (``conf["type"]``) and their parameters (``DEFAULTS``):
   code bytes of ``ivfsq``, so its time grows least with the codebook; a little lower recall. The
   recommended approximate index (benchmarks/report/codebook.md).
 
+* ``auto`` (the default): ``flat`` for a codebook of at most :data:`AUTO_FLAT_MAX` entries,
+  ``ivffs`` above: exact where exact search is cheap, the fixed-cell index where it is not (a
+  frame's 4,500 queries take about 45 ms against 5,947 entries either way, and exact search grows
+  with the entries: about 150 ms at 20,000, 800 ms at 103,650; benchmarks/report/codebook.md).
+  Resolved when the index is built: the manifest's index record holds the type built.
+
 ``nprobe``, ``refine`` and ``pq_m`` None mean the type's own default (:data:`TYPE_DEFAULTS`, else
 :data:`FALLBACK`); a build's manifest keeps the configuration as given and records the resolved
 values with its index. ``ivffs`` ignores ``pq_bits`` (fast scan is 4-bit). "Cells of a fixed
@@ -46,7 +52,9 @@ from gen.errors import ConfError, FormatError
 from gen.formats.fileio import atomic_write_bytes
 
 TYPES = ("flat", "ivf", "hnsw", "ivfpq", "ivfsq", "ivffs")
-DEFAULTS = {"type": "flat", "nlist": None, "nprobe": None, "M": 32, "ef_construction": 40, "ef_search": 64,
+CONF_TYPES = ("auto",) + TYPES    # what a build configuration may name
+AUTO_FLAT_MAX = 20_000            # entries: 'auto' builds 'flat' up to this many, 'ivffs' above
+DEFAULTS = {"type": "auto", "nlist": None, "nprobe": None, "M": 32, "ef_construction": 40, "ef_search": 64,
             "pq_m": None, "pq_bits": 8, "cell_size": 300, "refine": None, "seed": 1234}
 # what the configuration leaves None, per type; ivfsq's and ivffs's: benchmarks/report/codebook.md
 TYPE_DEFAULTS = {"nprobe": {"ivfsq": 12, "ivffs": 12}, "refine": {"ivffs": 8}, "pq_m": {"ivffs": 128}}
@@ -59,8 +67,11 @@ def check_conf(conf: dict, feature_dim: int | None = None) -> dict:
     (:data:`TYPE_DEFAULTS`, else :data:`FALLBACK`), its values checked (ConfError naming the key);
     with ``feature_dim`` also that the PQ sub-quantisers (``ivfpq``, ``ivffs``) divide it."""
     c = dict(DEFAULTS, **conf)
+    if c["type"] == "auto":   # checked as the type it may become that has the most settings; kept 'auto'
+        check_conf(dict(c, type="ivffs"), feature_dim)
+        return c
     if c["type"] not in TYPES:
-        raise ConfError(f"index type {c['type']!r} is unknown; expected one of {list(TYPES)}")
+        raise ConfError(f"index type {c['type']!r} is unknown; expected one of {list(CONF_TYPES)}")
     for k, per in TYPE_DEFAULTS.items():
         if c[k] is None:
             c[k] = per.get(c["type"], FALLBACK[k])
@@ -72,6 +83,15 @@ def check_conf(conf: dict, feature_dim: int | None = None) -> dict:
     if c["type"] in ("ivfpq", "ivffs") and feature_dim is not None and feature_dim % c["pq_m"]:
         raise ConfError(f"index setting pq_m={c['pq_m']}: must divide the feature dimension {feature_dim}")
     return c
+
+
+def resolved(conf: dict, entries: int, feature_dim: int | None = None) -> dict:
+    """:func:`check_conf` of ``conf`` with ``auto`` made the type it builds for a codebook of
+    ``entries`` entries (module docstring)."""
+    c = dict(DEFAULTS, **conf)
+    if c["type"] == "auto":
+        c["type"] = "flat" if int(entries) <= AUTO_FLAT_MAX else "ivffs"
+    return check_conf(c, feature_dim)
 
 
 def _positive_int(v) -> bool:
@@ -96,7 +116,7 @@ def build(features: np.ndarray, conf: dict):
 
     x = np.ascontiguousarray(features, np.float32)
     n, d = x.shape
-    c = check_conf(conf, d)
+    c = resolved(conf, n, d)
     ip = faiss.METRIC_INNER_PRODUCT
     if c["type"] == "flat" or n == 0:
         index = faiss.IndexFlatIP(d)

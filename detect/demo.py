@@ -44,6 +44,10 @@ DEFAULTS = {
     "samples": 8,               # Cycles samples of the scene's colour pass
     "detect_preset": "default",
     "threads": 2,
+    # the codebook's in-plane angles: the demo's generated cameras roll within 5 degrees, which the
+    # plain views cover, so the in-plane cuts of codebook build's default would cost 9x the entries
+    # for nothing here (they pay on real frames: benchmarks/report/failures.md)
+    "inplane": [0.0],
 }
 
 
@@ -67,7 +71,7 @@ def main(conf: dict | None, inputs: dict | None, output, overwrite: bool = False
         folders[oid] = views.main(vconf, m, out / "views" / f"obj_{oid:06d}", overwrite=overwrite, blender=blender,
                                   log=io.StringIO(), obj_id=int(oid))
     print("demo: [2/4] codebook", file=log, flush=True)
-    cb = build.main({"threads": int(c["threads"])}, folders, out / "codebook", overwrite=overwrite, log=log)
+    cb = build.main({"threads": int(c["threads"]), "inplane": c["inplane"]}, folders, out / "codebook", overwrite=overwrite, log=log)
     print("demo: [3/4] test scene", file=log, flush=True)
     sconf = scenes.resolve(preset=c["scene_preset"], frames=int(c["frames"]), samples=int(c["samples"]),
                            seed=int(c["seed"]), layout=c["layout"])

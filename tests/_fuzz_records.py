@@ -196,7 +196,7 @@ def manifest_seeds() -> list:
         rec.update(views=f"/data/views/obj_{o:06d}", views_sha256=rec["source"]["sha256"],
                    model_sha256=hashlib.sha256(b"model" + bytes([o])).hexdigest())
         m["objects"][str(o)] = rec
-    m["index"] = {"type": "flat", "params": build.cbindex.check_conf(m["config"]["index"]), "file": "index.faiss",
+    m["index"] = {"type": "flat", "params": build.cbindex.resolved(m["config"]["index"], 240), "file": "index.faiss",
                   "bytes": 123_000, "sha256": "0" * 64, "shards": mf.shards_digest(m["shards"]), "entries": 240}
     m["digest"] = mf.digest(m)
     with tempfile.TemporaryDirectory() as d:   # the seed is a manifest the reader takes

@@ -81,7 +81,7 @@ def builtin_frame(tmp_path_factory) -> dict:
     conf = presets.resolve("default", level=1)
     views = {oid: gviews.main(conf, m, root / "views" / f"obj_{oid:06d}", log=io.StringIO())
              for oid, m in models.items()}
-    cb = build.main({"threads": 2}, views, root / "cb", log=io.StringIO())
+    cb = build.main({"threads": 2, "inplane": [0.0]}, views, root / "cb", log=io.StringIO())
     scenes.main(scenes.resolve(preset="occlusion", frames=1, samples=4, seed=3), models, root / "ds",
                 log=io.StringIO())
     return {"models": models, "codebook": cb, "dataset": root / "ds"}

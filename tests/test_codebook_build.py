@@ -39,7 +39,8 @@ def views(tmp_path_factory):
 
 
 def _build(views, out, **conf):
-    return build.main(dict({"step": 4, "threads": 1}, **conf), views, out, log=io.StringIO())
+    """A codebook of ``views`` at step 4, plain (in-plane angles [0]) unless conf says otherwise."""
+    return build.main(dict({"step": 4, "threads": 1, "inplane": [0.0]}, **conf), views, out, log=io.StringIO())
 
 
 def test_votes_recover_each_views_centroid_and_rotation(views, tmp_path):
@@ -133,7 +134,7 @@ def test_adding_objects_leaves_the_others_and_replace_is_needed_for_other_views(
     m = mf.read(out)
     assert sorted(m["objects"]) == ["1", "2"] and m["shards"][0] == first
     log = io.StringIO()
-    build.main({"step": 4, "threads": 1}, {1: views[1]}, out, log=log)   # the same views again: skipped
+    build.main({"step": 4, "threads": 1, "inplane": [0.0]}, {1: views[1]}, out, log=log)   # the same views: skipped
     assert "already in" in log.getvalue()
     import shutil
     other = tmp_path / "other"   # object 3's views, their recorded id taken away, to be built as object 1
@@ -145,10 +146,10 @@ def test_adding_objects_leaves_the_others_and_replace_is_needed_for_other_views(
         _build({1: views[3]}, out)
     with pytest.raises(OutputError, match="object 1 is already in .* pass --replace"):
         _build({1: other}, out)
-    build.main({"step": 4, "threads": 1}, {1: other}, out, replace=True, log=io.StringIO())
+    build.main({"step": 4, "threads": 1, "inplane": [0.0]}, {1: other}, out, replace=True, log=io.StringIO())
     assert mf.read(out)["objects"]["1"]["source"]["path"] == str(other.resolve())
     with pytest.raises(OutputError, match=r"another descriptor or patch settings \(step: 4 vs 8\)"):
-        build.main({"step": 8}, {3: views[3]}, out, log=io.StringIO())
+        build.main({"step": 8, "inplane": [0.0]}, {3: views[3]}, out, log=io.StringIO())
 
 
 def test_merge_remove_and_verify(views, tmp_path):
@@ -336,7 +337,7 @@ def test_inplane_angles_turn_each_entry_and_verify_checks_the_plan(views, tmp_pa
             and "angles [30.0]" in problems[0]), problems[0]
     # another plan is another codebook: extending, merging it with a plain one is refused
     with pytest.raises(OutputError, match=r"inplane: \[0.0, 45.0\] vs \[0.0\]"):
-        build.main({"step": 4, "threads": 1}, {2: views[2]}, out, log=io.StringIO())
+        build.main({"step": 4, "threads": 1, "inplane": [0.0]}, {2: views[2]}, out, log=io.StringIO())
     with pytest.raises(InputError, match=r"inplane: \[0.0\] vs \[0.0, 45.0\]"):
         maintain.merge([tmp_path / "plain", out], tmp_path / "m", log=io.StringIO())
     for bad in ([], [0, 0], [0, "30"], [float("nan")], [200]):

@@ -528,7 +528,7 @@ def _detect_inputs(root: Path):
     box = trimesh.creation.box((60.0, 50.0, 20.0))
     from gen.models import save_prepared
     save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), views / "model.npz")
-    cb = build.main({"step": 8, "threads": 1}, {1: views}, root / "cb", log=io.StringIO())
+    cb = build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: views}, root / "cb", log=io.StringIO())
     rng = np.random.default_rng(24)
     R = np.array(fx.R90, float).reshape(3, 3)
     with SceneWriter(root / "ds" / "test" / "000000", fx.K, 160, 120) as w:
