@@ -127,6 +127,29 @@ def test_approximate_indices_are_built_saved_and_found_again(views, tmp_path):
             _build({1: views[1]}, tmp_path / "bad", index=dict({"type": "ivfsq"}, **bad))
 
 
+def test_the_auto_index_is_exact_for_a_small_codebook_and_fixed_cell_for_a_large_one(views, tmp_path, monkeypatch):
+    """index 'auto' (the default): flat up to AUTO_FLAT_MAX entries, ivffs above; the configuration
+    keeps 'auto', the index record the type built; a rebuild with the same settings keeps the index."""
+    from codebook import index as cbindex
+    assert cbindex.resolved({"type": "auto"}, cbindex.AUTO_FLAT_MAX)["type"] == "flat"
+    big = cbindex.resolved({"type": "auto"}, cbindex.AUTO_FLAT_MAX + 1)
+    assert big["type"] == "ivffs" and big["nprobe"] == 12 and big["refine"] == 8
+    small = _build({1: views[1]}, tmp_path / "small")
+    m = mf.read(small)
+    assert m["config"]["index"]["type"] == "auto" and m["index"]["type"] == "flat" and maintain.verify(small) == []
+    n = m["index"]["entries"]
+    monkeypatch.setattr(cbindex, "AUTO_FLAT_MAX", n - 1)   # the same codebook, now 'large'
+    large = _build({1: views[1]}, tmp_path / "large", index={"type": "auto", "cell_size": 50})
+    ml = mf.read(large)
+    assert ml["index"]["type"] == "ivffs" and ml["index"]["params"]["type"] == "ivffs"
+    assert maintain.verify(large) == []
+    before = (large / "index.faiss").stat().st_mtime_ns
+    _build({1: views[1]}, large, index={"type": "auto", "cell_size": 50})
+    assert (large / "index.faiss").stat().st_mtime_ns == before
+    with pytest.raises(ConfError, match="unknown; expected one of .*'auto'"):
+        _build({1: views[1]}, tmp_path / "bad", index={"type": "exact"})
+
+
 def test_adding_objects_leaves_the_others_and_replace_is_needed_for_other_views(views, tmp_path):
     out = _build({1: views[1]}, tmp_path / "cb")
     first = mf.read(out)["shards"][0]
