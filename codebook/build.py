@@ -54,11 +54,17 @@ from . import index as cbindex
 from . import manifest as mf
 from .staging import carry, existing, open_staging, recover, swap
 from .entries import check_step
+from .manifest_check import check_inplane
 from .shard import bytes_per_entry, split_points, write_shard
 
 DEFAULTS = {
     "inputs": "views",          # 'views': inputs are views folders; 'models': mesh files rendered first
     "step": 8,                  # pixels between patch centres on each view's foreground
+    # in-plane angles (degrees) every view patch is also cut at (codebook.entries): real cameras roll
+    # (LM-O: -23 to +15 degrees from the 10th to the 90th percentile, up to +-50) and objects lean (its
+    # eggbox, 60 degrees), which views of one roll do not show (benchmarks/report/failures.md); [0.0]:
+    # the paper's plain codebook, 9x fewer entries
+    "inplane": [-60.0, -45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0, 60.0],
     "feature_dtype": "float32",  # or 'float16' (half the feature bytes)
     "executor": "local",        # 'local' (process pool) or 'ray'
     "address": None,            # Ray cluster address (None: a local Ray instance)
@@ -71,7 +77,15 @@ DEFAULTS = {
     "blender": None,            # Blender for 'models' (default: the launcher's search)
 }
 # Keys that change the entries of a shard: an object built with other values is another object.
-ENTRY_KEYS = ("step", "feature_dtype", "shard_entries")
+ENTRY_KEYS = ("step", "feature_dtype", "shard_entries", "inplane")
+# what a codebook built before a key existed was built with
+ENTRY_KEY_BEFORE = {"inplane": [0.0]}
+
+
+def entry_settings(config: dict) -> dict:
+    """A codebook configuration's :data:`ENTRY_KEYS` values, a key absent from an older codebook's
+    taken as what it was built with (:data:`ENTRY_KEY_BEFORE`)."""
+    return {k: config.get(k, ENTRY_KEY_BEFORE.get(k)) for k in ENTRY_KEYS}
 
 
 def resolve(conf: dict | None) -> dict:
@@ -82,6 +96,7 @@ def resolve(conf: dict | None) -> dict:
     if c["feature_dtype"] not in ("float32", "float16"):
         raise ConfError(f"feature_dtype={c['feature_dtype']!r}: expected 'float32' or 'float16'")
     check_step(c["step"])
+    c["inplane"] = list(check_inplane(c["inplane"]))
     if isinstance(c["shard_entries"], bool) or not isinstance(c["shard_entries"], int) or c["shard_entries"] < 1:
         raise ConfError(f"shard_entries={c['shard_entries']!r}: expected a positive integer")
     executors.check(c["executor"], c["workers"], c["threads"])
@@ -166,7 +181,8 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
     base = None if overwrite or not (output / mf.NAME).is_file() else mf.read(output)
     if base is not None:
         diff = mf.differences(base["descriptor"], dict(desc, feature_dtype=c["feature_dtype"]))
-        diff += [f"{k}: {base['config'].get(k)!r} vs {c[k]!r}" for k in ENTRY_KEYS if base["config"].get(k) != c[k]]
+        was = entry_settings(base["config"])
+        diff += [f"{k}: {was[k]!r} vs {c[k]!r}" for k in ENTRY_KEYS if was[k] != c[k]]
         if diff:
             raise OutputError(f"{output} holds a codebook of another descriptor or patch settings ({'; '.join(diff)}); "
                               f"build into another folder, or pass --overwrite to replace it")
@@ -275,7 +291,7 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
     n = sum(int(s["entries"]) for s in m["shards"])
     print(f"build: {output}: {len(m['objects'])} objects, {n} entries, "
           f"{bytes_per_entry(desc['feature_dim'], c['feature_dtype'])} bytes/entry, index "
-          f"{c['index']['type']}; {time.time() - t0:.1f} s", file=log)
+          f"{(m.get('index') or {}).get('type', c['index']['type'])}; {time.time() - t0:.1f} s", file=log)
     return output
 
 
@@ -312,7 +328,8 @@ def staging_key(rec: dict) -> str:
 
 
 def _task(oid: int, path: Path, src: dict, c: dict, output: Path, staging: Path, desc: dict) -> dict:
-    t = {"obj_id": oid, "source": src, "step": c["step"], "metric_size_mm": float(desc["patch"]["metric_size_mm"]),
+    t = {"obj_id": oid, "source": src, "step": c["step"], "inplane": list(c["inplane"]),
+         "metric_size_mm": float(desc["patch"]["metric_size_mm"]),
          "feature_dtype": c["feature_dtype"], "threads": c["threads"], "blender": c["blender"]}
     ray = c["executor"] == "ray"
     t["descriptor"] = {"data": Path(desc["weights"]).read_bytes()} if ray else {"path": desc["weights"]}
@@ -355,8 +372,9 @@ def index_current(output: Path, m: dict) -> bool:
     """Whether ``output``'s stored index was built from manifest ``m``'s shards with its settings."""
     digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
     rec = m.get("index")
+    total = sum(int(s["entries"]) for s in m["shards"])
     return bool(rec and rec.get("shards") == digest and (output / rec["file"]).is_file()
-                and cbindex.check_conf(rec.get("params") or {}) == cbindex.check_conf(m["config"]["index"]))
+                and cbindex.check_conf(rec.get("params") or {}) == cbindex.resolved(m["config"]["index"], total))
 
 
 def write_index(output: Path, m: dict, log=None) -> None:
@@ -372,9 +390,10 @@ def write_index(output: Path, m: dict, log=None) -> None:
     mf.write(output, m)   # shards sorted, index cleared: the codebook opens without an index
     cb = Codebook.open(output, log=None)
     t0 = time.time()
-    idx = cbindex.build(cb.arrays["features"], m["config"]["index"])
+    conf = cbindex.resolved(m["config"]["index"], len(cb.arrays["features"]))
+    idx = cbindex.build(cb.arrays["features"], conf)
     nbytes, sha = cbindex.save(idx, output / "index.faiss")
-    m["index"] = {"type": m["config"]["index"]["type"], "params": cbindex.check_conf(m["config"]["index"]),
+    m["index"] = {"type": conf["type"], "params": conf,
                   "file": "index.faiss",
                   "bytes": nbytes, "sha256": sha, "shards": digest, "entries": int(idx.ntotal)}
     mf.write(output, m)

@@ -39,7 +39,8 @@ def views(tmp_path_factory):
 
 
 def _build(views, out, **conf):
-    return build.main(dict({"step": 4, "threads": 1}, **conf), views, out, log=io.StringIO())
+    """A codebook of ``views`` at step 4, plain (in-plane angles [0]) unless conf says otherwise."""
+    return build.main(dict({"step": 4, "threads": 1, "inplane": [0.0]}, **conf), views, out, log=io.StringIO())
 
 
 def test_votes_recover_each_views_centroid_and_rotation(views, tmp_path):
@@ -126,6 +127,29 @@ def test_approximate_indices_are_built_saved_and_found_again(views, tmp_path):
             _build({1: views[1]}, tmp_path / "bad", index=dict({"type": "ivfsq"}, **bad))
 
 
+def test_the_auto_index_is_exact_for_a_small_codebook_and_fixed_cell_for_a_large_one(views, tmp_path, monkeypatch):
+    """index 'auto' (the default): flat up to AUTO_FLAT_MAX entries, ivffs above; the configuration
+    keeps 'auto', the index record the type built; a rebuild with the same settings keeps the index."""
+    from codebook import index as cbindex
+    assert cbindex.resolved({"type": "auto"}, cbindex.AUTO_FLAT_MAX)["type"] == "flat"
+    big = cbindex.resolved({"type": "auto"}, cbindex.AUTO_FLAT_MAX + 1)
+    assert big["type"] == "ivffs" and big["nprobe"] == 12 and big["refine"] == 8
+    small = _build({1: views[1]}, tmp_path / "small")
+    m = mf.read(small)
+    assert m["config"]["index"]["type"] == "auto" and m["index"]["type"] == "flat" and maintain.verify(small) == []
+    n = m["index"]["entries"]
+    monkeypatch.setattr(cbindex, "AUTO_FLAT_MAX", n - 1)   # the same codebook, now 'large'
+    large = _build({1: views[1]}, tmp_path / "large", index={"type": "auto", "cell_size": 50})
+    ml = mf.read(large)
+    assert ml["index"]["type"] == "ivffs" and ml["index"]["params"]["type"] == "ivffs"
+    assert maintain.verify(large) == []
+    before = (large / "index.faiss").stat().st_mtime_ns
+    _build({1: views[1]}, large, index={"type": "auto", "cell_size": 50})
+    assert (large / "index.faiss").stat().st_mtime_ns == before
+    with pytest.raises(ConfError, match="unknown; expected one of .*'auto'"):
+        _build({1: views[1]}, tmp_path / "bad", index={"type": "exact"})
+
+
 def test_adding_objects_leaves_the_others_and_replace_is_needed_for_other_views(views, tmp_path):
     out = _build({1: views[1]}, tmp_path / "cb")
     first = mf.read(out)["shards"][0]
@@ -133,7 +157,7 @@ def test_adding_objects_leaves_the_others_and_replace_is_needed_for_other_views(
     m = mf.read(out)
     assert sorted(m["objects"]) == ["1", "2"] and m["shards"][0] == first
     log = io.StringIO()
-    build.main({"step": 4, "threads": 1}, {1: views[1]}, out, log=log)   # the same views again: skipped
+    build.main({"step": 4, "threads": 1, "inplane": [0.0]}, {1: views[1]}, out, log=log)   # the same views: skipped
     assert "already in" in log.getvalue()
     import shutil
     other = tmp_path / "other"   # object 3's views, their recorded id taken away, to be built as object 1
@@ -145,10 +169,10 @@ def test_adding_objects_leaves_the_others_and_replace_is_needed_for_other_views(
         _build({1: views[3]}, out)
     with pytest.raises(OutputError, match="object 1 is already in .* pass --replace"):
         _build({1: other}, out)
-    build.main({"step": 4, "threads": 1}, {1: other}, out, replace=True, log=io.StringIO())
+    build.main({"step": 4, "threads": 1, "inplane": [0.0]}, {1: other}, out, replace=True, log=io.StringIO())
     assert mf.read(out)["objects"]["1"]["source"]["path"] == str(other.resolve())
     with pytest.raises(OutputError, match=r"another descriptor or patch settings \(step: 4 vs 8\)"):
-        build.main({"step": 8}, {3: views[3]}, out, log=io.StringIO())
+        build.main({"step": 8, "inplane": [0.0]}, {3: views[3]}, out, log=io.StringIO())
 
 
 def test_merge_remove_and_verify(views, tmp_path):
@@ -295,3 +319,50 @@ def test_detector_on_cuda_is_refused_without_a_gpu_and_encodes_like_the_cpu_with
         Detector(cb, conf={"device": "cuda"})
     with pytest.raises(ConfError, match="device='tpu': expected one of 'cpu', 'cuda'"):
         Detector(cb, conf={"device": "tpu"})
+
+
+def test_inplane_angles_turn_each_entry_and_verify_checks_the_plan(views, tmp_path):
+    """--inplane 0 30: twice the entries; the angle-0 ones are the plain codebook's bit for bit; each
+    30-degree entry votes for the view's centroid and rotation turned by Rz(30) about the optical
+    axis (0.1 mm, 0.01 degree); verify accepts the plan and names a shard whose entries do not
+    follow the manifest's plan."""
+    from codebook.patches import rz
+    from codebook.search import Codebook
+    plain = Codebook.open(_build({1: views[1]}, tmp_path / "plain"))
+    out = _build({1: views[1]}, tmp_path / "ip", inplane=[0, 30])
+    cb = Codebook.open(out)
+    assert cb.manifest["config"]["inplane"] == [0.0, 30.0]
+    a = {k: np.asarray(v, np.float64) for k, v in cb.arrays.items()}
+    p = {k: np.asarray(v, np.float64) for k, v in plain.arrays.items()}
+    assert len(a["features"]) == 2 * len(p["features"])
+    index = json.loads((views[1] / "views.json").read_text())
+    for v in index["views"]:
+        sel, psel = np.flatnonzero(a["view_ids"] == v["id"]), np.flatnonzero(p["view_ids"] == v["id"])
+        n = len(psel)
+        assert len(sel) == 2 * n and n > 0
+        first, second = sel[:n], sel[n:]
+        assert np.array_equal(a["features"][first], p["features"][psel])
+        R, t = np.reshape(v["R"], (3, 3)), np.asarray(v["t"])
+        centroid = rz(30) @ (R @ np.asarray(index["centre"]) + t)
+        err = np.linalg.norm(a["points"][second] + a["offsets"][second] - centroid, axis=1)
+        assert err.max() < 0.1, err.max()
+        assert angle_deg(matrix_from_quat(a["quaternions"][second]), rz(30) @ R).max() < 0.01
+        assert np.array_equal(a["pixels"][second], a["pixels"][first])
+        # a turned patch is another patch: its features differ from the plain ones
+        assert np.abs(a["features"][second] - a["features"][first]).max() > 0.1
+    assert maintain.verify(out) == []
+    m = mf.read(out)
+    m["config"]["inplane"] = [0.0, 45.0]
+    mf.write(out, m)
+    problems = maintain.verify(out)
+    assert len(problems) == 1, problems
+    assert ("obj_000001.safetensors" in problems[0] and "plan [0.0, 45.0]" in problems[0]
+            and "angles [30.0]" in problems[0]), problems[0]
+    # another plan is another codebook: extending, merging it with a plain one is refused
+    with pytest.raises(OutputError, match=r"inplane: \[0.0, 45.0\] vs \[0.0\]"):
+        build.main({"step": 4, "threads": 1, "inplane": [0.0]}, {2: views[2]}, out, log=io.StringIO())
+    with pytest.raises(InputError, match=r"inplane: \[0.0\] vs \[0.0, 45.0\]"):
+        maintain.merge([tmp_path / "plain", out], tmp_path / "m", log=io.StringIO())
+    for bad in ([], [0, 0], [0, "30"], [float("nan")], [200]):
+        with pytest.raises(ConfError, match="inplane="):
+            build.resolve({"inplane": bad})
