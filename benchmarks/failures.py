@@ -122,7 +122,7 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
             f"{det.names.get(r['obj_id'], r['obj_id'])} {r['stage']}" for r in mine), flush=True)
     tab = failures.tally(rows, det.names)
     found = sum(r["stage"] == "found" for r in rows)
-    pr = {"detections": len(dets), "true_positives": found, "precision": found / len(dets) if dets else 0.0,
+    pr = {"detected": len(dets), "true_positives": found, "precision": found / len(dets) if dets else 0.0,
           "recall": found / len(rows) if rows else 0.0}
     rep = {"command": conf.get("command"), "machine": describe(),
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "frames": len(frames),

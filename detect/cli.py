@@ -81,6 +81,9 @@ def run_parser(prog: str = "detect run") -> ArgumentParser:
                     help="that frame's camera intrinsics, px (OpenCV convention)")
     ap.add_argument("--depth-scale", type=float, default=1.0, help="mm per depth PNG unit (default 1)")
     _preset_flag(ap, "detector settings over detect.pipeline.DEFAULTS")
+    ap.add_argument("--descriptor", help="the descriptor's weights file, where the codebook's record of it no longer "
+                                         "points at it; it must be the file the codebook was built with (its "
+                                         "sha256 is checked) (default: the file the codebook records)")
     ap.add_argument("--device", choices=["cpu", "cuda"], help="where the descriptor and the search run "
                                                               "(default cpu)")
     add_set(ap, "the detector (detect.pipeline.DEFAULTS: step, k, tau, hypotheses, verification.*, ...)",
@@ -103,11 +106,11 @@ def _run(argv, prog):
         conf["device"] = a.device
     if a.dataset:
         inputs = {"dataset": a.dataset, "codebook": a.codebook, "scenes": a.scenes, "images": a.images,
-                  "targets": a.targets, "objects": a.objects, "protocol": a.protocol}
+                  "targets": a.targets, "objects": a.objects, "protocol": a.protocol, "descriptor": a.descriptor}
         out = stage.main(conf, inputs, a.out, overwrite=a.overwrite, preset=a.preset, pictures=not a.no_pictures)
     elif a.rgb and a.depth and a.K:
         out = oneframe.one_frame(conf, {"rgb": a.rgb, "depth": a.depth, "K": a.K, "depth_scale": a.depth_scale,
-                                        "codebook": a.codebook, "objects": a.objects}, a.out,
+                                        "codebook": a.codebook, "objects": a.objects, "descriptor": a.descriptor}, a.out,
                                  overwrite=a.overwrite, preset=a.preset, pictures=not a.no_pictures)
     else:
         from gen.errors import ConfError

@@ -42,7 +42,7 @@ def one_frame(conf: dict, inputs: dict, output, overwrite: bool = False, preset:
         raise InputError(f"{inputs['depth']}: expected a single-channel depth PNG, got shape {raw.shape}")
     fx, fy, cx, cy = inputs["K"]
     K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], np.float64)
-    det = pipeline.Detector(inputs["codebook"], conf=pipeline.resolve(preset, **(conf or {})))
+    det = pipeline.Detector(inputs["codebook"], inputs.get("descriptor"), conf=pipeline.resolve(preset, **(conf or {})))
     det.codebook.check_objects(inputs.get("objects") or (), "--objects")
     info: dict = {}
     with output_lock(output, "detect", log=log):

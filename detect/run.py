@@ -147,8 +147,12 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
     output = Path(output).resolve()
     inputs = dict(inputs, dataset=str(Path(inputs["dataset"]).absolute()),   # (a link: its root is above it)
                   codebook=str(Path(inputs["codebook"]).resolve()), protocol=canonical(inputs.get("protocol")))
+    if inputs.get("descriptor"):
+        inputs["descriptor"] = str(Path(inputs["descriptor"]).resolve())
+    else:
+        inputs.pop("descriptor", None)       # not given: the record stays what runs before the flag wrote
     frames = frames_of(inputs)
-    det = pipeline.Detector(inputs["codebook"], conf=c)
+    det = pipeline.Detector(inputs["codebook"], inputs.get("descriptor"), conf=c)
     det.codebook.check_objects(inputs.get("objects") or (), "--objects")
     notes = datasetmodels.check(det.codebook, inputs["dataset"], sorted({str(fr[0].dir) for fr in frames}))
     first = first_frame(det, frames)

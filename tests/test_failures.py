@@ -146,4 +146,8 @@ def test_the_benchmark_classifies_every_instance_of_a_generated_frame(tmp_path, 
     assert all(any(n.endswith(f"_obj{r['obj_id']:02d}_gt{r['index']}_{r['stage']}.png") for n in misses)
                for r in rep["rows"] if r["stage"] != "found")
     assert json.loads((tmp_path / "out" / "failures.json").read_text())["table"]["total"] == rep["table"]["total"]
-    assert (tmp_path / "out" / "failures.md").read_text().splitlines()[-1].startswith("| **all** |")
+    md = (tmp_path / "out" / "failures.md").read_text().splitlines()
+    assert any(line.startswith("| **all** |") for line in md)
+    assert rep["true_positives"] == scored["tp"] and rep["detected"] == len(rep["detections"])
+    assert rep["precision"] == (scored["tp"] / len(rep["detections"]) if rep["detections"] else 0.0)
+    assert f"Precision {rep['precision']:.3f} ({scored['tp']} of {len(rep['detections'])} detections right)" in md[-1]

@@ -70,7 +70,7 @@ def card_codebook(tmp_path_factory):
     views = synthetic_views(root / "obj_000001", 1)
     box = trimesh.creation.box((60.0, 50.0, 20.0))
     save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), views / "model.npz")
-    return build.main({"step": 8, "threads": 1}, {1: views}, root / "cb", log=io.StringIO())
+    return build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: views}, root / "cb", log=io.StringIO())
 
 
 KF = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
@@ -124,6 +124,28 @@ def test_a_descriptor_other_than_the_codebooks_is_refused(card_codebook, tmp_pat
     with pytest.raises(InputError) as e:
         Detector(card_codebook, descriptor=w)
     assert str(w) in str(e.value) and "feature_dim: 64 vs 128" in str(e.value)
+
+
+def test_detect_run_takes_the_codebooks_descriptor_from_another_path_and_refuses_another(card_codebook, scene,
+                                                                                         tmp_path, capsys):
+    """``detect run --descriptor W``: a copy of the codebook's weights elsewhere runs (and is recorded);
+    other weights are one line naming the file and what differs, before any frame."""
+    import json
+    import shutil
+
+    from codebook import manifest as mf
+    from codebook.descriptors import make_descriptor, save_descriptor
+    copy = tmp_path / "moved" / "cae128.safetensors"
+    copy.parent.mkdir()
+    shutil.copy(mf.read(card_codebook)["descriptor"]["weights"], copy)
+    out = tmp_path / "ok"
+    assert detect_cli.main(["run", "--codebook", str(card_codebook), "--dataset", str(scene), "--descriptor",
+                            str(copy), "--out", str(out), "--no-pictures"]) == 0
+    assert json.loads((out / "conf.json").read_text())["inputs"]["descriptor"] == str(copy.resolve())
+    w = save_descriptor(make_descriptor("cae", 64), tmp_path / "cae64.safetensors")
+    cli_error(capsys, detect_cli.main, ["run", "--codebook", card_codebook, "--dataset", scene, "--descriptor", w,
+                                        "--out", tmp_path / "o"], "detect run", str(w), "feature_dim: 64 vs 128")
+    assert not (tmp_path / "o" / "frames").exists()
 
 
 def test_unknown_objects_are_refused_before_any_frame(card_codebook, scene, tmp_path, capsys):
