@@ -150,6 +150,28 @@ def test_the_auto_index_is_exact_for_a_small_codebook_and_fixed_cell_for_a_large
         _build({1: views[1]}, tmp_path / "bad", index={"type": "exact"})
 
 
+def test_an_approximate_index_searched_for_named_objects_returns_only_theirs(views, tmp_path):
+    """objects=[...] through an inverted-list index: only those objects' entries come back (one, two,
+    or all objects named), and the nearest found is the exact nearest of the named objects' entries
+    (within 1e-5 in inner product: equal features tie) for >= 90 % of the queries."""
+    out = _build({1: views[1], 2: views[2], 3: views[3]}, tmp_path / "fs", index={"type": "ivffs", "cell_size": 50})
+    cb = Codebook.open(out)
+    obj = np.asarray(cb.arrays["obj_ids"])
+    for named in ([2], [1, 3]):
+        lo, hi = cb.ranges[named[0]]
+        rows = np.arange(lo, hi, max(1, (hi - lo) // 60))
+        h = cb.search(np.asarray(cb.arrays["features"][rows], np.float32), k=3, objects=named)
+        got = h.entry_ids[h.entry_ids >= 0]
+        assert set(obj[got].tolist()) <= set(named) and len(got) == 3 * len(rows)
+        q = np.asarray(cb.arrays["features"][rows], np.float32)
+        mine = np.flatnonzero(np.isin(obj, named))
+        exact = (q @ np.asarray(cb.arrays["features"][mine], np.float32).T).max(1)   # as inner products:
+        assert (1 - h.distances[:, 0] ** 2 / 2 >= exact - 1e-5).mean() >= 0.9       # sqrt magnifies round-off
+    every = cb.search(np.asarray(cb.arrays["features"][:20], np.float32), k=2, objects=[1, 2, 3])
+    np.testing.assert_array_equal(every.entry_ids, cb.search(np.asarray(cb.arrays["features"][:20], np.float32),
+                                                             k=2).entry_ids)
+
+
 def test_adding_objects_leaves_the_others_and_replace_is_needed_for_other_views(views, tmp_path):
     out = _build({1: views[1]}, tmp_path / "cb")
     first = mf.read(out)["shards"][0]
