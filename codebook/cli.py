@@ -1,6 +1,8 @@
 """``codebook``: the command line of the codebook stages.
 
     codebook pool   --inputs DIR [DIR ...] --out pool.npy [--set KEY=VALUE ...] [--overwrite]
+    codebook pairs  --inputs DIR [DIR ...] --views VIEWS --out pairs.npz [--eval-split SPLIT] [--set KEY=VALUE ...]
+                    [--overwrite]
     codebook train  --inputs pool.npy [...] --out DIR [--conf conf.json] [--set KEY=VALUE ...]
                     [--overwrite] [--max-steps N]
     codebook build  (--views DIR ... | --models FILE ...) [--ids ID ...] [--names N ...] --out CB [--descriptor W]
@@ -12,7 +14,7 @@
     codebook remove CB --objects ID [...]
 
 Each subcommand only maps its flags onto a stage function (:mod:`codebook.pool`,
-:mod:`codebook.train`, :mod:`codebook.build`, :mod:`codebook.maintain`). ``--set`` values are JSON (``lr=0.001``,
+:mod:`codebook.pairs`, :mod:`codebook.train`, :mod:`codebook.build`, :mod:`codebook.maintain`). ``--set`` values are JSON (``lr=0.001``,
 ``widths=[8,16,32]``, ``device='"cuda"'``); a value that is not JSON is taken as a string
 (``init_weights=out/w/descriptor.safetensors``). Object ids of ``build``: :mod:`codebook.inputs`.
 Each stage's parser is built by a function of :data:`PARSERS` (``fn(prog) -> ArgumentParser``).
@@ -26,7 +28,8 @@ from gen.conf import parse_sets
 
 from . import index as cbindex
 
-STAGES = {"pool": "cut random training patches from RGB-D frames", "train": "train (or fit) a descriptor",
+STAGES = {"pool": "cut random training patches from RGB-D frames", "pairs": "pair scene patches with the view patches of the same surface point",
+          "train": "train (or fit) a descriptor",
           "build": "build or extend a codebook from views or models", "info": "describe a codebook",
           "verify": "check a codebook's files (exit 1 naming what is wrong)",
           "merge": "join codebooks of one descriptor", "remove": "remove objects from a codebook"}
@@ -170,6 +173,31 @@ def pool_parser(prog: str = "codebook pool"):
     return ap
 
 
+def pairs_parser(prog: str = "codebook pairs"):
+    from codebook.pairs import DEFAULTS
+    ap = ArgumentParser(prog=prog, description=STAGES["pairs"] + " (metric training, codebook train --set pairs=...)",
+                        example="codebook pairs --inputs out/data/lmo_real_train --views out/views --out out/pairs.npz "
+                                "--eval-split out/data/lmo_real_eval")
+    ap.add_argument("--inputs", nargs="+", required=True, help="BOP datasets or scenes with ground truth and object "
+                    "coordinates (xyz/): generated scenes or the train split of gen semireal (required)")
+    ap.add_argument("--views", required=True, help="folder of the view folders obj_<id:06d> (gen render-views) of "
+                    "the scenes' objects (required)")
+    ap.add_argument("--out", required=True, help="the pairs .npz; its record is written beside it as .json (required)")
+    ap.add_argument("--eval-split", help="an evaluation split (its split.json or dataset folder) whose frames the "
+                    "inputs must not hold (default: none checked)")
+    add_set(ap, f"the mining (codebook.pairs.DEFAULTS: {', '.join(DEFAULTS)})", "the .json beside the pairs",
+            "per_instance=32")
+    ap.add_argument("--overwrite", action="store_true", help="mine afresh (default: pairs of the same record are "
+                                                             "kept, others refused)")
+    return ap
+
+
+def _pairs(argv, prog):
+    from codebook import pairs
+    a = pairs_parser(prog).parse_args(argv)
+    pairs.main(parse_sets(a.set), a.inputs, a.out, overwrite=a.overwrite, views=a.views, eval_split=a.eval_split)
+
+
 def train_parser(prog: str = "codebook train"):
     ap = ArgumentParser(prog=prog, description=STAGES["train"], example=(
         "codebook train --inputs out/pool.npy --out out/cae128 --set iterations=20000 --max-steps 1000\n"
@@ -180,7 +208,7 @@ def train_parser(prog: str = "codebook train"):
                                                  "reconstruction.png (required)")
     ap.add_argument("--conf", help="JSON file of conf keys (codebook.train.DEFAULTS), under --set (default: none)")
     add_set(ap, "the training (codebook.train.DEFAULTS: architecture, feature_dim, iterations, batch_size, lr, "
-                "device, init_weights, ...)", "OUT/train.json", "lr=0.001")
+                "device, init_weights, pairs, metric_weight, metric_loss, temperature, margin, pair_batch, ...)", "OUT/train.json", "lr=0.001")
     ap.add_argument("--overwrite", action="store_true", help="train afresh in --out (default: resume the run of "
                                                              "the same conf and inputs, refuse another)")
     ap.add_argument("--max-steps", type=int, help="stop after this many steps of this call; the same command "
@@ -213,13 +241,13 @@ def _train(argv, prog):
     train.main(conf, a.inputs, a.out, overwrite=a.overwrite, max_steps=a.max_steps)
 
 
-PARSERS = {"pool": pool_parser, "train": train_parser, "build": build_parser, "info": info_parser,
+PARSERS = {"pool": pool_parser, "pairs": pairs_parser, "train": train_parser, "build": build_parser, "info": info_parser,
            "verify": verify_parser, "merge": merge_parser, "remove": remove_parser}
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    return run_stage("codebook", __doc__, STAGES, {"pool": _pool, "train": _train, "build": _build, "info": _info,
+    return run_stage("codebook", __doc__, STAGES, {"pool": _pool, "pairs": _pairs, "train": _train, "build": _build, "info": _info,
                                                    "verify": _verify, "merge": _merge, "remove": _remove}, argv,
                      EXAMPLE)
 

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from codebook import metric
 from codebook.augment import JITTER_OFF, add_noise, colour_jitter, draw_batch
 from codebook.descriptor_base import check_colour_weight
 from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, read_descriptor_metadata,
@@ -77,6 +78,11 @@ DEFAULTS = {
     # [1 / gain, gain], per-channel white-balance gains with this relative sigma, a saturation
     # factor log-uniform in [1 / saturation, saturation]; 1 / 0 / 1 = off. Ranges: benchmarks/report/real_rgb.md.
     "colour_jitter": dict(JITTER_OFF),
+    # metric learning (codebook.metric): a pairs file of codebook pairs (None = reconstruction only);
+    # each step adds metric_weight x the metric loss ("infonce" at this temperature, or "triplet" with
+    # in-batch hardest negatives and this margin) on the unit features of pair_batch pairs
+    "pairs": None, "metric_weight": 0.1, "metric_loss": "infonce", "temperature": 0.1, "margin": 0.2,
+    "pair_batch": 128,
 }
 WEIGHTS, CHECKPOINT, RECORD = "descriptor.safetensors", "checkpoint.safetensors", "train.json"
 PICTURE = "reconstruction.png"  # 8 pool patches (top) and the model's reconstructions (bottom)
@@ -99,6 +105,9 @@ def full_conf(conf: dict) -> dict:
     if float(c["clip_grad_norm"]) < 0:
         raise InputError(f"conf: clip_grad_norm must be >= 0 (0 = off), got {c['clip_grad_norm']}")
     check_colour_weight(c["colour_weight"], "conf: colour_weight", InputError)
+    metric.check_conf(c)
+    if c["pairs"] is not None and c["architecture"] == "pca":
+        raise InputError("conf: pairs (the metric loss) is for the CAE and AE (PCA is fitted, not trained)")
     j = c["colour_jitter"]
     if not (float(j["gain"]) >= 1 and float(j["saturation"]) >= 1 and 0 <= float(j["white_balance"]) <= 0.5):
         raise InputError(f"conf: colour_jitter needs gain >= 1, saturation >= 1 (1 = off) and white_balance "
@@ -210,7 +219,8 @@ def _file_id(path, out: Path) -> dict:
     return {"path": str(p.resolve()), "sha256": hashlib.sha256(p.read_bytes()).hexdigest(), "training": training}
 
 
-NEUTRAL = {"colour_weight": 1.0, "colour_jitter": JITTER_OFF}
+METRIC_KEYS = ("pairs", "metric_weight", "metric_loss", "temperature", "margin", "pair_batch")
+NEUTRAL = {"colour_weight": 1.0, "colour_jitter": JITTER_OFF, **{k: DEFAULTS[k] for k in METRIC_KEYS}}
 
 
 def _differences(old: dict, new: dict) -> list[str]:
@@ -218,7 +228,7 @@ def _differences(old: dict, new: dict) -> list[str]:
     (compared by content: the same file named another way is the same run, and a record from
     before ``init_weights`` existed matches a run without it). [] = the same run. Other keys
     added since records were first written changed what training does, so their absence differs."""
-    skip = {"init_weights"}
+    skip = {"init_weights", "pairs"}   # compared by content below
     oc, nc = dict(old.get("conf") or {}), new["conf"]
     for k, v in NEUTRAL.items():  # keys added later whose default changes nothing
         oc.setdefault(k, v)
@@ -231,6 +241,8 @@ def _differences(old: dict, new: dict) -> list[str]:
     osha, nsha = ((r.get("init") or {}).get("sha256") for r in (old, new))
     if osha != nsha:
         out.append(f"init_weights (sha256 {str(osha)[:12]}... before, {str(nsha)[:12]}... now)")
+    if (old.get("pairs") or {}).get("sha256") != (new.get("pairs") or {}).get("sha256"):
+        out.append("pairs (another pairs file)")
     return out
 
 
@@ -286,13 +298,17 @@ def main(conf: dict, inputs, output, overwrite: bool = False, log=None,
     if c["init_weights"] is not None:  # the starting weights are checked before anything is written too
         _file_id(c["init_weights"], out)
         _init_from(_model(c), c["init_weights"])
+    pairs = metric.open_pairs(c["pairs"]) if c["pairs"] is not None else None  # checked before writing, too
     out.mkdir(parents=True, exist_ok=True)
     with output_lock(out, "codebook train", log=log):
-        return _train(c, inputs, arrays, out, dev, overwrite, log, max_steps)
+        return _train(c, inputs, arrays, out, dev, overwrite, log, max_steps, pairs)
 
 
-def _train(c: dict, inputs: list, arrays: list, out: Path, dev, overwrite: bool, log, max_steps) -> Path:
+def _train(c: dict, inputs: list, arrays: list, out: Path, dev, overwrite: bool, log, max_steps,
+           pairs: dict | None = None) -> Path:
     record = {"conf": c, "inputs": _describe(inputs, arrays)}
+    if pairs is not None:  # the pairs file's hash: a changed file is another run
+        record["pairs"] = metric.file_id(c["pairs"])
     if c["init_weights"] is not None:  # the starting weights' hash: a changed file is another run
         record["init"] = _file_id(c["init_weights"], out)
     record = json.loads(json.dumps(record))
@@ -325,7 +341,7 @@ def _train(c: dict, inputs: list, arrays: list, out: Path, dev, overwrite: bool,
         _init_from(model, c["init_weights"])  # a checkpoint, if any, replaces these below
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(rec_path, json.dumps(dict(record, complete=False), indent=1).encode())
-    training = {k: record[k] for k in ("inputs", "conf", "init") if k in record}
+    training = {k: record[k] for k in ("inputs", "conf", "init", "pairs") if k in record}
     if c["architecture"] == "pca":
         x = draw_batch(arrays, rng, min(c["pca_patches"], sum(len(a) for a in arrays)), c["augment"])
         model.fit(x)
@@ -342,13 +358,20 @@ def _train(c: dict, inputs: list, arrays: list, out: Path, dev, overwrite: bool,
         print(f"train: resuming {out} at step {step}", file=log)
     stop = c["iterations"] if max_steps is None else min(c["iterations"], step + int(max_steps))
     model.train()
-    t0, run_loss, run_n = time.perf_counter(), 0.0, 0
+    t0, run_loss, run_n, run_metric = time.perf_counter(), 0.0, 0, 0.0
     while step < stop:
         clean = draw_batch(arrays, rng, c["batch_size"], c["augment"])
         noisy = add_noise(colour_jitter(clean, rng, c["colour_jitter"]), rng, c["noise"]) if c["augment"] else clean
         noisy, clean = model.weigh_colour(noisy), model.weigh_colour(clean)  # what the network reads
         x, target = torch.from_numpy(noisy).to(dev), torch.from_numpy(clean).to(dev)
-        loss = torch.nn.functional.mse_loss(model(x), target)
+        if pairs is None:
+            loss = torch.nn.functional.mse_loss(model(x), target)
+        else:
+            z = model.features(x)
+            loss = torch.nn.functional.mse_loss(model.decode_features(z), target)
+            m = _metric_loss(model, c, pairs, rng, z.detach().mean(0), dev)
+            run_metric += float(m.detach())
+            loss = loss + float(c["metric_weight"]) * m
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if c["clip_grad_norm"]:
@@ -360,14 +383,25 @@ def _train(c: dict, inputs: list, arrays: list, out: Path, dev, overwrite: bool,
         run_loss, run_n = run_loss + float(loss.detach()), run_n + 1
         if step % c["log_every"] == 0 or step == stop:
             rate = run_n / max(time.perf_counter() - t0, 1e-9)
-            print(f"train: step {step}/{c['iterations']} loss {run_loss / run_n:.5f} ({rate:.1f} steps/s)", file=log)
-            t0, run_loss, run_n = time.perf_counter(), 0.0, 0
+            extra = f" (metric {run_metric / run_n:.4f})" if pairs is not None else ""
+            print(f"train: step {step}/{c['iterations']} loss {run_loss / run_n:.5f}{extra} ({rate:.1f} steps/s)",
+                  file=log)
+            t0, run_loss, run_n, run_metric = time.perf_counter(), 0.0, 0, 0.0
         if step % c["checkpoint_every"] == 0 or step == stop:
             _save_checkpoint(ckpt, model, opt, rng, step)
     model.cpu()
     if step < c["iterations"]:
         return weights
     return _finish(model.eval(), weights, rec_path, record, dict(training, steps=step), log, arrays)
+
+
+def _metric_loss(model, c: dict, pairs: dict, rng, centre: torch.Tensor, dev) -> torch.Tensor:
+    """The metric loss (:mod:`codebook.metric`) of ``pair_batch`` pairs drawn from ``pairs``."""
+    s, v, same = metric.draw_pairs(pairs, rng, int(c["pair_batch"]), c["augment"])
+    u = metric.unit(model.features(torch.from_numpy(model.weigh_colour(np.concatenate([s, v]))).to(dev)), centre)
+    n = len(s)
+    return metric.loss(u[:n], u[n:], torch.from_numpy(same), c["metric_loss"], float(c["temperature"]),
+                       float(c["margin"]))
 
 
 def feature_mean(model, arrays) -> np.ndarray:
