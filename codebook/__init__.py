@@ -20,7 +20,9 @@
   gives the shipped CAE-128), the codebook's record of a descriptor (``descriptor_record``); models in
   :mod:`codebook.cae`, :mod:`codebook.ae`, :mod:`codebook.pca`.
 * :mod:`codebook.pool`: random training patches cut from BOP scenes and rendered views;
-  :mod:`codebook.train`: the training stage (Adam, augmentations, resumable checkpoints);
+  :mod:`codebook.pairs`: scene patches paired with the view patches of the same surface points;
+  :mod:`codebook.train`: the training stage (Adam, augmentations, the metric loss of
+  :mod:`codebook.metric`, resumable checkpoints of :mod:`codebook.checkpoint`);
   :mod:`codebook.picture`: patch pictures (inputs over reconstructions); :mod:`codebook.cli`: the commands.
 
 ``Codebook`` and ``build`` are imported on first use (``import codebook`` alone imports nothing).

@@ -14,6 +14,12 @@ Each step draws a batch uniformly at random (with replacement) from all inputs a
 augments it as the paper does: random horizontal / vertical flips and a random
 permutation of the three colour channels, per patch (:mod:`codebook.augment`).
 
+With ``pairs`` (a file of ``codebook pairs``: scene patches and the view patches of the same
+surface points) each step also encodes ``pair_batch`` pairs and adds ``metric_weight`` times a
+metric loss on their unit features, InfoNCE or a triplet loss with in-batch hardest negatives
+(:mod:`codebook.metric`); the encoder and the weights file stay those of the CAE, so codebooks
+and the detector take the file unchanged. The record holds the pairs file's sha256.
+
 Resumable: every ``checkpoint_every`` steps the model, the Adam state and the
 random generator state go to ``output/checkpoint.safetensors`` (atomically); a
 later call with the same conf and inputs continues from there and ends with
@@ -43,10 +49,11 @@ import numpy as np
 import torch
 
 from codebook import metric
+from codebook.checkpoint import load_checkpoint, save_checkpoint
 from codebook.augment import JITTER_OFF, add_noise, colour_jitter, draw_batch
 from codebook.descriptor_base import check_colour_weight
 from codebook.descriptors import (PATCH_SHAPE, load_descriptor, make_descriptor, read_descriptor_metadata,
-                                  save_descriptor, save_safetensors_atomic)
+                                  save_descriptor)
 from codebook.patches import patch_params
 from codebook.picture import reconstruction_sheet
 from gen.conf import merge
@@ -246,33 +253,6 @@ def _differences(old: dict, new: dict) -> list[str]:
     return out
 
 
-def _save_checkpoint(path: Path, model, opt, rng, step: int) -> None:
-    tensors = {f"model/{k}": v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
-    for i, st in opt.state_dict()["state"].items():
-        for k, v in st.items():
-            tensors[f"adam/{i}/{k}"] = torch.as_tensor(v).detach().cpu().reshape(-1).clone()
-    meta = {"step": str(step), "rng": json.dumps(rng.bit_generator.state)}
-    save_safetensors_atomic(tensors, path, meta)
-
-
-def _load_checkpoint(path: Path, model, opt, rng) -> int:
-    from safetensors import safe_open
-    with safe_open(str(path), framework="pt") as f:
-        meta = f.metadata()
-        t = {k: f.get_tensor(k) for k in f.keys()}
-    model.load_state_dict({k[6:]: v for k, v in t.items() if k.startswith("model/")})
-    params = list(model.parameters())  # Adam's state keys index this list (one param group)
-    state = {}
-    for k, v in t.items():
-        if k.startswith("adam/"):
-            _, i, name = k.split("/")
-            i = int(i)
-            state.setdefault(i, {})[name] = v.reshape(()) if name == "step" else v.reshape(params[i].shape)
-    opt.load_state_dict({"state": state, "param_groups": opt.state_dict()["param_groups"]})
-    rng.bit_generator.state = json.loads(meta["rng"])
-    return int(meta["step"])
-
-
 def main(conf: dict, inputs, output, overwrite: bool = False, log=None,
          max_steps: int | None = None) -> Path:
     """Train (or resume training) a descriptor; returns ``output/descriptor.safetensors``.
@@ -347,7 +327,7 @@ def _train(c: dict, inputs: list, arrays: list, out: Path, dev, overwrite: bool,
         model.fit(x)
         return _finish(model, weights, rec_path, record, training, log, arrays)
     opt = torch.optim.Adam(model.parameters(), lr=c["lr"])
-    step = _load_checkpoint(ckpt, model, opt, rng) if ckpt.exists() else 0
+    step = load_checkpoint(ckpt, model, opt, rng) if ckpt.exists() else 0
     model.to(dev)
     if dev.type != "cpu":  # move Adam's state after loading it on the CPU
         for st in opt.state.values():
@@ -388,7 +368,7 @@ def _train(c: dict, inputs: list, arrays: list, out: Path, dev, overwrite: bool,
                   file=log)
             t0, run_loss, run_n, run_metric = time.perf_counter(), 0.0, 0, 0.0
         if step % c["checkpoint_every"] == 0 or step == stop:
-            _save_checkpoint(ckpt, model, opt, rng, step)
+            save_checkpoint(ckpt, model, opt, rng, step)
     model.cpu()
     if step < c["iterations"]:
         return weights
