@@ -295,9 +295,11 @@ def _mine(c: dict, scenes: list[Path], views: Path, log) -> tuple[dict, list]:
         frames = sorted({(r["scene"], r["image_id"]) for r in per})
         where = "; ".join(f"{Path(sc).name} image {im}" for sc, im in frames[:12]) or "none with ground truth"
         objs = sorted({r["obj_id"] for r in per})
+        why = (f"none has a views folder in {views}" if not tried_names else
+               f"no patch centre has a view point within {c['tolerance_mm']} mm of its surface point")
         raise InputError(f"no pair: of frames [{where}{' ...' if len(frames) > 12 else ''}] and objects {objs}, "
-                         f"{'none has a views folder in ' + str(views) if not tried_names else 'no patch centre has a view point within ' + str(c['tolerance_mm']) + ' mm of its surface point'}; "
-                         f"check that the views are of these objects' meshes (same model frame) or raise tolerance_mm")
+                         f"{why}; check that the views are of these objects' meshes (same model frame) or raise "
+                         f"tolerance_mm")
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, per
 
 
