@@ -102,13 +102,16 @@ def _split_of(folder: Path) -> dict | None:
 
 
 def check_split(scene: Path, image_ids, eval_split: dict | None) -> None:
-    """Refuse frames ``image_ids`` of ``scene`` that are not training frames: InputError naming them."""
+    """Refuse frames ``image_ids`` of ``scene`` that are not training frames, InputError naming them:
+    a semi-real split (``split.json`` at or above ``scene``) other than 'train'; ids also in
+    ``eval_split`` (:func:`read_split`) for a split of the same source; a benchmark set."""
     own = _split_of(scene)
     if own is not None and own["split"] != "train":
         raise InputError(f"{scene}: frames {_ids_text(image_ids)} belong to the semi-real split {own['split']!r} "
                          f"({own['path']}); pairs are mined from the 'train' split only (gen semireal --split train)")
-    related = own is not None and eval_split is not None and None in (own["source"], eval_split["source"]) \
-        or own is not None and eval_split is not None and own["source"] == eval_split["source"]
+    # ids are comparable only between splits of one source scene (or where a source is not recorded)
+    related = (own is not None and eval_split is not None
+               and (None in (own["source"], eval_split["source"]) or own["source"] == eval_split["source"]))
     clash = sorted(set(int(i) for i in image_ids) & set(eval_split["image_ids"])) if related else []
     if clash:
         raise InputError(f"{scene}: frames {_ids_text(clash)} are also in the evaluation split "
