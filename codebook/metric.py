@@ -91,8 +91,13 @@ def open_pairs(path) -> dict:
 def file_id(path) -> dict:
     """{"path", "sha256", "pairs"} of a pairs file, for the training record."""
     p = Path(path)
-    return {"path": str(p.resolve()), "sha256": hashlib.sha256(p.read_bytes()).hexdigest(),
-            "pairs": int(len(np.load(p, allow_pickle=False)["obj_id"]))}
+    h = hashlib.sha256()
+    with open(p, "rb") as fh:   # in chunks: a pairs file may be hundreds of MB
+        for block in iter(lambda: fh.read(1 << 22), b""):
+            h.update(block)
+    with np.load(p, allow_pickle=False) as z:
+        n = int(len(z["obj_id"]))
+    return {"path": str(p.resolve()), "sha256": h.hexdigest(), "pairs": n}
 
 
 def draw_pairs(pairs: dict, rng: np.random.Generator, n: int, augment: bool):
