@@ -142,6 +142,7 @@ def test_detect_run_takes_the_codebooks_descriptor_from_another_path_and_refuses
     assert detect_cli.main(["run", "--codebook", str(card_codebook), "--dataset", str(scene), "--descriptor",
                             str(copy), "--out", str(out), "--no-pictures"]) == 0
     assert json.loads((out / "conf.json").read_text())["inputs"]["descriptor"] == str(copy.resolve())
+    capsys.readouterr()   # the run's progress lines
     w = save_descriptor(make_descriptor("cae", 64), tmp_path / "cae64.safetensors")
     cli_error(capsys, detect_cli.main, ["run", "--codebook", card_codebook, "--dataset", scene, "--descriptor", w,
                                         "--out", tmp_path / "o"], "detect run", str(w), "feature_dim: 64 vs 128")
