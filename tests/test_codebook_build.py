@@ -223,7 +223,7 @@ def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
     """Also: a second build into a folder being built is refused, naming the other writer; the
     lock the killed build leaves does not block the rerun."""
     args = [sys.executable, "-m", "codebook.cli", "build", "--views"] + [str(views[i]) for i in (1, 2, 3)] + [
-        "--step", "2", "--threads", "1"]
+        "--step", "2", "--threads", "1", "--inplane", "0"]
     env = dict(os.environ, PYTHONPATH=str(REPO))
     subprocess.run(args + ["--out", str(tmp_path / "whole")], check=True, env=env, capture_output=True)
     p = subprocess.Popen(args + ["--out", str(tmp_path / "killed")], env=env, stdout=subprocess.DEVNULL,

@@ -473,7 +473,7 @@ def test_a_codebook_build_killed_at_random_points_resumes_to_the_same_bytes(tmp_
 
     synthetic_views = _synthetic_views()
     views = {i: synthetic_views(tmp_path / "views" / f"obj_{i:06d}", i, obj_id=i, mesh=f"m{i}") for i in (1, 2, 3)}
-    flags = ["--threads", "1", "--step", "4", "--set", "shard_entries=500"]
+    flags = ["--threads", "1", "--inplane", "0", "--step", "4", "--set", "shard_entries=500"]
     assert codebook_cli.main(["build", "--views", str(views[1]), "--out", str(tmp_path / "base"), *flags]) == 0
     base = _codebook_files(tmp_path / "base")
     env = dict(os.environ, PYTHONPATH=str(REPO))

@@ -28,7 +28,7 @@ def two_views(tmp_path_factory):
 @pytest.fixture(scope="module")
 def built(two_views, tmp_path_factory):
     """A sound two-object codebook (step 8), copied per test by ``codebook``."""
-    return build.main({"step": 8, "threads": 1}, two_views, tmp_path_factory.mktemp("cb") / "cb", log=io.StringIO())
+    return build.main({"step": 8, "threads": 1, "inplane": [0.0]}, two_views, tmp_path_factory.mktemp("cb") / "cb", log=io.StringIO())
 
 
 @pytest.fixture
@@ -41,7 +41,7 @@ def codebook(built, tmp_path):
 def build_cli(capsys, views, out, *extra, culprits=()):
     """A refused build: its error line, after at most its progress lines (a view found broken
     while encoding is named once the build has started)."""
-    argv = ["build", "--views", *[str(v) for v in views], "--out", str(out), "--threads", "1", *extra]
+    argv = ["build", "--views", *[str(v) for v in views], "--out", str(out), "--threads", "1", "--inplane", "0", *extra]
     return cli_error(capsys, codebook_cli.main, argv, "codebook build", *culprits, progress="build: ")
 
 

@@ -40,7 +40,7 @@ def two_views(tmp_path_factory):
 @pytest.fixture(scope="module")
 def built(two_views, tmp_path_factory):
     """A sound two-object codebook (step 8), copied per test by ``codebook``."""
-    return build.main({"step": 8, "threads": 1}, two_views, tmp_path_factory.mktemp("chaincb") / "cb",
+    return build.main({"step": 8, "threads": 1, "inplane": [0.0]}, two_views, tmp_path_factory.mktemp("chaincb") / "cb",
                       log=io.StringIO())
 
 
@@ -328,7 +328,7 @@ def test_a_version_1_manifest_says_to_rebuild(codebook, two_views, capsys):
     (codebook / mf.NAME).write_text(json.dumps(m))
     msg = refused(codebook, capsys, codebook / mf.NAME, "format version 1", "codebook build --overwrite")
     cli_error(capsys, codebook_cli.main, ["info", codebook], "codebook info", msg)
-    build.main({"step": 8, "threads": 1}, two_views, codebook, overwrite=True, log=io.StringIO())
+    build.main({"step": 8, "threads": 1, "inplane": [0.0]}, two_views, codebook, overwrite=True, log=io.StringIO())
     assert mf.read(codebook)["format_version"] == 2 and Codebook.open(codebook, log=None).objects == [1, 2]
 
 
@@ -632,7 +632,7 @@ def test_a_recorded_centre_that_is_not_the_views(own_views, capsys):
 def test_views_without_a_mesh_are_not_sound(tmp_path, capsys):
     """A codebook whose views had no model.npz: searchable, but the detector cannot verify it."""
     v = synthetic_views(tmp_path / "obj_000003", 3)
-    cb = build.main({"step": 8, "threads": 1}, {3: v}, tmp_path / "cb", log=io.StringIO())
+    cb = build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: v}, tmp_path / "cb", log=io.StringIO())
     assert mf.read(cb)["objects"]["3"]["model_sha256"] is None and len(Codebook.open(cb, log=None)) > 0
     verify_lines(cb, capsys, "object 3: ", "built from views without a mesh")
     box_model(v)   # a model.npz that appears after the build is not what the entries were cut from
@@ -648,8 +648,8 @@ def test_the_advised_replace_rebuilds_an_object_whose_mesh_changed(own_views, ca
     v = Path(mf.read(own_views)["objects"]["1"]["views"])
     box_model(v, (80.0, 50.0, 20.0))
     with pytest.raises(OutputError, match="pass --replace"):
-        build.main({"step": 8, "threads": 1}, {1: v}, own_views, log=io.StringIO())
-    build.main({"step": 8, "threads": 1}, {1: v}, own_views, replace=True, log=io.StringIO())
+        build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: v}, own_views, log=io.StringIO())
+    build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: v}, own_views, replace=True, log=io.StringIO())
     rec = mf.read(own_views)["objects"]["1"]
     assert rec["model_sha256"] == mf.views_checksums(v)[1] and abs(rec["diameter"] - math.sqrt(9300)) < 1e-3
     assert codebook_cli.main(["verify", str(own_views)]) == 0, capsys.readouterr().err

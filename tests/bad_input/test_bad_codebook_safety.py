@@ -45,7 +45,7 @@ def vroot(tmp_path_factory):
 @pytest.fixture(scope="module")
 def built(vroot, tmp_path_factory):
     """A sound codebook of objects 1 and 2 (step 8)."""
-    return build.main({"step": 8, "threads": 1}, {1: vroot / "obj_000001", 2: vroot / "obj_000002"},
+    return build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: vroot / "obj_000001", 2: vroot / "obj_000002"},
                       tmp_path_factory.mktemp("safecb") / "cb", log=io.StringIO())
 
 
@@ -76,7 +76,7 @@ def assert_intact(folder: Path, before: dict) -> None:
 
 
 def build_cli(capsys, views, out, *extra, culprits=()):
-    argv = ["build", "--views", *[str(v) for v in views], "--out", str(out), "--threads", "1", *extra]
+    argv = ["build", "--views", *[str(v) for v in views], "--out", str(out), "--threads", "1", "--inplane", "0", *extra]
     return cli_error(capsys, codebook_cli.main, argv, "codebook build", *culprits, progress="build: ")
 
 
@@ -195,7 +195,7 @@ def test_merge_and_build_refuse_the_same_foreign_folders(vroot, built, cb, tmp_p
     out, culprit = _foreign_output("foreign_manifest_and_shards", tmp_path, built)
     before = snapshot(out)
     if command == "merge":
-        one = build.main({"step": 8, "threads": 1}, {3: vroot / "obj_000003"}, tmp_path / "one", log=io.StringIO())
+        one = build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: vroot / "obj_000003"}, tmp_path / "one", log=io.StringIO())
         cli_error(capsys, codebook_cli.main, ["merge", cb, one, "--out", out], "codebook merge", culprit)
     else:
         build_cli(capsys, [vroot / "obj_000003"], out, "--overwrite", culprits=[culprit])
@@ -261,10 +261,10 @@ def test_a_recorded_id_is_used_and_agreeing_ids_pass(vroot, tmp_path, capsys):
     """The positive side: ids from model_info.json (whatever the folder's name), --ids that agree."""
     d = tmp_path / "lvl0_obj_000005"
     shutil.copytree(vroot / "obj_000003", d)
-    assert codebook_cli.main(["build", "--views", str(d), "--out", str(tmp_path / "a"), "--threads", "1"]) == 0
+    assert codebook_cli.main(["build", "--views", str(d), "--out", str(tmp_path / "a"), "--threads", "1", "--inplane", "0"]) == 0
     assert Codebook.open(tmp_path / "a", log=None).objects == [3]
     assert codebook_cli.main(["build", "--views", str(vroot / "obj_000001"), "--ids", "1", "--out",
-                              str(tmp_path / "b"), "--threads", "1"]) == 0
+                              str(tmp_path / "b"), "--threads", "1", "--inplane", "0"]) == 0
     assert Codebook.open(tmp_path / "b", log=None).objects == [1]
     capsys.readouterr()
 
@@ -317,7 +317,7 @@ def test_one_mesh_file_under_two_ids(tmp_path, capsys):
     ("5", ConfError, "object id '5'"), (2.0, ConfError, "object id 2.0"), (5, InputError, "records object 3")])
 def test_the_api_checks_ids_and_recorded_ids(vroot, tmp_path, key, error, words):
     with pytest.raises(error, match=words.replace("(", r"\(")):
-        build.main({"step": 8, "threads": 1}, {key: vroot / "obj_000003"}, tmp_path / "cb", log=io.StringIO())
+        build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {key: vroot / "obj_000003"}, tmp_path / "cb", log=io.StringIO())
     assert not (tmp_path / "cb").exists() and beside(tmp_path / "cb") == []
 
 
@@ -403,7 +403,7 @@ def test_remove_removes_only_that_object(cb, capsys):
 
 @pytest.fixture
 def third(vroot, tmp_path):
-    return build.main({"step": 8, "threads": 1}, {3: vroot / "obj_000003"}, tmp_path / "three", log=io.StringIO())
+    return build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: vroot / "obj_000003"}, tmp_path / "three", log=io.StringIO())
 
 
 @pytest.mark.parametrize("damage", ["truncated_shard", "shard_of_another_object", "missing_shard", "not_a_codebook"])
@@ -458,12 +458,12 @@ def test_merge_into_an_empty_folder_is_whole(cb, third, tmp_path, capsys):
 def _run(command, cb, vroot, tmp):
     log = io.StringIO()
     if command == "build":
-        build.main({"step": 8, "threads": 1}, {1: vroot / "obj_000001", 2: vroot / "obj_000002"}, cb, log=log)
+        build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: vroot / "obj_000001", 2: vroot / "obj_000002"}, cb, log=log)
     elif command == "remove":
         maintain.remove(cb, [2], log=log)
     else:
-        one = build.main({"step": 8, "threads": 1}, {3: vroot / "obj_000003"}, tmp / "one", log=io.StringIO())
-        two = build.main({"step": 8, "threads": 1}, {1: vroot / "obj_000001"}, tmp / "two", log=io.StringIO())
+        one = build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: vroot / "obj_000003"}, tmp / "one", log=io.StringIO())
+        two = build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: vroot / "obj_000001"}, tmp / "two", log=io.StringIO())
         with pytest.raises(OutputError, match="already holds a codebook"):   # once restored
             maintain.merge([one, two], cb, log=log)
     return log.getvalue()
@@ -485,12 +485,12 @@ def test_a_kill_after_the_first_rename_is_undone(cb, vroot, tmp_path, command):
 def test_a_kill_between_the_renames_is_completed(cb, built, vroot, tmp_path):
     """The staging folder was complete (its mark removed) and the old codebook aside: the swap is
     finished, the new codebook kept."""
-    new = build.main({"step": 8, "threads": 1}, {3: vroot / "obj_000003"}, tmp_path / "new", log=io.StringIO())
+    new = build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: vroot / "obj_000003"}, tmp_path / "new", log=io.StringIO())
     want = snapshot(new)
     os.rename(cb, cb.parent / ".cb.old")
     os.rename(new, cb.parent / ".cb.staging")
     log = io.StringIO()
-    build.main({"step": 8, "threads": 1}, {3: vroot / "obj_000003"}, cb, log=log)   # nothing left to do
+    build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: vroot / "obj_000003"}, cb, log=log)   # nothing left to do
     assert "completed the swap" in log.getvalue() and "up to date" in log.getvalue()
     assert snapshot(cb) == want and beside(cb) == []
 
@@ -520,9 +520,9 @@ def test_a_stale_staging_folder_is_discarded(cb, built, vroot, tmp_path, stale):
         {"command": "codebook remove", "key": None}
     if stale != "no_mark":
         (st / ".staging.json").write_text(json.dumps(mark))
-    fresh = build.main({"step": 8, "threads": 1}, {1: vroot / "obj_000001", 2: vroot / "obj_000002",
+    fresh = build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: vroot / "obj_000001", 2: vroot / "obj_000002",
                                                     3: vroot / "obj_000003"}, tmp_path / "fresh", log=io.StringIO())
-    build.main({"step": 8, "threads": 1}, {3: vroot / "obj_000003"}, cb, log=io.StringIO())
+    build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: vroot / "obj_000003"}, cb, log=io.StringIO())
     assert beside(cb) == []
     a, b = mf.read(fresh), mf.read(cb)
     assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
@@ -532,7 +532,7 @@ def test_a_stale_staging_folder_is_discarded(cb, built, vroot, tmp_path, stale):
 def test_extending_links_the_unchanged_shards(cb, vroot):
     shard = cb / "shards" / "obj_000001.safetensors"
     ino = shard.stat().st_ino
-    build.main({"step": 8, "threads": 1}, {3: vroot / "obj_000003"}, cb, log=io.StringIO())
+    build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: vroot / "obj_000003"}, cb, log=io.StringIO())
     assert (cb / "shards" / "obj_000001.safetensors").stat().st_ino == ino   # hard-linked, not re-encoded
     assert Codebook.open(cb, log=None).objects == [1, 2, 3] and beside(cb) == []
 
@@ -545,15 +545,15 @@ def test_build_merge_and_remove_share_one_lock(cb, vroot, tmp_path, command):
     before = snapshot(cb)
     with pytest.raises(OutputError, match=r"another writer is at work \(process 1 "):
         if command == "build":
-            build.main({"step": 8, "threads": 1}, {3: vroot / "obj_000003"}, cb, log=io.StringIO())
+            build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: vroot / "obj_000003"}, cb, log=io.StringIO())
         elif command == "remove":
             maintain.remove(cb, [2], log=io.StringIO())
         else:
             shutil.rmtree(cb)
             cb.mkdir()
             before = {}
-            one = build.main({"step": 8, "threads": 1}, {3: vroot / "obj_000003"}, tmp_path / "1", log=io.StringIO())
-            two = build.main({"step": 8, "threads": 1}, {2: vroot / "obj_000002"}, tmp_path / "2", log=io.StringIO())
+            one = build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {3: vroot / "obj_000003"}, tmp_path / "1", log=io.StringIO())
+            two = build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {2: vroot / "obj_000002"}, tmp_path / "2", log=io.StringIO())
             maintain.merge([one, two], cb, log=io.StringIO())
     assert snapshot(cb) == before
 
@@ -597,7 +597,7 @@ def test_render_views_records_the_object_id_that_build_reads(tmp_path, capsys):
     assert (a["obj_id"], a["obj_id_from"]) == (7, "--obj-id")
     assert (b["obj_id"], b["obj_id_from"]) == (4, "BOP file name obj_000004.ply")
     assert codebook_cli.main(["build", "--views", str(tmp_path / "v2_views"), str(tmp_path / "lvl0_b"), "--out",
-                              str(tmp_path / "cb"), "--threads", "1"]) == 0
+                              str(tmp_path / "cb"), "--threads", "1", "--inplane", "0"]) == 0
     assert Codebook.open(tmp_path / "cb", log=None).objects == [4, 7]
     capsys.readouterr()
 

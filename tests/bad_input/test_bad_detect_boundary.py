@@ -32,7 +32,7 @@ def _build(root, ids=(1,)):
         views[oid] = synthetic_views(root / f"obj_{oid:06d}", oid)
         box = trimesh.creation.box((60.0, 50.0, 10.0 + 10.0 * oid))
         save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), views[oid] / "model.npz")
-    return build.main({"step": 8, "threads": 1}, views, root / "cb", log=io.StringIO())
+    return build.main({"step": 8, "threads": 1, "inplane": [0.0]}, views, root / "cb", log=io.StringIO())
 
 
 @pytest.fixture(scope="module")

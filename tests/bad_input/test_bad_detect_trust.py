@@ -37,7 +37,7 @@ def cb(tmp_path_factory):
     views = synthetic_views(root / "obj_000001", 1)
     box = trimesh.creation.box((60.0, 50.0, 20.0))
     save_prepared(Model(np.asarray(box.vertices), np.asarray(box.faces), None), views / "model.npz")
-    return build.main({"step": 8, "threads": 1}, {1: views}, root / "cb", log=io.StringIO())
+    return build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: views}, root / "cb", log=io.StringIO())
 
 
 @pytest.fixture

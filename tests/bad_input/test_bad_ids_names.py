@@ -45,7 +45,7 @@ def cb(tmp_path_factory):
     views = synthetic_views(root / "obj_000001", 1)
     b = trimesh.creation.box(BOX)
     save_prepared(Model(np.asarray(b.vertices), np.asarray(b.faces), None), views / "model.npz")
-    return build.main({"step": 8, "threads": 1}, {1: views}, root / "cb", log=io.StringIO(), names={1: "card"})
+    return build.main({"step": 8, "threads": 1, "inplane": [0.0]}, {1: views}, root / "cb", log=io.StringIO(), names={1: "card"})
 
 
 def run(capsys, cb, dataset, out, *extra):
@@ -134,8 +134,8 @@ def test_a_codebook_records_names_and_reads_those_without(tmp_path, capsys):
     v1 = synthetic_views(tmp_path / "v1", 1, obj_id=1, mesh="m1")
     v2 = synthetic_views(tmp_path / "v2", 2, obj_id=2, mesh="driller")
     assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--names", "ape", "--out", str(tmp_path / "x"),
-                              "--threads", "1"]) == 2   # (one name for two inputs)
-    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(tmp_path / "cb"), "--threads", "1"]) == 0
+                              "--threads", "1", "--inplane", "0"]) == 2   # (one name for two inputs)
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(tmp_path / "cb"), "--threads", "1", "--inplane", "0"]) == 0
     m = mf.read(tmp_path / "cb")
     assert mf.object_names(m) == {1: "m1", 2: "driller"}   # the stem of the mesh each was made from
     assert m["objects"]["1"]["obj_id_from"].endswith("model_info.json (--obj-id)")
@@ -269,12 +269,12 @@ def test_a_views_folder_that_moved_is_the_same_object(tmp_path, capsys):
     so the codebook stays sound once the old folder is gone; not 'already in the codebook'."""
     from codebook import maintain
     v = synthetic_views(tmp_path / "a" / "v", 1, obj_id=1, mesh="m1")
-    assert codebook_cli.main(["build", "--views", str(v), "--out", str(tmp_path / "cb"), "--threads", "1"]) == 0
+    assert codebook_cli.main(["build", "--views", str(v), "--out", str(tmp_path / "cb"), "--threads", "1", "--inplane", "0"]) == 0
     before = mf.read(tmp_path / "cb")
     moved = tmp_path / "b" / "v"
     shutil.move(v, moved)
     capsys.readouterr()
-    assert codebook_cli.main(["build", "--views", str(moved), "--out", str(tmp_path / "cb"), "--threads", "1"]) == 0
+    assert codebook_cli.main(["build", "--views", str(moved), "--out", str(tmp_path / "cb"), "--threads", "1", "--inplane", "0"]) == 0
     err = capsys.readouterr().err
     assert "skipping" in err and "note" in err and str(v) in err and str(moved) in err, err
     after = mf.read(tmp_path / "cb")
@@ -309,13 +309,13 @@ def test_a_move_and_new_names_survive_a_build_that_resumes_in_staging(tmp_path, 
     v1 = synthetic_views(tmp_path / "a" / "v1", 1, obj_id=1, mesh="m1")
     v2 = synthetic_views(tmp_path / "v2", 2, obj_id=2, mesh="m2")
     out = tmp_path / "cb"
-    assert codebook_cli.main(["build", "--views", str(v1), "--out", str(out), "--threads", "1"]) == 0
+    assert codebook_cli.main(["build", "--views", str(v1), "--out", str(out), "--threads", "1", "--inplane", "0"]) == 0
     real = build.write_index
 
     def killed(*a, **kw):
         raise KeyboardInterrupt
     monkeypatch.setattr(build, "write_index", killed)
-    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(out), "--threads", "1"]) == 130
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(out), "--threads", "1", "--inplane", "0"]) == 130
     assert (out.parent / ".cb.staging" / "manifest.json").is_file()   # object 2 built there, not swapped in
     monkeypatch.setattr(build, "write_index", real)
     moved, moved2 = tmp_path / "b" / "v1", tmp_path / "b" / "v2"
@@ -323,7 +323,7 @@ def test_a_move_and_new_names_survive_a_build_that_resumes_in_staging(tmp_path, 
     shutil.move(v2, moved2)
     capsys.readouterr()
     assert codebook_cli.main(["build", "--views", str(moved), str(moved2), "--names", "cup", "bowl", "--out",
-                              str(out), "--threads", "1"]) == 0
+                              str(out), "--threads", "1", "--inplane", "0"]) == 0
     err = capsys.readouterr().err
     assert str(moved) in err and str(moved2) in err and "is now named 'cup' (was 'm1')" in err, err
     assert "build: [1/" not in err, err   # object 2 was not built again
@@ -341,18 +341,18 @@ def test_new_names_on_a_rerun_rename_the_objects_already_built(tmp_path, capsys)
     v2 = synthetic_views(tmp_path / "v2", 2, obj_id=2, mesh="m2")
     out = tmp_path / "cb"
     assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--names", "ape", "cat", "--out", str(out),
-                              "--threads", "1"]) == 0
+                              "--threads", "1", "--inplane", "0"]) == 0
     before = mf.read(out)
     capsys.readouterr()
     assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--names", "ape", "duck", "--out", str(out),
-                              "--threads", "1"]) == 0
+                              "--threads", "1", "--inplane", "0"]) == 0
     err = capsys.readouterr().err
     assert "object 2 is now named 'duck' (was 'cat')" in err and "'ape'" not in err, err
     after = mf.read(out)
     assert mf.object_names(after) == {1: "ape", 2: "duck"}
     assert after["shards"] == before["shards"] and after["index"] == before["index"]
     capsys.readouterr()
-    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(out), "--threads", "1"]) == 0
+    assert codebook_cli.main(["build", "--views", str(v1), str(v2), "--out", str(out), "--threads", "1", "--inplane", "0"]) == 0
     assert mf.object_names(mf.read(out)) == {1: "ape", 2: "duck"}   # no --names: the names stay
     capsys.readouterr()
 
@@ -451,7 +451,7 @@ def test_a_rendered_scene_and_a_built_codebook_of_one_bop_mesh_agree_on_its_id(t
     meta = json.loads((scene / "scene_meta.json").read_text())
     assert meta["objects"]["5"]["obj_id_from"] == "BOP file name obj_000005.ply"
     assert meta["objects"]["5"]["name"] == "obj_000005"
-    assert codebook_cli.main(["build", "--models", str(mesh), "--out", str(tmp_path / "cb"), "--threads", "1",
+    assert codebook_cli.main(["build", "--models", str(mesh), "--out", str(tmp_path / "cb"), "--threads", "1", "--inplane", "0",
                               "--set", "render.level=0", "render.width=160", "render.height=120",
                               "render.K=[[200,0,79.5],[0,200,59.5],[0,0,1]]"]) == 0
     cb = Codebook.open(tmp_path / "cb", log=None)
