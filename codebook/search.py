@@ -204,7 +204,9 @@ class Codebook:
             return Hits(np.full(ids.shape, np.inf, np.float32), z.astype(np.int32), np.full(ids.shape, -1, np.int64),
                         np.zeros(ids.shape + (3,), np.float32), np.zeros(ids.shape + (4,), np.float32),
                         np.zeros(ids.shape + (3,), np.float32))
-        dist = np.where(ok, cbindex.unit_distance(ip), np.inf).astype(np.float32)
+        # a slot faiss left empty (id -1, e.g. a restricted search with fewer than k entries in its
+        # cells) holds -FLT_MAX: infinite distance, without the overflow of the formula
+        dist = np.where(ok, cbindex.unit_distance(np.where(ok, ip, 0.0)), np.inf).astype(np.float32)
 
         def take(name, fill_shape=()):
             v = np.asarray(a[name])[safe]

@@ -245,9 +245,10 @@ def inplane_problems(views_json: Path, shards: list, plan, oid: str) -> list[str
                        f"list; rebuild the object (codebook build --replace)")
             continue
         Rv = np.stack([R[i] for i in vid.tolist()]) if len(vid) else np.zeros((0, 3, 3))
-        Rz = matrix_from_quat(np.asarray(a["quaternions"], np.float64)) @ np.transpose(Rv, (0, 2, 1))
-        ang = np.degrees(np.arctan2(Rz[:, 1, 0], Rz[:, 0, 0]))
-        off_axis = np.abs(Rz[:, 2, 2] - 1.0) > 1e-4
+        with np.errstate(all="ignore"):   # a corrupt quaternion is shard_values' to name; here it is off-plan
+            Rz = matrix_from_quat(np.asarray(a["quaternions"], np.float64)) @ np.transpose(Rv, (0, 2, 1))
+            ang = np.degrees(np.arctan2(Rz[:, 1, 0], Rz[:, 0, 0]))
+            off_axis = ~(np.abs(Rz[:, 2, 2] - 1.0) <= 1e-4)
         d = np.abs((ang[:, None] - want[None, :] + 180.0) % 360.0 - 180.0).min(axis=1) if len(ang) else ang
         bad = off_axis | (d > INPLANE_TOLERANCE_DEG)
         if bad.any():
