@@ -125,21 +125,6 @@ def image_width(scene, im: int) -> int:
     return struct.unpack(">I", head[16:20])[0]
 
 
-def errors(ests: list[dict], insts: list[dict], model: dict, K, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """(MSSD / diameter (e, g), MSPD * 640 / width (e, g)) float64 of e estimates against g
-    instances of one object ({'R' (3, 3), 't' (3,) mm} each) in one image; model as
-    :func:`detect.bop_score.load_models` gives it; K (3, 3); width px."""
-    E = np.full((2, len(ests), len(insts)), np.inf)
-    pts, syms, d = model["vertices"], model["syms"], model["diameter"]
-    for a, e in enumerate(ests):
-        for b, g in enumerate(insts):
-            if bm.spheres_overlap(e["t"], g["t"], d):
-                E[0, a, b] = bm.mssd(e["R"], e["t"], g["R"], g["t"], pts, syms) / d
-            with np.errstate(divide="ignore", invalid="ignore"):
-                E[1, a, b] = bm.mspd(e["R"], e["t"], g["R"], g["t"], K, pts, syms) * 640.0 / width
-    return E[0], E[1]
-
-
 def evaluate(rows: list[dict], gt: dict, scenes: dict, models: dict, min_visib: float = 0.1) -> dict:
     """The BOP 2024 6D detection scores (module docstring) of result rows on the frames of ``gt``.
 
@@ -174,8 +159,9 @@ def evaluate(rows: list[dict], gt: dict, scenes: dict, models: dict, min_visib: 
             sc = scenes[frame[0]]
             if frame[1] not in sc.camera:
                 raise InputError(f"{sc.dir / 'scene_camera.json'}: image {frame[1]} is missing; MSPD needs its K")
-            e_mssd, e_mspd = errors(es, [insts[j] for j in gidx], models[oid], sc.camera[frame[1]]["K"],
-                                    image_width(sc, frame[1]))
+            m = models[oid]
+            e_mssd, e_mspd = bm.normalised_errors(es, [insts[j] for j in gidx], m["vertices"], m["syms"],
+                                                  m["diameter"], sc.camera[frame[1]]["K"], image_width(sc, frame[1]))
             a["scores"] += [r["score"] for r in es]
             a["mssd"].append(status(match(e_mssd, MSSD_THRESHOLDS), vis))
             a["mspd"].append(status(match(e_mspd, MSPD_THRESHOLDS), vis))

@@ -258,6 +258,21 @@ def spheres_overlap(t_e, t_g, diameter) -> bool:
     return float(np.linalg.norm(np.reshape(t_e, 3) - np.reshape(t_g, 3))) < diameter
 
 
+def normalised_errors(ests: list, insts: list, pts, syms, diameter: float, K, width: int) -> tuple:
+    """(MSSD / diameter (e, g), MSPD * 640 / width (e, g)) float64 of e estimates against g
+    instances of one object ({'R' (3, 3), 't' (3,) mm} each) in one image, as BOP thresholds them:
+    MSSD infinite where the bounding spheres do not overlap (:func:`spheres_overlap`). pts (n, 3)
+    mm, syms (S, 4, 4) or None, K (3, 3), width px."""
+    E = np.full((2, len(ests), len(insts)), np.inf)
+    for a, e in enumerate(ests):
+        for b, g in enumerate(insts):
+            if spheres_overlap(e["t"], g["t"], diameter):
+                E[0, a, b] = mssd(e["R"], e["t"], g["R"], g["t"], pts, syms) / diameter
+            with np.errstate(divide="ignore", invalid="ignore"):
+                E[1, a, b] = mspd(e["R"], e["t"], g["R"], g["t"], K, pts, syms) * 640.0 / width
+    return E[0], E[1]
+
+
 def sphere_projections_overlap(t_e, t_g, diameter) -> bool:
     """The bop_toolkit's shortcut for VSD (approximate): the image discs of the two bounding spheres
     (radius diameter / 2 about t_e, t_g (3,) mm) overlap, in normalised image coordinates; where not,

@@ -209,13 +209,11 @@ def _frame_errors(sc, im, insts, valid, counts, ests, models):
             dist = np.zeros((len(poses), h * w))
             dist[fr.image, fr.pixel] = fr.depth
             dist = dist.reshape(-1, h, w) * ray
+            E[0], E[1] = bm.normalised_errors(es, [insts[j] for j in gidx], m["vertices"], m["syms"], m["diameter"],
+                                              K, w)
             for a, e in enumerate(es):
                 for b, j in enumerate(gidx):
                     g = insts[j]
-                    if bm.spheres_overlap(e["t"], g["t"], m["diameter"]):
-                        E[0][a, b] = bm.mssd(e["R"], e["t"], g["R"], g["t"], m["vertices"], m["syms"]) / m["diameter"]
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        E[1][a, b] = bm.mspd(e["R"], e["t"], g["R"], g["t"], K, m["vertices"], m["syms"]) * 640.0 / w
                     if bm.sphere_projections_overlap(e["t"], g["t"], m["diameter"]):
                         E[2][a, b] = bm.vsd_from_distances(dist_t, dist[a], dist[ne + b], bm.VSD_DELTA, bm.VSD_TAUS,
                                                            True, m["diameter"])
