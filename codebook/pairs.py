@@ -47,7 +47,7 @@ from gen.formats.fileio import atomic_write_bytes
 from gen.formats.lock import output_lock
 
 from .patches import extract_patches
-from .pool import refuse_benchmark
+from .pool import refuse_benchmark, up_to_date
 
 DEFAULTS = {"per_instance": 16, "tolerance_mm": 3.0, "direction_slack_deg": 2.0, "seed": 0,
             "metric_size_mm": 50.0}
@@ -245,12 +245,8 @@ def main(conf: dict, inputs, output, overwrite: bool = False, views=None, eval_s
               "eval_split": None if ev is None else ev["path"]}
     with output_lock(output, "codebook pairs", is_file=True, log=log):
         rec_path = output.with_suffix(".json")
-        if output.exists() and rec_path.exists() and not overwrite:
-            old = json.loads(rec_path.read_text())
-            if {k: old.get(k) for k in record} == json.loads(json.dumps(record)):
-                print(f"pairs: {output} is up to date", file=log)
-                return output
-            raise FileExistsError(f"{output} was mined from other inputs or settings; pass --overwrite")
+        if up_to_date(output, record, overwrite, "pairs", "mined", log):
+            return output
         cols, per = _mine(c, scenes, views, log)
         buf = io.BytesIO()
         np.savez(buf, **cols)

@@ -149,6 +149,20 @@ def sample_centres(depth, obj, n: int, share: float, rng: np.random.Generator) -
     return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
 
 
+def up_to_date(output: Path, record: dict, overwrite: bool, stage: str, made: str, log) -> bool:
+    """Whether ``output`` and its record beside it (``output`` with suffix .json) hold what
+    ``record`` describes (its keys compared; then ``stage`` says so on ``log``). False when either is
+    missing or with ``overwrite``; FileExistsError when they were ``made`` from another record."""
+    rec_path = output.with_suffix(".json")
+    if overwrite or not (output.exists() and rec_path.exists()):
+        return False
+    old = json.loads(rec_path.read_text())
+    if {k: old.get(k) for k in record} == json.loads(json.dumps(record)):
+        print(f"{stage}: {output} is up to date", file=log)
+        return True
+    raise FileExistsError(f"{output} was {made} from other inputs or settings; pass --overwrite")
+
+
 def main(conf: dict, inputs, output, overwrite: bool = False, log=None) -> Path:
     """Cut the pool; returns the .npy path (resolved). Skips the work if ``output`` exists with the
     same record. The conf is checked before anything is written; ``output`` is locked
@@ -170,12 +184,8 @@ def _cut(c: dict, inputs: list, frames: list, output: Path, overwrite: bool, log
     record = {"conf": c, "inputs": [str(Path(p).resolve()) for p in ([inputs] if isinstance(inputs, (str, Path))
                                                                        else inputs)], "frames": len(frames)}
     rec_path = output.with_suffix(".json")
-    if output.exists() and rec_path.exists() and not overwrite:
-        old = json.loads(rec_path.read_text())
-        if {k: old.get(k) for k in record} == json.loads(json.dumps(record)):
-            print(f"pool: {output} is up to date", file=log)
-            return output
-        raise FileExistsError(f"{output} was cut from other inputs or settings; pass --overwrite")
+    if up_to_date(output, record, overwrite, "pool", "cut", log):
+        return output
     n = int(c["patches_per_frame"])
     tmp = output.with_name(f".tmp-{output.name}")
     for t in (tmp, tmp.with_name(tmp.name + ".2")):  # left by a killed run (we hold the lock)

@@ -183,12 +183,11 @@ class Codebook:
         the union of their entry ranges), with the index's own nprobe and re-ranking factor."""
         import faiss
 
-        keep = [faiss.IDSelectorRange(*self.ranges[o]) for o in objs]   # the selectors must outlive the search
-        sel = keep[0]
-        for r in keep[1:]:
-            sel = faiss.IDSelectorOr(sel, r)
-            keep.append(sel)
-        base = faiss.SearchParametersIVF(sel=sel, nprobe=int(ivf.nprobe))
+        ranges = [faiss.IDSelectorRange(*self.ranges[o]) for o in objs]
+        unions = [ranges[0]]          # every selector is kept referenced until the search is done
+        for r in ranges[1:]:
+            unions.append(faiss.IDSelectorOr(unions[-1], r))
+        base = faiss.SearchParametersIVF(sel=unions[-1], nprobe=int(ivf.nprobe))
         if isinstance(self.index, faiss.IndexRefine):
             params = faiss.IndexRefineSearchParameters(k_factor=float(self.index.k_factor), base_index_params=base)
         else:
