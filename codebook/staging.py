@@ -128,6 +128,7 @@ def open_staging(output: Path, command: str, key: str | None = None) -> tuple[Pa
         except (OSError, UnicodeDecodeError, ValueError):
             mark = None
         if key is not None and mark == {"command": command, "key": key}:
+            _sweep_temps(st)
             return st, True
         if not _ours(st):
             raise OutputError(f"{st}: a folder a codebook command did not make is in the way of {output}'s "
@@ -136,6 +137,19 @@ def open_staging(output: Path, command: str, key: str | None = None) -> tuple[Pa
     (st / "shards").mkdir(parents=True)
     atomic_write_bytes(st / MARK, json.dumps({"command": command, "key": key}).encode())
     return st, False
+
+
+def _sweep_temps(folder: Path) -> None:
+    """Delete the temp files (``.tmp*``) a killed writer left anywhere in ``folder``: called on a
+    staging folder that is about to be continued, while its codebook's lock is held, so no live
+    writer owns them; left alone they would be swapped into the codebook."""
+    for d, dirs, files in os.walk(folder):
+        for n in [n for n in dirs if n.startswith(".tmp")]:
+            shutil.rmtree(Path(d) / n, ignore_errors=True)
+            dirs.remove(n)
+        for n in files:
+            if n.startswith(".tmp"):
+                (Path(d) / n).unlink(missing_ok=True)
 
 
 def _link(src: Path, dst: Path) -> None:

@@ -221,7 +221,8 @@ def test_merge_remove_and_verify(views, tmp_path):
 
 def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
     """Also: a second build into a folder being built is refused, naming the other writer; the
-    lock the killed build leaves does not block the rerun."""
+    lock the killed build leaves does not block the rerun; temp files of writes the kill cut short
+    are not carried into the finished codebook."""
     args = [sys.executable, "-m", "codebook.cli", "build", "--views"] + [str(views[i]) for i in (1, 2, 3)] + [
         "--step", "2", "--threads", "1", "--inplane", "0"]
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -240,12 +241,14 @@ def test_a_killed_build_resumes_to_the_same_checksums(views, tmp_path):
     p.wait()
     assert (tmp_path / "killed.lock").exists() and not (tmp_path / "killed").exists()
     assert len(json.loads(man.read_text())["shards"]) < 3, "the build finished before it could be killed"
+    for tmp in ("shards/.tmp-k1obj_000003.safetensors", ".tmp-k2index.faiss"):   # a kill inside an atomic write
+        (man.parent / tmp).write_bytes(b"half written")
     subprocess.run(args + ["--out", str(tmp_path / "killed")], check=True, env=env, capture_output=True)
     a, b = mf.read(tmp_path / "whole"), mf.read(tmp_path / "killed")
     assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
     assert a["index"]["sha256"] == b["index"]["sha256"]
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
-    assert not list((tmp_path / "killed" / "shards").glob(".tmp-*"))
+    assert not [p.name for p in (tmp_path / "killed").rglob(".tmp*")]   # the killed writes' temp files swept
     assert not (tmp_path / "killed.lock").exists() and not (tmp_path / ".killed.staging").exists()
 
 
