@@ -76,16 +76,6 @@ DEFAULTS = {
     "render_preset": "default",
     "blender": None,            # Blender for 'models' (default: the launcher's search)
 }
-# Keys that change the entries of a shard: an object built with other values is another object.
-ENTRY_KEYS = ("step", "feature_dtype", "shard_entries", "inplane")
-# what a codebook built before a key existed was built with
-ENTRY_KEY_BEFORE = {"inplane": [0.0]}
-
-
-def entry_settings(config: dict) -> dict:
-    """A codebook configuration's :data:`ENTRY_KEYS` values, a key absent from an older codebook's
-    taken as what it was built with (:data:`ENTRY_KEY_BEFORE`)."""
-    return {k: config.get(k, ENTRY_KEY_BEFORE.get(k)) for k in ENTRY_KEYS}
 
 
 def resolve(conf: dict | None) -> dict:
@@ -181,8 +171,8 @@ def _build(c: dict, inputs: dict, meshes: dict, output: Path, overwrite: bool, r
     base = None if overwrite or not (output / mf.NAME).is_file() else mf.read(output)
     if base is not None:
         diff = mf.differences(base["descriptor"], dict(desc, feature_dtype=c["feature_dtype"]))
-        was = entry_settings(base["config"])
-        diff += [f"{k}: {was[k]!r} vs {c[k]!r}" for k in ENTRY_KEYS if was[k] != c[k]]
+        was = mf.entry_settings(base["config"])
+        diff += [f"{k}: {was[k]!r} vs {c[k]!r}" for k in mf.ENTRY_KEYS if was[k] != c[k]]
         if diff:
             raise OutputError(f"{output} holds a codebook of another descriptor or patch settings ({'; '.join(diff)}); "
                               f"build into another folder, or pass --overwrite to replace it")

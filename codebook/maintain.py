@@ -14,7 +14,7 @@ from gen.errors import FormatError, InputError, OutputError
 from gen.formats.lock import output_lock
 
 from . import manifest as mf
-from .build import ENTRY_KEYS, entry_settings, write_index
+from .build import write_index
 from .shard import read_shard
 from .staging import aside_path, carry, existing, open_staging, recover, swap
 from .verify import verify  # noqa: F401  (codebook verify: codebook.verify, kept importable from here)
@@ -37,8 +37,8 @@ def merge(sources: list, output, log=None) -> Path:
     files: dict[str, Path] = {}
     for d, m in books:
         diff = mf.differences(first["descriptor"], m["descriptor"])
-        a, b = entry_settings(first["config"]), entry_settings(m["config"])
-        diff += [f"{k}: {a[k]!r} vs {b[k]!r}" for k in ENTRY_KEYS if a[k] != b[k]]
+        a, b = mf.entry_settings(first["config"]), mf.entry_settings(m["config"])
+        diff += [f"{k}: {a[k]!r} vs {b[k]!r}" for k in mf.ENTRY_KEYS if a[k] != b[k]]
         if diff:
             raise InputError(f"{first_dir} and {d} differ ({'; '.join(diff)}); only codebooks of one descriptor and "
                              f"patch settings can be merged")

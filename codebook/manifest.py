@@ -45,6 +45,16 @@ FORMAT = "patchvote-codebook"
 FORMAT_VERSION = 2
 NAME = "manifest.json"
 DESCRIPTOR_KEYS = ("architecture", "feature_dim", "patch", "features", "feature_dtype", "sha256")
+# Keys of ``config`` that change the entries of a shard: an object built with other values is another object.
+ENTRY_KEYS = ("step", "feature_dtype", "shard_entries", "inplane")
+# what a codebook built before a key existed was built with
+ENTRY_KEY_BEFORE = {"inplane": [0.0]}
+
+
+def entry_settings(config: dict) -> dict:
+    """A codebook configuration's :data:`ENTRY_KEYS` values, a key absent from an older codebook's
+    taken as what it was built with (:data:`ENTRY_KEY_BEFORE`)."""
+    return {k: config.get(k, ENTRY_KEY_BEFORE.get(k)) for k in ENTRY_KEYS}
 
 
 def empty(descriptor: dict, config: dict) -> dict:

@@ -45,6 +45,7 @@ from gen.formats.bopscene import BopScene, find_scenes
 from gen.formats.bopwrite import read_xyz
 from gen.formats.fileio import atomic_write_bytes
 from gen.formats.lock import output_lock
+from gen.rotations import inplane_deg
 
 from .patches import extract_patches
 from .pool import refuse_benchmark, up_to_date
@@ -105,10 +106,8 @@ def check_split(scene: Path, image_ids, eval_split: dict | None) -> None:
     """Refuse frames ``image_ids`` of ``scene`` that are not training frames, InputError naming them:
     a semi-real split (``split.json`` at or above ``scene``) other than 'train'; ids also in
     ``eval_split`` (:func:`read_split`) for a split of the same source; a benchmark set."""
+    refuse_benchmark(scene, frames=_ids_text(image_ids))
     own = _split_of(scene)
-    if own is not None and own["split"] != "train":
-        raise InputError(f"{scene}: frames {_ids_text(image_ids)} belong to the semi-real split {own['split']!r} "
-                         f"({own['path']}); pairs are mined from the 'train' split only (gen semireal --split train)")
     # ids are comparable only between splits of one source scene (or where a source is not recorded)
     related = (own is not None and eval_split is not None
                and (None in (own["source"], eval_split["source"]) or own["source"] == eval_split["source"]))
@@ -117,18 +116,10 @@ def check_split(scene: Path, image_ids, eval_split: dict | None) -> None:
         raise InputError(f"{scene}: frames {_ids_text(clash)} are also in the evaluation split "
                          f"{eval_split['path']} (source {eval_split['source']}); evaluation frames stay unseen: "
                          f"mine pairs from frames of the train split that the evaluation split does not hold")
-    refuse_benchmark(scene)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
-
-
-def roll_deg(R_scene: np.ndarray, R_view: np.ndarray) -> float:
-    """Degrees of in-plane rotation about the optical axis from the view's camera to the scene's,
-    in (-180, 180] (exact when the two see the object from one direction)."""
-    M = R_scene @ R_view.T
-    return float(np.degrees(np.arctan2(M[1, 0], M[0, 0])))
 
 
 class ObjectViews:
@@ -152,7 +143,7 @@ class ObjectViews:
         d = _unit(-R.T @ t - self.centre)
         ang = np.degrees(np.arccos(np.clip(self.dirs @ d, -1, 1)))
         cand = np.nonzero(ang <= ang.min() + slack_deg)[0]
-        rolls = np.array([roll_deg(R, self.R[i]) for i in cand])
+        rolls = inplane_deg(R[None], self.R[cand])   # the view camera's turn to the scene's
         k = int(np.argmin(np.abs(rolls)))
         return int(cand[k]), float(ang[cand[k]]), float(rolls[k])
 

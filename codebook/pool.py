@@ -66,14 +66,16 @@ def check_conf(c: dict) -> dict:
 BENCHMARK_MARKER = "benchmark_set.json"  # written by benchmarks/sets.py at a benchmark set's root
 
 
-def refuse_benchmark(folder: Path) -> None:
+def refuse_benchmark(folder: Path, frames: str | None = None) -> None:
     """Refuse a training input that is (or lies below) a benchmark set of ``benchmarks/sets.py``,
-    or a semi-real dataset (``gen semireal``) of another split than 'train': InputError naming it."""
+    or a semi-real dataset (``gen semireal``) of another split than 'train': InputError naming it
+    (and ``frames``, the frames asked for, where given)."""
     folder = Path(folder).resolve()
+    which = f"{folder}: frames {frames}" if frames else str(folder)
     for q in [folder, *folder.parents]:
         if (q / BENCHMARK_MARKER).is_file():
-            raise InputError(f"{folder}: part of the benchmark set {q} ({BENCHMARK_MARKER}); benchmark sets are "
-                             f"never used in training: pool other scenes")
+            raise InputError(f"{which}: part of the benchmark set {q} ({BENCHMARK_MARKER}); benchmark sets are "
+                             f"never used in training: use other scenes")
         split = q / "split.json"
         if split.is_file():
             try:
@@ -81,8 +83,8 @@ def refuse_benchmark(folder: Path) -> None:
             except (OSError, ValueError, AttributeError):
                 name = None
             if name != "train":
-                raise InputError(f"{folder}: a semi-real dataset of split {name!r} ({split}); only the 'train' "
-                                 f"split may be pooled for training (gen semireal --split train)")
+                raise InputError(f"{which}: a semi-real dataset of split {name!r} ({split}); only the 'train' "
+                                 f"split may be used for training (gen semireal --split train)")
 
 
 def find_frames(inputs) -> list[tuple[str, Path, int]]:

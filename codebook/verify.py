@@ -11,6 +11,7 @@ size, dimension F, entry count, built from these shard records). A codebook it c
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -189,8 +190,6 @@ def views_problems(folder: Path, m: dict, oid: str) -> list[str]:
             out.append(f"{j}: object {oid}'s views were re-rendered since the build (sha256 differs from the "
                        f"manifest's); its entries are not of these views: rebuild the object (codebook build "
                        f"--replace)")
-        else:
-            out += _centre_problems(j, o, oid)
     try:
         p = find_mesh(folder, m, int(oid))
         if p is None and not gone:
@@ -203,13 +202,12 @@ def views_problems(folder: Path, m: dict, oid: str) -> list[str]:
     return out
 
 
-def _centre_problems(views_json: Path, o: dict, oid: str) -> list[str]:
-    """The record's centre against its (unchanged) views.json's: the votes point at that centre."""
-    import json
-
+def _centre_problems(index: dict, views_json: Path, o: dict, oid: str) -> list[str]:
+    """The record's centre against its (unchanged) views.json's (read as ``index``): the votes
+    point at that centre."""
     try:
-        c = np.asarray(json.loads(views_json.read_text())["centre"], np.float64)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+        c = np.asarray(index["centre"], np.float64)
+    except (ValueError, KeyError, TypeError) as exc:
         return [f"{views_json}: its centre cannot be read ({exc}); re-render the views and rebuild the object"]
     if c.shape != (3,) or not np.allclose(c, o["centre"], rtol=0, atol=1e-6):
         return [f"{views_json}: centre {c.tolist()}, the manifest records {o['centre']} for object {oid}: the votes "
@@ -221,19 +219,19 @@ def _centre_problems(views_json: Path, o: dict, oid: str) -> list[str]:
 INPLANE_TOLERANCE_DEG = 0.1   # an entry's in-plane angle may differ from its plan's by this much (float32)
 
 
-def inplane_problems(views_json: Path, shards: list, plan, oid: str) -> list[str]:
+def inplane_problems(index: dict, views_json: Path, shards: list, plan, oid: str) -> list[str]:
     """Object ``oid``'s entries against the in-plane plan the manifest records (``config.inplane``,
-    degrees): each entry's rotation must be ``Rz(a) @ R_view`` of its view in ``views_json`` for an
-    angle ``a`` of the plan (:mod:`codebook.entries`), within :data:`INPLANE_TOLERANCE_DEG`.
-    shards: [(file name, arrays)]. One line naming the shard and the angles found otherwise."""
-    import json
+    degrees): each entry's rotation must be ``Rz(a) @ R_view`` of its view in ``views_json`` (read
+    as ``index``) for an angle ``a`` of the plan (:mod:`codebook.entries`), within
+    :data:`INPLANE_TOLERANCE_DEG`. shards: [(file name, arrays)]. One line naming the shard and the
+    angles found otherwise."""
+    from gen.rotations import inplane_deg
 
     from .votes import matrix_from_quat
 
     try:
-        R = {int(v["id"]): np.asarray(v["R"], np.float64).reshape(3, 3)
-             for v in json.loads(views_json.read_text())["views"]}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+        R = {int(v["id"]): np.asarray(v["R"], np.float64).reshape(3, 3) for v in index["views"]}
+    except (ValueError, KeyError, TypeError) as exc:
         return [f"{views_json}: its views' rotations cannot be read ({exc}); re-render the views and rebuild the object"]
     want = np.asarray(plan, np.float64)
     out = []
@@ -246,9 +244,9 @@ def inplane_problems(views_json: Path, shards: list, plan, oid: str) -> list[str
             continue
         Rv = np.stack([R[i] for i in vid.tolist()]) if len(vid) else np.zeros((0, 3, 3))
         with np.errstate(all="ignore"):   # a corrupt quaternion is shard_values' to name; here it is off-plan
-            Rz = matrix_from_quat(np.asarray(a["quaternions"], np.float64)) @ np.transpose(Rv, (0, 2, 1))
-            ang = np.degrees(np.arctan2(Rz[:, 1, 0], Rz[:, 0, 0]))
-            off_axis = ~(np.abs(Rz[:, 2, 2] - 1.0) <= 1e-4)
+            Re = matrix_from_quat(np.asarray(a["quaternions"], np.float64))
+            ang = inplane_deg(Re, Rv)
+            off_axis = ~(np.abs(np.einsum("nj,nj->n", Re[:, 2], Rv[:, 2]) - 1.0) <= 1e-4)   # (Re Rv^T)[2, 2]
         d = np.abs((ang[:, None] - want[None, :] + 180.0) % 360.0 - 180.0).min(axis=1) if len(ang) else ang
         bad = off_axis | (d > INPLANE_TOLERANCE_DEG)
         if bad.any():
@@ -278,13 +276,21 @@ def verify(folder) -> list[str]:
             continue
         problems += shard_values(arrs, folder / "shards" / s["file"])
         shards.setdefault(str(s["obj_id"]), []).append((s["file"], arrs))
-    plan = m["config"].get("inplane", [0.0])
+    plan = mf.entry_settings(m["config"])["inplane"]
     for oid in sorted(m["objects"], key=int):
         views = views_problems(folder, m, oid)
         problems += views
-        if not views and m["objects"][oid]["views"]:
-            problems += inplane_problems(Path(m["objects"][oid]["views"]) / "views.json", shards.get(oid, []), plan,
-                                         oid)
+        o = m["objects"][oid]
+        if not views and o["views"]:
+            j = Path(o["views"]) / "views.json"
+            try:
+                index = json.loads(j.read_text())
+            except (OSError, UnicodeDecodeError, ValueError) as exc:
+                problems.append(f"{j}: cannot be read ({exc}); re-render the views and rebuild the object")
+                continue
+            if o["views_sha256"] is not None:   # views.json as built: its centre is the votes'
+                problems += _centre_problems(index, j, o, oid)
+            problems += inplane_problems(index, j, shards.get(oid, []), plan, oid)
     w = Path(m["descriptor"]["weights"])
     if w.is_file() and sha256_file(w) != m["descriptor"]["sha256"]:
         problems.append(f"{w}: the descriptor weights changed since the build (sha256 differs from the "

@@ -1,5 +1,5 @@
-"""Rotations: the one check that a matrix is a rotation, the angle between two rotations, and
-rotations from rotation vectors (Rodrigues).
+"""Rotations: the one check that a matrix is a rotation, the angle between two rotations, the
+in-plane turn between two cameras, and rotations from rotation vectors (Rodrigues).
 
 Blender-safe: imports only numpy. Conventions as in :mod:`gen.conventions` (``x_cam = R @ x_model + t``).
 """
@@ -34,6 +34,15 @@ def angle_deg(Ra, Rb) -> np.ndarray:
     """
     tr = np.einsum("...ij,...ij->...", np.asarray(Ra, np.float64), np.asarray(Rb, np.float64))
     return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def inplane_deg(Ra, Rb) -> np.ndarray:
+    """The turn about the camera's optical axis (z) that takes camera ``Rb`` to camera ``Ra``
+    (model-to-camera rotations, (..., 3, 3)): the angle of ``Ra @ Rb^T`` read as ``Rz``, degrees in
+    (-180, 180], shape (...). Exact when the two cameras see the model from one direction (then
+    ``Ra = Rz(angle) @ Rb``); otherwise the z-part of the relative turn."""
+    M = np.asarray(Ra, np.float64) @ np.swapaxes(np.asarray(Rb, np.float64), -1, -2)
+    return np.degrees(np.arctan2(M[..., 1, 0], M[..., 0, 0]))
 
 
 def rodrigues(rotvec) -> np.ndarray:

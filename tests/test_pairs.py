@@ -125,7 +125,7 @@ def test_evaluation_frames_are_refused_naming_them(case):
     ev = _split(case["tmp"] / "eval", "eval", [1, 5])
     # the inputs' split is not 'train'
     _split(case["ds"], "eval", [0, 1])
-    with pytest.raises(InputError, match=r"frames 0, 1 belong to the semi-real split 'eval'"):
+    with pytest.raises(InputError, match=r"frames 0, 1: a semi-real dataset of split 'eval'"):
         pairs.main({}, [case["ds"]], case["tmp"] / "p.npz", views=case["views"])
     # a train split whose frames overlap the given evaluation split's
     _split(case["ds"], "train", [0, 1])
@@ -207,3 +207,33 @@ def test_the_metric_loss_prefers_the_true_pairs():
     all_same = torch.ones(16, 16, dtype=torch.bool)
     assert metric.loss(s, v, all_same, "triplet", 0.1, 0.2) == 0
     assert torch.isfinite(metric.loss(s, v, all_same, "infonce", 0.1, 0.2))
+
+
+def _cli_error(capsys, argv) -> str:
+    """``codebook pairs`` with argv: exit 2 and one stderr line 'codebook pairs: error: ...'."""
+    from codebook import cli
+    try:
+        code = cli.main(["pairs", *[str(a) for a in argv]])
+    except SystemExit as e:
+        code = e.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("codebook pairs: error: "), (code, err)
+    return err[0]
+
+
+def test_the_pairs_command_names_bad_input(case, capsys):
+    """The CLI's refusals: evaluation frames, no pair, a views folder of no object, a bad setting;
+    each one line naming the culprit, no pairs file left."""
+    out = case["tmp"] / "p.npz"
+    _split(case["ds"], "eval", [0, 1])
+    assert "frames 0, 1: a semi-real dataset of split 'eval'" in _cli_error(
+        capsys, ["--inputs", case["ds"], "--views", case["views"], "--out", out])
+    (case["ds"] / "split.json").unlink()
+    _views(case["tmp"] / "half" / "obj_000001", keep=lambda x, y: x > HALF)
+    line = _cli_error(capsys, ["--inputs", case["ds"], "--views", case["tmp"] / "half", "--out", out])
+    assert "objects [1]" in line and "000000 image 0" in line, line
+    line = _cli_error(capsys, ["--inputs", case["ds"], "--views", case["tmp"] / "nothing", "--out", out])
+    assert str(case["tmp"] / "nothing") in line, line
+    assert "tolerance_mm=-1" in _cli_error(capsys, ["--inputs", case["ds"], "--views", case["views"], "--out", out,
+                                                    "--set", "tolerance_mm=-1"])
+    assert not out.exists() and not out.with_suffix(".json").exists()

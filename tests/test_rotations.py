@@ -44,3 +44,17 @@ def test_rodrigues_turns_about_its_axis_by_its_length():
     assert np.array_equal(rodrigues(np.zeros(3)), np.eye(3))
     with pytest.raises(InputError, match=r"rotvec: expected shape \(\.\.\., 3\), got \(4, 2\)"):
         rodrigues(np.zeros((4, 2)))
+
+
+def test_inplane_turn_between_cameras_is_the_roll_about_the_optical_axis():
+    """``inplane_deg(Rz(a) @ R, R)`` is a for any R and a in (-180, 180], batched; a tilt adds nothing
+    to the angle when there is no roll."""
+    from gen.rotations import inplane_deg
+    rng = np.random.default_rng(3)
+    R = np.stack([rodrigues(rng.normal(size=3)) for _ in range(6)])
+    a = np.array([-179.0, -60.0, 0.0, 15.0, 90.0, 180.0])
+    c, s = np.cos(np.radians(a)), np.sin(np.radians(a))
+    Rz = np.zeros((6, 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1
+    np.testing.assert_allclose(inplane_deg(Rz @ R, R), a, atol=1e-9)
+    assert inplane_deg(rodrigues([0.3, 0.0, 0.0]) @ R[0], R[0]) == pytest.approx(0.0, abs=1e-9)

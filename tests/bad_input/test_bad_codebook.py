@@ -106,6 +106,8 @@ def test_a_views_folder_without_foreground_at_this_step(tmp_path, capsys):
     (["--index", "ivffs", "--set", "index.refine=true"], "refine=True"),
     (["--index", "ivffs", "--set", "index.pq_m=48"], "pq_m=48"),
     (["--ids", "1", "2"], "1 inputs but 2 ids"),
+    (["--inplane", "0", "200"], "inplane=[0.0, 200.0]"), (["--inplane", "15", "15"], "inplane=[15.0, 15.0]"),
+    (["--inplane", "nan"], "inplane=[nan]"), (["--inplane", "ten"], "--inplane: invalid float value"),
 ])
 def test_bad_flags_and_settings(two_views, tmp_path, capsys, extra, words):
     line = build_cli(capsys, [two_views[1]], tmp_path / "cb", *extra, culprits=[words])

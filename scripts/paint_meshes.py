@@ -1,0 +1,70 @@
+"""Seeded procedural vertex colours for colourless meshes (the unseen-object descriptor's training
+objects: LineMOD's geometry-only meshes in ``../shared/data/lm_extra_models``).
+
+Usage::
+
+    .venv/bin/python scripts/paint_meshes.py --models ../shared/data/lm_extra_models/*.ply \
+        --out out/data/painted --seed 0
+
+Each mesh ``obj_NNNNNN.ply`` is written to ``OUT/obj_NNNNNN.ply`` with per-vertex sRGB colours:
+a palette of 2-4 random colours (hue uniform, saturation 0.15-0.9, value 0.2-0.95) blended by
+smooth random fields over the model's surface (sums of four 3D sinusoids with wavelengths of
+0.1-0.6 of the model's diameter, softmax with a random sharpness, so regions range from soft
+gradients to sharp-edged patches), plus 3 % per-vertex noise. Mesh ``i`` (in the order given)
+is painted from ``numpy.random.default_rng([seed, i])``; the same inputs give the same bytes.
+Nothing of the eight LM-O objects' appearance enters: only the geometry of the given meshes.
+"""
+from __future__ import annotations
+
+import argparse
+import colorsys
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from gen.models import Model, load_model, save_ply  # noqa: E402
+
+
+def paint(vertices: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Vertex colours for ``vertices`` (N, 3) float64, mm: (N, 3) float32 sRGB in [0, 1]."""
+    v = np.asarray(vertices, np.float64)
+    centre = (v.max(0) + v.min(0)) / 2
+    diameter = float(np.linalg.norm(v.max(0) - v.min(0)))
+    k = int(rng.integers(2, 5))
+    palette = np.array([colorsys.hsv_to_rgb(rng.uniform(), rng.uniform(0.15, 0.9), rng.uniform(0.2, 0.95))
+                        for _ in range(k)], np.float64)
+    fields = np.zeros((len(v), k))
+    for j in range(k):
+        for _ in range(4):
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            wavelength = rng.uniform(0.1, 0.6) * diameter
+            fields[:, j] += np.sin(2 * np.pi * (v - centre) @ d / wavelength + rng.uniform(0, 2 * np.pi))
+    sharp = rng.uniform(1.0, 8.0)
+    w = np.exp(sharp * (fields - fields.max(1, keepdims=True)))
+    w /= w.sum(1, keepdims=True)
+    colours = w @ palette + rng.normal(0, 0.03, (len(v), 3))
+    return np.clip(colours, 0, 1).astype(np.float32)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--models", nargs="+", required=True, help="mesh files (colours, if any, are replaced)")
+    ap.add_argument("--out", required=True, help="folder for the painted PLY files (same names)")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for i, path in enumerate(a.models):
+        m = load_model(path, units="mm")
+        colours = paint(m.vertices, np.random.default_rng([a.seed, i]))
+        dst = save_ply(Model(m.vertices, m.faces, colours, str(path)), out / Path(path).with_suffix(".ply").name)
+        print(f"{path} -> {dst}: {len(m.vertices)} vertices painted")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
