@@ -18,14 +18,11 @@ from __future__ import annotations
 
 import argparse
 import colorsys
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from gen.models import Model, load_model, save_ply  # noqa: E402
+from gen.models import Model, load_model, save_ply
 
 
 def paint(vertices: np.ndarray, rng: np.random.Generator) -> np.ndarray:
