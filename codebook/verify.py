@@ -171,11 +171,13 @@ def check_diameter(folder, m: dict, oid: int, path, measured: float) -> None:
                          f"(codebook build --replace)")
 
 
-def views_problems(folder: Path, m: dict, oid: str) -> list[str]:
+def views_problems(folder: Path, m: dict, oid: str) -> tuple[list[str], dict | None]:
     """Object ``oid``'s views folder and mesh against its record: the folder and its views.json
-    present with the recorded sha256, and its mesh (:func:`object_mesh`); one line each, naming the file."""
+    present with the recorded sha256 and centre (:func:`_centre_problems`), and its mesh
+    (:func:`object_mesh`); one line each, naming the file. Also returns the views.json it read
+    (parsed; None where it read none), for the in-plane check."""
     o = m["objects"][oid]
-    out = []
+    out, index = [], None
     gone = bool(o["views"]) and not Path(o["views"]).is_dir()
     if gone:
         out.append(f"{o['views']}: object {oid}'s views folder is gone (moved or deleted since the build): pictures "
@@ -190,6 +192,9 @@ def views_problems(folder: Path, m: dict, oid: str) -> list[str]:
             out.append(f"{j}: object {oid}'s views were re-rendered since the build (sha256 differs from the "
                        f"manifest's); its entries are not of these views: rebuild the object (codebook build "
                        f"--replace)")
+        else:
+            index, unread = _read_index(j)
+            out += unread or _centre_problems(index, j, o, oid)
     try:
         p = find_mesh(folder, m, int(oid))
         if p is None and not gone:
@@ -199,7 +204,15 @@ def views_problems(folder: Path, m: dict, oid: str) -> list[str]:
             check_diameter(folder, m, int(oid), p, diameter(load_mesh(p)[0]))
     except PatchvoteError as exc:
         out.append(str(exc))
-    return out
+    return out, index
+
+
+def _read_index(views_json: Path) -> tuple[dict | None, list[str]]:
+    """(views.json parsed, []) or (None, [one line naming it]) where it cannot be read."""
+    try:
+        return json.loads(views_json.read_text()), []
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        return None, [f"{views_json}: cannot be read ({exc}); re-render the views and rebuild the object"]
 
 
 def _centre_problems(index: dict, views_json: Path, o: dict, oid: str) -> list[str]:
@@ -278,18 +291,16 @@ def verify(folder) -> list[str]:
         shards.setdefault(str(s["obj_id"]), []).append((s["file"], arrs))
     plan = mf.entry_settings(m["config"])["inplane"]
     for oid in sorted(m["objects"], key=int):
-        views = views_problems(folder, m, oid)
+        views, index = views_problems(folder, m, oid)
         problems += views
         o = m["objects"][oid]
         if not views and o["views"]:
             j = Path(o["views"]) / "views.json"
-            try:
-                index = json.loads(j.read_text())
-            except (OSError, UnicodeDecodeError, ValueError) as exc:
-                problems.append(f"{j}: cannot be read ({exc}); re-render the views and rebuild the object")
-                continue
-            if o["views_sha256"] is not None:   # views.json as built: its centre is the votes'
-                problems += _centre_problems(index, j, o, oid)
+            if index is None:   # views recorded without a checksum: views_problems did not read them
+                index, unread = _read_index(j)
+                if unread:
+                    problems += unread
+                    continue
             problems += inplane_problems(index, j, shards.get(oid, []), plan, oid)
     w = Path(m["descriptor"]["weights"])
     if w.is_file() and sha256_file(w) != m["descriptor"]["sha256"]:
