@@ -3,6 +3,7 @@
     cb = Codebook.open("out/codebook")
     hits = cb.search(features, k=3)               # (Q, F) float32 unit features -> Hits
     hits = cb.search(features, k=3, objects=[5])  # only object 5's entries (LineMOD protocol)
+    hits = cb.search(features, k=3, distinct=3)   # k neighbours cut from k different view patches
 
 Opening checks the manifest (its structure, ranges and own digest), every shard's size, header
 object id and entry count against its record, and (``verify=True``, the default) every shard's
@@ -11,6 +12,12 @@ The index's checksum, dimension, size and shard digest are checked; an index bui
 shard records is rebuilt in memory (and ``codebook build`` rewrites it). Searching all objects uses
 the joint index (exact or approximate, :mod:`codebook.index`); ``objects=`` searches exactly
 in those objects' entries alone, without scanning the others.
+
+A codebook with in-plane angles holds every view patch several times, turned (``codebook.entries``);
+a scene patch's nearest entries are then often one view patch at neighbouring angles, whose votes
+differ by the angle step and split one pose mode into several. ``distinct=m`` searches the
+``k * m`` nearest entries and keeps the first ``k`` of distinct view patches (object, view and
+pixel): an entry whose view patch a nearer entry already gave is dropped.
 
 Conventions: distances are Euclidean distances of unit features, in [0, 2]; votes are in the
 codebook view's camera frame, mm (see :mod:`codebook.shard`).
@@ -121,13 +128,15 @@ class Codebook:
             index = cbindex.build(np.asarray(arrays["features"], np.float32), conf)
         return cls(folder, m, arrays, index, log)
 
-    def search(self, features, k: int = 3, objects=None) -> Hits:
+    def search(self, features, k: int = 3, objects=None, distinct: int = 1) -> Hits:
         """The k nearest entries of each query. features: (Q, F) float32 unit features (as
         ``encode(..., unit=True)`` gives). objects: None (all objects, the joint index) or a list of
         object ids: a search over those objects' entries only, exact where the joint index is exact
         (or not an inverted-list index), else through the joint index restricted to their entries
         (faiss ID selectors: the index's own cells, nprobe and re-ranking; recall@3 against exact
-        0.945-0.987 per object on the in-plane LM-O codebook, about 10x faster). Returns :class:`Hits`."""
+        0.945-0.987 per object on the in-plane LM-O codebook, about 10x faster). distinct: 1 (every
+        entry), or m > 1: the first k entries of distinct view patches among the k * m nearest (module
+        docstring); fewer than k are padded as Hits says. Returns :class:`Hits`."""
         q = np.ascontiguousarray(check_shape("features", features, (None, self.feature_dim), np.float32))
         norms = np.linalg.norm(q, axis=1)
         bad = ~(np.abs(norms - 1) <= UNIT_TOLERANCE)   # NaN rows too
@@ -138,11 +147,34 @@ class Codebook:
                              f"codebook holds unit features: encode with descriptor.encode(patches, unit=True)")
         if not isinstance(k, (int, np.integer)) or k < 1:
             raise InputError(f"k={k!r}: expected a positive number of neighbours")
+        if isinstance(distinct, bool) or not isinstance(distinct, (int, np.integer)) or distinct < 1:
+            raise InputError(f"distinct={distinct!r}: expected a whole number >= 1 (1: every entry; m: the first k "
+                             f"distinct view patches among the k * m nearest)")
+        n = int(k) * int(distinct)
         if objects is None:
-            ip, ids = self.index.search(q, int(k))
+            ip, ids = self.index.search(q, n)
         else:
-            ip, ids = self._search_objects(q, int(k), objects)
+            ip, ids = self._search_objects(q, n, objects)
+        if distinct > 1:
+            ip, ids = self._distinct(ip, ids, int(k))
         return self._hits(ip, ids)
+
+    def _distinct(self, ip: np.ndarray, ids: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(Q, k) of (Q, n) neighbours (nearest first): per row the first k entries whose view patch
+        (object, view id, pixel) no nearer entry of the row has; the rest padded (-1, -FLT_MAX)."""
+        ok = ids >= 0
+        safe = np.where(ok, ids, 0)
+        a = self.arrays
+        obj, view, px = a["obj_ids"][safe], np.asarray(a["view_ids"])[safe], np.asarray(a["pixels"])[safe]
+        dup = ~ok
+        for j in range(1, ids.shape[1]):
+            same = ((obj[:, :j] == obj[:, j:j + 1]) & (view[:, :j] == view[:, j:j + 1])
+                    & (px[:, :j] == px[:, j:j + 1]).all(-1) & ok[:, :j])
+            dup[:, j] |= same.any(1)
+        order = np.argsort(dup, axis=1, kind="stable")[:, :k]     # kept ones first, nearest first
+        keep = ~np.take_along_axis(dup, order, 1)
+        ip = np.where(keep, np.take_along_axis(ip, order, 1), np.float32(-np.finfo(np.float32).max))
+        return ip.astype(np.float32), np.where(keep, np.take_along_axis(ids, order, 1), -1)
 
     def check_objects(self, objects, name: str = "objects") -> list[int]:
         """The sorted distinct ids of ``objects`` (iterable of int); InputError, the ids called

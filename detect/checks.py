@@ -70,6 +70,7 @@ RULES = {
     "sampling.iterations": whole(1),
     "sampling.seed": whole(0),
     "k": whole(1),
+    "distinct": whole(1),
     "tau": number(0, 2, lo_open=True, why="the largest distance of unit features is 2"),
     "weight_scale": number(0, lo_open=True),
     "ray_correction": flag(),

@@ -110,7 +110,7 @@ def patch_comparison(path, rgb, depth, K, info: dict, detection, det) -> Path:
     metric = float(det.codebook.manifest["descriptor"]["patch"]["metric_size_mm"])
     p, _ = extract_patches(rgb, depth, K, s[None], metric)
     f = det.descriptor.encode(p, unit=True)
-    hits = det.codebook.search(f, det.conf["k"], objects=[detection.obj_id])
+    hits = det.codebook.search(f, det.conf["k"], objects=[detection.obj_id], distinct=det.conf["distinct"])
     tiles = [patch_tile(p[0])]
     for e in hits.entry_ids[0]:
         if e < 0:

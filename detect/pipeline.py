@@ -8,7 +8,7 @@
 
 Stages (paper, section 3; every value in :data:`DEFAULTS`, the paper's in ``PRESETS['paper']``):
 sampling (grid of ``step`` px, no depth skipped, the dominant plane skipped: :mod:`detect.sampling`) -> patches and unit features -> k nearest
-codebook entries -> votes below ``tau`` weighted ``exp(-d / weight_scale)``, corrected for the
+codebook entries of distinct view patches -> votes below ``tau`` weighted ``exp(-d / weight_scale)``, corrected for the
 viewing ray -> vote filtering and mean shift (:mod:`detect.filtering`) -> ``hypotheses`` modes
 (every object's strongest, then every object's second, ...; ``round_robin`` off: the strongest
 over all objects, as the paper) -> ICP and verification of them together
@@ -38,6 +38,9 @@ DEFAULTS = {
     "step": 8,                 # px between samples
     "sampling": dict(sampling.DEFAULTS),  # the dominant plane's centres skipped (detect.sampling)
     "k": 3,                    # neighbours per sample
+    # ... from k different view patches: the k * 3 nearest searched, an in-plane sibling of a nearer one
+    # dropped (codebook.search; eval split AR 0.692 -> 0.716, occlusion named 0.714 -> 0.741: benchmarks/report/failures.md)
+    "distinct": 3,
     "tau": 1.4,                # votes only below this feature distance (unit features: [0, 2]; benchmarks/report/detection.md)
     "weight_scale": 0.5,       # vote weight exp(-d / weight_scale) (benchmarks/report/detection.md)
     "ray_correction": True,
@@ -64,7 +67,7 @@ DEFAULTS = {
 PRESETS = {
     # the paper's values (section 3); tau and the weight as the paper gives them for raw features
     # have no meaning for unit features, so the paper preset keeps every vote (tau = 2) weighted exp(-d)
-    "paper": {"step": 8, "k": 3, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
+    "paper": {"step": 8, "k": 3, "distinct": 1, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
               "round_robin": False,
               "sampling": {"skip_plane": False},
               "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0, "modes_per_candidate": 1},
@@ -266,7 +269,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     feats = det.descriptor.encode(patches, batch_size=c["batch_size"], unit=True)
     tm["patches_and_descriptor"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    hits = det.codebook.search(feats, c["k"], objects=objects)
+    hits = det.codebook.search(feats, c["k"], objects=objects, distinct=c["distinct"])
     votes = cast_votes(pts, hits, c["tau"], c["weight_scale"], c["ray_correction"])
     tm["knn_and_voting"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()

@@ -391,3 +391,38 @@ def test_inplane_angles_turn_each_entry_and_verify_checks_the_plan(views, tmp_pa
     for bad in ([], [0, 0], [0, "30"], [float("nan")], [200]):
         with pytest.raises(ConfError, match="inplane="):
             build.resolve({"inplane": bad})
+
+
+def test_distinct_search_keeps_one_entry_per_view_patch(views, tmp_path):
+    """search(distinct=m) on an in-plane codebook: per query the first k entries of distinct view
+    patches (object, view, pixel) among the k * m nearest, nearest first, exactly as a brute-force
+    scan says; the nearest entry is always the plain search's; distinct=1 is the plain search;
+    distinct=0 is refused by name."""
+    cb = Codebook.open(_build({1: views[1]}, tmp_path / "ip", inplane=[0, 10, 20], index={"type": "flat"}))
+    F = np.asarray(cb.arrays["features"], np.float32)
+    key = np.concatenate([np.asarray(cb.arrays["view_ids"])[:, None], np.asarray(cb.arrays["pixels"])], 1)
+    rows = np.random.default_rng(3).choice(len(F), 40, replace=False)
+    q = F[rows] + np.random.default_rng(4).normal(0, 0.02, (40, F.shape[1])).astype(np.float32)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    k, m = 3, 3
+    plain = cb.search(q, k=k * m)
+    assert np.array_equal(cb.search(q, k=k, distinct=1).entry_ids, plain.entry_ids[:, :k])
+    got = cb.search(q, k=k, distinct=m)
+    siblings = 0
+    for i in range(len(q)):
+        want, seen = [], set()
+        for e in plain.entry_ids[i]:              # the k * m nearest, nearest first
+            if tuple(key[e]) not in seen:
+                seen.add(tuple(key[e]))
+                want.append(e)
+        siblings += len(want) < k * m
+        assert got.entry_ids[i].tolist() == want[:k]
+        assert len({tuple(key[e]) for e in got.entry_ids[i]}) == k
+    assert siblings > 20                          # turned copies of one patch are near: the case is real
+    assert np.all(np.diff(got.distances, axis=1) >= 0)
+    np.testing.assert_array_equal(got.entry_ids[:, 0], plain.entry_ids[:, 0])
+    with pytest.raises(InputError, match="distinct=0: expected a whole number >= 1"):
+        cb.search(q, k=k, distinct=0)
+    from detect import Detector
+    with pytest.raises(ConfError, match="distinct"):
+        Detector(cb, conf={"distinct": 0})
