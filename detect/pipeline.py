@@ -11,7 +11,8 @@ sampling (grid of ``step`` px, no depth skipped, the dominant plane skipped: :mo
 codebook entries of distinct view patches -> votes below ``tau`` weighted ``exp(-d / weight_scale)``, corrected for the
 viewing ray -> vote filtering and mean shift (:mod:`detect.filtering`) -> ``hypotheses`` modes
 (every object's strongest, then every object's second, ...; ``round_robin`` off: the strongest
-over all objects, as the paper) -> ICP and verification of them together
+over all objects, as the paper), each also turned ``turns - 1`` times about its object's roundest
+axis (:mod:`detect.turns`) -> ICP and verification of them together
 (:mod:`detect.verification`) -> overlapping detections of one object suppressed.
 
 Conventions: rgb (H, W, 3) uint8; depth (H, W) float32 mm, 0 = none; K (3, 3) pixels; poses map
@@ -31,7 +32,7 @@ from gen.errors import InputError
 from gen.raster import silhouettes
 from gen.surface import SurfaceModel, sample_surface
 
-from . import appearance, checks, filtering, sampling, verification
+from . import appearance, checks, filtering, sampling, turns, verification
 from .voting import cast_votes
 
 DEFAULTS = {
@@ -47,6 +48,11 @@ DEFAULTS = {
     "hypotheses": 16,          # modes verified per frame, over all objects (the paper, Tejani protocol: N = 5)
     "round_robin": True,       # ... taken by their rank within their object first, then by support (benchmarks/report/detection.md)
     "hypotheses_per_target": 10,  # with objects= (LineMOD protocol): modes verified per target object
+    # each of those modes also tried turned about its object's roundest axis, 360 / turns apart (detect.turns;
+    # eval split recall 0.735 -> 0.786, the can 0.51 -> 0.71: benchmarks/report/failures.md)
+    "turns": 8,
+    "turn_stride": 4,          # ... screened by a check at this pixel stride after ICP of turn_icp_iterations;
+    "turn_icp_iterations": 3,  # the best turn of each mode verified beside it
     "best_per_target": True,   # with objects=: report each target's best-verified pose even if rejected
     # with objects=: also verify each target's N most confident votes, near-duplicates of the modes or
     # of each other left out (:func:`detect.filtering.top_votes`; the paper's LineMOD protocol: N = 100)
@@ -67,7 +73,7 @@ DEFAULTS = {
 PRESETS = {
     # the paper's values (section 3); tau and the weight as the paper gives them for raw features
     # have no meaning for unit features, so the paper preset keeps every vote (tau = 2) weighted exp(-d)
-    "paper": {"step": 8, "k": 3, "distinct": 1, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
+    "paper": {"step": 8, "k": 3, "distinct": 1, "turns": 1, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
               "round_robin": False,
               "sampling": {"skip_plane": False},
               "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0, "modes_per_candidate": 1},
@@ -193,6 +199,8 @@ class Detector:
         # {obj_id: ModelColours or None}: the meshes' vertex colours, for the appearance check when it is on
         self.colours: dict = {} if self.conf["verification"]["appearance"] == "off" else {
             o: appearance.object_colours(self.codebook, o, m) for o, m in self.models.items()}
+        # {obj_id: detect.turns.Axis}: the axis each object's hypotheses are also verified turned about
+        self.axes: dict = {o: turns.roundest_axis(m.points) for o, m in self.models.items()}
         # {obj_id: name}: the codebook's record (its mesh's file stem or codebook build --names)
         self.names: dict[int, str] = mf.object_names(self.codebook.manifest)
         # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);
@@ -285,6 +293,13 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
             c["vote_hypotheses_deg"])]
     starts = [m.centroid - m.R @ np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
               for m in chosen]
+    if c["turns"] > 1:
+        looks_at = {o: det.codebook.manifest["objects"][str(o)]["centre"] for o in {m.obj_id for m in chosen}}
+        colours = getattr(det, "colours", {})
+        look = None if c["verification"]["appearance"] == "off" else [colours.get(m.obj_id) for m in chosen]
+        chosen, starts = turns.screen([det.model(m.obj_id) for m in chosen], chosen, starts, looks_at, det.axes,
+                                      frame, c["verification"], c["turns"], c["turn_stride"],
+                                      c["turn_icp_iterations"], look)
     found, hyps = verify(det.model, chosen, starts, frame, objects, c, getattr(det, "colours", {}).get)
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())

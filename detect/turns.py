@@ -1,0 +1,126 @@
+"""Turned hypotheses: every mode chosen for verification is also tried turned about its object's
+roundest axis, ``turns - 1`` more times (360 / turns degrees apart), and the best turn is verified
+beside it.
+
+Why: a near-round object's turn about its axis is decided by a small part of it (the can's spout
+and label, the ape's face), which few scene patches see, so its votes put a mode at the right
+place turned by any angle (the eval split's failure table: 24 of the can's 29 misses had a mode
+at the right place, turned about the can's axis by 20 to 178 degrees). Depth, normals and colour
+see the difference once the pose is there. Verifying every turn costs ``turns`` times the
+verification, so the turns are screened first (:func:`screen`): each is aligned by a short ICP and
+checked at a coarser pixel stride, and only the best turn of each mode goes on to the full ICP and
+check, beside the mode itself; the suppression of overlapping detections keeps the better of the
+two. Measured on the eval split (benchmarks/report/failures.md): verifying all 8 turns found 285
+of 355 instances, screening them 279, no turns 261.
+
+The axis: of the three principal axes of the object's surface sample (through the sample's
+centroid), the one about which turning the sample by 90, 180 and 270 degrees moves it least (the
+largest of the three mean distances of a turned point to the nearest sample point). It depends on
+the mesh alone; for an object with no near-symmetry it is still the axis least changed by a turn.
+
+Conventions (``gen/conventions.py``): model frame, mm; ``x_cam = R @ x_model + t``; a mode's
+``centroid`` is the model point ``centre`` (its views' look-at point) in the camera frame.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from gen.conventions import check_shape
+
+
+class Axis(NamedTuple):
+    """An object's turning axis: direction (3,) float64 unit, model frame; point (3,) float64 mm,
+    model frame, on the axis (the surface sample's centroid); spread float mm (the largest mean
+    distance moved by a 90, 180 or 270 degree turn: 0 for a body of revolution)."""
+    direction: np.ndarray
+    point: np.ndarray
+    spread: float
+
+
+def rotation(axis, deg: float) -> np.ndarray:
+    """(3, 3) float64: the rotation by ``deg`` degrees about the unit vector ``axis`` (3,) (Rodrigues)."""
+    a = np.asarray(axis, np.float64)
+    t = np.radians(deg)
+    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + np.sin(t) * k + (1.0 - np.cos(t)) * k @ k
+
+
+def roundest_axis(points) -> Axis:
+    """The :class:`Axis` of a surface sample ``points`` (n, 3) float, mm, model frame, n >= 4 (module
+    docstring)."""
+    from scipy.spatial import cKDTree
+
+    p = check_shape("points", points, (None, 3), np.float64)
+    if len(p) < 4 or not np.isfinite(p).all():
+        raise ValueError(f"points: expected at least 4 finite surface points, got {len(p)}")
+    c = p.mean(0)
+    q = p - c
+    _, vecs = np.linalg.eigh(q.T @ q)
+    tree = cKDTree(p)
+    best = None
+    for j in range(3):
+        a = vecs[:, j]
+        spread = max(float(tree.query(q @ rotation(a, deg).T + c)[0].mean()) for deg in (90.0, 180.0, 270.0))
+        if best is None or spread < best.spread:
+            best = Axis(a / np.linalg.norm(a), c, spread)
+    return best
+
+
+def turned(modes: list, axes: dict, centres: dict, turns: int) -> list:
+    """``modes`` (anything with obj_id, R (3, 3) and centroid (3,) mm, and ``_replace``) followed by
+    each one turned about its object's axis by 360 / turns, 2 * 360 / turns, ... degrees: len(modes)
+    * turns in all (the modes themselves first, unchanged). axes: {obj_id: :class:`Axis`}; centres:
+    {obj_id: (3,) float mm, the model point a centroid locates}. turns: 1 returns ``modes``."""
+    if turns <= 1:
+        return list(modes)
+    out = list(modes)
+    for m in modes:
+        ax, c = axes[m.obj_id], np.asarray(centres[m.obj_id], np.float64)
+        for j in range(1, turns):
+            Ra = rotation(ax.direction, 360.0 * j / turns)
+            # the model turned about its axis through ax.point: x -> Ra (x - p) + p, so the centre point
+            # moves by (I - Ra)(p - c) in the model frame
+            out.append(m._replace(R=m.R @ Ra, centroid=m.centroid + m.R @ ((np.eye(3) - Ra) @ (ax.point - c))))
+    return out
+
+
+def screen(models: list, chosen: list, starts: list, looks_at: dict, axes: dict, frame, conf: dict, turns: int,
+           stride: int, icp_iterations: int, colours=None) -> tuple[list, list]:
+    """The modes to verify: each of ``chosen`` (with its start translation ``starts`` (3,) mm), and
+    after it its best turn where that beats the mode itself. Every mode and each of its ``turns - 1``
+    turns is aligned by ``icp_iterations`` of ICP (0: none) and checked at pixel ``stride``
+    (:func:`detect.verification.check_many`); the turn with the highest score is the best.
+    models: one :class:`gen.surface.SurfaceModel` per mode; looks_at, axes: as :func:`turned`;
+    conf: the verification settings; colours: None or one :class:`detect.appearance.ModelColours`
+    (or None) per mode. Returns (modes, starts): the turn goes on with its own start, not with the
+    screening's ICP result, so that the full verification of both starts alike."""
+    from . import verification
+
+    if turns <= 1 or not chosen:
+        return list(chosen), list(starts)
+    n = len(chosen)
+    many = turned(chosen, axes, looks_at, turns)          # the modes, then each mode's turns - 1 turns
+    of = np.r_[np.arange(n), np.repeat(np.arange(n), turns - 1)]   # the mode each of them comes from
+    ts = [m.centroid - m.R @ np.asarray(looks_at[m.obj_id], np.float64) for m in many]
+    who = [models[i] for i in of]
+    Rs = [m.R for m in many]
+    if icp_iterations > 0:
+        aligned = verification.icp_many(who, Rs, ts, frame, dict(conf, icp_iterations=int(icp_iterations)))
+        Rs, ts_check = [a[0] for a in aligned], [a[1] for a in aligned]
+    else:
+        ts_check = ts
+    look = None if colours is None else [colours[i] for i in of]
+    score = np.array([g.score for g in verification.check_many(who, Rs, ts_check, frame,
+                                                               dict(conf, stride=int(stride)), look)])
+    out_m, out_t = [], []
+    for i, m in enumerate(chosen):
+        out_m.append(m)
+        out_t.append(starts[i])
+        mine = n + i * (turns - 1) + np.arange(turns - 1)
+        best = mine[int(np.argmax(score[mine]))]
+        if score[best] > score[i]:
+            out_m.append(many[best])
+            out_t.append(ts[best])
+    return out_m, out_t
