@@ -29,6 +29,9 @@ import numpy as np
 
 from gen.conventions import check_shape
 
+TREE_POINTS = 4000    # surface points a turned sample is compared with
+QUERY_POINTS = 1000   # surface points turned
+
 
 class Axis(NamedTuple):
     """An object's turning axis: direction (3,) float64 unit, model frame; point (3,) float64 mm,
@@ -48,17 +51,21 @@ def rotation(axis, deg: float) -> np.ndarray:
 
 
 def roundest_axis(points) -> Axis:
-    """The :class:`Axis` of a surface sample ``points`` (n, 3) float, mm, model frame, n >= 4 (module
-    docstring)."""
+    """The :class:`Axis` of a surface sample ``points`` (n, 3) float, mm, model frame, n >= 4, in
+    random order (as :class:`gen.surface.SurfaceModel` holds it; module docstring). The axis goes
+    through the centroid of all points; the spread is measured on the first :data:`QUERY_POINTS`
+    turned against the first :data:`TREE_POINTS`."""
     from scipy.spatial import cKDTree
 
     p = check_shape("points", points, (None, 3), np.float64)
     if len(p) < 4 or not np.isfinite(p).all():
         raise ValueError(f"points: expected at least 4 finite surface points, got {len(p)}")
     c = p.mean(0)
-    q = p - c
-    _, vecs = np.linalg.eigh(q.T @ q)
-    tree = cKDTree(p)
+    _, vecs = np.linalg.eigh((p - c).T @ (p - c))
+    # a sample in random order (gen.surface): its first TREE_POINTS points are an even subsample, and
+    # QUERY_POINTS of them are turned (a large mesh's full sample took minutes of nearest-point queries)
+    tree = cKDTree(p[:TREE_POINTS])
+    q = p[:QUERY_POINTS] - c
     best = None
     for j in range(3):
         a = vecs[:, j]

@@ -56,11 +56,13 @@ def test_the_roundest_axis_of_a_body_of_revolution_with_a_handle_is_its_axis(jug
     # through the sample's centroid, which the handle pulls 7 mm off the cylinder's axis
     np.testing.assert_allclose(ax.point, np.asarray(model.points, np.float64).mean(0), atol=1e-9)
     assert np.linalg.norm(ax.point[:2] - [10.0, -5.0]) < 10.0, ax.point
-    # a sphere's every axis is round: spread about the sample spacing; the jug's handle makes it larger
+    # a sphere's every axis is round: spread about the subsample's spacing (2 mm); the jug's handle makes it
+    # several times larger
     import trimesh
     s = trimesh.creation.icosphere(subdivisions=4, radius=50.0)
     sphere = surface.sample_surface(np.asarray(s.vertices), np.asarray(s.faces), spacing_mm=2.0)
-    assert turns.roundest_axis(sphere.points).spread < 1.5 < ax.spread
+    round_spread = turns.roundest_axis(sphere.points).spread
+    assert round_spread < 2.0 and 3 * round_spread < ax.spread, (round_spread, ax.spread)
     with pytest.raises(ValueError, match="at least 4 finite surface points, got 3"):
         turns.roundest_axis(np.zeros((3, 3)))
 
