@@ -49,10 +49,10 @@ DEFAULTS = {
     "round_robin": True,       # ... taken by their rank within their object first, then by support (benchmarks/report/detection.md)
     "hypotheses_per_target": 10,  # with objects= (LineMOD protocol): modes verified per target object
     # each of those modes also tried turned about its object's roundest axis, 360 / turns apart (detect.turns;
-    # eval split recall 0.735 -> 0.786, the can 0.51 -> 0.71: benchmarks/report/failures.md)
+    # eval split recall 0.735 -> 0.772, the can 0.51 -> 0.67: benchmarks/report/failures.md)
     "turns": 8,
-    "turn_stride": 4,          # ... screened by a check at this pixel stride after ICP of turn_icp_iterations;
-    "turn_icp_iterations": 3,  # the best turn of each mode verified beside it
+    "turn_stride": 8,          # ... screened by a check at this pixel stride, after turn_icp_iterations of ICP
+    "turn_icp_iterations": 0,  # (3 and stride 4: recall 0.786 at 2.5x the verification time); the best turn verified
     "best_per_target": True,   # with objects=: report each target's best-verified pose even if rejected
     # with objects=: also verify each target's N most confident votes, near-duplicates of the modes or
     # of each other left out (:func:`detect.filtering.top_votes`; the paper's LineMOD protocol: N = 100)

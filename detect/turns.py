@@ -7,11 +7,12 @@ and label, the ape's face), which few scene patches see, so its votes put a mode
 place turned by any angle (the eval split's failure table: 24 of the can's 29 misses had a mode
 at the right place, turned about the can's axis by 20 to 178 degrees). Depth, normals and colour
 see the difference once the pose is there. Verifying every turn costs ``turns`` times the
-verification, so the turns are screened first (:func:`screen`): each is aligned by a short ICP and
-checked at a coarser pixel stride, and only the best turn of each mode goes on to the full ICP and
-check, beside the mode itself; the suppression of overlapping detections keeps the better of the
-two. Measured on the eval split (benchmarks/report/failures.md): verifying all 8 turns found 285
-of 355 instances, screening them 279, no turns 261.
+verification, so the turns are screened first (:func:`screen`): each is checked at a coarse pixel
+stride (by default every 8th, and without ICP), and only the best turn of each mode goes on to the
+full ICP and check, beside the mode itself; the suppression of overlapping detections keeps the
+better of the two. Measured on the eval split (benchmarks/report/failures.md, 2 cores): no turns
+261 of 355 instances at a median 158 ms a frame; screened as by default 274 at 252 ms; screened
+after 3 ICP iterations at stride 4, 279 at 497 ms; every turn verified in full, 285.
 
 The axis: of the three principal axes of the object's surface sample (through the sample's
 centroid), the one about which turning the sample by 90, 180 and 270 degrees moves it least (the
