@@ -200,7 +200,8 @@ class Detector:
         self.colours: dict = {} if self.conf["verification"]["appearance"] == "off" else {
             o: appearance.object_colours(self.codebook, o, m) for o, m in self.models.items()}
         # {obj_id: detect.turns.Axis}: the axis each object's hypotheses are also verified turned about
-        self.axes: dict = {o: turns.roundest_axis(m.points) for o, m in self.models.items()}
+        self.axes: dict = {} if self.conf["turns"] <= 1 else {
+            o: turns.roundest_axis(m.points) for o, m in self.models.items()}
         # {obj_id: name}: the codebook's record (its mesh's file stem or codebook build --names)
         self.names: dict[int, str] = mf.object_names(self.codebook.manifest)
         # the largest object's diameter (mm): no planar face of an object spreads further (detect.sampling);
@@ -293,14 +294,14 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
             c["vote_hypotheses_deg"])]
     starts = [m.centroid - m.R @ np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
               for m in chosen]
+    colours = getattr(det, "colours", {})
     if c["turns"] > 1:
         looks_at = {o: det.codebook.manifest["objects"][str(o)]["centre"] for o in {m.obj_id for m in chosen}}
-        colours = getattr(det, "colours", {})
         look = None if c["verification"]["appearance"] == "off" else [colours.get(m.obj_id) for m in chosen]
         chosen, starts = turns.screen([det.model(m.obj_id) for m in chosen], chosen, starts, looks_at, det.axes,
                                       frame, c["verification"], c["turns"], c["turn_stride"],
                                       c["turn_icp_iterations"], look)
-    found, hyps = verify(det.model, chosen, starts, frame, objects, c, getattr(det, "colours", {}).get)
+    found, hyps = verify(det.model, chosen, starts, frame, objects, c, colours.get)
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())
     if info is not None:

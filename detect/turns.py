@@ -29,6 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gen.conventions import check_shape
+from gen.rotations import rodrigues
 
 TREE_POINTS = 4000    # surface points a turned sample is compared with
 QUERY_POINTS = 1000   # surface points turned
@@ -41,14 +42,6 @@ class Axis(NamedTuple):
     direction: np.ndarray
     point: np.ndarray
     spread: float
-
-
-def rotation(axis, deg: float) -> np.ndarray:
-    """(3, 3) float64: the rotation by ``deg`` degrees about the unit vector ``axis`` (3,) (Rodrigues)."""
-    a = np.asarray(axis, np.float64)
-    t = np.radians(deg)
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + np.sin(t) * k + (1.0 - np.cos(t)) * k @ k
 
 
 def roundest_axis(points) -> Axis:
@@ -70,7 +63,7 @@ def roundest_axis(points) -> Axis:
     best = None
     for j in range(3):
         a = vecs[:, j]
-        spread = max(float(tree.query(q @ rotation(a, deg).T + c)[0].mean()) for deg in (90.0, 180.0, 270.0))
+        spread = max(float(tree.query(q @ R.T + c)[0].mean()) for R in rodrigues(np.radians([[90.0], [180.0], [270.0]]) * a))
         if best is None or spread < best.spread:
             best = Axis(a / np.linalg.norm(a), c, spread)
     return best
@@ -83,11 +76,11 @@ def turned(modes: list, axes: dict, centres: dict, turns: int) -> list:
     {obj_id: (3,) float mm, the model point a centroid locates}. turns: 1 returns ``modes``."""
     if turns <= 1:
         return list(modes)
+    angles = np.radians(360.0 * np.arange(1, turns) / turns)[:, None]
     out = list(modes)
     for m in modes:
         ax, c = axes[m.obj_id], np.asarray(centres[m.obj_id], np.float64)
-        for j in range(1, turns):
-            Ra = rotation(ax.direction, 360.0 * j / turns)
+        for Ra in rodrigues(angles * ax.direction):
             # the model turned about its axis through ax.point: x -> Ra (x - p) + p, so the centre point
             # moves by (I - Ra)(p - c) in the model frame
             out.append(m._replace(R=m.R @ Ra, centroid=m.centroid + m.R @ ((np.eye(3) - Ra) @ (ax.point - c))))
@@ -111,7 +104,7 @@ def screen(models: list, chosen: list, starts: list, looks_at: dict, axes: dict,
     n = len(chosen)
     many = turned(chosen, axes, looks_at, turns)          # the modes, then each mode's turns - 1 turns
     of = np.r_[np.arange(n), np.repeat(np.arange(n), turns - 1)]   # the mode each of them comes from
-    ts = [m.centroid - m.R @ np.asarray(looks_at[m.obj_id], np.float64) for m in many]
+    ts = list(starts) + [m.centroid - m.R @ np.asarray(looks_at[m.obj_id], np.float64) for m in many[n:]]
     who = [models[i] for i in of]
     Rs = [m.R for m in many]
     if icp_iterations > 0:

@@ -81,7 +81,7 @@ def test_a_turn_keeps_the_axis_where_it_was_and_turns_the_rest():
     x = rng.normal(0, 50, (20, 3))
     for j, m in enumerate(out[2:5], start=1):
         t2 = m.centroid - m.R @ centre
-        Ra = turns.rotation(ax.direction, 90.0 * j)
+        Ra = rot(ax.direction, 90.0 * j)
         np.testing.assert_allclose(x @ m.R.T + t2, (x - ax.point) @ Ra.T @ R.T + ax.point @ R.T + t, atol=1e-9)
         on_axis = ax.point + 37.0 * ax.direction
         np.testing.assert_allclose(m.R @ on_axis + t2, R @ on_axis + t, atol=1e-9)
@@ -96,7 +96,7 @@ def test_screening_puts_a_turn_beside_a_mode_turned_the_wrong_way_that_verifies_
     model, frame, R, t = jug
     ax = turns.roundest_axis(model.points)
     centre = np.zeros(3)
-    wrong = R @ turns.rotation(ax.direction, 135.0)
+    wrong = R @ rot(ax.direction, 135.0)
     t_wrong = t + R @ ax.point - wrong @ ax.point     # turned about the axis: the axis stays where the truth has it
     mode = Mode(1, wrong @ centre + t_wrong, wrong, 1.0)
     conf = dict(verification.DEFAULTS)
