@@ -74,6 +74,8 @@ RULES = {
     "turns": whole(1),
     "turn_stride": whole(1),
     "turn_icp_iterations": whole(0),
+    "alternatives": whole(0),
+    "alternatives_deg": number(0, 180, lo_open=True, why="degrees"),
     "tau": number(0, 2, lo_open=True, why="the largest distance of unit features is 2"),
     "weight_scale": number(0, lo_open=True),
     "ray_correction": flag(),

@@ -192,3 +192,40 @@ def top_votes(votes: Votes, obj_id: int, n: int, taken: list, shift_mm: float, s
         out.append(Mode(obj_id=int(obj_id), centroid=c.copy(), R=R.copy(), support=float(votes.weights[i]),
                         votes=np.array([i], np.int64), peak=0.0))
     return out
+
+
+def rotation_alternatives(votes: Votes, mode: Mode, n: int, radius_mm: float, kernel_deg: float,
+                          apart_deg: float, most: int = 400) -> list[Mode]:
+    """Other rotations at a mode's place: of ``mode``'s object's votes whose centroids lie within
+    ``radius_mm`` of its centroid (the ``most`` heaviest), each vote's support is the summed weight
+    of those within ``kernel_deg`` of its rotation; the best supported rotations more than
+    ``apart_deg`` from the mode's and from each other's are returned as modes at the mode's centroid
+    (support that sum, votes those inside the kernel, peak 0), strongest first, at most ``n``.
+    Why: a mode's rotation is the mean of its place's largest rotation cluster; where the views
+    that match are of a side that looks alike from several directions (the cat's back, the duck's
+    flank) that cluster can be the wrong one while the right rotation has a few votes there too."""
+    if n <= 0:
+        return []
+    idx = np.flatnonzero((votes.obj_ids == mode.obj_id)
+                         & (np.linalg.norm(votes.centroids - mode.centroid, axis=1) <= radius_mm))
+    if len(idx) == 0:
+        return []
+    idx = idx[np.argsort(-votes.weights[idx], kind="stable")[:most]]
+    from codebook.votes import quat_from_matrix
+    q = quat_from_matrix(votes.rotations[idx])
+    # angle between rotations from their unit quaternions: 2 acos |q_i . q_j|
+    inside = np.abs(q @ q.T) >= np.cos(np.radians(kernel_deg) / 2)
+    support = inside.astype(np.float64) @ votes.weights[idx]
+    order = np.argsort(-support, kind="stable")
+    far_cos = np.cos(np.radians(apart_deg) / 2)
+    q_mode = quat_from_matrix(mode.R[None])[0]
+    kept: list[int] = []
+    for i in order:
+        if len(kept) >= n:
+            break
+        if abs(q[i] @ q_mode) >= far_cos or any(abs(q[i] @ q[j]) >= far_cos for j in kept):
+            continue
+        kept.append(int(i))
+    return [Mode(obj_id=mode.obj_id, centroid=np.asarray(mode.centroid, np.float64).copy(),
+                 R=votes.rotations[idx[i]].copy(), support=float(support[i]), votes=idx[inside[i]].astype(np.int64),
+                 peak=0.0) for i in kept]

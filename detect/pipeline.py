@@ -12,7 +12,8 @@ codebook entries of distinct view patches -> votes below ``tau`` weighted ``exp(
 viewing ray -> vote filtering and mean shift (:mod:`detect.filtering`) -> ``hypotheses`` modes
 (every object's strongest, then every object's second, ...; ``round_robin`` off: the strongest
 over all objects, as the paper), each also turned ``turns - 1`` times about its object's roundest
-axis (:mod:`detect.turns`) -> ICP and verification of them together
+axis and tried at ``alternatives`` other rotations of its place's votes, the best of those
+screened beside it (:mod:`detect.turns`, :func:`detect.filtering.rotation_alternatives`) -> ICP and verification of them together
 (:mod:`detect.verification`) -> overlapping detections of one object suppressed.
 
 Conventions: rgb (H, W, 3) uint8; depth (H, W) float32 mm, 0 = none; K (3, 3) pixels; poses map
@@ -53,6 +54,11 @@ DEFAULTS = {
     "turns": 8,
     "turn_stride": 8,          # ... screened by a check at this pixel stride, after turn_icp_iterations of ICP
     "turn_icp_iterations": 0,  # (3 and stride 4: recall 0.786 at 2.5x the verification time); the best turn verified
+    # ... and beside the turns, the best supported other rotations of its object's votes at its place
+    # (detect.filtering.rotation_alternatives), this many, at least alternatives_deg apart (eval split
+    # recall 0.772 -> 0.792, occlusion AR objects named 0.757 -> 0.789: benchmarks/report/failures.md)
+    "alternatives": 4,
+    "alternatives_deg": 30.0,
     "best_per_target": True,   # with objects=: report each target's best-verified pose even if rejected
     # with objects=: also verify each target's N most confident votes, near-duplicates of the modes or
     # of each other left out (:func:`detect.filtering.top_votes`; the paper's LineMOD protocol: N = 100)
@@ -73,7 +79,7 @@ DEFAULTS = {
 PRESETS = {
     # the paper's values (section 3); tau and the weight as the paper gives them for raw features
     # have no meaning for unit features, so the paper preset keeps every vote (tau = 2) weighted exp(-d)
-    "paper": {"step": 8, "k": 3, "distinct": 1, "turns": 1, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
+    "paper": {"step": 8, "k": 3, "distinct": 1, "turns": 1, "alternatives": 0, "tau": 2.0, "weight_scale": 1.0, "ray_correction": False, "hypotheses": 5,
               "round_robin": False,
               "sampling": {"skip_plane": False},
               "filtering": {"cell": 5, "min_votes": 3, "shift_mm": 25.0, "shift_deg": 7.0, "modes_per_candidate": 1},
@@ -295,12 +301,14 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     starts = [m.centroid - m.R @ np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
               for m in chosen]
     colours = getattr(det, "colours", {})
-    if c["turns"] > 1:
+    if c["turns"] > 1 or c["alternatives"] > 0:
         looks_at = {o: det.codebook.manifest["objects"][str(o)]["centre"] for o in {m.obj_id for m in chosen}}
         look = None if c["verification"]["appearance"] == "off" else [colours.get(m.obj_id) for m in chosen]
+        extra = [filtering.rotation_alternatives(votes, m, c["alternatives"], c["filtering"]["shift_mm"],
+                                                 c["vote_hypotheses_deg"], c["alternatives_deg"]) for m in chosen]
         chosen, starts = turns.screen([det.model(m.obj_id) for m in chosen], chosen, starts, looks_at, det.axes,
                                       frame, c["verification"], c["turns"], c["turn_stride"],
-                                      c["turn_icp_iterations"], look)
+                                      c["turn_icp_iterations"], look, extra)
     found, hyps = verify(det.model, chosen, starts, frame, objects, c, colours.get)
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())

@@ -10,7 +10,9 @@ see the difference once the pose is there. Verifying every turn costs ``turns`` 
 verification, so the turns are screened first (:func:`screen`): each is checked at a coarse pixel
 stride (by default every 8th, and without ICP), and only the best turn of each mode goes on to the
 full ICP and check, beside the mode itself; the suppression of overlapping detections keeps the
-better of the two. Measured on the eval split (benchmarks/report/failures.md, 2 cores): no turns
+better of the two. The same screening takes other rotations of a mode as well
+(``screen``'s ``extra``: the pipeline's :func:`detect.filtering.rotation_alternatives`), so the
+best of the turns and those goes on. Measured on the eval split (benchmarks/report/failures.md, 2 cores): no turns
 261 of 355 instances at a median 158 ms a frame; screened as by default 274 at 252 ms; screened
 after 3 ICP iterations at stride 4, 279 at 497 ms; every turn verified in full, 285.
 
@@ -88,25 +90,33 @@ def turned(modes: list, axes: dict, centres: dict, turns: int) -> list:
 
 
 def screen(models: list, chosen: list, starts: list, looks_at: dict, axes: dict, frame, conf: dict, turns: int,
-           stride: int, icp_iterations: int, colours=None) -> tuple[list, list]:
+           stride: int, icp_iterations: int, colours=None, extra: list | None = None) -> tuple[list, list]:
     """The modes to verify: each of ``chosen`` (with its start translation ``starts`` (3,) mm), and
-    after it its best turn where that beats the mode itself. Every mode and each of its ``turns - 1``
-    turns is aligned by ``icp_iterations`` of ICP (0: none) and checked at pixel ``stride``
-    (:func:`detect.verification.check_many`); the turn with the highest score is the best.
+    after it its best alternative where that beats the mode itself. A mode's alternatives are its
+    ``turns - 1`` turns and, with ``extra`` (one list per mode), the modes listed there (other
+    rotations at its place, :func:`detect.filtering.rotation_alternatives`). Every mode and each
+    alternative is aligned by ``icp_iterations`` of ICP (0: none) and checked at pixel ``stride``
+    (:func:`detect.verification.check_many`); the alternative with the highest score is the best.
     models: one :class:`gen.surface.SurfaceModel` per mode; looks_at, axes: as :func:`turned`;
     conf: the verification settings; colours: None or one :class:`detect.appearance.ModelColours`
-    (or None) per mode. Returns (modes, starts): the turn goes on with its own start, not with the
-    screening's ICP result, so that the full verification of both starts alike."""
+    (or None) per mode. Returns (modes, starts): the alternative goes on with its own start, not with
+    the screening's ICP result, so that the full verification of both starts alike."""
     from . import verification
 
-    if turns <= 1 or not chosen:
-        return list(chosen), list(starts)
     n = len(chosen)
-    many = turned(chosen, axes, looks_at, turns)          # the modes, then each mode's turns - 1 turns
-    of = np.r_[np.arange(n), np.repeat(np.arange(n), turns - 1)]   # the mode each of them comes from
-    ts = list(starts) + [m.centroid - m.R @ np.asarray(looks_at[m.obj_id], np.float64) for m in many[n:]]
+    extra = [[] for _ in range(n)] if extra is None else [list(e) for e in extra]
+    if len(extra) != n:
+        raise ValueError(f"extra: {len(extra)} lists for {n} modes; expected one list per mode")
+    if not chosen or (turns <= 1 and not any(extra)):
+        return list(chosen), list(starts)
+    many = turned(chosen, axes, looks_at, turns) if turns > 1 else list(chosen)
+    alts = [many[n + i * (turns - 1): n + (i + 1) * (turns - 1)] + extra[i] if turns > 1 else extra[i]
+            for i in range(n)]
+    flat = [a for mine in alts for a in mine]
+    of = np.r_[np.arange(n), np.repeat(np.arange(n), [len(a) for a in alts])].astype(np.int64)
+    ts = list(starts) + [m.centroid - m.R @ np.asarray(looks_at[m.obj_id], np.float64) for m in flat]
     who = [models[i] for i in of]
-    Rs = [m.R for m in many]
+    Rs = [m.R for m in list(chosen) + flat]
     if icp_iterations > 0:
         aligned = verification.icp_many(who, Rs, ts, frame, dict(conf, icp_iterations=int(icp_iterations)))
         Rs, ts_check = [a[0] for a in aligned], [a[1] for a in aligned]
@@ -116,12 +126,15 @@ def screen(models: list, chosen: list, starts: list, looks_at: dict, axes: dict,
     score = np.array([g.score for g in verification.check_many(who, Rs, ts_check, frame,
                                                                dict(conf, stride=int(stride)), look)])
     out_m, out_t = [], []
+    first = n + np.cumsum([0] + [len(a) for a in alts])
     for i, m in enumerate(chosen):
         out_m.append(m)
         out_t.append(starts[i])
-        mine = n + i * (turns - 1) + np.arange(turns - 1)
-        best = mine[int(np.argmax(score[mine]))]
+        if not alts[i]:
+            continue
+        mine = np.arange(first[i], first[i + 1])
+        best = int(mine[int(np.argmax(score[mine]))])
         if score[best] > score[i]:
-            out_m.append(many[best])
+            out_m.append(flat[best - n])
             out_t.append(ts[best])
     return out_m, out_t

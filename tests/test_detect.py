@@ -149,6 +149,40 @@ def test_top_votes_are_the_most_confident_of_the_object_without_near_duplicates(
     assert [int(m.votes[0]) for m in filtering.top_votes(votes, 1, 10, [mode], 25.0, 15.0)] == [2, 3]
 
 
+def test_rotation_alternatives_are_the_best_supported_other_rotations_at_the_modes_place():
+    """At a mode's place (votes within 25 mm of its centroid, its object's only): each vote's support
+    is the weight within 15 degrees of its rotation; returned strongest first are those more than 30
+    degrees from the mode's rotation and from each other, at the mode's centroid, at most n."""
+    from detect.voting import Votes
+    Ra, Rb, Rc = np.eye(3), rot([0, 0, 1], 60), rot([1, 0, 0], 100)
+    rows = ([(Ra, [0, 0, 800.0], 1, 1.0)] * 6 +                  # the mode's own rotation
+            [(Rb @ rot([0, 1, 0], 4), [3, 0, 800.0], 1, 1.0)] * 2 + [(Rb, [0, 4, 802.0], 1, 1.0)] * 2 +
+            [(Rb @ rot([1, 0, 0], 25), [0, 0, 800.0], 1, 1.5)] +   # 25 degrees from Rb: its own, weaker cluster
+            [(Rc, [0, 0, 795.0], 1, 0.8)] * 3 +
+            [(rot([0, 1, 0], 150), [60, 0, 800.0], 1, 9.0)] +       # 60 mm away
+            [(rot([1, 1, 0], 120), [0, 0, 800.0], 2, 9.0)])         # another object's
+    votes = Votes(np.array([r[1] for r in rows]), np.stack([r[0] for r in rows]), np.array([r[3] for r in rows]),
+                  np.array([r[2] for r in rows], np.int32), np.arange(len(rows)), np.arange(len(rows)),
+                  np.zeros(len(rows), np.float32))
+    mode = filtering.Mode(1, np.array([1.0, 1.0, 800.0]), rot([0, 0, 1], 5), 6.0, np.arange(6), 1.0)
+    got = filtering.rotation_alternatives(votes, mode, 5, 25.0, 15.0, 30.0)
+    # Rb's 4 votes (support 4; the weight-1.5 vote 25 degrees from Rb is outside their 15-degree kernel), then
+    # Rc's 3 (2.4); the weight-1.5 vote (support 1.5) lies within 30 degrees of Rb's pick, so it is left out,
+    # and so are the mode's own rotation (6), the vote 60 mm away and the other object's
+    assert len(got) == 2, [m.support for m in got]
+    assert angle_deg(got[0].R, Rb) < 5 and got[0].support == pytest.approx(4.0)
+    assert angle_deg(got[1].R, Rc) < 1e-6 and got[1].support == pytest.approx(2.4)
+    assert sorted(got[0].votes.tolist()) == [6, 7, 8, 9] and sorted(got[1].votes.tolist()) == [11, 12, 13]
+    assert all(m.obj_id == 1 and np.array_equal(m.centroid, mode.centroid) for m in got)
+    assert [angle_deg(m.R, Rb) < 5 for m in filtering.rotation_alternatives(votes, mode, 1, 25.0, 15.0, 30.0)] == [True]
+    assert filtering.rotation_alternatives(votes, mode, 0, 25.0, 15.0, 30.0) == []
+    # the mode itself turned to Rb: Rb's cluster is its own now, and Ra's 6 votes come first
+    at_b = mode._replace(R=Rb)
+    got = filtering.rotation_alternatives(votes, at_b, 5, 25.0, 15.0, 30.0)
+    assert angle_deg(got[0].R, Ra) < 1e-6 and got[0].support == pytest.approx(6.0)
+    assert not any(angle_deg(m.R, Rb) <= 30 for m in got)
+
+
 def test_per_object_keeps_each_objects_best_in_order_and_the_single_protocol_preset_sets_it():
     from types import SimpleNamespace
 

@@ -110,7 +110,34 @@ def test_screening_puts_a_turn_beside_a_mode_turned_the_wrong_way_that_verifies_
     assert turns.screen([model], [mode], [t_wrong], {1: centre}, {1: ax}, frame, conf, 1, 4, 3) == ([mode], [t_wrong])
 
 
-@pytest.mark.parametrize("key,value", [("turns", 0), ("turn_stride", 0), ("turn_icp_iterations", -1), ("turns", 2.5)])
+def test_screening_puts_the_best_extra_rotation_beside_a_mode_with_turns_off(jug):
+    """A mode tilted 60 degrees off the truth about a horizontal axis (no turn about the jug's own axis
+    mends that): of the extra rotations given for it (one 40 degrees off the other way, one 4 degrees
+    off the truth, which verifies) the screening puts the near one beside the mode, with its own start; given none,
+    nothing is added; one list per mode or a ValueError naming the counts."""
+    model, frame, R, t = jug
+    ax = turns.roundest_axis(model.points)
+    centre = np.array([10.0, -5.0, 0.0])
+    c = R @ centre + t
+    wrong = R @ rot([1, 0, 0], 60.0)
+    mode = Mode(1, c, wrong, 1.0)
+    start = c - wrong @ centre
+    near, far = R @ rot([0, 1, 1], 4.0), R @ rot([1, 0, 0], -40.0)
+    extra = [[mode._replace(R=far), mode._replace(R=near)]]
+    conf = dict(verification.DEFAULTS)
+    out, starts = turns.screen([model], [mode], [start], {1: centre}, {1: ax}, frame, conf, 1, 4, 0, None, extra)
+    assert len(out) == 2 and out[0] is mode and out[1].R is near
+    np.testing.assert_allclose(starts[1], c - near @ centre, atol=1e-9)
+    assert verification.check(model, near, starts[1], frame, conf).score > conf["min_score"]
+    assert verification.check(model, wrong, start, frame, conf).score < conf["min_score"]
+    assert turns.screen([model], [mode], [start], {1: centre}, {1: ax}, frame, conf, 1, 4, 0, None, [[]]) == (
+        [mode], [start])
+    with pytest.raises(ValueError, match="2 lists for 1 modes"):
+        turns.screen([model], [mode], [start], {1: centre}, {1: ax}, frame, conf, 1, 4, 0, None, [[], []])
+
+
+@pytest.mark.parametrize("key,value", [("turns", 0), ("turn_stride", 0), ("turn_icp_iterations", -1), ("turns", 2.5),
+                                       ("alternatives", -1), ("alternatives", 1.5), ("alternatives_deg", 0)])
 def test_a_bad_turn_setting_is_named(key, value):
     with pytest.raises(ConfError, match=key):
         pipeline.resolve(**{key: value})

@@ -63,6 +63,8 @@ BAD = [
     ("distinct", 0), ("distinct", -3), ("distinct", 1.5), ("distinct", True), ("distinct", "3"),
     ("turns", 0), ("turns", 2.5), ("turns", False), ("turn_stride", 0), ("turn_stride", NAN),
     ("turn_icp_iterations", -1), ("turn_icp_iterations", 1.5),
+    ("alternatives", -1), ("alternatives", 2.5), ("alternatives", True), ("alternatives_deg", 0),
+    ("alternatives_deg", 181), ("alternatives_deg", NAN),
     ("tau", NAN), ("tau", INF), ("tau", -INF), ("tau", 0), ("tau", -1), ("tau", 2.5), ("tau", True), ("tau", "1.4"),
     ("tau", [1.4]),
     ("weight_scale", 0), ("weight_scale", -0.5), ("weight_scale", NAN), ("weight_scale", INF),
