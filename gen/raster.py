@@ -167,6 +167,34 @@ def silhouettes(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> np.nd
     return out
 
 
+def full_silhouettes(meshes, Rs, ts, K, shape: tuple[int, int], margin: int = 1) -> list[tuple[np.ndarray, tuple]]:
+    """The n meshes' silhouettes (arguments of :func:`rasterise`) including what falls outside the
+    (H, W) image, drawn on a canvas reaching ``margin`` image widths and heights beyond it on every
+    side (bop_toolkit's ``calc_gt_info`` draws on three times the image, as margin 1 does: what
+    reaches beyond that is cut there). Per mesh (mask (h, w) bool cropped to its box, (x0, y0) int
+    image pixel of mask[0, 0], negative left of or above the image); an empty silhouette is a
+    (0, 0) mask at (0, 0). BOP's ``px_count_all`` and ``visib_fract`` count the whole silhouette,
+    so an object the image cuts is not taken for a fully visible one. Inside the image the masks
+    are exactly :func:`silhouettes`' with ``K``."""
+    h, w = shape
+    big = np.asarray(K, np.float64).copy()
+    big[0, 2] += margin * w
+    big[1, 2] += margin * h
+    sil = silhouettes(meshes, Rs, ts, big, ((2 * margin + 1) * h, (2 * margin + 1) * w))
+    # inside the image exactly what the image's own render covers (the shifted principal point may round
+    # a pixel on a triangle's edge the other way)
+    sil[:, margin * h:margin * h + h, margin * w:margin * w + w] = silhouettes(meshes, Rs, ts, K, shape)
+    out = []
+    for m in sil:
+        ys, xs = np.nonzero(m)
+        if len(ys) == 0:
+            out.append((np.zeros((0, 0), bool), (0, 0)))
+            continue
+        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        out.append((m[y0:y1, x0:x1].copy(), (int(x0) - margin * w, int(y0) - margin * h)))
+    return out
+
+
 def render(model, R, t, K, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 mm and normals (H, W, 3) float32 of one mesh at pose (R (3, 3), t (3,)
     mm); ``model`` has ``vertices`` (V, 3) mm and ``faces`` (F, 3) (a :class:`gen.surface.SurfaceModel`)."""

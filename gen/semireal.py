@@ -12,7 +12,9 @@ the most equal height, least median absolute deviation over a coarse-to-fine sea
 directions facing the camera; its offset the median of those heights; this assumes the objects
 stand on one table, as in LM-O; cut off beyond ``max_depth_mm``, no wall behind); then the
 Kinect-v1 sensor model (:func:`gen.sensor.apply_depth`, seeded per frame); masks, mask_visib and
-``scene_gt_info.json`` as for generated scenes (:class:`gen.formats.bopwrite.SceneWriter`), and
+``scene_gt_info.json`` as for generated scenes (:class:`gen.formats.bopwrite.SceneWriter`; the
+whole silhouette drawn on three times the image, as bop_toolkit's ``calc_gt_info``, so that
+``px_count_all`` and ``visib_fract`` count what the image cuts off: :func:`gen.raster.full_silhouettes`), and
 the visible objects' coordinates (``xyz/``, model frame, mm: what retrieval is scored on); the
 models with ``models_info.json`` (symmetries included) in ``<out>/models``. Image ids are the
 source scene's.
@@ -125,7 +127,7 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
     from .formats.bopwrite import SceneWriter
     from .formats.fileio import atomic_write_bytes
     from .formats.png import read_png
-    from .raster import render_many
+    from .raster import full_silhouettes, render_many
 
     log = sys.stderr if log is None else log
     c = merge(DEFAULTS, conf, "semireal")
@@ -193,8 +195,12 @@ def main(conf: dict, scene, models_dir, output, overwrite: bool = False, log=Non
             for j, g in enumerate(insts):
                 on = inst == j + 1
                 xyz[on] = (pts[on] - g["t"]) @ g["R"]
+            # the whole silhouettes, the image's cut included: px_count_all and visib_fract as BOP counts them
+            full = full_silhouettes([models[g["obj_id"]] for g in insts], [g["R"] for g in insts],
+                                    [g["t"] for g in insts], K, (h, w))
             wr.add_frame(rgb[..., :3].astype(np.uint8), depth, [{"obj_id": g["obj_id"], "R": g["R"], "t": g["t"],
-                                                               "mask": z > 0} for g, z in zip(insts, depths)],
+                                                               "mask": m, "mask_offset": off}
+                                                              for g, (m, off) in zip(insts, full)],
                          inst, xyz=xyz, im_id=im)
             print(f"gen semireal: [{n_done}/{len(ids)}] image {im}: {len(insts)} objects, table spread "
                   f"{spread:.1f} mm", file=log, flush=True)

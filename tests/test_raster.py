@@ -114,3 +114,32 @@ def test_each_fragment_names_the_face_it_shows():
             area = np.einsum("ni,ni->n", np.cross(b - a, c - a), n)
             bary = [np.einsum("ni,ni->n", np.cross(q - X, r - X), n) / area for q, r in ((b, c), (c, a), (a, b))]
             assert min(float(x.min()) for x in bary) > -1e-6
+
+
+def test_full_silhouettes_keep_what_the_image_cuts_off():
+    """A box straddling the image's left edge: its full silhouette equals, pixel for pixel, the
+    silhouette of the same pose seen with the principal point 300 px further right (the image
+    moved by a whole number of pixels, the object then wholly inside); inside the image it is the
+    image's own silhouette; a box wholly outside the canvas gives an empty mask."""
+    import trimesh
+    m = trimesh.creation.box(extents=(120.0, 80.0, 60.0))
+    mesh = (np.asarray(m.vertices), np.asarray(m.faces))
+    R, t = rot([1, 1, 0], 30), np.array([-400.0, 0.0, 700.0])     # about 40 % of it left of the image
+    shape = (480, 640)
+    (mask, (x0, y0)), = raster.full_silhouettes([mesh], [R], [t], K, shape)
+    inside = raster.silhouettes([mesh], [R], [t], K, shape)[0]
+    assert x0 < 0 and 0 < inside.sum() < 0.8 * mask.sum()
+    K2 = K.copy()
+    K2[0, 2] += 300
+    moved = raster.silhouettes([mesh], [R], [t], K2, shape)[0]
+    assert not moved[:, 0].any() and not moved[:, -1].any()      # wholly inside once moved
+    ys, xs = np.nonzero(moved)
+    assert (xs.min() - 300, ys.min()) == (x0, y0) and mask.sum() == moved.sum()
+    np.testing.assert_array_equal(mask, moved[ys.min():ys.max() + 1, xs.min():xs.max() + 1])
+    # the image's part of it is the image's own silhouette
+    canvas = np.zeros(shape, bool)
+    c0 = -x0
+    canvas[y0:y0 + mask.shape[0], 0:mask.shape[1] - c0] = mask[:, c0:]
+    np.testing.assert_array_equal(canvas, inside)
+    (empty, off), = raster.full_silhouettes([mesh], [R], [np.array([-5000.0, 0.0, 700.0])], K, shape)
+    assert empty.shape == (0, 0) and off == (0, 0)

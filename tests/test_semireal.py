@@ -29,8 +29,9 @@ def lmo_scene(shared_data):
 @pytest.mark.slow
 def test_semireal_frames_are_full_bop_frames_and_resume(lmo_scene, shared_data, tmp_path):
     """Two eval frames: the real RGB unchanged, depth on the objects within the sensor's noise of
-    their rendered surface and the table under them, visib_fract in [0, 1] and the masks inside
-    the silhouettes; a second run does nothing more and ends with the same files."""
+    their rendered surface and the table under them, visib_fract in [0, 1], the masks inside the
+    silhouettes and px_count_all the whole silhouette's, as the dataset's own gt info; a second run
+    does nothing more and ends with the same files."""
     from gen.formats.png import read_png
 
     out = tmp_path / "sr"
@@ -49,6 +50,7 @@ def test_semireal_frames_are_full_bop_frames_and_resume(lmo_scene, shared_data, 
     assert sc.image_ids() == ids
     split = json.loads((out / "split.json").read_text())
     assert split["split"] == "eval" and split["image_ids"] == ids
+    bop_info = json.loads((lmo_scene / "scene_gt_info.json").read_text())
     for im in ids:
         f = sc.frame(im)
         assert np.array_equal(f["rgb"], read_png(lmo_scene / "rgb" / f"{im:06d}.png")[..., :3])
@@ -58,7 +60,10 @@ def test_semireal_frames_are_full_bop_frames_and_resume(lmo_scene, shared_data, 
             full = read_png(d / "mask" / f"{im:06d}_{j:06d}.png") > 0
             vis = read_png(d / "mask_visib" / f"{im:06d}_{j:06d}.png") > 0
             assert 0 <= inf["visib_fract"] <= 1 and not (vis & ~full).any()
-            assert inf["px_count_all"] == int(full.sum()) > 0
+            # the whole silhouette, the image's cut included (mask/ holds the part inside the image), as
+            # bop_toolkit's calc_gt_info counts it: within 1.5 % of the dataset's own count
+            assert inf["px_count_all"] >= int(full.sum()) > 0
+            assert inf["px_count_all"] == pytest.approx(bop_info[str(im)][j]["px_count_all"], rel=0.015)
         # the object coordinates put back at the GT pose land on the measured depth (sensor noise: mm)
         from gen.formats.bopwrite import read_xyz
         xyz, inst = read_xyz(d / "xyz" / f"{im:06d}.exr")
