@@ -56,7 +56,7 @@ DEFAULTS = {
     "turn_icp_iterations": 0,  # (3 and stride 4: recall 0.786 at 2.5x the verification time); the best turn verified
     # ... and beside the turns, the best supported other rotations of its object's votes at its place
     # (detect.filtering.rotation_alternatives), this many, at least alternatives_deg apart (eval split
-    # recall 0.772 -> 0.792, occlusion AR objects named 0.757 -> 0.789: benchmarks/report/failures.md)
+    # recall 0.797 -> 0.817, occlusion AR objects named 0.738 -> 0.763: benchmarks/report/failures.md)
     "alternatives": 4,
     "alternatives_deg": 30.0,
     "best_per_target": True,   # with objects=: report each target's best-verified pose even if rejected
