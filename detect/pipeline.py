@@ -294,6 +294,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     t0 = time.perf_counter()
     frame = verification.prepare_frame(depth, K, rgb)
     chosen = choose(modes, objects, c)
+    n_modes = len(chosen)          # the vote hypotheses after them are single votes: no other rotations of theirs
     if objects and c["vote_hypotheses"] > 0:
         chosen += [v for o in objects for v in filtering.top_votes(
             votes, o, c["vote_hypotheses"], [m for m in chosen if m.obj_id == o], c["filtering"]["shift_mm"],
@@ -305,7 +306,8 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
         looks_at = {o: det.codebook.manifest["objects"][str(o)]["centre"] for o in {m.obj_id for m in chosen}}
         look = None if c["verification"]["appearance"] == "off" else [colours.get(m.obj_id) for m in chosen]
         extra = [filtering.rotation_alternatives(votes, m, c["alternatives"], c["filtering"]["shift_mm"],
-                                                 c["vote_hypotheses_deg"], c["alternatives_deg"]) for m in chosen]
+                                                 c["vote_hypotheses_deg"], c["alternatives_deg"]) if i < n_modes else []
+                 for i, m in enumerate(chosen)]
         chosen, starts = turns.screen([det.model(m.obj_id) for m in chosen], chosen, starts, looks_at, det.axes,
                                       frame, c["verification"], c["turns"], c["turn_stride"],
                                       c["turn_icp_iterations"], look, extra)
