@@ -29,9 +29,9 @@ def outline_shares(results, dataset, inner: int = 2, outer: int = 8, tol: float 
     (bool), jump, near, continues (ring pixel counts, module docstring)."""
     from scipy import ndimage
 
+    from codebook.verify import load_mesh
     from detect.eval import greedy_match, ground_truth, read_results
     from gen.formats.bopscene import BopScene
-    from gen.formats.ply import read_ply
     from gen.raster import render_many
     from gen.surface import sample_surface
 
@@ -50,8 +50,7 @@ def outline_shares(results, dataset, inner: int = 2, outer: int = 8, tol: float 
         hits = greedy_match(dets, gt.get((sid, im), []), points, diameters, symmetric, 0.1)
         for d in dets:
             if d["obj_id"] not in models:
-                m = read_ply(dataset / "models" / f"obj_{d['obj_id']:06d}.ply")
-                models[d["obj_id"]] = sample_surface(m["vertices"].astype(np.float64), m["faces"])
+                models[d["obj_id"]] = sample_surface(*load_mesh(dataset / "models" / f"obj_{d['obj_id']:06d}.ply"))
         meshes = [(models[d["obj_id"]].coarse_vertices, models[d["obj_id"]].coarse_faces) for d in dets]
         rendered, _ = render_many(meshes, [d["R"] for d in dets], [d["t"] for d in dets], K, depth.shape)
         for d, hit, z in zip(dets, hits, rendered):

@@ -299,11 +299,12 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
         chosen += [v for o in objects for v in filtering.top_votes(
             votes, o, c["vote_hypotheses"], [m for m in chosen if m.obj_id == o], c["filtering"]["shift_mm"],
             c["vote_hypotheses_deg"])]
-    starts = [m.centroid - m.R @ np.asarray(det.codebook.manifest["objects"][str(m.obj_id)]["centre"], np.float64)
-              for m in chosen]
+    # {obj_id: (3,) mm}: the model point a mode's centroid locates (its views' look-at point)
+    looks_at = {o: np.asarray(det.codebook.manifest["objects"][str(o)]["centre"], np.float64)
+                for o in {m.obj_id for m in chosen}}
+    starts = [m.centroid - m.R @ looks_at[m.obj_id] for m in chosen]
     colours = getattr(det, "colours", {})
     if c["turns"] > 1 or c["alternatives"] > 0:
-        looks_at = {o: det.codebook.manifest["objects"][str(o)]["centre"] for o in {m.obj_id for m in chosen}}
         look = None if c["verification"]["appearance"] == "off" else [colours.get(m.obj_id) for m in chosen]
         extra = [filtering.rotation_alternatives(votes, m, c["alternatives"], c["filtering"]["shift_mm"],
                                                  c["vote_hypotheses_deg"], c["alternatives_deg"]) if i < n_modes else []

@@ -109,9 +109,8 @@ def screen(models: list, chosen: list, starts: list, looks_at: dict, axes: dict,
         raise ValueError(f"extra: {len(extra)} lists for {n} modes; expected one list per mode")
     if not chosen or (turns <= 1 and not any(extra)):
         return list(chosen), list(starts)
-    many = turned(chosen, axes, looks_at, turns) if turns > 1 else list(chosen)
-    alts = [many[n + i * (turns - 1): n + (i + 1) * (turns - 1)] + extra[i] if turns > 1 else extra[i]
-            for i in range(n)]
+    turn = turned(chosen, axes, looks_at, turns)[n:]      # each mode's turns - 1 turns, mode by mode
+    alts = [turn[i * (turns - 1):(i + 1) * (turns - 1)] + extra[i] for i in range(n)]
     flat = [a for mine in alts for a in mine]
     of = np.r_[np.arange(n), np.repeat(np.arange(n), [len(a) for a in alts])].astype(np.int64)
     ts = list(starts) + [m.centroid - m.R @ np.asarray(looks_at[m.obj_id], np.float64) for m in flat]
