@@ -17,7 +17,8 @@
   scene patches (``global_votes``).
 * :mod:`codebook.descriptors`: the descriptor interface (``encode`` / ``decode`` / ``reconstruct``),
   ``make_descriptor``, ``save_descriptor`` / ``load_descriptor`` (safetensors; ``load_descriptor()``
-  gives the shipped CAE-128), the codebook's record of a descriptor (``descriptor_record``); models in
+  gives the shipped default, the unseen-object CAE-128), the codebook's record of a descriptor
+  (``descriptor_record``); models in
   :mod:`codebook.cae`, :mod:`codebook.ae`, :mod:`codebook.pca`.
 * :mod:`codebook.pool`: random training patches cut from BOP scenes and rendered views;
   :mod:`codebook.pairs`: scene patches paired with the view patches of the same surface points;

@@ -136,16 +136,19 @@ def _open(path: Path, read_tensors: bool):
     return meta, tensors
 
 
-# The CAE-128 weights that ship with the project, as package data of codebook (trained by
-# scripts/train_descriptors.sh, see docs/descriptors.md).
-DEFAULT_WEIGHTS = resources.files("codebook") / "weights" / "cae128.safetensors"
+# The descriptor used when none is given: the unseen-object CAE-128, trained on synthetic scenes
+# without any of the eight LM-O objects (scripts/make_unseen_training_data.sh and
+# scripts/train_unseen_descriptor.sh, see docs/descriptors.md), as package data of codebook.
+# cae128.safetensors beside it (scripts/train_descriptors.sh, trained with the LM-O meshes in its
+# scenes) was the default until 2026-12-24; codebooks built with it record its path and keep it.
+DEFAULT_WEIGHTS = resources.files("codebook") / "weights" / "cae128_unseen.safetensors"
 
 
 def load_descriptor(path=None, architecture: str | None = None, feature_dim: int | None = None,
                     patch_size: int = PATCH_SIZE, metric_size_mm: float | None = None) -> Descriptor:
     """Load a descriptor saved by :func:`save_descriptor` (safetensors only).
 
-    path: a weights file, or None for the shipped default CAE-128 (:data:`DEFAULT_WEIGHTS`).
+    path: a weights file, or None for the shipped default, the unseen-object CAE-128 (:data:`DEFAULT_WEIGHTS`).
 
     architecture / feature_dim / metric_size_mm: when given, the file must match
     (ValueError otherwise); patch_size must always match the file's patch size.
@@ -156,7 +159,8 @@ def load_descriptor(path=None, architecture: str | None = None, feature_dim: int
     if path is None:
         if not DEFAULT_WEIGHTS.is_file():
             raise FileNotFoundError(f"the default descriptor weights {DEFAULT_WEIGHTS} are missing from this "
-                                    f"patchvote: in a checkout, train them with scripts/train_descriptors.sh; "
+                                    f"patchvote: in a checkout, train them with scripts/train_unseen_descriptor.sh "
+                                    f"(INSTALL=1); "
                                     f"an installed copy lacks its package data, reinstall it; or pass a weights file")
         with resources.as_file(DEFAULT_WEIGHTS) as p:  # a real file even from a zipped install
             return load_descriptor(p, architecture=architecture, feature_dim=feature_dim, patch_size=patch_size,
@@ -211,7 +215,7 @@ def load_descriptor(path=None, architecture: str | None = None, feature_dim: int
 
 
 def descriptor_record(weights) -> dict:
-    """The codebook manifest's descriptor record of a weights file (None: the shipped CAE-128):
+    """The codebook manifest's descriptor record of a weights file (None: the shipped default):
     :func:`describe` of it, after checking that it carries the feature mean unit features need."""
     path = Path(weights) if weights else DEFAULT_WEIGHTS
     model = load_descriptor(path)

@@ -6,7 +6,7 @@ Stages, each skipped when its output is complete on disk (so an interrupted demo
 
 1. ``views/obj_<id>/``: the built-in procedural objects (ids 1-3: block, can, lamp;
    :mod:`gen.procedural`) rendered from the views of a refined icosahedron (:mod:`gen.views`);
-2. ``codebook/``: their codebook (:mod:`codebook.build`, the shipped CAE-128);
+2. ``codebook/``: their codebook (:mod:`codebook.build`, the shipped default descriptor);
 3. ``scene/``: a cluttered test scene with known poses, BOP format, sensor model on
    (:mod:`gen.scenes`, preset ``occlusion``: the three objects together, touching and occluding;
    the camera 500-620 mm away, so that they fill the frame);

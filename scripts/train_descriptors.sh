@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Train the descriptors (PCA, AE, CAE at F = 32, 64, 128, 256) on random patches of the synthetic
-# training scenes, and install CAE-128 as the shipped default (codebook/weights/cae128.safetensors).
+# training scenes, and install CAE-128 as codebook/weights/cae128.safetensors (the shipped default
+# until 2026-12-24; since then the default is the unseen-object CAE-128, scripts/train_unseen_descriptor.sh).
 # Run scripts/make_training_data.sh first. Everything is seeded (seed 0; the fine-tuning stage seed 1).
 # Every comparison network gets the same schedule: ITERS Adam steps of 128 patches, lr 1e-3 with a 200-step
 # warm-up and cosine decay (codebook/train.py defaults), gradients clipped to norm 1.
@@ -38,7 +39,7 @@ for ARCH in $ARCHS; do
     fi
   done
 done
-# The shipped default: the same CAE-128 trained 3x longer (18,000 steps, 2 threads: ~37 minutes),
+# The LM-O-trained CAE-128 (codebook/weights/cae128.safetensors): the same CAE-128 trained 3x longer (18,000 steps, 2 threads: ~37 minutes),
 # then fine-tuned from there with a fresh schedule (30,000 steps at lr 5e-4 with warm-up and cosine
 # decay, seed 1 so it draws other batches: ~63 minutes), 48,000 steps in all.
 if [ "$TRAIN_ONLY" != 1 ] && [[ " $ARCHS " == *" cae "* ]]; then
