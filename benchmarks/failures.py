@@ -1,11 +1,13 @@
 """Which detector stage lost each missed instance of a BOP dataset, per object (:mod:`detect.failures`).
 
     python -m benchmarks.failures --codebook CB --dataset DS [--scenes 2] [--images 3 7] [--frames 10] \
-        [--descriptor W] [--preset default] [--set KEY=VALUE ...] [--out DIR] [--overwrite]
+        [--descriptor W] [--preset default] [--set KEY=VALUE ...] [--named] [--out DIR] [--overwrite]
 
-Runs the detector on every frame (the instances protocol: nothing named), classifies each
+Runs the detector on every frame (the instances protocol: nothing named; with ``--named`` each
+frame's annotated objects are named, as BOP's localisation task and ``detect run --objects`` do), classifies each
 ground-truth instance with visib_fract >= 0.1 into found / no_mode / ranking / refused /
-wrong_pose, prints the table per object and the totals with the machine, and with ``--out``
+wrong_pose, prints the table per object and the totals, and by the object's apparent size (its
+diameter in pixels at its true depth), with the machine, and with ``--out``
 writes ``failures.json`` (the table, every instance's row, the detections and the command), ``failures.md`` and
 one picture per miss, ``misses/<scene>_<image>_obj<id>_gt<instance index>_<stage>.png``: the frame cropped around the
 truth, its outline dashed (sky blue) and the nearest mode / hypothesis's solid (orange),
@@ -105,7 +107,8 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
         keep = [j for j, g in enumerate(gt) if int(g["obj_id"]) in centres]   # other objects: not its misses
         info: dict = {}
         t0 = time.perf_counter()
-        found = det(fr["rgb"], fr["depth"], fr["K"], objects=None, info=info)
+        named = sorted({int(gt[j]["obj_id"]) for j in keep}) if conf.get("named") else None
+        found = det(fr["rgb"], fr["depth"], fr["K"], objects=named, info=info)
         times.append(time.perf_counter() - t0)
         dets += [{"scene_id": sid, "im_id": im, "obj_id": int(d.obj_id), "score": float(d.score), "R": d.R.tolist(),
                   "t": d.t.tolist()} for d in found]
@@ -113,6 +116,8 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
                                  conf.get("km", 0.1), conf.get("min_visib", 0.1))
         for r in mine:
             r.update(scene_id=sid, im_id=im, index=keep[r["index"]])     # the index into the frame's scene_gt
+            tz = float(np.asarray(gt[r["index"]]["t"], np.float64).reshape(3)[2])
+            r["size_px"] = float(diameters[r["obj_id"]] * fr["K"][0, 0] / tz)   # its diameter in pixels
             if out is not None and r["stage"] != "found":
                 name = det.names.get(r["obj_id"], str(r["obj_id"]))
                 save_png(out / "misses" / f"{sid:06d}_{im:06d}_obj{r['obj_id']:02d}_gt{r['index']}_{r['stage']}.png",
@@ -126,14 +131,16 @@ def main(conf: dict, inputs: dict, output=None, overwrite: bool = False) -> dict
           "recall": found / len(rows) if rows else 0.0}
     rep = {"command": conf.get("command"), "machine": describe(),
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "frames": len(frames),
-           "preset": conf.get("preset", "default"), "detect": conf.get("detect") or {}, **pr, "km": conf.get("km", 0.1), "min_visib": conf.get("min_visib", 0.1),
-           "median_frame_s": float(np.median(times)), "table": tab, "detections": dets,
+           "preset": conf.get("preset", "default"), "named": bool(conf.get("named")), "detect": conf.get("detect") or {}, **pr, "km": conf.get("km", 0.1), "min_visib": conf.get("min_visib", 0.1),
+           "median_frame_s": float(np.median(times)), "table": tab, "by_size": failures.by_size(rows),
+           "detections": dets,
            "rows": [{k: v for k, v in r.items() if k != "nearest"} | (
                {"nearest": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r["nearest"].items()}}
                if r["nearest"] else {"nearest": None}) for r in rows]}
     md = (f"{len(frames)} frames of {inputs['dataset']}, codebook {inputs['codebook']}, preset {rep['preset']}, "
-          f"nothing named, ADD(-S) < {rep['km']} d, visib_fract >= {rep['min_visib']}; {rep['machine']}; "
-          f"{rep['date']}.\n\n" + failures.markdown(tab) + f"\n\nPrecision {pr['precision']:.3f} ({found} of "
+          f"{'objects named (each frame its annotated ones)' if conf.get('named') else 'nothing named'}, ADD(-S) < {rep['km']} d, visib_fract >= {rep['min_visib']}; {rep['machine']}; "
+          f"{rep['date']}.\n\n" + failures.markdown(tab) + "\nBy the object's apparent size (its diameter in pixels "
+          "at its true depth):\n\n" + failures.size_markdown(rep["by_size"]) + f"\n\nPrecision {pr['precision']:.3f} ({found} of "
           f"{len(dets)} detections right), recall {pr['recall']:.3f}; median detection {rep['median_frame_s']:.2f} s "
           f"a frame.\n")
     print(md)
@@ -155,6 +162,9 @@ def cli(argv=None) -> int:
     ap.add_argument("--preset", default="default", help="detector preset (default: default)")
     ap.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
                     help="detector settings over the preset (detect.pipeline.DEFAULTS keys, JSON values), e.g. k=5")
+    ap.add_argument("--named", action="store_true",
+                    help="name each frame's annotated objects to the detector, as BOP's 6D localisation does "
+                         "(default: nothing named, every object of the codebook looked for)")
     ap.add_argument("--km", type=float, default=0.1, help="a pose is right below km x diameter ADD(-S) (default 0.1)")
     ap.add_argument("--min-visib", type=float, default=0.1, help="instances less visible are not counted (default 0.1)")
     ap.add_argument("--out", help="folder for failures.json, failures.md and misses/*.png")
@@ -163,7 +173,7 @@ def cli(argv=None) -> int:
     print(f"machine: {describe()}")
     from gen.conf import parse_sets
     main({"scenes": a.scenes, "images": a.images, "frames": a.frames, "preset": a.preset, "detect": parse_sets(a.set),
-          "km": a.km,
+          "named": a.named, "km": a.km,
           "min_visib": a.min_visib, "command": " ".join(["python -m benchmarks.failures", *(argv or sys.argv[1:])])},
          {"codebook": a.codebook, "dataset": a.dataset, "descriptor": a.descriptor}, a.out, a.overwrite)
     return 0

@@ -65,6 +65,8 @@ def run_part(name: str, inp: P.Inputs, redo: bool, earlier: dict) -> dict:
     if name == "descriptors" and not redo:
         inp.prior = P.prior_rows(olds, same)
     sig = {**same, **P.settings(name, inp)}
+    if name != "descriptors":   # its rows name their own weights; every other part uses the default descriptor
+        sig["descriptor"] = default_descriptor()
     if not redo:
         for old in olds:
             if old.get("settings") == sig and "result" in old:
@@ -75,10 +77,30 @@ def run_part(name: str, inp: P.Inputs, redo: bool, earlier: dict) -> dict:
     except P.MissingInput as exc:
         return {"settings": sig, "missing": str(exc)}
     res.update(seconds=round(time.time() - t0, 1), measured=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-               machine=describe(), commit=commit(), load=[round(load0, 2), round(os.getloadavg()[0], 2)])
+               machine=describe(), commit=commit(), load=[round(load0, 2), round(os.getloadavg()[0], 2)],
+               descriptor=default_descriptor())
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, json.dumps(res, indent=1).encode())
     return res
+
+
+def default_descriptor() -> str:
+    """The default descriptor's weights file name and the start of its sha256, e.g.
+    ``cae128_unseen.safetensors (74d4b8433bc0)``: what a part measured with the default depends on."""
+    from codebook.descriptors import DEFAULT_WEIGHTS
+    from gen.formats.fileio import sha256_file
+
+    return f"{DEFAULT_WEIGHTS.name} ({sha256_file(DEFAULT_WEIGHTS)[:12]})"
+
+
+def weights_named(sha: str) -> str:
+    """The shipped weights file (``codebook/weights``) whose sha256 is ``sha``, or the sha's start."""
+    from gen.formats.fileio import sha256_file
+
+    for f in sorted((ROOT / "codebook" / "weights").glob("*.safetensors")):
+        if sha256_file(f) == sha:
+            return f"`{f.name}`"
+    return f"weights of sha256 {sha[:12]} (no longer shipped)"
 
 
 def commit() -> str:
@@ -197,8 +219,8 @@ def section_descriptors(r: dict, plots: Path) -> str:
             f"(every vote kept), k = 3, each descriptor through its own codebook of the 8 LM-O objects' views. Paper: "
             f"Table 1 (real Tejani set), F = 32 / 64 / 128 / 256.\n\n"
             + md_table(["", "F=32", "F=64", "F=128", "F=256", "paper"], rows)
-            + (f"\nThe shipped CAE-128 (48,000 steps, colour weight 0.25): F1 {s['f1']:.3f} (P {s['precision']:.3f}, "
-               f"R {s['recall']:.3f}).\n" if s else ""))
+            + (f"\nThe default CAE-128 of the day it was measured ({weights_named(s['recipe']['sha256'])}): F1 "
+               f"{s['f1']:.3f} (P {s['precision']:.3f}, R {s['recall']:.3f}).\n" if s else ""))
     where: dict = {}     # (machine, day) -> the rows measured there
     for t, v in r["rows"].items():
         if "machine" in v:
@@ -346,10 +368,16 @@ def report(parts: dict, argv: list, out: Path) -> Path:
             "is real RGB (LM-O scene 2, evaluation split) with depth rendered from its ground truth. The paper's "
             "numbers are on real LineMOD and the real Tejani set, so they are context, not the same test.", "",
             "## Targets", "", targets(parts), "## Parts", "",
-            md_table(["part", "data", "seconds", "load before / after", "measured", "commit", "machine"],
+            md_table(["part", "data", "seconds", "load before / after", "measured", "commit", "machine", "descriptor"],
                      [[k, P.SOURCES[k], v.get("seconds", "-"), " / ".join(map(str, v.get("load", ["-"]))),
-                       v.get("measured", "-"), v.get("commit", "-"), v.get("machine", v.get("missing", "-"))]
+                       v.get("measured", "-"), v.get("commit", "-"), v.get("machine", v.get("missing", "-")),
+                       "each row its own" if k == "descriptors" else
+                       v.get("descriptor", "-" if "result" not in v else "`cae128.safetensors` as it was that day")]
                       for k, v in parts.items()]),
+            "The descriptor column names the default weights each part was measured with: until 2026-12-24 the "
+            "LM-O-trained CAE-128 (`cae128.safetensors`), since then the unseen-object one "
+            "(`cae128_unseen.safetensors`); a part measured with other default weights than today's is measured "
+            "again when its part is run.", "",
             "The load average (1 min) before and after each part says how busy the machine was: on its 2 cores, "
             "above ~2 means other jobs shared them, and the times of that part are slower than an idle machine's.", ""]
     for title, key, fn, with_plots in SECTIONS:

@@ -41,7 +41,9 @@ GREY_CHROMA = 0.12   # sRGB max - min below this: a grey (white, black, dark) pi
 HUE_DEG = 30.0       # two coloured pixels agree when their hues are this close (degrees)
 MEASURES = ("hue", "colour", "edges")
 # verification alone measures no appearance; the detector's presets turn it on (detect.pipeline)
-DEFAULTS = {"appearance": "off", "min_appearance": 0.1, "appearance_pixels": 50}
+# appearance_weight w: a hypothesis's confidence is (1 - w) score + w appearance where the appearance
+# is known (:func:`detect.verification.confidence`), so colour decides between poses depth cannot tell apart
+DEFAULTS = {"appearance": "off", "min_appearance": 0.1, "appearance_pixels": 50, "appearance_weight": 0.0}
 
 
 class ModelColours(NamedTuple):

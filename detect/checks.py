@@ -69,6 +69,8 @@ RULES = {
     "sampling.min_fraction": number(0, 1, why="a share of the samples"),
     "sampling.iterations": whole(1),
     "sampling.seed": whole(0),
+    "sampling.far_mm": (lambda v: v is None or number(0, lo_open=True)[0](v), "null or a finite number > 0 (mm)"),
+    "sampling.far_step": whole(1),
     "k": whole(1),
     "distinct": whole(1),
     "turns": whole(1),
@@ -108,6 +110,7 @@ RULES = {
     "verification.min_appearance": number(-1, 1, why="hue: a share in [0, 1]; colour, edges: a correlation in "
                                           "[-1, 1]"),
     "verification.appearance_pixels": whole(1),
+    "verification.appearance_weight": number(0, 1, why="the appearance's share of a hypothesis's confidence"),
     "nms_fraction": number(0, 1, why="a share of the object's diameter"),
     "max_detections": whole(1),
     "max_per_object": whole(1, none=True),

@@ -213,3 +213,36 @@ def markdown(tab: dict) -> str:
         cells = [f"{p[s]} ({p['no_mode_placed']})" if s == "no_mode" else str(p[s]) for s in STAGES]
         lines.append("| " + " | ".join([name, str(p["instances"]), *cells, f"{p['recall']:.3f}"]) + " |")
     return "\n".join(lines) + "\n"
+
+
+SIZE_EDGES = (60.0, 80.0, 100.0, 130.0, 170.0)   # px: the bins of :func:`by_size`
+
+
+def by_size(rows: list[dict], edges=SIZE_EDGES) -> list[dict]:
+    """Recall by how large the object appears: rows of :func:`classify` with ``size_px`` (the
+    object's diameter in pixels at its true depth, ``diameter * fx / t_z``) binned at ``edges``
+    (px, ascending; below the first, between each two, above the last). One dict a bin:
+    {'lo', 'hi' (None: open), 'instances', stage: count, ..., 'recall'}; empty bins included."""
+    lo = [0.0, *map(float, edges)]
+    hi = [*map(float, edges), None]
+    out = [dict({"lo": a, "hi": b, "instances": 0}, **{s: 0 for s in STAGES}) for a, b in zip(lo, hi)]
+    for r in rows:
+        i = int(np.searchsorted(np.asarray(edges, float), float(r["size_px"]), side="right"))
+        out[i]["instances"] += 1
+        out[i][r["stage"]] += 1
+    for b in out:
+        b["recall"] = b["found"] / b["instances"] if b["instances"] else float("nan")
+    return out
+
+
+def size_markdown(bins: list[dict]) -> str:
+    """:func:`by_size` as a Markdown table, one row a bin."""
+    lines = ["| apparent diameter (px) | instances | " + " | ".join(STAGES) + " | recall |",
+             "|" + "---|" * (len(STAGES) + 3)]
+    for b in bins:
+        span = f"< {b['lo'] if b['hi'] is None else b['hi']:g}" if b["lo"] == 0 else (
+            f">= {b['lo']:g}" if b["hi"] is None else f"{b['lo']:g}-{b['hi']:g}")
+        rec = "-" if not b["instances"] else f"{b['recall']:.3f}"
+        lines.append(f"| {span} | {b['instances']} | " + " | ".join(str(b[s]) for s in STAGES) + f" | {rec} |")
+    return "\n".join(lines) + "\n"
+

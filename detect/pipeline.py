@@ -114,9 +114,11 @@ def preset_from_flag(text: str) -> str:
 
 class Detection(NamedTuple):
     """One detected object, its pose ``x_cam = R @ x_model + t``. obj_id int; R (3, 3) float64; t (3,)
-    float64 mm; score float in [0, 1] (verification); support float (summed vote weight of its mode);
+    float64 mm; score float in [0, 1] (verification: depth and normals); support float (summed vote weight of its mode);
     visible float (share of its silhouette the scene sees); mask (H, W) bool (its rendered
-    silhouette); votes (n,) int64 (indices of the supporting votes, into ``info['votes']``)."""
+    silhouette); votes (n,) int64 (indices of the supporting votes, into ``info['votes']``); confidence
+    float (:func:`detect.verification.confidence`: the score, blended with the appearance by
+    ``verification.appearance_weight``; it picks between detections of one object at one place)."""
     obj_id: int
     R: np.ndarray
     t: np.ndarray
@@ -125,6 +127,7 @@ class Detection(NamedTuple):
     visible: float
     mask: np.ndarray
     votes: np.ndarray
+    confidence: float = float("nan")
 
 
 def resolve(preset: str = "default", **overrides) -> dict:
@@ -286,6 +289,8 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     t0 = time.perf_counter()
     hits = det.codebook.search(feats, c["k"], objects=objects, distinct=c["distinct"])
     votes = cast_votes(pts, hits, c["tau"], c["weight_scale"], c["ray_correction"])
+    if c["sampling"]["far_mm"] is not None:     # a finer grid's votes weigh by the area each sample stands for
+        votes = votes._replace(weights=votes.weights * smp.area[kept][votes.samples])
     tm["knn_and_voting"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     modes, grids = filtering.find_modes(votes, K, depth.shape, dict(c["filtering"], max_candidates=candidates(
@@ -364,8 +369,9 @@ def verify(model, chosen: list, starts: list, frame, objects, c: dict, colours=N
                      "agree": ch.agree, "against": ch.against,
                      "occluded": ch.occluded, "silhouette": ch.silhouette, "accepted": bool(ok),
                      "mode_R": m.R, "mode_centroid": m.centroid})
+        hyps[-1]["confidence"] = verification.confidence(ch, v)
         hyps[-1]["detection"] = Detection(m.obj_id, R, t, float(ch.score), m.support, float(ch.visible), None,
-                                          m.votes)
+                                          m.votes, hyps[-1]["confidence"])
         if ok:
             found.append(hyps[-1]["detection"])
     if objects and c["best_per_target"]:
@@ -374,7 +380,7 @@ def verify(model, chosen: list, starts: list, frame, objects, c: dict, colours=N
             if not any(d.obj_id == o for d in found):
                 mine = [h for h in hyps if h["obj_id"] == o]
                 if mine:
-                    found.append(max(mine, key=lambda h: h["score"])["detection"])
+                    found.append(max(mine, key=lambda h: h["confidence"])["detection"])
     for h in hyps:
         del h["detection"]
     found = suppress(found, {o: model(o).diameter for o in {d.obj_id for d in found}}, c["nms_fraction"])
@@ -413,11 +419,12 @@ def per_object(found: list, n: int | None) -> list:
 
 
 def suppress(found: list[Detection], diameters: dict, fraction: float) -> list[Detection]:
-    """Best first (verification score); a detection of an object whose centre lies within ``fraction``
+    """Best first (confidence, :func:`detect.verification.confidence`; the verification score where it is
+    NaN); a detection of an object whose centre lies within ``fraction``
     of its diameter of a better one of the same object is dropped. (Ranked by score x support, a
     well-supported wrong rotation at the right place hid the right one: LineMOD 48 against 50 of 56
     with two modes per candidate.)"""
-    found = sorted(found, key=lambda d: -d.score)
+    found = sorted(found, key=lambda d: -(d.score if np.isnan(d.confidence) else d.confidence))
     kept: list[Detection] = []
     for d in found:
         if all(k.obj_id != d.obj_id or np.linalg.norm(k.t - d.t) > fraction * diameters[d.obj_id] for k in kept):

@@ -96,7 +96,8 @@ def screen(models: list, chosen: list, starts: list, looks_at: dict, axes: dict,
     ``turns - 1`` turns and, with ``extra`` (one list per mode), the modes listed there (other
     rotations at its place, :func:`detect.filtering.rotation_alternatives`). Every mode and each
     alternative is aligned by ``icp_iterations`` of ICP (0: none) and checked at pixel ``stride``
-    (:func:`detect.verification.check_many`); the alternative with the highest score is the best.
+    (:func:`detect.verification.check_many`); the alternative with the highest confidence
+    (:func:`detect.verification.confidence`) is the best.
     models: one :class:`gen.surface.SurfaceModel` per mode; looks_at, axes: as :func:`turned`;
     conf: the verification settings; colours: None or one :class:`detect.appearance.ModelColours`
     (or None) per mode. Returns (modes, starts): the alternative goes on with its own start, not with
@@ -122,8 +123,8 @@ def screen(models: list, chosen: list, starts: list, looks_at: dict, axes: dict,
     else:
         ts_check = ts
     look = None if colours is None else [colours[i] for i in of]
-    score = np.array([g.score for g in verification.check_many(who, Rs, ts_check, frame,
-                                                               dict(conf, stride=int(stride)), look)])
+    score = np.array([verification.confidence(g, conf) for g in verification.check_many(
+        who, Rs, ts_check, frame, dict(conf, stride=int(stride)), look)])
     out_m, out_t = [], []
     first = n + np.cumsum([0] + [len(a) for a in alts])
     for i, m in enumerate(chosen):

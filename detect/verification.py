@@ -253,6 +253,17 @@ def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict, col
                   int(occ[i]), int(sil[i]), masks[i], float(look[i])) for i in range(n)]
 
 
+def confidence(check: Check, conf: dict) -> float:
+    """A hypothesis's confidence, what ranks it: its depth and normal ``score``, and where its
+    appearance is known and ``conf["appearance_weight"]`` w > 0, (1 - w) score + w appearance. Turns
+    of a near-round object about its axis score alike in depth (within ~0.005 on the demo's can)
+    while the colour of its label tells them apart."""
+    w = float(conf.get("appearance_weight", 0.0))
+    if w <= 0 or not np.isfinite(check.appearance):
+        return float(check.score)
+    return float((1.0 - w) * check.score + w * check.appearance)
+
+
 def check(model: SurfaceModel, R, t, frame: Frame, conf: dict, colours=None) -> Check:
     """:func:`check_many` of one pose (``colours``: its :class:`detect.appearance.ModelColours` or None)."""
     return check_many([model], [R], [t], frame, conf, None if colours is None else [colours])[0]

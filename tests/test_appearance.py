@@ -143,8 +143,48 @@ def test_the_detector_refuses_below_min_appearance_and_not_when_it_is_off(cylind
     assert pipeline.resolve("paper")["verification"]["appearance"] == "off"
 
 
+def test_the_confidence_blends_in_the_appearance_only_where_it_is_known():
+    ch = verification.Check(0.9, 0.8, 90, 10, 0, 100, np.zeros((1, 1), bool), 0.2)
+    assert verification.confidence(ch, {"appearance_weight": 0.0}) == 0.9
+    assert verification.confidence(ch, {}) == 0.9                                  # verification's default: off
+    assert verification.confidence(ch, {"appearance_weight": 0.25}) == pytest.approx(0.75 * 0.9 + 0.25 * 0.2)
+    assert verification.confidence(ch._replace(appearance=float("nan")), {"appearance_weight": 0.5}) == 0.9
+
+
+def test_appearance_picks_the_turn_about_the_axis_that_depth_cannot_tell_apart(cylinder):
+    """A mode at the right place turned 90 degrees about the cylinder's axis: its turns of 90, 180 and
+    270 degrees score alike in depth (within 0.01), and with appearance_weight the screening puts
+    the one back at the truth (270) beside it; of the two at one place the detector then keeps the
+    right pose, its score still the depth and normal one and its confidence the blend."""
+    from detect import turns
+    from gen.rotations import angle_deg
+
+    model, colours, frame, R, t = cylinder
+    ax = turns.Axis(np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0)
+    wrong = R @ rot([0, 0, 1], 90)
+    mode = Mode(1, wrong, t.copy(), 1.0, np.zeros(0, np.int64))
+    conf = dict(verification.DEFAULTS, appearance="hue", appearance_weight=0.5)
+    geo = checks_of(cylinder, [(wrong @ rot([0, 0, 1], a), t) for a in (0, 90, 180, 270)], appearance="hue")
+    assert np.ptp([g.score for g in geo]) < 0.01 and angle_deg(wrong @ rot([0, 0, 1], 270), R) < 1e-6
+    out, starts = turns.screen([model], [mode], [t], {1: np.zeros(3)}, {1: ax}, frame, conf, 4, 4, 0, [colours])
+    assert len(out) == 2 and out[0] is mode and angle_deg(out[1].R, R) < 1e-6
+    np.testing.assert_allclose(starts[1], t, atol=1e-9)
+    c = pipeline.resolve("default", verification={"min_appearance": 0.0, "appearance_weight": 0.5})
+    found, hyps = pipeline.verify(lambda o: model, [mode, mode._replace(R=R)], [t, t], frame, None, c,
+                                  {1: colours}.get)
+    assert len(found) == 1 and angle_deg(found[0].R, R) < 2.0                 # one place: the better one kept
+    h = hyps[1]
+    assert found[0].score == pytest.approx(h["score"])
+    assert found[0].confidence == pytest.approx(0.5 * h["score"] + 0.5 * h["appearance"]) == h["confidence"]
+    c0 = pipeline.resolve("default", verification={"min_appearance": 0.0})      # weight 0: the score alone
+    found0, hyps0 = pipeline.verify(lambda o: model, [mode, mode._replace(R=R)], [t, t], frame, None, c0,
+                                    {1: colours}.get)
+    assert all(h["confidence"] == h["score"] for h in hyps0)
+
+
 @pytest.mark.parametrize("key,value", [("min_appearance", 1.5), ("min_appearance", float("nan")),
-                                       ("appearance", "rgb"), ("appearance_pixels", 0)])
+                                       ("appearance", "rgb"), ("appearance_pixels", 0),
+                                       ("appearance_weight", 1.5), ("appearance_weight", -0.1)])
 def test_a_bad_appearance_setting_is_named(key, value):
     with pytest.raises(ConfError, match=rf"detect: verification\.{key}=.*: expected .*; fix --set verification\.{key}="):
         pipeline.resolve("default", verification={key: value})

@@ -123,8 +123,22 @@ def test_tally_counts_stages_per_object_and_the_table_lists_them():
     assert md[-1].startswith("| **all** | 3 | 1 | 1 (1) | 1 |")
 
 
+def test_recall_by_size_puts_each_instance_in_one_bin():
+    rows = [{"stage": "found", "size_px": 30.0}, {"stage": "no_mode", "size_px": 59.9},
+            {"stage": "found", "size_px": 60.0}, {"stage": "refused", "size_px": 75.0},
+            {"stage": "found", "size_px": 400.0}]
+    bins = fl.by_size(rows, (60, 80, 100))
+    assert [(b["lo"], b["hi"]) for b in bins] == [(0, 60), (60, 80), (80, 100), (100, None)]
+    assert [b["instances"] for b in bins] == [2, 2, 0, 1]
+    assert [b["found"] for b in bins] == [1, 1, 0, 1] and bins[0]["no_mode"] == 1 and bins[1]["refused"] == 1
+    assert bins[0]["recall"] == 0.5 and np.isnan(bins[2]["recall"]) and bins[3]["recall"] == 1.0
+    md = fl.size_markdown(bins).splitlines()
+    assert md[2].startswith("| < 60 | 2 | 1 | 1 |") and md[4].startswith("| 80-100 | 0 |") and md[4].endswith("| - |")
+    assert md[5].startswith("| >= 100 | 1 |")
+
+
 @pytest.mark.blender
-def test_the_benchmark_classifies_every_instance_of_a_generated_frame(tmp_path, builtin_frame):
+def test_the_benchmark_classifies_every_instance_of_a_generated_frame(tmp_path, builtin_frame, monkeypatch):
     """End to end: views of the three built-in objects (level 1), a codebook, one generated
     'occlusion' frame, ``benchmarks.failures``: one row per instance visible enough, its found
     count the instances protocol's true positives on the detections it recorded, one picture
@@ -146,8 +160,26 @@ def test_the_benchmark_classifies_every_instance_of_a_generated_frame(tmp_path, 
     assert all(any(n.endswith(f"_obj{r['obj_id']:02d}_gt{r['index']}_{r['stage']}.png") for n in misses)
                for r in rep["rows"] if r["stage"] != "found")
     assert json.loads((tmp_path / "out" / "failures.json").read_text())["table"]["total"] == rep["table"]["total"]
+    assert sum(b["instances"] for b in rep["by_size"]) == len(visible)
+    assert sum(b["found"] for b in rep["by_size"]) == scored["tp"]
+    assert all(0 < r["size_px"] < 2000 for r in rep["rows"])
     md = (tmp_path / "out" / "failures.md").read_text().splitlines()
     assert any(line.startswith("| **all** |") for line in md)
     assert rep["true_positives"] == scored["tp"] and rep["detected"] == len(rep["detections"])
     assert rep["precision"] == (scored["tp"] / len(rep["detections"]) if rep["detections"] else 0.0)
     assert f"Precision {rep['precision']:.3f} ({scored['tp']} of {len(rep['detections'])} detections right)" in md[-1]
+    # --named: the detector is told each frame's annotated objects, and the report says so
+    import detect
+
+    asked = []
+    call = detect.Detector.__call__
+
+    def spy(self, rgb, depth, K, objects=None, info=None):
+        asked.append(objects)
+        return call(self, rgb, depth, K, objects=objects, info=info)
+
+    monkeypatch.setattr(detect.Detector, "__call__", spy)
+    named = bench.main({"named": True}, {"codebook": builtin_frame["codebook"], "dataset": ds}, tmp_path / "named")
+    assert asked == [sorted({int(g["obj_id"]) for g in insts}) for _, insts in sorted(gt.items())]
+    assert named["named"] and len(named["rows"]) == len(visible)
+    assert "objects named (each frame its annotated ones)" in (tmp_path / "named" / "failures.md").read_text()

@@ -104,3 +104,24 @@ def test_report_on_the_tiny_sets(tmp_path, tiny_sets, shared_data):
     assert paper_tables.main(args + ["--parts", "descriptors"]) == 0
     row = json.loads((tmp_path / "report" / "paper_tables.json").read_text())["descriptors"]["result"]["rows"]
     assert row["shipped_cae128"]["set_gt_sha256"] == gt and row["shipped_cae128"]["f1"] == d["rows"]["shipped_cae128"]["f1"]
+    # a part measured with other default weights than today's is measured again, and says which it used
+    assert rep["lm13"]["descriptor"] == rep["lm13"]["settings"]["descriptor"] == paper_tables.default_descriptor()
+    other = json.loads((tmp_path / "report" / "paper_tables.json").read_text())
+    other["lm13"]["settings"]["descriptor"] = "cae128.safetensors (daf4414a2125)"
+    other["lm13"]["result"]["ours"]["rate"] = -1.0
+    (tmp_path / "report" / "paper_tables.json").write_text(json.dumps(other))
+    shutil.rmtree(tmp_path / "work", ignore_errors=True)
+    assert paper_tables.main(args + ["--parts", "lm13"]) == 0
+    lm13 = json.loads((tmp_path / "report" / "paper_tables.json").read_text())["lm13"]
+    assert lm13["result"]["ours"]["rate"] == lm["ours"]["rate"] and lm13["descriptor"] == rep["lm13"]["descriptor"]
+    md = (tmp_path / "report" / "paper_tables.md").read_text()
+    assert f"| {paper_tables.default_descriptor()} |" in md
+
+
+def test_the_default_weights_are_named_by_their_checksum():
+    from codebook.descriptors import DEFAULT_WEIGHTS
+    from gen.formats.fileio import sha256_file
+
+    assert paper_tables.default_descriptor() == f"{DEFAULT_WEIGHTS.name} ({sha256_file(DEFAULT_WEIGHTS)[:12]})"
+    assert paper_tables.weights_named(sha256_file(DEFAULT_WEIGHTS)) == f"`{DEFAULT_WEIGHTS.name}`"
+    assert paper_tables.weights_named("ab" * 32) == "weights of sha256 abababababab (no longer shipped)"
