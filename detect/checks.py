@@ -69,8 +69,6 @@ RULES = {
     "sampling.min_fraction": number(0, 1, why="a share of the samples"),
     "sampling.iterations": whole(1),
     "sampling.seed": whole(0),
-    "sampling.far_mm": (lambda v: v is None or number(0, lo_open=True)[0](v), "null or a finite number > 0 (mm)"),
-    "sampling.far_step": whole(1),
     "k": whole(1),
     "distinct": whole(1),
     "turns": whole(1),

@@ -289,8 +289,6 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     t0 = time.perf_counter()
     hits = det.codebook.search(feats, c["k"], objects=objects, distinct=c["distinct"])
     votes = cast_votes(pts, hits, c["tau"], c["weight_scale"], c["ray_correction"])
-    if c["sampling"]["far_mm"] is not None:     # a finer grid's votes weigh by the area each sample stands for
-        votes = votes._replace(weights=votes.weights * smp.area[kept][votes.samples])
     tm["knn_and_voting"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     modes, grids = filtering.find_modes(votes, K, depth.shape, dict(c["filtering"], max_candidates=candidates(

@@ -30,11 +30,6 @@ DEFAULTS = {
     "min_fraction": 0.2,    # the plane is dominant when it holds this share of the samples
     "iterations": 128,      # RANSAC hypotheses
     "seed": 0,
-    # beyond far_mm of depth, the grid is far_step px instead (its votes weighed by their area, Samples.area):
-    # an object far away covers few pixels, and the codebook's view patches lie ~11 mm apart on the surface
-    # (8 px at the views' 800 mm)
-    "far_mm": None,
-    "far_step": 4,
 }
 
 
@@ -42,46 +37,33 @@ class Samples(NamedTuple):
     """centres (M, 2) int64 px: the centres to describe; no_depth (A, 2) int64 px: grid points
     without depth; on_plane (B, 2) int64 px: centres skipped on the dominant plane; plane (4,)
     float64 (unit normal n facing the camera, offset d: n . x + d = 0, mm) or None when no plane
-    was looked for or none is dominant; area (M,) float64: the image area each centre stands for,
-    in cells of step x step px (1 on the step grid, (far_step / step)^2 beyond ``far_mm``), which
-    weighs its votes so that a finer grid adds chances, not support."""
+    was looked for or none is dominant."""
     centres: np.ndarray
     no_depth: np.ndarray
     on_plane: np.ndarray
     plane: np.ndarray | None
-    area: np.ndarray
 
 
 def sample(depth: np.ndarray, K: np.ndarray, step: int, conf: dict | None = None,
            min_extent_mm: float = 0.0) -> Samples:
-    """The grid of ``step`` px over depth (H, W) float32 mm with K (3, 3) px (module docstring); with
-    ``far_mm``, beyond that depth the ``far_step`` px grid instead (row-major, each point once)."""
+    """The grid of ``step`` px over depth (H, W) float32 mm with K (3, 3) px (module docstring)."""
     from codebook.patches import grid_in
 
     c = checks.check_part(dict(DEFAULTS, **(conf or {})), "sampling")
     grid = grid_in(np.ones(depth.shape, bool), step)
-    area = np.ones(len(grid))
-    if c["far_mm"] is not None:
-        far_mm, fine = float(c["far_mm"]), grid_in(np.ones(depth.shape, bool), int(c["far_step"]))
-        grid = grid[~(depth[grid[:, 1], grid[:, 0]] > far_mm)]
-        fine = fine[depth[fine[:, 1], fine[:, 0]] > far_mm]
-        area = np.concatenate([np.ones(len(grid)), np.full(len(fine), (int(c["far_step"]) / int(step)) ** 2)])
-        grid = np.concatenate([grid, fine])
-        order = np.lexsort((grid[:, 0], grid[:, 1]))
-        grid, area = grid[order], area[order]
     z = depth[grid[:, 1], grid[:, 0]].astype(np.float64)
     has = z > 0
-    centres, z, area = grid[has], z[has], area[has]
+    centres, z = grid[has], z[has]
     empty = np.zeros((0, 2), np.int64)
     if not c["skip_plane"] or len(centres) < 50:
-        return Samples(centres, grid[~has], empty, None, area)
+        return Samples(centres, grid[~has], empty, None)
     pts = np.stack([(centres[:, 0] - K[0, 2]) * z / K[0, 0], (centres[:, 1] - K[1, 2]) * z / K[1, 1], z], 1)
     plane = dominant_plane(pts, float(c["plane_mm"]), float(c["min_fraction"]), int(c["iterations"]),
                            int(c["seed"]), float(min_extent_mm))
     if plane is None:
-        return Samples(centres, grid[~has], empty, None, area)
+        return Samples(centres, grid[~has], empty, None)
     on = np.abs(pts @ plane[:3] + plane[3]) < float(c["plane_mm"])
-    return Samples(centres[~on], grid[~has], centres[on], plane, area[~on])
+    return Samples(centres[~on], grid[~has], centres[on], plane)
 
 
 def dominant_plane(points: np.ndarray, tol_mm: float, min_fraction: float, iterations: int = 128,

@@ -13,10 +13,10 @@ import pytest
 from codebook.search import Hits
 from codebook.votes import quat_from_matrix
 from detect import eval as ev
-from detect import filtering, pipeline, sampling, verification
+from detect import filtering, sampling, verification
 from detect.voting import cast_votes, ray_rotations
 from gen import raster, surface
-from gen.errors import ConfError, FormatError
+from gen.errors import FormatError
 from gen.rotations import angle_deg, rodrigues
 
 REPO = Path(__file__).resolve().parents[1]
@@ -319,31 +319,6 @@ def test_sampling_skips_the_dominant_plane_and_keeps_the_object():
     assert sampling.sample(box, K, 8).plane is not None        # a face, without the extent rule
     off = sampling.sample(scene, K, 8, {"skip_plane": False}, model.diameter)
     assert off.plane is None and len(off.centres) == len(s.centres) + len(s.on_plane)
-
-
-def test_far_sampling_is_finer_only_beyond_far_mm_and_weighs_by_area():
-    """Depth 800 mm on the left half, 1,200 on the right: with far_mm 1,000 the right half is
-    sampled every far_step px instead of every step, each centre standing for (far_step / step)^2
-    of a step cell; the left half as without far_mm (the default), area 1."""
-    depth = np.full((96, 128), 800.0, np.float32)
-    depth[:, 64:] = 1200.0
-    conf = {"skip_plane": False}
-    plain = sampling.sample(depth, K, 8, conf)
-    assert len(plain.centres) == 12 * 16 and (plain.area == 1).all()
-    far = sampling.sample(depth, K, 8, dict(conf, far_mm=1000.0, far_step=4))
-    c = far.centres
-    assert len(np.unique(c, axis=0)) == len(c) == len(far.area)              # each centre once
-    order = np.lexsort((c[:, 0], c[:, 1]))
-    assert (order == np.arange(len(c))).all()                                # row-major
-    left = c[:, 0] < 64
-    np.testing.assert_array_equal(c[left], plain.centres[plain.centres[:, 0] < 64])
-    assert set(map(tuple, c[~left].tolist())) == {(u, v) for u in range(66, 128, 4) for v in range(2, 96, 4)}
-    assert (far.area[left] == 1).all() and (far.area[~left] == 0.25).all()
-    assert far.area.sum() == plain.area.sum()                                # the same image area in all
-    with pytest.raises(ConfError, match=r"sampling\.far_mm=-5.*null or a finite number > 0"):
-        pipeline.resolve("default", sampling={"far_mm": -5})
-    with pytest.raises(ConfError, match=r"sampling\.far_step"):
-        pipeline.resolve("default", sampling={"far_step": 0})
 
 
 def test_add_and_adi():
