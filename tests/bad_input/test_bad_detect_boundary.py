@@ -86,6 +86,8 @@ BAD = [
     ("verification.appearance", "rgb"), ("verification.min_appearance", 1.5),
     ("verification.min_appearance", -2), ("verification.min_appearance", NAN), ("verification.min_appearance", "0.1"),
     ("verification.appearance_pixels", 0), ("verification.appearance_pixels", 10.5),
+    ("verification.appearance_weight", 1.5), ("verification.appearance_weight", -0.1),
+    ("verification.appearance_weight", NAN), ("verification.appearance_weight", "0.3"),
     ("nms_fraction", -0.1), ("nms_fraction", 1.5), ("nms_fraction", NAN),
     ("max_detections", 0), ("max_detections", INF), ("max_per_object", 0), ("max_per_object", 1.5),
     ("device", "tpu"), ("device", 0), ("device", "CPU"),
