@@ -73,7 +73,10 @@ DEFAULTS = {
     "shard_entries": 250_000,   # at most this many entries a shard (an object splits at view boundaries)
     "index": dict(cbindex.DEFAULTS),
     "render": {},               # view-render overrides for 'models' (gen.presets.RENDER_VIEWS keys)
-    "render_preset": "default",
+    # the views at two distances, 800 and 1,200 mm (gen.presets 'codebook'), so that a distant object's coarse,
+    # blurred patches meet views as coarse (8 LM-O objects: occlusion AR named 0.779 -> 0.788, tejani F1
+    # 0.777 -> 0.793, eval split AR 0.792 -> 0.794, 1.44x the entries: benchmarks/report/failures.md)
+    "render_preset": "codebook",
     "blender": None,            # Blender for 'models' (default: the launcher's search)
 }
 

@@ -51,7 +51,8 @@ def build_parser(prog: str = "codebook build"):
     g.add_argument("--views", nargs="+", help="views folders (gen render-views), one per object (this or --models "
                                               "is required)")
     g.add_argument("--models", nargs="+", help="mesh files (units from their extent, as gen render-views "
-                    "--units auto): their views are rendered first, with render_preset and render.* of --set")
+                    "--units auto): their views are rendered first, with render_preset and render.* of --set "
+                    "(default render_preset codebook: 162 directions at 800 and 1200 mm)")
     ap.add_argument("--ids", type=int, nargs="+", help=f"object ids, one per input, recorded in the manifest with "
                     f"where each came from (default: {ID_RULE})")
     ap.add_argument("--names", nargs="+", help="object names, one per input, recorded in the manifest and shown "

@@ -50,6 +50,9 @@ PRESETS = {
     "paper": {"level": 3, "hemisphere": True, "radii": [800.0]},
     # A quick look: 42 views.
     "fast": {"level": 1},
+    # A codebook's views (codebook build --models): the default's 162 directions at two distances, since a
+    # patch of an object at 1,200 mm is coarser than any a view at 800 mm shows (benchmarks/report/failures.md)
+    "codebook": {"radii": [800.0, 1200.0]},
 }
 
 
@@ -219,12 +222,14 @@ def add_view_flags(ap):
     d = RENDER_VIEWS
     ap.add_argument("--preset", default="default", choices=sorted(PRESETS),
                     help="named settings over gen.presets.RENDER_VIEWS: paper (level 3, upper hemisphere), fast "
-                         "(level 1) (default default)")
+                         "(level 1), codebook (two distances, 800 and 1200 mm, as codebook build --models renders) "
+                         "(default default)")
     ap.add_argument("--level", type=int, help="icosahedron refinement 0-7: 12, 42, 162, 642 view directions for "
                     f"0..3 (default {d['level']}; preset paper {PRESETS['paper']['level']}, fast "
                     f"{PRESETS['fast']['level']})")
     ap.add_argument("--radii", type=float, nargs="+", help="camera distances from the look-at point, mm, one view "
-                    f"sphere each (default {' '.join(f'{r:g}' for r in d['radii'])})")
+                    f"sphere each (default {' '.join(f'{r:g}' for r in d['radii'])}; preset codebook "
+                    f"{' '.join(f'{r:g}' for r in PRESETS['codebook']['radii'])})")
     ap.add_argument("--inplane", type=float, nargs="+", help="rotations about the optical axis per view "
                     f"direction, degrees (default {' '.join(f'{r:g}' for r in d['inplane'])})")
     ap.add_argument("--hemisphere", action="store_true", default=None, help="only views from the upper "
