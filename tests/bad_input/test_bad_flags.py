@@ -150,7 +150,7 @@ def _leaves(d: dict, path: tuple = ()) -> dict:
 
 
 # views each view preset renders (gen.viewsampling.sample_views of its level and hemisphere)
-PRESET_VIEWS = {"default": 162, "fast": 42, "paper": 337}
+PRESET_VIEWS = {"default": 162, "fast": 42, "paper": 337, "codebook": 162}   # view directions (codebook: at two distances)
 
 
 @pytest.mark.parametrize("name", sorted(presets.PRESETS))
