@@ -65,8 +65,9 @@ def run_part(name: str, inp: P.Inputs, redo: bool, earlier: dict) -> dict:
     if name == "descriptors" and not redo:
         inp.prior = P.prior_rows(olds, same)
     sig = {**same, **P.settings(name, inp)}
+    weights = default_descriptor()
     if name != "descriptors":   # its rows name their own weights; every other part uses the default descriptor
-        sig["descriptor"] = default_descriptor()
+        sig["descriptor"] = weights
     if not redo:
         for old in olds:
             if old.get("settings") == sig and "result" in old:
@@ -78,7 +79,7 @@ def run_part(name: str, inp: P.Inputs, redo: bool, earlier: dict) -> dict:
         return {"settings": sig, "missing": str(exc)}
     res.update(seconds=round(time.time() - t0, 1), measured=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                machine=describe(), commit=commit(), load=[round(load0, 2), round(os.getloadavg()[0], 2)],
-               descriptor=default_descriptor())
+               descriptor=weights)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, json.dumps(res, indent=1).encode())
     return res

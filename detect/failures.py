@@ -240,9 +240,8 @@ def size_markdown(bins: list[dict]) -> str:
     lines = ["| apparent diameter (px) | instances | " + " | ".join(STAGES) + " | recall |",
              "|" + "---|" * (len(STAGES) + 3)]
     for b in bins:
-        span = f"< {b['lo'] if b['hi'] is None else b['hi']:g}" if b["lo"] == 0 else (
-            f">= {b['lo']:g}" if b["hi"] is None else f"{b['lo']:g}-{b['hi']:g}")
+        span = (f">= {b['lo']:g}" if b["hi"] is None else f"< {b['hi']:g}" if b["lo"] == 0
+                else f"{b['lo']:g}-{b['hi']:g}")
         rec = "-" if not b["instances"] else f"{b['recall']:.3f}"
         lines.append(f"| {span} | {b['instances']} | " + " | ".join(str(b[s]) for s in STAGES) + f" | {rec} |")
     return "\n".join(lines) + "\n"
-
