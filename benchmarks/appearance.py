@@ -7,7 +7,7 @@ right detections from wrong ones, and precision / recall at each threshold, on a
 Runs the detector once per frame with the appearance check off (nothing named), then measures
 every appearance (``hue``, ``colour``, ``edges``) of every verified hypothesis at its refined pose
 (timing verification's check of the frame's hypotheses without and with each), and replays the
-acceptance as :func:`detect.pipeline.verify` does it (refused below the threshold, NaN never;
+acceptance as :func:`detect.hypotheses.verify` does it (refused below the threshold, NaN never;
 then duplicate suppression and the per-frame limits) for each threshold: the detections a run
 with that ``verification.min_appearance`` gives, without running the detector again. Prints,
 per measure, the AUC of its value over the detections the check-off run gives (right ones,
@@ -80,7 +80,7 @@ def collect(det, dataset, frames: int | None) -> list[dict]:
 def replay(frames: list[dict], conf: dict, measure: str, threshold: float | None, diameters: dict) -> list[dict]:
     """The detections rows (scene_id, im_id, obj_id, score, R, t, and each measure's value) of the
     collected ``frames`` with hypotheses refused below ``threshold`` of ``measure`` (None: none refused), as
-    :func:`detect.pipeline.verify` accepts, suppresses and limits them."""
+    :func:`detect.hypotheses.verify` accepts, suppresses and limits them."""
     from detect.pipeline import Detection, per_object, suppress
 
     rows = []

@@ -19,10 +19,10 @@ it in the table, where the check cannot refuse it); the template's rotation is t
 the smallest rotation taking the optical axis onto the centre's viewing ray (the template looked
 along the axis: the same correction as our votes', :mod:`detect.voting`). Matches at or above
 ``linemod.threshold`` (80 %, as the paper ran it) are taken by similarity, per object as many as
-our detector's vote filtering gives it modes (:func:`detect.pipeline.candidates`); one within
+our detector's vote filtering gives it modes (:func:`detect.hypotheses.candidates`); one within
 ``nms_fraction`` of the diameter of a taken one is taken only if its rotation is ``distinct_deg``
 from theirs (and, with ``per_place``, while fewer than that many are there). Then
-:func:`detect.pipeline.choose` and :func:`detect.pipeline.verify`, with our detector's values
+:func:`detect.hypotheses.choose` and :func:`detect.hypotheses.verify`, with our detector's values
 (``hypotheses``, ``verification``, ``nms_fraction`` ...): ICP, the depth and normal check,
 acceptance, duplicate suppression. A detection's ``support`` is its similarity / 100.
 """
@@ -36,7 +36,7 @@ from gen.conf import merge
 from gen.errors import InputError
 from gen.rotations import angle_deg
 
-from . import pipeline, verification
+from . import hypotheses as decide, pipeline, verification
 from .filtering import Mode
 from .linemod_templates import (FORMAT, PIN, TRAIN_DEFAULTS, LinemodModel, check_views,  # noqa: F401
                                 load, resolve_train, train, trained)
@@ -52,7 +52,7 @@ SHARED = ("hypotheses", "round_robin", "hypotheses_per_target", "best_per_target
           "max_detections", "max_per_object")
 DEFAULTS = {**{k: pipeline.DEFAULTS[k] for k in SHARED}, "linemod": {
     "threshold": 80.0,         # LINEMOD similarity, percent: matches below it are dropped (the paper: 80)
-    "max_candidates": None,    # hypotheses per object before choosing (None: as pipeline.candidates)
+    "max_candidates": None,    # hypotheses per object before choosing (None: as detect.hypotheses.candidates)
     "per_place": None,         # rotations kept at one place (None: any number; LINEMOD's ranking of them is weak)
     "distinct_deg": 20.0,      # ... at least this far apart
     "depth_tol_mm": 10.0,      # the depth cluster's half width
@@ -184,16 +184,16 @@ def run(det: LinemodDetector, rgb, depth, K, objects=None, info: dict | None = N
     arr, oids = match(lm, rgb, depth, looked, c["linemod"]["threshold"])
     tm["matching"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    per = pipeline.candidates(dict(c, filtering={"max_candidates": c["linemod"]["max_candidates"]}), len(looked),
+    per = decide.candidates(dict(c, filtering={"max_candidates": c["linemod"]["max_candidates"]}), len(looked),
                               bool(objects))
     modes, where = hypotheses(lm, arr, oids, depth, K, looked, per, c)
     tm["pose"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     frame = verification.prepare_frame(depth, K)
-    chosen = pipeline.choose(modes, objects, c)
+    chosen = decide.choose(modes, objects, c)
     index = {id(m): w for m, w in zip(modes, where)}
     starts = [m.centroid - m.R @ lm.objects[m.obj_id]["centre"] for m in chosen]
-    found, hyps = pipeline.verify(det.model, chosen, starts, frame, objects, c)
+    found, hyps = decide.verify(det.model, chosen, starts, frame, objects, c)
     for h, m in zip(hyps, chosen):
         h["template"], h["xy"] = index[id(m)][0], list(index[id(m)][1:])
     tm["verification"] = 1000 * (time.perf_counter() - t0)

@@ -8,7 +8,7 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 
-from detect import appearance, pipeline, verification
+from detect import appearance, hypotheses, pipeline, verification
 from gen import raster, surface
 from gen.errors import ConfError
 from gen.rotations import rodrigues
@@ -133,12 +133,12 @@ def test_the_detector_refuses_below_min_appearance_and_not_when_it_is_off(cylind
     chosen = [Mode(1, R, t, 10.0, np.zeros(0, np.int64)), Mode(1, turned, t, 12.0, np.zeros(0, np.int64))]
     on = pipeline.resolve("default")
     assert on["verification"]["appearance"] == "hue"
-    found, hyps = pipeline.verify(lambda o: model, chosen, [t, t], frame, None, on, {1: colours}.get)
+    found, hyps = hypotheses.verify(lambda o: model, chosen, [t, t], frame, None, on, {1: colours}.get)
     assert [h["accepted"] for h in hyps] == [True, False]
     assert hyps[1]["appearance"] < on["verification"]["min_appearance"] < hyps[0]["appearance"]
     assert len(found) == 1 and np.allclose(found[0].R, hyps[0]["R"])
     off = pipeline.resolve("default", verification={"appearance": "off"})
-    _, hyps = pipeline.verify(lambda o: model, chosen, [t, t], frame, None, off, {1: colours}.get)
+    _, hyps = hypotheses.verify(lambda o: model, chosen, [t, t], frame, None, off, {1: colours}.get)
     assert [h["accepted"] for h in hyps] == [True, True] and all(np.isnan(h["appearance"]) for h in hyps)
     assert pipeline.resolve("paper")["verification"]["appearance"] == "off"
 
@@ -170,14 +170,14 @@ def test_appearance_picks_the_turn_about_the_axis_that_depth_cannot_tell_apart(c
     assert len(out) == 2 and out[0] is mode and angle_deg(out[1].R, R) < 1e-6
     np.testing.assert_allclose(starts[1], t, atol=1e-9)
     c = pipeline.resolve("default", verification={"min_appearance": 0.0, "appearance_weight": 0.5})
-    found, hyps = pipeline.verify(lambda o: model, [mode, mode._replace(R=R)], [t, t], frame, None, c,
+    found, hyps = hypotheses.verify(lambda o: model, [mode, mode._replace(R=R)], [t, t], frame, None, c,
                                   {1: colours}.get)
     assert len(found) == 1 and angle_deg(found[0].R, R) < 2.0                 # one place: the better one kept
     h = hyps[1]
     assert found[0].score == pytest.approx(h["score"])
     assert found[0].confidence == pytest.approx(0.5 * h["score"] + 0.5 * h["appearance"]) == h["confidence"]
     c0 = pipeline.resolve("default", verification={"min_appearance": 0.0})      # weight 0: the score alone
-    found0, hyps0 = pipeline.verify(lambda o: model, [mode, mode._replace(R=R)], [t, t], frame, None, c0,
+    found0, hyps0 = hypotheses.verify(lambda o: model, [mode, mode._replace(R=R)], [t, t], frame, None, c0,
                                     {1: colours}.get)
     assert all(h["confidence"] == h["score"] for h in hyps0)
 

@@ -186,12 +186,12 @@ def test_rotation_alternatives_are_the_best_supported_other_rotations_at_the_mod
 def test_per_object_keeps_each_objects_best_in_order_and_the_single_protocol_preset_sets_it():
     from types import SimpleNamespace
 
-    from detect import pipeline
+    from detect import hypotheses, pipeline
     found = [SimpleNamespace(obj_id=o, score=s) for o, s in ((5, 0.9), (1, 0.8), (5, 0.7), (1, 0.6), (2, 0.5))]
-    assert [(d.obj_id, d.score) for d in pipeline.per_object(found, 1)] == [(5, 0.9), (1, 0.8), (2, 0.5)]
-    assert [(d.obj_id, d.score) for d in pipeline.per_object(found, 2)] == [(5, 0.9), (1, 0.8), (5, 0.7), (1, 0.6),
+    assert [(d.obj_id, d.score) for d in hypotheses.per_object(found, 1)] == [(5, 0.9), (1, 0.8), (2, 0.5)]
+    assert [(d.obj_id, d.score) for d in hypotheses.per_object(found, 2)] == [(5, 0.9), (1, 0.8), (5, 0.7), (1, 0.6),
                                                                               (2, 0.5)]
-    assert pipeline.per_object(found, None) == found
+    assert hypotheses.per_object(found, None) == found
     c = pipeline.resolve("single-protocol")
     assert (c["vote_hypotheses"], c["k"], c["max_per_object"]) == (100, 1, 1)
     assert pipeline.resolve("linemod-protocol") == c            # its old name, still accepted
