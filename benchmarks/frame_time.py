@@ -1,0 +1,111 @@
+"""Detection time a frame and memory per object, for codebooks compared side by side.
+
+    .venv/bin/python -m benchmarks.frame_time --codebook CB [CB ...] --dataset DIR [--scene ID]
+                                               [--frames 12] [--rounds 2] [--objects all|named]
+                                               [--preset default]
+
+Each codebook gets one :class:`detect.pipeline.Detector` (descriptor and object models loaded before
+timing, one warm-up frame each); then, ``--rounds`` times, every codebook detects the same frames in
+turn, so a drift of the machine's speed (seen here: up to 2x over minutes) falls on all of them
+alike. ``--objects all`` looks for every object of the codebook (the BOP 2024 setting, nothing
+named); ``named`` gives each frame its annotated objects (the BOP 2019 setting).
+
+Printed, per codebook: entries, bytes on disk a codebook entry and per object (the codebook's
+folder: features, votes, index), the median wall-clock seconds a frame (the ``Detector`` call,
+end to end) and the median ms of each stage (``info['timings']``), the machine and its load
+average. The issue's target: a median under 0.4 s a frame for 8 objects on 2 cores.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks._machine import describe  # noqa: E402
+
+STAGES = ("sampling", "patches_and_descriptor", "knn_and_voting", "filtering", "verification")
+
+
+def folder_bytes(path: Path) -> int:
+    """Bytes of the files under ``path`` (a codebook's folder)."""
+    return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+
+
+def timed(dets: dict, frames: list, rounds: int) -> dict:
+    """{name: (n, 1 + len(STAGES)) float64}: per frame and round, seconds end to end and the ms of
+    each stage, for the detectors ``dets`` {name: Detector} over ``frames`` [(frame, objects)],
+    the detectors taken in turn within each round."""
+    out: dict = {n: [] for n in dets}
+    for d in dets.values():                       # warm-up
+        f, objs = frames[0]
+        d(f["rgb"], f["depth"], f["K"], objects=objs)
+    for _ in range(rounds):
+        for n, d in dets.items():
+            for f, objs in frames:
+                info: dict = {}
+                t = time.perf_counter()
+                d(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
+                s = time.perf_counter() - t
+                out[n].append([s] + [info["timings"].get(k, np.nan) for k in STAGES])
+    return {n: np.asarray(v, np.float64) for n, v in out.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--codebook", nargs="+", required=True, help="codebook folders, compared in turn")
+    ap.add_argument("--dataset", required=True, help="a BOP dataset folder (its test/ scenes)")
+    ap.add_argument("--scene", type=int, help="scene id (default: the first)")
+    ap.add_argument("--frames", type=int, default=12, help="frames, the scene's first (default 12)")
+    ap.add_argument("--rounds", type=int, default=2, help="rounds over the frames (default 2)")
+    ap.add_argument("--objects", choices=("all", "named"), default="all",
+                    help="all: look for every object (default); named: each frame's annotated ones")
+    ap.add_argument("--preset", default="default", help="detector preset (detect.pipeline.PRESETS)")
+    a = ap.parse_args(argv)
+    from codebook.search import Codebook
+    from detect.pipeline import Detector
+    from gen.formats.bopscene import BopScene, find_scenes
+
+    if len(set(a.codebook)) < len(a.codebook):
+        ap.error(f"--codebook {' '.join(a.codebook)}: a codebook named twice; name each once")
+    scenes = find_scenes(a.dataset)
+    if not scenes:
+        ap.error(f"--dataset {a.dataset}: no test scene there (expected folders holding scene_camera.json)")
+    pick = [s for s in scenes if a.scene is None or int(Path(s).name) == a.scene]
+    if not pick:
+        ap.error(f"--scene {a.scene}: not in {a.dataset} (it has {', '.join(Path(s).name for s in scenes)})")
+    sc = BopScene(pick[0])
+    fr = []
+    for im in sc.image_ids()[: a.frames]:
+        objs = sorted({g["obj_id"] for g in sc.gt.get(im, [])}) if a.objects == "named" else None
+        fr.append((sc.frame(im), objs))
+    dets, size = {}, {}
+    for p in a.codebook:
+        cb = Codebook.open(p)
+        d = Detector(cb, preset=a.preset)
+        for o in cb.objects:
+            d.model(o)
+        dets[p] = d
+        size[p] = (len(cb), len(cb.objects), folder_bytes(Path(p)))
+    t = timed(dets, fr, a.rounds)
+    print(f"machine: {describe()}; load average before {os.getloadavg()[0]:.2f}")
+    print(f"{len(fr)} frames of {pick[0]} x {a.rounds} rounds, objects {a.objects}, preset {a.preset}\n")
+    print("| codebook | objects | entries | bytes / entry | MB / object | median s a frame | "
+          + " | ".join(f"{k} ms" for k in STAGES) + " |")
+    print("|---|---|---|---|---|---|" + "---|" * len(STAGES))
+    for p, v in t.items():
+        n, no, b = size[p]
+        med = np.nanmedian(v, axis=0)
+        print(f"| {p} | {no} | {n:,} | {b / max(n, 1):.0f} | {b / max(no, 1) / 1e6:.1f} | {med[0]:.3f} | "
+              + " | ".join(f"{m:.0f}" for m in med[1:]) + " |")
+    print(f"\nload average after {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
