@@ -1,4 +1,4 @@
-"""benchmarks/frame_time.py: codebooks timed on the same frames in turn, their sizes from their folders."""
+"""benchmarks/detect.py: codebooks timed on the same frames in turn, their sizes from their folders."""
 from __future__ import annotations
 
 import shutil
@@ -9,7 +9,7 @@ import pytest
 def test_each_codebook_detects_every_frame_each_round_and_its_size_is_its_folders(tmp_path, builtin_frame,
                                                                                   monkeypatch, capsys):
     import detect
-    from benchmarks import frame_time
+    from benchmarks import detect as bench_detect
     from codebook.search import Codebook
     from gen.formats.bopscene import BopScene, find_scenes
 
@@ -23,7 +23,7 @@ def test_each_codebook_detects_every_frame_each_round_and_its_size_is_its_folder
         return call(self, rgb, depth, K, objects=objects, info=info)
 
     monkeypatch.setattr(detect.Detector, "__call__", spy)
-    assert frame_time.main(["--codebook", str(a), str(b), "--dataset", str(builtin_frame["dataset"]),
+    assert bench_detect.main(["--codebook", str(a), str(b), "--dataset", str(builtin_frame["dataset"]),
                             "--rounds", "2", "--objects", "named"]) == 0
     sc = BopScene(find_scenes(builtin_frame["dataset"])[0])
     frames = sc.image_ids()
@@ -40,17 +40,17 @@ def test_each_codebook_detects_every_frame_each_round_and_its_size_is_its_folder
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
     assert cells[1:4] == ["3", f"{n:,}", f"{size / n:.0f}"]
-    assert 0 < float(cells[5]) < 600                 # a median time, in seconds, was measured
+    assert 0 < float(cells[5]) <= float(cells[6]) < 600     # median and p90 times, in seconds, were measured
     assert "machine: " in out
 
 
 def test_a_scene_not_in_the_dataset_and_a_codebook_named_twice_are_refused(builtin_frame, capsys):
-    from benchmarks import frame_time
+    from benchmarks import detect as bench_detect
 
     ds, cb = str(builtin_frame["dataset"]), str(builtin_frame["codebook"])
     with pytest.raises(SystemExit):
-        frame_time.main(["--codebook", cb, "--dataset", ds, "--scene", "999"])
+        bench_detect.main(["--codebook", cb, "--dataset", ds, "--scene", "999"])
     assert f"--scene 999: not in {ds}" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        frame_time.main(["--codebook", cb, cb, "--dataset", ds])
+        bench_detect.main(["--codebook", cb, cb, "--dataset", ds])
     assert "a codebook named twice" in capsys.readouterr().err

@@ -1,8 +1,8 @@
 """Detection time a frame and memory per object, for codebooks compared side by side.
 
-    .venv/bin/python -m benchmarks.frame_time --codebook CB [CB ...] --dataset DIR [--scene ID]
-                                               [--frames 12] [--rounds 2] [--objects all|named]
-                                               [--preset default]
+    .venv/bin/python -m benchmarks.detect --codebook CB [CB ...] --dataset DIR [--scene ID]
+                                           [--frames 12] [--rounds 2] [--objects all|named]
+                                           [--preset default]
 
 Each codebook gets one :class:`detect.pipeline.Detector` (descriptor and object models loaded before
 timing, one warm-up frame each); then, ``--rounds`` times, every codebook detects the same frames in
@@ -11,8 +11,8 @@ alike. ``--objects all`` looks for every object of the codebook (the BOP 2024 se
 named); ``named`` gives each frame its annotated objects (the BOP 2019 setting).
 
 Printed, per codebook: entries, bytes on disk a codebook entry and per object (the codebook's
-folder: features, votes, index), the median wall-clock seconds a frame (the ``Detector`` call,
-end to end) and the median ms of each stage (``info['timings']``), the machine and its load
+folder: features, votes, index), the median and 90th percentile of the wall-clock seconds a frame (the
+``Detector`` call, end to end) and the median ms of each stage (``info['timings']``), the machine and its load
 average. The issue's target: a median under 0.4 s a frame for 8 objects on 2 cores.
 """
 from __future__ import annotations
@@ -95,13 +95,13 @@ def main(argv=None) -> int:
     t = timed(dets, fr, a.rounds)
     print(f"machine: {describe()}; load average before {os.getloadavg()[0]:.2f}")
     print(f"{len(fr)} frames of {pick[0]} x {a.rounds} rounds, objects {a.objects}, preset {a.preset}\n")
-    print("| codebook | objects | entries | bytes / entry | MB / object | median s a frame | "
+    print("| codebook | objects | entries | bytes / entry | MB / object | median s a frame | p90 s | "
           + " | ".join(f"{k} ms" for k in STAGES) + " |")
-    print("|---|---|---|---|---|---|" + "---|" * len(STAGES))
+    print("|---|---|---|---|---|---|---|" + "---|" * len(STAGES))
     for p, v in t.items():
         n, no, b = size[p]
         med = np.nanmedian(v, axis=0)
-        print(f"| {p} | {no} | {n:,} | {b / max(n, 1):.0f} | {b / max(no, 1) / 1e6:.1f} | {med[0]:.3f} | "
+        print(f"| {p} | {no} | {n:,} | {b / max(n, 1):.0f} | {b / max(no, 1) / 1e6:.1f} | {med[0]:.3f} | {np.percentile(v[:, 0], 90):.3f} | "
               + " | ".join(f"{m:.0f}" for m in med[1:]) + " |")
     print(f"\nload average after {os.getloadavg()[0]:.2f}")
     return 0
