@@ -11,7 +11,8 @@ alike. ``--objects all`` looks for every object of the codebook (the BOP 2024 se
 named); ``named`` gives each frame its annotated objects (the BOP 2019 setting).
 
 Printed, per codebook: entries, bytes on disk a codebook entry and per object (the codebook's
-folder: features, votes, index), the median and 90th percentile of the wall-clock seconds a frame (the
+folder: features, votes, index), the resident memory its loading added (codebook, index, descriptor,
+object models: /proc/self/status) and that per entry, the median and 90th percentile of the wall-clock seconds a frame (the
 ``Detector`` call, end to end) and the median ms of each stage (``info['timings']``), the machine and its load
 average. The issue's target: a median under 0.4 s a frame for 8 objects on 2 cores.
 """
@@ -35,6 +36,18 @@ STAGES = ("sampling", "patches_and_descriptor", "knn_and_voting", "filtering", "
 def folder_bytes(path: Path) -> int:
     """Bytes of the files under ``path`` (a codebook's folder)."""
     return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+
+
+def resident_mb() -> float:
+    """This process's resident memory, MB (``VmRSS`` of /proc/self/status; NaN where there is none)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
 
 
 def timed(dets: dict, frames: list, rounds: int) -> dict:
@@ -84,26 +97,34 @@ def main(argv=None) -> int:
     for im in sc.image_ids()[: a.frames]:
         objs = sorted({g["obj_id"] for g in sc.gt.get(im, [])}) if a.objects == "named" else None
         fr.append((sc.frame(im), objs))
-    dets, size = {}, {}
+    import torch  # noqa: F401  (imported before the first load, so that no codebook's memory counts it)
+
+    dets, size, ram = {}, {}, {}
     for p in a.codebook:
+        before = resident_mb()
         cb = Codebook.open(p)
         d = Detector(cb, preset=a.preset)
         for o in cb.objects:
             d.model(o)
         dets[p] = d
+        ram[p] = resident_mb() - before
         size[p] = (len(cb), len(cb.objects), folder_bytes(Path(p)))
+    load = os.getloadavg()[0]
     t = timed(dets, fr, a.rounds)
-    print(f"machine: {describe()}; load average before {os.getloadavg()[0]:.2f}")
+    print(f"machine: {describe()}; load average before {load:.2f}")
     print(f"{len(fr)} frames of {pick[0]} x {a.rounds} rounds, objects {a.objects}, preset {a.preset}\n")
-    print("| codebook | objects | entries | bytes / entry | MB / object | median s a frame | p90 s | "
+    print("| codebook | objects | entries | disk bytes / entry | disk MB / object | MB resident | RAM bytes / entry | "
+          "median s a frame | p90 s | "
           + " | ".join(f"{k} ms" for k in STAGES) + " |")
-    print("|---|---|---|---|---|---|---|" + "---|" * len(STAGES))
+    print("|---|---|---|---|---|---|---|---|---|" + "---|" * len(STAGES))
     for p, v in t.items():
         n, no, b = size[p]
         med = np.nanmedian(v, axis=0)
-        print(f"| {p} | {no} | {n:,} | {b / max(n, 1):.0f} | {b / max(no, 1) / 1e6:.1f} | {med[0]:.3f} | {np.percentile(v[:, 0], 90):.3f} | "
+        print(f"| {p} | {no} | {n:,} | {b / max(n, 1):.0f} | {b / max(no, 1) / 1e6:.1f} | {ram[p]:.0f} | "
+              f"{ram[p] * 2**20 / max(n, 1):.0f} | {med[0]:.3f} | {np.percentile(v[:, 0], 90):.3f} | "
               + " | ".join(f"{m:.0f}" for m in med[1:]) + " |")
-    print(f"\nload average after {os.getloadavg()[0]:.2f}")
+    print(f"\nload average after {os.getloadavg()[0]:.2f}; MB resident: what loading the codebook, its detector's "
+          f"descriptor and object models added to the process; the process at the end: {resident_mb():.0f} MB")
     return 0
 
 

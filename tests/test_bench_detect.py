@@ -40,7 +40,8 @@ def test_each_codebook_detects_every_frame_each_round_and_its_size_is_its_folder
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
     assert cells[1:4] == ["3", f"{n:,}", f"{size / n:.0f}"]
-    assert 0 < float(cells[5]) <= float(cells[6]) < 600     # median and p90 times, in seconds, were measured
+    assert float(cells[5]) > 0                        # loading it took memory
+    assert 0 < float(cells[7]) <= float(cells[8]) < 600     # median and p90 times, in seconds, were measured
     assert "machine: " in out
 
 
