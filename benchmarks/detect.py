@@ -2,7 +2,7 @@
 
     .venv/bin/python -m benchmarks.detect --codebook CB [CB ...] --dataset DIR [--scene ID]
                                            [--frames 12] [--rounds 2] [--objects all|named]
-                                           [--preset default]
+                                           [--preset default] [--profile]
 
 Each codebook gets one :class:`detect.pipeline.Detector` (descriptor and object models loaded before
 timing, one warm-up frame each); then, ``--rounds`` times, every codebook detects the same frames in
@@ -13,8 +13,10 @@ named); ``named`` gives each frame its annotated objects (the BOP 2019 setting).
 Printed, per codebook: entries, bytes on disk a codebook entry and per object (the codebook's
 folder: features, votes, index), the resident memory its loading added (codebook, index, descriptor,
 object models: /proc/self/status) and that per entry, the median and 90th percentile of the wall-clock seconds a frame (the
-``Detector`` call, end to end) and the median ms of each stage (``info['timings']``), the machine and its load
-average. The issue's target: a median under 0.4 s a frame for 8 objects on 2 cores.
+``Detector`` call, end to end) and the median ms of each stage (``info['timings']``), the machine and
+its load average; with ``--profile``, each stage's sub-steps (``info['profile']``,
+:data:`detect.pipeline.PROFILE`). Issue 26's target: a median under 0.4 s a frame for 8 objects on 2
+cores.
 """
 from __future__ import annotations
 
@@ -50,11 +52,13 @@ def resident_mb() -> float:
     return float("nan")
 
 
-def timed(dets: dict, frames: list, rounds: int) -> dict:
-    """{name: (n, 1 + len(STAGES)) float64}: per frame and round, seconds end to end and the ms of
-    each stage, for the detectors ``dets`` {name: Detector} over ``frames`` [(frame, objects)],
-    the detectors taken in turn within each round."""
+def timed(dets: dict, frames: list, rounds: int) -> tuple[dict, dict]:
+    """Per detector (``dets`` {name: Detector}) over ``frames`` [(frame, objects)], the detectors
+    taken in turn within each round: ({name: (n, 1 + len(STAGES)) float64}: per frame and round,
+    seconds end to end and the ms of each stage; {name: {sub-step: (n,) float64 ms}} of
+    ``info['profile']``, 0 where a frame had no such step)."""
     out: dict = {n: [] for n in dets}
+    prof: dict = {n: [] for n in dets}
     for d in dets.values():                       # warm-up
         f, objs = frames[0]
         d(f["rgb"], f["depth"], f["K"], objects=objs)
@@ -66,7 +70,28 @@ def timed(dets: dict, frames: list, rounds: int) -> dict:
                 d(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
                 s = time.perf_counter() - t
                 out[n].append([s] + [info["timings"].get(k, np.nan) for k in STAGES])
-    return {n: np.asarray(v, np.float64) for n, v in out.items()}
+                prof[n].append(info.get("profile", {}))
+    subs = {n: {k: np.array([p.get(k, 0.0) for p in v], np.float64) for k in sorted({k for p in v for k in p})}
+            for n, v in prof.items()}
+    return {n: np.asarray(v, np.float64) for n, v in out.items()}, subs
+
+
+def profile_table(times: dict, subs: dict) -> list[str]:
+    """Markdown lines: per stage of :data:`detect.pipeline.PROFILE`, its median ms and its
+    sub-steps', one column per codebook (``times``, ``subs`` as :func:`timed` returns them)."""
+    from detect.pipeline import PROFILE
+
+    names = list(times)
+    lines = ["| stage / sub-step | " + " | ".join(f"{n} ms" for n in names) + " |",
+             "|---|" + "---|" * len(names)]
+    for stage, steps in PROFILE.items():
+        col = 1 + STAGES.index(stage)
+        lines.append(f"| **{stage}** | " + " | ".join(f"**{np.nanmedian(times[n][:, col]):.1f}**" for n in names)
+                     + " |")
+        for k in steps:
+            lines.append(f"| {k} | " + " | ".join(
+                f"{np.median(subs[n][k]):.1f}" if k in subs[n] else "-" for n in names) + " |")
+    return lines
 
 
 def main(argv=None) -> int:
@@ -79,6 +104,8 @@ def main(argv=None) -> int:
     ap.add_argument("--objects", choices=("all", "named"), default="all",
                     help="all: look for every object (default); named: each frame's annotated ones")
     ap.add_argument("--preset", default="default", help="detector preset (detect.pipeline.PRESETS)")
+    ap.add_argument("--profile", action="store_true", help="also the median ms of each stage's sub-steps "
+                    "(patch cutting, encoding, search, vote casting, turn screening, ICP, checks, ...)")
     a = ap.parse_args(argv)
     from codebook.search import Codebook
     from detect.pipeline import Detector
@@ -110,7 +137,7 @@ def main(argv=None) -> int:
         ram[p] = resident_mb() - before
         size[p] = (len(cb), len(cb.objects), folder_bytes(Path(p)))
     load = os.getloadavg()[0]
-    t = timed(dets, fr, a.rounds)
+    t, subs = timed(dets, fr, a.rounds)
     print(f"machine: {describe()}; load average before {load:.2f}")
     print(f"{len(fr)} frames of {pick[0]} x {a.rounds} rounds, objects {a.objects}, preset {a.preset}\n")
     print("| codebook | objects | entries | disk bytes / entry | disk MB / object | MB resident | RAM bytes / entry | "
@@ -123,6 +150,10 @@ def main(argv=None) -> int:
         print(f"| {p} | {no} | {n:,} | {b / max(n, 1):.0f} | {b / max(no, 1) / 1e6:.1f} | {ram[p]:.0f} | "
               f"{ram[p] * 2**20 / max(n, 1):.0f} | {med[0]:.3f} | {np.percentile(v[:, 0], 90):.3f} | "
               + " | ".join(f"{m:.0f}" for m in med[1:]) + " |")
+    if a.profile:
+        print("\nmedian ms of each stage and of its sub-steps (info['profile']; a stage's own small work is "
+              "the rest):\n")
+        print("\n".join(profile_table(t, subs)))
     print(f"\nload average after {os.getloadavg()[0]:.2f}; MB resident: what loading the codebook, its detector's "
           f"descriptor and object models added to the process; the process at the end: {resident_mb():.0f} MB")
     return 0

@@ -17,6 +17,7 @@ import numpy as np
 from gen.raster import silhouettes
 
 from . import verification
+from .stopwatch import Stopwatch
 
 
 class Detection(NamedTuple):
@@ -56,7 +57,7 @@ def choose(modes: list, objects, c: dict) -> list:
     return modes[: c["hypotheses"]]
 
 
-def verify(model, chosen: list, starts: list, frame, objects, c: dict, colours=None
+def verify(model, chosen: list, starts: list, frame, objects, c: dict, colours=None, profile=None
            ) -> tuple[list[Detection], list[dict]]:
     """ICP of the ``chosen`` modes (:class:`detect.filtering.Mode`: obj_id, R, centroid, support, votes)
     from their start poses (R, ``starts`` t mm), their verification, the accepted ones (score and
@@ -65,12 +66,31 @@ def verify(model, chosen: list, starts: list, frame, objects, c: dict, colours=N
     ``best_per_target`` each target's best-verified pose even if rejected), duplicates suppressed,
     at most ``max_detections``, each with its full-resolution silhouette. ``model``: obj_id ->
     :class:`gen.surface.SurfaceModel`; ``colours``: None or obj_id -> :class:`detect.appearance.ModelColours`
-    or None. Returns (detections best first, one dict per hypothesis)."""
+    or None; ``profile``: None or a :class:`Stopwatch` (sub-steps icp, check, accept, silhouettes).
+    Returns (detections best first, one dict per hypothesis)."""
+    sw = profile if profile is not None else Stopwatch()
     v = c["verification"]
     models = [model(m.obj_id) for m in chosen]
-    refined = verification.icp_many(models, [m.R for m in chosen], starts, frame, v)
+    with sw("icp"):
+        refined = verification.icp_many(models, [m.R for m in chosen], starts, frame, v)
     look = None if v["appearance"] == "off" or colours is None else [colours(m.obj_id) for m in chosen]
-    checks = verification.check_many(models, [r[0] for r in refined], [r[1] for r in refined], frame, v, look)
+    with sw("check"):
+        checks = verification.check_many(models, [r[0] for r in refined], [r[1] for r in refined], frame, v, look)
+    with sw("accept"):
+        found, hyps = _accept(model, chosen, refined, checks, objects, c)
+    with sw("silhouettes"):
+        # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``), from
+        # the decimated mesh (silhouette IoU with the full mesh above 0.99: a test)
+        shown = [model(d.obj_id) for d in found]
+        sil = silhouettes([(m.coarse_vertices, m.coarse_faces) for m in shown], [d.R for d in found],
+                          [d.t for d in found], frame.K, frame.depth.shape, [m.coarse_planes for m in shown])
+    return [d._replace(mask=s) for d, s in zip(found, sil)], hyps
+
+
+def _accept(model, chosen: list, refined: list, checks: list, objects, c: dict) -> tuple[list[Detection], list[dict]]:
+    """:func:`verify`'s decision: one dict per hypothesis, and the accepted detections (no masks yet)
+    with each target's best under ``best_per_target``, suppressed and limited, best first."""
+    v = c["verification"]
     hyps, found = [], []
     for m, (R, t, rms), ch in zip(chosen, refined, checks):
         # an appearance of NaN (cannot tell, or not measured) refuses nothing
@@ -96,13 +116,7 @@ def verify(model, chosen: list, starts: list, frame, objects, c: dict, colours=N
         del h["detection"]
     found = suppress(found, {o: model(o).diameter for o in {d.obj_id for d in found}}, c["nms_fraction"])
     found = per_object(found, c["max_per_object"])
-    found = found[: c["max_detections"]]
-    # the segmentation: each detection's silhouette at full resolution (the checks ran at ``stride``), from
-    # the decimated mesh (silhouette IoU with the full mesh above 0.99: a test)
-    shown = [model(d.obj_id) for d in found]
-    sil = silhouettes([(m.coarse_vertices, m.coarse_faces) for m in shown], [d.R for d in found],
-                      [d.t for d in found], frame.K, frame.depth.shape, [m.coarse_planes for m in shown])
-    return [d._replace(mask=s) for d, s in zip(found, sil)], hyps
+    return found[: c["max_detections"]], hyps
 
 
 def candidates(c: dict, n_objects: int, targets: bool) -> int:

@@ -33,7 +33,14 @@ from gen.surface import SurfaceModel, sample_surface
 
 from . import appearance, checks, filtering, sampling, turns, verification
 from .hypotheses import Detection, candidates, choose, verify
+from .stopwatch import Stopwatch
 from .voting import cast_votes
+
+# The sub-steps of info['profile'], ms, by stage of info['timings'] (a stage's time less its
+# sub-steps' is its own small work: sampling, choosing the modes, the vote hypotheses)
+PROFILE = {"patches_and_descriptor": ("cut", "encode"), "knn_and_voting": ("search", "cast_votes"),
+           "verification": ("prepare_frame", "alternatives", "screen_turns", "icp", "check", "accept",
+                            "silhouettes")}
 
 DEFAULTS = {
     "step": 8,                 # px between samples
@@ -249,34 +256,40 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     """Detect in one frame (see the module docstring). ``info``, if given, receives 'timings' (ms per
     stage), 'samples' (M, 2) int pixel centres used, 'skipped' (S, 2) centres without depth or
     patch, 'on_plane' (P, 2) centres skipped on the dominant plane, 'plane' (4,) float64 or None,
-    'votes' (:class:`detect.voting.Votes`), 'modes', 'grids' and 'hypotheses' (every verified pose
-    with its check)."""
+    'votes' (:class:`detect.voting.Votes`), 'modes', 'grids', 'hypotheses' (every verified pose
+    with its check) and 'profile' (ms per sub-step, :data:`PROFILE`: the stages of 'timings' split)."""
     from codebook.patches import cut_checked
 
     c = det.conf
     rgb, depth, K = checks.check_frame(rgb, depth, K, getattr(det, "view_range", None))
     objects = None if objects is None else det.codebook.check_objects(objects)
     tm = {}
+    prof = Stopwatch()
     t0 = time.perf_counter()
     smp = sampling.sample(depth, K, c["step"], c["sampling"], det.largest_diameter)
     centres = smp.centres
     tm["sampling"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     # the frame was validated once (check_frame): the cut reads it as it is, and returns the centres' 3D points
-    patches, kept, pts = cut_checked(rgb, depth, K, np.asarray(centres, np.float64),
-                                     float(det.codebook.manifest["descriptor"]["patch"]["metric_size_mm"]))
-    feats = det.descriptor.encode(patches, batch_size=c["batch_size"], unit=True)
+    with prof("cut"):
+        patches, kept, pts = cut_checked(rgb, depth, K, np.asarray(centres, np.float64),
+                                         float(det.codebook.manifest["descriptor"]["patch"]["metric_size_mm"]))
+    with prof("encode"):
+        feats = det.descriptor.encode(patches, batch_size=c["batch_size"], unit=True)
     tm["patches_and_descriptor"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    hits = det.codebook.search(feats, c["k"], objects=objects, distinct=c["distinct"])
-    votes = cast_votes(pts, hits, c["tau"], c["weight_scale"], c["ray_correction"])
+    with prof("search"):
+        hits = det.codebook.search(feats, c["k"], objects=objects, distinct=c["distinct"])
+    with prof("cast_votes"):
+        votes = cast_votes(pts, hits, c["tau"], c["weight_scale"], c["ray_correction"])
     tm["knn_and_voting"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     modes, grids = filtering.find_modes(votes, K, depth.shape, dict(c["filtering"], max_candidates=candidates(
         c, len(objects) if objects else len(det.codebook.objects), bool(objects))))
     tm["filtering"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    frame = verification.prepare_frame(depth, K, rgb)
+    with prof("prepare_frame"):
+        frame = verification.prepare_frame(depth, K, rgb)
     chosen = choose(modes, objects, c)
     n_modes = len(chosen)          # the vote hypotheses after them are single votes: no other rotations of theirs
     if objects and c["vote_hypotheses"] > 0:
@@ -290,19 +303,21 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     colours = getattr(det, "colours", {})
     if c["turns"] > 1 or c["alternatives"] > 0:
         look = None if c["verification"]["appearance"] == "off" else [colours.get(m.obj_id) for m in chosen]
-        extra = [filtering.rotation_alternatives(votes, m, c["alternatives"], c["filtering"]["shift_mm"],
-                                                 c["vote_hypotheses_deg"], c["alternatives_deg"]) if i < n_modes else []
-                 for i, m in enumerate(chosen)]
-        chosen, starts = turns.screen([det.model(m.obj_id) for m in chosen], chosen, starts, looks_at, det.axes,
-                                      frame, c["verification"], c["turns"], c["turn_stride"],
-                                      c["turn_icp_iterations"], look, extra)
-    found, hyps = verify(det.model, chosen, starts, frame, objects, c, colours.get)
+        with prof("alternatives"):
+            extra = [filtering.rotation_alternatives(votes, m, c["alternatives"], c["filtering"]["shift_mm"],
+                                                     c["vote_hypotheses_deg"], c["alternatives_deg"])
+                     if i < n_modes else [] for i, m in enumerate(chosen)]
+        with prof("screen_turns"):
+            chosen, starts = turns.screen([det.model(m.obj_id) for m in chosen], chosen, starts, looks_at,
+                                          det.axes, frame, c["verification"], c["turns"], c["turn_stride"],
+                                          c["turn_icp_iterations"], look, extra)
+    found, hyps = verify(det.model, chosen, starts, frame, objects, c, colours.get, prof)
     tm["verification"] = 1000 * (time.perf_counter() - t0)
     tm["total"] = sum(tm.values())
     if info is not None:
         info.update(timings=tm, samples=centres[kept], skipped=np.concatenate([smp.no_depth, centres[
             np.setdiff1d(np.arange(len(centres)), kept)]]), on_plane=smp.on_plane, plane=smp.plane, votes=votes,
-            modes=modes, grids=grids, hypotheses=hyps)
+            modes=modes, grids=grids, hypotheses=hyps, profile=prof.ms)
     return found
 
 

@@ -24,7 +24,7 @@ def test_each_codebook_detects_every_frame_each_round_and_its_size_is_its_folder
 
     monkeypatch.setattr(detect.Detector, "__call__", spy)
     assert bench_detect.main(["--codebook", str(a), str(b), "--dataset", str(builtin_frame["dataset"]),
-                            "--rounds", "2", "--objects", "named"]) == 0
+                            "--rounds", "2", "--objects", "named", "--profile"]) == 0
     sc = BopScene(find_scenes(builtin_frame["dataset"])[0])
     frames = sc.image_ids()
     named = [sorted({g["obj_id"] for g in sc.gt[im]}) for im in frames]
@@ -43,6 +43,28 @@ def test_each_codebook_detects_every_frame_each_round_and_its_size_is_its_folder
     assert float(cells[5]) > 0                        # loading it took memory
     assert 0 < float(cells[7]) <= float(cells[8]) < 600     # median and p90 times, in seconds, were measured
     assert "machine: " in out
+    from detect.pipeline import PROFILE
+    for stage, steps in PROFILE.items():                # the profile: every stage and sub-step a row
+        assert any(line.startswith(f"| **{stage}** |") for line in out.splitlines())
+        for k in steps:
+            assert any(line.startswith(f"| {k} |") for line in out.splitlines())
+
+
+def test_the_profiles_sub_steps_lie_within_their_stage(builtin_frame):
+    """info['profile']: every sub-step of :data:`detect.pipeline.PROFILE` timed, none negative, and
+    a stage's sub-steps together no longer than the stage (they run inside its span)."""
+    from detect import Detector
+    from detect.pipeline import PROFILE
+    from gen.formats.bopscene import BopScene, find_scenes
+
+    sc = BopScene(find_scenes(builtin_frame["dataset"])[0])
+    f = sc.frame(sc.image_ids()[0])
+    info: dict = {}
+    Detector(builtin_frame["codebook"])(f["rgb"], f["depth"], f["K"], info=info)
+    assert set(info["profile"]) == {k for steps in PROFILE.values() for k in steps}
+    assert all(v >= 0 for v in info["profile"].values())
+    for stage, steps in PROFILE.items():
+        assert sum(info["profile"][k] for k in steps) <= info["timings"][stage] + 1e-6, stage
 
 
 def test_a_scene_not_in_the_dataset_and_a_codebook_named_twice_are_refused(builtin_frame, capsys):
