@@ -81,7 +81,7 @@ def replay(frames: list[dict], conf: dict, measure: str, threshold: float | None
     """The detections rows (scene_id, im_id, obj_id, score, R, t, and each measure's value) of the
     collected ``frames`` with hypotheses refused below ``threshold`` of ``measure`` (None: none refused), as
     :func:`detect.hypotheses.verify` accepts, suppresses and limits them."""
-    from detect.pipeline import Detection, per_object, suppress
+    from detect.hypotheses import Detection, per_object, suppress
 
     rows = []
     for f in frames:

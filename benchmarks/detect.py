@@ -41,7 +41,7 @@ def folder_bytes(path: Path) -> int:
 
 
 def resident_mb() -> float:
-    """This process's resident memory, MB (``VmRSS`` of /proc/self/status; NaN where there is none)."""
+    """This process's resident memory, MiB (``VmRSS`` of /proc/self/status; NaN where there is none)."""
     try:
         with open("/proc/self/status") as fh:
             for line in fh:
@@ -113,34 +113,51 @@ def main(argv=None) -> int:
 
     if len(set(a.codebook)) < len(a.codebook):
         ap.error(f"--codebook {' '.join(a.codebook)}: a codebook named twice; name each once")
+    if a.frames < 1 or a.rounds < 1:
+        ap.error(f"--frames {a.frames} --rounds {a.rounds}: expected whole numbers >= 1")
     scenes = find_scenes(a.dataset)
     if not scenes:
         ap.error(f"--dataset {a.dataset}: no test scene there (expected folders holding scene_camera.json)")
-    pick = [s for s in scenes if a.scene is None or int(Path(s).name) == a.scene]
+    pick = [s for s in scenes if a.scene is None or Path(s).name.lstrip("0") == str(a.scene).lstrip("0")]
     if not pick:
         ap.error(f"--scene {a.scene}: not in {a.dataset} (it has {', '.join(Path(s).name for s in scenes)})")
     sc = BopScene(pick[0])
-    fr = []
+    fr, bare = [], 0
     for im in sc.image_ids()[: a.frames]:
-        objs = sorted({g["obj_id"] for g in sc.gt.get(im, [])}) if a.objects == "named" else None
+        objs = sorted({int(g["obj_id"]) for g in sc.gt.get(im, [])}) if a.objects == "named" else None
+        if objs == []:
+            bare += 1             # named, but nothing annotated: nothing to look for
+            continue
         fr.append((sc.frame(im), objs))
-    import torch  # noqa: F401  (imported before the first load, so that no codebook's memory counts it)
+    if not fr:
+        ap.error(f"{pick[0]}: no frame to time among its first {a.frames} (readable RGB and depth"
+                 + (", and with --objects named an annotated object)" if a.objects == "named" else ")"))
+    # imported before the first load, so that no codebook's memory counts them
+    import faiss  # noqa: F401
+    import torch  # noqa: F401
 
+    from codebook import descriptors  # noqa: F401
+
+    load = os.getloadavg()[0]
     dets, size, ram = {}, {}, {}
     for p in a.codebook:
         before = resident_mb()
         cb = Codebook.open(p)
+        missing = sorted({o for _, objs in fr for o in (objs or [])} - set(cb.objects))
+        if missing:
+            ap.error(f"--codebook {p}: has no object {', '.join(map(str, missing))}, annotated in {pick[0]}; "
+                     f"with --objects named every codebook must hold the frames' objects (or use --objects all)")
         d = Detector(cb, preset=a.preset)
         for o in cb.objects:
             d.model(o)
         dets[p] = d
         ram[p] = resident_mb() - before
         size[p] = (len(cb), len(cb.objects), folder_bytes(Path(p)))
-    load = os.getloadavg()[0]
     t, subs = timed(dets, fr, a.rounds)
-    print(f"machine: {describe()}; load average before {load:.2f}")
-    print(f"{len(fr)} frames of {pick[0]} x {a.rounds} rounds, objects {a.objects}, preset {a.preset}\n")
-    print("| codebook | objects | entries | disk bytes / entry | disk MB / object | MB resident | RAM bytes / entry | "
+    print(f"machine: {describe()}; load average before loading {load:.2f}")
+    print(f"{len(fr)} frames of {pick[0]} x {a.rounds} rounds, objects {a.objects}, preset {a.preset}"
+          + (f" ({bare} frames with nothing annotated left out)" if bare else "") + "\n")
+    print("| codebook | objects | entries | disk bytes / entry | disk MB / object | MiB resident | RAM bytes / entry | "
           "median s a frame | p90 s | "
           + " | ".join(f"{k} ms" for k in STAGES) + " |")
     print("|---|---|---|---|---|---|---|---|---|" + "---|" * len(STAGES))
@@ -154,8 +171,9 @@ def main(argv=None) -> int:
         print("\nmedian ms of each stage and of its sub-steps (info['profile']; a stage's own small work is "
               "the rest):\n")
         print("\n".join(profile_table(t, subs)))
-    print(f"\nload average after {os.getloadavg()[0]:.2f}; MB resident: what loading the codebook, its detector's "
-          f"descriptor and object models added to the process; the process at the end: {resident_mb():.0f} MB")
+    print(f"\nload average after {os.getloadavg()[0]:.2f}; MiB resident: what loading the codebook, its detector's "
+          f"descriptor and object models added to the process (VmRSS, mapped shard pages included); the process "
+          f"at the end: {resident_mb():.0f} MiB")
     return 0
 
 

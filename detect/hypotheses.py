@@ -38,7 +38,6 @@ class Detection(NamedTuple):
     confidence: float = float("nan")
 
 
-
 def choose(modes: list, objects, c: dict) -> list:
     """The modes (anything with ``obj_id`` and ``support``, strongest first) that go to verification:
     with ``objects`` (the LineMOD protocol) each target's first ``hypotheses_per_target``; else with

@@ -188,3 +188,22 @@ def test_appearance_picks_the_turn_about_the_axis_that_depth_cannot_tell_apart(c
 def test_a_bad_appearance_setting_is_named(key, value):
     with pytest.raises(ConfError, match=rf"detect: verification\.{key}=.*: expected .*; fix --set verification\.{key}="):
         pipeline.resolve("default", verification={key: value})
+
+
+def test_the_appearance_benchmarks_replay_refuses_below_the_threshold_and_suppresses_as_verify_does():
+    """benchmarks/appearance.py replays acceptance from recorded hypotheses: one refused by the
+    threshold, one refused by verification, and of two overlapping ones the better kept."""
+    from benchmarks import appearance as bench
+
+    def hyp(t, score, value, accepted=True):
+        return {"obj_id": 1, "R": np.eye(3), "t": np.array(t, float), "score": score, "support": 1.0, "visible": 1.0,
+                "accepted": accepted} | {m: value for m in bench.MEASURES}
+
+    frames = [{"scene_id": 2, "im_id": 7, "hyps": [hyp([0, 0, 800], 0.9, 0.8), hyp([10, 0, 800], 0.7, 0.9),
+                                                   hyp([300, 0, 800], 0.8, 0.05), hyp([-300, 0, 800], 0.95, 0.9, False)]}]
+    conf = {"nms_fraction": 0.5, "max_per_object": None, "max_detections": 20}
+    m = bench.MEASURES[0]
+    rows = bench.replay(frames, conf, m, 0.1, {1: 100.0})
+    assert [(r["im_id"], r["score"], r["t"][0]) for r in rows] == [(7, 0.9, 0.0)]
+    rows = bench.replay(frames, conf, m, None, {1: 100.0})
+    assert [r["score"] for r in rows] == [0.9, 0.8]

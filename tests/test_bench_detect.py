@@ -39,15 +39,24 @@ def test_each_codebook_detects_every_frame_each_round_and_its_size_is_its_folder
     rows = [line for line in out.splitlines() if line.startswith(f"| {a} |")]
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
-    assert cells[1:4] == ["3", f"{n:,}", f"{size / n:.0f}"]
-    assert float(cells[5]) > 0                        # loading it took memory
+    assert cells[1:5] == ["3", f"{n:,}", f"{size / n:.0f}", f"{size / 3 / 1e6:.1f}"]
+    assert float(cells[5]) > 0                        # loading it took memory, MiB
+    # the same per entry, in bytes: equal up to the roundings of the two cells (to a MiB and to a byte)
+    assert abs(float(cells[6]) - float(cells[5]) * 2**20 / n) <= 0.5 * 2**20 / n + 0.5
     assert 0 < float(cells[7]) <= float(cells[8]) < 600     # median and p90 times, in seconds, were measured
     assert "machine: " in out
     from detect.pipeline import PROFILE
-    for stage, steps in PROFILE.items():                # the profile: every stage and sub-step a row
-        assert any(line.startswith(f"| **{stage}** |") for line in out.splitlines())
+    lines = out.splitlines()
+    for stage, steps in PROFILE.items():                # the profile: every stage and sub-step a row of numbers
+        row = [line for line in lines if line.startswith(f"| **{stage}** |")]
+        assert len(row) == 1
+        whole = [float(c.strip().strip("*")) for c in row[0].strip("|").split("|")[1:]]
+        assert len(whole) == 2
         for k in steps:
-            assert any(line.startswith(f"| {k} |") for line in out.splitlines())
+            row = [line for line in lines if line.startswith(f"| {k} |")]
+            assert len(row) == 1, k
+            part = [float(c) for c in row[0].strip("|").split("|")[1:]]     # "-" (never timed) fails here
+            assert all(0 <= x for x in part), k
 
 
 def test_the_profiles_sub_steps_lie_within_their_stage(builtin_frame):
@@ -77,3 +86,6 @@ def test_a_scene_not_in_the_dataset_and_a_codebook_named_twice_are_refused(built
     with pytest.raises(SystemExit):
         bench_detect.main(["--codebook", cb, cb, "--dataset", ds])
     assert "a codebook named twice" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench_detect.main(["--codebook", cb, "--dataset", ds, "--frames", "0"])
+    assert "--frames 0 --rounds 2: expected whole numbers >= 1" in capsys.readouterr().err
