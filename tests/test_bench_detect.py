@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import shutil
 
+import numpy as np
+
 import pytest
 
 
@@ -40,7 +42,9 @@ def test_each_codebook_detects_every_frame_each_round_and_its_size_is_its_folder
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
     assert cells[1:5] == ["3", f"{n:,}", f"{size / n:.0f}", f"{size / 3 / 1e6:.1f}"]
-    assert float(cells[5]) > 0                        # loading it took memory, MiB
+    # MiB that loading added: measured, but for this tiny codebook (whose files and imports an earlier
+    # test may have loaded already) it can round to 0 or even fall, so only its form is checked
+    assert np.isfinite(float(cells[5]))
     # the same per entry, in bytes: equal up to the roundings of the two cells (to a MiB and to a byte)
     assert abs(float(cells[6]) - float(cells[5]) * 2**20 / n) <= 0.5 * 2**20 / n + 0.5
     assert 0 < float(cells[7]) <= float(cells[8]) < 600     # median and p90 times, in seconds, were measured
