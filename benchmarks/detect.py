@@ -31,8 +31,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._machine import describe  # noqa: E402
+from benchmarks.runtime import STAGES as _RUNTIME_STAGES  # noqa: E402
 
-STAGES = ("sampling", "patches_and_descriptor", "knn_and_voting", "filtering", "verification")
+STAGES = tuple(s for s in _RUNTIME_STAGES if s != "total")   # the detector's stages, as runtime.py names them
 
 
 def folder_bytes(path: Path) -> int:

@@ -185,7 +185,7 @@ def run(det: LinemodDetector, rgb, depth, K, objects=None, info: dict | None = N
     tm["matching"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     per = decide.candidates(dict(c, filtering={"max_candidates": c["linemod"]["max_candidates"]}), len(looked),
-                              bool(objects))
+                            bool(objects))
     modes, where = hypotheses(lm, arr, oids, depth, K, looked, per, c)
     tm["pose"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
