@@ -74,6 +74,7 @@ RULES = {
     "turns": whole(1),
     "turn_stride": whole(1),
     "turn_icp_iterations": whole(0),
+    "turn_faces": whole(0),
     "alternatives": whole(0),
     "alternatives_deg": number(0, 180, lo_open=True, why="degrees"),
     "tau": number(0, 2, lo_open=True, why="the largest distance of unit features is 2"),

@@ -29,7 +29,7 @@ import numpy as np
 
 from gen.conf import merge
 from gen.errors import InputError
-from gen.surface import SurfaceModel, sample_surface
+from gen.surface import SurfaceModel, sample_surface, simplified
 
 from . import appearance, checks, filtering, sampling, turns, verification
 from .hypotheses import Detection, candidates, choose, verify
@@ -60,6 +60,10 @@ DEFAULTS = {
     "turns": 8,
     "turn_stride": 8,          # ... screened by a check at this pixel stride, after turn_icp_iterations of ICP
     "turn_icp_iterations": 0,  # (3 and stride 4: recall 0.786 at 2.5x the verification time); the best turn verified
+    # ... rendering each object's mesh decimated further, to this many faces (gen.surface.simplified; 0: the
+    # check's own mesh, gen.surface.COARSE_FACES, whose faces cover a sixteenth of a pixel at stride 8): 1,000
+    # faces screen in half the time, but pick other turns (eval split precision 0.858 -> 0.847: benchmarks/report/speed.md)
+    "turn_faces": 0,
     # ... and beside the turns, the best supported other rotations of its object's votes at its place
     # (detect.filtering.rotation_alternatives), this many, at least alternatives_deg apart (eval split
     # recall 0.797 -> 0.817, occlusion AR objects named 0.738 -> 0.763: benchmarks/report/failures.md)
@@ -196,6 +200,10 @@ class Detector:
         # {obj_id: ModelColours or None}: the meshes' vertex colours, for the appearance check when it is on
         self.colours: dict = {} if self.conf["verification"]["appearance"] == "off" else {
             o: appearance.object_colours(self.codebook, o, m) for o, m in self.models.items()}
+        # {obj_id: SurfaceModel}: each model with the mesh the turn screening renders (``turn_faces``), and
+        # {obj_id: ModelColours or None} of that mesh where the screening weighs appearance
+        self._screen: dict = {}
+        self._screen_colours: dict = {}
         # {obj_id: detect.turns.Axis}: the axis each object's hypotheses are also verified turned about
         self.axes: dict = {} if self.conf["turns"] <= 1 else {
             o: turns.roundest_axis(m.points) for o, m in self.models.items()}
@@ -215,6 +223,20 @@ class Detector:
         if oid not in self.models:
             self.models[oid] = object_model(self.codebook, oid)
         return self.models[oid]
+
+    def screen_model(self, oid: int) -> SurfaceModel:
+        """Object ``oid``'s model as the turn screening renders it: its decimated mesh decimated further to
+        ``turn_faces`` faces (:func:`gen.surface.simplified`), made at its first use."""
+        if oid not in self._screen:
+            self._screen[oid] = simplified(self.model(oid), int(self.conf["turn_faces"]))
+        return self._screen[oid]
+
+    def screen_colours(self, oid: int):
+        """The :class:`detect.appearance.ModelColours` (or None) of :meth:`screen_model`'s mesh (its faces
+        are not the check's), made at its first use."""
+        if oid not in self._screen_colours:
+            self._screen_colours[oid] = appearance.object_colours(self.codebook, oid, self.screen_model(oid))
+        return self._screen_colours[oid]
 
     def check_frame(self, rgb, depth, K) -> None:
         """Refuse a frame this detector would get wrong without a word (InputError, one line naming
@@ -302,13 +324,19 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     starts = [m.centroid - m.R @ looks_at[m.obj_id] for m in chosen]
     colours = getattr(det, "colours", {})
     if c["turns"] > 1 or c["alternatives"] > 0:
-        look = None if c["verification"]["appearance"] == "off" else [colours.get(m.obj_id) for m in chosen]
+        v = c["verification"]
+        # the screening ranks by confidence, which weighs the appearance only with appearance_weight > 0
+        # (detect.verification.confidence): without it the colours are not compared there at all
+        weigh = v["appearance"] != "off" and float(v.get("appearance_weight", 0.0)) > 0
+        screen_model = getattr(det, "screen_model", det.model)
+        look = [det.screen_colours(m.obj_id) if hasattr(det, "screen_colours") else colours.get(m.obj_id)
+                for m in chosen] if weigh else None
         with prof("alternatives"):
             extra = [filtering.rotation_alternatives(votes, m, c["alternatives"], c["filtering"]["shift_mm"],
                                                      c["vote_hypotheses_deg"], c["alternatives_deg"])
                      if i < n_modes else [] for i, m in enumerate(chosen)]
         with prof("screen_turns"):
-            chosen, starts = turns.screen([det.model(m.obj_id) for m in chosen], chosen, starts, looks_at,
+            chosen, starts = turns.screen([screen_model(m.obj_id) for m in chosen], chosen, starts, looks_at,
                                           det.axes, frame, c["verification"], c["turns"], c["turn_stride"],
                                           c["turn_icp_iterations"], look, extra)
     found, hyps = verify(det.model, chosen, starts, frame, objects, c, colours.get, prof)

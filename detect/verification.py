@@ -21,12 +21,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gen.conventions import backproject, project
-from gen.raster import cross, key_order, nearest_per_key, rasterise
-from gen.rotations import rodrigues
+from gen.conventions import backproject
+from gen.raster import cross, rasterise
 from gen.surface import SurfaceModel
 
-from . import appearance, checks
+from . import appearance, checks, icp_steps
 
 EDGE_MM = 15.0    # a central difference spanning more depth than this crosses a depth edge
 DEFAULTS = {"icp_iterations": 6, "icp_max_mm": 20.0, "icp_points": 600, "icp_revisit": 6, "depth_tol_mm": 10.0,
@@ -78,32 +77,6 @@ def prepare_frame(depth, K, rgb=None) -> Frame:
     return Frame(depth, K, backproject(depth, K), None if rgb is None else np.asarray(rgb, np.uint8))
 
 
-def _front(P: np.ndarray, group: np.ndarray, K: np.ndarray, h: int, w: int, cell: int = 2) -> np.ndarray:
-    """Indices of the points (n, 3) camera frame that are nearest the camera in their ``cell`` x
-    ``cell`` pixel block and inside the (h, w) image, separately for each ``group`` (n,) int >= 0
-    (a hypothesis): the visible front surface of a dense sample. Ordered by group, then block."""
-    z = P[:, 2]
-    u, v = np.rint(project(P, K, min_z=1.0)).T   # NaN at z <= 1 mm: never inside
-    ok = np.flatnonzero((u >= 0) & (u < w) & (v >= 0) & (v < h))
-    cells = (h // cell + 1) * (w // cell + 1)
-    key = group[ok] * cells + (v[ok].astype(np.int64) // cell) * (w // cell + 1) + u[ok].astype(np.int64) // cell
-    return ok[nearest_per_key(key, z[ok])]
-
-
-def _group_median(values: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
-    """(n,) float64 median of ``values`` (m,) per ``group`` (m,) int in [0, n) (NaN for an empty group)."""
-    order = key_order(group, values)
-    srt = values[order]
-    count = np.bincount(group, minlength=n)
-    start = np.cumsum(count) - count
-    out = np.full(n, np.nan)
-    has = count > 0
-    lo = start[has] + (count[has] - 1) // 2
-    hi = start[has] + count[has] // 2
-    out[has] = 0.5 * (srt[lo] + srt[hi])
-    return out
-
-
 def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> list[tuple[np.ndarray, np.ndarray, float]]:
     """Projective point-to-plane ICP of each model's visible surface sample against the scene, from
     its own start pose (Rs (n, 3, 3), ts (n, 3) mm), all hypotheses in one pass. The visible
@@ -127,65 +100,31 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
     revisit = max(int(conf.get("icp_revisit", DEFAULTS["icp_revisit"])), 1)
     dense = [m.points[: 10 * most].astype(np.float64) for m in models]   # random order: the head is a random subset
     rngs = [np.random.default_rng(0) for _ in range(H)]
-    flat = frame.points.reshape(-1, 3)
-    sub, grp = np.zeros((0, 3)), np.zeros(0, np.int64)
-    for it in range(int(conf["icp_iterations"])):
+    points = np.ascontiguousarray(frame.points, np.float64)
+    px = int(conf.get("icp_normal_px", 1))
+    it = 0
+    while it < int(conf["icp_iterations"]):
         live = np.flatnonzero(active)
         if len(live) == 0:
             break
-        if it % revisit == 0:
-            P = np.concatenate([dense[i] @ R[i].T + t[i] for i in live])
-            g = np.repeat(live, [len(dense[i]) for i in live])
-            sel = _front(P, g, K, h, w)
-            base = np.cumsum([0] + [len(dense[i]) for i in live])
-            parts, gparts = [], []
-            for j, i in enumerate(live):
-                mine = sel[(sel >= base[j]) & (sel < base[j + 1])] - base[j]
-                if len(mine) > most:
-                    mine = mine[rngs[i].choice(len(mine), most, replace=False)]
-                parts.append(dense[i][mine])
-                gparts.append(np.full(len(mine), i, np.int64))
-            sub, grp = np.concatenate(parts), np.concatenate(gparts)
-        on = active[grp]
-        sub, grp = sub[on], grp[on]
-        P = np.einsum("nij,nj->ni", R[grp], sub) + t[grp]
-        u, v = np.rint(project(P, K, min_z=1.0)).T   # NaN at z <= 1 mm: never inside
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        P, g, u, v = P[ok], grp[ok], u[ok].astype(np.int64), v[ok].astype(np.int64)
-        Q = np.take(flat, v * w + u, axis=0)
-        N = scene_normals(frame.points, v, u, conf.get("icp_normal_px", 1))
-        d = np.einsum("ni,ni->n", P - Q, N)
-        with np.errstate(invalid="ignore"):
-            good = np.isfinite(Q).all(1) & np.isfinite(N).all(1) & (np.abs(d) < dmax[g])
-        few = active & (np.bincount(g[good], minlength=H) < 30)
-        active &= ~few                       # too few pairs: stop where it is, rms inf
-        rms[few] = np.inf
-        good &= active[g]
-        P, Q, N, d, g = P[good], Q[good], N[good], d[good], g[good]
-        if len(g) == 0:
+        # the visible subset, chosen again every ``revisit`` iterations
+        P = np.concatenate([dense[i] @ R[i].T + t[i] for i in live])
+        g = np.repeat(live, [len(dense[i]) for i in live])
+        sel = icp_steps.front(P, g.astype(np.int64), K, h, w, 2)
+        base = np.cumsum([0] + [len(dense[i]) for i in live])
+        parts, gparts = [], []
+        for j, i in enumerate(live):
+            mine = sel[(sel >= base[j]) & (sel < base[j + 1])] - base[j]
+            if len(mine) > most:
+                mine = mine[rngs[i].choice(len(mine), most, replace=False)]
+            parts.append(dense[i][mine])
+            gparts.append(np.full(len(mine), i, np.int64))
+        steps = min(revisit, int(conf["icp_iterations"]) - it)
+        # the iterations themselves: detect.icp_steps (compiled), R, t, rms, active and dmax in place
+        if icp_steps.iterate(np.ascontiguousarray(np.concatenate(parts)), np.concatenate(gparts), R, t, rms, active,
+                             dmax, points, K, steps, px, float(conf["depth_tol_mm"])):
             break
-        # trimmed: pairs far beyond the typical residual (edges, occluders) do not pull
-        ad = np.abs(d)
-        keep = ad <= np.maximum(3.0 * _group_median(ad, g, H), 1.0)[g]
-        P, N, d, g = P[keep], N[keep], d[keep], g[keep]
-        start = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])   # g is sorted: one run per hypothesis
-        hyp = g[start]
-        cnt = np.diff(np.r_[start, len(g)])
-        # the update rotates about the pairs' centroid c, not the camera: x' = dR (x - c) + c + dt. The same
-        # least-squares step with rotation and translation decoupled: about the camera, a surface that
-        # leaves a rotation nearly free (a sphere, a cylinder) had ICP diverge from 8 mm off (a test)
-        c = np.add.reduceat(P, start, axis=0) / cnt[:, None]
-        A = np.concatenate([cross(P - np.repeat(c, cnt, axis=0), N), N], 1)
-        AtA = np.add.reduceat(np.einsum("ni,nj->nij", A, A), start, axis=0)
-        Atd = np.add.reduceat(A * d[:, None], start, axis=0)
-        x = np.linalg.solve(AtA + 1e-9 * np.eye(6), -Atd[:, :, None])[:, :, 0]
-        rms[hyp] = np.sqrt(np.add.reduceat(d * d, start) / cnt)
-        dR = rodrigues(x[:, :3])
-        R[hyp] = dR @ R[hyp]
-        t[hyp] = np.einsum("nij,nj->ni", dR, t[hyp] - c) + c + x[:, 3:]
-        dmax[hyp] = np.maximum(conf["depth_tol_mm"], dmax[hyp] * 0.7)
-        done = (np.sqrt(np.einsum("ni,ni->n", x[:, :3], x[:, :3])) < 1e-4) & (np.linalg.norm(x[:, 3:], axis=1) < 0.05)
-        active[hyp[done]] = False
+        it += steps
     return [(R[i], t[i], float(rms[i])) for i in range(H)]
 
 

@@ -77,6 +77,18 @@ def sample_surface(vertices, faces, spacing_mm: float = 0.7, seed: int = 0, most
                         face_planes(cv, cf))
 
 
+def simplified(model: SurfaceModel, most: int) -> SurfaceModel:
+    """``model`` with its decimated mesh decimated further, to at most ``most`` faces (its face planes
+    measured again, :func:`face_planes`): what a check at a coarser pixel stride renders, where a
+    triangle of the full decimated mesh covers a fraction of a pixel. ``most`` 0, or not fewer
+    faces than the decimated mesh has: ``model`` itself."""
+    if most <= 0 or len(model.coarse_faces) <= most:
+        return model
+    v, f = decimate(model.coarse_vertices, model.coarse_faces, most)
+    return model._replace(coarse_vertices=v, coarse_faces=f,
+                          coarse_planes=None if model.coarse_planes is None else face_planes(v, f))
+
+
 def fine_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     """The mesh (V, 3) mm, (F, 3) subdivided to edges of at most ``MAX_EDGE_MM`` (what
     :class:`SurfaceModel` renders full silhouettes from). Returns float64, int64 arrays."""

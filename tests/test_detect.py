@@ -268,25 +268,6 @@ def test_batched_verification_equals_one_hypothesis_at_a_time():
     assert np.array_equal(nn[0], raster.render(box, R, t, K, (480, 640))[1])
 
 
-def test_the_z_buffer_keeps_the_nearest_candidate_per_pixel():
-    """nearest_per_key picks, per key, the smallest z (the reference: a two-key lexsort), ordered by
-    key; a group median matches numpy's for odd and even group sizes."""
-    rng = np.random.default_rng(3)
-    key = rng.integers(0, 500, 4000)
-    z = rng.random(4000) * 900 + 300
-    got = raster.nearest_per_key(key, z)
-    order = np.lexsort((z, key))
-    first = np.r_[True, key[order][1:] != key[order][:-1]]
-    assert np.array_equal(got, order[first])
-    assert len(raster.nearest_per_key(np.zeros(0, np.int64), np.zeros(0))) == 0
-    g = np.sort(rng.integers(0, 6, 301))
-    vals = rng.random(301)
-    med = verification._group_median(vals, g, 7)
-    for i in range(6):
-        assert med[i] == np.median(vals[g == i])
-    assert np.isnan(med[6])
-
-
 @pytest.mark.blender
 def test_sampling_skips_the_dominant_plane_and_keeps_the_object():
     """A tilted table with a box on it: the plane is found (normal within 0.5 degree, offset within

@@ -11,7 +11,7 @@ from pathlib import Path
 import gen
 from gen import BLENDER_SAFE
 
-BLOCK = ("scipy", "PIL", "OpenEXR", "torch", "trimesh", "pymeshlab", "faiss", "safetensors", "cv2", "bpy", "mathutils")
+BLOCK = ("scipy", "PIL", "OpenEXR", "torch", "trimesh", "pymeshlab", "faiss", "safetensors", "cv2", "numba", "bpy", "mathutils")
 ROOT = Path(gen.__file__).parent
 
 

@@ -63,6 +63,29 @@ def test_the_decimated_check_mesh_renders_like_the_full_mesh(shared_data):
         assert both.sum() / ((a > 0) | (b > 0)).sum() > 0.99
 
 
+def test_the_screening_mesh_has_at_most_its_faces_and_renders_like_the_check_mesh(shared_data):
+    """simplified: the check mesh decimated to at most 1,000 faces (the turn screening's, at stride
+    8), its face planes measured again, silhouette IoU with the check mesh at least 0.95 at that
+    stride; 0, or more faces than it has, give the model itself."""
+    from scipy.spatial.transform import Rotation
+
+    from gen.models import load_model
+    m = load_model(shared_data / "lmo" / "models" / "obj_000005.ply")
+    sm = surface.sample_surface(m.vertices, m.faces)
+    lod = surface.simplified(sm, 1000)
+    assert len(lod.coarse_faces) <= 1000 and lod.coarse_planes is not None
+    assert len(lod.coarse_planes) == len(lod.coarse_faces) and lod.points is sm.points
+    assert surface.simplified(sm, 0) is sm and surface.simplified(sm, 10 ** 6) is sm
+    Ks = K.copy()
+    Ks[:2] /= 8
+    for s in range(4):
+        R = Rotation.random(random_state=s).as_matrix()
+        a = raster.silhouettes([(sm.coarse_vertices, sm.coarse_faces)], [R], [[30, -20, 900.0]], Ks, (60, 80))[0]
+        b = raster.silhouettes([(lod.coarse_vertices, lod.coarse_faces)], [R], [[30, -20, 900.0]], Ks, (60, 80),
+                               [lod.coarse_planes])[0]
+        assert (a & b).sum() / (a | b).sum() > 0.95
+
+
 def test_the_verification_renderer_agrees_with_blender(tmp_path):
     """Depth of the surface-sample renderer against Blender's for the same poses: median |difference|
     under 0.5 mm inside the silhouettes and silhouette IoU at least 0.98."""
