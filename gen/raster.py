@@ -70,10 +70,13 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
             raise ValueError(f"faces: indices {f.min()} to {f.max()} for {len(v)} vertices; expected 0 to {len(v) - 1}")
     pl = [np.zeros((len(f), 4)) if p[3] is None else np.asarray(p[3], np.float64).reshape(len(f), 4)
           for p, f in zip(parts, F)]
+    # a sphere around each mesh bounds the image area it can cover
+    centres = np.array([0.5 * (v.min(0) + v.max(0)) if len(v) else np.zeros(3) for v in V]).reshape(-1, 3)
+    radii = np.array([np.sqrt(((v - c) ** 2).sum(1).max()) if len(v) else 0.0 for v, c in zip(V, centres)])
     image, pixel, depth, normal, face = draw(
         np.ascontiguousarray(np.concatenate(V)), np.cumsum([0] + [len(v) for v in V]).astype(np.int64),
         np.ascontiguousarray(np.concatenate(F)), np.cumsum([0] + [len(f) for f in F]).astype(np.int64),
-        np.ascontiguousarray(np.concatenate(pl)), np.array([p[3] is not None for p in parts]), mesh_of,
+        np.ascontiguousarray(np.concatenate(pl)), np.array([p[3] is not None for p in parts]), centres, radii, mesh_of,
         np.ascontiguousarray(np.asarray(Rs, np.float64).reshape(n, 3, 3)),
         np.ascontiguousarray(np.asarray(ts, np.float64).reshape(n, 3)), np.asarray(K, np.float64), h, w)
     return Fragments(image, pixel, depth, normal, face)

@@ -28,30 +28,32 @@ NEAR_MM = 1.0     # a triangle with a corner at or nearer than this is dropped
 
 
 @numba.njit(cache=True, nogil=True)
-def _box(V, R, t, fx, fy, cx, cy, h, w):
-    """The pixel box (x0, x1, y0, y1), inclusive, clipped to the (h, w) image, of the vertices V (V, 3)
-    in front of z = NEAR_MM at pose (R, t); x1 < x0 when none projects into the image."""
-    x0, x1, y0, y1 = w, -1, h, -1
-    for j in range(V.shape[0]):
-        z = R[2, 0] * V[j, 0] + R[2, 1] * V[j, 1] + R[2, 2] * V[j, 2] + t[2]
-        if z <= NEAR_MM:
-            continue
-        X = R[0, 0] * V[j, 0] + R[0, 1] * V[j, 1] + R[0, 2] * V[j, 2] + t[0]
-        Y = R[1, 0] * V[j, 0] + R[1, 1] * V[j, 1] + R[1, 2] * V[j, 2] + t[1]
-        u = fx * X / z + cx
-        v = fy * Y / z + cy
-        a, b = int(np.ceil(u - 1.0)), int(np.floor(u + 1.0))
-        c, d = int(np.ceil(v - 1.0)), int(np.floor(v + 1.0))
-        x0, x1, y0, y1 = min(x0, a), max(x1, b), min(y0, c), max(y1, d)
-    return max(x0, 0), min(x1, w - 1), max(y0, 0), min(y1, h - 1)
+def _box(centre, radius, R, t, fx, fy, cx, cy, h, w):
+    """The pixel box (x0, x1, y0, y1), inclusive, clipped to the (h, w) image, that holds the
+    projection of every point within ``radius`` mm of ``centre`` (3,) model frame at pose (R, t)
+    (x / z over the sphere's camera-aligned bounding box is extreme at its corners), one pixel
+    wider; the whole image when the sphere reaches z = NEAR_MM; x1 < x0 when it misses the image."""
+    X = R[0, 0] * centre[0] + R[0, 1] * centre[1] + R[0, 2] * centre[2] + t[0]
+    Y = R[1, 0] * centre[0] + R[1, 1] * centre[1] + R[1, 2] * centre[2] + t[1]
+    Z = R[2, 0] * centre[0] + R[2, 1] * centre[1] + R[2, 2] * centre[2] + t[2]
+    if not Z - radius > NEAR_MM:
+        return 0, w - 1, 0, h - 1
+    near, far = Z - radius, Z + radius
+    ulo = fx * min((X - radius) / near, (X - radius) / far) + cx
+    uhi = fx * max((X + radius) / near, (X + radius) / far) + cx
+    vlo = fy * min((Y - radius) / near, (Y - radius) / far) + cy
+    vhi = fy * max((Y + radius) / near, (Y + radius) / far) + cy
+    return (max(int(np.floor(ulo)) - 1, 0), min(int(np.ceil(uhi)) + 1, w - 1),
+            max(int(np.floor(vlo)) - 1, 0), min(int(np.ceil(vhi)) + 1, h - 1))
 
 
 @numba.njit(cache=True, nogil=True)
-def draw(verts, vstart, faces, fstart, planes, has_planes, mesh_of, Rs, ts, K, h, w):
+def draw(verts, vstart, faces, fstart, planes, has_planes, centres, radii, mesh_of, Rs, ts, K, h, w):
     """Every covered pixel of n images (module docstring). verts (sum V, 3) float64 mm and faces
     (sum F, 3) int64 (indices into their own mesh's vertices) of the distinct meshes, mesh m's rows
     at vstart[m]:vstart[m + 1] and fstart[m]:fstart[m + 1]; planes (sum F, 4) float64 model frame
-    (used where has_planes[m]); mesh_of (n,) int64: image i's mesh; Rs (n, 3, 3), ts (n, 3) mm;
+    (used where has_planes[m]); centres (M, 3) and radii (M,) mm: a sphere holding each mesh, model
+    frame; mesh_of (n,) int64: image i's mesh; Rs (n, 3, 3), ts (n, 3) mm;
     K (3, 3). Returns (image, pixel = row * w + column, depth mm, normal (m, 3), face) ordered by
     image then pixel: int64, int64, float64, float64, int64."""
     n = mesh_of.shape[0]
@@ -60,7 +62,7 @@ def draw(verts, vstart, faces, fstart, planes, has_planes, mesh_of, Rs, ts, K, h
     size = np.zeros(n + 1, np.int64)
     for i in range(n):
         m = mesh_of[i]
-        b = _box(verts[vstart[m]:vstart[m + 1]], Rs[i], ts[i], fx, fy, cx, cy, h, w)
+        b = _box(centres[m], radii[m], Rs[i], ts[i], fx, fy, cx, cy, h, w)
         box[i, 0], box[i, 1], box[i, 2], box[i, 3] = b
         size[i + 1] = max(b[1] - b[0] + 1, 0) * max(b[3] - b[2] + 1, 0)
     off = np.cumsum(size)
@@ -88,30 +90,36 @@ def draw(verts, vstart, faces, fstart, planes, has_planes, mesh_of, Rs, ts, K, h
             for r in range(3):
                 P[j, r] = R[r, 0] * V[j, 0] + R[r, 1] * V[j, 1] + R[r, 2] * V[j, 2] + t[r]
             if P[j, 2] > NEAR_MM:
-                uv[j, 0] = fx * P[j, 0] / P[j, 2] + cx
-                uv[j, 1] = fy * P[j, 1] / P[j, 2] + cy
+                uv[j, 0] = fx * (P[j, 0] / P[j, 2]) + cx     # as gen.conventions.project rounds it
+                uv[j, 1] = fy * (P[j, 1] / P[j, 2]) + cy
         # the camera in the model frame, for the back-face test
         cam = np.empty(3)
         for r in range(3):
             cam[r] = -(R[0, r] * t[0] + R[1, r] * t[1] + R[2, r] * t[2])
         f0 = fstart[m]
         for f in range(f0, fstart[m + 1]):
-            if has_planes[m] and planes[f, 0] * cam[0] + planes[f, 1] * cam[1] + planes[f, 2] * cam[2] + planes[f, 3] <= 0:
-                continue
             a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
             za, zb, zc = P[a, 2], P[b, 2], P[c, 2]
             if za <= NEAR_MM or zb <= NEAR_MM or zc <= NEAR_MM:
                 continue
+            # the pixel centres the triangle's box holds: none for most faces at a coarse stride, so
+            # this test comes before the back-face test and the triangle's set-up
             au, av = uv[a, 0], uv[a, 1]
+            px0 = max(int(np.ceil(min(au, uv[b, 0], uv[c, 0]))), x0)
+            px1 = min(int(np.floor(max(au, uv[b, 0], uv[c, 0]))), x1)
+            if px1 < px0:
+                continue
+            py0 = max(int(np.ceil(min(av, uv[b, 1], uv[c, 1]))), y0)
+            py1 = min(int(np.floor(max(av, uv[b, 1], uv[c, 1]))), y1)
+            if py1 < py0:
+                continue
+            if has_planes[m] and planes[f, 0] * cam[0] + planes[f, 1] * cam[1] + planes[f, 2] * cam[2] + planes[f, 3] <= 0:
+                continue
             e1u, e1v = uv[b, 0] - au, uv[b, 1] - av
             e2u, e2v = uv[c, 0] - au, uv[c, 1] - av
             den = e1u * e2v - e2u * e1v
             if not abs(den) > MIN_DEN:
                 continue
-            px0 = max(int(np.ceil(min(au, uv[b, 0], uv[c, 0]))), x0)
-            px1 = min(int(np.floor(max(au, uv[b, 0], uv[c, 0]))), x1)
-            py0 = max(int(np.ceil(min(av, uv[b, 1], uv[c, 1]))), y0)
-            py1 = min(int(np.floor(max(av, uv[b, 1], uv[c, 1]))), y1)
             for py in range(py0, py1 + 1):
                 dv = py - av
                 for px in range(px0, px1 + 1):
