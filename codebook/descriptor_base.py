@@ -159,6 +159,13 @@ def as_patches(name: str, patches, in_range: bool = True) -> np.ndarray:
     if isinstance(patches, torch.Tensor):
         patches = patches.detach().cpu().numpy()
     x = check_shape(name, patches, (None,) + PATCH_SHAPE, np.float32)
+    if len(x) == 0:
+        return x
+    # the common case in two passes that allocate nothing (min and max are NaN where any value is);
+    # the count of what is off only when something is
+    lo, hi = float(x.min()), float(x.max())
+    if (lo >= -1 - RANGE_TOLERANCE and hi <= 1 + RANGE_TOLERANCE) if in_range else (np.isfinite(lo) and np.isfinite(hi)):
+        return x
     fin = np.isfinite(x)
     off = ~fin
     if in_range:
