@@ -105,6 +105,7 @@ RULES = {
     "verification.min_score": number(0, 1, why="a verification score"),
     "verification.min_visible": number(0, 1, why="a share of the silhouette"),
     "verification.stride": whole(1),
+    "verification.threads": whole(1),
     "verification.appearance": one_of("off", "hue", "colour", "edges"),
     "verification.min_appearance": number(-1, 1, why="hue: a share in [0, 1]; colour, edges: a correlation in "
                                           "[-1, 1]"),

@@ -82,7 +82,8 @@ def verify(model, chosen: list, starts: list, frame, objects, c: dict, colours=N
         # the decimated mesh (silhouette IoU with the full mesh above 0.99: a test)
         shown = [model(d.obj_id) for d in found]
         sil = silhouettes([(m.coarse_vertices, m.coarse_faces) for m in shown], [d.R for d in found],
-                          [d.t for d in found], frame.K, frame.depth.shape, [m.coarse_planes for m in shown])
+                          [d.t for d in found], frame.K, frame.depth.shape, [m.coarse_planes for m in shown],
+                          int(v.get("threads", 1)))
     return [d._replace(mask=s) for d, s in zip(found, sil)], hyps
 
 

@@ -75,12 +75,13 @@ def _rodrigues(w):
 
 
 @numba.njit(cache=True, nogil=True)
-def iterate(sub, grp, R, t, rms, active, dmax, points, K, iterations, px, depth_tol):
+def iterate(sub, grp, first, last, R, t, rms, active, dmax, points, K, iterations, px, depth_tol):
     """Up to ``iterations`` ICP iterations (module docstring) of the hypotheses whose model points
-    are ``sub`` (n, 3) float64, model frame, grouped by hypothesis ``grp`` (n,) int64, sorted; R
+    are ``sub`` (n, 3) float64, model frame, grouped by hypothesis ``grp`` (n,) int64, sorted, all in
+    [first, last) (the hypotheses this call moves: one with no point stops); R
     (H, 3, 3), t (H, 3) mm, rms (H,) mm, active (H,) bool and dmax (H,) mm are updated in place.
     points (h, w, 3) float64 mm, NaN = no depth; K (3, 3); px int >= 1; depth_tol mm. Returns True
-    when no hypothesis had a pair left (the caller stops iterating)."""
+    when no hypothesis had a pair left (then none is active: iterating further changes nothing)."""
     H = R.shape[0]
     h, w = points.shape[0], points.shape[1]
     n = sub.shape[0]
@@ -141,7 +142,7 @@ def iterate(sub, grp, R, t, rms, active, dmax, points, K, iterations, px, depth_
             gb[m] = g
             count[g] += 1
             m += 1
-        for g in range(H):
+        for g in range(first, last):
             if active[g] and count[g] < MIN_PAIRS:
                 active[g] = False
                 rms[g] = np.inf

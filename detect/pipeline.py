@@ -101,7 +101,8 @@ PRESETS = {
     # its best; on lm13-val 44 of 52 right against the default's 47, so not the default
     # (benchmarks/report/detection.md)
     "single-protocol": {"vote_hypotheses": 100, "k": 1, "max_per_object": 1},
-    "fast": {"step": 12, "hypotheses": 8, "hypotheses_per_target": 5, "verification": {"icp_iterations": 5, "stride": 3}},
+    "fast": {"step": 12, "hypotheses": 8, "hypotheses_per_target": 5, "turn_faces": 1000,
+             "verification": {"icp_iterations": 5, "stride": 3}},
 }
 PRESET_ALIASES = {"linemod-protocol": "single-protocol"}   # old name -> preset, still accepted
 

@@ -22,6 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gen.conventions import backproject
+from gen import threads
 from gen.raster import cross, rasterise
 from gen.surface import SurfaceModel
 
@@ -30,7 +31,9 @@ from . import appearance, checks, icp_steps
 EDGE_MM = 15.0    # a central difference spanning more depth than this crosses a depth edge
 DEFAULTS = {"icp_iterations": 6, "icp_max_mm": 20.0, "icp_points": 600, "icp_revisit": 6, "depth_tol_mm": 10.0,
             "icp_normal_px": 1, "normal_tol_deg": 35.0, "normal_px": 3, "min_score": 0.6, "min_visible": 0.15,
-            "stride": 2, **appearance.DEFAULTS}
+            "stride": 2, "threads": 2, **appearance.DEFAULTS}
+# threads: the compiled rendering and ICP of a frame's hypotheses split over this many threads (gen.threads;
+# results unchanged); torch and faiss keep their own
 
 
 def scene_normals(points: np.ndarray, v: np.ndarray, u: np.ndarray, px: int = 1) -> np.ndarray:
@@ -120,10 +123,16 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
             parts.append(dense[i][mine])
             gparts.append(np.full(len(mine), i, np.int64))
         steps = min(revisit, int(conf["icp_iterations"]) - it)
-        # the iterations themselves: detect.icp_steps (compiled), R, t, rms, active and dmax in place
-        if icp_steps.iterate(np.ascontiguousarray(np.concatenate(parts)), np.concatenate(gparts), R, t, rms, active,
-                             dmax, points, K, steps, px, float(conf["depth_tol_mm"])):
-            break
+        sub, grp = np.ascontiguousarray(np.concatenate(parts)), np.concatenate(gparts)
+        at = np.searchsorted(grp, np.arange(H + 1))     # hypothesis i's points: sub[at[i]:at[i + 1]]
+
+        def part(a: int, b: int) -> bool:
+            # detect.icp_steps (compiled): R, t, rms, active and dmax of hypotheses a..b-1 in place; a part
+            # that has no pair left has no active hypothesis left, so the parts go on alone
+            return icp_steps.iterate(sub[at[a]:at[b]], grp[at[a]:at[b]], a, b, R, t, rms, active, dmax, points, K,
+                                     steps, px, float(conf["depth_tol_mm"]))
+
+        threads.run(part, threads.split(np.diff(at) + 1, int(conf.get("threads", 1))))
         it += steps
     return [(R[i], t[i], float(rms[i])) for i in range(H)]
 
@@ -165,7 +174,7 @@ def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict, col
     Ks[:2] /= s
     hs, ws = (h + s - 1) // s, (w + s - 1) // s
     fr = rasterise([(m.coarse_vertices, m.coarse_faces) for m in models], Rs, ts, Ks, (hs, ws),
-                   [m.coarse_planes for m in models])
+                   [m.coarse_planes for m in models], int(conf.get("threads", 1)))
     g, dh, nh = fr.image, fr.depth, fr.normal
     vv, uu = fr.pixel // ws, fr.pixel % ws
     ds = np.take(frame.depth.reshape(-1), s * vv * w + s * uu)

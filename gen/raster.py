@@ -39,7 +39,7 @@ class Fragments(NamedTuple):
     face: np.ndarray
 
 
-def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragments:
+def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None, threads: int = 1) -> Fragments:
     """The covered pixels of n meshes, each at its own pose, each in its own (H, W) image: what
     :func:`render_many` draws, without the images (a check needs only the covered pixels).
     meshes: n pairs (vertices (V, 3) float mm, faces (F, 3) int); Rs (n, 3, 3); ts (n, 3) mm;
@@ -47,7 +47,10 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
     the model frame, (n, -n . a) with n pointing out of a closed mesh: a face whose plane does not
     have the camera on its positive side is a back face, never seen, and is not rasterised (half
     the work; :func:`gen.surface.face_planes` gives them where that is safe). The drawing is
-    :func:`gen.zbuffer.draw`'s; a mesh given for several images is copied into it once."""
+    :func:`gen.zbuffer.draw`'s; a mesh given for several images is copied into it once; with
+    ``threads`` > 1 the images are drawn in that many parts at once (:mod:`gen.threads`: the same
+    fragments)."""
+    from . import threads as threads_
     from .zbuffer import draw
 
     h, w = int(shape[0]), int(shape[1])
@@ -73,12 +76,24 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> Fragmen
     # a sphere around each mesh bounds the image area it can cover
     centres = np.array([0.5 * (v.min(0) + v.max(0)) if len(v) else np.zeros(3) for v in V]).reshape(-1, 3)
     radii = np.array([np.sqrt(((v - c) ** 2).sum(1).max()) if len(v) else 0.0 for v, c in zip(V, centres)])
-    image, pixel, depth, normal, face = draw(
-        np.ascontiguousarray(np.concatenate(V)), np.cumsum([0] + [len(v) for v in V]).astype(np.int64),
-        np.ascontiguousarray(np.concatenate(F)), np.cumsum([0] + [len(f) for f in F]).astype(np.int64),
-        np.ascontiguousarray(np.concatenate(pl)), np.array([p[3] is not None for p in parts]), centres, radii, mesh_of,
-        np.ascontiguousarray(np.asarray(Rs, np.float64).reshape(n, 3, 3)),
-        np.ascontiguousarray(np.asarray(ts, np.float64).reshape(n, 3)), np.asarray(K, np.float64), h, w)
+    Rs = np.ascontiguousarray(np.asarray(Rs, np.float64).reshape(n, 3, 3))
+    ts = np.ascontiguousarray(np.asarray(ts, np.float64).reshape(n, 3))
+    K = np.asarray(K, np.float64)
+    verts = np.ascontiguousarray(np.concatenate(V))
+    vstart = np.cumsum([0] + [len(v) for v in V]).astype(np.int64)
+    faces = np.ascontiguousarray(np.concatenate(F))
+    fstart = np.cumsum([0] + [len(f) for f in F]).astype(np.int64)
+    planes_all = np.ascontiguousarray(np.concatenate(pl))
+    has = np.array([p[3] is not None for p in parts])
+
+    def part(a: int, b: int):
+        return draw(verts, vstart, faces, fstart, planes_all, has, centres, radii, mesh_of[a:b], Rs[a:b], ts[a:b],
+                    K, h, w)
+
+    ranges = threads_.split(np.diff(fstart)[mesh_of], threads)
+    got = threads_.run(part, ranges)
+    image = np.concatenate([g[0] + a for g, (a, _) in zip(got, ranges)])
+    pixel, depth, normal, face = (np.concatenate([g[j] for g in got]) for j in range(1, 5))
     return Fragments(image, pixel, depth, normal, face)
 
 
@@ -95,10 +110,10 @@ def render_many(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> tuple
     return depth, normals
 
 
-def silhouettes(meshes, Rs, ts, K, shape: tuple[int, int], planes=None) -> np.ndarray:
+def silhouettes(meshes, Rs, ts, K, shape: tuple[int, int], planes=None, threads: int = 1) -> np.ndarray:
     """(n, H, W) bool: the pixels the n meshes of :func:`rasterise` (same arguments) cover."""
     h, w = shape
-    fr = rasterise(meshes, Rs, ts, K, shape, planes)
+    fr = rasterise(meshes, Rs, ts, K, shape, planes, threads)
     out = np.zeros((len(meshes), h, w), bool)
     out.reshape(-1)[fr.image * (h * w) + fr.pixel] = True
     return out

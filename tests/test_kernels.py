@@ -143,3 +143,37 @@ def test_compiled_icp_moves_every_hypothesis_as_the_numpy_one_did(conf):
     assert np.linalg.norm(got[0][1] - tb) < 1.0 and got[1][2] < 1.0
     assert np.isinf(got[3][2]) and np.isinf(got[4][2])
     assert icp_steps.EDGE_MM == verification.EDGE_MM
+
+
+def test_threads_split_the_work_without_changing_a_result():
+    """The z-buffer's images and ICP's hypotheses drawn and aligned on 1, 2 or 5 threads
+    (gen.threads) give identical fragments and poses; split covers every item once, in order."""
+    from gen import threads
+    assert threads.split([1, 1, 1, 1], 2) == [(0, 2), (2, 4)]
+    for w, k in (([5, 0, 0, 1], 3), ([1, 2, 3, 4, 5, 6], 3), (np.ones(10), 4)):
+        r = threads.split(w, k)
+        assert 1 <= len(r) <= k and r[0][0] == 0 and r[-1][1] == len(w)
+        assert all(a < b for a, b in r) and all(r[i][1] == r[i + 1][0] for i in range(len(r) - 1))
+    assert threads.split([1, 2, 3, 4, 5, 6], 3) == [(0, 3), (3, 4), (4, 6)]
+    assert threads.split([], 2) == [] and threads.split([3], 4) == [(0, 1)]
+    rng = np.random.default_rng(7)
+    models = _meshes()
+    Rs, ts = _poses(rng, 9)
+    ms = [models[i % 3] for i in range(9)]
+    args = ([(m.coarse_vertices, m.coarse_faces) for m in ms], Rs, ts, K, (480, 640), [m.coarse_planes for m in ms])
+    one = raster.rasterise(*args, threads=1)
+    for n in (2, 5):
+        many = raster.rasterise(*args, threads=n)
+        assert all(np.array_equal(a, b) for a, b in zip(one, many))
+    box, ball, _ = _meshes()
+    frame, truth = _scene([box, ball], rng)
+    (Rb, tb), (Rs_, ts_) = truth
+    models = [box, ball, box, box, ball, box]
+    R0 = [Rb, np.eye(3), Rb, Rb, np.eye(3), Rb]
+    t0 = [tb + [6, -5, 3], ts_ + [5, -4, 5], tb + [30, 0, 0], np.array([0.0, 0, -500]), np.array([900.0, 0, 600]),
+          tb + [-4, 2, 8]]
+    ref = verification.icp_many(models, R0, t0, frame, dict(verification.DEFAULTS, threads=1))
+    for n in (2, 5):
+        got = verification.icp_many(models, R0, t0, frame, dict(verification.DEFAULTS, threads=n))
+        for a, b in zip(ref, got):
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and (a[2] == b[2])
