@@ -114,9 +114,11 @@ def mean_shift(votes: Votes, idx: np.ndarray, conf: dict, quats: np.ndarray | No
     return idx, w2 @ votes.centroids[idx] / w2.sum(), matrix_from_quat(mean(inl))
 
 
-def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None) -> tuple[list[Mode], dict]:
+def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None, quats: np.ndarray | None = None
+               ) -> tuple[list[Mode], dict]:
     """Modes of ``votes`` for every object voted for, strongest support first, and the filtered
-    grids {obj_id: (gh, gw) float64} (for pictures). shape: (H, W) of the scene image."""
+    grids {obj_id: (gh, gw) float64} (for pictures). shape: (H, W) of the scene image; quats: None or
+    the votes' rotations as unit quaternions (len(votes), 4) (:func:`codebook.votes.quat_from_matrix`)."""
     # max_candidates 0: no candidate (the detector's hypotheses_per_target 0), None: every local maximum
     c = checks.check_part(dict(DEFAULTS, **(conf or {})), "filtering", max_candidates=checks.whole(0, none=True))
     K = np.asarray(K, np.float64)
@@ -130,7 +132,8 @@ def find_modes(votes: Votes, K, shape: tuple[int, int], conf: dict | None = None
     cells[inside] = (cv * gw + cu)[inside]
     modes, grids = [], {}
     from codebook.votes import quat_from_matrix
-    quats = quat_from_matrix(votes.rotations) if len(votes) else np.zeros((0, 4))   # once, for every mean shift
+    if quats is None:                                   # once, for every mean shift
+        quats = quat_from_matrix(votes.rotations) if len(votes) else np.zeros((0, 4))
     for oid in np.unique(votes.obj_ids):
         sel = np.flatnonzero((votes.obj_ids == oid) & inside)
         if not len(sel):
@@ -195,7 +198,7 @@ def top_votes(votes: Votes, obj_id: int, n: int, taken: list, shift_mm: float, s
 
 
 def rotation_alternatives(votes: Votes, mode: Mode, n: int, radius_mm: float, kernel_deg: float,
-                          apart_deg: float, most: int = 400) -> list[Mode]:
+                          apart_deg: float, most: int = 400, quats: np.ndarray | None = None) -> list[Mode]:
     """Other rotations at a mode's place: of ``mode``'s object's votes whose centroids lie within
     ``radius_mm`` of its centroid (the ``most`` heaviest), each vote's support is the summed weight
     of those within ``kernel_deg`` of its rotation; the best supported rotations more than
@@ -203,7 +206,9 @@ def rotation_alternatives(votes: Votes, mode: Mode, n: int, radius_mm: float, ke
     (support that sum, votes those inside the kernel, peak 0), strongest first, at most ``n``.
     Why: a mode's rotation is the mean of its place's largest rotation cluster; where the views
     that match are of a side that looks alike from several directions (the cat's back, the duck's
-    flank) that cluster can be the wrong one while the right rotation has a few votes there too."""
+    flank) that cluster can be the wrong one while the right rotation has a few votes there too.
+    ``quats``: None, or (len(votes), 4) float64 the votes' rotations as unit quaternions
+    (:func:`codebook.votes.quat_from_matrix`), computed once for a frame's modes."""
     if n <= 0:
         return []
     idx = np.flatnonzero((votes.obj_ids == mode.obj_id)
@@ -212,7 +217,7 @@ def rotation_alternatives(votes: Votes, mode: Mode, n: int, radius_mm: float, ke
         return []
     idx = idx[np.argsort(-votes.weights[idx], kind="stable")[:most]]
     from codebook.votes import quat_from_matrix
-    q = quat_from_matrix(votes.rotations[idx])
+    q = quat_from_matrix(votes.rotations[idx]) if quats is None else quats[idx]
     # angle between rotations from their unit quaternions: 2 acos |q_i . q_j|
     inside = np.abs(q @ q.T) >= np.cos(np.radians(kernel_deg) / 2)
     support = inside.astype(np.float64) @ votes.weights[idx]
@@ -220,10 +225,11 @@ def rotation_alternatives(votes: Votes, mode: Mode, n: int, radius_mm: float, ke
     far_cos = np.cos(np.radians(apart_deg) / 2)
     q_mode = quat_from_matrix(mode.R[None])[0]
     kept: list[int] = []
-    for i in order:
+    # greedy, strongest first: only rotations far from the mode's are candidates at all
+    for i in order[np.abs(q[order] @ q_mode) < far_cos]:
         if len(kept) >= n:
             break
-        if abs(q[i] @ q_mode) >= far_cos or any(abs(q[i] @ q[j]) >= far_cos for j in kept):
+        if any(abs(q[i] @ q[j]) >= far_cos for j in kept):
             continue
         kept.append(int(i))
     return [Mode(obj_id=mode.obj_id, centroid=np.asarray(mode.centroid, np.float64).copy(),

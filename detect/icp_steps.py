@@ -254,3 +254,35 @@ def front(P, group, K, h, w, cell):
                     m += 1
         s = e
     return out[:m]
+
+
+@numba.njit(cache=True, nogil=True)
+def normals(points, v, u, px):
+    """(n, 3) float32 unit normals, facing the camera, of the scene points (h, w, 3) float64 at
+    pixels (v, u) (n,) int64, from central differences ``px`` pixels each side; NaN near the border,
+    where a neighbour has no depth, and across a depth edge: :func:`detect.verification.scene_normals`."""
+    h, w = points.shape[0], points.shape[1]
+    n = v.shape[0]
+    out = np.empty((n, 3), np.float32)
+    for j in range(n):
+        a, b = v[j], u[j]
+        out[j, 0], out[j, 1], out[j, 2] = np.nan, np.nan, np.nan
+        if not (b >= px and b < w - px and a >= px and a < h - px):
+            continue
+        dx0 = points[a, b + px, 0] - points[a, b - px, 0]
+        dx1 = points[a, b + px, 1] - points[a, b - px, 1]
+        dx2 = points[a, b + px, 2] - points[a, b - px, 2]
+        dy0 = points[a + px, b, 0] - points[a - px, b, 0]
+        dy1 = points[a + px, b, 1] - points[a - px, b, 1]
+        dy2 = points[a + px, b, 2] - points[a - px, b, 2]
+        if abs(dx2) > EDGE_MM * px or abs(dy2) > EDGE_MM * px:
+            continue
+        n0 = dx1 * dy2 - dx2 * dy1
+        n1 = dx2 * dy0 - dx0 * dy2
+        n2 = dx0 * dy1 - dx1 * dy0
+        nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) + 1e-12
+        n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
+        if n0 * points[a, b, 0] + n1 * points[a, b, 1] + n2 * points[a, b, 2] > 0:
+            n0, n1, n2 = -n0, -n1, -n2
+        out[j, 0], out[j, 1], out[j, 2] = n0, n1, n2
+    return out

@@ -282,6 +282,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
     'votes' (:class:`detect.voting.Votes`), 'modes', 'grids', 'hypotheses' (every verified pose
     with its check) and 'profile' (ms per sub-step, :data:`PROFILE`: the stages of 'timings' split)."""
     from codebook.patches import cut_checked
+    from codebook.votes import quat_from_matrix
 
     c = det.conf
     rgb, depth, K = checks.check_frame(rgb, depth, K, getattr(det, "view_range", None))
@@ -307,8 +308,10 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
         votes = cast_votes(pts, hits, c["tau"], c["weight_scale"], c["ray_correction"])
     tm["knn_and_voting"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
+    # the votes' rotations as quaternions, once for the mean shifts and the other rotations of the modes
+    quats = quat_from_matrix(votes.rotations) if len(votes) else np.zeros((0, 4))
     modes, grids = filtering.find_modes(votes, K, depth.shape, dict(c["filtering"], max_candidates=candidates(
-        c, len(objects) if objects else len(det.codebook.objects), bool(objects))))
+        c, len(objects) if objects else len(det.codebook.objects), bool(objects))), quats)
     tm["filtering"] = 1000 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     with prof("prepare_frame"):
@@ -334,7 +337,7 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
                 for m in chosen] if weigh else None
         with prof("alternatives"):
             extra = [filtering.rotation_alternatives(votes, m, c["alternatives"], c["filtering"]["shift_mm"],
-                                                     c["vote_hypotheses_deg"], c["alternatives_deg"])
+                                                     c["vote_hypotheses_deg"], c["alternatives_deg"], quats=quats)
                      if i < n_modes else [] for i, m in enumerate(chosen)]
         with prof("screen_turns"):
             chosen, starts = turns.screen([screen_model(m.obj_id) for m in chosen], chosen, starts, looks_at,

@@ -23,7 +23,7 @@ import numpy as np
 
 from gen.conventions import backproject
 from gen import threads
-from gen.raster import cross, rasterise
+from gen.raster import rasterise
 from gen.surface import SurfaceModel
 
 from . import appearance, checks, icp_steps
@@ -43,25 +43,8 @@ def scene_normals(points: np.ndarray, v: np.ndarray, u: np.ndarray, px: int = 1)
     of more than ``EDGE_MM`` per pixel of baseline, ``px`` px each side). Computed only where asked: a
     hypothesis looks at a few thousand pixels. A Kinect's depth is quantised in steps of ~3 mm at
     1 m, so over 1 px (~1.7 mm) the normals are mostly noise; over 3 px they hold within ~15 deg."""
-    h, w = points.shape[:2]
-    v = np.asarray(v, np.int64)
-    u = np.asarray(u, np.int64)
-    px = max(int(px), 1)
-    inner = (u >= px) & (u < w - px) & (v >= px) & (v < h - px)
-    flat = points.reshape(-1, 3)
-    here = v * w + u
-    at = np.where(inner, here, px * w + px)     # outside the inner image: any valid pixel, refused below
-    # np.take of flat rows: several times faster than 2-D fancy indexing
-    dx = np.take(flat, at + px, axis=0) - np.take(flat, at - px, axis=0)
-    dy = np.take(flat, at + px * w, axis=0) - np.take(flat, at - px * w, axis=0)
-    n = cross(dx, dy)
-    with np.errstate(invalid="ignore"):
-        n /= np.sqrt(np.einsum("ni,ni->n", n, n))[:, None] + 1e-12
-        # across a depth edge the difference spans two surfaces: no normal there
-        bad = ~inner | (np.abs(dx[:, 2]) > EDGE_MM * px) | (np.abs(dy[:, 2]) > EDGE_MM * px)
-    n[bad] = np.nan
-    n *= np.where(np.einsum("ni,ni->n", n, np.take(flat, at, axis=0)) > 0, -1.0, 1.0)[:, None]
-    return n.astype(np.float32)
+    return icp_steps.normals(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(v, np.int64),
+                             np.ascontiguousarray(u, np.int64), max(int(px), 1))   # compiled (detect.icp_steps)
 
 
 class Frame(NamedTuple):
@@ -112,12 +95,16 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
             break
         # the visible subset, chosen again every ``revisit`` iterations
         P = np.concatenate([dense[i] @ R[i].T + t[i] for i in live])
-        g = np.repeat(live, [len(dense[i]) for i in live])
-        sel = icp_steps.front(P, g.astype(np.int64), K, h, w, 2)
+        g = np.repeat(live, [len(dense[i]) for i in live]).astype(np.int64)
         base = np.cumsum([0] + [len(dense[i]) for i in live])
+        # per 2 x 2 pixel block the nearest point, hypothesis by hypothesis (detect.icp_steps), on threads
+        sel = np.concatenate(threads.run(
+            lambda a, b: icp_steps.front(P[base[a]:base[b]], g[base[a]:base[b]], K, h, w, 2) + base[a],
+            threads.split(np.diff(base) + 1, int(conf.get("threads", 1)))))
+        ends = np.searchsorted(sel, base)             # sel is sorted: hypothesis j's are sel[ends[j]:ends[j + 1]]
         parts, gparts = [], []
         for j, i in enumerate(live):
-            mine = sel[(sel >= base[j]) & (sel < base[j + 1])] - base[j]
+            mine = sel[ends[j]:ends[j + 1]] - base[j]
             if len(mine) > most:
                 mine = mine[rngs[i].choice(len(mine), most, replace=False)]
             parts.append(dense[i][mine])

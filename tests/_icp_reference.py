@@ -8,7 +8,7 @@ import numpy as np
 from gen.conventions import project
 from gen.raster import cross
 from gen.rotations import rodrigues
-from detect.verification import DEFAULTS, scene_normals
+from detect.verification import DEFAULTS, EDGE_MM
 
 from _raster_reference import key_order, nearest_per_key
 
@@ -87,7 +87,7 @@ def icp_many_numpy(models, Rs, ts, frame, conf: dict) -> list[tuple[np.ndarray, 
         ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         P, g, u, v = P[ok], grp[ok], u[ok].astype(np.int64), v[ok].astype(np.int64)
         Q = np.take(flat, v * w + u, axis=0)
-        N = scene_normals(frame.points, v, u, conf.get("icp_normal_px", 1))
+        N = scene_normals_numpy(frame.points, v, u, conf.get("icp_normal_px", 1))
         d = np.einsum("ni,ni->n", P - Q, N)
         with np.errstate(invalid="ignore"):
             good = np.isfinite(Q).all(1) & np.isfinite(N).all(1) & (np.abs(d) < dmax[g])
@@ -121,3 +121,26 @@ def icp_many_numpy(models, Rs, ts, frame, conf: dict) -> list[tuple[np.ndarray, 
         done = (np.sqrt(np.einsum("ni,ni->n", x[:, :3], x[:, :3])) < 1e-4) & (np.linalg.norm(x[:, 3:], axis=1) < 0.05)
         active[hyp[done]] = False
     return [(R[i], t[i], float(rms[i])) for i in range(H)]
+
+
+def scene_normals_numpy(points: np.ndarray, v: np.ndarray, u: np.ndarray, px: int = 1) -> np.ndarray:
+    """detect.verification.scene_normals before it was compiled: (n, 3) float32."""
+    h, w = points.shape[:2]
+    v = np.asarray(v, np.int64)
+    u = np.asarray(u, np.int64)
+    px = max(int(px), 1)
+    inner = (u >= px) & (u < w - px) & (v >= px) & (v < h - px)
+    flat = points.reshape(-1, 3)
+    here = v * w + u
+    at = np.where(inner, here, px * w + px)     # outside the inner image: any valid pixel, refused below
+    # np.take of flat rows: several times faster than 2-D fancy indexing
+    dx = np.take(flat, at + px, axis=0) - np.take(flat, at - px, axis=0)
+    dy = np.take(flat, at + px * w, axis=0) - np.take(flat, at - px * w, axis=0)
+    n = cross(dx, dy)
+    with np.errstate(invalid="ignore"):
+        n /= np.sqrt(np.einsum("ni,ni->n", n, n))[:, None] + 1e-12
+        # across a depth edge the difference spans two surfaces: no normal there
+        bad = ~inner | (np.abs(dx[:, 2]) > EDGE_MM * px) | (np.abs(dy[:, 2]) > EDGE_MM * px)
+    n[bad] = np.nan
+    n *= np.where(np.einsum("ni,ni->n", n, np.take(flat, at, axis=0)) > 0, -1.0, 1.0)[:, None]
+    return n.astype(np.float32)

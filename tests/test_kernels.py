@@ -177,3 +177,17 @@ def test_threads_split_the_work_without_changing_a_result():
         got = verification.icp_many(models, R0, t0, frame, dict(verification.DEFAULTS, threads=n))
         for a, b in zip(ref, got):
             assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and (a[2] == b[2])
+
+
+def test_compiled_scene_normals_equal_the_numpy_ones():
+    """detect.verification.scene_normals (compiled) against the numpy version, bit for bit, at every
+    pixel of a frame with depth holes and edges, for 1 and 3 px baselines, NaN where it was NaN."""
+    from _icp_reference import scene_normals_numpy
+    rng = np.random.default_rng(8)
+    frame, _ = _scene(_meshes()[:2], rng)
+    v, u = np.divmod(np.arange(480 * 640), 640)
+    for px in (1, 3):
+        want = scene_normals_numpy(frame.points, v, u, px)
+        got = verification.scene_normals(frame.points, v, u, px)
+        assert got.dtype == np.float32 and np.isnan(want).any()
+        assert np.array_equal(np.isnan(want), np.isnan(got)) and np.array_equal(want[~np.isnan(want)], got[~np.isnan(got)])
