@@ -83,7 +83,7 @@ def verify(model, chosen: list, starts: list, frame, objects, c: dict, colours=N
         shown = [model(d.obj_id) for d in found]
         sil = silhouettes([(m.coarse_vertices, m.coarse_faces) for m in shown], [d.R for d in found],
                           [d.t for d in found], frame.K, frame.depth.shape, [m.coarse_planes for m in shown],
-                          int(v.get("threads", 1)))
+                          int(v.get("threads", verification.DEFAULTS["threads"])))
     return [d._replace(mask=s) for d, s in zip(found, sil)], hyps
 
 

@@ -236,7 +236,9 @@ class Detector:
         """The :class:`detect.appearance.ModelColours` (or None) of :meth:`screen_model`'s mesh (its faces
         are not the check's), made at its first use."""
         if oid not in self._screen_colours:
-            self._screen_colours[oid] = appearance.object_colours(self.codebook, oid, self.screen_model(oid))
+            same = self.screen_model(oid) is self.model(oid) and oid in self.colours   # turn_faces 0: the check's
+            self._screen_colours[oid] = self.colours[oid] if same else appearance.object_colours(
+                self.codebook, oid, self.screen_model(oid))
         return self._screen_colours[oid]
 
     def check_frame(self, rgb, depth, K) -> None:

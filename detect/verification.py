@@ -43,8 +43,10 @@ def scene_normals(points: np.ndarray, v: np.ndarray, u: np.ndarray, px: int = 1)
     of more than ``EDGE_MM`` per pixel of baseline, ``px`` px each side). Computed only where asked: a
     hypothesis looks at a few thousand pixels. A Kinect's depth is quantised in steps of ~3 mm at
     1 m, so over 1 px (~1.7 mm) the normals are mostly noise; over 3 px they hold within ~15 deg."""
-    return icp_steps.normals(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(v, np.int64),
-                             np.ascontiguousarray(u, np.int64), max(int(px), 1))   # compiled (detect.icp_steps)
+    v, u = np.broadcast_arrays(np.asarray(v, np.int64), np.asarray(u, np.int64))
+    out = icp_steps.normals(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(v.ravel()),
+                            np.ascontiguousarray(u.ravel()), max(int(px), 1))   # compiled (detect.icp_steps)
+    return out.reshape(v.shape + (3,))
 
 
 class Frame(NamedTuple):
@@ -100,8 +102,8 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
         # per 2 x 2 pixel block the nearest point, hypothesis by hypothesis (detect.icp_steps), on threads
         sel = np.concatenate(threads.run(
             lambda a, b: icp_steps.front(P[base[a]:base[b]], g[base[a]:base[b]], K, h, w, 2) + base[a],
-            threads.split(np.diff(base) + 1, int(conf.get("threads", 1)))))
-        ends = np.searchsorted(sel, base)             # sel is sorted: hypothesis j's are sel[ends[j]:ends[j + 1]]
+            threads.split(np.diff(base) + 1, int(conf.get("threads", DEFAULTS["threads"])))))
+        ends = np.searchsorted(sel, base)             # sel ascends by hypothesis: j's are sel[ends[j]:ends[j + 1]]
         parts, gparts = [], []
         for j, i in enumerate(live):
             mine = sel[ends[j]:ends[j + 1]] - base[j]
@@ -119,7 +121,7 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
             return icp_steps.iterate(sub[at[a]:at[b]], grp[at[a]:at[b]], a, b, R, t, rms, active, dmax, points, K,
                                      steps, px, float(conf["depth_tol_mm"]))
 
-        threads.run(part, threads.split(np.diff(at) + 1, int(conf.get("threads", 1))))
+        threads.run(part, threads.split(np.diff(at) + 1, int(conf.get("threads", DEFAULTS["threads"]))))
         it += steps
     return [(R[i], t[i], float(rms[i])) for i in range(H)]
 
@@ -161,7 +163,7 @@ def check_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict, col
     Ks[:2] /= s
     hs, ws = (h + s - 1) // s, (w + s - 1) // s
     fr = rasterise([(m.coarse_vertices, m.coarse_faces) for m in models], Rs, ts, Ks, (hs, ws),
-                   [m.coarse_planes for m in models], int(conf.get("threads", 1)))
+                   [m.coarse_planes for m in models], int(conf.get("threads", DEFAULTS["threads"])))
     g, dh, nh = fr.image, fr.depth, fr.normal
     vv, uu = fr.pixel // ws, fr.pixel % ws
     ds = np.take(frame.depth.reshape(-1), s * vv * w + s * uu)

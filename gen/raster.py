@@ -1,6 +1,6 @@
-"""A vectorised CPU z-buffer rasteriser of triangle meshes, several poses in one pass (the
-detector's verification of a frame's hypotheses renders them all at once: numpy's per-call cost is
-paid once; :mod:`gen.semireal` renders the depth of annotated objects with it).
+"""A CPU z-buffer rasteriser of triangle meshes, several poses in one pass (the detector's
+verification of a frame's hypotheses renders them all at once; :mod:`gen.semireal` renders the
+depth of annotated objects with it). The drawing itself is the compiled :mod:`gen.zbuffer`.
 
 A pixel is covered when its centre lies in a projected triangle (as in Blender); depth is
 interpolated perspective-correctly; each pixel shows the nearest triangle. Triangles with a
@@ -55,6 +55,9 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None, threads: i
 
     h, w = int(shape[0]), int(shape[1])
     n = len(meshes)
+    K = np.asarray(K, np.float64)
+    if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0) or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0:
+        raise ValueError(f"K: expected (3, 3) upper triangular intrinsics with fx, fy > 0, got {K.tolist()}")
     if n == 0:
         return Fragments(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)),
                          np.zeros(0, np.int64))
@@ -78,7 +81,6 @@ def rasterise(meshes, Rs, ts, K, shape: tuple[int, int], planes=None, threads: i
     radii = np.array([np.sqrt(((v - c) ** 2).sum(1).max()) if len(v) else 0.0 for v, c in zip(V, centres)])
     Rs = np.ascontiguousarray(np.asarray(Rs, np.float64).reshape(n, 3, 3))
     ts = np.ascontiguousarray(np.asarray(ts, np.float64).reshape(n, 3))
-    K = np.asarray(K, np.float64)
     verts = np.ascontiguousarray(np.concatenate(V))
     vstart = np.cumsum([0] + [len(v) for v in V]).astype(np.int64)
     faces = np.ascontiguousarray(np.concatenate(F))

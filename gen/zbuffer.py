@@ -6,9 +6,9 @@ triangle and candidate pixel: ``benchmarks/report/speed.md``).
 The rules are :mod:`gen.raster`'s: a pixel is covered when its centre lies in a projected triangle
 (barycentric coordinates >= -1e-7, a triangle of projected area <= 1e-12 px^2 covers nothing);
 depth is interpolated perspective-correctly; each pixel shows the nearest triangle (of two at the
-same depth, the first); a triangle with a corner at or behind z = 1 mm is dropped, and a back face
-(given the mesh's face planes) is never drawn. The normal is the triangle's, in the camera frame,
-unit, turned towards the camera.
+same depth, the first); a triangle with a corner at or behind z = 1 mm (or projecting beyond 1e9 px,
+or to NaN) is dropped, and a back face (given the mesh's face planes) is never drawn. The normal is
+the triangle's, in the camera frame, unit, turned towards the camera.
 
 Each image is drawn into a buffer covering only its mesh's projected box (clipped to the image), so
 the memory is the objects' area, not n full images. One thread: the kernel starts no threads of its
@@ -25,24 +25,27 @@ import numpy as np
 EPS = -1e-7       # a pixel centre this far outside a triangle (barycentric) still counts as inside
 MIN_DEN = 1e-12   # a triangle whose doubled projected area is not above this (px^2) covers nothing
 NEAR_MM = 1.0     # a triangle with a corner at or nearer than this is dropped
+FAR_PX = 1e9      # ... and one with a corner projected this far from the image (or to no number)
 
 
 @numba.njit(cache=True, nogil=True)
-def _box(centre, radius, R, t, fx, fy, cx, cy, h, w):
+def _box(centre, radius, R, t, fx, sk, fy, cx, cy, h, w):
     """The pixel box (x0, x1, y0, y1), inclusive, clipped to the (h, w) image, that holds the
     projection of every point within ``radius`` mm of ``centre`` (3,) model frame at pose (R, t)
-    (x / z over the sphere's camera-aligned bounding box is extreme at its corners), one pixel
-    wider; the whole image when the sphere reaches z = NEAR_MM; x1 < x0 when it misses the image."""
+    (x / z over the sphere's camera-aligned bounding box is extreme at its corners; fx, fy > 0,
+    skew sk), one pixel wider; the whole image when the sphere reaches z = NEAR_MM; x1 < x0 when
+    it misses the image."""
     X = R[0, 0] * centre[0] + R[0, 1] * centre[1] + R[0, 2] * centre[2] + t[0]
     Y = R[1, 0] * centre[0] + R[1, 1] * centre[1] + R[1, 2] * centre[2] + t[1]
     Z = R[2, 0] * centre[0] + R[2, 1] * centre[1] + R[2, 2] * centre[2] + t[2]
     if not Z - radius > NEAR_MM:
         return 0, w - 1, 0, h - 1
     near, far = Z - radius, Z + radius
-    ulo = fx * min((X - radius) / near, (X - radius) / far) + cx
-    uhi = fx * max((X + radius) / near, (X + radius) / far) + cx
-    vlo = fy * min((Y - radius) / near, (Y - radius) / far) + cy
-    vhi = fy * max((Y + radius) / near, (Y + radius) / far) + cy
+    ylo, yhi = min((Y - radius) / near, (Y - radius) / far), max((Y + radius) / near, (Y + radius) / far)
+    ulo = fx * min((X - radius) / near, (X - radius) / far) + min(sk * ylo, sk * yhi) + cx
+    uhi = fx * max((X + radius) / near, (X + radius) / far) + max(sk * ylo, sk * yhi) + cx
+    vlo = fy * ylo + cy
+    vhi = fy * yhi + cy
     return (max(int(np.floor(ulo)) - 1, 0), min(int(np.ceil(uhi)) + 1, w - 1),
             max(int(np.floor(vlo)) - 1, 0), min(int(np.ceil(vhi)) + 1, h - 1))
 
@@ -57,12 +60,12 @@ def draw(verts, vstart, faces, fstart, planes, has_planes, centres, radii, mesh_
     K (3, 3). Returns (image, pixel = row * w + column, depth mm, normal (m, 3), face) ordered by
     image then pixel: int64, int64, float64, float64, int64."""
     n = mesh_of.shape[0]
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    fx, sk, fy, cx, cy = K[0, 0], K[0, 1], K[1, 1], K[0, 2], K[1, 2]
     box = np.empty((n, 4), np.int64)
     size = np.zeros(n + 1, np.int64)
     for i in range(n):
         m = mesh_of[i]
-        b = _box(centres[m], radii[m], Rs[i], ts[i], fx, fy, cx, cy, h, w)
+        b = _box(centres[m], radii[m], Rs[i], ts[i], fx, sk, fy, cx, cy, h, w)
         box[i, 0], box[i, 1], box[i, 2], box[i, 3] = b
         size[i + 1] = max(b[1] - b[0] + 1, 0) * max(b[3] - b[2] + 1, 0)
     off = np.cumsum(size)
@@ -86,12 +89,15 @@ def draw(verts, vstart, faces, fstart, planes, has_planes, centres, radii, mesh_
         nv = V.shape[0]
         P = np.empty((nv, 3))
         uv = np.empty((nv, 2))
+        ok = np.zeros(nv, np.bool_)       # in front of the near plane, projected to a finite pixel
         for j in range(nv):
             for r in range(3):
                 P[j, r] = R[r, 0] * V[j, 0] + R[r, 1] * V[j, 1] + R[r, 2] * V[j, 2] + t[r]
             if P[j, 2] > NEAR_MM:
-                uv[j, 0] = fx * (P[j, 0] / P[j, 2]) + cx     # as gen.conventions.project rounds it
-                uv[j, 1] = fy * (P[j, 1] / P[j, 2]) + cy
+                x, y = P[j, 0] / P[j, 2], P[j, 1] / P[j, 2]   # as gen.conventions.project rounds it
+                uv[j, 0] = fx * x + cx if sk == 0 else fx * x + sk * y + cx
+                uv[j, 1] = fy * y + cy
+                ok[j] = abs(uv[j, 0]) < FAR_PX and abs(uv[j, 1]) < FAR_PX   # False for NaN too
         # the camera in the model frame, for the back-face test
         cam = np.empty(3)
         for r in range(3):
@@ -99,9 +105,9 @@ def draw(verts, vstart, faces, fstart, planes, has_planes, centres, radii, mesh_
         f0 = fstart[m]
         for f in range(f0, fstart[m + 1]):
             a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+            if not (ok[a] and ok[b] and ok[c]):
+                continue           # a corner at or behind the near plane, or not a number
             za, zb, zc = P[a, 2], P[b, 2], P[c, 2]
-            if za <= NEAR_MM or zb <= NEAR_MM or zc <= NEAR_MM:
-                continue
             # the pixel centres the triangle's box holds: none for most faces at a coarse stride, so
             # this test comes before the back-face test and the triangle's set-up
             au, av = uv[a, 0], uv[a, 1]
@@ -113,8 +119,9 @@ def draw(verts, vstart, faces, fstart, planes, has_planes, centres, radii, mesh_
             py1 = min(int(np.floor(max(av, uv[b, 1], uv[c, 1]))), y1)
             if py1 < py0:
                 continue
-            if has_planes[m] and planes[f, 0] * cam[0] + planes[f, 1] * cam[1] + planes[f, 2] * cam[2] + planes[f, 3] <= 0:
-                continue
+            if has_planes[m] and not (planes[f, 0] * cam[0] + planes[f, 1] * cam[1] + planes[f, 2] * cam[2]
+                                      + planes[f, 3] > 0):
+                continue           # a back face (or a plane that is not a number)
             e1u, e1v = uv[b, 0] - au, uv[b, 1] - av
             e2u, e2v = uv[c, 0] - au, uv[c, 1] - av
             den = e1u * e2v - e2u * e1v

@@ -1,5 +1,5 @@
 """The numpy z-buffer :func:`gen.raster.rasterise` used before its compiled kernel
-(:mod:`gen.zbuffer`), kept as the reference the kernel is tested against (tests/test_zbuffer.py):
+(:mod:`gen.zbuffer`), kept as the reference the kernel is tested against (tests/test_kernels.py):
 the same rules, written as whole-array passes over every triangle and candidate pixel."""
 from __future__ import annotations
 

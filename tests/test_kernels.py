@@ -74,11 +74,29 @@ def test_the_z_buffer_keeps_the_nearest_triangle_and_draws_nothing_for_nothing()
     v = np.array([[-50, -50, 0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]], float)
     f = np.array([[0, 1, 2], [0, 2, 3]])
     fr = raster.rasterise([(v, f), (v, f)], [np.eye(3)] * 2, [[0, 0, 600], [0, 0, 500]], K, (480, 640))
-    assert len(fr.image) == 0 or fr.image.max() == 1
+    counts = np.bincount(fr.image, minlength=2)
+    # a 100 mm square at 600 and 500 mm covers about (100 f / z)^2 pixels
+    assert abs(counts[0] - (100 * 573.0 / 600) ** 2) < 0.02 * counts[0] and counts[1] > counts[0]
+    # the square 100 mm behind (faces 0, 1) and the nearer one (faces 2, 3) in one image: the nearer is seen
     near = raster.rasterise([(np.concatenate([v + [0, 0, 100], v]), np.concatenate([f, f + 4]))], [np.eye(3)],
                             [[0, 0, 500]], K, (480, 640))
-    assert np.all(near.face >= 2) and np.allclose(near.depth, 500.0)
+    assert len(near.face) == counts[1] and np.all(near.face >= 2) and np.allclose(near.depth, 500.0)
     assert np.allclose(near.normal, [0, 0, -1])
+    # a corner that is not a number drops its triangle, not the mesh; NaN face planes cull (never drawn)
+    bad = v.copy()
+    bad[3] = np.nan
+    half = raster.rasterise([(bad, f)], [np.eye(3)], [[0, 0, 500]], K, (480, 640))
+    assert 0.45 * counts[1] < len(half.pixel) < 0.55 * counts[1] and np.all(half.face == 0)
+    culled = raster.rasterise([(v, f)], [np.eye(3)], [[0, 0, 500]], K, (480, 640), [np.full((2, 4), np.nan)])
+    assert len(culled.pixel) == 0
+    # a skewed camera draws what the numpy rasteriser drew; a K with fx <= 0 is refused
+    Ks = K.copy()
+    Ks[0, 1] = 40.0
+    a = raster.rasterise([(v, f)], [np.eye(3)], [[10, 5, 500]], Ks, (480, 640))
+    b = rasterise_numpy([(v, f)], [np.eye(3)], [[10, 5, 500]], Ks, (480, 640))
+    assert len(a.pixel) > 1000 and np.array_equal(a.pixel, b.pixel)
+    with pytest.raises(ValueError, match="fx, fy > 0"):
+        raster.rasterise([(v, f)], [np.eye(3)], [[0, 0, 500]], np.diag([-500.0, 500, 1]), (480, 640))
     assert len(raster.rasterise([], [], [], K, (480, 640)).pixel) == 0
     assert len(raster.rasterise([(v, f)], [np.eye(3)], [[0, 0, -500]], K, (480, 640)).pixel) == 0
     with pytest.raises(ValueError, match="4 vertices"):
@@ -190,4 +208,10 @@ def test_compiled_scene_normals_equal_the_numpy_ones():
         want = scene_normals_numpy(frame.points, v, u, px)
         got = verification.scene_normals(frame.points, v, u, px)
         assert got.dtype == np.float32 and np.isnan(want).any()
-        assert np.array_equal(np.isnan(want), np.isnan(got)) and np.array_equal(want[~np.isnan(want)], got[~np.isnan(got)])
+        assert np.array_equal(want, got, equal_nan=True) and np.isnan(got).any(1).sum() == np.isnan(got).sum() / 3
+    # pixels given as a scalar and an array broadcast, as numpy's did; unequal lengths are refused
+    row = verification.scene_normals(frame.points, 240, np.arange(100, 140), 3)
+    want = scene_normals_numpy(frame.points, np.full(40, 240), np.arange(100, 140), 3)
+    assert row.shape == (40, 3) and np.array_equal(row, want, equal_nan=True)
+    with pytest.raises(ValueError):
+        verification.scene_normals(frame.points, np.arange(3), np.arange(40), 3)
