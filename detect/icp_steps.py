@@ -74,6 +74,47 @@ def _rodrigues(w):
     return out
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pixel(X, Y, Z, K, h, w):
+    """(column, row) int of camera-frame point (X, Y, Z) mm, rounded half to even as ``np.rint``
+    rounds gen.conventions.project's (skew honoured); (-1, -1) at z <= 1 mm, for NaN, or outside
+    the (h, w) image."""
+    if not Z > 1.0:
+        return -1, -1
+    x, y = X / Z, Y / Z
+    u = np.rint(K[0, 0] * x + K[0, 2] if K[0, 1] == 0 else K[0, 0] * x + K[0, 1] * y + K[0, 2])
+    v = np.rint(K[1, 1] * y + K[1, 2])
+    if not (u >= 0 and u < w and v >= 0 and v < h):
+        return -1, -1
+    return int(u), int(v)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _normal(points, v, u, px):
+    """The unit normal (n0, n1, n2) float64, facing the camera, of the scene points (h, w, 3) at pixel
+    (v, u), from central differences ``px`` pixels each side; NaN within ``px`` of the border, where
+    a neighbour has no depth, and across a depth edge (more than ``EDGE_MM`` per pixel of baseline)."""
+    h, w = points.shape[0], points.shape[1]
+    if not (u >= px and u < w - px and v >= px and v < h - px):
+        return np.nan, np.nan, np.nan
+    dx0 = points[v, u + px, 0] - points[v, u - px, 0]
+    dx1 = points[v, u + px, 1] - points[v, u - px, 1]
+    dx2 = points[v, u + px, 2] - points[v, u - px, 2]
+    dy0 = points[v + px, u, 0] - points[v - px, u, 0]
+    dy1 = points[v + px, u, 1] - points[v - px, u, 1]
+    dy2 = points[v + px, u, 2] - points[v - px, u, 2]
+    if abs(dx2) > EDGE_MM * px or abs(dy2) > EDGE_MM * px:
+        return np.nan, np.nan, np.nan
+    n0 = dx1 * dy2 - dx2 * dy1
+    n1 = dx2 * dy0 - dx0 * dy2
+    n2 = dx0 * dy1 - dx1 * dy0
+    nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) + 1e-12
+    n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
+    if n0 * points[v, u, 0] + n1 * points[v, u, 1] + n2 * points[v, u, 2] > 0:
+        return -n0, -n1, -n2
+    return n0, n1, n2
+
+
 @numba.njit(cache=True, nogil=True)
 def iterate(sub, grp, first, last, R, t, rms, active, dmax, points, K, iterations, px, depth_tol):
     """Up to ``iterations`` ICP iterations (module docstring) of the hypotheses whose model points
@@ -85,7 +126,6 @@ def iterate(sub, grp, first, last, R, t, rms, active, dmax, points, K, iteration
     H = R.shape[0]
     h, w = points.shape[0], points.shape[1]
     n = sub.shape[0]
-    fx, sk, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     Pb = np.empty((n, 3))
     Nb = np.empty((n, 3))
     db = np.empty(n)
@@ -101,37 +141,15 @@ def iterate(sub, grp, first, last, R, t, rms, active, dmax, points, K, iteration
             P0 = R[g, 0, 0] * sub[j, 0] + R[g, 0, 1] * sub[j, 1] + R[g, 0, 2] * sub[j, 2] + t[g, 0]
             P1 = R[g, 1, 0] * sub[j, 0] + R[g, 1, 1] * sub[j, 1] + R[g, 1, 2] * sub[j, 2] + t[g, 1]
             P2 = R[g, 2, 0] * sub[j, 0] + R[g, 2, 1] * sub[j, 1] + R[g, 2, 2] * sub[j, 2] + t[g, 2]
-            if not P2 > 1.0:
+            u, v = _pixel(P0, P1, P2, K, h, w)
+            if u < 0:
                 continue
-            x, y = P0 / P2, P1 / P2
-            uf = fx * x + cx if sk == 0 else fx * x + sk * y + cx
-            vf = fy * y + cy
-            uf, vf = np.rint(uf), np.rint(vf)
-            if not (uf >= 0 and uf < w and vf >= 0 and vf < h):
-                continue
-            u, v = int(uf), int(vf)
-            if not (u >= px and u < w - px and v >= px and v < h - px):
-                continue       # no normal near the border
             Q0, Q1, Q2 = points[v, u, 0], points[v, u, 1], points[v, u, 2]
             if not (np.isfinite(Q0) and np.isfinite(Q1) and np.isfinite(Q2)):
                 continue
-            dx0 = points[v, u + px, 0] - points[v, u - px, 0]
-            dx1 = points[v, u + px, 1] - points[v, u - px, 1]
-            dx2 = points[v, u + px, 2] - points[v, u - px, 2]
-            dy0 = points[v + px, u, 0] - points[v - px, u, 0]
-            dy1 = points[v + px, u, 1] - points[v - px, u, 1]
-            dy2 = points[v + px, u, 2] - points[v - px, u, 2]
-            if abs(dx2) > EDGE_MM * px or abs(dy2) > EDGE_MM * px:
-                continue       # across a depth edge
-            n0 = dx1 * dy2 - dx2 * dy1
-            n1 = dx2 * dy0 - dx0 * dy2
-            n2 = dx0 * dy1 - dx1 * dy0
-            nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) + 1e-12
-            n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
+            n0, n1, n2 = _normal(points, v, u, px)
             if not (np.isfinite(n0) and np.isfinite(n1) and np.isfinite(n2)):
-                continue
-            if n0 * Q0 + n1 * Q1 + n2 * Q2 > 0:
-                n0, n1, n2 = -n0, -n1, -n2
+                continue       # near the border, a neighbour without depth, or across a depth edge
             n0, n1, n2 = float(np.float32(n0)), float(np.float32(n1)), float(np.float32(n2))
             d = (P0 - Q0) * n0 + (P1 - Q1) * n1 + (P2 - Q2) * n2
             if not abs(d) < dmax[g]:
@@ -216,7 +234,6 @@ def front(P, group, K, h, w, cell):
     of a dense sample. Ordered by group, then block (row by row); of two points at the same depth,
     the first. Returns (m,) int64."""
     n = P.shape[0]
-    fx, sk, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     bu = np.empty(n, np.int64)
     bv = np.empty(n, np.int64)
     out = np.empty(n, np.int64)
@@ -229,15 +246,10 @@ def front(P, group, K, h, w, cell):
         x0, x1, y0, y1 = 1 << 40, -1, 1 << 40, -1
         for j in range(s, e):
             bu[j] = -1
-            z = P[j, 2]
-            if not z > 1.0:
+            u, v = _pixel(P[j, 0], P[j, 1], P[j, 2], K, h, w)
+            if u < 0:
                 continue
-            x, y = P[j, 0] / z, P[j, 1] / z
-            u = np.rint(fx * x + cx if sk == 0 else fx * x + sk * y + cx)
-            v = np.rint(fy * y + cy)
-            if not (u >= 0 and u < w and v >= 0 and v < h):
-                continue
-            bu[j], bv[j] = int(u) // cell, int(v) // cell
+            bu[j], bv[j] = u // cell, v // cell
             x0, x1, y0, y1 = min(x0, bu[j]), max(x1, bu[j]), min(y0, bv[j]), max(y1, bv[j])
         if x1 >= x0:
             bw = x1 - x0 + 1
@@ -261,28 +273,8 @@ def normals(points, v, u, px):
     """(n, 3) float32 unit normals, facing the camera, of the scene points (h, w, 3) float64 at
     pixels (v, u) (n,) int64, from central differences ``px`` pixels each side; NaN near the border,
     where a neighbour has no depth, and across a depth edge: :func:`detect.verification.scene_normals`."""
-    h, w = points.shape[0], points.shape[1]
     n = v.shape[0]
     out = np.empty((n, 3), np.float32)
     for j in range(n):
-        a, b = v[j], u[j]
-        out[j, 0], out[j, 1], out[j, 2] = np.nan, np.nan, np.nan
-        if not (b >= px and b < w - px and a >= px and a < h - px):
-            continue
-        dx0 = points[a, b + px, 0] - points[a, b - px, 0]
-        dx1 = points[a, b + px, 1] - points[a, b - px, 1]
-        dx2 = points[a, b + px, 2] - points[a, b - px, 2]
-        dy0 = points[a + px, b, 0] - points[a - px, b, 0]
-        dy1 = points[a + px, b, 1] - points[a - px, b, 1]
-        dy2 = points[a + px, b, 2] - points[a - px, b, 2]
-        if abs(dx2) > EDGE_MM * px or abs(dy2) > EDGE_MM * px:
-            continue
-        n0 = dx1 * dy2 - dx2 * dy1
-        n1 = dx2 * dy0 - dx0 * dy2
-        n2 = dx0 * dy1 - dx1 * dy0
-        nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) + 1e-12
-        n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
-        if n0 * points[a, b, 0] + n1 * points[a, b, 1] + n2 * points[a, b, 2] > 0:
-            n0, n1, n2 = -n0, -n1, -n2
-        out[j, 0], out[j, 1], out[j, 2] = n0, n1, n2
+        out[j, 0], out[j, 1], out[j, 2] = _normal(points, v[j], u[j], px)
     return out

@@ -335,8 +335,8 @@ def run(det: Detector, rgb, depth, K, objects=None, info: dict | None = None) ->
         # (detect.verification.confidence): without it the colours are not compared there at all
         weigh = v["appearance"] != "off" and float(v.get("appearance_weight", 0.0)) > 0
         screen_model = getattr(det, "screen_model", det.model)
-        look = [det.screen_colours(m.obj_id) if hasattr(det, "screen_colours") else colours.get(m.obj_id)
-                for m in chosen] if weigh else None
+        screen_colours = getattr(det, "screen_colours", colours.get)
+        look = [screen_colours(m.obj_id) for m in chosen] if weigh else None
         with prof("alternatives"):
             extra = [filtering.rotation_alternatives(votes, m, c["alternatives"], c["filtering"]["shift_mm"],
                                                      c["vote_hypotheses_deg"], c["alternatives_deg"], quats=quats)

@@ -21,8 +21,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gen.conventions import backproject
 from gen import threads
+from gen.conventions import backproject
 from gen.raster import rasterise
 from gen.surface import SurfaceModel
 
@@ -90,6 +90,7 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
     rngs = [np.random.default_rng(0) for _ in range(H)]
     points = np.ascontiguousarray(frame.points, np.float64)
     px = int(conf.get("icp_normal_px", 1))
+    n_threads = int(conf.get("threads", DEFAULTS["threads"]))   # the hypotheses split over this many threads
     it = 0
     while it < int(conf["icp_iterations"]):
         live = np.flatnonzero(active)
@@ -102,7 +103,7 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
         # per 2 x 2 pixel block the nearest point, hypothesis by hypothesis (detect.icp_steps), on threads
         sel = np.concatenate(threads.run(
             lambda a, b: icp_steps.front(P[base[a]:base[b]], g[base[a]:base[b]], K, h, w, 2) + base[a],
-            threads.split(np.diff(base) + 1, int(conf.get("threads", DEFAULTS["threads"])))))
+            threads.split(np.diff(base) + 1, n_threads)))
         ends = np.searchsorted(sel, base)             # sel ascends by hypothesis: j's are sel[ends[j]:ends[j + 1]]
         parts, gparts = [], []
         for j, i in enumerate(live):
@@ -121,7 +122,7 @@ def icp_many(models: list[SurfaceModel], Rs, ts, frame: Frame, conf: dict) -> li
             return icp_steps.iterate(sub[at[a]:at[b]], grp[at[a]:at[b]], a, b, R, t, rms, active, dmax, points, K,
                                      steps, px, float(conf["depth_tol_mm"]))
 
-        threads.run(part, threads.split(np.diff(at) + 1, int(conf.get("threads", DEFAULTS["threads"]))))
+        threads.run(part, threads.split(np.diff(at) + 1, n_threads))
         it += steps
     return [(R[i], t[i], float(rms[i])) for i in range(H)]
 
