@@ -2,7 +2,8 @@
 
 inputs: {obj_id: views folder} (rendered by ``gen render-views``) or {obj_id: mesh file} with
 ``conf['inputs'] = 'models'`` (views rendered first, through the launcher, into
-``output/views/obj_<id>/``, resumable; on Ray each worker renders in a folder of its own). Ids
+``output/views/obj_<id>/``, resumable, the next object's while this one is cut and encoded
+(:class:`codebook.executors.RenderAhead`); on Ray each worker renders in a folder of its own). Ids
 are positive integers; a views folder whose ``model_info.json`` records another id, or one mesh
 under two ids, is refused (:mod:`codebook.inputs`).
 
@@ -264,7 +265,9 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
         s = r["seconds"]
         print(f"build: [{done[0]}/{len(tasks)}] object {r['obj_id']}: {r['views_used']} views, "
               f"{len(r['arrays']['features'])} entries, {s['total']:.1f} s (render {s['render']:.1f}, cut "
-              f"{s['read_cut']:.1f}, encode {s['encode']:.1f})", file=log, flush=True)
+              f"{s['read_cut']:.1f}, encode {s['encode']:.1f}"
+              + (f"; rendered in the background, waited {s['wait_render']:.1f}" if s.get("wait_render") is not None
+                 and s["render"] else "") + ")", file=log, flush=True)
 
     for t in tasks:
         t["threads"] = threads
@@ -373,7 +376,6 @@ def index_current(output: Path, m: dict) -> bool:
 def write_index(output: Path, m: dict, log=None) -> None:
     """(Re)build the index over the manifest's shards unless the stored one matches them."""
     log = sys.stderr if log is None else log
-    from .search import Codebook
 
     if index_current(output, m):
         mf.write(output, m)
@@ -381,16 +383,31 @@ def write_index(output: Path, m: dict, log=None) -> None:
     digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
     m["index"] = None
     mf.write(output, m)   # shards sorted, index cleared: the codebook opens without an index
-    cb = Codebook.open(output, log=None)
+    feats = shard_features(output, m)
     t0 = time.time()
-    conf = cbindex.resolved(m["config"]["index"], len(cb.arrays["features"]))
-    idx = cbindex.build(cb.arrays["features"], conf)
+    conf = cbindex.resolved(m["config"]["index"], len(feats))
+    idx = cbindex.build(feats, conf)
+    del feats
     nbytes, sha = cbindex.save(idx, output / "index.faiss")
     m["index"] = {"type": conf["type"], "params": conf,
                   "file": "index.faiss",
                   "bytes": nbytes, "sha256": sha, "shards": digest, "entries": int(idx.ntotal)}
     mf.write(output, m)
     print(f"build: index {m['index']['type']} over {idx.ntotal} entries in {time.time() - t0:.1f} s", file=log)
+
+
+def shard_features(output: Path, m: dict):
+    """(N, F) float32: the features of manifest ``m``'s shards in its order, each shard checked
+    as :meth:`codebook.search.Codebook.open` checks it (size, sha256, header, values), without
+    building the in-memory index an open codebook without a stored one would build."""
+    import numpy as np
+
+    from .verify import check_shard
+
+    parts = [np.asarray(check_shard(output, m, s, sha=True, values=True)["features"], np.float32)
+             for s in m["shards"]]
+    F = int(m["descriptor"]["feature_dim"])
+    return np.concatenate(parts) if parts else np.zeros((0, F), np.float32)
 
 
 def info(folder) -> dict:

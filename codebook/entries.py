@@ -28,8 +28,7 @@ from gen.errors import ConfError, FormatError, InputError
 from .patches import extract_patches, foreground_centres, rz
 from .votes import quat_from_matrix, view_votes
 
-ENCODE_CHUNK = 4096     # patches per encode call: fixed, so features do not depend on the view count
-ENCODE_BATCH = 256
+ENCODE_BATCH = 256      # patches per encoder batch: fixed, so features do not depend on the views' sizes
 
 
 def read_views(folder) -> dict:
@@ -67,7 +66,8 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
     K = np.asarray(index["K"], np.float64)
     centre = np.asarray(index["centre"], np.float64)
     t0 = time.time()
-    patches, cols = [], {k: [] for k in ("offsets", "quaternions", "points", "view_ids", "pixels", "patch_px")}
+    enc = _Encoder(descriptor)
+    cols = {k: [] for k in ("offsets", "quaternions", "points", "view_ids", "pixels", "patch_px")}
     seen = []   # object coordinates (mm) of the patch centres: the diameter when no model is beside the views
     used = 0
     for v in index["views"]:
@@ -89,7 +89,7 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
                                   inplane_deg=np.repeat(np.asarray(inplane, np.float64), len(cc)))
         a_of, kept = kept // len(cc), kept % len(cc)      # the angle of each patch, its centre
         Ra = np.stack([rz(a) for a in inplane])[a_of]      # (M, 3, 3)
-        patches.append(p)
+        enc.add(p)
         cols["offsets"].append(np.einsum("nij,nj->ni", Ra, vv.offsets[kept]).astype(np.float32))
         cols["quaternions"].append(quat_from_matrix(Ra @ R).astype(np.float32))
         cols["points"].append(np.einsum("nij,nj->ni", Ra, vv.points[kept]).astype(np.float32))
@@ -99,20 +99,58 @@ def cut_object(views_dir, descriptor, step: int, metric_size_mm: float, feature_
         kept = kept[a_of == 0]
         seen.append(r["xyz"][cc[kept, 1], cc[kept, 0]])
         used += 1
-    if not patches:
+    if not used:
         raise InputError(f"{views_dir}: no view has a foreground patch at step {step}; check that the views show "
                          f"the object (gen check-views) or use a smaller step")
     t1 = time.time()
-    allp = np.concatenate(patches)
-    feats = np.concatenate([descriptor.encode(allp[i:i + ENCODE_CHUNK], batch_size=ENCODE_BATCH, unit=True)
-                            for i in range(0, len(allp), ENCODE_CHUNK)])
+    feats = enc.finish()
     arrays = {k: np.concatenate(v) for k, v in cols.items()}
     arrays["features"] = feats.astype(feature_dtype)
     if log is not None:
         print(f"  {views_dir.name}: {used} views, {len(feats)} entries", file=log, flush=True)
+    enc.seconds += time.time() - t1
     return {"arrays": arrays, "centre": centre.tolist(), "diameter": object_diameter(views_dir, np.concatenate(seen)),
             "views_used": used,
-            "seconds": {"read_cut": round(t1 - t0, 3), "encode": round(time.time() - t1, 3)}}
+            "seconds": {"read_cut": round(t1 - t0 - enc.during, 3), "encode": round(enc.seconds, 3)}}
+
+
+class _Encoder:
+    """Features of a stream of patches, encoded as they come in batches of :data:`ENCODE_BATCH`
+    (the same batches, so the same features, as encoding all the patches at once), so that an
+    object's patches (16 KB each, gigabytes for a large object) are never all held at once.
+    ``seconds``: time spent encoding; ``during``: the part of it spent inside :meth:`add`."""
+
+    def __init__(self, descriptor):
+        self.descriptor = descriptor
+        self.pending: list[np.ndarray] = []   # patches not yet encoded, fewer than a batch in all
+        self.n = 0
+        self.out: list[np.ndarray] = []
+        self.seconds = self.during = 0.0
+
+    def add(self, patches: np.ndarray) -> None:
+        """patches: (M, 4, 32, 32) float32, in stream order."""
+        self.pending.append(patches)
+        self.n += len(patches)
+        if self.n >= ENCODE_BATCH:
+            t = time.time()
+            self._encode(self.n // ENCODE_BATCH * ENCODE_BATCH)
+            dt = time.time() - t
+            self.seconds += dt
+            self.during += dt
+
+    def finish(self) -> np.ndarray:
+        """(N, F) float32 unit features of every patch added, in order."""
+        self._encode(self.n)
+        F = self.descriptor.feature_dim
+        return np.concatenate(self.out) if self.out else np.zeros((0, F), np.float32)
+
+    def _encode(self, m: int) -> None:
+        if not m:
+            return
+        x = np.concatenate(self.pending) if len(self.pending) > 1 else self.pending[0]
+        self.out.append(self.descriptor.encode(x[:m], batch_size=ENCODE_BATCH, unit=True))
+        self.pending = [x[m:]] if m < len(x) else []
+        self.n = len(x) - m
 
 
 def object_diameter(views_dir: Path, seen: np.ndarray) -> float:

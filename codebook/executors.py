@@ -4,7 +4,9 @@ A task is a plain dict (see :func:`run_task`); its result holds the shard arrays
 back to the driver (the only writer of the codebook folder). The same task gives the same
 result everywhere: features are bit-identical at the same torch thread count.
 
-* ``local``: ``workers`` processes (1 = this process), each with ``threads`` torch threads.
+* ``local``: ``workers`` processes (1 = this process), each with ``threads`` torch threads. With
+  one worker, tasks that render their model have the next object's views rendered in a thread
+  (Blender, a process of its own) while this one is cut and encoded (:class:`RenderAhead`).
 * ``ray``: one Ray task per object on a local Ray instance, or on an existing cluster given
   its ``address``; a model travels in the task (its bytes), the worker renders its views in a
   temporary folder of its own (no shared file system), and only the arrays come back. An
@@ -46,7 +48,9 @@ def run_task(task: dict) -> dict:
         model = load_descriptor(wpath)
         views = task.get("views")
         render_s = 0.0
-        if views is None:
+        if views is None and task.get("rendered") is not None:   # rendered ahead (:class:`RenderAhead`)
+            views, render_s = task["views_out"], float(task["rendered"])
+        elif views is None:
             views = render_model(task, Path(tmp))
             render_s = time.time() - t0
         out = cut_object(views, model, task["step"], task["metric_size_mm"], task["feature_dtype"],
@@ -114,8 +118,13 @@ def run_local(tasks: list[dict], workers: int, on_result, log=None) -> None:
     as each finishes (in completion order)."""
     log = sys.stderr if log is None else log
     if workers == 1:
-        for t in tasks:
-            on_result(run_task(t))
+        with RenderAhead(tasks) as ahead:
+            for t in tasks:
+                t0 = time.time()
+                t = ahead.wait(t)
+                r = run_task(t)
+                r["seconds"]["wait_render"] = round(time.time() - t0 - (r["seconds"]["total"]), 3)
+                on_result(r)
         return
     import concurrent.futures as cf
     import multiprocessing as mp
@@ -129,6 +138,70 @@ def run_local(tasks: list[dict], workers: int, on_result, log=None) -> None:
             for f in futs:
                 f.cancel()
             raise
+
+
+class RenderAhead:
+    """Render the views of a list of tasks in a thread, in order, while the caller cuts and encodes
+    the objects already rendered: Blender's render of one object uses about 1.2 of 2 cores, so the
+    next object's render fills the cores the cut and the encoder leave idle. Only tasks that carry
+    a model and render into a folder of their own (``views_out``: a local build) are rendered
+    ahead; others are left to :func:`run_task`. The thread starts the next render only after the
+    last one finished and stops after the current one when the block exits (error or not).
+
+    Use as ``with RenderAhead(tasks) as ahead: task = ahead.wait(task)``: ``wait`` returns the
+    task with ``rendered`` (its render's seconds) set once its views are there, and raises the
+    render's exception if it failed."""
+
+    def __init__(self, tasks: list[dict]):
+        import threading
+
+        self.todo = [t for t in tasks if t.get("model") is not None and t.get("views_out") and not t.get("views")]
+        self.done: dict[int, tuple[float | None, BaseException | None]] = {}
+        self.cond = threading.Condition()
+        self.stop = False
+        self.thread = threading.Thread(target=self._run, name="patchvote-render-ahead", daemon=True)
+
+    def __enter__(self) -> "RenderAhead":
+        if self.todo:
+            self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        with self.cond:
+            self.stop = True
+        if self.thread.is_alive():
+            self.thread.join()
+
+    def _run(self) -> None:
+        for t in self.todo:
+            with self.cond:
+                if self.stop:
+                    return
+            t0 = time.time()
+            try:
+                render_model(t, Path(t["views_out"]))
+                res = (time.time() - t0, None)
+            except BaseException as exc:   # handed to the waiting caller, which raises it
+                res = (None, exc)
+            with self.cond:
+                self.done[id(t)] = res
+                self.cond.notify_all()
+            if res[1] is not None:
+                return
+
+    def wait(self, task: dict) -> dict:
+        if not any(t is task for t in self.todo):
+            return task
+        with self.cond:
+            while id(task) not in self.done:
+                if not self.thread.is_alive():   # it stopped at an earlier task's failure
+                    raise RuntimeError(f"object {task['obj_id']}: its views were not rendered (an earlier "
+                                       f"render failed)")
+                self.cond.wait(timeout=1.0)
+            seconds, exc = self.done[id(task)]
+        if exc is not None:
+            raise exc
+        return dict(task, rendered=round(seconds, 3))
 
 
 @contextlib.contextmanager

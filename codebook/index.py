@@ -34,6 +34,11 @@ Types (``conf["type"]``) and their parameters (``DEFAULTS``):
   with the entries: about 150 ms at 20,000, 800 ms at 103,650; benchmarks/report/codebook.md).
   Resolved when the index is built: the manifest's index record holds the type built.
 
+The inverted-list types train their coarse k-means on a random sample of at most ``nlist`` x
+``train_per_cell`` entries (faiss's ``max_points_per_centroid``; faiss's own default is 256; 64 trains
+4.6x faster on 1.34 M entries, and P / R on the eval split and the ``occlusion`` set moved by less
+than 0.01: benchmarks/report/speed.md).
+
 ``nprobe``, ``refine`` and ``pq_m`` None mean the type's own default (:data:`TYPE_DEFAULTS`, else
 :data:`FALLBACK`); a build's manifest keeps the configuration as given and records the resolved
 values with its index. ``ivffs`` ignores ``pq_bits`` (fast scan is 4-bit). "Cells of a fixed
@@ -55,7 +60,7 @@ TYPES = ("flat", "ivf", "hnsw", "ivfpq", "ivfsq", "ivffs")
 CONF_TYPES = ("auto",) + TYPES    # what a build configuration may name
 AUTO_FLAT_MAX = 20_000            # entries: 'auto' builds 'flat' up to this many, 'ivffs' above
 DEFAULTS = {"type": "auto", "nlist": None, "nprobe": None, "M": 32, "ef_construction": 40, "ef_search": 64,
-            "pq_m": None, "pq_bits": 8, "cell_size": 300, "refine": None, "seed": 1234}
+            "pq_m": None, "pq_bits": 8, "cell_size": 300, "refine": None, "seed": 1234, "train_per_cell": 64}
 # what the configuration leaves None, per type; ivfsq's and ivffs's: benchmarks/report/codebook.md
 TYPE_DEFAULTS = {"nprobe": {"ivfsq": 12, "ivffs": 12}, "refine": {"ivffs": 8}, "pq_m": {"ivffs": 128}}
 FALLBACK = {"nprobe": 32, "refine": 3, "pq_m": 16}
@@ -75,7 +80,8 @@ def check_conf(conf: dict, feature_dim: int | None = None) -> dict:
     for k, per in TYPE_DEFAULTS.items():
         if c[k] is None:
             c[k] = per.get(c["type"], FALLBACK[k])
-    for k in ("nprobe", "M", "ef_construction", "ef_search", "pq_m", "pq_bits", "cell_size", "refine"):
+    for k in ("nprobe", "M", "ef_construction", "ef_search", "pq_m", "pq_bits", "cell_size", "refine",
+              "train_per_cell"):
         if not _positive_int(c[k]):
             raise ConfError(f"index setting {k}={c[k]!r}: expected a positive integer")
     if c["nlist"] is not None and not _positive_int(c["nlist"]):
@@ -135,6 +141,7 @@ def build(features: np.ndarray, conf: dict):
         else:
             index = faiss.IndexIVFPQ(quantizer, d, nlist, c["pq_m"], c["pq_bits"], ip)
         index.cp.seed = c["seed"]
+        index.cp.max_points_per_centroid = c["train_per_cell"]   # the k-means sample: nlist x this entries
         index.train(x)   # faiss's Python wrapper keeps the quantizer alive with the index
         if c["type"] in FIXED_CELLS:
             index = faiss.IndexRefineFlat(index)   # the wrapper keeps the base index alive too

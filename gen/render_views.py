@@ -47,19 +47,18 @@ from gen.viewplan import crop_box, moved_note, plan, read_mesh, same_plan  # noq
 
 TMP_PREFIX = ".tmp-render-"  # scratch folder of a running render inside its output folder (no /dev/shm)
 SHM_PREFIX = "patchvote-render-"  # scratch folder in shared memory: /dev/shm/patchvote-render-<pid>
+PART_LOOP = "part-loop:"  # a part's line 'part-loop: I/N START END VIEWS' (epoch seconds) for the launcher
 NEAR_MM = 1.0  # a view needs every vertex at least this far in front of the camera (as crop_box)
 
 
 def _clear_stale_temps(output: Path) -> None:
-    """Remove scratch folders killed runs left: in ``output`` (call only while holding its lock)
-    and in /dev/shm those whose process is gone."""
-    for d in output.glob(TMP_PREFIX + "*"):
-        if d.is_dir():
-            shutil.rmtree(d, ignore_errors=True)
+    """Remove the scratch folders of killed runs, in ``output`` and in /dev/shm: those whose
+    process is gone (the other parts of a render split over processes are at work beside this one)."""
     shm = Path("/dev/shm")
-    for d in shm.glob(SHM_PREFIX + "*") if shm.is_dir() else []:
-        pid = d.name[len(SHM_PREFIX):]
-        if d.is_dir() and pid.isdigit() and not process_alive(int(pid)):
+    for prefix, d in [(TMP_PREFIX, d) for d in output.glob(TMP_PREFIX + "*")] + \
+            [(SHM_PREFIX, d) for d in (shm.glob(SHM_PREFIX + "*") if shm.is_dir() else [])]:
+        pid = d.name[len(prefix):]
+        if d.is_dir() and (not pid.isdigit() or not process_alive(int(pid))):
             shutil.rmtree(d, ignore_errors=True)
 
 
@@ -93,16 +92,24 @@ def _empty_hint(model: dict, p: dict, conf: dict, empty: list, around: list) -> 
             f"and larger than the model's radius); the folder is left incomplete")
 
 
-def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "auto", log=None) -> Path:
+def main(conf: dict, model_path, output, overwrite: bool = False, units: str = "auto", log=None,
+         part: tuple[int, int] = (0, 1), threads: int | None = None) -> Path:
     """Render every view of ``model_path`` into ``output``; skips views already on disk that read back
-    whole. Raises RenderError (folder left incomplete) if a view shows no object pixel. Returns output."""
+    whole. Raises RenderError (folder left incomplete) if a view shows no object pixel. Returns output.
+
+    part (i, n): render only the views at positions i, i + n, i + 2n, ... of the plan, one of n
+    processes at work on the folder at once (``gen.views`` starts them); such a part leaves the
+    folder marked incomplete (the one that started the parts marks it complete once all are
+    done) and prints ``part-loop: i/n START END VIEWS`` (epoch seconds). threads: the
+    render threads of this process (default: the configuration's), which change no pixel."""
     log = sys.stderr if log is None else log
     output, model_path = Path(output).resolve(), Path(model_path).resolve()
     with output_lock(output, f"render_views.py --model {model_path}", log=log):
-        return _render(conf, model_path, output, overwrite, units, log)
+        return _render(conf, model_path, output, overwrite, units, log, part, threads)
 
 
-def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: str, log) -> Path:
+def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: str, log,
+            part: tuple[int, int] = (0, 1), threads: int | None = None) -> Path:
     from gen.blender import scene as bs
     from gen.blender.runtime import open_template, quiet_stdout
     from gen.formats.viewfile import blender_layers, verify_view, write_view
@@ -142,20 +149,26 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
 
     size = (p["width"], p["height"])
     todo = []
-    for v in p["views"]:
+    for k, v in enumerate(p["views"]):
+        if k % part[1] != part[0]:
+            continue
         why = verify_view(output / v["file"], v["id"], size)
         if why is not None:
             if why != "missing":
                 print(f"render_views: {output / v['file']} is {why}; rendering it again", file=log)
             todo.append(v)
-    print(f"render_views: {len(p['views'])} views of {model_path} (units: {model['units']}) -> {output}; "
-          f"{len(p['views']) - len(todo)} already done", file=log)
+    share = len(range(part[0], len(p["views"]), part[1]))
+    print(f"render_views: {'' if part[1] == 1 else f'part {part[0]}/{part[1]}: {share} of '}{len(p['views'])} views "
+          f"of {model_path} (units: {model['units']}) -> {output}; {share - len(todo)} already done", file=log)
     empty, around = [], []
     if todo:
         K = np.asarray(p["K"])
         W, H = size
         scene = open_template(bs)
         space = bs.configure(scene, conf, K, W, H)
+        if threads:
+            scene.render.threads_mode = "FIXED"
+            scene.render.threads = int(threads)
         colors = None if model["colors"] is None else conventions.srgb_to_linear(model["colors"])
         obj = bs.add_mesh(model["vertices"], model["faces"], colors)
         bs.attach(obj, space)
@@ -194,8 +207,12 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         p["seconds"] = round(time.time() - t0, 3)
+        if part[1] > 1:
+            print(f"{PART_LOOP} {part[0]}/{part[1]} {t0:.3f} {time.time():.3f} {len(todo)}", file=log, flush=True)
     if empty or around:
         raise RenderError(f"{output}: " + _empty_hint(model, p, conf, empty, around))
+    if part[1] > 1:   # the launcher marks the folder complete once every part is done
+        return output
     p["complete"] = True
     atomic_write_bytes(index, json.dumps(p, indent=1).encode())
     return output
@@ -217,7 +234,23 @@ def parser(prog: str = "render_views.py") -> ArgumentParser:
                                                            "object's projected box)")
     ap.add_argument("--config-json", help="a fully resolved configuration, as the 'gen' launcher passes it "
                                           "(default: resolved from the flags)")
+    ap.add_argument("--part", default="0/1", help="I/N: render only the views at positions I, I + N, ... and leave "
+                                                 "the folder incomplete, one of N processes at work on it (the "
+                                                 "launcher's split; default 0/1: every view)")
+    ap.add_argument("--render-threads", type=int, help="render threads of this process, not recorded (they change "
+                                                      "no pixel; default: the configuration's --threads)")
     return ap
+
+
+def parse_part(text: str) -> tuple[int, int]:
+    """'I/N' as (I, N) with 0 <= I < N; InputError naming the value otherwise."""
+    try:
+        i, n = (int(x) for x in str(text).split("/"))
+    except ValueError:
+        i, n = -1, 0
+    if not 0 <= i < n:
+        raise InputError(f"--part {text!r}: expected I/N with 0 <= I < N, e.g. 0/2")
+    return i, n
 
 
 def parse_args(argv):
@@ -247,7 +280,10 @@ def _cli(argv) -> None:
         conf = presets.resolve(a.preset, level=a.level, radii=a.radii, inplane=a.inplane, hemisphere=a.hemisphere,
                                width=a.width, height=a.height, K=K, threads=a.threads,
                                crop=False if a.no_crop else None, poses=poses)
-    main(conf, a.model, a.out, overwrite=a.overwrite, units=a.units)
+    if a.render_threads is not None and a.render_threads < 1:
+        raise InputError(f"--render-threads {a.render_threads}: expected a positive number of threads")
+    main(conf, a.model, a.out, overwrite=a.overwrite, units=a.units, part=parse_part(a.part),
+         threads=a.render_threads)
 
 
 if __name__ == "__main__":

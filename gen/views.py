@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -122,15 +123,37 @@ def _record_id(output: Path, oid: tuple[int, str] | None, overwrite: bool, check
         atomic_write_bytes(path, json.dumps(dict(info, obj_id=oid[0], obj_id_from=oid[1]), indent=1).encode())
 
 
+MAX_PROCESSES = 4   # Blender processes one render is split over at most (processes=None)
+
+
+def processes_for(conf: dict, processes: int | None = None) -> tuple[int, int | None]:
+    """(Blender processes, render threads of each; None = the configuration's) for a render.
+    processes None: one process per render thread the configuration asks for (threads 0: one per
+    core), at most :data:`MAX_PROCESSES`. Blender's render of one view is mostly serial work (2
+    threads render 1.1-1.4x the views a second of 1), so processes of one thread each use the cores
+    better. ConfError for a count that is not a positive integer."""
+    import os
+    cores = os.cpu_count() or 1
+    if processes is not None and (isinstance(processes, bool) or not isinstance(processes, int) or processes < 1):
+        raise ConfError(f"processes={processes!r}: expected a positive number of Blender processes")
+    want = int(conf.get("threads") or 0)
+    n = processes or max(1, min(MAX_PROCESSES, cores // want if want else cores))
+    if n == 1:
+        return 1, None
+    return n, want or max(1, cores // n)
+
+
 def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto", do_repair: bool = False,
-         blender: str | None = None, log=None, obj_id: int | None = None) -> Path:
+         blender: str | None = None, log=None, obj_id: int | None = None, processes: int | None = None) -> Path:
     """Render the views of ``model`` (a path or a :class:`gen.models.Model`) into ``output``.
 
     Paths are resolved against the caller's working folder first. The folder is locked for the
     whole run (:mod:`gen.formats.lock`). A folder made from another model or other settings is
     refused (OutputError, FileExistsError) unless ``overwrite``. Raises RenderError (folder left
     incomplete) when a view is empty or the back-projection check fails. ``obj_id`` (or a BOP
-    file name, :func:`object_id`) is recorded in ``model_info.json``. Returns output (resolved).
+    file name, :func:`object_id`) is recorded in ``model_info.json``. ``processes``: Blender
+    processes the views are split over (:func:`processes_for`; with ``overwrite`` always one),
+    which change no depth, coordinate or mask value (a test). Returns output (resolved).
     """
     log = sys.stderr if log is None else log
     output = Path(output).resolve()
@@ -140,12 +163,13 @@ def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto"
     with output_lock(output, f"gen render-views --model {model if isinstance(model, Path) else model.source}",
                      log=log):
         _record_id(output, oid, overwrite, check_only=True)
-        _render(conf, model, output, overwrite, units, do_repair, blender, log)
+        _render(conf, model, output, overwrite, units, do_repair, blender, log, processes)
         _record_id(output, oid, overwrite, check_only=False)
     return output
 
 
-def _render(conf: dict, model, output: Path, overwrite: bool, units: str, do_repair: bool, blender, log) -> None:
+def _render(conf: dict, model, output: Path, overwrite: bool, units: str, do_repair: bool, blender, log,
+            processes: int | None = None) -> None:
     """The body of :func:`main`, run while holding the folder's lock."""
     rec = source_record(model, units, do_repair)
     index, npz = output / "views.json", output / "model.npz"
@@ -172,15 +196,59 @@ def _render(conf: dict, model, output: Path, overwrite: bool, units: str, do_rep
     elif overwrite:
         prepare(model, output, units, do_repair, log)
     args = ["--model", npz, "--out", output, "--config-json", json.dumps(conf)]
+    n, threads = (1, None) if overwrite else processes_for(conf, processes)   # --overwrite may delete views: one process
     if overwrite:
         args.append("--overwrite")
-    run_script("gen/render_views.py", args, blender=blender, echo=log)
+    if n == 1:
+        run_script("gen/render_views.py", args, blender=blender, echo=log)
+    else:
+        _render_parts(args, n, threads, output, blender, log)
     r = check(output)
     if not passes(r):
         p = json.loads(index.read_text())
         atomic_write_bytes(index, json.dumps(dict(p, complete=False, check=r), indent=1).encode())
         raise RenderError(f"{output} fails its back-projection check ({describe(r)}); the folder is "
                           f"marked incomplete: check the model's units and faces, then render with --overwrite")
+
+
+def _render_parts(args: list, n: int, threads: int, output: Path, blender, log) -> None:
+    """Run render_views.py as ``n`` Blender processes at once, each rendering every n-th view
+    (``--part i/n``) with ``threads`` render threads; then mark the folder complete, with the
+    render loop's seconds from the first part's start to the last one's end. The first failure is
+    raised once every part has ended (the folder stays incomplete; the same command resumes)."""
+    import threading
+
+    outs: list = [None] * n
+
+    def one(i: int) -> None:
+        try:
+            outs[i] = run_script("gen/render_views.py", args + ["--part", f"{i}/{n}", "--render-threads", str(threads)],
+                                 blender=blender, echo=log if i == 0 else None)
+        except BaseException as exc:   # raised below, in the caller's thread
+            outs[i] = exc
+
+    workers = [threading.Thread(target=one, args=(i,), name=f"patchvote-render-part-{i}") for i in range(n)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    failed = [o for o in outs if isinstance(o, BaseException)]
+    if failed:
+        raise failed[0]
+    loops = [ln.split()[2:4] for o in outs for ln in o.splitlines() if ln.startswith("part-loop: ")]
+    done = sum(int(m.group(1)) for o in outs for m in re.finditer(r"^render_views: part \d+/\d+: .*; (\d+) already done$",
+                                                                     o, re.M))
+    p = read_views_index(output)
+    size = (p["width"], p["height"])
+    missing = [v["id"] for v in p["views"] if verify_view(output / v["file"], v["id"], size) is not None]
+    if missing:
+        raise RenderError(f"{output}: {len(missing)} views missing after the render's {n} parts (views "
+                          f"{missing[:8]}); render again with the same command (it resumes)")
+    print(f"render_views: {len(p['views'])} views in {n} Blender processes; {done} already done", file=log)
+    if loops:
+        p["seconds"] = round(max(float(b) for _, b in loops) - min(float(a) for a, _ in loops), 3)
+    p["complete"] = True
+    atomic_write_bytes(output / "views.json", json.dumps(p, indent=1).encode())
 
 
 def passes(r: dict) -> bool:

@@ -61,6 +61,56 @@ def test_deterministic_and_resumable(tmp_path, blender_backend):
     assert all(after[n] == before[n] for n in after if n not in ("000002.exr", "000007.exr"))  # untouched
 
 
+def test_views_split_over_blender_processes_equal_one_process_s(tmp_path, blender_backend):
+    """processes=3: every third view in each of three Blender processes; the folder is complete
+    only once all are done and holds what one process renders (depth, coordinates and mask bit
+    for bit, RGB within one half-float step, the same index but for the seconds); a resumed split
+    render renders only what is missing."""
+    conf = presets.resolve("default", level=0)
+    one = views.main(conf, procedural.make("block"), tmp_path / "one", blender=blender_backend, log=io.StringIO(),
+                     processes=1)
+    log = io.StringIO()
+    three = views.main(conf, procedural.make("block"), tmp_path / "three", blender=blender_backend, log=log,
+                       processes=3)
+    assert "12 views in 3 Blender processes; 0 already done" in log.getvalue()
+    a, b = (json.loads((d / "views.json").read_text()) for d in (one, three))
+    assert b["complete"] and b["seconds"] > 0
+    for p in (a, b):   # the same index but for the render's seconds and the folder's own path
+        p.pop("seconds")
+        p["model"].pop("path")
+    assert a == b
+    for v in a["views"]:
+        x, y = read_view(one / v["file"]), read_view(three / v["file"])
+        for k in ("depth", "xyz", "mask"):
+            np.testing.assert_array_equal(x[k], y[k])
+        assert half_steps(x["rgb"], y["rgb"]).max() <= 1, v["file"]
+    before = {f.name: f.stat().st_mtime_ns for f in three.glob("*.exr")}
+    (three / "000004.exr").unlink()
+    b["complete"] = False
+    (three / "views.json").write_text(json.dumps(b))
+    log = io.StringIO()
+    views.main(conf, procedural.make("block"), three, blender=blender_backend, log=log, processes=3)
+    assert "12 views in 3 Blender processes; 11 already done" in log.getvalue()
+    assert json.loads((three / "views.json").read_text())["complete"]
+    after = {f.name: f.stat().st_mtime_ns for f in three.glob("*.exr")}
+    assert sorted(after) == sorted(before) and all(after[n] == before[n] for n in after if n != "000004.exr")
+
+
+def test_a_process_count_that_is_not_a_positive_integer_is_refused():
+    from gen.errors import ConfError, InputError
+    from gen.render_views import parse_part
+    conf = presets.resolve("default", level=0)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ConfError, match=rf"processes={bad!r}: expected a positive number of Blender processes"):
+            views.processes_for(conf, bad)
+    assert views.processes_for(conf, 1) == (1, None)
+    assert views.processes_for(dict(conf, threads=2), 2) == (2, 2)
+    for bad in ("2/2", "1", "a/b", "-1/2"):
+        with pytest.raises(InputError, match=r"--part .*: expected I/N with 0 <= I < N"):
+            parse_part(bad)
+    assert parse_part("1/3") == (1, 3)
+
+
 def test_other_settings_are_refused_without_overwrite(tmp_path, blender_backend):
     out = _render(blender_backend, tmp_path / "v")
     with pytest.raises(BlenderError, match="pass --overwrite"):

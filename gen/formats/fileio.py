@@ -12,7 +12,7 @@ def ensure_writable_dir(path):
     Raises PermissionError naming the folder otherwise."""
     try:
         os.makedirs(path, exist_ok=True)
-        probe = os.path.join(path, ".write-test")
+        probe = os.path.join(path, f".write-test-{os.getpid()}")   # one per process: several may probe at once
         with open(probe, "wb"):
             pass
         os.unlink(probe)

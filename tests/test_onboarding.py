@@ -1,0 +1,139 @@
+"""Onboarding from meshes (``codebook build --models``): the next object rendered while this one is
+cut and encoded (:class:`codebook.executors.RenderAhead`), the entries streamed to the encoder
+(:class:`codebook.entries._Encoder`), the index built once. What a user relies on: the views are
+those ``gen render-views`` makes of the same mesh, the entries those a build from those views
+makes, and a failure stops the build at its object with the objects before it kept."""
+import io
+import json
+import os
+import shutil
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codebook import build, executors
+from codebook import manifest as mf
+from codebook.search import Codebook
+from gen.errors import RenderError
+
+from _halfsteps import half_steps
+
+REPO = Path(__file__).resolve().parents[1]
+SMALL = {"level": 0, "width": 320, "height": 240}   # 24 views (two distances) at 320x240
+CONF = {"inputs": "models", "render": SMALL, "step": 4, "threads": 1, "inplane": [0.0]}
+
+
+@pytest.fixture(scope="module")
+def meshes(tmp_path_factory):
+    """Two built-in objects as PLY files (ids 1, 2)."""
+    from gen import procedural
+    from gen.models import save_ply
+    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("a Blender backend is required in CI")
+        pytest.skip("no Blender backend")
+    root = tmp_path_factory.mktemp("meshes")
+    return {i: save_ply(procedural.make(n), root / f"obj_{i:06d}.ply") for i, n in ((1, "block"), (2, "can"))}
+
+
+def _threads() -> list[str]:
+    return [t.name for t in threading.enumerate() if t.name == "patchvote-render-ahead"]
+
+
+def test_a_models_build_gives_the_views_of_gen_render_views_and_the_entries_of_a_views_build(meshes, tmp_path):
+    from gen import presets
+    from gen import views as gviews
+    from gen.formats.viewfile import read_view
+    cb = build.main(CONF, meshes, tmp_path / "cb", log=io.StringIO())
+    assert not _threads()
+    log = json.loads((cb / "build_log.json").read_text())
+    assert [o["obj_id"] for o in log["objects"]] == [1, 2]
+    assert all(o["render"] > 0 and o["wait_render"] >= 0 for o in log["objects"])   # rendered ahead, timed
+    conf = presets.resolve("codebook", **SMALL)
+    own = {}
+    for oid, mesh in meshes.items():
+        want = gviews.main(conf, mesh, tmp_path / "rv" / f"obj_{oid:06d}", log=io.StringIO(), obj_id=oid)
+        got = cb / "views" / f"obj_{oid:06d}"
+        a, b = (json.loads((d / "views.json").read_text()) for d in (want, got))
+        assert [(v["id"], v["R"], v["t"]) for v in a["views"]] == [(v["id"], v["R"], v["t"]) for v in b["views"]]
+        assert a["K"] == b["K"] and a["config"] == b["config"]
+        for v in a["views"]:
+            x, y = read_view(want / v["file"]), read_view(got / v["file"])
+            for k in ("depth", "xyz", "mask"):   # geometry bit for bit
+                assert np.array_equal(x[k], y[k], equal_nan=k == "xyz"), (oid, v["id"], k)
+            # colour: two renders may differ by a half-float step (docs/views.md)
+            assert half_steps(x["rgb"], y["rgb"]).max() <= 1, (oid, v["id"])
+        own[oid] = got
+    # the same views (the build's own) built as views folders: the same entries, bit for bit
+    again = build.main(dict(CONF, inputs="views"), own, tmp_path / "cbv", log=io.StringIO())
+    x, y = Codebook.open(cb), Codebook.open(again)
+    for k in ("features", "offsets", "quaternions", "points", "view_ids", "pixels", "patch_px", "obj_ids"):
+        assert np.array_equal(np.asarray(x.arrays[k]), np.asarray(y.arrays[k])), k
+    assert mf.read(cb)["index"]["sha256"] == mf.read(again)["index"]["sha256"]
+
+
+def test_a_failed_render_stops_the_build_at_its_object_and_the_rerun_keeps_the_ones_before(meshes, tmp_path,
+                                                                                          monkeypatch):
+    real = executors.render_model
+    rendered = []
+
+    def fails_for_2(task, tmp):
+        if task["obj_id"] == 2:
+            raise RenderError("object 2: a test's failed render")
+        rendered.append(task["obj_id"])
+        return real(task, tmp)
+
+    monkeypatch.setattr(executors, "render_model", fails_for_2)
+    with pytest.raises(RenderError, match="object 2: a test's failed render"):
+        build.main(CONF, meshes, tmp_path / "cb", log=io.StringIO())
+    assert not _threads() and rendered == [1]
+    staged = mf.read(tmp_path / ".cb.staging")   # object 1 built and kept for the rerun
+    assert sorted(staged["objects"]) == ["1"] and not (tmp_path / "cb").exists()
+    monkeypatch.setattr(executors, "render_model", real)
+    out = io.StringIO()
+    cb = build.main(CONF, meshes, tmp_path / "cb", log=out)
+    assert sorted(mf.read(cb)["objects"]) == ["1", "2"]
+    assert "[1/1] object 2" in out.getvalue()   # only object 2 built again
+
+
+def test_a_failed_cut_stops_the_render_ahead_and_leaves_no_thread(meshes, tmp_path, monkeypatch):
+    from codebook import entries
+    started = threading.Event()
+    real = executors.render_model
+
+    def slow(task, tmp):
+        started.set()
+        return real(task, tmp)
+
+    def broken(*a, **k):
+        raise ValueError("a test's broken cut")
+
+    monkeypatch.setattr(executors, "render_model", slow)
+    monkeypatch.setattr(entries, "cut_object", broken)
+    with pytest.raises(ValueError, match="a test's broken cut"):
+        build.main(CONF, meshes, tmp_path / "cb", log=io.StringIO())
+    assert started.is_set() and not _threads()
+    assert not (tmp_path / "cb").exists()
+
+
+def test_streamed_encoding_gives_the_features_of_encoding_all_patches_at_once():
+    """Patches arriving in pieces of any size (none, one, a batch less one, several batches) are
+    encoded in the same batches as all of them at once: the same features, bit for bit."""
+    from codebook.descriptors import load_descriptor
+    from codebook.entries import ENCODE_BATCH, _Encoder
+    d = load_descriptor()
+    rng = np.random.default_rng(3)
+    sizes = [0, 1, ENCODE_BATCH - 1, 300, 2 * ENCODE_BATCH + 5, 3, 0, ENCODE_BATCH]
+    x = rng.uniform(-1, 1, (sum(sizes), 4, 32, 32)).astype(np.float32)
+    enc = _Encoder(d)
+    at = 0
+    for n in sizes:
+        enc.add(x[at:at + n])
+        at += n
+        assert enc.n < ENCODE_BATCH   # never more than a batch waiting
+    got = enc.finish()
+    assert got.shape == (len(x), d.feature_dim) and got.dtype == np.float32
+    assert np.array_equal(got, d.encode(x, batch_size=ENCODE_BATCH, unit=True))
+    assert _Encoder(d).finish().shape == (0, d.feature_dim)
