@@ -88,6 +88,9 @@ def render_views_parser(prog: str = "gen render-views") -> ArgumentParser:
                                               "(default: the number of a BOP file name obj_NNNNNN.ply)")
     presets.add_view_flags(ap)
     ap.add_argument("--blender", help=BLENDER_HELP)
+    ap.add_argument("--processes", type=int, help="Blender processes the views are split over, each rendering "
+                                                  "every N-th view (default: one per render thread, at most 4; "
+                                                  "they change no depth, coordinate or mask value)")
     add_set(ap, *VIEWS_SET, "crop_margin=4")
     return ap
 
@@ -151,7 +154,7 @@ def cmd_render(argv, prog):
     a = render_views_parser(prog).parse_args(argv)
     _paths(a, "model", "out")
     out = views.main(_view_conf(a), a.model, a.out, overwrite=a.overwrite, units=a.units, do_repair=a.repair,
-                     blender=a.blender, obj_id=a.obj_id)
+                     blender=a.blender, obj_id=a.obj_id, processes=a.processes)
     r = views.check(out)
     print(json.dumps(r, indent=1))
     if not views.passes(r):
