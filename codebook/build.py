@@ -69,7 +69,7 @@ DEFAULTS = {
     "feature_dtype": "float32",  # or 'float16' (half the feature bytes)
     "executor": "local",        # 'local' (process pool) or 'ray'
     "address": None,            # Ray cluster address (None: a local Ray instance)
-    "workers": 1,               # local worker processes
+    "workers": 0,               # worker processes (0: one per core, at most 4 and one an object: executors.check)
     "threads": 0,               # torch threads per worker (0: the machine's cores / workers)
     "shard_entries": 250_000,   # at most this many entries a shard (an object splits at view boundaries)
     "index": dict(cbindex.DEFAULTS),
@@ -252,7 +252,7 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
             m["objects"][str(oid)] = dict(rec, **_follow(rec, oid, src, path, c["inputs"], log), **label)
         else:
             tasks.append(_task(oid, path, src, c, output, staging, desc))
-    workers, threads = executors.check(c["executor"], c["workers"], c["threads"])
+    workers, threads = executors.check(c["executor"], c["workers"], c["threads"], len(tasks))
     t0 = time.time()
     done = [0]
     timings = []

@@ -73,7 +73,8 @@ def build_parser(prog: str = "codebook build"):
     ap.add_argument("--executor", choices=["local", "ray"], help="where objects are encoded: local worker "
                     f"processes or a Ray cluster (default {d['executor']})")
     ap.add_argument("--address", help="Ray cluster address, --executor ray (default: a local Ray instance)")
-    ap.add_argument("--workers", type=int, help=f"worker processes (default {d['workers']})")
+    ap.add_argument("--workers", type=int, help=f"worker processes, each building an object at a time (default "
+                                                f"{d['workers']}: one per core, at most 4 and one an object)")
     ap.add_argument("--threads", type=int, help=f"torch threads per worker (default {d['threads']}: the machine's "
                                                 "cores / workers)")
     add_set(ap, "the build (codebook.build.DEFAULTS: feature_dtype, shard_entries, index.*, render.*, "

@@ -174,36 +174,50 @@ def _render(conf: dict, model_path: Path, output: Path, overwrite: bool, units: 
         bs.attach(obj, space)
         tmp = _scratch(output)
         t0 = time.time()
+        from concurrent.futures import ThreadPoolExecutor
+
+        def store(n: int, v: dict, raw: str, box) -> None:
+            """Read Blender's raw EXR of view ``v`` back and write the view file (in a thread: Cycles
+            releases the GIL while it renders the next view, so this costs the loop nothing)."""
+            _, chans = read_exr(raw)
+            layers = blender_layers(chans, raw)
+            exp = (box[3] - box[1] + 1, box[2] - box[0] + 1)
+            if layers["z"].shape != exp:
+                raise RenderError(f"Blender rendered a {layers['z'].shape} region, expected {exp}")
+            if not (layers["rgba"][..., 3] > 0.5).any():
+                empty.append(v["id"])
+                return
+            write_view(output / v["file"], layers, box[:2], (W, H), v["id"], conf["exr_level"])
+            if n == len(todo) or n % 10 == 0:
+                rate = n / (time.time() - t0)
+                print(f"  [{n:5d}/{len(todo)}] {rate:6.1f} views/s", file=log, flush=True)
+
+        pending, rendered = None, 0   # the view being stored while the next one renders (two raw files in turn)
         try:
-            for n, v in enumerate(todo, 1):
-                R, t = np.asarray(v["R"]).reshape(3, 3), np.asarray(v["t"])
-                box = crop_box(model["vertices"], K, R, t, W, H, conf["crop_margin"]) if conf["crop"] else (0, 0, W - 1, H - 1)
-                if not np.all(np.isfinite(t)):
-                    empty.append(v["id"])
-                    continue
-                if float((model["vertices"] @ R[2] + t[2]).min()) <= NEAR_MM:  # part of it behind the camera
-                    around.append(v["id"])
-                    continue
-                if box is None:  # nothing of the model on the image
-                    empty.append(v["id"])
-                    continue
-                bs.set_crop(scene, box, W, H)
-                bs.set_model_pose(obj, R, t)
-                raw = str(tmp / "raw.exr")
-                with quiet_stdout():
-                    bs.render_to(scene, raw)
-                _, chans = read_exr(raw)
-                layers = blender_layers(chans, raw)
-                exp = (box[3] - box[1] + 1, box[2] - box[0] + 1)
-                if layers["z"].shape != exp:
-                    raise RenderError(f"Blender rendered a {layers['z'].shape} region, expected {exp}")
-                if not (layers["rgba"][..., 3] > 0.5).any():
-                    empty.append(v["id"])
-                    continue
-                write_view(output / v["file"], layers, box[:2], (W, H), v["id"], conf["exr_level"])
-                if n == len(todo) or n % 10 == 0:
-                    rate = n / (time.time() - t0)
-                    print(f"  [{n:5d}/{len(todo)}] {rate:6.1f} views/s", file=log, flush=True)
+            with ThreadPoolExecutor(max_workers=1, thread_name_prefix="patchvote-store") as writer:
+                for n, v in enumerate(todo, 1):
+                    R, t = np.asarray(v["R"]).reshape(3, 3), np.asarray(v["t"])
+                    box = crop_box(model["vertices"], K, R, t, W, H, conf["crop_margin"]) if conf["crop"] else (0, 0, W - 1, H - 1)
+                    if not np.all(np.isfinite(t)):
+                        empty.append(v["id"])
+                        continue
+                    if float((model["vertices"] @ R[2] + t[2]).min()) <= NEAR_MM:  # part of it behind the camera
+                        around.append(v["id"])
+                        continue
+                    if box is None:  # nothing of the model on the image
+                        empty.append(v["id"])
+                        continue
+                    bs.set_crop(scene, box, W, H)
+                    bs.set_model_pose(obj, R, t)
+                    raw = str(tmp / f"raw{rendered % 2}.exr")   # not the file the view before is read from
+                    rendered += 1
+                    with quiet_stdout():
+                        bs.render_to(scene, raw)
+                    if pending is not None:
+                        pending.result()   # the view before, stored (its error raised here)
+                    pending = writer.submit(store, n, v, raw, box)
+                if pending is not None:
+                    pending.result()
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         p["seconds"] = round(time.time() - t0, 3)

@@ -22,7 +22,7 @@ from _halfsteps import half_steps
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = {"level": 0, "width": 320, "height": 240}   # 24 views (two distances) at 320x240
-CONF = {"inputs": "models", "render": SMALL, "step": 4, "threads": 1, "inplane": [0.0]}
+CONF = {"inputs": "models", "render": SMALL, "step": 4, "workers": 1, "threads": 1, "inplane": [0.0]}
 
 
 @pytest.fixture(scope="module")
@@ -72,6 +72,12 @@ def test_a_models_build_gives_the_views_of_gen_render_views_and_the_entries_of_a
     for k in ("features", "offsets", "quaternions", "points", "view_ids", "pixels", "patch_px", "obj_ids"):
         assert np.array_equal(np.asarray(x.arrays[k]), np.asarray(y.arrays[k])), k
     assert mf.read(cb)["index"]["sha256"] == mf.read(again)["index"]["sha256"]
+    # two worker processes of one thread each (the default on 2 cores): the same shards and index
+    pool = build.main(dict(CONF, inputs="views", workers=2), own, tmp_path / "cbp", log=io.StringIO())
+    a, b = mf.read(again), mf.read(pool)
+    assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
+    assert a["index"]["sha256"] == b["index"]["sha256"]
+    assert json.loads((pool / "build_log.json").read_text())["workers"] == 2
 
 
 def test_a_failed_render_stops_the_build_at_its_object_and_the_rerun_keeps_the_ones_before(meshes, tmp_path,

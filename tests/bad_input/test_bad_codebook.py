@@ -97,7 +97,8 @@ def test_a_views_folder_without_foreground_at_this_step(tmp_path, capsys):
 
 @pytest.mark.parametrize("extra,words", [
     (["--step", "0"], "step=0"), (["--step", "-3"], "step=-3"), (["--step", "abc"], "--step: invalid int value"),
-    (["--workers", "0"], "workers"), (["--threads", "-1"], "threads"), (["--executor", "spark"], "spark"),
+    (["--workers", "-1"], "workers=-1"), (["--threads", "-1"], "threads"), (["--set", "workers=true"], "workers=True"),
+    (["--set", "index.train_per_cell=0"], "train_per_cell=0"), (["--executor", "spark"], "spark"),
     (["--index", "annoy"], "annoy"), (["--set", "shard_entries=0"], "shard_entries=0"),
     (["--set", "feature_dtype=float64"], "feature_dtype='float64'"), (["--set", "index.nprobe=0"], "nprobe=0"),
     (["--set", "index.nlist=-4"], "nlist=-4"), (["--index", "ivfpq", "--set", "index.pq_m=7"], "pq_m=7"),
