@@ -57,6 +57,7 @@ from .staging import carry, existing, open_staging, recover, swap
 from .entries import check_step
 from .manifest_check import check_inplane
 from .shard import bytes_per_entry, split_points, write_shard
+from .build_index import index_current, shard_features, write_index  # noqa: F401 (maintain and tests import them here)
 
 DEFAULTS = {
     "inputs": "views",          # 'views': inputs are views folders; 'models': mesh files rendered first
@@ -362,52 +363,6 @@ def _write_object(output: Path, m: dict, r: dict, tasks: list[dict], label: dict
     mf.write(output, m)
     for f in set(old) - set(names):   # a replaced object's shards that are no longer listed
         (output / "shards" / f).unlink(missing_ok=True)
-
-
-def index_current(output: Path, m: dict) -> bool:
-    """Whether ``output``'s stored index was built from manifest ``m``'s shards with its settings."""
-    digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
-    rec = m.get("index")
-    total = sum(int(s["entries"]) for s in m["shards"])
-    return bool(rec and rec.get("shards") == digest and (output / rec["file"]).is_file()
-                and cbindex.check_conf(rec.get("params") or {}) == cbindex.resolved(m["config"]["index"], total))
-
-
-def write_index(output: Path, m: dict, log=None) -> None:
-    """(Re)build the index over the manifest's shards unless the stored one matches them."""
-    log = sys.stderr if log is None else log
-
-    if index_current(output, m):
-        mf.write(output, m)
-        return
-    digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
-    m["index"] = None
-    mf.write(output, m)   # shards sorted, index cleared: the codebook opens without an index
-    feats = shard_features(output, m)
-    t0 = time.time()
-    conf = cbindex.resolved(m["config"]["index"], len(feats))
-    idx = cbindex.build(feats, conf)
-    del feats
-    nbytes, sha = cbindex.save(idx, output / "index.faiss")
-    m["index"] = {"type": conf["type"], "params": conf,
-                  "file": "index.faiss",
-                  "bytes": nbytes, "sha256": sha, "shards": digest, "entries": int(idx.ntotal)}
-    mf.write(output, m)
-    print(f"build: index {m['index']['type']} over {idx.ntotal} entries in {time.time() - t0:.1f} s", file=log)
-
-
-def shard_features(output: Path, m: dict):
-    """(N, F) float32: the features of manifest ``m``'s shards in its order, each shard checked
-    as :meth:`codebook.search.Codebook.open` checks it (size, sha256, header, values), without
-    building the in-memory index an open codebook without a stored one would build."""
-    import numpy as np
-
-    from .verify import check_shard
-
-    parts = [np.asarray(check_shard(output, m, s, sha=True, values=True)["features"], np.float32)
-             for s in m["shards"]]
-    F = int(m["descriptor"]["feature_dim"])
-    return np.concatenate(parts) if parts else np.zeros((0, F), np.float32)
 
 
 def info(folder) -> dict:

@@ -149,7 +149,7 @@ class _Encoder:
             return
         x = np.concatenate(self.pending) if len(self.pending) > 1 else self.pending[0]
         self.out.append(self.descriptor.encode(x[:m], batch_size=ENCODE_BATCH, unit=True))
-        self.pending = [x[m:]] if m < len(x) else []
+        self.pending = [x[m:].copy()] if m < len(x) else []   # a copy: not the whole concatenation kept alive
         self.n = len(x) - m
 
 

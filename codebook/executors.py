@@ -74,9 +74,9 @@ def render_model(task: dict, tmp: Path) -> Path:
     else:
         src = Path(m["path"])
     out = Path(task.get("views_out") or tmp / "views")
-    # Blender processes: one per thread the task may use (gen.views.processes_for); None: the machine's
+    # the render's threads: the task's, split over Blender processes (gen.views.processes_for); not recorded
     gviews.main(task["render"], src, out, blender=task.get("blender"), log=open(os.devnull, "w"),
-                obj_id=int(task["obj_id"]), processes=int(task["threads"]) if task.get("threads") else None)
+                obj_id=int(task["obj_id"]), threads=int(task["threads"]) if task.get("threads") else None)
     return out
 
 
@@ -84,20 +84,23 @@ MAX_WORKERS = 4   # worker processes workers=0 starts at most
 
 
 def check(executor: str, workers: int, threads: int, tasks: int | None = None) -> tuple[int, int]:
-    """(workers, threads per worker) checked. workers 0: one per core (per ``threads`` cores when
-    threads is given), at most :data:`MAX_WORKERS` and ``tasks``; threads 0: the machine's cores
-    shared out. Workers of one thread each build fastest on 2 cores: an object's render (Blender,
+    """(workers, threads per worker) checked. workers 0: one per core (one per ``threads`` cores
+    when threads is given), at most :data:`MAX_WORKERS`, then at most ``tasks``; threads 0: the
+    machine's cores shared out over the workers 0 would start before the cap by ``tasks``, so the
+    thread count (on which the features depend) does not change with the number of objects left
+    to build. Workers of one thread each build fastest on 2 cores: one object's render (Blender,
     mostly serial) and another's cut and encode fill the cores, and no torch threads wait on each
     other (benchmarks/report/speed.md)."""
     if executor not in ("local", "ray"):
         raise ConfError(f"executor {executor!r}: expected 'local' or 'ray'")
     for name, v in (("workers", workers), ("threads", threads)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ConfError(f"{name}={v!r}: expected a non-negative integer (0: {'one per core' if name == 'workers' else 'the cores shared out'})")
+            zero = "one per core" if name == "workers" else "the cores shared out"
+            raise ConfError(f"{name}={v!r}: expected a non-negative integer (0: {zero})")
     cores = os.cpu_count() or 1
-    if not workers:
-        workers = max(1, min(MAX_WORKERS, cores // threads if threads else cores, tasks or MAX_WORKERS))
-    return workers, threads or max(1, cores // workers)
+    n = workers or max(1, min(MAX_WORKERS, cores // threads if threads else cores))
+    threads = threads or max(1, cores // n)
+    return (n if workers else max(1, min(n, tasks if tasks is not None else n))), threads
 
 
 CONNECT_TIMEOUT_S = 5.0   # how long a Ray cluster's address may take to answer before the build is refused

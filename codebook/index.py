@@ -80,8 +80,10 @@ def check_conf(conf: dict, feature_dim: int | None = None) -> dict:
     for k, per in TYPE_DEFAULTS.items():
         if c[k] is None:
             c[k] = per.get(c["type"], FALLBACK[k])
-    for k in ("nprobe", "M", "ef_construction", "ef_search", "pq_m", "pq_bits", "cell_size", "refine",
-              "train_per_cell"):
+    if isinstance(c["train_per_cell"], bool) or not isinstance(c["train_per_cell"], int) or c["train_per_cell"] < 39:
+        raise ConfError(f"index setting train_per_cell={c['train_per_cell']!r}: expected an integer >= 39 (faiss's "
+                        f"k-means wants at least 39 training entries a cell)")
+    for k in ("nprobe", "M", "ef_construction", "ef_search", "pq_m", "pq_bits", "cell_size", "refine"):
         if not _positive_int(c[k]):
             raise ConfError(f"index setting {k}={c[k]!r}: expected a positive integer")
     if c["nlist"] is not None and not _positive_int(c["nlist"]):

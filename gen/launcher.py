@@ -100,13 +100,16 @@ def script_path(script) -> Path:
     return path
 
 
-def run_script(script, args: list[str], blender: str | None = None, echo=sys.stderr, timeout: float | None = None) -> str:
+def run_script(script, args: list[str], blender: str | None = None, echo=sys.stderr, timeout: float | None = None,
+               started: list | None = None) -> str:
     """Run ``script`` ('<package>/<file>', e.g. 'gen/render_views.py', see :func:`script_path`) in
     Blender with ``args``, in the caller's working folder.
 
     Progress lines the script prints on stderr are echoed to ``echo`` as they come. Pass path
     arguments absolute (the callers resolve them once, at their entry).
     Returns the combined output; raises BlenderError carrying the last 80 lines on failure.
+    started: a list the Blender process (its ``Popen``) is appended to, for a caller that must be
+    able to stop it from another thread.
     """
     cmd = find_blender(blender) + [str(script_path(script)), "--"] + [str(a) for a in args]
     env = dict(os.environ)
@@ -118,6 +121,8 @@ def run_script(script, args: list[str], blender: str | None = None, echo=sys.std
     # first python3 on PATH; a virtualenv or pyenv Python there would lend it the wrong one.
     env["PATH"] = os.pathsep.join([str(Path(cmd[0]).parent), env.get("PATH", "")])
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    if started is not None:
+        started.append(proc)
     tail: deque[str] = deque(maxlen=80)
     lines = []
     assert proc.stdout is not None

@@ -4,7 +4,8 @@ Usage (Blender's own Python, e.g. Debian's Blender 3.4)::
 
     blender -b --factory-startup --python-exit-code 1 -P gen/render_views.py -- \\
         --model model.ply --out views/obj_000001 [--preset default] [--level 2] \\
-        [--radii 800] [--hemisphere] [--inplane 0 ...] [--units auto] [--overwrite]
+        [--radii 800] [--hemisphere] [--inplane 0 ...] [--units auto] [--overwrite] \\
+        [--part I/N] [--render-threads T]
 
 or with the ``bpy`` wheel (4.2 to 5.x) in its own environment::
 

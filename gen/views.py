@@ -126,25 +126,27 @@ def _record_id(output: Path, oid: tuple[int, str] | None, overwrite: bool, check
 MAX_PROCESSES = 4   # Blender processes one render is split over at most (processes=None)
 
 
-def processes_for(conf: dict, processes: int | None = None) -> tuple[int, int | None]:
-    """(Blender processes, render threads of each; None = the configuration's) for a render.
-    processes None: one process per render thread the configuration asks for (threads 0: one per
-    core), at most :data:`MAX_PROCESSES`. Blender's render of one view is mostly serial work (2
-    threads render 1.1-1.4x the views a second of 1), so processes of one thread each use the cores
-    better. ConfError for a count that is not a positive integer."""
+def processes_for(conf: dict, processes: int | None = None, threads: int | None = None) -> tuple[int, int | None]:
+    """(Blender processes, render threads of each; None = the configuration's) for a render whose
+    thread budget is ``threads`` (default the configuration's ``threads``; 0: one per core).
+    processes None: one process per thread of the budget, at most :data:`MAX_PROCESSES`, the
+    budget shared out over them. Blender's render of one view is mostly serial work (2 threads
+    render 1.1-1.4x the views a second of 1), so processes of one thread each use the cores better.
+    ConfError for a count that is not a positive integer."""
     import os
-    cores = os.cpu_count() or 1
-    if processes is not None and (isinstance(processes, bool) or not isinstance(processes, int) or processes < 1):
-        raise ConfError(f"processes={processes!r}: expected a positive number of Blender processes")
-    want = int(conf.get("threads") or 0)
-    n = processes or max(1, min(MAX_PROCESSES, cores // want if want else cores))
+    for name, v in (("processes", processes), ("threads", threads)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+            raise ConfError(f"{name}={v!r}: expected a positive number of Blender {name}")
+    budget = threads or int(conf.get("threads") or 0) or os.cpu_count() or 1
+    n = processes or max(1, min(MAX_PROCESSES, budget))
     if n == 1:
-        return 1, None
-    return n, want or max(1, cores // n)
+        return 1, threads
+    return n, max(1, budget // n)
 
 
 def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto", do_repair: bool = False,
-         blender: str | None = None, log=None, obj_id: int | None = None, processes: int | None = None) -> Path:
+         blender: str | None = None, log=None, obj_id: int | None = None, processes: int | None = None,
+         threads: int | None = None) -> Path:
     """Render the views of ``model`` (a path or a :class:`gen.models.Model`) into ``output``.
 
     Paths are resolved against the caller's working folder first. The folder is locked for the
@@ -152,8 +154,9 @@ def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto"
     refused (OutputError, FileExistsError) unless ``overwrite``. Raises RenderError (folder left
     incomplete) when a view is empty or the back-projection check fails. ``obj_id`` (or a BOP
     file name, :func:`object_id`) is recorded in ``model_info.json``. ``processes``: Blender
-    processes the views are split over (:func:`processes_for`; with ``overwrite`` always one),
-    which change no depth, coordinate or mask value (a test). Returns output (resolved).
+    processes the views are split over, and ``threads`` the render's thread budget instead of the
+    configuration's (:func:`processes_for`; with ``overwrite`` always one process); neither is
+    recorded, and neither changes a depth, coordinate or mask value (a test). Returns output.
     """
     log = sys.stderr if log is None else log
     output = Path(output).resolve()
@@ -163,13 +166,13 @@ def main(conf: dict, model, output, overwrite: bool = False, units: str = "auto"
     with output_lock(output, f"gen render-views --model {model if isinstance(model, Path) else model.source}",
                      log=log):
         _record_id(output, oid, overwrite, check_only=True)
-        _render(conf, model, output, overwrite, units, do_repair, blender, log, processes)
+        _render(conf, model, output, overwrite, units, do_repair, blender, log, processes, threads)
         _record_id(output, oid, overwrite, check_only=False)
     return output
 
 
 def _render(conf: dict, model, output: Path, overwrite: bool, units: str, do_repair: bool, blender, log,
-            processes: int | None = None) -> None:
+            processes: int | None = None, threads: int | None = None) -> None:
     """The body of :func:`main`, run while holding the folder's lock."""
     rec = source_record(model, units, do_repair)
     index, npz = output / "views.json", output / "model.npz"
@@ -196,13 +199,15 @@ def _render(conf: dict, model, output: Path, overwrite: bool, units: str, do_rep
     elif overwrite:
         prepare(model, output, units, do_repair, log)
     args = ["--model", npz, "--out", output, "--config-json", json.dumps(conf)]
-    n, threads = (1, None) if overwrite else processes_for(conf, processes)   # --overwrite may delete views: one process
-    if overwrite:
+    n, per = processes_for(conf, processes, threads)
+    if overwrite:   # --overwrite may delete views: one process
         args.append("--overwrite")
+        n, per = 1, threads
     if n == 1:
-        run_script("gen/render_views.py", args, blender=blender, echo=log)
+        run_script("gen/render_views.py", args + (["--render-threads", str(per)] if per else []), blender=blender,
+                   echo=log)
     else:
-        _render_parts(args, n, threads, output, blender, log)
+        _render_parts(args, n, per, output, blender, log)
     r = check(output)
     if not passes(r):
         p = json.loads(index.read_text())
@@ -219,22 +224,34 @@ def _render_parts(args: list, n: int, threads: int, output: Path, blender, log) 
     import threading
 
     outs: list = [None] * n
+    started: list = []   # the parts' Blender processes, stopped if this process is interrupted
 
     def one(i: int) -> None:
         try:
             outs[i] = run_script("gen/render_views.py", args + ["--part", f"{i}/{n}", "--render-threads", str(threads)],
-                                 blender=blender, echo=log if i == 0 else None)
+                                 blender=blender, echo=log if i == 0 else None, started=started)
         except BaseException as exc:   # raised below, in the caller's thread
             outs[i] = exc
 
-    workers = [threading.Thread(target=one, args=(i,), name=f"patchvote-render-part-{i}") for i in range(n)]
-    for w in workers:
-        w.start()
-    for w in workers:
-        w.join()
-    failed = [o for o in outs if isinstance(o, BaseException)]
+    workers = [threading.Thread(target=one, args=(i,), name=f"patchvote-render-part-{i}", daemon=True)
+               for i in range(n)]
+    try:
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+    except BaseException:   # Ctrl-C: no part may write on once the folder's lock is released
+        for proc in list(started):
+            proc.terminate()
+        for proc in list(started):
+            proc.wait()
+        raise
+    failed = [(i, o) for i, o in enumerate(outs) if isinstance(o, BaseException)]
+    for i, exc in failed[1:]:
+        print(f"views: part {i}/{n} of the render failed too: {str(exc).splitlines()[0] if str(exc) else exc!r}",
+              file=log)
     if failed:
-        raise failed[0]
+        raise failed[0][1]
     loops = [ln.split()[2:4] for o in outs for ln in o.splitlines() if ln.startswith("part-loop: ")]
     done = sum(int(m.group(1)) for o in outs for m in re.finditer(r"^render_views: part \d+/\d+: .*; (\d+) already done$",
                                                                      o, re.M))

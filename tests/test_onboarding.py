@@ -27,7 +27,7 @@ CONF = {"inputs": "models", "render": SMALL, "step": 4, "workers": 1, "threads":
 
 @pytest.fixture(scope="module")
 def meshes(tmp_path_factory):
-    """Two built-in objects as PLY files (ids 1, 2)."""
+    """The three built-in objects as PLY files (ids 1, 2, 3)."""
     from gen import procedural
     from gen.models import save_ply
     if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
@@ -35,22 +35,31 @@ def meshes(tmp_path_factory):
             pytest.fail("a Blender backend is required in CI")
         pytest.skip("no Blender backend")
     root = tmp_path_factory.mktemp("meshes")
-    return {i: save_ply(procedural.make(n), root / f"obj_{i:06d}.ply") for i, n in ((1, "block"), (2, "can"))}
+    return {i: save_ply(procedural.make(n), root / f"obj_{i:06d}.ply") for i, n in ((1, "block"), (2, "can"), (3, "lamp"))}
 
 
 def _threads() -> list[str]:
     return [t.name for t in threading.enumerate() if t.name == "patchvote-render-ahead"]
 
 
-def test_a_models_build_gives_the_views_of_gen_render_views_and_the_entries_of_a_views_build(meshes, tmp_path):
+def test_a_models_build_gives_the_views_of_gen_render_views_and_the_entries_of_a_views_build(meshes, tmp_path,
+                                                                                           monkeypatch):
     from gen import presets
     from gen import views as gviews
     from gen.formats.viewfile import read_view
+    meshes = {k: meshes[k] for k in (1, 2)}
+    real, where = executors.render_model, {}
+
+    def noted(task, tmp):
+        where[task["obj_id"]] = threading.current_thread().name
+        return real(task, tmp)
+
+    monkeypatch.setattr(executors, "render_model", noted)
     cb = build.main(CONF, meshes, tmp_path / "cb", log=io.StringIO())
-    assert not _threads()
+    assert not _threads() and where == {1: "patchvote-render-ahead", 2: "patchvote-render-ahead"}
     log = json.loads((cb / "build_log.json").read_text())
     assert [o["obj_id"] for o in log["objects"]] == [1, 2]
-    assert all(o["render"] > 0 and o["wait_render"] >= 0 for o in log["objects"])   # rendered ahead, timed
+    assert all(o["render"] > 0 and o["wait_render"] >= 0 for o in log["objects"])   # timed
     conf = presets.resolve("codebook", **SMALL)
     own = {}
     for oid, mesh in meshes.items():
@@ -91,6 +100,7 @@ def test_a_failed_render_stops_the_build_at_its_object_and_the_rerun_keeps_the_o
         rendered.append(task["obj_id"])
         return real(task, tmp)
 
+    meshes = {k: meshes[k] for k in (1, 2)}
     monkeypatch.setattr(executors, "render_model", fails_for_2)
     with pytest.raises(RenderError, match="object 2: a test's failed render"):
         build.main(CONF, meshes, tmp_path / "cb", log=io.StringIO())
@@ -105,12 +115,15 @@ def test_a_failed_render_stops_the_build_at_its_object_and_the_rerun_keeps_the_o
 
 
 def test_a_failed_cut_stops_the_render_ahead_and_leaves_no_thread(meshes, tmp_path, monkeypatch):
+    """Three objects: the cut of the first fails while the second renders; the third is never
+    rendered, and no thread is left."""
     from codebook import entries
     started = threading.Event()
-    real = executors.render_model
+    real, rendered = executors.render_model, []
 
     def slow(task, tmp):
         started.set()
+        rendered.append(task["obj_id"])
         return real(task, tmp)
 
     def broken(*a, **k):
@@ -120,7 +133,7 @@ def test_a_failed_cut_stops_the_render_ahead_and_leaves_no_thread(meshes, tmp_pa
     monkeypatch.setattr(entries, "cut_object", broken)
     with pytest.raises(ValueError, match="a test's broken cut"):
         build.main(CONF, meshes, tmp_path / "cb", log=io.StringIO())
-    assert started.is_set() and not _threads()
+    assert started.is_set() and not _threads() and rendered == [1, 2]
     assert not (tmp_path / "cb").exists()
 
 
@@ -131,7 +144,7 @@ def test_streamed_encoding_gives_the_features_of_encoding_all_patches_at_once():
     from codebook.entries import ENCODE_BATCH, _Encoder
     d = load_descriptor()
     rng = np.random.default_rng(3)
-    sizes = [0, 1, ENCODE_BATCH - 1, 300, 2 * ENCODE_BATCH + 5, 3, 0, ENCODE_BATCH]
+    sizes = [0, 1, ENCODE_BATCH - 1, 300, 2 * ENCODE_BATCH + 5, 3, 0, ENCODE_BATCH, 4000, 77]   # 5,409 in all
     x = rng.uniform(-1, 1, (sum(sizes), 4, 32, 32)).astype(np.float32)
     enc = _Encoder(d)
     at = 0
@@ -142,4 +155,7 @@ def test_streamed_encoding_gives_the_features_of_encoding_all_patches_at_once():
     got = enc.finish()
     assert got.shape == (len(x), d.feature_dim) and got.dtype == np.float32
     assert np.array_equal(got, d.encode(x, batch_size=ENCODE_BATCH, unit=True))
+    # what the build encoded before the stream: chunks of 4,096 patches, each in batches of 256
+    chunks = np.concatenate([d.encode(x[i:i + 4096], batch_size=256, unit=True) for i in range(0, len(x), 4096)])
+    assert np.array_equal(got, chunks)
     assert _Encoder(d).finish().shape == (0, d.feature_dim)

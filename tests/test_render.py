@@ -61,7 +61,7 @@ def test_deterministic_and_resumable(tmp_path, blender_backend):
     assert all(after[n] == before[n] for n in after if n not in ("000002.exr", "000007.exr"))  # untouched
 
 
-def test_views_split_over_blender_processes_equal_one_process_s(tmp_path, blender_backend):
+def test_views_split_over_blender_processes_equal_those_of_one_process(tmp_path, blender_backend):
     """processes=3: every third view in each of three Blender processes; the folder is complete
     only once all are done and holds what one process renders (depth, coordinates and mask bit
     for bit, RGB within one half-float step, the same index but for the seconds); a resumed split
@@ -96,6 +96,27 @@ def test_views_split_over_blender_processes_equal_one_process_s(tmp_path, blende
     assert sorted(after) == sorted(before) and all(after[n] == before[n] for n in after if n != "000004.exr")
 
 
+def test_a_part_that_fails_fails_the_render_and_the_others_views_are_kept(tmp_path, blender_backend):
+    """One of two Blender processes meets a view with the camera inside the model: the render fails
+    naming that view, the folder stays incomplete with the other part's views in it, and the same
+    command fails the same way again without rendering them anew."""
+    from gen.errors import RenderError
+    good = json.loads((_render(blender_backend, tmp_path / "sphere") / "views.json").read_text())["views"]
+    poses = [{"R": v["R"], "t": v["t"]} for v in good[:4]]
+    poses[3]["t"] = [0.0, 0.0, 0.0]   # position 3: part 1 of 2 (positions 1, 3)
+    conf = presets.resolve("default", level=0, poses=poses)
+    for attempt in range(2):
+        log = io.StringIO()
+        with pytest.raises(RenderError, match=r"the camera is inside the model .*\(views \[3\]\)"):
+            views.main(conf, procedural.make("block"), tmp_path / "v", blender=blender_backend, log=log,
+                       processes=2)
+        p = json.loads((tmp_path / "v" / "views.json").read_text())
+        assert not p["complete"]
+        assert sorted(f.name for f in (tmp_path / "v").glob("*.exr")) == ["000000.exr", "000001.exr", "000002.exr"]
+        if attempt:
+            assert "part 0/2: 2 of 4 views" in log.getvalue() and "2 already done" in log.getvalue()
+
+
 def test_a_process_count_that_is_not_a_positive_integer_is_refused():
     from gen.errors import ConfError, InputError
     from gen.render_views import parse_part
@@ -103,8 +124,14 @@ def test_a_process_count_that_is_not_a_positive_integer_is_refused():
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ConfError, match=rf"processes={bad!r}: expected a positive number of Blender processes"):
             views.processes_for(conf, bad)
-    assert views.processes_for(conf, 1) == (1, None)
-    assert views.processes_for(dict(conf, threads=2), 2) == (2, 2)
+    assert views.processes_for(conf, 1) == (1, None) and views.processes_for(conf, 1, 3) == (1, 3)
+    assert views.processes_for(dict(conf, threads=4), 2) == (2, 2)    # the budget shared out
+    import os
+    for cores, want in ((1, (1, None)), (2, (2, 1)), (3, (3, 1)), (16, (4, 4))):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(os, "cpu_count", lambda: cores)
+            assert views.processes_for(conf) == want, cores          # one per core, at most 4
+            assert views.processes_for(dict(conf, threads=1)) == (1, None)   # --threads 1: one process
     for bad in ("2/2", "1", "a/b", "-1/2"):
         with pytest.raises(InputError, match=r"--part .*: expected I/N with 0 <= I < N"):
             parse_part(bad)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 import tempfile
 
 
@@ -12,7 +13,8 @@ def ensure_writable_dir(path):
     Raises PermissionError naming the folder otherwise."""
     try:
         os.makedirs(path, exist_ok=True)
-        probe = os.path.join(path, f".write-test-{os.getpid()}")   # one per process: several may probe at once
+        # one per process and thread: several may probe at once
+        probe = os.path.join(path, f".write-test-{os.getpid()}-{threading.get_ident()}")
         with open(probe, "wb"):
             pass
         os.unlink(probe)
