@@ -40,6 +40,7 @@ exclude each other.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 import time
@@ -270,8 +271,10 @@ def _build_in(staging: Path, reused: bool, base: dict | None, m: dict, c: dict, 
               + (f"; rendered in the background, waited {s['wait_render']:.1f}" if s.get("wait_render") is not None
                  and s["render"] else "") + ")", file=log, flush=True)
 
+    # the render's threads change no pixel a build reads, so fewer objects than workers lend it the idle cores
+    render_threads = threads if c["executor"] == "ray" else max(threads, (os.cpu_count() or 1) // workers)
     for t in tasks:
-        t["threads"] = threads
+        t["threads"], t["render_threads"] = threads, render_threads
     if tasks:
         print(f"build: {len(tasks)} objects on {c['executor']}"
               + (f" ({workers} workers x {threads} threads)" if c["executor"] == "local" else ""), file=log)

@@ -29,7 +29,8 @@ def run_task(task: dict) -> dict:
     """Do one object's work: render its views if the task carries a model, then cut, vote and
     encode (:func:`codebook.entries.cut_object`). Task keys: obj_id, views (folder) or model
     ({'name', 'data': bytes} or {'path'}), render (view conf), blender, descriptor ({'path'} or
-    {'data': bytes}), step, metric_size_mm, feature_dtype, threads."""
+    {'data': bytes}), step, metric_size_mm, feature_dtype, threads, render_threads (the render's,
+    default threads)."""
     import torch
 
     from .descriptors import load_descriptor
@@ -74,9 +75,11 @@ def render_model(task: dict, tmp: Path) -> Path:
     else:
         src = Path(m["path"])
     out = Path(task.get("views_out") or tmp / "views")
-    # the render's threads: the task's, split over Blender processes (gen.views.processes_for); not recorded
+    # the render's threads (the task's render_threads, else its threads), split over Blender processes
+    # (gen.views.processes_for); not recorded in the views
+    n = task.get("render_threads") or task.get("threads")
     gviews.main(task["render"], src, out, blender=task.get("blender"), log=open(os.devnull, "w"),
-                obj_id=int(task["obj_id"]), threads=int(task["threads"]) if task.get("threads") else None)
+                obj_id=int(task["obj_id"]), threads=int(n) if n else None)
     return out
 
 

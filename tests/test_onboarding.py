@@ -159,3 +159,14 @@ def test_streamed_encoding_gives_the_features_of_encoding_all_patches_at_once():
     chunks = np.concatenate([d.encode(x[i:i + 4096], batch_size=256, unit=True) for i in range(0, len(x), 4096)])
     assert np.array_equal(got, chunks)
     assert _Encoder(d).finish().shape == (0, d.feature_dim)
+
+
+def test_default_workers_and_threads_do_not_change_with_the_objects_left(monkeypatch):
+    """workers 0: one per core, at most 4, then at most one an object; the torch threads (on which
+    features depend) are the same whether 8 objects are left to build or 1."""
+    for cores, many, one in ((1, (1, 1), (1, 1)), (2, (2, 1), (1, 1)), (3, (3, 1), (1, 1)), (16, (4, 4), (1, 4))):
+        monkeypatch.setattr(os, "cpu_count", lambda: cores)
+        assert executors.check("local", 0, 0, 8) == many, cores
+        assert executors.check("local", 0, 0, 1) == one, cores
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    assert executors.check("local", 0, 2, 8) == (4, 2) and executors.check("local", 3, 0, 1) == (3, 2)
