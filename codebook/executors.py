@@ -233,10 +233,11 @@ def _fd2_to(fh):
         os.close(saved)
 
 
-def run_ray(tasks: list[dict], address: str | None, threads: int, on_result, log=None) -> None:
-    """Run ``tasks`` as Ray tasks (a local instance without ``address``); models and weights
-    travel inside the tasks, so workers need no shared file system."""
-    log = sys.stderr if log is None else log
+@contextlib.contextmanager
+def ray_session(address: str | None, log=None):
+    """Yield the ``ray`` module, joined to the cluster at ``address`` (a local instance of this
+    machine's cores without one); shut down on exit if this call started it. InputError when Ray
+    is not installed or nothing answers at ``address`` (within :data:`CONNECT_TIMEOUT_S`)."""
     try:
         import ray
     except ImportError as exc:
@@ -257,11 +258,19 @@ def run_ray(tasks: list[dict], address: str | None, threads: int, on_result, log
             raise InputError(f"--address {address}: cannot join a Ray cluster there ({failed}); start one "
                              f"(ray start --head) or check the address") from None
     try:
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_ray(tasks: list[dict], address: str | None, threads: int, on_result, log=None) -> None:
+    """Run ``tasks`` as Ray tasks (a local instance without ``address``); models and weights
+    travel inside the tasks, so workers need no shared file system."""
+    log = sys.stderr if log is None else log
+    with ray_session(address, log) as ray:
         remote = ray.remote(num_cpus=max(1, threads))(run_task)
         pending = [remote.remote(t) for t in tasks]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             on_result(ray.get(done[0]))
-    finally:
-        if started:
-            ray.shutdown()

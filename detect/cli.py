@@ -94,6 +94,14 @@ def run_parser(prog: str = "detect run") -> ArgumentParser:
                                                                "OUT/pictures)")
     ap.add_argument("--overwrite", action="store_true", help="replace a run of another configuration or inputs "
                                                              "(default: resume the same run, refuse another)")
+    ap.add_argument("--executor", choices=["local", "ray"], default="local",
+                    help="where a dataset's frames are detected: here, or on Ray workers that each load the codebook "
+                         "once (a local Ray instance, or --address; the codebook, dataset and OUT at the same paths "
+                         "on every worker) (default local)")
+    ap.add_argument("--address", help="with --executor ray: HOST:PORT of a running Ray cluster (default: start a "
+                                      "local instance)")
+    ap.add_argument("--workers", type=int, default=0, help="with --executor ray: Ray workers (default 0: one per "
+                                                           "core, at most 4; each holds the whole codebook)")
     return ap
 
 
@@ -107,7 +115,8 @@ def _run(argv, prog):
     if a.dataset:
         inputs = {"dataset": a.dataset, "codebook": a.codebook, "scenes": a.scenes, "images": a.images,
                   "targets": a.targets, "objects": a.objects, "protocol": a.protocol, "descriptor": a.descriptor}
-        out = stage.main(conf, inputs, a.out, overwrite=a.overwrite, preset=a.preset, pictures=not a.no_pictures)
+        out = stage.main(conf, inputs, a.out, overwrite=a.overwrite, preset=a.preset, pictures=not a.no_pictures,
+                         executor=a.executor, address=a.address, workers=a.workers)
     elif a.rgb and a.depth and a.K:
         out = oneframe.one_frame(conf, {"rgb": a.rgb, "depth": a.depth, "K": a.K, "depth_scale": a.depth_scale,
                                         "codebook": a.codebook, "objects": a.objects, "descriptor": a.descriptor}, a.out,

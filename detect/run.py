@@ -54,6 +54,7 @@ from gen.formats.lock import output_lock
 from . import datasetmodels, pipeline
 from . import runfolder as rf
 from .eval import write_results
+from .framejob import _where, detect_frame  # noqa: F401  (public: detect.run.detect_frame)
 from .protocols import canonical
 from .runfolder import read_frame_record  # noqa: F401  (public: detect.run.read_frame_record)
 
@@ -111,10 +112,6 @@ def frames_of(inputs: dict) -> list[tuple]:
     return out
 
 
-def _where(split: str, sid: int, im: int) -> str:
-    return f"frame {split + '/' if split else ''}{sid}/{im}"
-
-
 def first_frame(det, frames: list) -> dict:
     """{(split, scene_id, im_id): frame} of the first frame that reads, checked by
     ``det.check_frame(rgb, depth, K)`` where the detector has it. InputError when no frame reads, or
@@ -138,9 +135,12 @@ def first_frame(det, frames: list) -> dict:
 
 
 def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default", pictures: bool = True,
-         log=None) -> Path:
+         log=None, executor: str = "local", address: str | None = None, workers: int = 0) -> Path:
     """Detect in every selected frame; returns ``output/results.csv`` (the first split's CSV where
-    the run covers several) (module docstring)."""
+    the run covers several) (module docstring). executor 'ray': the frames to detect go to
+    ``workers`` Ray workers (0: one per core, at most 4) on the cluster at ``address`` (a local
+    instance without one), :mod:`detect.cluster`; where the frames are detected is not part of the
+    run's record, so a run resumes with either executor."""
     log = sys.stderr if log is None else log
     preset = pipeline.preset_name(preset)      # recorded under its current name
     c = pipeline.resolve(preset, **(conf or {}))
@@ -151,6 +151,14 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
         inputs["descriptor"] = str(Path(inputs["descriptor"]).resolve())
     else:
         inputs.pop("descriptor", None)       # not given: the record stays what runs before the flag wrote
+    if executor not in ("local", "ray"):
+        raise ConfError(f"--executor {executor!r}: expected 'local' or 'ray'")
+    if executor == "ray":
+        from codebook.executors import check_address
+
+        from . import cluster
+        cluster.check(workers)
+        check_address(address)
     frames = frames_of(inputs)
     det = pipeline.Detector(inputs["codebook"], inputs.get("descriptor"), conf=c)
     det.codebook.check_objects(inputs.get("objects") or (), "--objects")
@@ -171,7 +179,10 @@ def main(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str 
         for line in notes:   # (once every check has passed: a refusal stays one line)
             print(f"detect: {line}", file=log)
         try:
-            path = run_frames(det, frames, record, target, True, pictures, log, first)
+            remote = None if executor == "local" else {
+                "spec": {"codebook": inputs["codebook"], "descriptor": inputs.get("descriptor"), "conf": c},
+                "address": address, "workers": workers}
+            path = run_frames(det, frames, record, target, True, pictures, log, first, remote)
         except InputError:
             if target != output or fresh:      # no frame detected: what this run made holds nothing
                 shutil.rmtree(target, ignore_errors=True)
@@ -231,22 +242,17 @@ def _reusable(path: Path, sc, split: str, sid: int, im: int, objs, log) -> dict 
     return rec
 
 
-def _failed(sc, split, sid, im, objs, status: str, reason: str, files=None) -> dict:
-    from gen.formats.bopscene import file_fingerprint
-    files = files or {k: file_fingerprint(sc.path(k, im)) for k in ("rgb", "depth")}
-    return {"split": split, "scene_id": sid, "im_id": im, "objects": objs, "status": status, "reason": reason,
-            "files": files, "detections": []}
-
-
 def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, pictures: bool, log,
-               first: dict | None = None) -> Path:
+               first: dict | None = None, remote: dict | None = None) -> Path:
     """The frames (:func:`frames_of`) through ``det`` (called as :class:`detect.pipeline.Detector`,
     filling ``info`` with 'timings' and 'hypotheses', and what of 'samples', 'votes', 'modes' and
     'matches' it has, recorded as counts) into run folder ``output`` (the caller holds its lock):
     ``conf.json`` (``record`` with :func:`run_record`'s additions), the frame records and the
     results CSVs (module docstring); with ``overwrite``, a run of another record there is cleared
     first. first: frames already read ({(split, scene_id, im_id): frame}, :func:`first_frame`).
-    Returns the first split's CSV; InputError when no frame could be detected."""
+    remote: {'spec', 'address', 'workers'}: the frames to detect go to Ray workers
+    (:func:`detect.cluster.run`) instead of ``det``. Returns the first split's CSV; InputError when
+    no frame could be detected."""
     record = run_record(record, frames)
     output = Path(output)
     kind, old = rf.classify(output)
@@ -258,23 +264,38 @@ def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, p
     output.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(output / "conf.json", json.dumps(record, indent=1).encode())
     first = dict(first or {})
-    t_all, done, failed, recs = time.time(), 0, [], {}
-    for n, (sc, split, sid, im, objs) in enumerate(frames, 1):
+    t_all, done, recs, todo = time.time(), [0], {}, []
+
+    def store(rec: dict, n: int) -> None:
+        split, sid, im = rec["split"], rec["scene_id"], rec["im_id"]
         path = rf.frame_path(output, split, sid, im)
-        rec = _reusable(path, sc, split, sid, im, objs, log)
-        if rec is None:
-            rec = _detect(det, sc, split, sid, im, objs, output, pictures, log, first.pop((split, sid, im), None))
-            path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(path, json.dumps(rec, default=rf.jsonable).encode())
-            if rec["status"] == "detected":
-                done += 1
-                el = time.time() - t_all
-                print(f"detect: [{n}/{len(frames)}] scene {sid} image {im}: {len(rec['detections'])} detections "
-                      f"({', '.join(str(d['obj_id']) for d in rec['detections']) or 'none'}), "
-                      f"{1000 * rec['seconds']:.0f} ms; {el / done:.1f} s/frame", file=log, flush=True)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(path, json.dumps(rec, default=rf.jsonable).encode())
         recs[(split, sid, im)] = rec
-        if rec["status"] != "detected":
-            failed.append(f"{_where(split, sid, im)} ({rec['status']})")
+        if rec["status"] == "detected":
+            done[0] += 1
+            el = time.time() - t_all
+            print(f"detect: [{n}/{len(frames)}] scene {sid} image {im}: {len(rec['detections'])} detections "
+                  f"({', '.join(str(d['obj_id']) for d in rec['detections']) or 'none'}), "
+                  f"{1000 * rec['seconds']:.0f} ms; {el / done[0]:.1f} s/frame", file=log, flush=True)
+
+    for n, (sc, split, sid, im, objs) in enumerate(frames, 1):
+        rec = _reusable(rf.frame_path(output, split, sid, im), sc, split, sid, im, objs, log)
+        if rec is not None:
+            recs[(split, sid, im)] = rec
+        elif remote is not None:
+            todo.append((sc, split, sid, im, objs))
+        else:
+            store(detect_frame(det, sc, split, sid, im, objs, output, pictures, log,
+                               first.pop((split, sid, im), None)), n)
+    if todo:
+        from . import cluster
+        for n, (rec, said) in enumerate(cluster.run(remote["spec"], todo, output, pictures, remote["address"],
+                                                    remote["workers"], log), len(recs) + 1):
+            log.write(said)
+            store(rec, n)
+    failed = [f"{_where(s, sid, im)} ({recs[(s, sid, im)]['status']})" for _, s, sid, im, _ in frames
+              if recs[(s, sid, im)]["status"] != "detected"]
     ok = len(frames) - len(failed)
     print(f"detect: {ok} frames detected, {len(failed)} missing or unreadable"
           + (f": {', '.join(failed[:10])}{' ...' if len(failed) > 10 else ''}" if failed else ""), file=log, flush=True)
@@ -294,41 +315,6 @@ def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, p
     if len(paths) > 1:
         print(f"detect: one results CSV per split: {', '.join(p.name for p in paths)}", file=log)
     return paths[0]
-
-
-def _detect(det, sc, split, sid, im, objs, output, pictures, log, f=None) -> dict:
-    """The record of one frame, detected now (its pictures written, stale ones removed)."""
-    where = _where(split, sid, im)
-    pic = rf.picture_dir(output, split, sid, im)
-    if pic.exists():
-        shutil.rmtree(pic)
-    if f is None:
-        missing = [str(sc.path(k, im)) for k in ("rgb", "depth") if not sc.path(k, im).is_file()]
-        if missing:
-            print(f"detect: {where}: missing: {', '.join(missing)}", file=log)
-            return _failed(sc, split, sid, im, objs, "missing", f"{', '.join(missing)}: missing")
-        try:
-            f = sc.frame(im)
-        except (FormatError, OSError, ValueError) as exc:
-            print(f"detect: {where}: skipped, cannot be read: {exc}", file=log)
-            return _failed(sc, split, sid, im, objs, "unreadable", str(exc))
-    info: dict = {}
-    t0 = time.perf_counter()
-    try:
-        found = det(f["rgb"], f["depth"], f["K"], objects=objs, info=info)
-    except InputError as exc:      # this frame's data, not the run's: the others go on
-        print(f"detect: {where}: skipped: {exc}", file=log)
-        return _failed(sc, split, sid, im, objs, "unreadable", str(exc), f.get("files"))
-    secs = time.perf_counter() - t0
-    rec = {"split": split, "scene_id": sid, "im_id": im, "status": "detected", "objects": objs,
-           "files": f.get("files"), "seconds": secs, "timings_ms": info["timings"],
-           **{k: int(len(info[k])) for k in ("samples", "votes", "modes", "matches") if k in info},
-           "hypotheses": info["hypotheses"],
-           "detections": [rf.detection_record(det, d) for d in found]}
-    if pictures:
-        from . import pictures as pics
-        pics.frame_pictures(pic, f["rgb"], f["depth"], f["K"], info, found, det, gt=f["gt"] if sc.gt else None)
-    return rec
 
 
 def linemod(conf: dict, inputs: dict, output, overwrite: bool = False, preset: str = "default", log=None) -> Path:

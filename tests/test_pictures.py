@@ -205,8 +205,8 @@ def test_detect_run_hands_the_pictures_the_scenes_ground_truth_or_none(tmp_path,
             info.update(timings={"total": 0.0}, hypotheses=[])
             return []
 
-    run._detect(Found(), BopScene(d), "test", 0, 0, [1], tmp_path / "out", True, io.StringIO())
+    run.detect_frame(Found(), BopScene(d), "test", 0, 0, [1], tmp_path / "out", True, io.StringIO())
     assert len(seen) == 1 and [g["obj_id"] for g in seen[0]] == [1] and np.allclose(seen[0][0]["t"], [0, 0, 700])
     (d / "scene_gt.json").unlink()
-    run._detect(Found(), BopScene(d), "test", 0, 0, [1], tmp_path / "out2", True, io.StringIO())
+    run.detect_frame(Found(), BopScene(d), "test", 0, 0, [1], tmp_path / "out2", True, io.StringIO())
     assert seen[1] is None
