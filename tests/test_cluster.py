@@ -4,6 +4,7 @@ import csv
 import io
 import json
 import os
+import sys
 
 import pytest
 
@@ -39,9 +40,21 @@ def _rows(csv_path):
         return sorted(tuple(v for k, v in r.items() if k != "time") for r in csv.DictReader(fh))
 
 
+def _dies_once(marker):
+    """A worker class whose process exits in the middle of its first frame (marker: the file it
+    leaves, so that the restarted worker lives)."""
+    class DiesOnce(cluster.FrameWorker):
+        def detect(self, *job):
+            if not marker.exists():
+                marker.write_text(str(os.getpid()))
+                os._exit(1)
+            return super().detect(*job)
+    return DiesOnce
+
+
 @pytest.mark.slow
 def test_frames_on_ray_workers_give_the_local_results_and_resume(builtin_frame, three_frames, tmp_path,
-                                                                  ray_available):
+                                                                  ray_available, monkeypatch):
     inputs = {"dataset": str(three_frames), "codebook": str(builtin_frame["codebook"])}
     local = stage.main({}, inputs, tmp_path / "local", pictures=False, log=io.StringIO())
     log = io.StringIO()
@@ -53,11 +66,17 @@ def test_frames_on_ray_workers_give_the_local_results_and_resume(builtin_frame, 
         b = rf.read_frame_record(rf.frame_path(tmp_path / "ray", "test", 0, im))
         assert json.dumps(a["detections"]) == json.dumps(b["detections"]), im
         assert json.dumps(a["hypotheses"]) == json.dumps(b["hypotheses"]), im
-    # a frame's record lost: the same command detects that frame only, on Ray
+    # a frame's record lost: the same command detects that frame only, on Ray; its worker dies in the
+    # middle of it the first time, is restarted and detects it again, and the record is written once
     rf.frame_path(tmp_path / "ray", "test", 0, 1).unlink()
+    import ray.cloudpickle
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])   # the dying worker's class, to the workers
+    monkeypatch.setattr(cluster, "FrameWorker", _dies_once(tmp_path / "died"))
     log = io.StringIO()
     stage.main({}, inputs, tmp_path / "ray", pictures=False, log=log, executor="ray", workers=2)
-    assert "1 frames on 1 Ray workers" in log.getvalue() and _rows(on_ray) == _rows(local)
+    assert (tmp_path / "died").is_file(), "the worker did not die"
+    assert "1 frames on 1 Ray workers" in log.getvalue() and log.getvalue().count("detect: [") == 1
+    assert _rows(on_ray) == _rows(local)
     # and the run resumes here, with nothing detected again
     log = io.StringIO()
     stage.main({}, inputs, tmp_path / "ray", pictures=False, log=log)
