@@ -229,7 +229,7 @@ def _render_parts(args: list, n: int, threads: int, output: Path, blender, log) 
     def one(i: int) -> None:
         try:
             outs[i] = run_script("gen/render_views.py", args + ["--part", f"{i}/{n}", "--render-threads", str(threads)],
-                                 blender=blender, echo=log if i == 0 else None, started=started)
+                                 blender=blender, echo=log, started=started)
         except BaseException as exc:   # raised below, in the caller's thread
             outs[i] = exc
 
