@@ -91,3 +91,18 @@ def test_bad_executor_settings_are_refused_before_anything_is_written(builtin_fr
         stage.main({}, inputs, tmp_path / "b", pictures=False, executor="ray", workers=-1)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
     assert cluster.check(1, 0)[0] == 1 and cluster.check(3, 2) == (3, 2)
+
+
+def test_two_runs_writing_one_output_folder_the_second_is_refused(builtin_frame, tmp_path):
+    """A run folder held by another live writer (pid 1 here; the lock is the sibling ``<out>.lock``)
+    refuses a second run, on Ray as here, before any worker starts and with nothing written."""
+    import socket
+    from gen.errors import OutputError
+    out = tmp_path / "run"
+    (tmp_path / "run.lock").write_text(json.dumps({"pid": 1, "host": socket.gethostname(),
+                                                   "started": "2026-01-01T00:00:00Z", "what": "detect"}))
+    inputs = {"dataset": str(builtin_frame["dataset"]), "codebook": str(builtin_frame["codebook"])}
+    for executor in ("local", "ray"):
+        with pytest.raises(OutputError, match=r"another writer is at work \(process 1 .*detect"):
+            stage.main({}, inputs, out, pictures=False, log=io.StringIO(), executor=executor)
+    assert not out.exists()
