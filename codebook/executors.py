@@ -87,19 +87,26 @@ MAX_WORKERS = 4   # worker processes workers=0 starts at most
 
 
 def check(executor: str, workers: int, threads: int, tasks: int | None = None) -> tuple[int, int]:
-    """(workers, threads per worker) checked. workers 0: one per core (one per ``threads`` cores
-    when threads is given), at most :data:`MAX_WORKERS`, then at most ``tasks``; threads 0: the
-    machine's cores shared out over the workers 0 would start before the cap by ``tasks``, so the
-    thread count (on which the features depend) does not change with the number of objects left
-    to build. Workers of one thread each build fastest on 2 cores: one object's render (Blender,
-    mostly serial) and another's cut and encode fill the cores, and no torch threads wait on each
-    other (benchmarks/report/speed.md)."""
+    """(workers, threads per worker) of a build, checked (:func:`share_cores`). Workers of one
+    thread each build fastest on 2 cores: one object's render (Blender, mostly serial) and
+    another's cut and encode fill the cores, and no torch threads wait on each other
+    (benchmarks/report/speed.md)."""
     if executor not in ("local", "ray"):
         raise ConfError(f"executor {executor!r}: expected 'local' or 'ray'")
+    return share_cores(workers, threads, tasks)
+
+
+def share_cores(workers: int, threads: int, tasks: int | None = None, flags: bool = False) -> tuple[int, int]:
+    """(workers, threads each) for this machine's cores. workers 0: one per core (one per
+    ``threads`` cores when threads is given), at most :data:`MAX_WORKERS`, then at most ``tasks``;
+    threads 0: the cores shared out over the workers 0 would start before the cap by ``tasks``, so
+    the thread count (on which the features depend) does not change with the number of tasks left.
+    ConfError naming the value (as the flag ``--workers`` with ``flags``, else as ``workers=``)."""
     for name, v in (("workers", workers), ("threads", threads)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             zero = "one per core" if name == "workers" else "the cores shared out"
-            raise ConfError(f"{name}={v!r}: expected a non-negative integer (0: {zero})")
+            what = f"--{name} {v!r}" if flags else f"{name}={v!r}"
+            raise ConfError(f"{what}: expected a non-negative integer (0: {zero})")
     cores = os.cpu_count() or 1
     n = workers or max(1, min(MAX_WORKERS, cores // threads if threads else cores))
     threads = threads or max(1, cores // n)

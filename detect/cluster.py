@@ -20,26 +20,18 @@ workers by default) and uses as many for torch, faiss and the verification kerne
 from __future__ import annotations
 
 import io
-import os
 import sys
 from pathlib import Path
 
-from gen.errors import ConfError
-
-MAX_WORKERS = 4   # workers=0 starts one per core, at most this many (each holds the whole codebook)
 RETRIES = 2       # restarts of a dead worker, and retries of the frame it had
 
 
 def check(workers, threads=0) -> tuple[int, int]:
-    """(workers, threads each): workers 0 = one per core, at most :data:`MAX_WORKERS`; threads 0 = the
-    cores shared out. ConfError naming the value otherwise."""
-    for name, v in (("workers", workers), ("threads", threads)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ConfError(f"--{name} {v!r}: expected a non-negative integer (0: "
-                            f"{'one per core' if name == 'workers' else 'the cores shared out'})")
-    cores = os.cpu_count() or 1
-    n = workers or max(1, min(MAX_WORKERS, cores))
-    return n, threads or max(1, cores // n)
+    """(workers, threads each): workers 0 = one per core, at most
+    :data:`codebook.executors.MAX_WORKERS` (each holds the whole codebook); threads 0 = the cores
+    shared out (:func:`codebook.executors.share_cores`). ConfError naming the flag and value otherwise."""
+    from codebook.executors import share_cores
+    return share_cores(workers, threads, flags=True)
 
 
 class FrameWorker:
@@ -81,7 +73,7 @@ def run(spec: dict, todo: list, output: Path, pictures: bool, address=None, work
     from codebook.executors import ray_session
 
     n, threads = check(workers)
-    n = min(n, max(1, len(todo)))
+    n = min(n, max(1, len(todo)))   # no idle worker holding a codebook, given or not
     with ray_session(address, log) as ray:
         from ray.util import ActorPool
 

@@ -4,6 +4,8 @@
 is absent on a user's machine and fail when ``CI=true``.
 ``blender_backend``: parametrised over the Blender backends found (Debian's Blender 3.x
 executable and a Python with the ``bpy`` wheel); in CI both must be present.
+``any_blender``: skip (fail in CI) without any Blender backend; ``ray_available``: the same
+without Ray.
 ``builtin_frame``: the built-in objects' views (level 1), their codebook and one generated
 'occlusion' frame, made once per session.
 """
@@ -39,6 +41,23 @@ def _backends() -> dict[str, str | None]:
     return {"blender-exe": exe, "bpy-wheel": bpy if Path(bpy).is_file() else None}
 
 
+@pytest.fixture(scope="session")
+def any_blender() -> None:
+    """Skip (fail in CI) unless some Blender backend is there: for fixtures that render with the
+    launcher's own choice of Blender."""
+    if _backends()["blender-exe"] is None and _backends()["bpy-wheel"] is None:
+        _need("a Blender backend")
+
+
+@pytest.fixture(scope="session")
+def ray_available() -> None:
+    """Skip (fail in CI) unless Ray can be imported."""
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        _need("Ray (pip install -e '.[ray]')")
+
+
 @pytest.fixture(scope="session", params=["blender-exe", "bpy-wheel"])
 def blender_backend(request) -> str:
     path = _backends()[request.param]
@@ -48,14 +67,12 @@ def blender_backend(request) -> str:
 
 
 @pytest.fixture(scope="session")
-def tiny_sets(tmp_path_factory, shared_data) -> Path:
+def tiny_sets(tmp_path_factory, shared_data, any_blender) -> Path:
     """The tiny benchmark sets (``benchmarks/sets.py --tiny``), made once per test session; returns
     their folder. Read them only: tests that change a set copy it first."""
     import subprocess
     import sys
 
-    if _backends()["blender-exe"] is None and _backends()["bpy-wheel"] is None:
-        _need("a Blender backend")
     out = tmp_path_factory.mktemp("tiny_sets") / "sets"
     r = subprocess.run([sys.executable, "benchmarks/sets.py", "--out", str(out), "--tiny"], capture_output=True,
                        text=True, cwd=REPO)
@@ -64,7 +81,7 @@ def tiny_sets(tmp_path_factory, shared_data) -> Path:
 
 
 @pytest.fixture(scope="session")
-def builtin_frame(tmp_path_factory) -> dict:
+def builtin_frame(tmp_path_factory, any_blender) -> dict:
     """Views of the three built-in objects (level 1), their codebook and a BOP dataset of one
     generated 'occlusion' frame (4 samples, seed 3, sensor model on), made once per session; returns
     {'models': {obj_id: model}, 'codebook': Path, 'dataset': Path}. Read them only."""
@@ -74,8 +91,6 @@ def builtin_frame(tmp_path_factory) -> dict:
     from gen import presets, scenes
     from gen import views as gviews
 
-    if _backends()["blender-exe"] is None and _backends()["bpy-wheel"] is None:
-        _need("a Blender backend")
     root = tmp_path_factory.mktemp("builtin_frame")
     models = scenes.builtin_models()
     conf = presets.resolve("default", level=1)

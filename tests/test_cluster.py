@@ -15,16 +15,6 @@ from gen.errors import ConfError
 
 
 @pytest.fixture(scope="module")
-def ray_available():
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("Ray is required in CI (pip install -e '.[ray]')")
-        pytest.skip("Ray not installed (pip install -e '.[ray]')")
-
-
-@pytest.fixture(scope="module")
 def three_frames(builtin_frame, tmp_path_factory):
     """A BOP dataset of three generated 'occlusion' frames of the built-in objects (seeded)."""
     from gen import scenes

@@ -23,15 +23,10 @@ SMALL = {"level": 0, "width": 320, "height": 240}
 
 
 @pytest.fixture(scope="module")
-def views(tmp_path_factory):
+def views(tmp_path_factory, any_blender):
     """Views of the three built-in objects (ids 1-3), level 0 (12 views), 320x240."""
-    import shutil
     from gen import presets, procedural
     from gen import views as gviews
-    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("a Blender backend is required in CI")
-        pytest.skip("no Blender backend")
     root = tmp_path_factory.mktemp("views")
     conf = presets.resolve("default", **SMALL)
     return {i + 1: gviews.main(conf, procedural.make(n), root / f"obj_{i + 1:06d}", log=io.StringIO(), obj_id=i + 1)
@@ -294,16 +289,6 @@ def test_cli_build_info_verify_and_errors(views, tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith("codebook build: error: step=-1")
     assert main(["build", "--views", str(views[1]), str(views[2]), "--ids", "4", "--out", str(tmp_path / "x")]) == 2
     assert "2 inputs but 1 ids" in capsys.readouterr().err
-
-
-@pytest.fixture(scope="module")
-def ray_available():
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("Ray is required in CI (pip install -e '.[ray]')")
-        pytest.skip("Ray not installed (pip install -e '.[ray]')")
 
 
 @pytest.mark.slow

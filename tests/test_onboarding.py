@@ -6,9 +6,7 @@ makes, and a failure stops the build at its object with the objects before it ke
 import io
 import json
 import os
-import shutil
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,20 +18,15 @@ from gen.errors import RenderError
 
 from _halfsteps import half_steps
 
-REPO = Path(__file__).resolve().parents[1]
 SMALL = {"level": 0, "width": 320, "height": 240}   # 24 views (two distances) at 320x240
 CONF = {"inputs": "models", "render": SMALL, "step": 4, "workers": 1, "threads": 1, "inplane": [0.0]}
 
 
 @pytest.fixture(scope="module")
-def meshes(tmp_path_factory):
+def meshes(tmp_path_factory, any_blender):
     """The three built-in objects as PLY files (ids 1, 2, 3)."""
     from gen import procedural
     from gen.models import save_ply
-    if shutil.which("blender") is None and not (REPO / ".venv-bpy" / "bin" / "python").is_file():
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("a Blender backend is required in CI")
-        pytest.skip("no Blender backend")
     root = tmp_path_factory.mktemp("meshes")
     return {i: save_ply(procedural.make(n), root / f"obj_{i:06d}.ply") for i, n in ((1, "block"), (2, "can"), (3, "lamp"))}
 
