@@ -261,6 +261,7 @@ def run_frames(det, frames: list, record: dict, output: Path, overwrite: bool, p
             raise OutputError(f"{output} holds detections made with another configuration or inputs; pass "
                               f"--overwrite to replace them or choose another --out")
         rf.clear_ours(output)
+    rf.clear_temps(output)   # a killed run's half-written files: no live writer while the caller holds the lock
     output.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(output / "conf.json", json.dumps(record, indent=1).encode())
     first = dict(first or {})

@@ -216,6 +216,22 @@ def clear_ours(folder: Path) -> None:
             shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
+def clear_temps(folder: Path) -> int:
+    """Remove the temp files (``.tmp-*``, :func:`gen.formats.fileio.atomic_path`'s) that a writer killed
+    mid-write left in the run folder ``folder``'s own parts (frames, pictures, conf.json, results);
+    called under the run's lock, so no live writer owns them. Returns how many were removed."""
+    folder, n = Path(folder), 0
+    if not folder.is_dir():
+        return 0
+    for p in folder.iterdir():
+        where = [p] if p.name.startswith(".tmp-") else (p.rglob(".tmp-*") if p.is_dir() and is_ours(p.name) else [])
+        for t in where:
+            if t.is_file():
+                t.unlink()
+                n += 1
+    return n
+
+
 def recover(folder: Path, log) -> None:
     """Finish or undo a :func:`swap` that was interrupted (see the module docstring)."""
     folder = Path(folder)

@@ -602,3 +602,25 @@ def test_detect_run_killed_at_random_points_then_run_again_gives_the_same_result
         assert r.returncode == 0, (n, when, r.stderr)
         assert _untimed(out / "results.csv") == want, (n, when)
         _no_leftovers(out)
+
+
+def test_a_resumed_detect_run_removes_the_temp_files_a_killed_writer_left(tmp_path):
+    """A run killed inside an atomic write leaves a ``.tmp-*`` file beside the frame record (or the
+    results CSV) it was writing; the next run of the same command, the run's lock held, removes
+    them, and its results are the uninterrupted run's. Files of others in the folder stay."""
+    cb, ds = _detect_inputs(tmp_path)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    out = tmp_path / "run"
+    r = subprocess.run(_detect_cmd(cb, ds, out), env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    want = _untimed(out / "results.csv")
+    (out / "frames" / "test" / "000000_000002.json").unlink()   # killed before this frame was written ...
+    stale = [out / "frames" / "test" / ".tmp-k1l2m3n4000000_000002.json", out / ".tmp-q9w8e7r6results.csv"]
+    for p in stale:                                             # ... while these were half written
+        p.write_bytes(b'{"half": ')
+    (out / "notes.txt").write_text("mine")
+    r = subprocess.run(_detect_cmd(cb, ds, out), env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert not any(p.exists() for p in stale) and (out / "notes.txt").read_text() == "mine"
+    assert _untimed(out / "results.csv") == want
+    _no_leftovers(out)
