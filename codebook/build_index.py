@@ -10,14 +10,20 @@ from pathlib import Path
 from . import index as cbindex
 from . import manifest as mf
 
+RERANK = "shards"   # the index record's "rerank": its candidates are re-ranked from the shards (codebook.rerank)
+
 
 def index_current(output: Path, m: dict) -> bool:
     """Whether ``output``'s stored index was built from manifest ``m``'s shards with its settings."""
     digest = mf.shards_digest(sorted(m["shards"], key=lambda s: (int(s["obj_id"]), s["file"])))
     rec = m.get("index")
     total = sum(int(s["entries"]) for s in m["shards"])
+    want = cbindex.resolved(m["config"]["index"], total)
     return bool(rec and rec.get("shards") == digest and (output / rec["file"]).is_file()
-                and cbindex.check_conf(rec.get("params") or {}) == cbindex.resolved(m["config"]["index"], total))
+                and cbindex.check_conf(rec.get("params") or {}) == want
+                # an index of the fixed-cell types built before re-ranking read the shards holds its own copy
+                # of the features: rebuilt, it is smaller by the features' bytes
+                and (want["type"] not in cbindex.FIXED_CELLS or rec.get("rerank") == RERANK))
 
 
 def write_index(output: Path, m: dict, log=None) -> None:
@@ -33,12 +39,14 @@ def write_index(output: Path, m: dict, log=None) -> None:
     feats = shard_features(output, m)
     t0 = time.time()
     conf = cbindex.resolved(m["config"]["index"], len(feats))
-    idx = cbindex.build(feats, conf)
+    idx = cbindex.build(feats, conf, refine_copy=False)
     del feats
     nbytes, sha = cbindex.save(idx, output / "index.faiss")
     m["index"] = {"type": conf["type"], "params": conf,
                   "file": "index.faiss",
                   "bytes": nbytes, "sha256": sha, "shards": digest, "entries": int(idx.ntotal)}
+    if conf["type"] in cbindex.FIXED_CELLS:
+        m["index"]["rerank"] = RERANK
     mf.write(output, m)
     print(f"build: index {m['index']['type']} over {idx.ntotal} entries in {time.time() - t0:.1f} s", file=log)
 

@@ -20,8 +20,9 @@ Types (``conf["type"]``) and their parameters (``DEFAULTS``):
   and a fixed nprobe a query scans about nprobe x cell_size codes however large the codebook is,
   so the search time grows with the codebook mostly through the coarse quantizer (N / cell_size
   centroids); the codes are a quarter of the features' bytes, and the re-ranking makes the
-  distances returned exact. The index file also holds the float32 features it re-ranks with (the
-  shards' bytes again, plus the codes);
+  distances returned exact. The re-ranking reads the features from the memory-mapped shards
+  (:mod:`codebook.rerank`): the index file holds the codes and ids only (before, it held a second
+  float32 copy of the features; such files still load and re-rank with their copy);
 * ``ivffs``: the same cells of a fixed size holding 4-bit product-quantised codes scanned with
   faiss's SIMD "fast scan" (``IndexIVFPQFastScan``, ``pq_m`` sub-quantisers of 4 bits: 64 bytes an
   entry for the default 128), re-ranked exactly like ``ivfsq`` (``refine`` default 8). Half the
@@ -118,8 +119,11 @@ def nlist_for(n: int, conf: dict) -> int:
     return max(1, min(want, n // 39 if n >= 39 else 1))
 
 
-def build(features: np.ndarray, conf: dict):
-    """A faiss index over ``features`` (N, F) float32 unit rows, entry ids 0..N-1."""
+def build(features: np.ndarray, conf: dict, refine_copy: bool = True):
+    """A faiss index over ``features`` (N, F) float32 unit rows, entry ids 0..N-1. For the
+    fixed-cell types, ``refine_copy`` wraps it in faiss's ``IndexRefineFlat`` (which keeps its own
+    float32 copy of the features to re-rank with); False returns the inverted-list index alone, to
+    be re-ranked from the shards (:class:`codebook.rerank.Reranked`, what a codebook stores)."""
     import faiss
 
     x = np.ascontiguousarray(features, np.float32)
@@ -145,7 +149,7 @@ def build(features: np.ndarray, conf: dict):
         index.cp.seed = c["seed"]
         index.cp.max_points_per_centroid = c["train_per_cell"]   # the k-means sample: nlist x this entries
         index.train(x)   # faiss's Python wrapper keeps the quantizer alive with the index
-        if c["type"] in FIXED_CELLS:
+        if c["type"] in FIXED_CELLS and refine_copy:
             index = faiss.IndexRefineFlat(index)   # the wrapper keeps the base index alive too
     if n:
         index.add(x)

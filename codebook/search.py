@@ -35,6 +35,9 @@ from gen.errors import FormatError, InputError
 
 from . import index as cbindex
 from . import manifest as mf
+from . import memory
+from .entrystore import Entries
+from .rerank import Reranked
 
 UNIT_TOLERANCE = 1e-3  # a query's norm may differ from 1 by this much (float32 round-off, float16 features)
 
@@ -59,20 +62,19 @@ class Hits(NamedTuple):
 class Codebook:
     """A codebook folder opened for searching (see the module docstring)."""
 
-    def __init__(self, folder: Path, manifest: dict, arrays: dict, index, log=None):
+    def __init__(self, folder: Path, manifest: dict, arrays, index, log=None):
         self.folder = folder
         self.manifest = manifest
-        self.arrays = arrays          # name -> (N, ...) arrays over all shards, manifest order
+        # name -> column over all shards, manifest order (codebook.entrystore): the shards' memory maps, or a
+        # dict of whole arrays with an obj_ids column
+        self.arrays = arrays if isinstance(arrays, Entries) else Entries.from_arrays(
+            arrays, int(manifest["descriptor"]["feature_dim"]))
+        try:
+            self.ranges = self.arrays.ranges   # obj_id -> (first entry, end): each object's entries one run of rows
+        except FormatError as exc:
+            raise FormatError(f"{folder / mf.NAME}: {exc}") from None
         self.index = index
         self.log = log
-        obj = arrays["obj_ids"]
-        self.ranges = {}              # obj_id -> (first entry, end): each object's entries are one run of rows
-        for o in np.unique(obj):
-            rows = np.flatnonzero(obj == o)
-            if rows[-1] + 1 - rows[0] != len(rows):
-                raise FormatError(f"{folder / mf.NAME}: the entries of object {int(o)} are not contiguous "
-                                  f"(its shards are not listed together); rebuild the codebook")
-            self.ranges[int(o)] = (int(rows[0]), int(rows[-1]) + 1)
         self._per_object: dict = {}
 
     @property
@@ -98,35 +100,28 @@ class Codebook:
 
         folder = Path(folder)
         m = mf.read(folder)
-        parts: dict = {}
-        obj_ids = []
-        for s in m["shards"]:
-            arrs = check_shard(folder, m, s, sha=verify, values=verify)
-            for k, v in arrs.items():
-                parts.setdefault(k, []).append(v)
-            obj_ids.append(np.full(len(arrs["features"]), int(s["obj_id"]), np.int32))
         F = int(m["descriptor"]["feature_dim"])
-        arrays = {k: (np.concatenate(v) if len(v) > 1 else np.asarray(v[0])) for k, v in parts.items()}
-        if not parts:
-            arrays = {"features": np.zeros((0, F), np.float32), "offsets": np.zeros((0, 3), np.float32),
-                      "quaternions": np.zeros((0, 4), np.float32), "points": np.zeros((0, 3), np.float32),
-                      "view_ids": np.zeros(0, np.int32), "pixels": np.zeros((0, 2), np.int32),
-                      "patch_px": np.zeros(0, np.float32)}
-        arrays["obj_ids"] = np.concatenate(obj_ids) if obj_ids else np.zeros(0, np.int32)
-        index = None
+        parts = [check_shard(folder, m, s, sha=verify, values=verify) for s in m["shards"]]
+        entries = Entries(parts, [int(s["obj_id"]) for s in m["shards"]], F) if parts else Entries.from_arrays(
+            dict(_empty_arrays(F), obj_ids=np.zeros(0, np.int32)), F)
         rec = m["index"]
         conf = dict(cbindex.DEFAULTS, **m["config"]["index"])
+        memory.check_fits(f"codebook {folder}", memory.open_bytes(folder, m),
+                          "open it on a machine with more memory, or build it with a smaller index (its index "
+                          "settings: docs/codebook.md)")
         if rec and rec["shards"] == mf.shards_digest(m["shards"]) and (folder / rec["file"]).is_file():
             index = load_index(folder, rec)
-            problems = index_problems(folder / rec["file"], index, F, len(arrays["obj_ids"]))
+            problems = index_problems(folder / rec["file"], index, F, len(entries))
             if problems:
                 raise FormatError(problems[0])
+            conf = dict(conf, **rec["params"])
         else:
-            if log is not None and len(arrays["obj_ids"]):   # an empty codebook has nothing to index
+            if log is not None and len(entries):   # an empty codebook has nothing to index
                 print(f"codebook: {folder}: the index does not match the shards; rebuilding it in memory "
                       f"(run 'codebook build' on the folder to store it)", file=log)
-            index = cbindex.build(np.asarray(arrays["features"], np.float32), conf)
-        return cls(folder, m, arrays, index, log)
+            conf = cbindex.resolved(conf, len(entries), F)
+            index = cbindex.build(np.asarray(entries["features"], np.float32), conf, refine_copy=False)
+        return cls(folder, m, entries, with_reranking(index, entries, conf), log)
 
     def search(self, features, k: int = 3, objects=None, distinct: int = 1) -> Hits:
         """The k nearest entries of each query. features: (Q, F) float32 unit features (as
@@ -165,7 +160,8 @@ class Codebook:
         ok = ids >= 0
         safe = np.where(ok, ids, 0)
         a = self.arrays
-        obj, view, px = a["obj_ids"][safe], np.asarray(a["view_ids"])[safe], np.asarray(a["pixels"])[safe]
+        g = a.gather(("obj_ids", "view_ids", "pixels"), safe)
+        obj, view, px = g["obj_ids"], g["view_ids"], g["pixels"]
         dup = ~ok
         for j in range(1, ids.shape[1]):
             same = ((obj[:, :j] == obj[:, j:j + 1]) & (view[:, :j] == view[:, j:j + 1])
@@ -191,7 +187,7 @@ class Codebook:
         objs = self.check_objects(objects)
         if objs == self.objects:
             return self.index.search(q, k)
-        ivf = faiss.try_extract_index_ivf(self.index)
+        ivf = faiss.try_extract_index_ivf(self.index.base if isinstance(self.index, Reranked) else self.index)
         if ivf is not None:
             return self._search_selected(q, k, objs, ivf)
         ips, idss = [], []
@@ -220,7 +216,9 @@ class Codebook:
         for r in ranges[1:]:
             unions.append(faiss.IDSelectorOr(unions[-1], r))
         base = faiss.SearchParametersIVF(sel=unions[-1], nprobe=int(ivf.nprobe))
-        if isinstance(self.index, faiss.IndexRefine):
+        if isinstance(self.index, Reranked):
+            params = base
+        elif isinstance(self.index, faiss.IndexRefine):
             params = faiss.IndexRefineSearchParameters(k_factor=float(self.index.k_factor), base_index_params=base)
         else:
             params = base
@@ -239,8 +237,10 @@ class Codebook:
         # cells) holds -FLT_MAX: infinite distance, without the overflow of the formula
         dist = np.where(ok, cbindex.unit_distance(np.where(ok, ip, 0.0)), np.inf).astype(np.float32)
 
+        got = a.gather(("obj_ids", "offsets", "quaternions", "points"), safe)
+
         def take(name, fill_shape=()):
-            v = np.asarray(a[name])[safe]
+            v = got[name]
             return np.where(ok.reshape(ok.shape + (1,) * len(fill_shape)), v, 0).astype(v.dtype)
 
         return Hits(dist, take("obj_ids"), np.where(ok, ids, -1).astype(np.int64),
@@ -258,3 +258,22 @@ class Codebook:
                 "view_id": int(a["view_ids"][i]), "pixel": a["pixels"][i].tolist(),
                 "patch_px": float(a["patch_px"][i]), "offset": a["offsets"][i].tolist(),
                 "quaternion": a["quaternions"][i].tolist(), "point": a["points"][i].tolist()}
+
+
+def with_reranking(index, entries: Entries, conf: dict):
+    """``index`` as a codebook searches it: a fixed-cell index stored without its own copy of the features
+    (``codebook.index.build(..., refine_copy=False)``) wrapped to re-rank its candidates from ``entries``'
+    shards (:class:`codebook.rerank.Reranked`, ``conf``'s ``refine`` factor); any other index as it is."""
+    import faiss
+
+    c = cbindex.check_conf(conf)
+    if c["type"] in cbindex.FIXED_CELLS and not isinstance(index, faiss.IndexRefine) and index.ntotal:
+        return Reranked(index, entries, c["refine"])
+    return index
+
+
+def _empty_arrays(F: int) -> dict:
+    return {"features": np.zeros((0, F), np.float32), "offsets": np.zeros((0, 3), np.float32),
+            "quaternions": np.zeros((0, 4), np.float32), "points": np.zeros((0, 3), np.float32),
+            "view_ids": np.zeros(0, np.int32), "pixels": np.zeros((0, 2), np.int32),
+            "patch_px": np.zeros(0, np.float32)}

@@ -109,7 +109,13 @@ def test_approximate_indices_are_built_saved_and_found_again(views, tmp_path):
             _build({1: views[1]}, out, index=dict({"type": typ}, **extra))
             assert (out / "index.faiss").stat().st_mtime_ns == before and mf.read(out)["index"] == m["index"]
             import faiss
-            ivf = faiss.extract_index_ivf(cb.index)
+
+            from codebook.rerank import Reranked
+            # the stored index holds its codes and ids only, and re-ranks from the shards: the file is smaller
+            # than the features it indexes (an IndexRefineFlat kept a float32 copy of them)
+            assert isinstance(cb.index, Reranked) and m["index"]["rerank"] == "shards"
+            assert m["index"]["bytes"] < len(cb) * cb.feature_dim * 4 / 2
+            ivf = faiss.extract_index_ivf(cb.index.base)
             assert ivf.nlist == max(1, round(len(cb) / 50)) and ivf.nprobe == 12
             # the candidates are re-ranked exactly: returned distances are the true distances
             q = np.asarray(cb.arrays["features"][100:160], np.float32)
@@ -120,6 +126,44 @@ def test_approximate_indices_are_built_saved_and_found_again(views, tmp_path):
     for bad in ({"cell_size": 0}, {"refine": 1.5}, {"nprobe": True}):
         with pytest.raises(ConfError, match=next(iter(bad))):
             _build({1: views[1]}, tmp_path / "bad", index=dict({"type": "ivfsq"}, **bad))
+
+
+def test_an_index_holding_its_own_feature_copy_still_serves_and_a_build_slims_it(views, tmp_path):
+    """A fixed-cell index written before re-ranking read the shards (faiss's IndexRefineFlat, its own
+    float32 copy of the features) opens and finds what the slim one finds; the next build rewrites it
+    without the copy, smaller by about the features' bytes."""
+    import faiss
+
+    from codebook import index as cbindex
+    from codebook.build_index import shard_features
+    from codebook.rerank import Reranked
+    conf = {"type": "ivffs", "cell_size": 50}
+    out = _build({1: views[1], 2: views[2]}, tmp_path / "cb", index=conf)
+    slim = Codebook.open(out)
+    q = np.asarray(slim.arrays["features"][::7], np.float32)
+    want = slim.search(q, k=3)
+    m = mf.read(out)
+    rec = m["index"]
+    old = cbindex.build(shard_features(out, m), rec["params"])            # as builds before wrote it
+    assert isinstance(old, faiss.IndexRefineFlat)
+    rec["bytes"], rec["sha256"] = cbindex.save(old, out / rec["file"])
+    del rec["rerank"]
+    mf.write(out, m)
+    fat = Codebook.open(out)
+    assert isinstance(fat.index, faiss.IndexRefine)
+    got = fat.search(q, k=3)
+    # the same neighbours at the same distances; entries as near as each other (patches of flat, evenly
+    # coloured faces) may come in either order, float32 sums differing in their order
+    np.testing.assert_allclose(1 - got.distances ** 2 / 2, 1 - want.distances ** 2 / 2, atol=1e-6)   # as products
+    differ = got.entry_ids != want.entry_ids
+    assert differ.mean() < 0.1
+    x = np.asarray(slim.arrays["features"], np.float32)
+    ip_got = np.einsum("qf,qkf->qk", q, x[got.entry_ids])
+    np.testing.assert_allclose(ip_got[differ], np.einsum("qf,qkf->qk", q, x[want.entry_ids])[differ], atol=1e-6)
+    _build({1: views[1], 2: views[2]}, out, index=conf)
+    again = mf.read(out)["index"]
+    assert again["rerank"] == "shards" and again["bytes"] < rec["bytes"] - 0.9 * len(slim) * slim.feature_dim * 4
+    assert isinstance(Codebook.open(out).index, Reranked)
 
 
 def test_the_auto_index_is_exact_for_a_small_codebook_and_fixed_cell_for_a_large_one(views, tmp_path, monkeypatch):
