@@ -6,6 +6,7 @@
     gen check-views DIR                             back-projection check of a views folder
     gen render-scenes --out DATASET [--models M ... --ids I ...] [--preset occlusion] [--frames N] ...
     gen semireal --scene SCENE --models DIR --out DATASET [--split train|eval|all] [--frames N] [--seed S]
+    gen catalogue --count N --out DIR [--models DIR ...] [--seed S]   procedural objects for scale tests
 
 Each stage's parser is built by a function of :data:`PARSERS` (``fn(prog) -> ArgumentParser``);
 ``--set KEY=VALUE`` sets keys of the stage's configuration (:mod:`gen.presets`,
@@ -26,7 +27,8 @@ STAGES = {"demo": "render the views of the built-in objects, check them, draw co
           "prepare": "load, check units, optionally repair, and describe a model",
           "render-views": "render the views of one model", "check-views": "check a views folder's geometry",
           "render-scenes": "render a synthetic BOP test scene",
-          "semireal": "complete a BOP scene of real RGB and poses with rendered depth"}
+          "semireal": "complete a BOP scene of real RGB and poses with rendered depth",
+          "catalogue": "make a seeded catalogue of distinct procedural objects (a BOP models folder)"}
 EXAMPLE = """gen render-views --model ../shared/data/lmo/models/obj_000005.ply --out out/views/obj_000005 --preset fast
 gen render-scenes --models ../shared/data/lmo/models/obj_000005.ply --out out/scenes --frames 2"""
 UNITS_HELP = ("the model file's length unit: auto decides from the model's extent, or mm, cm, m as given "
@@ -211,10 +213,39 @@ def cmd_semireal(argv, prog):
     print(f"scene written to {d}")
 
 
+def catalogue_parser(prog: str = "gen catalogue") -> ArgumentParser:
+    from .catalogue import DEFAULTS
+    ap = ArgumentParser(prog=prog, description=STAGES["catalogue"], example=(
+        "gen catalogue --count 50 --out out/catalogue\n"
+        "gen catalogue --count 200 --out out/catalogue200 --models ../shared/data/lmo/models "
+        "../shared/data/lm_extra_models"))
+    ap.add_argument("--out", required=True, help="output folder: models/obj_<id>.ply, models/models_info.json and "
+                                                 "catalogue.json, each object's recipe (required)")
+    ap.add_argument("--count", type=int, default=DEFAULTS["count"], help="objects in the catalogue, the given "
+                    f"meshes among them (default {DEFAULTS['count']})")
+    ap.add_argument("--models", nargs="+", default=[], metavar="DIR", help="BOP models folders whose obj_<id>.ply "
+                    "meshes come first, under their own ids (default: none)")
+    ap.add_argument("--seed", type=int, default=DEFAULTS["seed"], help=f"catalogue seed (default {DEFAULTS['seed']})")
+    ap.add_argument("--overwrite", action="store_true", help="make every object again (default: keep the meshes "
+                                                             "an earlier run wrote with the same recipe)")
+    add_set(ap, "the catalogue (gen.catalogue.DEFAULTS: min_size, max_size, max_edge)", "catalogue.json's config",
+            "max_size=150")
+    return ap
+
+
+def cmd_catalogue(argv, prog):
+    from . import catalogue
+    a = catalogue_parser(prog).parse_args(argv)
+    conf = overlay(parse_sets(a.set), {"count": a.count, "seed": a.seed})
+    out = catalogue.main(conf, Path(a.out), a.models, overwrite=a.overwrite, log=sys.stderr)
+    print(f"catalogue written to {out}")
+
+
 PARSERS = {"demo": demo_parser, "prepare": prepare_parser, "render-views": render_views_parser,
-           "check-views": check_views_parser, "render-scenes": render_scenes_parser, "semireal": semireal_parser}
+           "check-views": check_views_parser, "render-scenes": render_scenes_parser, "semireal": semireal_parser,
+           "catalogue": catalogue_parser}
 HANDLERS = {"demo": cmd_demo, "prepare": cmd_prepare, "render-views": cmd_render, "check-views": cmd_check,
-            "render-scenes": cmd_scenes, "semireal": cmd_semireal}
+            "render-scenes": cmd_scenes, "semireal": cmd_semireal, "catalogue": cmd_catalogue}
 
 
 def main(argv=None) -> int:
