@@ -152,7 +152,8 @@ def run_local(tasks: list[dict], workers: int, on_result, log=None) -> None:
     import concurrent.futures as cf
     import multiprocessing as mp
 
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
         futs = [pool.submit(run_task, t) for t in tasks]
         try:
             for f in cf.as_completed(futs):
@@ -161,6 +162,20 @@ def run_local(tasks: list[dict], workers: int, on_result, log=None) -> None:
             for f in futs:
                 f.cancel()
             raise
+
+
+def exit_with_parent(parent: int, every_s: float = 0.5) -> None:
+    """Pool worker initializer: a daemon thread that ends this worker once process ``parent`` (the
+    build) is gone, so a build killed with SIGKILL leaves no worker holding its memory and cores
+    (they would otherwise wait on a dead pipe for good)."""
+    import threading
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(every_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 class RenderAhead:

@@ -624,3 +624,36 @@ def test_a_resumed_detect_run_removes_the_temp_files_a_killed_writer_left(tmp_pa
     assert not any(p.exists() for p in stale) and (out / "notes.txt").read_text() == "mine"
     assert _untimed(out / "results.csv") == want
     _no_leftovers(out)
+
+
+def test_a_killed_build_leaves_no_worker_behind(tmp_path):
+    """``codebook build`` with 2 local workers killed with SIGKILL once its workers run: every worker
+    process ends within seconds (none left holding memory and cores, waiting on a dead pipe)."""
+    synthetic_views = _synthetic_views()
+    views = [synthetic_views(tmp_path / "views" / f"obj_{i:06d}", i, obj_id=i, mesh=f"m{i}") for i in (1, 2, 3, 4)]
+    cmd = [sys.executable, "-m", "codebook.cli", "build", "--views", *map(str, views), "--out", str(tmp_path / "cb"),
+           "--workers", "2", "--threads", "1", "--inplane", "0", "--step", "2"]
+    p = subprocess.Popen(cmd, env=dict(os.environ, PYTHONPATH=str(REPO)), stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+
+    def children(pid: int) -> set[int]:
+        out = set()
+        for t in Path(f"/proc/{pid}/task").glob("*/children"):
+            out |= {int(x) for x in t.read_text().split()}
+        return out
+
+    deadline, kids = time.time() + 60, set()
+    while time.time() < deadline and p.poll() is None:
+        kids = {k for k in children(p.pid) if "spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes().decode(
+            errors="replace")} if Path(f"/proc/{p.pid}").exists() else set()
+        if len(kids) >= 2:
+            break
+        time.sleep(0.05)
+    assert len(kids) >= 2, "the build's two workers did not start"
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    deadline = time.time() + 15
+    while time.time() < deadline and any(Path(f"/proc/{k}").exists() for k in kids):
+        time.sleep(0.1)
+    left = [k for k in kids if Path(f"/proc/{k}").exists() and "zombie" not in Path(f"/proc/{k}/status").read_text()]
+    assert not left, f"workers {left} outlived their killed build"
