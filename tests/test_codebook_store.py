@@ -113,3 +113,35 @@ def test_a_codebook_too_large_for_memory_is_refused_with_the_size_it_needs(monke
     memory.check_fits("codebook X", need, "buy more")   # unknown: nothing
     assert memory.open_bytes("/nonexistent", {"index": None, "shards": [{"entries": 1000}],
                                               "descriptor": {"feature_dim": 128}}) == 2 * 1000 * 128 * 4
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float16])
+def test_reranked_search_gives_the_exact_nearest_of_its_candidates(tmp_path, dtype):
+    """Reranked over 3 shard parts: its k best are the candidates' exact best, largest inner product
+    first; a base that returns fewer than k * refine candidates (ids -1) leaves -1 and EMPTY slots."""
+    import faiss
+
+    from codebook.rerank import Reranked
+    rng = np.random.default_rng(4)
+    parts, whole = [], []
+    for i, n in enumerate((30, 7, 50)):
+        a = _arrays(rng, n, dtype)
+        write_shard(tmp_path / f"p{i}.safetensors", a, i + 1, {})
+        parts.append(read_shard(tmp_path / f"p{i}.safetensors")[1])
+        whole.append(a["features"].astype(np.float32))
+    e = Entries(parts, [1, 2, 3], F)
+    x = np.concatenate(whole)
+    coarse = faiss.IndexFlatIP(F)        # a "base" whose own scores are thrown away: every id is re-scored
+    coarse.add(np.round(x, 1))
+    q = rng.normal(size=(40, F)).astype(np.float32)
+    ip, ids = Reranked(coarse, e, 4).search(q, 5)
+    _, cand = coarse.search(q, 20)
+    exact = np.einsum("qf,qkf->qk", q, x[cand])
+    want = np.take_along_axis(cand, np.argsort(-exact, axis=1, kind="stable")[:, :5], 1)
+    np.testing.assert_array_equal(ids, want)
+    np.testing.assert_allclose(ip, np.einsum("qf,qkf->qk", q, x[ids]), atol=1e-5)
+    assert (np.diff(ip, axis=1) <= 1e-6).all()
+    small = faiss.IndexFlatIP(F)
+    small.add(x[:3])                      # 3 entries: 2 of the 5 slots stay empty
+    ip, ids = Reranked(small, e, 4).search(q, 5)
+    assert (ids[:, 3:] == -1).all() and (ip[:, 3:] == EMPTY).all() and set(ids[:, :3].ravel()) == {0, 1, 2}
