@@ -35,6 +35,13 @@ Types (``conf["type"]``) and their parameters (``DEFAULTS``):
   with the entries: about 150 ms at 20,000, 800 ms at 103,650; benchmarks/report/codebook.md).
   Resolved when the index is built: the manifest's index record holds the type built.
 
+The coarse quantizer (``quantizer``): ``flat`` (exact search of the centroids), ``hnsw`` (a graph
+of them, ``IndexHNSWFlat`` with ``M`` links and ``ef_construction``, searched with efSearch =
+max(``ef_search``, 2 ``nprobe``)), or ``auto`` (the default): ``hnsw`` above
+:data:`HNSW_QUANTIZER_FROM` cells. With exact centroids both the search of a query's cells and the
+k-means training grow with the cells (training with their square); the graph makes both grow
+about with their logarithm, for codebooks of hundreds of objects.
+
 The inverted-list types train their coarse k-means on a random sample of at most ``nlist`` x
 ``train_per_cell`` entries (faiss's ``max_points_per_centroid``; faiss's own default is 256; 64 trains
 4.6x faster on 1.34 M entries, and P / R on the eval split and the ``occlusion`` set moved by less
@@ -61,11 +68,18 @@ TYPES = ("flat", "ivf", "hnsw", "ivfpq", "ivfsq", "ivffs")
 CONF_TYPES = ("auto",) + TYPES    # what a build configuration may name
 AUTO_FLAT_MAX = 20_000            # entries: 'auto' builds 'flat' up to this many, 'ivffs' above
 DEFAULTS = {"type": "auto", "nlist": None, "nprobe": None, "M": 32, "ef_construction": 40, "ef_search": 64,
-            "pq_m": None, "pq_bits": 8, "cell_size": 300, "refine": None, "seed": 1234, "train_per_cell": 64}
+            "pq_m": None, "pq_bits": 8, "cell_size": 300, "refine": None, "seed": 1234, "train_per_cell": 64,
+            "quantizer": "auto"}
+QUANTIZERS = ("auto", "flat", "hnsw")
+# cells above which 'auto' makes the coarse quantizer a graph (IndexHNSWFlat) instead of exact (IndexFlatIP):
+# 16,384 cells of 300 entries are 4.9 M entries, about 30 LM-O-sized objects; below it exact search of the
+# centroids is cheap (8 objects, 4,483 cells: no faster with a graph, benchmarks/report/speed.md)
+HNSW_QUANTIZER_FROM = 16_384
 # what the configuration leaves None, per type; ivfsq's and ivffs's: benchmarks/report/codebook.md
 TYPE_DEFAULTS = {"nprobe": {"ivfsq": 12, "ivffs": 12}, "refine": {"ivffs": 8}, "pq_m": {"ivffs": 128}}
 FALLBACK = {"nprobe": 32, "refine": 3, "pq_m": 16}
 FIXED_CELLS = ("ivfsq", "ivffs")   # types whose nlist comes from cell_size
+IVF_TYPES = ("ivf", "ivfpq") + FIXED_CELLS   # types with inverted lists and a coarse quantizer
 
 
 def check_conf(conf: dict, feature_dim: int | None = None) -> dict:
@@ -87,6 +101,8 @@ def check_conf(conf: dict, feature_dim: int | None = None) -> dict:
     for k in ("nprobe", "M", "ef_construction", "ef_search", "pq_m", "pq_bits", "cell_size", "refine"):
         if not _positive_int(c[k]):
             raise ConfError(f"index setting {k}={c[k]!r}: expected a positive integer")
+    if c["quantizer"] not in QUANTIZERS:
+        raise ConfError(f"index setting quantizer={c['quantizer']!r}: expected one of {list(QUANTIZERS)}")
     if c["nlist"] is not None and not _positive_int(c["nlist"]):
         raise ConfError(f"index setting nlist={c['nlist']!r}: expected a positive integer or null (automatic)")
     if c["type"] in ("ivfpq", "ivffs") and feature_dim is not None and feature_dim % c["pq_m"]:
@@ -96,15 +112,24 @@ def check_conf(conf: dict, feature_dim: int | None = None) -> dict:
 
 def resolved(conf: dict, entries: int, feature_dim: int | None = None) -> dict:
     """:func:`check_conf` of ``conf`` with ``auto`` made the type it builds for a codebook of
-    ``entries`` entries (module docstring)."""
+    ``entries`` entries, and (inverted-list types) the coarse quantizer it builds (module docstring)."""
     c = dict(DEFAULTS, **conf)
     if c["type"] == "auto":
         c["type"] = "flat" if int(entries) <= AUTO_FLAT_MAX else "ivffs"
-    return check_conf(c, feature_dim)
+    c = check_conf(c, feature_dim)
+    if c["type"] in IVF_TYPES:   # 'auto' made the quantizer it builds, so the index record says which
+        c["quantizer"] = quantizer_kind(c, nlist_for(int(entries), c))
+    return c
 
 
 def _positive_int(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, int) and v >= 1
+
+
+def quantizer_kind(conf: dict, nlist: int) -> str:
+    """'flat' or 'hnsw': the coarse quantizer an inverted-list index of ``nlist`` cells gets."""
+    q = conf.get("quantizer", "auto")
+    return ("hnsw" if nlist > HNSW_QUANTIZER_FROM else "flat") if q == "auto" else q
 
 
 def nlist_for(n: int, conf: dict) -> int:
@@ -137,7 +162,13 @@ def build(features: np.ndarray, conf: dict, refine_copy: bool = True):
         index.hnsw.efConstruction = c["ef_construction"]
     else:
         nlist = nlist_for(n, c)
-        quantizer = faiss.IndexFlatIP(d)
+        graph = quantizer_kind(c, nlist) == "hnsw"
+        if graph:   # centroids found through a graph; k-means assigns through one too (nlist x sample, not nlist^2)
+            quantizer = faiss.IndexHNSWFlat(d, c["M"], ip)
+            quantizer.hnsw.efConstruction = c["ef_construction"]
+            quantizer.hnsw.efSearch = max(int(c["ef_search"]), 2 * int(c["nprobe"]))
+        else:
+            quantizer = faiss.IndexFlatIP(d)
         if c["type"] == "ivf":
             index = faiss.IndexIVFFlat(quantizer, d, nlist, ip)
         elif c["type"] == "ivfsq":
@@ -165,6 +196,9 @@ def set_search_params(index, conf: dict) -> None:
     ivf = faiss.try_extract_index_ivf(index)
     if ivf is not None:
         ivf.nprobe = int(c["nprobe"])
+        q = faiss.downcast_index(ivf.quantizer)
+        if hasattr(q, "hnsw"):   # a graph quantizer must look at least at the cells it is asked for
+            q.hnsw.efSearch = max(int(c["ef_search"]), 2 * int(c["nprobe"]))
     if hasattr(index, "hnsw"):
         index.hnsw.efSearch = int(c["ef_search"])
     if isinstance(index, faiss.IndexRefine):

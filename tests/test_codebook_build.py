@@ -189,6 +189,37 @@ def test_the_auto_index_is_exact_for_a_small_codebook_and_fixed_cell_for_a_large
         _build({1: views[1]}, tmp_path / "bad", index={"type": "exact"})
 
 
+def test_a_graph_coarse_quantizer_above_its_threshold_finds_what_the_exact_one_finds(views, tmp_path, monkeypatch):
+    """quantizer 'auto': exact centroids up to HNSW_QUANTIZER_FROM cells, a graph (IndexHNSWFlat) above;
+    'hnsw' and 'flat' as asked. The graph's codebook passes verify, serves named-object searches, and
+    finds the exact nearest entry for as many queries as the exact quantizer's (within 2 %)."""
+    import faiss
+
+    from codebook import index as cbindex
+    conf = {"type": "ivffs", "cell_size": 40}
+    flat = Codebook.open(_build({1: views[1], 2: views[2]}, tmp_path / "flat", index=conf))
+    nlist = faiss.extract_index_ivf(flat.index.base).nlist
+    assert cbindex.quantizer_kind({"quantizer": "auto"}, cbindex.HNSW_QUANTIZER_FROM) == "flat"
+    assert cbindex.quantizer_kind({"quantizer": "auto"}, cbindex.HNSW_QUANTIZER_FROM + 1) == "hnsw"
+    monkeypatch.setattr(cbindex, "HNSW_QUANTIZER_FROM", nlist - 1)    # the same codebook, now 'large'
+    out = _build({1: views[1], 2: views[2]}, tmp_path / "graph", index=conf)
+    graph = Codebook.open(out)
+    gq = faiss.downcast_index(faiss.extract_index_ivf(graph.index.base).quantizer)
+    assert isinstance(gq, faiss.IndexHNSWFlat) and gq.hnsw.efSearch >= 2 * 12
+    assert isinstance(faiss.downcast_index(faiss.extract_index_ivf(flat.index.base).quantizer), faiss.IndexFlatIP)
+    assert maintain.verify(out) == []
+    x = np.asarray(graph.arrays["features"], np.float32)
+    q = x[::5] + np.random.default_rng(0).normal(0, 0.03, x[::5].shape).astype(np.float32)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    exact = np.argmax(q @ x.T, axis=1)
+    hit = {name: float(np.mean(cb.search(q, 1).entry_ids[:, 0] == exact)) for name, cb in (("flat", flat), ("graph", graph))}
+    assert hit["graph"] >= hit["flat"] - 0.02 and hit["flat"] > 0.8, hit
+    named = graph.search(q[:20], 3, objects=[2])
+    assert set(named.obj_ids.ravel()) == {2}
+    with pytest.raises(ConfError, match="quantizer='graph'"):
+        _build({1: views[1]}, tmp_path / "bad", index={"type": "ivffs", "quantizer": "graph"})
+
+
 def test_an_approximate_index_searched_for_named_objects_returns_only_theirs(views, tmp_path):
     """objects=[...] through an inverted-list index: only those objects' entries come back (one, two,
     or all objects named), and the nearest found is the exact nearest of the named objects' entries
