@@ -19,7 +19,8 @@ each the benchmark prints the machine and:
   of the queries; exact search by a torch matmul over the memory-mapped features, block by block);
 * detection (``--detect NAME=DATASET``): ``detect run`` then ``detect eval`` (instances, ADD(-S)
   < 0.1 d) of that set, every object of the codebook searched and nothing named, so a detection of
-  an object that is not in the scene counts against precision; precision, recall and the median of the frames' times in ``results.csv``
+  an object that is not in the scene counts against precision (``detect eval`` refuses objects its
+  dataset has not, so those rows are counted apart: ``_foreign``); precision, recall and the median of the frames' times in ``results.csv``
   (frames without a detection have no row and are not counted), ms.
 
 The growth of each figure from the first codebook to the last is printed last. Memory is measured
@@ -104,7 +105,7 @@ def exact_top3(cb, q: np.ndarray) -> np.ndarray:
     for p, part in enumerate(e.parts):
         x, lo = part["features"], int(e.starts[p])
         for a in range(0, len(x), 200_000):
-            xb = torch.from_numpy(np.asarray(x[a:a + 200_000], np.float32))
+            xb = torch.from_numpy(np.array(x[a:a + 200_000], np.float32))   # a writable copy of the mapped rows
             v, i = torch.topk(qt @ xb.T, min(3, len(xb)), dim=1)
             allv, alli = torch.cat([best_v, v], 1), torch.cat([best_i, i + lo + a], 1)
             top = torch.topk(allv, 3, dim=1)
@@ -123,10 +124,17 @@ def search_figures(folder: Path, q: np.ndarray) -> dict:
         cb.search(q, 3)
         best = min(best, time.perf_counter() - t)
     sub = q[:RECALL_QUERIES]
-    got = cb.search(sub, 3).entry_ids
+    got = cb.search(sub, 3)
     want = exact_top3(cb, sub)
-    recall = float(np.mean([len(set(g) & set(w)) / 3 for g, w in zip(got, want)]))
-    return {"search_ms": 1000 * best, "recall3": recall, "index": (cb.manifest.get("index") or {}).get("type")}
+    recall = float(np.mean([len(set(g) & set(w)) / 3 for g, w in zip(got.entry_ids, want)]))
+    # ann-benchmarks' distance recall: a returned entry counts when it is as near as the exact third (1e-3)
+    x3 = cb.arrays.take("features", np.maximum(want[:, 2], 0)).astype(np.float32)
+    third = np.einsum("qf,qf->q", sub, x3)
+    gx = cb.arrays.take("features", np.maximum(got.entry_ids, 0)).astype(np.float32)
+    ips = np.einsum("qf,qkf->qk", sub, gx)
+    dist_recall = float(np.mean((ips >= third[:, None] - 1e-3) & (got.entry_ids >= 0)))
+    return {"search_ms": 1000 * best, "recall3": recall, "dist_recall3": dist_recall,
+            "index": (cb.manifest.get("index") or {}).get("type")}
 
 
 def disk_figures(folder: Path) -> dict:
@@ -165,14 +173,24 @@ def detect_figures(folder: Path, name: str, dataset: Path, work: Path) -> dict:
         f = line.split(",")
         times[(f[0], f[1])] = float(f[-1])
     ms = [1000 * float(np.median(list(times.values())))] if times else []
-    ev = [sys.executable, "-m", "detect.cli", "eval", "--results", str(out / "results.csv"), "--dataset", str(dataset)]
+    # detections of objects the dataset does not have (catalogue objects) are false by definition: detect eval
+    # refuses them, so they are set apart and counted against precision here
+    known = {int(k) for k in json.loads((dataset / "models" / "models_info.json").read_text())}
+    lines = (out / "results.csv").read_text().splitlines()
+    keep = [lines[0]] + [ln for ln in lines[1:] if int(ln.split(",")[2]) in known]
+    foreign = len(lines) - len(keep)
+    (out / "results_known.csv").write_text("\n".join(keep) + "\n")
+    ev = [sys.executable, "-m", "detect.cli", "eval", "--results", str(out / "results_known.csv"), "--dataset",
+          str(dataset)]
     e = subprocess.run(ev, capture_output=True, text=True, cwd=REPO, env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
     if e.returncode:
         raise SystemExit(f"detect eval of {out} failed:\n{e.stderr[-2000:]}")
-    row = next((ln for ln in e.stdout.splitlines() if ln.strip().startswith("all")), "")
-    nums = [float(x) for x in re.findall(r"\d+\.\d+", row)]
-    return {f"{name}_P": nums[0] if nums else float("nan"), f"{name}_R": nums[1] if len(nums) > 1 else float("nan"),
-            f"{name}_ms": ms[-1] if ms else float("nan")}
+    row = next((ln for ln in e.stdout.splitlines() if ln.strip().startswith("all")), "").split()
+    if len(row) < 4:
+        raise SystemExit(f"detect eval of {out}: no 'all' row in its output:\n{e.stdout[-2000:]}")
+    tp, fp, fn = (int(x) for x in row[1:4])
+    return {f"{name}_P": tp / max(1, tp + fp + foreign), f"{name}_R": tp / max(1, tp + fn),
+            f"{name}_foreign": foreign, f"{name}_ms": ms[-1] if ms else float("nan")}
 
 
 def main(argv=None) -> None:
@@ -206,9 +224,9 @@ def main(argv=None) -> None:
               + f"disk {r['shard_bytes'] / n:.0f} + {r['index_bytes'] / n:.0f} B an entry (shards + index); "
               f"RAM {r['anon_open'] / n:.1f} B an entry opened, {r['anon_search'] / n:.1f} after searching, "
               f"file pages {r['file_search'] / n:.1f}; search {r['search_ms']:.1f} ms for {len(q)} queries, "
-              f"recall@3 {r['recall3']:.3f}"
+              f"recall@3 {r['recall3']:.3f} (ids), {r['dist_recall3']:.3f} (distance)"
               + "".join(f"; {k} {r[k]:.3f}" if k.endswith(("_P", "_R")) else f"; {k} {r[k]:.0f}"
-                        for k in r if k.endswith(("_P", "_R", "_ms"))), flush=True)
+                        for k in r if k.endswith(("_P", "_R", "_ms", "_foreign")) and k != "search_ms"), flush=True)
     if len(rows) > 1:
         f, l_ = rows[0], rows[-1]
         print(f"growth {f['objects']} -> {l_['objects']} objects ({l_['entries'] / f['entries']:.1f}x the entries): "

@@ -10,7 +10,6 @@ from pathlib import Path
 from . import index as cbindex
 from . import manifest as mf
 
-RERANK = "shards"   # the index record's "rerank": its candidates are re-ranked from the shards (codebook.rerank)
 
 
 def index_current(output: Path, m: dict) -> bool:
@@ -21,9 +20,8 @@ def index_current(output: Path, m: dict) -> bool:
     want = cbindex.resolved(m["config"]["index"], total)
     return bool(rec and rec.get("shards") == digest and (output / rec["file"]).is_file()
                 and cbindex.check_conf(rec.get("params") or {}) == want
-                # an index of the fixed-cell types built before re-ranking read the shards holds its own copy
-                # of the features: rebuilt, it is smaller by the features' bytes
-                and (want["type"] not in cbindex.FIXED_CELLS or rec.get("rerank") == RERANK))
+                # a fixed-cell index records where it re-ranks; one recorded before that holds its own copy
+                and (want["type"] not in cbindex.FIXED_CELLS or rec.get("rerank", "copy") == want["rerank"]))
 
 
 def write_index(output: Path, m: dict, log=None) -> None:
@@ -39,14 +37,14 @@ def write_index(output: Path, m: dict, log=None) -> None:
     feats = shard_features(output, m)
     t0 = time.time()
     conf = cbindex.resolved(m["config"]["index"], len(feats))
-    idx = cbindex.build(feats, conf, refine_copy=False)
+    idx = cbindex.build(feats, conf, refine_copy=conf["rerank"] == "copy")
     del feats
     nbytes, sha = cbindex.save(idx, output / "index.faiss")
     m["index"] = {"type": conf["type"], "params": conf,
                   "file": "index.faiss",
                   "bytes": nbytes, "sha256": sha, "shards": digest, "entries": int(idx.ntotal)}
     if conf["type"] in cbindex.FIXED_CELLS:
-        m["index"]["rerank"] = RERANK
+        m["index"]["rerank"] = conf["rerank"]
     mf.write(output, m)
     print(f"build: index {m['index']['type']} over {idx.ntotal} entries in {time.time() - t0:.1f} s", file=log)
 

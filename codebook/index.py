@@ -35,6 +35,12 @@ Types (``conf["type"]``) and their parameters (``DEFAULTS``):
   with the entries: about 150 ms at 20,000, 800 ms at 103,650; benchmarks/report/codebook.md).
   Resolved when the index is built: the manifest's index record holds the type built.
 
+Where the fixed-cell types re-rank (``rerank``): ``shards`` (the default) reads the exact features
+from the memory-mapped shards (:mod:`codebook.rerank`; about 72 bytes an entry in memory for
+``ivffs``); ``copy`` keeps a float32 copy of them in the index (faiss's ``IndexRefineFlat``, 512
+bytes an entry more), which re-ranks a little faster (8 LM-O objects: the detector's search and
+voting 23-28 ms a frame against 31-36 from the shards, benchmarks/report/scale.md).
+
 The coarse quantizer (``quantizer``): ``flat`` (exact search of the centroids), ``hnsw`` (a graph
 of them, ``IndexHNSWFlat`` with ``M`` links and ``ef_construction``, searched with efSearch =
 max(``ef_search``, 2 ``nprobe``)), or ``auto`` (the default): ``hnsw`` above
@@ -69,7 +75,8 @@ CONF_TYPES = ("auto",) + TYPES    # what a build configuration may name
 AUTO_FLAT_MAX = 20_000            # entries: 'auto' builds 'flat' up to this many, 'ivffs' above
 DEFAULTS = {"type": "auto", "nlist": None, "nprobe": None, "M": 32, "ef_construction": 40, "ef_search": 64,
             "pq_m": None, "pq_bits": 8, "cell_size": 300, "refine": None, "seed": 1234, "train_per_cell": 64,
-            "quantizer": "auto"}
+            "quantizer": "auto", "rerank": "shards"}
+RERANKS = ("shards", "copy")   # fixed-cell types: re-rank from the memory-mapped shards, or from a copy in the index
 QUANTIZERS = ("auto", "flat", "hnsw")
 # cells above which 'auto' makes the coarse quantizer a graph (IndexHNSWFlat) instead of exact (IndexFlatIP):
 # 16,384 cells of 300 entries are 4.9 M entries, about 30 LM-O-sized objects; below it exact search of the
@@ -101,6 +108,8 @@ def check_conf(conf: dict, feature_dim: int | None = None) -> dict:
     for k in ("nprobe", "M", "ef_construction", "ef_search", "pq_m", "pq_bits", "cell_size", "refine"):
         if not _positive_int(c[k]):
             raise ConfError(f"index setting {k}={c[k]!r}: expected a positive integer")
+    if c["rerank"] not in RERANKS:
+        raise ConfError(f"index setting rerank={c['rerank']!r}: expected one of {list(RERANKS)}")
     if c["quantizer"] not in QUANTIZERS:
         raise ConfError(f"index setting quantizer={c['quantizer']!r}: expected one of {list(QUANTIZERS)}")
     if c["nlist"] is not None and not _positive_int(c["nlist"]):

@@ -256,5 +256,5 @@ def _index(w: _Where, rec, F: int) -> None:
     w.sha(rec["sha256"], "index.sha256")
     w.sha(rec["shards"], "index.shards")
     w.int_(rec["entries"], "index.entries", 0, MAX_ENTRIES)
-    if "rerank" in rec and rec["rerank"] != "shards":
-        w.fail("index.rerank", rec["rerank"], "'shards' (or no key: an index holding its own copy of the features)")
+    if "rerank" in rec and rec["rerank"] not in ("shards", "copy"):
+        w.fail("index.rerank", rec["rerank"], "'shards' or 'copy' (or no key: an index holding its own copy)")

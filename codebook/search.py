@@ -120,7 +120,8 @@ class Codebook:
                 print(f"codebook: {folder}: the index does not match the shards; rebuilding it in memory "
                       f"(run 'codebook build' on the folder to store it)", file=log)
             conf = cbindex.resolved(conf, len(entries), F)
-            index = cbindex.build(np.asarray(entries["features"], np.float32), conf, refine_copy=False)
+            index = cbindex.build(np.asarray(entries["features"], np.float32), conf,
+                                  refine_copy=conf["rerank"] == "copy")
         return cls(folder, m, entries, with_reranking(index, entries, conf), log)
 
     def search(self, features, k: int = 3, objects=None, distinct: int = 1) -> Hits:

@@ -164,6 +164,15 @@ def test_an_index_holding_its_own_feature_copy_still_serves_and_a_build_slims_it
     again = mf.read(out)["index"]
     assert again["rerank"] == "shards" and again["bytes"] < rec["bytes"] - 0.9 * len(slim) * slim.feature_dim * 4
     assert isinstance(Codebook.open(out).index, Reranked)
+    # rerank 'copy' asks for the copy: the same neighbours, the index bigger by the features' bytes
+    _build({1: views[1], 2: views[2]}, out, index=dict(conf, rerank="copy"))
+    copy = mf.read(out)["index"]
+    assert copy["rerank"] == "copy" and copy["bytes"] > again["bytes"] + 0.9 * len(slim) * slim.feature_dim * 4
+    cc = Codebook.open(out)
+    assert isinstance(cc.index, faiss.IndexRefine)
+    np.testing.assert_allclose(1 - cc.search(q, k=3).distances ** 2 / 2, 1 - want.distances ** 2 / 2, atol=1e-6)
+    with pytest.raises(ConfError, match="rerank='ram'"):
+        _build({1: views[1]}, tmp_path / "bad", index=dict(conf, rerank="ram"))
 
 
 def test_the_auto_index_is_exact_for_a_small_codebook_and_fixed_cell_for_a_large_one(views, tmp_path, monkeypatch):
