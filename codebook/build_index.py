@@ -18,8 +18,11 @@ def index_current(output: Path, m: dict) -> bool:
     rec = m.get("index")
     total = sum(int(s["entries"]) for s in m["shards"])
     want = cbindex.resolved(m["config"]["index"], total)
+    params = dict(rec.get("params") or {}) if rec else {}
+    if params.get("type") in cbindex.IVF_TYPES and "quantizer" not in params:
+        params["quantizer"] = "flat"   # recorded before the setting existed: every quantizer was exact
     return bool(rec and rec.get("shards") == digest and (output / rec["file"]).is_file()
-                and cbindex.check_conf(rec.get("params") or {}) == want
+                and cbindex.check_conf(params) == want
                 # a fixed-cell index records where it re-ranks; one recorded before that holds its own copy
                 and (want["type"] not in cbindex.FIXED_CELLS or rec.get("rerank", "copy") == want["rerank"]))
 

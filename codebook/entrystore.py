@@ -122,7 +122,8 @@ class Entries:
 
 class Column:
     """One column of :class:`Entries` (module docstring): ``column[rows]`` with an integer array,
-    ``column[a:b]`` a slice of rows, ``column[rows, ...]`` further indices, ``np.asarray(column)``."""
+    ``column[a:b]`` a slice of rows, ``column[rows, j]`` further indices on the column's own axes,
+    ``np.asarray(column)``."""
 
     def __init__(self, entries: Entries, name: str):
         self.entries, self.name = entries, name
@@ -163,7 +164,7 @@ class Column:
         r = np.asarray(rows)
         if r.dtype.kind in "iu" and (r.size == 0 or (r.min() >= -len(e) and r.max() < len(e))):
             got = e.take(self.name, np.where(r < 0, r + len(e), r))
-            return got[(Ellipsis,) + rest] if rest else got
+            return got[(slice(None),) * r.ndim + rest] if rest else got
         return np.asarray(self)[key]   # masks, out-of-range rows: numpy's own rules and errors
 
     def _span(self, lo: int, hi: int, rest: tuple) -> np.ndarray:

@@ -224,7 +224,11 @@ def clear_temps(folder: Path) -> int:
     if not folder.is_dir():
         return 0
     for p in folder.iterdir():
-        where = [p] if p.name.startswith(".tmp-") else (p.rglob(".tmp-*") if p.is_dir() and is_ours(p.name) else [])
+        # atomic_path names a temp file ".tmp-<random><the file's own name>": at the top, ours are conf.json's and
+        # the results CSVs'; below, everything in frames/ and pictures/ is ours
+        top = p.name.startswith(".tmp-") and (p.name.endswith("conf.json") or (
+            p.name.endswith(".csv") and "results" in p.name))
+        where = [p] if top else (p.rglob(".tmp-*") if p.is_dir() and is_ours(p.name) else [])
         for t in where:
             if t.is_file():
                 t.unlink()

@@ -212,6 +212,18 @@ def given_meshes(folders) -> list[tuple[int, Path]]:
     return sorted(out.items())
 
 
+def _symmetries(folder: Path, oid: int) -> dict:
+    """The BOP symmetry entries of object ``oid`` in ``folder``'s models_info.json ({} where none)."""
+    p = folder / "models_info.json"
+    if not p.is_file():
+        return {}
+    try:
+        rec = parse_json(p.read_bytes()).get(str(oid), {})
+    except (ValueError, AttributeError):
+        raise InputError(f"{p}: not a BOP models_info.json (expected a JSON object by object id)") from None
+    return {k: rec[k] for k in ("symmetries_discrete", "symmetries_continuous") if isinstance(rec, dict) and k in rec}
+
+
 def _written(path: Path) -> dict:
     """{obj id: record} of an earlier run's catalogue.json ({} when there is none); InputError naming it
     when it is not one."""
@@ -237,8 +249,15 @@ def main(conf: dict, output, models=(), overwrite: bool = False, log=None) -> Pa
     if len(given) > c["count"]:
         raise InputError(f"{len(given)} meshes given with --models, more than count={c['count']}; raise the count")
     mdir = output / "models"
-    mdir.mkdir(parents=True, exist_ok=True)
     old_path = output / "catalogue.json"
+    if output.is_dir() and any(output.iterdir()) and not old_path.is_file():   # a folder it did not make
+        raise InputError(f"--out {output} holds files but no catalogue.json: gen catalogue writes only into a new or "
+                         f"empty folder or one of its own catalogues (it never replaces a dataset's meshes); choose "
+                         f"another --out")
+    for d in models:
+        if Path(d).resolve() == mdir.resolve():
+            raise InputError(f"--models {d} is the catalogue's own models folder; give the meshes' source folder")
+    mdir.mkdir(parents=True, exist_ok=True)
     old = _written(old_path) if not overwrite else {}
     objects: dict[str, dict] = {}
     info: dict[str, dict] = {}
@@ -250,10 +269,12 @@ def main(conf: dict, output, models=(), overwrite: bool = False, log=None) -> Pa
             model, recipe = load_model(path), {"kind": "mesh", "path": str(Path(path).resolve())}
         else:
             model, recipe = procedural(oid - first, c["seed"], c)
+            recipe["max_edge"] = c["max_edge"]   # a finer mesh asked for is made again
         key = str(oid)
         if not (ply.is_file() and old.get(key, {}).get("recipe") == json.loads(json.dumps(recipe))):
             save_ply(model, ply)
-        info[key] = models_info_entry(model.vertices)
+        info[key] = dict(models_info_entry(model.vertices),
+                         **(_symmetries(Path(path).parent, oid) if path is not None else {}))
         objects[key] = {"file": ply.name, "recipe": recipe, "vertices": int(len(model.vertices)),
                         "faces": int(len(model.faces))}
         if log is not None and (n % 25 == 0 or n == len(todo)):

@@ -76,6 +76,17 @@ def test_given_meshes_come_first_under_their_ids(tmp_path):
     assert sorted(map(int, rec)) == [1, 9, 10, 11]
     assert rec["1"]["recipe"]["kind"] == "mesh" and rec["10"]["recipe"] == {**rec["10"]["recipe"], "index": 0}
     assert (out / "models" / "obj_000009.ply").is_file()
+    # the given meshes keep their BOP symmetries
+    info = json.loads((src / "models" / "models_info.json").read_text())
+    info["9"] = dict(info.pop("2"), symmetries_continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 0]}])
+    (src / "models" / "models_info.json").write_text(json.dumps(info))
+    out2 = catalogue.main({"count": 3}, tmp_path / "out2", models=[src / "models"])
+    got = json.loads((out2 / "models" / "models_info.json").read_text())
+    assert got["9"]["symmetries_continuous"] == info["9"]["symmetries_continuous"] and "symmetries_continuous" not in got["1"]
+    # a finer max_edge makes the procedural meshes again
+    before = (out2 / "models" / "obj_000010.ply").read_bytes()
+    catalogue.main({"count": 3, "max_edge": 2.0}, out2, models=[src / "models"])
+    assert len((out2 / "models" / "obj_000010.ply").read_bytes()) > len(before)
 
 
 def test_bad_catalogue_input_is_named(tmp_path):
@@ -92,6 +103,13 @@ def test_bad_catalogue_input_is_named(tmp_path):
         catalogue.main({"count": 1}, tmp_path / "z", models=[src / "models"])
     with pytest.raises(InputError, match="object 1 is in"):
         catalogue.main({"count": 5}, tmp_path / "w", models=[src / "models", src / "models"])
+    (tmp_path / "ds" / "models").mkdir(parents=True)          # a dataset's folder: never written into
+    (tmp_path / "ds" / "models" / "obj_000001.ply").write_bytes(b"theirs")
+    with pytest.raises(InputError, match="holds files but no catalogue.json"):
+        catalogue.main({"count": 1}, tmp_path / "ds")
+    assert (tmp_path / "ds" / "models" / "obj_000001.ply").read_bytes() == b"theirs"
+    with pytest.raises(InputError, match="the catalogue's own models folder"):
+        catalogue.main({"count": 3}, src, models=[src / "models"])
     (tmp_path / "v").mkdir()
     (tmp_path / "v" / "catalogue.json").write_text("[1, 2]")
     with pytest.raises(InputError, match="catalogue.json: not a catalogue record"):

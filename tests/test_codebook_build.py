@@ -198,6 +198,19 @@ def test_the_auto_index_is_exact_for_a_small_codebook_and_fixed_cell_for_a_large
         _build({1: views[1]}, tmp_path / "bad", index={"type": "exact"})
 
 
+def test_an_index_recorded_before_the_quantizer_setting_is_kept_by_a_build(views, tmp_path):
+    """An inverted-list index whose record has no 'quantizer' (built before the setting: exact centroids)
+    is current for a build with the default settings below the graph's threshold: not rebuilt."""
+    out = _build({1: views[1]}, tmp_path / "cb", index={"type": "ivf", "nlist": 8, "nprobe": 8})
+    m = mf.read(out)
+    assert m["index"]["params"]["quantizer"] == "flat"
+    del m["index"]["params"]["quantizer"]
+    mf.write(out, m)
+    before = (out / "index.faiss").stat().st_mtime_ns
+    _build({1: views[1]}, out, index={"type": "ivf", "nlist": 8, "nprobe": 8})
+    assert (out / "index.faiss").stat().st_mtime_ns == before
+
+
 def test_a_graph_coarse_quantizer_above_its_threshold_finds_what_the_exact_one_finds(views, tmp_path, monkeypatch):
     """quantizer 'auto': exact centroids up to HNSW_QUANTIZER_FROM cells, a graph (IndexHNSWFlat) above;
     'hnsw' and 'flat' as asked. The graph's codebook passes verify, serves named-object searches, and

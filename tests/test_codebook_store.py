@@ -55,6 +55,9 @@ def test_columns_read_from_the_shards_equal_the_concatenated_arrays(shards):
         np.testing.assert_array_equal(col[cat["obj_ids"] != 7], cat[k][cat["obj_ids"] != 7])   # a mask
         assert int(np.asarray(col[3]).ravel()[0]) == int(np.asarray(cat[k][3]).ravel()[0])
     np.testing.assert_array_equal(e["points"][:, 2], cat["points"][:, 2])
+    np.testing.assert_array_equal(e["points"][rows, 2], cat["points"][rows, 2])     # rows, then the column's axes
+    np.testing.assert_array_equal(e["pixels"][[5, 70], 1:], cat["pixels"][[5, 70], 1:])
+    assert e["features"][[5, 70], None].shape == cat["features"][[5, 70], None].shape == (2, 1, F)
     np.testing.assert_array_equal(e["points"][10:80, 1:], cat["points"][10:80, 1:])
     np.testing.assert_array_equal(e["obj_ids"] == 9, cat["obj_ids"] == 9)
     got = e.gather(("obj_ids", "offsets", "pixels"), rows)
@@ -113,6 +116,17 @@ def test_a_codebook_too_large_for_memory_is_refused_with_the_size_it_needs(monke
     memory.check_fits("codebook X", need, "buy more")   # unknown: nothing
     assert memory.open_bytes("/nonexistent", {"index": None, "shards": [{"entries": 1000}],
                                               "descriptor": {"feature_dim": 128}}) == 2 * 1000 * 128 * 4
+
+
+def test_opening_counts_the_memory_of_an_index_rebuilt_when_the_stored_one_is_stale(tmp_path):
+    from codebook import manifest as mf
+    (tmp_path / "index.faiss").write_bytes(b"x")
+    shards = [{"file": "a", "obj_id": 1, "entries": 1000, "bytes": 1, "sha256": "0" * 64}]
+    m = {"index": {"file": "index.faiss", "bytes": 72_000, "shards": mf.shards_digest(shards)}, "shards": shards,
+         "descriptor": {"feature_dim": 128}}
+    assert memory.open_bytes(tmp_path, m) == 2 * 72_000
+    m["index"]["shards"] = "f" * 64     # built from other shards: open rebuilds it from the features
+    assert memory.open_bytes(tmp_path, m) == 2 * 1000 * 128 * 4
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float16])

@@ -619,9 +619,12 @@ def test_a_resumed_detect_run_removes_the_temp_files_a_killed_writer_left(tmp_pa
     for p in stale:                                             # ... while these were half written
         p.write_bytes(b'{"half": ')
     (out / "notes.txt").write_text("mine")
+    (out / ".tmp-notes").write_text("mine too")               # a temp-named file of the user's: not ours
     r = subprocess.run(_detect_cmd(cb, ds, out), env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert not any(p.exists() for p in stale) and (out / "notes.txt").read_text() == "mine"
+    assert (out / ".tmp-notes").read_text() == "mine too"
+    (out / ".tmp-notes").unlink()
     assert _untimed(out / "results.csv") == want
     _no_leftovers(out)
 
