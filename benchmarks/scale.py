@@ -20,7 +20,9 @@ each the benchmark prints the machine and:
 * detection (``--detect NAME=DATASET``): ``detect run`` then ``detect eval`` (instances, ADD(-S)
   < 0.1 d) of that set, every object of the codebook searched and nothing named, so a detection of
   an object that is not in the scene counts against precision (``detect eval`` refuses objects its
-  dataset has not, so those rows are counted apart: ``_foreign``); precision, recall and the median of the frames' times in ``results.csv``
+  dataset has not, so those rows are counted apart: ``_foreign``), except a detection of one of the
+  objects a generated set placed unannotated in its frames (its ``distractors``, present in the
+  frames: neither right nor wrong, counted as ``_distractors``); precision, recall and the median of the frames' times in ``results.csv``
   (frames without a detection have no row and are not counted), ms.
 
 The growth of each figure from the first codebook to the last is printed last. Memory is measured
@@ -176,9 +178,11 @@ def detect_figures(folder: Path, name: str, dataset: Path, work: Path) -> dict:
     # detections of objects the dataset does not have (catalogue objects) are false by definition: detect eval
     # refuses them, so they are set apart and counted against precision here
     known = {int(k) for k in json.loads((dataset / "models" / "models_info.json").read_text())}
+    present = distractors(dataset)   # in the frames but not annotated: a detection of one is neither right nor wrong
     lines = (out / "results.csv").read_text().splitlines()
     keep = [lines[0]] + [ln for ln in lines[1:] if int(ln.split(",")[2]) in known]
-    foreign = len(lines) - len(keep)
+    ignored = sum(int(ln.split(",")[2]) in present for ln in lines[1:])
+    foreign = len(lines) - len(keep) - ignored
     (out / "results_known.csv").write_text("\n".join(keep) + "\n")
     ev = [sys.executable, "-m", "detect.cli", "eval", "--results", str(out / "results_known.csv"), "--dataset",
           str(dataset)]
@@ -190,7 +194,34 @@ def detect_figures(folder: Path, name: str, dataset: Path, work: Path) -> dict:
         raise SystemExit(f"detect eval of {out}: no 'all' row in its output:\n{e.stdout[-2000:]}")
     tp, fp, fn = (int(x) for x in row[1:4])
     return {f"{name}_P": tp / max(1, tp + fp + foreign), f"{name}_R": tp / max(1, tp + fn),
-            f"{name}_foreign": foreign, f"{name}_ms": ms[-1] if ms else float("nan")}
+            f"{name}_foreign": foreign, f"{name}_distractors": ignored, f"{name}_ms": ms[-1] if ms else float("nan")}
+
+
+def distractors(dataset: Path) -> set[int]:
+    """Ids of the objects a generated set (``benchmarks/sets.py``'s benchmark_set.json) placed in its frames
+    without annotating them: its ``distractors`` (obj_<id>.ply names)."""
+    p = dataset / "benchmark_set.json"
+    if not p.is_file():
+        return set()
+    names = json.loads(p.read_text()).get("distractors") or []
+    return {int(Path(n).stem.split("_")[1]) for n in names}
+
+
+def describe_row(r: dict, queries: int) -> str:
+    """One codebook's figures as one printed line."""
+    n = r["entries"]
+    out = [f"{r['codebook']}: {r['objects']} objects, {n} entries ({n / r['objects']:.0f} an object)",
+           f"disk {r['shard_bytes'] / n:.0f} + {r['index_bytes'] / n:.0f} B an entry (shards + index)"]
+    if "build_s_per_object" in r:
+        out.append(f"build {r['build_s_per_object']:.1f} s an object ({r['built_objects']} built)")
+    if "search_ms" in r:
+        out += [f"index {r['index']}; RAM {r['anon_open'] / n:.1f} B an entry opened, {r['anon_search'] / n:.1f} after "
+                f"searching, file pages {r['file_search'] / n:.1f}",
+                f"search {r['search_ms']:.1f} ms for {queries} queries, recall@3 {r['recall3']:.3f} (ids), "
+                f"{r['dist_recall3']:.3f} (distance)"]
+    out += [f"{k} {r[k]:.3f}" if k.endswith(("_P", "_R")) else f"{k} {r[k]:.0f}"
+            for k in r if k.endswith(("_P", "_R", "_ms", "_foreign", "_distractors")) and k != "search_ms"]
+    return "; ".join(out)
 
 
 def main(argv=None) -> None:
@@ -201,6 +232,8 @@ def main(argv=None) -> None:
     ap.add_argument("--detect", nargs="*", default=[], metavar="NAME=DATASET")
     ap.add_argument("--work", type=Path, default=REPO / "benchmarks" / "out" / "scale")
     ap.add_argument("--plot", type=Path)
+    ap.add_argument("--detect-only", action="store_true", help="skip the memory and search figures (detect run "
+                    "resumes the runs of an earlier call: their frame times are kept)")
     a = ap.parse_args(argv)
     from codebook.search import Codebook
 
@@ -211,29 +244,24 @@ def main(argv=None) -> None:
     rows = []
     for folder in a.codebooks:
         r = {"codebook": str(folder), **disk_figures(folder)}
-        r.update(memory_figures(folder, q, a.work))
-        r.update(search_figures(folder, q))
+        if not a.detect_only:
+            r.update(memory_figures(folder, q, a.work))
+            r.update(search_figures(folder, q))
         for spec in a.detect:
             name, _, ds = spec.partition("=")
             r.update(detect_figures(folder, name, Path(ds), a.work))
         rows.append(r)
-        n = r["entries"]
-        print(f"{folder}: {r['objects']} objects, {n} entries ({n / r['objects']:.0f} an object), index {r['index']}; "
-              + (f"build {r['build_s_per_object']:.1f} s an object ({r['built_objects']} built); "
-                 if "build_s_per_object" in r else "")
-              + f"disk {r['shard_bytes'] / n:.0f} + {r['index_bytes'] / n:.0f} B an entry (shards + index); "
-              f"RAM {r['anon_open'] / n:.1f} B an entry opened, {r['anon_search'] / n:.1f} after searching, "
-              f"file pages {r['file_search'] / n:.1f}; search {r['search_ms']:.1f} ms for {len(q)} queries, "
-              f"recall@3 {r['recall3']:.3f} (ids), {r['dist_recall3']:.3f} (distance)"
-              + "".join(f"; {k} {r[k]:.3f}" if k.endswith(("_P", "_R")) else f"; {k} {r[k]:.0f}"
-                        for k in r if k.endswith(("_P", "_R", "_ms", "_foreign")) and k != "search_ms"), flush=True)
-    if len(rows) > 1:
-        f, l_ = rows[0], rows[-1]
+        print(describe_row(r, len(q)), flush=True)
+    searched = [r for r in rows if "search_ms" in r]
+    if len(searched) > 1:
+        f, l_ = searched[0], searched[-1]
         print(f"growth {f['objects']} -> {l_['objects']} objects ({l_['entries'] / f['entries']:.1f}x the entries): "
               f"search x{l_['search_ms'] / f['search_ms']:.2f}, RAM an entry {f['anon_open'] / f['entries']:.1f} -> "
               f"{l_['anon_open'] / l_['entries']:.1f} B")
-    (a.work / "scale.json").write_text(json.dumps({"machine": describe(), "rows": rows}, indent=1))
-    if a.plot:
+    name = "scale-detect.json" if a.detect_only else "scale.json"   # a detect-only call keeps the search figures
+    (a.work / name).write_text(json.dumps({"machine": describe(), "rows": rows}, indent=1))
+    if a.plot and searched:
+        rows = searched
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
@@ -243,6 +271,8 @@ def main(argv=None) -> None:
         ax[0].set(xscale="log", xlabel="objects", ylabel=f"ms for {len(q)} queries", title="search, k = 3")
         ax[1].plot(x, [r["anon_open"] / r["entries"] for r in rows], "o-")
         ax[1].set(xscale="log", xlabel="objects", ylabel="bytes an entry", title="resident memory")
+        for a_ in ax:
+            a_.set_ylim(0, None)   # from zero: 87 -> 88 bytes is no growth
         fig.tight_layout()
         fig.savefig(a.plot, dpi=100)
         print(f"plot: {a.plot}")
