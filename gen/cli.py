@@ -221,11 +221,11 @@ def catalogue_parser(prog: str = "gen catalogue") -> ArgumentParser:
         "../shared/data/lm_extra_models"))
     ap.add_argument("--out", required=True, help="output folder: models/obj_<id>.ply, models/models_info.json and "
                                                  "catalogue.json, each object's recipe (required)")
-    ap.add_argument("--count", type=int, default=DEFAULTS["count"], help="objects in the catalogue, the given "
+    ap.add_argument("--count", type=int, help="objects in the catalogue, the given "
                     f"meshes among them (default {DEFAULTS['count']})")
     ap.add_argument("--models", nargs="+", default=[], metavar="DIR", help="BOP models folders whose obj_<id>.ply "
                     "meshes come first, under their own ids (default: none)")
-    ap.add_argument("--seed", type=int, default=DEFAULTS["seed"], help=f"catalogue seed (default {DEFAULTS['seed']})")
+    ap.add_argument("--seed", type=int, help=f"catalogue seed (default {DEFAULTS['seed']})")
     ap.add_argument("--overwrite", action="store_true", help="make every object again (default: keep the meshes "
                                                              "an earlier run wrote with the same recipe)")
     add_set(ap, "the catalogue (gen.catalogue.DEFAULTS: min_size, max_size, max_edge)", "catalogue.json's config",
