@@ -30,10 +30,10 @@ import numpy as np
 
 from .conventions import hsv_to_rgb
 from .errors import ConfError, InputError
-from .formats.bop import models_info_entry
+from .formats.bop import model_file_id, models_info_entry, read_models_info
 from .formats.fileio import atomic_write_bytes
 from .formats.jsonfile import parse_json
-from .models import Model, load_model, save_ply, subdivide_with_attrs
+from .models import Model, load_model, save_ply
 
 FAMILIES = ("box", "cylinder", "ellipsoid", "torus", "capsule", "revolved", "knob", "ell")
 TEXTURES = ("stripes", "checker", "gradient", "dots", "label")
@@ -202,26 +202,29 @@ def given_meshes(folders) -> list[tuple[int, Path]]:
         if not found:
             raise InputError(f"{d}: no obj_<id>.ply meshes (expected a BOP models folder)")
         for p in found:
-            try:
-                oid = int(p.stem.split("_")[1])
-            except (IndexError, ValueError):
-                raise InputError(f"{p}: expected a name obj_<id>.ply with a whole-number id") from None
+            oid = model_file_id(p)   # the project's one rule for an id in a BOP model file name
+            if oid is None:
+                raise InputError(f"{p}: expected a BOP model name obj_NNNNNN.ply (6 digits, id > 0); rename it")
             if oid in out:
                 raise InputError(f"object {oid} is in {out[oid].parent} and in {d}; give each id once")
             out[oid] = p
     return sorted(out.items())
 
 
-def _symmetries(folder: Path, oid: int) -> dict:
-    """The BOP symmetry entries of object ``oid`` in ``folder``'s models_info.json ({} where none)."""
-    p = folder / "models_info.json"
-    if not p.is_file():
-        return {}
-    try:
-        rec = parse_json(p.read_bytes()).get(str(oid), {})
-    except (ValueError, AttributeError):
-        raise InputError(f"{p}: not a BOP models_info.json (expected a JSON object by object id)") from None
-    return {k: rec[k] for k in ("symmetries_discrete", "symmetries_continuous") if isinstance(rec, dict) and k in rec}
+def given_symmetries(given: list[tuple[int, Path]]) -> dict[int, dict]:
+    """{obj_id: its BOP symmetry entries} of the given meshes, from each folder's models_info.json
+    (read once a folder; :func:`gen.formats.bop.read_models_info` names a malformed one); {} entries
+    where a folder has none."""
+    infos: dict[Path, dict] = {}
+    out = {}
+    for oid, path in given:
+        folder = Path(path).parent
+        if folder not in infos:
+            p = folder / "models_info.json"
+            infos[folder] = read_models_info(p) if p.is_file() else {}
+        rec = infos[folder].get(oid, {})
+        out[oid] = {k: rec[k] for k in ("symmetries_discrete", "symmetries_continuous") if k in rec}
+    return out
 
 
 def _written(path: Path) -> dict:
@@ -257,6 +260,7 @@ def main(conf: dict, output, models=(), overwrite: bool = False, log=None) -> Pa
     for d in models:
         if Path(d).resolve() == mdir.resolve():
             raise InputError(f"--models {d} is the catalogue's own models folder; give the meshes' source folder")
+    symmetries = given_symmetries(given)
     mdir.mkdir(parents=True, exist_ok=True)
     old = _written(old_path) if not overwrite else {}
     objects: dict[str, dict] = {}
@@ -274,7 +278,7 @@ def main(conf: dict, output, models=(), overwrite: bool = False, log=None) -> Pa
         if not (ply.is_file() and old.get(key, {}).get("recipe") == json.loads(json.dumps(recipe))):
             save_ply(model, ply)
         info[key] = dict(models_info_entry(model.vertices),
-                         **(_symmetries(Path(path).parent, oid) if path is not None else {}))
+                         **(symmetries[oid] if path is not None else {}))
         objects[key] = {"file": ply.name, "recipe": recipe, "vertices": int(len(model.vertices)),
                         "faces": int(len(model.faces))}
         if log is not None and (n % 25 == 0 or n == len(todo)):
