@@ -24,48 +24,20 @@ import numpy as np
 from .entrystore import Entries
 
 EMPTY = np.float32(-np.finfo(np.float32).max)   # faiss's inner product of an empty slot (id -1)
-SPLIT_ROWS = 16_384                             # pairs below this are scored on one thread
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True)
-def _dots(feats, rows, qrows, q, out, at):
-    """out[at[i]] = <feats[rows[i]], q[qrows[i]]> for every i: feats (n, F) float32, q (Q, F) float32."""
-    F = q.shape[1]
-    for i in range(len(rows)):
-        r, j = rows[i], qrows[i]
-        acc = np.float32(0.0)
-        for f in range(F):
-            acc += feats[r, f] * q[j, f]
-        out[at[i]] = acc
-
-
-def inner_products(entries: Entries, q: np.ndarray, ids: np.ndarray, threads: int = 1) -> np.ndarray:
+def inner_products(entries: Entries, q: np.ndarray, ids: np.ndarray) -> np.ndarray:
     """(Q, n) float32: the exact inner product of query q[i] (Q, F) float32 with entry ids[i, j]
-    (Q, n) int64, :data:`EMPTY` where ids[i, j] < 0."""
+    (Q, n) int64, :data:`EMPTY` where ids[i, j] < 0: the rows gathered part by part, widened to
+    float32 and scored by numpy (the path of float16 shards, which the compiled kernel cannot read)."""
     Q, n = ids.shape
-    ok = ids >= 0
     out = np.full(Q * n, EMPTY, np.float32)
-    qrows_all = np.repeat(np.arange(Q, dtype=np.int64), n)
-    where = np.flatnonzero(ok.ravel())
-    jobs = []
+    qrows = np.repeat(np.arange(Q, dtype=np.int64), n)
+    where = np.flatnonzero(ids.ravel() >= 0)
     for p, at, local in entries.groups(ids.ravel()[where]):
         pos = where[at]
-        feats = entries.parts[p]["features"]
-        if feats.dtype != np.float32:   # float16 shards: gathered and widened, scored by numpy
-            x = np.asarray(feats[local], np.float32)
-            out[pos] = np.einsum("if,if->i", x, q[qrows_all[pos]])
-            continue
-        feats = np.asarray(feats)   # the memory map as a plain array view: no copy
-        pieces = max(1, min(int(threads), len(pos) // SPLIT_ROWS))
-        for part in np.array_split(np.arange(len(pos)), pieces):
-            jobs.append((feats, np.ascontiguousarray(local[part]), np.ascontiguousarray(qrows_all[pos[part]]),
-                         np.ascontiguousarray(pos[part])))
-    if len(jobs) > 1 and threads > 1:
-        with ThreadPoolExecutor(min(int(threads), len(jobs))) as pool:
-            list(pool.map(lambda j: _dots(j[0], j[1], j[2], q, out, j[3]), jobs))
-    else:
-        for j in jobs:
-            _dots(j[0], j[1], j[2], q, out, j[3])
+        x = np.asarray(entries.parts[p]["features"][local], np.float32)
+        out[pos] = np.einsum("if,if->i", x, q[qrows[pos]])
     return out.reshape(Q, n)
 
 
@@ -158,7 +130,7 @@ class Reranked:
         threads = faiss.omp_get_max_threads()
         feats = [p["features"] for p in self.entries.parts]
         if any(f.dtype != np.float32 for f in feats):   # float16 shards: numpy's path (numba has no float16)
-            ip = inner_products(self.entries, q, ids, threads)
+            ip = inner_products(self.entries, q, ids)
             order = np.argsort(-ip, axis=1, kind="stable")[:, :k]
             return np.take_along_axis(ip, order, 1), np.take_along_axis(ids, order, 1)
         if self._parts is None:

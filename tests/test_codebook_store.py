@@ -79,16 +79,13 @@ def test_entries_of_whole_arrays_split_by_object_and_refuse_an_object_in_two_run
     assert len(empty) == 0 and empty["features"].shape == (0, F) and empty.ranges == {}
 
 
-@pytest.mark.parametrize("threads", [1, 3])
-def test_exact_inner_products_from_the_shards_equal_numpys(shards, threads, monkeypatch):
-    import codebook.rerank as rr
-    monkeypatch.setattr(rr, "SPLIT_ROWS", 8)   # small enough that 3 threads split the work
+def test_exact_inner_products_from_the_shards_equal_numpys(shards):
     e, cat = shards
     rng = np.random.default_rng(2)
     q = rng.normal(size=(30, F)).astype(np.float32)
     ids = rng.integers(-1, 126, (30, 9))
     ids[0] = -1
-    got = inner_products(e, q, ids, threads)
+    got = inner_products(e, q, ids)
     want = np.einsum("qf,qkf->qk", q, cat["features"][np.maximum(ids, 0)])
     assert got.dtype == np.float32 and got.shape == ids.shape
     np.testing.assert_allclose(got[ids >= 0], want[ids >= 0], rtol=0, atol=1e-5)
