@@ -141,6 +141,12 @@ def quantizer_kind(conf: dict, nlist: int) -> str:
     return ("hnsw" if nlist > HNSW_QUANTIZER_FROM else "flat") if q == "auto" else q
 
 
+def quantizer_ef(conf: dict) -> int:
+    """efSearch of a graph quantizer: ``ef_search``, and at least twice the cells a query asks for
+    (``nprobe``), so that the graph looks at more centroids than it must return."""
+    return max(int(conf["ef_search"]), 2 * int(conf["nprobe"]))
+
+
 def nlist_for(n: int, conf: dict) -> int:
     """Cells of an IVF index over n entries: conf's ``nlist``, or 4 sqrt(n) (``ivfsq``, ``ivffs``: n /
     ``cell_size``), at most n / 39 (faiss wants >= 39 training points a cell), at least 1."""
@@ -175,7 +181,7 @@ def build(features: np.ndarray, conf: dict, refine_copy: bool = True):
         if graph:   # centroids found through a graph; k-means assigns through one too (nlist x sample, not nlist^2)
             quantizer = faiss.IndexHNSWFlat(d, c["M"], ip)
             quantizer.hnsw.efConstruction = c["ef_construction"]
-            quantizer.hnsw.efSearch = max(int(c["ef_search"]), 2 * int(c["nprobe"]))
+            quantizer.hnsw.efSearch = quantizer_ef(c)
         else:
             quantizer = faiss.IndexFlatIP(d)
         if c["type"] == "ivf":
@@ -206,8 +212,8 @@ def set_search_params(index, conf: dict) -> None:
     if ivf is not None:
         ivf.nprobe = int(c["nprobe"])
         q = faiss.downcast_index(ivf.quantizer)
-        if hasattr(q, "hnsw"):   # a graph quantizer must look at least at the cells it is asked for
-            q.hnsw.efSearch = max(int(c["ef_search"]), 2 * int(c["nprobe"]))
+        if hasattr(q, "hnsw"):
+            q.hnsw.efSearch = quantizer_ef(c)
     if hasattr(index, "hnsw"):
         index.hnsw.efSearch = int(c["ef_search"])
     if isinstance(index, faiss.IndexRefine):

@@ -29,10 +29,10 @@ def available_bytes() -> int | None:
 def open_bytes(folder, m: dict) -> int:
     """Bytes of memory opening codebook ``folder`` (manifest ``m``) needs at its peak (module docstring):
     its stored index's, or where that does not match the shards (it is rebuilt in memory) the features'."""
-    from . import manifest as mf
+    from .verify import stored_index
 
-    rec = m.get("index")
-    if rec and rec.get("shards") == mf.shards_digest(m["shards"]) and (Path(folder) / rec["file"]).is_file():
+    rec = stored_index(folder, m)
+    if rec is not None:
         return 2 * int(rec["bytes"])
     entries = sum(int(s["entries"]) for s in m["shards"])
     return 2 * entries * int(m["descriptor"]["feature_dim"]) * 4

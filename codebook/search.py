@@ -96,7 +96,7 @@ class Codebook:
         index's size, dimension and entry count. verify (the default) also checks every shard's
         sha256 and values (:func:`codebook.verify.shard_values`). FormatError naming the file at
         the first problem: one object's entries are never served as another's."""
-        from .verify import check_shard, index_problems, load_index
+        from .verify import check_shard, index_problems, load_index, stored_index
 
         folder = Path(folder)
         m = mf.read(folder)
@@ -104,12 +104,12 @@ class Codebook:
         parts = [check_shard(folder, m, s, sha=verify, values=verify) for s in m["shards"]]
         entries = Entries(parts, [int(s["obj_id"]) for s in m["shards"]], F) if parts else Entries.from_arrays(
             dict(_empty_arrays(F), obj_ids=np.zeros(0, np.int32)), F)
-        rec = m["index"]
+        rec = stored_index(folder, m)
         conf = dict(cbindex.DEFAULTS, **m["config"]["index"])
         memory.check_fits(f"codebook {folder}", memory.open_bytes(folder, m),
                           "open it on a machine with more memory, or build it with a smaller index (its index "
                           "settings: docs/codebook.md)")
-        if rec and rec["shards"] == mf.shards_digest(m["shards"]) and (folder / rec["file"]).is_file():
+        if rec is not None:
             index = load_index(folder, rec)
             problems = index_problems(folder / rec["file"], index, F, len(entries))
             if problems:

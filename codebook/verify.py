@@ -324,6 +324,14 @@ def verify(folder) -> list[str]:
     return problems
 
 
+def stored_index(folder, m: dict) -> dict | None:
+    """Manifest ``m``'s index record where its file is there and was built from these shard records
+    (what ``Codebook.open`` loads); None where the index must be rebuilt (in memory)."""
+    rec = m.get("index")
+    ok = rec and rec.get("shards") == mf.shards_digest(m["shards"]) and (Path(folder) / rec["file"]).is_file()
+    return rec if ok else None
+
+
 def load_index(folder: Path, rec: dict):
     """The index file of record ``rec`` (sha256, then size checked; FormatError naming it)."""
     from . import index as cbindex
