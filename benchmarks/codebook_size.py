@@ -104,13 +104,16 @@ def label(conf: dict) -> str:
     return f"IVF-PQ{conf['pq_m']}x{conf['pq_bits']}, nprobe {conf['nprobe']}"
 
 
-def frame_queries(data: Path, model, n: int, step: int = 8, seed: int = 0) -> np.ndarray:
-    """(n, F) unit features of grid patches over whole frames of the test scenes (every patch
-    with depth, objects and background alike), drawn at random with a fixed seed."""
+def frame_queries(scenes: Path, model, n: int, step: int = 8, seed: int = 0, frames: int | None = None) -> np.ndarray:
+    """(n, F) unit features of grid patches over whole frames of the BOP scene folders in ``scenes``
+    (every patch with depth, objects and background alike; the first ``frames`` frames, None: all),
+    drawn at random with a fixed seed."""
     feats = []
-    for s in sorted((data / "test" / "test").iterdir()):
+    for s in sorted(p for p in scenes.iterdir() if (p / "scene_camera.json").is_file()):
         sc = BopScene(s)
         for im in sc.image_ids():
+            if frames is not None and len(feats) == frames:
+                break
             f = sc.frame(im)
             p, _ = extract_patches(f["rgb"], f["depth"], f["K"], grid_centres(f["depth"], step))
             feats.append(model.encode(p, unit=True))
@@ -226,7 +229,7 @@ def main():
 
     # 3. search -----------------------------------------------------------------------------------------
     model = load_descriptor()
-    q = frame_queries(data, model, a.queries)
+    q = frame_queries(data / "test" / "test", model, a.queries)
     if "search" in a.parts:
         search_part(q, books)
     if "retrieval" in a.parts:

@@ -46,6 +46,7 @@ from benchmarks._machine import describe  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 QUERIES = 4_500
+ENV = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}   # the subprocesses' environment
 RECALL_QUERIES = 500
 
 _MEMORY_PROBE = r"""
@@ -72,28 +73,16 @@ print(json.dumps({"entries": len(cb), "anon_open": opened['RssAnon'] - before['R
 """
 
 
-def frame_queries(dataset: Path, codebook, frames: int) -> np.ndarray:
-    """(QUERIES, F) float32 unit features of grid patches of the first ``frames`` frames of the BOP
-    ``dataset`` (its test split or itself), encoded with ``codebook``'s descriptor, seeded draw."""
+def scene_queries(dataset: Path, codebook, frames: int) -> np.ndarray:
+    """(QUERIES, F) float32 unit features of grid patches (every 8 px) of the first ``frames`` frames of
+    the BOP ``dataset`` (its test split or itself), encoded with ``codebook``'s descriptor, seeded draw
+    (:func:`benchmarks.codebook_size.frame_queries`)."""
+    from benchmarks.codebook_size import frame_queries
     from codebook.descriptors import load_descriptor
-    from codebook.patches import extract_patches, grid_centres
-    from gen.formats.bopscene import BopScene
 
     root = dataset / "test" if (dataset / "test").is_dir() else dataset
     desc = load_descriptor(codebook.manifest["descriptor"]["weights"])   # what the detector encodes with
-    feats, seen = [], 0
-    for s in sorted(p for p in root.iterdir() if (p / "scene_camera.json").is_file()):
-        sc = BopScene(s)
-        for im in sc.image_ids():
-            if seen == frames:
-                break
-            f = sc.frame(im)
-            p, _ = extract_patches(f["rgb"], f["depth"], f["K"], grid_centres(f["depth"], 8))
-            feats.append(desc.encode(p, unit=True))
-            seen += 1
-    q = np.concatenate(feats)
-    pick = np.random.default_rng(0).permutation(len(q))[:QUERIES]
-    return np.ascontiguousarray(q[pick], np.float32)
+    return frame_queries(root, desc, QUERIES, step=8, seed=0, frames=frames)
 
 
 def exact_top3(cb, q: np.ndarray) -> np.ndarray:
@@ -157,7 +146,7 @@ def memory_figures(folder: Path, q: np.ndarray, work: Path) -> dict:
     qpath = work / "queries.npy"
     np.save(qpath, q)
     r = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, str(folder), str(qpath)], capture_output=True, text=True,
-                       env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, cwd=REPO, timeout=3600)
+                       env=ENV, cwd=REPO, timeout=3600)
     if r.returncode:
         raise SystemExit(f"memory probe of {folder} failed:\n{r.stderr[-2000:]}")
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -167,7 +156,7 @@ def detect_figures(folder: Path, name: str, dataset: Path, work: Path) -> dict:
     out = work / f"detect-{folder.name}-{name}"
     cmd = [sys.executable, "-m", "detect.cli", "run", "--codebook", str(folder), "--dataset", str(dataset),
            "--no-pictures", "--out", str(out), "--overwrite"]
-    r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=ENV)
     if r.returncode:
         raise SystemExit(f"detect run on {dataset} failed:\n{r.stderr[-2000:]}")
     times = {}   # the time column: a frame's wall-clock seconds, on each of its rows
@@ -186,7 +175,7 @@ def detect_figures(folder: Path, name: str, dataset: Path, work: Path) -> dict:
     (out / "results_known.csv").write_text("\n".join(keep) + "\n")
     ev = [sys.executable, "-m", "detect.cli", "eval", "--results", str(out / "results_known.csv"), "--dataset",
           str(dataset)]
-    e = subprocess.run(ev, capture_output=True, text=True, cwd=REPO, env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
+    e = subprocess.run(ev, capture_output=True, text=True, cwd=REPO, env=ENV)
     if e.returncode:
         raise SystemExit(f"detect eval of {out} failed:\n{e.stderr[-2000:]}")
     row = next((ln for ln in e.stdout.splitlines() if ln.strip().startswith("all")), "").split()
@@ -239,7 +228,7 @@ def main(argv=None) -> None:
 
     a.work.mkdir(parents=True, exist_ok=True)
     print(f"machine: {describe()}")
-    q = frame_queries(a.queries, Codebook.open(a.codebooks[0], verify=False, log=None), a.frames)
+    q = scene_queries(a.queries, Codebook.open(a.codebooks[0], verify=False, log=None), a.frames)
     print(f"queries: {len(q)} grid patches of {a.frames} frames of {a.queries}")
     rows = []
     for folder in a.codebooks:
