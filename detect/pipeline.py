@@ -61,9 +61,10 @@ DEFAULTS = {
     "turn_stride": 8,          # ... screened by a check at this pixel stride, after turn_icp_iterations of ICP
     "turn_icp_iterations": 0,  # (3 and stride 4: recall 0.786 at 2.5x the verification time); the best turn verified
     # ... rendering each object's mesh decimated further, to this many faces (gen.surface.simplified; 0: the
-    # check's own mesh, gen.surface.COARSE_FACES, whose faces cover a sixteenth of a pixel at stride 8): 1,000
-    # faces screen in half the time, but pick other turns (eval split precision 0.858 -> 0.847: benchmarks/report/speed.md)
-    "turn_faces": 0,
+    # check's own mesh, gen.surface.COARSE_FACES, whose faces cover a sixteenth of a pixel at stride 8): 2,000
+    # faces move every set by 0.003 or less and screen 1.3x faster; 1,000 (the fast preset) pick other turns
+    # (eval split precision 0.858 -> 0.847: benchmarks/report/speed.md)
+    "turn_faces": 2000,
     # ... and beside the turns, the best supported other rotations of its object's votes at its place
     # (detect.filtering.rotation_alternatives), this many, at least alternatives_deg apart (eval split
     # recall 0.797 -> 0.817, occlusion AR objects named 0.738 -> 0.763: benchmarks/report/failures.md)
