@@ -7,7 +7,13 @@
 #   out/data/unseen/painted        the six meshes with colours (ids 2 4 7 13 14 15)
 #   out/data/unseen/train          scenes 20-23 (seed 0): occlusion, lm, tejani, randomised
 #   out/data/train_builtin         scene 13 (seed 0), shared with make_training_data.sh
-# About 10 minutes on 2 cores. OUT picks another root for out/data.
+# and, for the metric fine-tune (the second stage of scripts/train_unseen_descriptor.sh):
+#   out/data/unseen/views          the six painted meshes' views as codebook build renders them
+#                                  (gen render-views --preset codebook: 162 directions at 800 and 1,200 mm)
+#   out/data/unseen/pair_scenes    scenes 30-32 (seed 7), randomised as the benchmark sets are (camera roll
+#                                  -5 to 5 degrees): occlusion at 750-1,200 mm, occlusion at 1,000-1,400 mm,
+#                                  tejani; their patches are paired with the views' (codebook pairs)
+# About 15 minutes on 2 cores. OUT picks another root for out/data.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 GEN=${GEN:-.venv/bin/gen}
@@ -22,3 +28,13 @@ $GEN render-scenes --out $D/unseen/train --resume --preset lm        --scene-id 
 $GEN render-scenes --out $D/unseen/train --resume --preset tejani    --scene-id 22 --frames 16 --seed 0 --models "${M[@]}" --ids "${IDS[@]}"
 $GEN render-scenes --out $D/unseen/train --resume --preset occlusion --scene-id 23 --frames 10 --seed 0 --models "${M[@]}" --ids "${IDS[@]}" --randomise
 $GEN render-scenes --out $D/train_builtin --resume --preset occlusion --scene-id 13 --frames 10 --seed 0
+# the metric fine-tune's views and paired scenes
+for i in 0 1 2 3 4 5; do
+  O=$D/unseen/views/$(printf "obj_%06d" ${IDS[$i]})
+  [ -f $O/views.json ] || $GEN render-views --model ${M[$i]} --out $O --preset codebook --obj-id ${IDS[$i]}
+done
+P=$D/unseen/pair_scenes
+$GEN render-scenes --out $P --resume --preset occlusion --scene-id 30 --frames 16 --seed 7 --models "${M[@]}" --ids "${IDS[@]}" --randomise --roll -5 5
+$GEN render-scenes --out $P --resume --preset occlusion --scene-id 31 --frames 12 --seed 7 --models "${M[@]}" --ids "${IDS[@]}" --randomise --roll -5 5 \
+    --set layout.distance='[1000.0,1400.0]'
+$GEN render-scenes --out $P --resume --preset tejani    --scene-id 32 --frames 12 --seed 7 --models "${M[@]}" --ids "${IDS[@]}" --randomise --roll -5 5
