@@ -377,7 +377,8 @@ def report(parts: dict, argv: list, out: Path) -> Path:
                       for k, v in parts.items()]),
             "The descriptor column names the default weights each part was measured with: until 2026-12-24 the "
             "LM-O-trained CAE-128 (`cae128.safetensors`), since then the unseen-object one "
-            "(`cae128_unseen.safetensors`), since 2026-12-25 its metric fine-tune (`cae128_unseen_metric.safetensors`); "
+            "(`cae128_unseen.safetensors`), since 2026-12-25 its metric fine-tune (`cae128_unseen_metric.safetensors`, "
+            "and since the afternoon of that day `cae128_unseen_metric_flat.safetensors`); "
             "a part measured with other default weights than today's is measured "
             "again when its part is run.", "",
             "The load average (1 min) before and after each part says how busy the machine was: on its 2 cores, "

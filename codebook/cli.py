@@ -61,7 +61,7 @@ def build_parser(prog: str = "codebook build"):
                                                  "it (required)")
     ap.add_argument("--descriptor", help="weights file of the patch descriptor, .safetensors from codebook train "
                                          "(default: the shipped unseen-object CAE-128, "
-                                         "codebook/weights/cae128_unseen_metric.safetensors)")
+                                         "codebook/weights/cae128_unseen_metric_flat.safetensors)")
     ap.add_argument("--step", type=int, help=f"pixels between patch centres on each view (default {d['step']})")
     ap.add_argument("--inplane", type=float, nargs="+", help="in-plane angles, degrees: every view patch is also "
                     "cut turned by each, with its vote turned alike, so the codebook covers cameras rolled about "

@@ -139,11 +139,13 @@ def _open(path: Path, read_tensors: bool):
 # The descriptor used when none is given: the unseen-object CAE-128, trained on synthetic scenes
 # without any of the eight LM-O objects and then fine-tuned with a metric loss on pairs of scene and
 # view patches of those same other objects (scripts/make_unseen_training_data.sh and
-# scripts/train_unseen_descriptor.sh, see docs/descriptors.md), as package data of codebook. Beside
-# it: cae128_unseen.safetensors, the same before the fine-tune (the default until 2026-12-25), and
+# scripts/train_unseen_descriptor.sh, see docs/descriptors.md; the pairs' objects painted one flat
+# colour each), as package data of codebook. Beside it: cae128_unseen_metric.safetensors, the same
+# fine-tune with the objects painted in coloured regions (the default of the morning of 2026-12-25),
+# cae128_unseen.safetensors, the same before the fine-tune (the default until 2026-12-25), and
 # cae128.safetensors (scripts/train_descriptors.sh, trained with the LM-O meshes in its scenes; the
 # default until 2026-12-24). Codebooks built with either record its path and keep it.
-DEFAULT_WEIGHTS = resources.files("codebook") / "weights" / "cae128_unseen_metric.safetensors"
+DEFAULT_WEIGHTS = resources.files("codebook") / "weights" / "cae128_unseen_metric_flat.safetensors"
 
 
 def load_descriptor(path=None, architecture: str | None = None, feature_dim: int | None = None,

@@ -33,3 +33,22 @@ def test_the_painted_mesh_is_written_with_vertex_colours(tmp_path):
     assert m.colors is not None and m.colors.shape == (4, 3)
     np.testing.assert_allclose(m.vertices, verts)
     np.testing.assert_allclose(m.colors, paint_meshes.paint(verts, np.random.default_rng([0, 0])), atol=1 / 255)
+
+
+def test_flat_style_gives_each_mesh_one_seeded_colour_with_slight_shading(tmp_path):
+    v = _sphere()
+    a = paint_meshes.paint_flat(v, np.random.default_rng([99, 0]))
+    b = paint_meshes.paint_flat(v, np.random.default_rng([99, 1]))
+    assert a.shape == (len(v), 3) and a.min() >= 0 and a.max() <= 1
+    np.testing.assert_array_equal(a, paint_meshes.paint_flat(v, np.random.default_rng([99, 0])))
+    # one hue: every vertex is the mean colour times one brightness factor (3 % noise)
+    mean = a.mean(0)
+    factor = a @ mean / (mean @ mean)
+    np.testing.assert_allclose(a, factor[:, None] * mean[None], atol=2e-3)
+    assert 0.005 < factor.std() < 0.06
+    assert np.abs(a.mean(0) - b.mean(0)).max() > 0.02   # another mesh, another colour
+    save_ply(Model(v, np.array([[0, 1, 2]]), None, "grey"), tmp_path / "obj_000007.ply")
+    assert paint_meshes.main(["--models", str(tmp_path / "obj_000007.ply"), "--out", str(tmp_path / "out"),
+                              "--style", "flat", "--seed", "99"]) == 0
+    m = load_model(tmp_path / "out" / "obj_000007.ply", units="mm")
+    np.testing.assert_allclose(m.colors, a, atol=0.5 / 255 + 1e-6)

@@ -108,7 +108,8 @@ def test_wheel_installs_renders_and_loads_the_default_weights(tmp_path):
          "pip wheel (the build)", env=env)
     (wheel,) = (tmp_path / "dist").glob("patchvote-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    for need in ("codebook/weights/cae128_unseen_metric.safetensors", "codebook/weights/cae128_unseen.safetensors",
+    for need in ("codebook/weights/cae128_unseen_metric_flat.safetensors",
+                 "codebook/weights/cae128_unseen_metric.safetensors", "codebook/weights/cae128_unseen.safetensors",
                  "codebook/weights/cae128.safetensors",
                  "blend_templates/views_scene.json",
                  "blend_templates/make_templates.py", "blend_templates/__init__.py", "gen/render_views.py",
