@@ -347,14 +347,12 @@ def test_protocols_count_what_they_should():
 
 @pytest.mark.slow
 @pytest.mark.blender
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="not yet reached: the detector finds 1 of the 3 built-in objects in this frame (the lamp) "
-                          "with today's defaults (none before the descriptor weighed colour 0.25; the can with the "
-                          "earlier tau 1.0 / weight 0.25); any other failure is an error")
 def test_detect_finds_the_built_in_objects_in_a_generated_scene(tmp_path, builtin_frame):
     """End to end: views of the three built-in objects (level 1), a codebook, one generated
     'occlusion' frame (sensor model on), ``detect run`` under the LineMOD protocol, ``detect eval``:
-    every target's pose within 0.1 of its diameter (ADD), and pictures written."""
+    every target's pose within 0.1 of its diameter (ADD), and pictures written. (Reached with the
+    descriptor fine-tuned on flat-coloured pairs, the default since 2026-12-25; before it the
+    detector found 1 of the 3, the lamp.)"""
     from detect import cli as detect_cli
     models, cb, ds = builtin_frame["models"], builtin_frame["codebook"], builtin_frame["dataset"]
     out = tmp_path / "det"
