@@ -56,7 +56,9 @@ def resolve(defaults: dict, presets: dict, preset: str | None, overrides: dict |
 
 def parse_sets(items) -> dict:
     """``["key=value", ...]`` (the ``--set`` flag) -> {key: value}. Values are JSON, else the
-    string itself; ``a.b=1`` sets a nested key. Raises ConfError naming an item without ``=``."""
+    string itself; ``a.b=1`` sets a nested key. Raises ConfError naming an item without ``=``, and
+    one whose value is or holds JSON ``null``: :func:`merge` takes None for "not given", so null
+    would leave the preset's or the default value in place without a word."""
     conf: dict = {}
     for kv in items or []:
         k, sep, v = kv.partition("=")
@@ -66,6 +68,10 @@ def parse_sets(items) -> dict:
             value = json.loads(v)
         except json.JSONDecodeError:
             value = v
+        if _holds_null(value):
+            raise ConfError(f"--set {kv!r}: null cannot be set: a value of None means 'not given' and would "
+                            f"keep the preset's or the default value; give the value itself (for a limit, a "
+                            f"large number), or leave {k} out to keep its default")
         node = conf
         parts = k.split(".")
         for p in parts[:-1]:
@@ -74,6 +80,17 @@ def parse_sets(items) -> dict:
                 raise ConfError(f"--set {kv!r}: {p!r} is set both as a value and as a group")
         node[parts[-1]] = value
     return conf
+
+
+def _holds_null(value) -> bool:
+    """Whether a parsed ``--set`` value is None or holds one in a JSON object or list."""
+    if value is None:
+        return True
+    if isinstance(value, dict):
+        return any(_holds_null(v) for v in value.values())
+    if isinstance(value, list):
+        return any(_holds_null(v) for v in value)
+    return False
 
 
 def overlay(first: dict | None, then: dict | None) -> dict:

@@ -36,6 +36,11 @@ def test_parse_sets_reads_json_strings_and_nested_keys():
         "lr": 0.001, "w": [8, 16], "p": "a/b.safetensors", "depth": {"axial": {"scale": 2}}}
     with pytest.raises(ConfError, match="'foo': expected KEY=VALUE"):
         conf.parse_sets(["foo"])
+    # null would keep a preset's value without a word (None means "not given" to merge): refused, named
+    for item in ("max_per_object=null", 'filtering={"max_candidates": null}', "w=[1,null]"):
+        with pytest.raises(ConfError, match=r"null cannot be set.*leave \S+ out"):
+            conf.parse_sets([item])
+    assert conf.parse_sets(['name="null"']) == {"name": "null"}     # the string is a string
 
 
 def test_run_turns_bad_input_into_one_line_and_exit_2_and_keeps_bugs_loud(capsys):
