@@ -144,7 +144,7 @@ def _open(path: Path, read_tensors: bool):
 # fine-tune with the objects painted in coloured regions (the default of the morning of 2026-12-25),
 # cae128_unseen.safetensors, the same before the fine-tune (the default until 2026-12-25), and
 # cae128.safetensors (scripts/train_descriptors.sh, trained with the LM-O meshes in its scenes; the
-# default until 2026-12-24). Codebooks built with either record its path and keep it.
+# default until 2026-12-24). A codebook built with any of them records its path and keeps it.
 DEFAULT_WEIGHTS = resources.files("codebook") / "weights" / "cae128_unseen_metric_flat.safetensors"
 
 

@@ -7,14 +7,15 @@ Usage::
         --out out/data/painted --seed 0 [--style fields|flat]
 
 Each mesh ``obj_NNNNNN.ply`` is written to ``OUT/obj_NNNNNN.ply`` with per-vertex sRGB colours.
-``--style fields`` (the default, the first-stage training objects): a palette of 2-4 random colours (hue uniform, saturation 0.15-0.9, value 0.2-0.95) blended by
-smooth random fields over the model's surface (sums of four 3D sinusoids with wavelengths of
-0.1-0.6 of the model's diameter, softmax with a random sharpness, so regions range from soft
-gradients to sharp-edged patches), plus 3 % per-vertex noise. ``--style flat`` (the metric fine-tune's objects, which matched real
-frames better: ``benchmarks/report/failures.md``): one colour per mesh (hue uniform, saturation
-0.1-0.9, value 0.3-0.95), its brightness varied by 3 % per vertex, like the LM-O objects' own
-mostly single-coloured surfaces. Mesh ``i`` (in the order given)
-is painted from ``numpy.random.default_rng([seed, i])``; the same inputs give the same bytes.
+``--style fields`` (the default; the first-stage training objects): a palette of 2-4 random
+colours (hue uniform, saturation 0.15-0.9, value 0.2-0.95) blended by smooth random fields over
+the model's surface (sums of four 3D sinusoids with wavelengths of 0.1-0.6 of the model's
+diameter, softmax with a random sharpness, so regions range from soft gradients to sharp-edged
+patches), plus 3 % per-vertex noise. ``--style flat`` (the metric fine-tune's objects, which
+matched real frames better: ``benchmarks/report/failures.md``): one colour per mesh (hue
+uniform, saturation 0.1-0.9, value 0.3-0.95), its brightness varied by 3 % per vertex, like the
+LM-O objects' own mostly single-coloured surfaces. Mesh ``i`` (in the order given) is painted
+from ``numpy.random.default_rng([seed, i])``; the same inputs give the same bytes.
 Nothing of the eight LM-O objects' appearance enters: only the geometry of the given meshes.
 """
 from __future__ import annotations
@@ -64,7 +65,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", nargs="+", required=True, help="mesh files (colours, if any, are replaced)")
     ap.add_argument("--out", required=True, help="folder for the painted PLY files (same names)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="mesh i is painted from default_rng([seed, i]) (default 0)")
     ap.add_argument("--style", choices=sorted(STYLES), default="fields",
                     help="fields: 2-4 colours in smooth random regions (default); flat: one colour a mesh")
     a = ap.parse_args(argv)
